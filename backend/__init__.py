@@ -1,0 +1,3 @@
+"""RehabLoop: robot-assisted rehabilitation session service."""
+
+__version__ = "0.1.0"

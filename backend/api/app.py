@@ -1,0 +1,141 @@
+"""FastAPI application factory."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from contextlib import asynccontextmanager
+from typing import AsyncIterator
+
+from fastapi import FastAPI
+from fastapi.responses import FileResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
+
+from backend import __version__
+from backend.api import errors
+from backend.api.live import LiveHub
+from backend.api.routes import auth, catalog, health, live, patients, safety, sessions, users
+from backend.core.database import make_engine, make_session_factory
+from backend.core.settings import PROJECT_ROOT, Settings, get_settings
+from backend.domain.devices.registry import StationRegistry
+from backend.domain.protocols.registry import default_registry
+from backend.services.session_manager import SessionManager
+
+log = logging.getLogger(__name__)
+API_PREFIX = "/api/v1"
+STATIC_DIR = PROJECT_ROOT / "frontend_static"
+
+
+class BodySizeLimit:
+    """Pure ASGI middleware: refuse bodies over ``max_bytes`` (413) before they are read into memory."""
+
+    def __init__(self, app, max_bytes: int) -> None:  # noqa: ANN001
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope, receive, send) -> None:  # noqa: ANN001
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        declared = dict(scope.get("headers") or []).get(b"content-length")
+        if declared is not None and declared.isdigit() and int(declared) > self.max_bytes:
+            await JSONResponse({"detail": f"request body over {self.max_bytes} bytes"}, 413)(scope, receive, send)
+            return
+        seen = 0
+
+        async def limited_receive():  # noqa: ANN202
+            nonlocal seen
+            message = await receive()
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                if seen > self.max_bytes:
+                    raise _TooLarge()
+            return message
+
+        try:
+            await self.app(scope, limited_receive, send)
+        except _TooLarge:
+            await JSONResponse({"detail": f"request body over {self.max_bytes} bytes"}, 413)(scope, receive, send)
+
+
+class _TooLarge(Exception):
+    pass
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or get_settings()
+    engine = make_engine(settings.resolved_database_url())
+    factory = make_session_factory(engine)
+    hub = LiveHub()
+    manager = SessionManager(
+        factory, default_registry(), StationRegistry(settings.stations),
+        batch_s=settings.record_batch_s, live_fps=settings.live_max_fps, live_publish=hub.publish,
+    )
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        hub.bind(asyncio.get_running_loop())
+        n = manager.mark_interrupted()
+        if n:
+            log.warning("%d session(s) found unfinished at start-up marked interrupted", n)
+        scene = None
+        if settings.viser_enabled:
+            try:
+                from backend.api.scene import LiveScene
+
+                scene = LiveScene(settings.viser_host, settings.viser_port)
+                hub.listeners.append(scene.on_frame)
+                app.state.scene = scene
+            except Exception:  # noqa: BLE001 - the 3D view is optional; the service runs without it
+                log.exception("3D view (viser) could not start")
+        yield
+        manager.close()
+        if scene is not None:
+            scene.stop()
+        engine.dispose()
+
+    app = FastAPI(title="RehabLoop", version=__version__, lifespan=lifespan, docs_url="/docs",
+                  openapi_url=f"{API_PREFIX}/openapi.json")
+    app.state.settings = settings
+    app.state.engine = engine
+    app.state.session_factory = factory
+    app.state.manager = manager
+    app.state.live_hub = hub
+    app.state.scene = None
+    errors.install(app)
+    for r in (health, auth, users, patients, catalog, sessions, safety, live):
+        app.include_router(r.router, prefix=API_PREFIX)
+    _include_optional(app)
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+
+    if STATIC_DIR.exists():
+        app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+
+        @app.get("/", include_in_schema=False)
+        def index() -> FileResponse:
+            return FileResponse(STATIC_DIR / "index.html")
+
+        @app.get("/display/{token}", include_in_schema=False)
+        def display_page(token: str) -> FileResponse:
+            return FileResponse(STATIC_DIR / "display.html", headers={"Cache-Control": "no-store"})
+
+    @app.get("/health", include_in_schema=False)
+    def root_health() -> JSONResponse:
+        with factory() as db:
+            return health.health(db)
+
+    return app
+
+
+def _include_optional(app: FastAPI) -> None:
+    """Routers of parts that may not be built yet (design, gait)."""
+    import importlib
+
+    for module in ("backend.api.routes.design", "backend.api.routes.gait"):
+        try:
+            mod = importlib.import_module(module)
+        except ModuleNotFoundError as exc:
+            if exc.name is not None and module.startswith(exc.name):
+                continue
+            raise
+        app.include_router(mod.router, prefix=API_PREFIX)

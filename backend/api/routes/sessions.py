@@ -1,0 +1,167 @@
+"""Sessions: create, lifecycle, status, events, results, recorded samples, display tokens."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from datetime import datetime, timedelta, timezone
+from typing import Any
+
+from fastapi import APIRouter, HTTPException, Query, Request, status
+from fastapi.responses import StreamingResponse
+from sqlalchemy import select
+
+from backend.api.deps import Operator, SessionDep, SettingsDep, ManagerDep, audit
+from backend.api.schemas.sessions import AbortIn, DisplayTokenOut, EventOut, SessionIn, SessionOut
+from backend.core.security import new_token, token_hash
+from backend.domain.runner.lifecycle import SessionState
+from backend.storage import timeseries
+from backend.storage.models import DisplayToken, SessionEvent, SessionResult, TrainingSession, User
+
+router = APIRouter(prefix="/sessions", tags=["sessions"])
+
+
+def _get(db: SessionDep, session_id: int) -> TrainingSession:
+    s = db.get(TrainingSession, session_id)
+    if s is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no session {session_id}")
+    return s
+
+
+def session_out(s: TrainingSession, manager: ManagerDep) -> SessionOut:
+    live = manager.status(s.id)
+    definition = manager.protocols.protocols.get(s.protocol)
+    phases: list[dict[str, Any]] = []
+    if definition is not None:
+        try:
+            phases = [asdict(p) for p in definition.phases(definition.parse_params(s.params))]
+        except Exception:  # noqa: BLE001 - stored params of an older protocol version
+            phases = []
+    state = live["state"] if live else s.state
+    phase = live["phase"] if live else s.phase
+    return SessionOut(
+        id=s.id, state=state, phase=phase,
+        phase_elapsed_s=live["phase_elapsed_s"] if live else None,
+        phase_duration_s=live["phase_duration_s"] if live else None,
+        t_s=live["t_s"] if live else s.elapsed_s,
+        protocol=s.protocol, patient_id=s.patient_id, params=s.params, clock=s.clock, preset=s.preset,
+        seed=s.seed, reason=(live["reason"] if live else None) or s.reason, created_by=s.created_by,
+        created_at=s.created_at, started_at=s.started_at, ended_at=s.ended_at, phases=phases,
+    )
+
+
+@router.get("", response_model=list[SessionOut])
+def list_sessions(principal: Operator, db: SessionDep, manager: ManagerDep,
+                  patient_id: int | None = Query(None, ge=1), limit: int = Query(100, ge=1, le=1000)) -> list[SessionOut]:
+    stmt = select(TrainingSession).order_by(TrainingSession.id.desc()).limit(limit)
+    if patient_id is not None:
+        stmt = stmt.where(TrainingSession.patient_id == patient_id)
+    return [session_out(s, manager) for s in db.scalars(stmt)]
+
+
+@router.post("", status_code=201, response_model=SessionOut)
+def create_session(body: SessionIn, principal: Operator, db: SessionDep, manager: ManagerDep) -> SessionOut:
+    s = manager.create(db, patient_id=body.patient_id, protocol=body.protocol, params=body.params, clock=body.clock,
+                       preset=body.preset, seed=body.seed, user_id=principal.id)
+    db.commit()
+    return session_out(s, manager)
+
+
+@router.get("/{session_id}", response_model=SessionOut)
+def read_session(session_id: int, principal: Operator, db: SessionDep, manager: ManagerDep) -> SessionOut:
+    return session_out(_get(db, session_id), manager)
+
+
+def _lifecycle(name: str):  # noqa: ANN202
+    def endpoint(session_id: int, principal: Operator, db: SessionDep, manager: ManagerDep,
+                 body: AbortIn | None = None) -> SessionOut:
+        _get(db, session_id)
+        if name == "start":
+            manager.start(session_id, principal.id)
+        else:
+            data = {"reason": body.reason} if (body and body.reason) else {}
+            manager.command(session_id, name, principal.id, **data)
+        db.expire_all()
+        return session_out(_get(db, session_id), manager)
+
+    endpoint.__name__ = f"{name}_session"
+    return endpoint
+
+
+for _name in ("start", "pause", "resume", "advance", "abort"):
+    router.add_api_route(f"/{{session_id}}/{_name}", _lifecycle(_name), methods=["POST"], response_model=SessionOut,
+                         summary=f"{_name} a session (409 when its state does not allow it)")
+
+
+@router.get("/{session_id}/events", response_model=list[EventOut])
+def session_events(session_id: int, principal: Operator, db: SessionDep) -> list[EventOut]:
+    _get(db, session_id)
+    rows = db.execute(
+        select(SessionEvent, User.username).outerjoin(User, User.id == SessionEvent.user_id)
+        .where(SessionEvent.session_id == session_id).order_by(SessionEvent.id)
+    ).all()
+    return [EventOut(id=e.id, at=e.at, t_s=e.t_s, kind=e.kind, message=e.message, user_id=e.user_id,
+                     username=name, data=e.data) for e, name in rows]
+
+
+@router.get("/{session_id}/results")
+def session_results(session_id: int, principal: Operator, request: Request, db: SessionDep,
+                    manager: ManagerDep) -> dict[str, Any]:
+    s = _get(db, session_id)
+    live = manager.status(session_id)
+    state = SessionState(live["state"] if live else s.state)
+    if not state.ended:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"results are ready when the session has ended (it is "
+                                                      f"{state.value})")
+    manager.wait(session_id, 10)
+    db.expire_all()
+    res = db.get(SessionResult, session_id)
+    audit(db, request, principal.id, "results_read", "session", session_id, patient_id=s.patient_id)
+    db.commit()
+    data = dict(res.data) if res else {}
+    return {"session_id": session_id, "protocol": s.protocol, "state": state.value, **data}
+
+
+@router.get("/{session_id}/channels")
+def session_channels(session_id: int, principal: Operator, db: SessionDep) -> list[dict[str, Any]]:
+    _get(db, session_id)
+    return [{"stream": c.stream, "name": c.name, "unit": c.unit, "rate_hz": c.rate_hz}
+            for c in timeseries.list_channels(db, session_id)]
+
+
+@router.get("/{session_id}/samples.csv")
+def session_samples(session_id: int, principal: Operator, request: Request, db: SessionDep,
+                    channels: str | None = Query(None, max_length=4000,
+                                                 description="comma-separated channel names (stream.name or name)")
+                    ) -> StreamingResponse:
+    s = _get(db, session_id)
+    all_ch = timeseries.list_channels(db, session_id)
+    wanted = [c.strip() for c in channels.split(",") if c.strip()] if channels else None
+    try:
+        chosen = timeseries.resolve(all_ch, wanted) if wanted else all_ch
+    except timeseries.UnknownChannel as exc:
+        raise HTTPException(422, [{"loc": ["query", "channels"], "msg": str(exc.args[0]), "type": "value_error"}])
+    audit(db, request, principal.id, "samples_export", "session", session_id, patient_id=s.patient_id,
+          channels=[f"{c.stream}.{c.name}" for c in chosen])
+    db.commit()
+    factory = request.app.state.session_factory
+
+    def body():  # noqa: ANN202 - own DB session: the request's is closed when streaming starts
+        with factory() as db2:
+            yield from timeseries.csv_rows(db2, session_id, chosen)
+
+    return StreamingResponse(body(), media_type="text/csv",
+                             headers={"Content-Disposition": f'attachment; filename="session-{session_id}.csv"'})
+
+
+@router.post("/{session_id}/display-token", response_model=DisplayTokenOut, status_code=201)
+def display_token(session_id: int, principal: Operator, request: Request, db: SessionDep,
+                  settings: SettingsDep) -> DisplayTokenOut:
+    _get(db, session_id)
+    token = new_token()
+    expires = datetime.now(timezone.utc) + timedelta(seconds=settings.display_token_lifetime_s)
+    db.add(DisplayToken(token_hash=token_hash(token), session_id=session_id, created_by=principal.id,
+                        expires_at=expires))
+    db.add(SessionEvent(session_id=session_id, kind="command", message="patient display opened",
+                        user_id=principal.id, data={"expires_at": expires.isoformat()}))
+    db.commit()
+    return DisplayTokenOut(token=token, url=f"/display/{token}", expires_at=expires)

@@ -1,0 +1,188 @@
+"""The ``rehabloop`` command line: serve, migrate, create-user, simulate (API_CONTRACT.md)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from typing import Any, Sequence
+
+
+def _settings(db: str | None, host: str | None = None, port: int | None = None):  # noqa: ANN202
+    from backend.core.settings import Settings
+
+    overrides: dict[str, Any] = {}
+    if db:
+        overrides["database_url"] = db
+    if host:
+        overrides["host"] = host
+    if port:
+        overrides["port"] = port
+    return Settings(**overrides)
+
+
+def cmd_migrate(args: argparse.Namespace) -> int:
+    from backend.storage.migrate import upgrade_to_head
+
+    settings = _settings(args.db)
+    upgrade_to_head(settings.resolved_database_url())
+    print(f"database at head: {settings.resolved_database_url()}")
+    return 0
+
+
+def ensure_first_admin(settings) -> tuple[str, str] | None:  # noqa: ANN001
+    """On an empty user table create ``admin`` with a random password (printed once by ``serve``)."""
+    from sqlalchemy import func, select
+
+    from backend.core.database import make_engine, make_session_factory
+    from backend.core.security import hash_password, random_password
+    from backend.storage.models import User
+
+    engine = make_engine(settings.resolved_database_url())
+    try:
+        with make_session_factory(engine)() as db:
+            if db.scalar(select(func.count()).select_from(User)):
+                return None
+            password = random_password()
+            db.add(User(username="admin", password_hash=hash_password(password), role="admin"))
+            db.commit()
+            return "admin", password
+    finally:
+        engine.dispose()
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from backend.api.app import create_app
+    from backend.storage.migrate import upgrade_to_head
+
+    settings = _settings(args.db, args.host, args.port)
+    upgrade_to_head(settings.resolved_database_url())
+    first = ensure_first_admin(settings)
+    url = f"http://{settings.host}:{settings.port}/"
+    print("=" * 64)
+    print(f"RehabLoop {_version()} - dashboard at {url}  (API docs at {url}docs)")
+    print(f"database: {settings.resolved_database_url()}")
+    print(f"stations: {', '.join(f'{k}={v}' for k, v in sorted(settings.stations.items()))}")
+    if first:
+        print(f"first run: created user '{first[0]}' with password  {first[1]}")
+        print("           (shown once; create named users and change it)")
+    print("=" * 64, flush=True)
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info",
+                ws_max_size=1 << 20)
+    return 0
+
+
+def _version() -> str:
+    from backend import __version__
+
+    return __version__
+
+
+def cmd_create_user(args: argparse.Namespace) -> int:
+    from sqlalchemy import select
+
+    from backend.core.database import make_engine, make_session_factory
+    from backend.core.security import hash_password
+    from backend.storage.migrate import upgrade_to_head
+    from backend.storage.models import User
+
+    if args.password_stdin or not sys.stdin.isatty():
+        password = sys.stdin.readline().rstrip("\n")
+    else:
+        import getpass
+
+        password = getpass.getpass("password: ")
+    if len(password) < 10:
+        print("error: the password needs at least 10 characters", file=sys.stderr)
+        return 2
+    settings = _settings(args.db)
+    upgrade_to_head(settings.resolved_database_url())
+    engine = make_engine(settings.resolved_database_url())
+    with make_session_factory(engine)() as db:
+        if db.scalar(select(User).where(User.username == args.name)) is not None:
+            print(f"error: user {args.name} exists", file=sys.stderr)
+            return 2
+        db.add(User(username=args.name, password_hash=hash_password(password), role=args.role))
+        db.commit()
+    engine.dispose()
+    print(f"created {args.role} {args.name}")
+    return 0
+
+
+def _parse_param(items: Sequence[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise SystemExit(f"error: --param needs KEY=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from backend.services.simulate import simulate_session
+
+    settings = _settings(args.db)
+    try:
+        result = simulate_session(settings, args.protocol, preset=args.preset, params=_parse_param(args.param),
+                                  seed=args.seed, patient_code=args.patient)
+    except ValidationError as exc:
+        for err in exc.errors(include_url=False):
+            print(f"error: param {'.'.join(map(str, err['loc']))}: {err['msg']}", file=sys.stderr)
+        return 2
+    except (ValueError, KeyError) as exc:
+        print(f"error: {exc.args[0] if exc.args else exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(result, indent=2, default=str))
+    else:
+        print(f"session {result['session_id']} {result['state']} ({result['protocol']}, preset "
+              f"{result['preset']}, seed {result['seed']}) in {result['wall_s']:.2f} s wall")
+    return 0 if result["state"] == "completed" else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="rehabloop", description="RehabLoop rehabilitation session service")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    s = sub.add_parser("serve", help="migrate and start the service")
+    s.add_argument("--host", default=None)
+    s.add_argument("--port", type=int, default=None)
+    s.add_argument("--db", default=None, help="SQLAlchemy URL")
+    s.set_defaults(fn=cmd_serve)
+    m = sub.add_parser("migrate", help="Alembic upgrade to head")
+    m.add_argument("--db", default=None)
+    m.set_defaults(fn=cmd_migrate)
+    c = sub.add_parser("create-user", help="create a user (password from stdin)")
+    c.add_argument("name")
+    c.add_argument("--role", required=True, choices=["admin", "clinician", "researcher"])
+    c.add_argument("--password-stdin", action="store_true")
+    c.add_argument("--db", default=None)
+    c.set_defaults(fn=cmd_create_user)
+    sim = sub.add_parser("simulate", help="run one whole session in fast simulated time")
+    sim.add_argument("protocol")
+    sim.add_argument("--preset", default=None)
+    sim.add_argument("--param", action="append", default=[], metavar="KEY=VALUE")
+    sim.add_argument("--seed", type=int, default=None)
+    sim.add_argument("--patient", default=None, help="patient code (default: one per preset, created if missing)")
+    sim.add_argument("--db", default=None)
+    sim.add_argument("--json", action="store_true")
+    sim.set_defaults(fn=cmd_simulate)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
+    args = build_parser().parse_args(argv)
+    return int(args.fn(args) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,75 @@
+"""All configuration in one pydantic ``BaseSettings`` (environment ``REHABLOOP_*`` and an optional ``.env``)."""
+
+from __future__ import annotations
+
+import os
+import secrets
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+DeviceMode = Literal["sim", "real"]
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="REHABLOOP_", env_file=".env", extra="ignore")
+
+    var_dir: Path = Field(default=PROJECT_ROOT / "var", description="where the database, secret key and logs live")
+    database_url: str = Field(default="", description="SQLAlchemy URL; default sqlite file var/rehabloop.db")
+    host: str = "127.0.0.1"
+    port: int = Field(default=8000, ge=1, le=65535)
+
+    #: device mode per station kind; everything simulated unless configured otherwise
+    stations: dict[str, DeviceMode] = Field(
+        default_factory=lambda: {"bench": "sim", "ndt": "sim", "lokomat": "sim", "vo2": "sim"}
+    )
+
+    secret_key: str = Field(default="", description="generated and kept under var/ on first run")
+    session_idle_timeout_s: int = Field(default=30 * 60, ge=60, le=24 * 3600)
+    session_absolute_timeout_s: int = Field(default=12 * 3600, ge=300, le=7 * 24 * 3600)
+    display_token_lifetime_s: int = Field(default=4 * 3600, ge=60, le=48 * 3600)
+    login_max_failures: int = Field(default=5, ge=1, le=100)
+    login_window_s: int = Field(default=300, ge=10, le=86400)
+    max_body_bytes: int = Field(default=20 * 1024 * 1024, ge=1024)
+    cookie_secure: bool = False  # set true behind TLS
+
+    #: live stream coalescing (frames per second per client, at most)
+    live_max_fps: float = Field(default=30.0, gt=0, le=60)
+    #: recorder batch window; kill -9 loses at most this much of the time series
+    record_batch_s: float = Field(default=0.5, gt=0, le=1.0)
+
+    viser_host: str = "127.0.0.1"
+    viser_port: int = Field(default=8081, ge=1, le=65535)
+    viser_enabled: bool = True
+
+    @field_validator("host", "viser_host")
+    @classmethod
+    def _loopback_default_warning(cls, v: str) -> str:
+        return v.strip()
+
+    def resolved_database_url(self) -> str:
+        if self.database_url:
+            return self.database_url
+        self.var_dir.mkdir(parents=True, exist_ok=True)
+        return f"sqlite:///{self.var_dir / 'rehabloop.db'}"
+
+    def resolved_secret_key(self) -> str:
+        """The configured secret, else one generated once and kept in ``var/secret_key`` (mode 0600)."""
+        if self.secret_key:
+            return self.secret_key
+        self.var_dir.mkdir(parents=True, exist_ok=True)
+        path = self.var_dir / "secret_key"
+        if not path.exists():
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            with os.fdopen(fd, "w") as fh:
+                fh.write(secrets.token_urlsafe(48))
+        return path.read_text().strip()
+
+
+@lru_cache
+def get_settings() -> Settings:
+    return Settings()

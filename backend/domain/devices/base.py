@@ -1,0 +1,130 @@
+"""Device layer: the structural Protocols every station (simulated or real) implements.
+
+Modelled on ros2_control's hardware interface: the runner calls ``read(t, period)`` then, after the
+controllers have run, ``write(t, period, commands)``.  A *station* is one physical set-up (the NDT rope
+trainer, the gait orthosis, the gas analyser, ...).  It owns several sensor *streams* (each with its own
+nominal rate and channels) and several *actuators* (each with limits and a safe value).
+
+Simulated stations integrate their physics up to ``t_s`` inside ``read``; real stations drain the
+samples their drivers received since the previous call.  Either way ``read`` returns only *new*
+samples, each stamped with the time it was taken, so a silent stream is visible to the watchdog as
+the absence of samples.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping, Protocol, Sequence, runtime_checkable
+
+
+@dataclass(frozen=True, slots=True)
+class ChannelSpec:
+    """One scalar channel of a stream.
+
+    ``name`` carries its unit as a suffix (``left_force_lb``, ``LHEE_z_mm``); ``unit`` repeats it for
+    display.  ``low``/``high`` is the physically valid range (values outside are a device fault),
+    ``noise_sd_max`` the largest standard deviation ``device_check`` accepts at rest (``None``: not checked),
+    ``offset_max`` the largest absolute mean at rest after tare (``None``: not checked), and ``tareable``
+    whether the channel's zero is set by taring at rest.
+    """
+
+    name: str
+    unit: str
+    low: float
+    high: float
+    noise_sd_max: float | None = None
+    offset_max: float | None = None
+    #: a force-like channel whose zero is set by taring at rest (device_check tares it first)
+    tareable: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class StreamSpec:
+    """A sensor stream: channels sampled together at a nominal rate."""
+
+    name: str
+    rate_hz: float
+    channels: tuple[ChannelSpec, ...]
+    #: fraction of expected samples that may be missing before device_check fails the stream
+    max_dropout_fraction: float = 0.02
+    #: the watchdog faults the session when the stream is silent for more than this many of its periods
+    #: (2 for regular streams; irregular ones such as breath-by-breath gas analysis set more)
+    watchdog_periods: float = 2.0
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+@dataclass(frozen=True, slots=True)
+class ActuatorSpec:
+    """An actuator command and its limits.
+
+    Every command the runner writes is clamped to ``[low, high]`` and its change per second to
+    ``max_rate_per_s`` (``None``: unlimited) by the safety supervisor before it reaches the station.
+    ``safe_value`` is what the actuator is set to on e-stop, fault or end of session.
+    """
+
+    name: str
+    unit: str
+    low: float
+    high: float
+    safe_value: float = 0.0
+    max_rate_per_s: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Sample:
+    """One sample of one stream: time it was taken and a value per channel (missing channel = gap)."""
+
+    stream: str
+    t_s: float
+    values: Mapping[str, float]
+
+
+@dataclass(frozen=True, slots=True)
+class StationInfo:
+    """What a station offers: its streams and actuators."""
+
+    name: str
+    title: str
+    streams: tuple[StreamSpec, ...]
+    actuators: tuple[ActuatorSpec, ...] = field(default=())
+
+    def stream(self, name: str) -> StreamSpec:
+        for s in self.streams:
+            if s.name == name:
+                return s
+        raise KeyError(name)
+
+    def actuator(self, name: str) -> ActuatorSpec:
+        for a in self.actuators:
+            if a.name == name:
+                return a
+        raise KeyError(name)
+
+
+@runtime_checkable
+class Station(Protocol):
+    """A station the runner drives: ``read -> (estimate, control) -> write``.
+
+    ``start`` is called once with the session's start time before the first ``read``; ``stop`` once at
+    the end (after ``safe``).  ``safe`` must put every actuator into its safe state immediately and must
+    be callable from any state, repeatedly, and from another thread than the loop's.
+    """
+
+    info: StationInfo
+
+    def start(self, t_s: float) -> None: ...
+
+    def read(self, t_s: float, period_s: float) -> Sequence[Sample]: ...
+
+    def write(self, t_s: float, period_s: float, commands: Mapping[str, float]) -> None: ...
+
+    def safe(self) -> None: ...
+
+    def stop(self) -> None: ...
+
+
+class DeviceError(RuntimeError):
+    """A device reported a fault (disconnected, overload, driver error)."""

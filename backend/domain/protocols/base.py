@@ -1,0 +1,153 @@
+"""Protocol definitions: typed parameters, a sequence of phases, and what runs in each phase.
+
+Modelled on pymeasure's Procedure: a protocol declares its parameters (a pydantic model with bounds and
+units in field names) and its phases, and provides a :class:`ProtocolRun` whose hooks the runner calls.  The
+protocol never touches threads, clocks, files or the database: it sees samples and a :class:`RunContext`, and
+returns actuator commands.  ``on_stop`` is always called, whatever the reason the session ends.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any, Callable, ClassVar, Mapping, Protocol, Sequence
+
+from pydantic import BaseModel, ConfigDict
+
+from backend.domain.devices.base import Sample, StationInfo, StreamSpec
+
+
+class ProtocolParams(BaseModel):
+    """Base of every protocol's parameter model: unknown fields are rejected, values validated on assignment."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+@dataclass(frozen=True, slots=True)
+class Phase:
+    """One phase.  ``duration_s = None`` means it ends only by a manual advance (or the protocol ending it).
+
+    ``patient_view`` tells the patient display what to show: ``"target"`` (target and estimate),
+    ``"phase"`` (phase name and guidance only), ``"relax"`` (hidden: the patient must not see feedback).
+    """
+
+    name: str
+    title: str
+    duration_s: float | None
+    patient_view: str = "phase"
+    manual_advance: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class Task:
+    """A periodic job at a rate that divides the control rate (multi-rate scheduling)."""
+
+    name: str
+    rate_hz: float
+    run: Callable[[float, "RunContext"], None]
+
+
+class RunContext(Protocol):
+    """What a protocol may do while it runs (implemented by the runner)."""
+
+    session_id: int
+    t_s: float
+    phase: Phase | None
+    phase_elapsed_s: float
+    patient: Mapping[str, Any]
+    seed: int
+    station: Any  # the station object: sim-specific hooks (e.g. show_target) are looked up with getattr
+
+    def record(self, stream: str, t_s: float, values: Mapping[str, float]) -> None: ...
+
+    def event(self, kind: str, message: str, data: Mapping[str, Any] | None = None) -> None: ...
+
+    def alarm(self, level: str, code: str, message: str) -> None: ...
+
+    def end_phase(self, reason: str) -> None: ...
+
+    def fault(self, message: str) -> None: ...
+
+    def set_live(self, key: str, value: Any) -> None: ...
+
+
+class ProtocolRun:
+    """One run of a protocol.  Override what you need; the defaults do nothing."""
+
+    #: the base (fastest) control rate; streams are read and commands written at this rate
+    control_rate_hz: float = 100.0
+
+    def derived_streams(self) -> Sequence[StreamSpec]:
+        """Channels the protocol records itself (estimates, references, controller terms)."""
+        return ()
+
+    def tasks(self) -> Sequence[Task]:
+        return ()
+
+    def on_start(self, ctx: RunContext) -> None: ...
+
+    def on_phase_start(self, phase: Phase, ctx: RunContext) -> None: ...
+
+    def on_phase_end(self, phase: Phase, ctx: RunContext) -> None: ...
+
+    def step(self, t_s: float, samples: Sequence[Sample], ctx: RunContext) -> Mapping[str, float]:
+        return {}
+
+    def on_pause(self, ctx: RunContext) -> None: ...
+
+    def on_resume(self, ctx: RunContext) -> None: ...
+
+    def on_stop(self, ctx: RunContext, state: str) -> None: ...
+
+    def results(self, ctx: RunContext) -> dict[str, Any]:
+        return {}
+
+
+class ProtocolDefinition(ABC):
+    """A protocol kind.  Subclasses set the class attributes and implement ``phases`` and ``create_run``."""
+
+    id: ClassVar[str]
+    title: ClassVar[str]
+    description: ClassVar[str] = ""
+    #: station kinds this protocol can run on (``None``: any)
+    stations: ClassVar[tuple[str, ...] | None] = None
+    Params: ClassVar[type[ProtocolParams]]
+
+    @abstractmethod
+    def phases(self, params: ProtocolParams) -> list[Phase]:
+        """The phases of a run with these parameters, in order."""
+
+    @abstractmethod
+    def create_run(self, params: ProtocolParams, station: StationInfo, patient: Mapping[str, Any]) -> ProtocolRun:
+        """A fresh run object for one session."""
+
+    def parse_params(self, raw: Mapping[str, Any] | None) -> ProtocolParams:
+        return self.Params.model_validate(dict(raw or {}))
+
+    def params_schema(self) -> dict[str, Any]:
+        return self.Params.model_json_schema()
+
+    def check_station(self, station: StationInfo) -> None:
+        """Raise ValueError when the station lacks what this protocol needs."""
+        if self.stations is not None and station.name not in self.stations:
+            raise ValueError(f"protocol {self.id} needs a station of kind {self.stations}, got {station.name}")
+
+
+@dataclass
+class ProtocolRegistry:
+    protocols: dict[str, ProtocolDefinition] = field(default_factory=dict)
+
+    def register(self, definition: ProtocolDefinition) -> ProtocolDefinition:
+        if definition.id in self.protocols:
+            raise ValueError(f"protocol {definition.id!r} registered twice")
+        self.protocols[definition.id] = definition
+        return definition
+
+    def get(self, protocol_id: str) -> ProtocolDefinition:
+        try:
+            return self.protocols[protocol_id]
+        except KeyError:
+            raise KeyError(f"unknown protocol {protocol_id!r}") from None
+
+    def all(self) -> list[ProtocolDefinition]:
+        return [self.protocols[k] for k in sorted(self.protocols)]

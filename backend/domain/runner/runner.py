@@ -1,0 +1,536 @@
+"""The session runner: a multi-rate loop ``read -> estimate -> control -> write -> record`` on an injected clock.
+
+One runner drives one session on one station, in its own thread (never the asyncio loop).  Each control tick
+at session time ``t = k / control_rate_hz``:
+
+1. apply queued user commands (pause, resume, advance, abort) and the e-stop flag;
+2. ``station.read`` -> new samples; the safety supervisor checks ranges and watchdogs;
+3. if running: the protocol's ``step`` (estimation and control) and its slower tasks (multi-rate, by integer
+   decimation of the control rate); if paused or faulted: safe commands;
+4. every command through ``SafetySupervisor.limit``, then ``station.write``;
+5. samples and derived channels buffered; chunks are emitted to subscribers every batch window, live frames at
+   most ``live_fps`` times per wall second.
+
+E-stop acts twice: the caller's thread calls ``station.safe()`` at once, and the loop, at its next tick (within one
+control period), writes safe commands and ends the session ``aborted`` with reason ``estop``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from array import array
+from dataclasses import asdict
+from typing import Any, Mapping, Sequence
+
+from backend.domain.devices.base import DeviceError, Sample, Station, StreamSpec
+from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolParams, ProtocolRun, Task
+from backend.domain.runner.clocks import Clock
+from backend.domain.runner.documents import (
+    ChannelInfo,
+    Chunk,
+    Document,
+    EventDoc,
+    LiveDoc,
+    RunStart,
+    RunStop,
+    StateDoc,
+    Subscriber,
+)
+from backend.domain.runner.lifecycle import LifecycleError, SessionState, check
+from backend.domain.runner.supervisor import Fault, SafetySupervisor
+
+log = logging.getLogger(__name__)
+
+#: most points per channel in one live frame (the dashboard's charts need no more at 30 frames/s)
+LIVE_POINTS_PER_FRAME = 64
+
+
+class StationLatched(Exception):
+    """The station's supervisor holds a latched fault or e-stop: a person must re-arm it first."""
+
+
+class _StreamBuffer:
+    __slots__ = ("spec", "columns", "t", "v", "n_channels", "live_t", "live_v")
+
+    def __init__(self, spec: StreamSpec) -> None:
+        self.spec = spec
+        self.columns = {c.name: i for i, c in enumerate(spec.channels)}
+        self.n_channels = len(spec.channels)
+        self.t = array("d")
+        self.v = array("d")
+        self.live_t = array("d")
+        self.live_v = array("d")
+
+    def add(self, t_s: float, values: Mapping[str, float]) -> None:
+        row = [math.nan] * self.n_channels
+        cols = self.columns
+        for name, value in values.items():
+            i = cols.get(name)
+            if i is not None:
+                row[i] = value
+        self.t.append(t_s)
+        self.v.extend(row)
+        self.live_t.append(t_s)
+        self.live_v.extend(row)
+
+    def take(self) -> tuple[array, array]:
+        t, v = self.t, self.v
+        self.t, self.v = array("d"), array("d")
+        return t, v
+
+    def take_live(self) -> tuple[array, array]:
+        t, v = self.live_t, self.live_v
+        self.live_t, self.live_v = array("d"), array("d")
+        return t, v
+
+
+class SessionRunner:
+    def __init__(
+        self,
+        *,
+        session_id: int,
+        definition: ProtocolDefinition,
+        params: ProtocolParams,
+        station: Station,
+        clock: Clock,
+        patient: Mapping[str, Any] | None = None,
+        seed: int = 0,
+        subscribers: Sequence[Subscriber] = (),
+        supervisor: SafetySupervisor | None = None,
+        batch_s: float = 0.5,
+        live_fps: float = 30.0,
+        max_duration_s: float | None = None,
+    ) -> None:
+        self.session_id = session_id
+        self.definition = definition
+        self.params = params
+        self.station = station
+        self.clock = clock
+        self.patient: Mapping[str, Any] = dict(patient or {})
+        self.seed = seed
+        self.subscribers = list(subscribers)
+        self.phases: list[Phase] = definition.phases(params)
+        if not self.phases:
+            raise ValueError("a protocol needs at least one phase")
+        definition.check_station(station.info)
+        self.run: ProtocolRun = definition.create_run(params, station.info, self.patient)
+        self.control_rate_hz = float(self.run.control_rate_hz)
+        self.period_s = 1.0 / self.control_rate_hz
+        self.supervisor = supervisor or SafetySupervisor(station.info, self.period_s)
+        self.batch_s = batch_s
+        self.live_period_s = 1.0 / live_fps
+        self.max_duration_s = max_duration_s
+
+        self.state = SessionState.CREATED
+        self.reason: str | None = None
+        self.phase_index = 0
+        self.phase_elapsed_s = 0.0
+        self.t_s = 0.0
+        self.lateness_s = array("d")
+        self.results_data: dict[str, Any] | None = None
+        self._wall_t0 = time.time()
+
+        self._commands: "queue.SimpleQueue[tuple[str, int | None, dict[str, Any]]]" = queue.SimpleQueue()
+        self._estop = threading.Event()
+        self._estop_user: int | None = None
+        self._end_phase_reason: str | None = None
+        self._thread: threading.Thread | None = None
+        self._done = threading.Event()
+        self._state_lock = threading.Lock()
+        self._live: dict[str, Any] = {}
+        self._alarms: list[dict[str, Any]] = []
+        self._tasks: list[tuple[int, Task]] = self._schedule(self.run.tasks())
+
+        streams = list(station.info.streams) + list(self.run.derived_streams())
+        if station.info.actuators:
+            from backend.domain.devices.base import ChannelSpec
+
+            streams.append(
+                StreamSpec(
+                    "commands",
+                    self.control_rate_hz,
+                    tuple(ChannelSpec(a.name, a.unit, a.low, a.high) for a in station.info.actuators),
+                )
+            )
+        names = [s.name for s in streams]
+        if len(set(names)) != len(names):
+            raise ValueError(f"duplicate stream names {names}")
+        self._buffers: dict[str, _StreamBuffer] = {s.name: _StreamBuffer(s) for s in streams}
+
+    # -- scheduling ------------------------------------------------------------------------------------
+    def _schedule(self, tasks: Sequence[Task]) -> list[tuple[int, Task]]:
+        out = []
+        for task in tasks:
+            ratio = self.control_rate_hz / task.rate_hz
+            every = round(ratio)
+            if every < 1 or abs(ratio - every) > 1e-9 * ratio:
+                raise ValueError(
+                    f"task {task.name} at {task.rate_hz} Hz does not divide the control rate {self.control_rate_hz} Hz"
+                )
+            out.append((every, task))
+        return out
+
+    # -- properties ------------------------------------------------------------------------------------
+    @property
+    def phase(self) -> Phase | None:
+        if self.state.ended or self.phase_index >= len(self.phases):
+            return None
+        return self.phases[self.phase_index]
+
+    def status(self) -> dict[str, Any]:
+        phase = self.phase
+        return {
+            "state": self.state.value,
+            "phase": phase.name if phase else None,
+            "phase_elapsed_s": round(self.phase_elapsed_s, 6),
+            "phase_duration_s": phase.duration_s if phase else None,
+            "t_s": round(self.t_s, 6),
+            "reason": self.reason,
+        }
+
+    # -- commands (any thread) -------------------------------------------------------------------------
+    def command(self, name: str, user_id: int | None = None, **data: Any) -> None:
+        """Queue a lifecycle command; raises LifecycleError when the current state does not allow it."""
+        with self._state_lock:
+            check(name, self.state)
+            if name == "start":
+                self._start_thread()
+                return
+            if self.state == SessionState.CREATED and name == "abort":
+                self._set_state(SessionState.ABORTED, "aborted before start", user_id)
+                self._emit(RunStop(self.session_id, self.state.value, self.reason, 0.0, {}))
+                self._done.set()
+                return
+        self._commands.put((name, user_id, data))
+
+    def estop(self, user_id: int | None = None) -> None:
+        """Emergency stop: actuators safe now (this thread), the loop ends the session within one period."""
+        self._estop_user = user_id
+        self.supervisor.trip(Fault("estop", "emergency stop", None, self.t_s))
+        self._estop.set()
+        try:
+            self.station.safe()
+        except Exception:  # noqa: BLE001 - the loop will retry safe() at its next tick
+            log.exception("station.safe() failed during e-stop")
+        if self.state == SessionState.CREATED:
+            with self._state_lock:
+                self._set_state(SessionState.ABORTED, "estop", user_id)
+                self._emit(RunStop(self.session_id, self.state.value, self.reason, 0.0, {}))
+                self._done.set()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        return self._done.wait(timeout)
+
+    @property
+    def done(self) -> bool:
+        return self._done.is_set()
+
+    # -- RunContext --------------------------------------------------------------------------------------
+    def record(self, stream: str, t_s: float, values: Mapping[str, float]) -> None:
+        self._buffers[stream].add(t_s, values)
+
+    def event(self, kind: str, message: str, data: Mapping[str, Any] | None = None, user_id: int | None = None) -> None:
+        self._emit(EventDoc(self.session_id, self.t_s, kind, message, user_id, dict(data or {})))
+
+    def alarm(self, level: str, code: str, message: str) -> None:
+        alarm = {"t_s": self.t_s, "level": level, "code": code, "message": message, "wall_time_s": time.time()}
+        self._alarms.append(alarm)
+        self.event("alarm", message, {"level": level, "code": code})
+
+    def end_phase(self, reason: str) -> None:
+        self._end_phase_reason = reason
+
+    def fault(self, message: str) -> None:
+        self.supervisor.trip(Fault("protocol", message, None, self.t_s))
+
+    def set_live(self, key: str, value: Any) -> None:
+        self._live[key] = value
+
+    # -- the loop ------------------------------------------------------------------------------------------
+    def _start_thread(self) -> None:
+        if self.supervisor.fault is not None:
+            raise StationLatched(f"station {self.station.info.name} latched: {self.supervisor.fault.message}")
+        self._thread = threading.Thread(target=self._run, name=f"session-{self.session_id}", daemon=True)
+        self._set_state(SessionState.RUNNING, None, None)
+        self._thread.start()
+
+    def run_blocking(self) -> None:
+        """Start and run to the end in the calling thread (SimClock scripts and tests)."""
+        with self._state_lock:
+            check("start", self.state)
+            if self.supervisor.fault is not None:
+                raise StationLatched(f"station {self.station.info.name} latched: {self.supervisor.fault.message}")
+            self._set_state(SessionState.RUNNING, None, None)
+        self._run()
+
+    @property
+    def ctx(self) -> "SessionRunner":
+        return self
+
+    def _run(self) -> None:
+        try:
+            self._loop()
+        except Exception as exc:  # noqa: BLE001 - a bug must still leave the actuators safe and the session ended
+            log.exception("session %s runner crashed", self.session_id)
+            self._safe_quietly()
+            self._finish(SessionState.FAULTED, f"internal error: {exc}")
+        finally:
+            self._done.set()
+
+    def _loop(self) -> None:
+        station, sup, run = self.station, self.supervisor, self.run
+        period = self.period_s
+        channels = [
+            ChannelInfo(b.spec.name, c.name, c.unit, b.spec.rate_hz, i)
+            for b in self._buffers.values()
+            for i, c in enumerate(b.spec.channels)
+        ]
+        self._emit(
+            RunStart(
+                self.session_id,
+                self.definition.id,
+                [asdict(p) for p in self.phases],
+                channels,
+                self.control_rate_hz,
+            )
+        )
+        self.clock.start()
+        self._wall_t0 = time.time()
+        station.start(0.0)
+        sup.start(0.0)
+        run.on_start(self)
+        self._phase_started()
+        cmd_buf = self._buffers.get("commands")
+        realtime = self.clock.realtime
+        next_flush_wall = time.monotonic() + self.batch_s
+        next_flush_t = 10.0  # SimClock: also flush every 10 s of session time
+        next_live_wall = 0.0
+        k = 0
+        while True:
+            t = k * period
+            late = self.clock.sleep_until(t)
+            if realtime:
+                self.lateness_s.append(late)
+            self.t_s = t
+            if self._handle_commands():
+                break
+            try:
+                samples = station.read(t, period)
+            except DeviceError as exc:
+                self._safe_quietly()
+                sup.trip(Fault("device_error", str(exc), None, t))
+                samples = ()
+            for smp in samples:
+                buf = self._buffers.get(smp.stream)
+                if buf is not None:
+                    buf.add(smp.t_s, smp.values)
+            sup.observe(samples, t)
+            fault = sup.fault
+            if fault is not None:
+                self._safe_quietly()
+                if fault.code == "estop":
+                    self._finish(SessionState.ABORTED, "estop", self._estop_user)
+                else:
+                    self.alarm("high", fault.code, fault.message)
+                    self._finish(SessionState.FAULTED, f"{fault.code}: {fault.message}")
+                break
+            if self.state == SessionState.RUNNING:
+                try:
+                    commands = run.step(t, samples, self)
+                    for every, task in self._tasks:
+                        if k % every == 0:
+                            task.run(t, self)
+                except Exception as exc:  # noqa: BLE001
+                    log.exception("protocol step failed")
+                    self._safe_quietly()
+                    sup.trip(Fault("protocol", f"protocol error: {exc}", None, t))
+                    self._finish(SessionState.FAULTED, f"protocol error: {exc}")
+                    break
+            else:
+                commands = sup.safe_commands()
+            try:
+                limited = sup.limit(commands, period)
+                if limited:
+                    station.write(t, period, limited)
+                    if cmd_buf is not None:
+                        cmd_buf.add(t, limited)
+            except DeviceError as exc:
+                self._safe_quietly()
+                sup.trip(Fault("device_error", str(exc), None, t))
+            k += 1
+            if self.state == SessionState.RUNNING:
+                self.phase_elapsed_s += period
+                phase = self.phases[self.phase_index]
+                reason = self._end_phase_reason
+                if reason is None and phase.duration_s is not None and self.phase_elapsed_s >= phase.duration_s - 1e-9:
+                    reason = "duration reached"
+                if reason is not None:
+                    self._end_phase_reason = None
+                    if not self._next_phase(reason, None):
+                        break
+                if self.max_duration_s is not None and t >= self.max_duration_s:
+                    self._finish(SessionState.ABORTED, "maximal session duration reached")
+                    break
+            now_wall = time.monotonic()
+            if now_wall >= next_flush_wall or t >= next_flush_t:
+                self._flush()
+                next_flush_wall = now_wall + self.batch_s
+                next_flush_t = t + 10.0
+            if now_wall >= next_live_wall:
+                self._publish_live()
+                next_live_wall = now_wall + self.live_period_s
+        self._publish_live()
+        self._flush()
+
+    def _handle_commands(self) -> bool:
+        """Apply queued commands; True when the session has ended."""
+        if self._estop.is_set():
+            self._safe_quietly()
+            self._finish(SessionState.ABORTED, "estop", self._estop_user)
+            return True
+        while True:
+            try:
+                name, user, data = self._commands.get_nowait()
+            except queue.Empty:
+                return False
+            try:
+                check(name, self.state)
+            except LifecycleError:
+                continue  # raced with a state change; the API already answered
+            self.event("command", name, data, user_id=user)
+            if name == "pause":
+                self._safe_quietly()
+                self._set_state(SessionState.PAUSED, None, user)
+                self.run.on_pause(self)
+            elif name == "resume":
+                self._set_state(SessionState.RUNNING, None, user)
+                self.run.on_resume(self)
+            elif name == "advance":
+                if not self._next_phase("advanced by user", user):
+                    return True
+            elif name == "abort":
+                self._safe_quietly()
+                self._finish(SessionState.ABORTED, data.get("reason") or "aborted by user", user)
+                return True
+
+    def _phase_started(self) -> None:
+        phase = self.phases[self.phase_index]
+        self.phase_elapsed_s = 0.0
+        self.event("phase", f"phase {phase.name} started", {"phase": phase.name, "index": self.phase_index})
+        self._emit(StateDoc(self.session_id, self.state.value, phase.name, self.t_s))
+        self.run.on_phase_start(phase, self)
+
+    def _next_phase(self, reason: str, user_id: int | None) -> bool:
+        """End the current phase; False when it was the last (the session is then completed)."""
+        phase = self.phases[self.phase_index]
+        self.run.on_phase_end(phase, self)
+        self.event("phase", f"phase {phase.name} ended: {reason}",
+                   {"phase": phase.name, "elapsed_s": self.phase_elapsed_s}, user_id=user_id)
+        if self.phase_index + 1 >= len(self.phases):
+            self._safe_quietly()
+            self._finish(SessionState.COMPLETED, None)
+            return False
+        self.phase_index += 1
+        self._phase_started()
+        return True
+
+    def _set_state(self, state: SessionState, reason: str | None, user_id: int | None) -> None:
+        self.state = state
+        if reason is not None:
+            self.reason = reason
+        phase = self.phases[self.phase_index].name if self.phase_index < len(self.phases) else None
+        self._emit(StateDoc(self.session_id, state.value, phase, self.t_s, reason))
+
+    def _finish(self, state: SessionState, reason: str | None, user_id: int | None = None) -> None:
+        self._set_state(state, reason, user_id)
+        if reason:
+            self.event("end", f"session {state.value}: {reason}", {"state": state.value}, user_id=user_id)
+        try:
+            self.run.on_stop(self, state.value)
+        except Exception:  # noqa: BLE001
+            log.exception("protocol on_stop failed")
+        try:
+            results = self.run.results(self)
+            if state != SessionState.COMPLETED:
+                results = {**results, "partial": True}
+        except Exception as exc:  # noqa: BLE001
+            log.exception("protocol results failed")
+            results = {"error": f"results could not be computed: {exc}", "partial": True}
+        self.results_data = results
+        self._flush()
+        try:
+            self.station.stop()
+        except Exception:  # noqa: BLE001
+            log.exception("station.stop() failed")
+        self._emit(RunStop(self.session_id, state.value, self.reason, self.t_s, results))
+
+    def _safe_quietly(self) -> None:
+        try:
+            self.station.safe()
+        except Exception:  # noqa: BLE001
+            log.exception("station.safe() failed")
+
+    # -- output ------------------------------------------------------------------------------------------
+    def _emit(self, doc: Document) -> None:
+        for sub in self.subscribers:
+            try:
+                sub(doc)
+            except Exception:  # noqa: BLE001 - a subscriber must never stop the loop
+                log.exception("subscriber failed on %s", type(doc).__name__)
+
+    def _flush(self) -> None:
+        for name, buf in self._buffers.items():
+            if buf.t:
+                t, v = buf.take()
+                self._emit(Chunk(self.session_id, name, buf.n_channels, t, v))
+
+    def _publish_live(self) -> None:
+        series: dict[str, list[list[float]]] = {}
+        values: dict[str, float | None] = {}
+        newest_t = None
+        for buf in self._buffers.values():
+            t, v = buf.take_live()
+            n = len(t)
+            if not n:
+                continue
+            step = max(1, math.ceil(n / LIVE_POINTS_PER_FRAME))
+            idx = range(n - 1, -1, -step)[::-1]
+            ts = [t[i] for i in idx]
+            newest_t = t[-1] if newest_t is None else max(newest_t, t[-1])
+            m = buf.n_channels
+            for name, col in buf.columns.items():
+                col_vals = [_json_float(v[i * m + col]) for i in idx]
+                series[f"{buf.spec.name}.{name}"] = [ts, col_vals]
+                values[f"{buf.spec.name}.{name}"] = col_vals[-1]
+        phase = self.phase
+        frame = {
+            "type": "frame",
+            "session_id": self.session_id,
+            "t_s": self.t_s,
+            "sample_t_s": newest_t,
+            # wall time the newest sample was taken (RealClock only): sensor-to-screen latency is measured from it
+            "sample_wall_time_s": (self._wall_t0 + newest_t) if (newest_t is not None and self.clock.realtime)
+            else None,
+            "wall_time_s": time.time(),
+            "state": self.state.value,
+            "reason": self.reason,
+            "phase": phase.name if phase else None,
+            "phase_index": self.phase_index,
+            "phase_elapsed_s": self.phase_elapsed_s,
+            "phase_duration_s": phase.duration_s if phase else None,
+            "patient_view": phase.patient_view if phase else "relax",
+            "values": values,
+            "series": series,
+            "live": dict(self._live),
+            "alarms": self._alarms,
+        }
+        self._alarms = []
+        self._emit(LiveDoc(self.session_id, frame))
+
+
+def _json_float(x: float) -> float | None:
+    return None if math.isnan(x) or math.isinf(x) else x

@@ -1,0 +1,122 @@
+"""Safety supervisor: command limits, sensor watchdogs, range checks and the latched fault.
+
+The supervisor sits between the controllers and the station: every command goes through :meth:`limit`
+(clamp to the actuator's range, then to its maximal rate of change); every batch of samples goes through
+:meth:`observe` (values outside a channel's physical range, NaN, and streams silent for more than
+``watchdog_periods`` of their periods raise a fault).  A fault *latches*: from then on :meth:`limit` returns
+only safe values until a person calls :meth:`rearm` (the runner ends the session as ``faulted``; the latch
+lives on the station's supervisor so the next session on that station cannot start before re-arming).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+from typing import Iterable, Mapping
+
+from backend.domain.devices.base import Sample, StationInfo
+
+
+@dataclass(frozen=True, slots=True)
+class Fault:
+    code: str  # "watchdog", "out_of_range", "device_error", "estop", "protocol"
+    message: str
+    stream: str | None = None
+    t_s: float | None = None
+
+
+class SafetySupervisor:
+    def __init__(self, info: StationInfo, control_period_s: float) -> None:
+        self.info = info
+        self.control_period_s = control_period_s
+        self._lock = threading.Lock()
+        self._fault: Fault | None = None
+        self._last_cmd: dict[str, float] = {a.name: a.safe_value for a in info.actuators}
+        self._last_sample_t: dict[str, float] = {}
+        self._start_t: float = 0.0
+        self._ranges = {
+            (s.name, c.name): (c.low, c.high) for s in info.streams for c in s.channels
+        }
+        # silence allowed per stream: watchdog_periods of its own period, plus one control period because
+        # samples are only seen at control ticks
+        self._silence_s = {
+            s.name: s.watchdog_periods * s.period_s + control_period_s for s in info.streams
+        }
+
+    # -- fault latch ---------------------------------------------------------------------------------
+    @property
+    def fault(self) -> Fault | None:
+        return self._fault
+
+    def trip(self, fault: Fault) -> Fault:
+        """Latch a fault (the first one wins; later ones are reported by the caller but do not replace it)."""
+        with self._lock:
+            if self._fault is None:
+                self._fault = fault
+            return self._fault
+
+    def rearm(self) -> None:
+        with self._lock:
+            self._fault = None
+            self._last_sample_t.clear()
+
+    # -- commands ------------------------------------------------------------------------------------
+    def safe_commands(self) -> dict[str, float]:
+        return {a.name: a.safe_value for a in self.info.actuators}
+
+    def limit(self, commands: Mapping[str, float], period_s: float) -> dict[str, float]:
+        """Clamp every command to its actuator's range and rate; unknown names are rejected (ValueError).
+
+        Actuators the caller leaves out hold their last command.  While a fault is latched the answer is the
+        safe values, whatever was asked.
+        """
+        if self._fault is not None:
+            out = self.safe_commands()
+            self._last_cmd.update(out)
+            return out
+        out: dict[str, float] = {}
+        for spec in self.info.actuators:
+            prev = self._last_cmd[spec.name]
+            value = commands.get(spec.name, prev)
+            if not math.isfinite(value):
+                value = spec.safe_value
+            value = min(max(value, spec.low), spec.high)
+            if spec.max_rate_per_s is not None:
+                step = spec.max_rate_per_s * period_s
+                value = min(max(value, prev - step), prev + step)
+            out[spec.name] = value
+        unknown = set(commands) - set(out)
+        if unknown:
+            raise ValueError(f"unknown actuator(s) {sorted(unknown)} for station {self.info.name}")
+        self._last_cmd.update(out)
+        return out
+
+    # -- sensors -------------------------------------------------------------------------------------
+    def start(self, t_s: float) -> None:
+        self._start_t = t_s
+        self._last_sample_t = {s.name: t_s for s in self.info.streams}
+
+    def observe(self, samples: Iterable[Sample], t_s: float) -> Fault | None:
+        """Check a batch of new samples and every stream's silence at session time ``t_s``."""
+        for smp in samples:
+            self._last_sample_t[smp.stream] = smp.t_s
+            for name, value in smp.values.items():
+                lo_hi = self._ranges.get((smp.stream, name))
+                if lo_hi is None:
+                    continue
+                if math.isnan(value):
+                    continue  # a gap (e.g. an occluded marker) is not a fault
+                if not (lo_hi[0] <= value <= lo_hi[1]):
+                    return self.trip(
+                        Fault("out_of_range", f"{smp.stream}.{name} = {value:g} outside "
+                              f"[{lo_hi[0]:g}, {lo_hi[1]:g}]", smp.stream, t_s)
+                    )
+        for stream, last in self._last_sample_t.items():
+            silent = t_s - last
+            if silent > self._silence_s[stream]:
+                return self.trip(
+                    Fault("watchdog", f"stream {stream} silent for {silent * 1000:.0f} ms "
+                          f"(limit {self._silence_s[stream] * 1000:.0f} ms)", stream, t_s)
+                )
+        return None

@@ -1,0 +1,262 @@
+"""Session manager: creates sessions, starts their runners, routes lifecycle commands, e-stop and re-arm.
+
+It is the glue between the API (or the CLI) and the domain runner: sessions live in the database; a started
+session has a :class:`SessionRunner` in its own thread; storage and the live hub are subscribers of its documents.
+Station faults and e-stops latch per station kind until a person re-arms (``rearm``).
+"""
+
+from __future__ import annotations
+
+import logging
+import secrets
+import threading
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from typing import Any, Callable
+
+from sqlalchemy import select, update
+from sqlalchemy.orm import Session, sessionmaker
+
+from backend.domain.devices.registry import StationRegistry, StationUnavailable
+from backend.domain.protocols.base import ProtocolRegistry
+from backend.domain.runner.clocks import RealClock, SimClock
+from backend.domain.runner.documents import Document, RunStop
+from backend.domain.runner.lifecycle import LifecycleError, SessionState
+from backend.domain.runner.runner import SessionRunner
+from backend.storage.models import Patient, SessionEvent, TrainingSession
+from backend.storage.recorder import Recorder
+from sim_devices import presets as sim_presets
+
+log = logging.getLogger(__name__)
+
+
+class NotFound(Exception):
+    pass
+
+
+class Conflict(Exception):
+    """The request is valid but the current state does not allow it (HTTP 409)."""
+
+
+class Invalid(Exception):
+    """The request names something that does not fit (HTTP 422), with the field it concerns."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(message)
+        self.field = field
+        self.message = message
+
+
+def patient_dict(p: Patient) -> dict[str, Any]:
+    return {
+        "id": p.id, "code": p.code, "paretic_side": p.paretic_side, "body_mass_kg": p.body_mass_kg,
+        "body_weight_support_pct": p.body_weight_support_pct, "max_work_rate_w": p.max_work_rate_w,
+        "vo2_peak_ml_min": p.vo2_peak_ml_min, "rope_force_limit_lb": p.rope_force_limit_lb,
+        "models": dict(p.models or {}),
+    }
+
+
+@dataclass
+class Latch:
+    reason: str
+    at: datetime
+    session_id: int | None
+
+
+class SessionManager:
+    def __init__(
+        self,
+        factory: sessionmaker[Session],
+        protocols: ProtocolRegistry,
+        stations: StationRegistry,
+        *,
+        batch_s: float = 0.5,
+        live_fps: float = 30.0,
+        live_publish: Callable[[int, dict[str, Any]], None] | None = None,
+    ) -> None:
+        self.factory = factory
+        self.protocols = protocols
+        self.stations = stations
+        self.batch_s = batch_s
+        self.live_fps = live_fps
+        self.live_publish = live_publish
+        self.recorder = Recorder(factory)
+        self.runners: dict[int, SessionRunner] = {}
+        self.latches: dict[str, Latch] = {}
+        self.session_station: dict[int, str] = {}
+        self._lock = threading.RLock()
+        #: hooks run with (session_id, stop document) after a session ended and its stop was written
+        self.on_end: list[Callable[[int, RunStop], None]] = []
+
+    # -- start-up ------------------------------------------------------------------------------------
+    def mark_interrupted(self) -> int:
+        """Sessions found running or paused at start-up were cut off (crash, kill -9): mark them interrupted."""
+        with self.factory() as db, db.begin():
+            ids = list(db.scalars(select(TrainingSession.id).where(
+                TrainingSession.state.in_([SessionState.RUNNING.value, SessionState.PAUSED.value]))))
+            now = datetime.now(timezone.utc)
+            for sid in ids:
+                db.execute(update(TrainingSession).where(TrainingSession.id == sid).values(
+                    state=SessionState.INTERRUPTED.value, reason="service stopped during the session", ended_at=now))
+                db.add(SessionEvent(session_id=sid, kind="end", message="session interrupted: found unfinished at "
+                                    "start-up", data={"state": "interrupted"}))
+        return len(ids)
+
+    # -- creation --------------------------------------------------------------------------------------
+    def create(self, db: Session, *, patient_id: int, protocol: str, params: dict[str, Any], clock: str,
+               preset: str | None, seed: int | None, user_id: int | None) -> TrainingSession:
+        patient = db.get(Patient, patient_id)
+        if patient is None:
+            raise Invalid("patient_id", f"no patient {patient_id}")
+        try:
+            definition = self.protocols.get(protocol)
+        except KeyError as exc:
+            raise Invalid("protocol", str(exc.args[0])) from None
+        parsed = definition.parse_params(params)  # pydantic ValidationError -> 422 with field paths
+        kind = self._station_kind(definition.id, preset)
+        if self.stations.mode(kind) == "sim" and preset is None:
+            preset = self.default_preset(definition.id)
+        if clock == "fast" and self.stations.mode(kind) == "real":
+            raise Invalid("clock", "a real station runs only in realtime")
+        session = TrainingSession(
+            patient_id=patient_id, protocol=definition.id, params=parsed.model_dump(mode="json"), clock=clock,
+            preset=preset, seed=seed if seed is not None else secrets.randbelow(2**31), state="created",
+            created_by=user_id,
+        )
+        db.add(session)
+        db.flush()
+        db.add(SessionEvent(session_id=session.id, kind="command", message="created", user_id=user_id,
+                            data={"protocol": definition.id, "params": session.params, "preset": preset,
+                                  "clock": clock, "seed": session.seed}))
+        return session
+
+    def default_preset(self, protocol: str) -> str:
+        for p in sim_presets.all_presets():
+            if protocol in p.protocols:
+                return p.id
+        raise Invalid("preset", f"no simulated patient offers protocol {protocol}")
+
+    def _station_kind(self, protocol: str, preset: str | None) -> str:
+        if preset is not None:
+            try:
+                p = sim_presets.get(preset)
+            except KeyError as exc:
+                raise Invalid("preset", str(exc.args[0])) from None
+            if protocol not in p.protocols:
+                raise Invalid("preset", f"preset {preset} does not offer protocol {protocol} "
+                              f"(it offers {', '.join(p.protocols)})")
+            return p.station
+        return sim_presets.get(self.default_preset(protocol)).station
+
+    # -- lifecycle -------------------------------------------------------------------------------------
+    def start(self, session_id: int, user_id: int | None) -> SessionRunner:
+        with self._lock:
+            with self.factory() as db:
+                s = db.get(TrainingSession, session_id)
+                if s is None:
+                    raise NotFound(f"no session {session_id}")
+                if s.state != SessionState.CREATED.value or session_id in self.runners:
+                    raise Conflict(f"cannot start a session that is {s.state}")
+                patient = patient_dict(s.patient)
+                protocol, params_raw, clock, preset_id, seed = s.protocol, s.params, s.clock, s.preset, s.seed
+            kind = self._station_kind(protocol, preset_id)
+            latch = self.latches.get(kind)
+            if latch is not None:
+                raise Conflict(f"station {kind} is latched ({latch.reason}); a person must re-arm it first")
+            definition = self.protocols.get(protocol)
+            params = definition.parse_params(params_raw)
+            preset = sim_presets.get(preset_id) if preset_id else None
+            try:
+                station = self.stations.build(kind, preset=preset, seed=seed, patient=patient)
+            except StationUnavailable as exc:
+                raise Conflict(str(exc)) from None
+            runner = SessionRunner(
+                session_id=session_id, definition=definition, params=params, station=station,
+                clock=RealClock() if clock == "realtime" else SimClock(), patient=patient, seed=seed,
+                subscribers=[self.recorder, self._subscriber(session_id, kind)],
+                batch_s=self.batch_s, live_fps=self.live_fps,
+            )
+            runner.event("command", "start", {}, user_id=user_id)
+            self.runners[session_id] = runner
+            self.session_station[session_id] = kind
+            runner.command("start", user_id)
+            return runner
+
+    def _subscriber(self, session_id: int, kind: str) -> Callable[[Document], None]:
+        from backend.domain.runner.documents import LiveDoc
+
+        def on_doc(doc: Document) -> None:
+            if isinstance(doc, LiveDoc) and self.live_publish is not None:
+                self.live_publish(session_id, doc.frame)
+            elif isinstance(doc, RunStop):
+                if doc.state == SessionState.FAULTED.value or doc.reason == "estop":
+                    self.latches.setdefault(kind, Latch(doc.reason or doc.state, datetime.now(timezone.utc),
+                                                        session_id))
+                for hook in self.on_end:
+                    try:
+                        hook(session_id, doc)
+                    except Exception:  # noqa: BLE001
+                        log.exception("on_end hook failed")
+
+        return on_doc
+
+    def command(self, session_id: int, name: str, user_id: int | None, **data: Any) -> None:
+        runner = self.runners.get(session_id)
+        if runner is None:
+            with self.factory() as db:
+                s = db.get(TrainingSession, session_id)
+                if s is None:
+                    raise NotFound(f"no session {session_id}")
+                if name == "abort" and s.state == SessionState.CREATED.value:
+                    with db.begin():
+                        s.state = SessionState.ABORTED.value
+                        s.reason = data.get("reason") or "aborted before start"
+                        s.ended_at = datetime.now(timezone.utc)
+                        db.add(SessionEvent(session_id=session_id, kind="command", message="abort",
+                                            user_id=user_id, data=data))
+                    return
+                raise Conflict(f"cannot {name} a session that is {s.state}")
+        try:
+            runner.command(name, user_id, **data)
+        except LifecycleError as exc:
+            raise Conflict(str(exc)) from None
+
+    def estop(self, user_id: int | None) -> list[int]:
+        """Every actuator safe, every running session aborted with reason ``estop``, every station latched."""
+        stopped = []
+        with self._lock:
+            for sid, runner in list(self.runners.items()):
+                if not runner.done:
+                    runner.estop(user_id)
+                    stopped.append(sid)
+            now = datetime.now(timezone.utc)
+            for kind in set(self.stations.modes) | set(self.session_station.values()):
+                self.latches.setdefault(kind, Latch("estop", now, None))
+        return stopped
+
+    def rearm(self, kind: str) -> Latch | None:
+        with self._lock:
+            return self.latches.pop(kind, None)
+
+    def wait(self, session_id: int, timeout: float | None = None) -> bool:
+        runner = self.runners.get(session_id)
+        if runner is None:
+            return True
+        ok = runner.wait(timeout)
+        self.recorder.flush()
+        return ok
+
+    def status(self, session_id: int) -> dict[str, Any] | None:
+        runner = self.runners.get(session_id)
+        return runner.status() if runner is not None else None
+
+    def close(self) -> None:
+        for runner in self.runners.values():
+            if not runner.done:
+                try:
+                    runner.command("abort", None, reason="service shutting down")
+                except LifecycleError:
+                    pass
+        for runner in self.runners.values():
+            runner.wait(5)
+        self.recorder.close()

@@ -1,0 +1,134 @@
+"""The recorder: a subscriber to the sessions' document streams that writes them to the database off the loop.
+
+The control thread only appends documents to a queue (``__call__`` never blocks).  One writer thread drains the
+queue and writes everything that arrived together in one transaction: sample chunks as packed float64 blobs through
+a Core ``executemany`` insert (never an ORM object per sample), events, state changes, channel lists and results.
+The runner emits a chunk at least every batch window (0.5 s by default), so a ``kill -9`` loses at most that much.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import sys
+import threading
+from datetime import datetime, timezone
+from typing import Callable
+
+from sqlalchemy import insert, update
+from sqlalchemy.orm import Session, sessionmaker
+
+from backend.domain.runner.documents import Chunk, Document, EventDoc, LiveDoc, RunStart, RunStop, StateDoc
+from backend.storage.models import SampleChunk, SessionChannel, SessionEvent, SessionResult, TrainingSession
+
+log = logging.getLogger(__name__)
+_LITTLE = sys.byteorder == "little"
+
+
+def pack(a) -> bytes:  # noqa: ANN001 - array('d')
+    """Little-endian float64 bytes of an ``array('d')`` (portable between machines)."""
+    if not _LITTLE:
+        a = a.__copy__()
+        a.byteswap()
+    return a.tobytes()
+
+
+class Recorder:
+    def __init__(self, factory: sessionmaker[Session], on_error: Callable[[Exception], None] | None = None) -> None:
+        self.factory = factory
+        self._q: "queue.Queue[Document | None]" = queue.Queue()
+        self._thread = threading.Thread(target=self._work, name="recorder", daemon=True)
+        self._idle = threading.Condition()
+        self._pending = 0
+        self.on_error = on_error
+        self.rows_written = 0
+        self._thread.start()
+
+    def __call__(self, doc: Document) -> None:
+        if isinstance(doc, LiveDoc):
+            return
+        with self._idle:
+            self._pending += 1
+        self._q.put(doc)
+
+    def flush(self, timeout: float = 30.0) -> bool:
+        """Wait until everything queued so far is written (tests, shutdown)."""
+        with self._idle:
+            return self._idle.wait_for(lambda: self._pending == 0, timeout)
+
+    def close(self) -> None:
+        self.flush()
+        self._q.put(None)
+        self._thread.join(timeout=10)
+
+    # -- writer thread -----------------------------------------------------------------------------------
+    def _work(self) -> None:
+        while True:
+            doc = self._q.get()
+            if doc is None:
+                return
+            batch = [doc]
+            while True:
+                try:
+                    nxt = self._q.get_nowait()
+                except queue.Empty:
+                    break
+                if nxt is None:
+                    self._write(batch)
+                    return
+                batch.append(nxt)
+            self._write(batch)
+
+    def _write(self, batch: list[Document]) -> None:
+        try:
+            with self.factory() as db, db.begin():
+                chunks = []
+                for doc in batch:
+                    if isinstance(doc, Chunk):
+                        n = len(doc.t_s)
+                        chunks.append({
+                            "session_id": doc.session_id, "stream": doc.stream, "t0_s": doc.t_s[0], "n": n,
+                            "n_channels": doc.n_channels, "t_blob": pack(doc.t_s), "v_blob": pack(doc.values),
+                        })
+                        continue
+                    if chunks:
+                        db.execute(insert(SampleChunk), chunks)
+                        self.rows_written += len(chunks)
+                        chunks = []
+                    self._write_doc(db, doc)
+                if chunks:
+                    db.execute(insert(SampleChunk), chunks)
+                    self.rows_written += len(chunks)
+        except Exception as exc:  # noqa: BLE001 - never kill the writer; report and go on
+            log.exception("recorder failed to write %d documents", len(batch))
+            if self.on_error:
+                self.on_error(exc)
+        finally:
+            with self._idle:
+                self._pending -= len(batch)
+                self._idle.notify_all()
+
+    def _write_doc(self, db: Session, doc: Document) -> None:
+        now = datetime.now(timezone.utc)
+        if isinstance(doc, RunStart):
+            db.execute(insert(SessionChannel), [
+                {"session_id": doc.session_id, "stream": c.stream, "name": c.name, "unit": c.unit,
+                 "rate_hz": c.rate_hz, "column": c.column}
+                for c in doc.channels
+            ])
+            db.execute(update(TrainingSession).where(TrainingSession.id == doc.session_id).values(started_at=now))
+        elif isinstance(doc, EventDoc):
+            db.execute(insert(SessionEvent).values(
+                session_id=doc.session_id, at=now, t_s=doc.t_s, kind=doc.kind, message=doc.message,
+                user_id=doc.user_id, data=doc.data,
+            ))
+        elif isinstance(doc, StateDoc):
+            db.execute(update(TrainingSession).where(TrainingSession.id == doc.session_id).values(
+                state=doc.state, phase=doc.phase, elapsed_s=doc.t_s,
+                **({"reason": doc.reason} if doc.reason is not None else {}),
+            ))
+        elif isinstance(doc, RunStop):
+            db.merge(SessionResult(session_id=doc.session_id, created_at=now, data=doc.results))
+            db.execute(update(TrainingSession).where(TrainingSession.id == doc.session_id).values(
+                state=doc.state, reason=doc.reason, ended_at=now, elapsed_s=doc.t_s,
+            ))
