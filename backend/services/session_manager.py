@@ -208,12 +208,12 @@ class SessionManager:
                 if s is None:
                     raise NotFound(f"no session {session_id}")
                 if name == "abort" and s.state == SessionState.CREATED.value:
-                    with db.begin():
-                        s.state = SessionState.ABORTED.value
-                        s.reason = data.get("reason") or "aborted before start"
-                        s.ended_at = datetime.now(timezone.utc)
-                        db.add(SessionEvent(session_id=session_id, kind="command", message="abort",
-                                            user_id=user_id, data=data))
+                    s.state = SessionState.ABORTED.value
+                    s.reason = data.get("reason") or "aborted before start"
+                    s.ended_at = datetime.now(timezone.utc)
+                    db.add(SessionEvent(session_id=session_id, kind="command", message="abort",
+                                        user_id=user_id, data=data))
+                    db.commit()
                     return
                 raise Conflict(f"cannot {name} a session that is {s.state}")
         try:

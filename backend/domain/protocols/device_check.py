@@ -81,7 +81,7 @@ class DeviceCheckRun(ProtocolRun):
 
     def on_phase_end(self, phase: Phase, ctx: RunContext) -> None:
         if phase.name == "stream":
-            self._stream_t1 = ctx.t_s + 1.0 / self.control_rate_hz
+            self._stream_t1 = ctx.t_s
 
     def step(self, t_s: float, samples: Sequence[Sample], ctx: RunContext) -> Mapping[str, float]:
         if self._phase == "tare":

@@ -318,6 +318,19 @@ class SessionRunner:
             self.t_s = t
             if self._handle_commands():
                 break
+            if self.state == SessionState.RUNNING:
+                # phase transitions happen at the start of a tick, so a phase starts exactly at its tick's time
+                phase = self.phases[self.phase_index]
+                reason = self._end_phase_reason
+                if reason is None and phase.duration_s is not None and self.phase_elapsed_s >= phase.duration_s - 1e-9:
+                    reason = "duration reached"
+                if reason is not None:
+                    self._end_phase_reason = None
+                    if not self._next_phase(reason, None):
+                        break
+                if self.max_duration_s is not None and t >= self.max_duration_s:
+                    self._finish(SessionState.ABORTED, "maximal session duration reached")
+                    break
             try:
                 samples = station.read(t, period)
             except DeviceError as exc:
@@ -364,17 +377,6 @@ class SessionRunner:
             k += 1
             if self.state == SessionState.RUNNING:
                 self.phase_elapsed_s += period
-                phase = self.phases[self.phase_index]
-                reason = self._end_phase_reason
-                if reason is None and phase.duration_s is not None and self.phase_elapsed_s >= phase.duration_s - 1e-9:
-                    reason = "duration reached"
-                if reason is not None:
-                    self._end_phase_reason = None
-                    if not self._next_phase(reason, None):
-                        break
-                if self.max_duration_s is not None and t >= self.max_duration_s:
-                    self._finish(SessionState.ABORTED, "maximal session duration reached")
-                    break
             now_wall = time.monotonic()
             if now_wall >= next_flush_wall or t >= next_flush_t:
                 self._flush()
@@ -383,7 +385,6 @@ class SessionRunner:
             if now_wall >= next_live_wall:
                 self._publish_live()
                 next_live_wall = now_wall + self.live_period_s
-        self._publish_live()
         self._flush()
 
     def _handle_commands(self) -> bool:
@@ -462,6 +463,7 @@ class SessionRunner:
             results = {"error": f"results could not be computed: {exc}", "partial": True}
         self.results_data = results
         self._flush()
+        self._publish_live()
         try:
             self.station.stop()
         except Exception:  # noqa: BLE001

@@ -1,0 +1,51 @@
+# RehabLoop: two commands on a fresh machine -> `make run` and `make test`.
+# Everything they need is installed here: the virtualenv with pinned Python packages (constraints.txt), uPlot from
+# npm (package-lock.json), and Debian's chromium for the browser tests.
+
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+VENDOR := frontend_static/vendor/uplot/uPlot.iife.min.js
+export PIP_DISABLE_PIP_VERSION_CHECK := 1
+
+.PHONY: run test setup migrate bench bench-quick chromium clean test-fast
+
+setup: $(STAMP) $(VENDOR)
+
+$(STAMP): pyproject.toml constraints.txt
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test]'
+	touch $(STAMP)
+
+$(VENDOR): package.json package-lock.json
+	npm ci --no-audit --no-fund --loglevel=error
+	mkdir -p frontend_static/vendor/uplot
+	cp node_modules/uplot/dist/uPlot.iife.min.js node_modules/uplot/dist/uPlot.min.css frontend_static/vendor/uplot/
+	cp node_modules/uplot/LICENSE frontend_static/vendor/uplot/LICENSE 2>/dev/null || true
+
+# Debian's Chromium for the Playwright browser tests (Playwright never downloads a browser here).
+chromium:
+	@command -v chromium >/dev/null 2>&1 || { \
+	  echo "installing Debian chromium for the browser tests"; \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) \
+	  || { echo "could not install chromium (need root and the Debian mirror)"; exit 1; }; }
+
+migrate: setup
+	$(BIN)/rehabloop migrate
+
+run: setup
+	$(BIN)/rehabloop serve
+
+test: setup chromium
+	$(BIN)/python -m pytest
+
+# unit and API tests only (no browser, no slow suites): the quick loop while developing
+test-fast: setup
+	$(BIN)/python -m pytest -m "not slow and not browser" -q
+
+bench: setup
+	$(BIN)/python bench/run_all.py
+
+clean:
+	rm -rf $(VENV) node_modules frontend_static/vendor test-artifacts

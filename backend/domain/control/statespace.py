@@ -1,0 +1,242 @@
+"""Discrete state-space runtime controller (H-infinity loop-shaping controller, pre-compensator).
+
+Offline, a continuous controller ``K(s)`` (negative-feedback convention of
+``backend.domain.design.loopshaping``) is discretised with Tustin's method, prewarped at a stated
+frequency (default: the loop's crossover or any frequency the caller names; ``control.c2d(...,
+'tustin', prewarp_frequency=w)``), giving ``x[k+1] = A x + B e``, ``u = C x + D e`` with
+``e = r - y``.  Online the step is plain Python on lists.
+
+Anti-windup, stated:
+
+* ``"hanus"`` (conditioning technique, Hanus et al. 1987) when ``D != 0`` and ``A - B D^-1 C`` is
+  stable: the state is driven by the command actually applied,
+  ``x[k+1] = (A - B D^-1 C) x + B D^-1 u_sat``; without saturation ``u_sat = C x + D e`` and this is
+  exactly ``x[k+1] = A x + B e``; in saturation the state is what the controller would have if it had
+  produced ``u_sat``.
+* ``"clamp"`` otherwise (or on request): while the output is saturated the state is frozen
+  (``x[k+1] = x[k]``), i.e. conditional integration.
+* ``"none"``: no anti-windup (for comparison).
+
+A reference pre-compensator ``C_pre`` (NDT section IV-C) is a :class:`DiscreteFilter` applied to r.
+Bumpless enable solves for a state giving ``C x + D e = u0`` (least-norm, starting from the
+steady state for a constant error when that exists).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal, Sequence
+
+import numpy as np
+
+from backend.domain.control.base import ControllerBase, clamp
+
+__all__ = ["DiscreteFilter", "StateSpaceController", "discretise"]
+
+
+def discretise(sys_c: Any, sample_time_s: float, prewarp_rad_s: float | None = None) -> Any:
+    """Tustin discretisation with optional prewarp (python-control ``c2d``), returns a discrete ``ss``."""
+    import control
+
+    from backend.domain.design.transfer_functions import TF, to_control
+
+    if isinstance(sys_c, (dict, TF)):
+        sys_c = to_control(sys_c)
+    if prewarp_rad_s is not None and not 0 < prewarp_rad_s < math.pi / sample_time_s:
+        raise ValueError("the prewarp frequency must be between 0 and the Nyquist frequency")
+    sys_d = control.c2d(control.ss(sys_c), sample_time_s, "tustin", prewarp_frequency=prewarp_rad_s)
+    return sys_d
+
+
+def _mat(m: Any) -> list[list[float]]:
+    a = np.atleast_2d(np.asarray(m, dtype=float))
+    return [[float(v) for v in row] for row in a]
+
+
+class DiscreteFilter:
+    """A SISO discrete state-space filter ``x+ = A x + B w``, ``z = C x + D w`` (plain Python)."""
+
+    def __init__(self, A: Sequence[Sequence[float]], B: Sequence[Sequence[float]],
+                 C: Sequence[Sequence[float]], D: Sequence[Sequence[float]]) -> None:
+        self.A, self.B, self.C, self.D = _mat(A), _mat(B), _mat(C), _mat(D)
+        self.n = len(self.A) if self.A and self.A[0] else 0
+        self._b = [row[0] for row in self.B] if self.n else []
+        self._c = self.C[0] if self.n else []
+        self._d = self.D[0][0]
+        self.x = [0.0] * self.n
+
+    @classmethod
+    def from_continuous(cls, sys_c: Any, sample_time_s: float, prewarp_rad_s: float | None = None) -> "DiscreteFilter":
+        d = discretise(sys_c, sample_time_s, prewarp_rad_s)
+        return cls(d.A, d.B, d.C, d.D)
+
+    def reset(self, w_steady: float = 0.0) -> None:
+        """State for a constant input ``w_steady`` held forever (zero state for 0)."""
+        if self.n == 0:
+            return
+        if w_steady == 0.0:
+            self.x = [0.0] * self.n
+            return
+        a = np.asarray(self.A)
+        b = np.asarray(self.B)
+        xs = np.linalg.solve(np.eye(self.n) - a, b[:, 0] * w_steady)
+        self.x = [float(v) for v in xs]
+
+    def step(self, w: float) -> float:
+        x, A, b, c = self.x, self.A, self._b, self._c
+        n = self.n
+        z = self._d * w
+        for i in range(n):
+            z += c[i] * x[i]
+        new = [0.0] * n
+        for i in range(n):
+            row = A[i]
+            acc = b[i] * w
+            for j in range(n):
+                acc += row[j] * x[j]
+            new[i] = acc
+        self.x = new
+        return z
+
+
+class StateSpaceController(ControllerBase):
+    """``u = K(q)(r_f - y)`` with K a discrete state-space system; see the module docstring."""
+
+    def __init__(
+        self,
+        A: Sequence[Sequence[float]],
+        B: Sequence[Sequence[float]],
+        C: Sequence[Sequence[float]],
+        D: Sequence[Sequence[float]],
+        sample_time_s: float,
+        *,
+        output_low: float = -math.inf,
+        output_high: float = math.inf,
+        anti_windup: Literal["auto", "hanus", "clamp", "none"] = "auto",
+        reference_filter: DiscreteFilter | None = None,
+    ) -> None:
+        super().__init__(sample_time_s, output_low, output_high)
+        self.A, self.B, self.C, self.D = _mat(A), _mat(B), _mat(C), _mat(D)
+        self.n = len(self.A) if self.A and self.A[0] else 0
+        if len(self.D) != 1 or len(self.D[0]) != 1:
+            raise ValueError("only SISO controllers are supported")
+        self._b = [row[0] for row in self.B] if self.n else []
+        self._c = self.C[0] if self.n else []
+        self._d = self.D[0][0]
+        self.reference_filter = reference_filter
+        mode = anti_windup
+        a = np.asarray(self.A, dtype=float).reshape(self.n, self.n)
+        self._ah: list[list[float]] = []
+        self._bh: list[float] = []
+        if mode in ("auto", "hanus"):
+            ok = False
+            if self.n and abs(self._d) > 1e-12:
+                ah = a - np.outer(np.asarray(self._b), np.asarray(self._c)) / self._d
+                ok = bool(np.all(np.abs(np.linalg.eigvals(ah)) < 1.0 - 1e-9))
+                if ok:
+                    self._ah = [[float(v) for v in row] for row in ah]
+                    self._bh = [bi / self._d for bi in self._b]
+            if not ok:
+                if mode == "hanus":
+                    raise ValueError("Hanus anti-windup needs D != 0 and a stable A - B D^-1 C; use 'clamp'")
+                mode = "clamp"
+        elif mode not in ("clamp", "none"):
+            raise ValueError(f"unknown anti_windup mode {anti_windup!r}")
+        self.anti_windup = mode
+        self.x = [0.0] * self.n
+        self._terms: dict[str, float] = {}
+        self._pending_init = None
+
+    @classmethod
+    def from_continuous(
+        cls,
+        controller: Any,
+        sample_time_s: float,
+        *,
+        prewarp_rad_s: float | None = None,
+        reference_filter: Any | None = None,
+        **kwargs: Any,
+    ) -> "StateSpaceController":
+        """Tustin/prewarp discretisation of a continuous controller (tf dict, TF or python-control)."""
+        d = discretise(controller, sample_time_s, prewarp_rad_s)
+        rf = None
+        if reference_filter is not None:
+            rf = reference_filter if isinstance(reference_filter, DiscreteFilter) else \
+                DiscreteFilter.from_continuous(reference_filter, sample_time_s, prewarp_rad_s)
+        return cls(d.A, d.B, d.C, d.D, sample_time_s, reference_filter=rf, **kwargs)
+
+    def reset(self) -> None:
+        self.x = [0.0] * self.n
+        if self.reference_filter is not None:
+            self.reference_filter.reset()
+        self._terms = {}
+        self._pending_init = None
+
+    def _initialise(self, u0: float, e: float) -> None:
+        n = self.n
+        if n == 0:
+            return
+        a = np.asarray(self.A)
+        b = np.asarray(self.B)[:, 0]
+        c = np.asarray(self._c)
+        x = np.zeros(n)
+        try:  # steady state for a constant error e_bar with output u0, if the DC gain is usable
+            xs_unit = np.linalg.solve(np.eye(n) - a, b)
+            g1 = float(c @ xs_unit + self._d)
+            if abs(g1) > 1e-9 and math.isfinite(g1):
+                x = xs_unit * (u0 / g1)
+        except np.linalg.LinAlgError:
+            pass
+        resid = u0 - float(c @ x) - self._d * e
+        cc = float(c @ c)
+        if cc > 0:
+            x = x + c * (resid / cc)
+        self.x = [float(v) for v in x]
+
+    def step(self, reference: float, measurement: float) -> float:
+        if not self._enabled:
+            return self._held()
+        r = float(reference)
+        init = self._pending_init
+        if init is not None and self.reference_filter is not None:
+            self.reference_filter.reset(r)  # as if r had been applied forever
+        rf = self.reference_filter.step(r) if self.reference_filter is not None else r
+        e = rf - float(measurement)
+        if init is not None:
+            self._initialise(init, e)
+            self._pending_init = None
+        x, n = self.x, self.n
+        c = self._c
+        v = self._d * e
+        for i in range(n):
+            v += c[i] * x[i]
+        u = clamp(v, self._low, self._high)
+        sat = u != v
+        if n:
+            new = [0.0] * n
+            if self.anti_windup == "hanus":
+                ah, bh = self._ah, self._bh
+                for i in range(n):
+                    row = ah[i]
+                    acc = bh[i] * u
+                    for j in range(n):
+                        acc += row[j] * x[j]
+                    new[i] = acc
+                self.x = new
+            elif self.anti_windup == "clamp" and sat:
+                pass  # state frozen while saturated
+            else:
+                A, b = self.A, self._b
+                for i in range(n):
+                    row = A[i]
+                    acc = b[i] * e
+                    for j in range(n):
+                        acc += row[j] * x[j]
+                    new[i] = acc
+                self.x = new
+        self._last_u = u
+        self._terms = {"r_filtered": rf, "e": e, "v": v, "u": u, "saturated": 1.0 if sat else 0.0}
+        return u
+
+    def terms(self) -> dict[str, float]:
+        return dict(self._terms)

@@ -1,0 +1,89 @@
+"""The live WebSocket: authentication, frames with series and phase, bounded per-client queues."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+from starlette.websockets import WebSocketDisconnect
+
+from backend.api.live import ClientQueue, LiveHub
+from tests.api.test_sessions import create
+
+
+def test_ws_requires_auth(client, login, patient_id) -> None:  # noqa: ANN001
+    s = create(client, login("clinician"), patient_id)
+    with pytest.raises(WebSocketDisconnect) as exc:
+        with client.websocket_connect(f"/api/v1/ws/sessions/{s['id']}") as ws:
+            ws.receive_json()
+    assert exc.value.code == 4401
+    with pytest.raises(WebSocketDisconnect):
+        with client.websocket_connect(f"/api/v1/ws/sessions/{s['id']}?token=forged") as ws:
+            ws.receive_json()
+
+
+def test_ws_streams_frames_of_a_realtime_session(client, login, patient_id) -> None:  # noqa: ANN001
+    h = login("clinician")
+    token = h["Authorization"].split()[1]
+    s = create(client, h, patient_id, clock="realtime", params={"tare_s": 0.5, "duration_s": 2})
+    with client.websocket_connect(f"/api/v1/ws/sessions/{s['id']}?token={token}") as ws:
+        client.post(f"/api/v1/sessions/{s['id']}/start", headers=h)
+        frames = []
+        while True:
+            msg = ws.receive_json()
+            if msg["type"] != "frame":
+                continue
+            frames.append(msg)
+            if msg["state"] == "completed":
+                break
+    assert len(frames) >= 30  # ~2.5 s at <= 30 frames/s
+    regular = frames[:-1]  # the final frame is sent at the end whatever the pacing
+    gaps = [b["wall_time_s"] - a["wall_time_s"] for a, b in zip(regular, regular[1:])]
+    assert min(gaps) > 0.02  # coalesced: never faster than ~30/s (1/30 s minus scheduling slack)
+    phases = [f["phase"] for f in frames]
+    assert "tare" in phases and "stream" in phases
+    points = sum(len(f["series"].get("load_cells.left_force_lb", [[], []])[0]) for f in frames)
+    assert 100 <= points <= 160  # ~2.5 s of the 60 Hz load cell, none duplicated
+    newest = frames[-2]
+    assert newest["sample_wall_time_s"] is not None
+    assert newest["values"]["load_cells.left_force_lb"] is not None
+
+
+def test_client_queue_keeps_only_newest() -> None:
+    async def main() -> list[int]:
+        q = ClientQueue(maxlen=2)
+        for i in range(10):
+            q.put({"i": i})
+        return [(await q.get())["i"], (await q.get())["i"]]
+
+    assert asyncio.run(main()) == [8, 9]
+
+
+def test_hub_publish_from_another_thread_never_blocks() -> None:
+    import threading
+    import time
+
+    async def main() -> tuple[int, float]:
+        hub = LiveHub()
+        hub.bind(asyncio.get_running_loop())
+        slow = hub.subscribe(1)  # never read: a stalled viewer
+        fast = hub.subscribe(1)
+        got = []
+
+        def producer() -> None:
+            for i in range(1000):
+                hub.publish(1, {"i": i})
+
+        t0 = time.perf_counter()
+        th = threading.Thread(target=producer)
+        th.start()
+        th.join()
+        elapsed = time.perf_counter() - t0
+        await asyncio.sleep(0.05)
+        while fast.frames:
+            got.append((await fast.get())["i"])
+        assert len(slow.frames) == 2 and slow.dropped == 998
+        return got[-1], elapsed
+
+    last, elapsed = asyncio.run(main())
+    assert last == 999 and elapsed < 1.0

@@ -1,0 +1,175 @@
+"""Sessions over the API: create/validate, lifecycle incl. 409s, results, events, samples CSV, e-stop, re-arm,
+display tokens, protocols and presets."""
+
+from __future__ import annotations
+
+import csv
+import io
+import time
+
+import pytest
+
+
+def wait_state(client, h, sid, states, timeout=20.0):  # noqa: ANN001, ANN201
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        body = client.get(f"/api/v1/sessions/{sid}", headers=h).json()
+        if body["state"] in states:
+            return body
+        time.sleep(0.02)
+    raise AssertionError(f"session {sid} never reached {states}: {body}")
+
+
+def create(client, h, patient_id, **kw):  # noqa: ANN001, ANN201
+    body = {"patient_id": patient_id, "protocol": "device_check", "clock": "fast", "params": {"duration_s": 5},
+            **kw}
+    r = client.post("/api/v1/sessions", json=body, headers=h)
+    assert r.status_code == 201, r.text
+    return r.json()
+
+
+def test_protocols_and_presets(client, login) -> None:  # noqa: ANN001
+    h = login("researcher")
+    protos = {p["id"]: p for p in client.get("/api/v1/protocols", headers=h).json()}
+    dc = protos["device_check"]
+    assert dc["params_schema"]["properties"]["duration_s"]["maximum"] == 600
+    assert [p["name"] for p in dc["phases"]] == ["tare", "stream"]
+    presets = {p["id"]: p for p in client.get("/api/v1/presets", headers=h).json()}
+    assert "device_check" in presets["bench"]["protocols"]
+
+
+def test_fast_device_check_end_to_end(client, login, patient_id) -> None:  # noqa: ANN001
+    h = login("researcher")
+    s = create(client, h, patient_id, seed=5)
+    assert s["state"] == "created" and s["seed"] == 5 and s["preset"] == "bench"
+    assert client.get(f"/api/v1/sessions/{s['id']}/results", headers=h).status_code == 409
+    assert client.post(f"/api/v1/sessions/{s['id']}/pause", headers=h).status_code == 409
+    r = client.post(f"/api/v1/sessions/{s['id']}/start", headers=h)
+    assert r.status_code == 200
+    assert client.post(f"/api/v1/sessions/{s['id']}/start", headers=h).status_code == 409
+    done = wait_state(client, h, s["id"], {"completed"})
+    assert done["t_s"] == pytest.approx(7.0)
+    res = client.get(f"/api/v1/sessions/{s['id']}/results", headers=h).json()
+    assert res["pass"] is True and res["station"] == "bench"
+    lc = next(c for c in res["channels"] if c["channel"] == "left_force_lb")
+    assert abs(lc["offset"]) < 0.02 and 0.01 < lc["noise_sd"] < 0.03
+    events = client.get(f"/api/v1/sessions/{s['id']}/events", headers=h).json()
+    msgs = [e["message"] for e in events]
+    assert msgs[:3] == ["created", "start", "phase tare started"]
+    assert events[1]["username"] == "researcher"
+    # samples back as CSV, merged on time
+    r = client.get(f"/api/v1/sessions/{s['id']}/samples.csv?channels=left_force_lb,mocap.LASI_x_mm", headers=h)
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
+    rows = list(csv.reader(io.StringIO(r.text)))
+    assert rows[0] == ["t_s", "load_cells.left_force_lb", "mocap.LASI_x_mm"]
+    forces = [float(x[1]) for x in rows[1:] if x[1]]
+    markers = [float(x[2]) for x in rows[1:] if x[2]]
+    assert 390 <= len(forces) <= 425  # 7 s at 60 Hz, isolated dropouts
+    assert 650 <= len(markers) <= 705
+    times = [float(x[0]) for x in rows[1:]]
+    assert times == sorted(times)
+    r = client.get(f"/api/v1/sessions/{s['id']}/samples.csv?channels=nope", headers=h)
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["query", "channels"]
+    chans = client.get(f"/api/v1/sessions/{s['id']}/channels", headers=h).json()
+    assert {"stream": "load_cells", "name": "left_force_lb", "unit": "lb", "rate_hz": 60.0} in chans
+
+
+def test_create_validation(client, login, patient_id) -> None:  # noqa: ANN001
+    h = login("researcher")
+    bad = client.post("/api/v1/sessions", json={"patient_id": patient_id, "protocol": "device_check",
+                                                "params": {"duration_s": 0, "bogus": 1}}, headers=h)
+    assert bad.status_code == 422
+    assert {tuple(e["loc"]) for e in bad.json()["detail"]} == {("body", "params", "duration_s"),
+                                                               ("body", "params", "bogus")}
+    r = client.post("/api/v1/sessions", json={"patient_id": 999, "protocol": "device_check"}, headers=h)
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "patient_id"]
+    r = client.post("/api/v1/sessions", json={"patient_id": patient_id, "protocol": "nope"}, headers=h)
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "protocol"]
+    r = client.post("/api/v1/sessions", json={"patient_id": patient_id, "protocol": "device_check",
+                                              "preset": "nope"}, headers=h)
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "preset"]
+    r = client.post("/api/v1/sessions", json={"patient_id": patient_id, "protocol": "device_check",
+                                              "clock": "slow"}, headers=h)
+    assert r.status_code == 422
+    assert client.get("/api/v1/sessions/999", headers=h).status_code == 404
+    assert client.post("/api/v1/sessions/999/start", headers=h).status_code == 404
+
+
+def test_realtime_pause_resume_advance_abort(client, login, patient_id) -> None:  # noqa: ANN001
+    h = login("clinician")
+    s = create(client, h, patient_id, clock="realtime", params={"tare_s": 0.5, "duration_s": 60})
+    client.post(f"/api/v1/sessions/{s['id']}/start", headers=h)
+    assert client.post(f"/api/v1/sessions/{s['id']}/resume", headers=h).status_code == 409
+    r = client.post(f"/api/v1/sessions/{s['id']}/pause", headers=h)
+    assert r.status_code == 200
+    wait_state(client, h, s["id"], {"paused"})
+    assert client.post(f"/api/v1/sessions/{s['id']}/resume", headers=h).status_code == 200
+    wait_state(client, h, s["id"], {"running"})
+    assert client.post(f"/api/v1/sessions/{s['id']}/advance", headers=h).status_code == 200
+    deadline = time.monotonic() + 5
+    while client.get(f"/api/v1/sessions/{s['id']}", headers=h).json()["phase"] != "stream":
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    r = client.post(f"/api/v1/sessions/{s['id']}/abort", json={"reason": "patient tired"}, headers=h)
+    assert r.status_code == 200
+    body = wait_state(client, h, s["id"], {"aborted"})
+    assert body["reason"] == "patient tired"
+    res = client.get(f"/api/v1/sessions/{s['id']}/results", headers=h).json()
+    assert res["partial"] is True
+    kinds = [(e["kind"], e["message"]) for e in client.get(f"/api/v1/sessions/{s['id']}/events", headers=h).json()]
+    for expected in [("command", "pause"), ("command", "resume"), ("command", "advance"), ("command", "abort")]:
+        assert expected in kinds
+    assert client.post(f"/api/v1/sessions/{s['id']}/abort", headers=h).status_code == 409
+
+
+def test_abort_before_start(client, login, patient_id) -> None:  # noqa: ANN001
+    h = login("clinician")
+    s = create(client, h, patient_id)
+    assert client.post(f"/api/v1/sessions/{s['id']}/abort", headers=h).json()["state"] == "aborted"
+    assert client.post(f"/api/v1/sessions/{s['id']}/start", headers=h).status_code == 409
+
+
+def test_estop_aborts_running_sessions_and_latches_until_rearm(client, login, patient_id) -> None:  # noqa: ANN001
+    h = login("clinician")
+    s = create(client, h, patient_id, clock="realtime", params={"duration_s": 60})
+    client.post(f"/api/v1/sessions/{s['id']}/start", headers=h)
+    wait_state(client, h, s["id"], {"running"})
+    r = client.post("/api/v1/estop", headers=login("researcher"))  # any user can press it
+    assert r.status_code == 200 and s["id"] in r.json()["stopped_sessions"]
+    body = wait_state(client, h, s["id"], {"aborted"})
+    assert body["reason"] == "estop"
+    events = client.get(f"/api/v1/sessions/{s['id']}/events", headers=h).json()
+    assert any(e["kind"] == "estop" and e["username"] == "researcher" for e in events)
+    # latched: a new session on that station cannot start before a person re-arms it
+    s2 = create(client, h, patient_id)
+    r = client.post(f"/api/v1/sessions/{s2['id']}/start", headers=h)
+    assert r.status_code == 409 and "re-arm" in r.json()["detail"]
+    stations = {st["name"]: st for st in client.get("/api/v1/stations", headers=h).json()}
+    assert stations["bench"]["latched"] is True
+    assert client.post("/api/v1/stations/bench/rearm", headers=login("researcher")).status_code == 403
+    assert client.post("/api/v1/stations/bench/rearm", headers=h).status_code == 200
+    assert client.post("/api/v1/stations/bench/rearm", headers=h).status_code == 409
+    assert client.post(f"/api/v1/sessions/{s2['id']}/start", headers=h).status_code == 200
+    wait_state(client, h, s2["id"], {"completed"})
+
+
+def test_display_token_scoped_and_read_only(client, login, patient_id) -> None:  # noqa: ANN001
+    h = login("clinician")
+    s = create(client, h, patient_id)
+    other = create(client, h, patient_id)
+    r = client.post(f"/api/v1/sessions/{s['id']}/display-token", headers=h)
+    assert r.status_code == 201
+    tok = r.json()["token"]
+    assert r.json()["url"] == f"/display/{tok}"
+    view = client.get(f"/api/v1/display/{tok}/session").json()
+    assert view["session_id"] == s["id"] and "patient_id" not in view and "code" not in str(view)
+    assert client.get("/api/v1/display/not-a-token/session").status_code == 401
+    # a display token is no login: it opens nothing else
+    dh = {"Authorization": f"Bearer {tok}"}
+    assert client.get(f"/api/v1/sessions/{s['id']}", headers=dh).status_code == 401
+    assert client.post(f"/api/v1/sessions/{s['id']}/start", headers=dh).status_code == 401
+    with client.websocket_connect(f"/api/v1/ws/sessions/{s['id']}?token={tok}"):
+        pass
+    with pytest.raises(Exception):
+        with client.websocket_connect(f"/api/v1/ws/sessions/{other['id']}?token={tok}") as ws:
+            ws.receive_json()
