@@ -42,6 +42,10 @@ class Settings(BaseSettings):
     #: recorder batch window; kill -9 loses at most this much of the time series
     record_batch_s: float = Field(default=0.5, gt=0, le=1.0)
 
+    #: realtime sessions run in a child process ("process", measured: bench/bench_loop_lateness.py) or in a
+    #: thread of the web process ("thread": simpler to debug, misses deadlines under load)
+    realtime_runner: Literal["process", "thread"] = "process"
+
     viser_host: str = "127.0.0.1"
     viser_port: int = Field(default=8081, ge=1, le=65535)
     viser_enabled: bool = True

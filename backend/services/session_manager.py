@@ -23,6 +23,7 @@ from backend.domain.runner.clocks import RealClock, SimClock
 from backend.domain.runner.documents import Document, RunStop
 from backend.domain.runner.lifecycle import LifecycleError, SessionState
 from backend.domain.runner.runner import SessionRunner
+from backend.services.process_runner import ProcessRunner
 from backend.storage.models import Patient, SessionEvent, TrainingSession
 from backend.storage.recorder import Recorder
 from sim_devices import presets as sim_presets
@@ -73,7 +74,10 @@ class SessionManager:
         batch_s: float = 0.5,
         live_fps: float = 30.0,
         live_publish: Callable[[int, dict[str, Any]], None] | None = None,
+        realtime_in_process: bool = True,
     ) -> None:
+        #: realtime sessions run in their own process (see process_runner.py for the measurements)
+        self.realtime_in_process = realtime_in_process
         self.factory = factory
         self.protocols = protocols
         self.stations = stations
@@ -165,6 +169,19 @@ class SessionManager:
                 raise Conflict(f"station {kind} is latched ({latch.reason}); a person must re-arm it first")
             definition = self.protocols.get(protocol)
             params = definition.parse_params(params_raw)
+            subscribers = [self.recorder, self._subscriber(session_id, kind)]
+            if clock == "realtime" and self.realtime_in_process:
+                if self.stations.mode(kind) == "real" and not self.stations.has_real_driver(kind):
+                    raise Conflict(f"station {kind!r} is configured 'real' but no real driver is installed")
+                spec = {"session_id": session_id, "protocol": protocol, "params": params.model_dump(mode="json"),
+                        "preset": preset_id, "seed": seed, "patient": patient, "station": kind,
+                        "modes": dict(self.stations.modes), "batch_s": self.batch_s, "live_fps": self.live_fps}
+                proc_runner = ProcessRunner(spec, subscribers)
+                proc_runner.event("command", "start", {}, user_id=user_id)
+                self.runners[session_id] = proc_runner  # type: ignore[assignment]
+                self.session_station[session_id] = kind
+                proc_runner.command("start", user_id)
+                return proc_runner  # type: ignore[return-value]
             preset = sim_presets.get(preset_id) if preset_id else None
             try:
                 station = self.stations.build(kind, preset=preset, seed=seed, patient=patient)
@@ -173,7 +190,7 @@ class SessionManager:
             runner = SessionRunner(
                 session_id=session_id, definition=definition, params=params, station=station,
                 clock=RealClock() if clock == "realtime" else SimClock(), patient=patient, seed=seed,
-                subscribers=[self.recorder, self._subscriber(session_id, kind)],
+                subscribers=subscribers,
                 batch_s=self.batch_s, live_fps=self.live_fps,
             )
             runner.event("command", "start", {}, user_id=user_id)

@@ -321,7 +321,8 @@ def find_axes(
 # extrema
 # ---------------------------------------------------------------------------------------------------------
 def estimate_stride_period_s(signal: FloatArray, rate_hz: float, lo_s: float = 0.6, hi_s: float = 3.0) -> float:
-    """Stride period from the first autocorrelation peak of a gap-free stretch of the heel signal."""
+    """Stride period from the autocorrelation of the longest gap-free stretch of the heel signal: the first
+    peak in ``[lo_s, hi_s]`` at least 70 % as high as the highest there."""
     x = np.asarray(signal, dtype=float)
     ok = np.isfinite(x)
     runs = _nan_runs(ok)
@@ -335,7 +336,10 @@ def estimate_stride_period_s(signal: FloatArray, rate_hz: float, lo_s: float = 0
     peaks, _ = find_peaks(ac[lo : hi + 1])
     if len(peaks) == 0:
         raise ValueError("no periodic heel motion found: is this a walking trial?")
-    k = lo + int(peaks[np.argmax(ac[lo + peaks])])
+    # the first peak that is nearly as high as the highest (multiples of the stride correlate as well)
+    heights = ac[lo + peaks]
+    first = int(np.flatnonzero(heights >= 0.7 * heights.max())[0])
+    k = lo + int(peaks[first])
     return k / rate_hz
 
 

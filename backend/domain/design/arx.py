@@ -216,8 +216,10 @@ def arx_order_table(
             raise ValueError(f"an order is [na, nb1, k], got {list(o)}")
         na, nb1, k = o
         m = estimate_arx(uu[:start], yy[:start], na, nb1, k)
-        fit = _validation_fit(m, uu, yy, start)
-        models.append(ArxModel(na, nb1, k, m.A, m.B, float(fit), start))
+        with np.errstate(over="ignore", invalid="ignore"):
+            fit = _validation_fit(m, uu, yy, start)
+        # an unstable estimate can overflow in simulation: no fit (the thesis's "-" entries)
+        models.append(ArxModel(na, nb1, k, m.A, m.B, float(fit) if np.isfinite(fit) else None, start))
     return models, start
 
 

@@ -13,7 +13,7 @@ w_c = 100 rad/s, phi_m = 40 deg -> alpha = 5/9, tau_ref = 100^(-14/9) = 7.74e-4 
 eq. 16 gives Kip from (II); eqs. 17-18 give Kp, Ki from (III).
 *Flat phase is infeasible for this plant at 100 rad/s*: the discriminant ``B^2 - 4 A^2 w_c^-2lambda`` of
 eq. 15 is negative for every lambda in (0, 1) (zero only at lambda = 1, where eq. 16's root is
-negative), and with Kip from eq. 14 the phase slope at w_c stays between -4.1e-3 and -4.7e-3 rad/(rad/s).
+negative), and with Kip from eq. 14 the phase slope at w_c stays between -4.1e-3 and -5.0e-3 rad/(rad/s).
 So with ``lambda`` free we say so and solve (I) and (III), choosing the lambda in (0, 1] that makes the
 phase slope smallest in magnitude (which is lambda = 1 here, the integer PI); with lambda fixed we solve
 (I) and (III) directly.  With lambda = 0.68: Kp = 37.46 (paper 37.48) but Ki = 90.01 (paper 86.87):
@@ -54,6 +54,7 @@ __all__ = [
     "design_fopi",
     "loop_response",
     "achieved_specs",
+    "oustaloup_zpk",
     "oustaloup",
     "oustaloup_error",
     "gl_weights",
@@ -266,8 +267,8 @@ def design_fopi(
 # Oustaloup and Grunwald-Letnikov
 
 
-def oustaloup(alpha: float, w_b: float, w_h: float, n: int = 4) -> control.TransferFunction:
-    """Oustaloup's recursive approximation of ``s^alpha`` on ``[w_b, w_h]`` rad/s, ``2n+1`` pole-zero pairs."""
+def oustaloup_zpk(alpha: float, w_b: float, w_h: float, n: int = 4) -> tuple[np.ndarray, np.ndarray, float]:
+    """Zeros, poles (both negative reals, rad/s) and gain of Oustaloup's approximation of ``s^alpha``."""
     if not (w_h > w_b > 0):
         raise ValueError("need 0 < w_b < w_h")
     if n < 0:
@@ -279,7 +280,17 @@ def oustaloup(alpha: float, w_b: float, w_h: float, n: int = 4) -> control.Trans
     ks = np.arange(-n, n + 1)
     zeros = -w_b * ratio ** ((ks + n + (1 - alpha) / 2) / m)
     poles = -w_b * ratio ** ((ks + n + (1 + alpha) / 2) / m)
-    gain = w_h ** alpha
+    return zeros, poles, float(w_h ** alpha)
+
+
+def oustaloup(alpha: float, w_b: float, w_h: float, n: int = 4) -> control.TransferFunction:
+    """Oustaloup's recursive approximation of ``s^alpha`` on ``[w_b, w_h]`` rad/s, ``2n+1`` pole-zero pairs.
+
+    As a polynomial transfer function (for python-control analysis); its coefficients span many decades,
+    so realise it in state space or as first-order sections (:func:`oustaloup_zpk`), never by
+    discretising the polynomials directly.
+    """
+    zeros, poles, gain = oustaloup_zpk(alpha, w_b, w_h, n)
     num = gain * np.real(np.poly(zeros))
     den = np.real(np.poly(poles))
     return control.tf(num, den)
@@ -291,10 +302,11 @@ def oustaloup_error(alpha: float, w_b: float, w_h: float, n: int = 4, n_points: 
 
     Measured on ``[w_b 10^inner, w_h 10^-inner]`` (the approximation degrades near the band edges).
     """
-    approx = oustaloup(alpha, w_b, w_h, n)
+    zeros, poles, gain = oustaloup_zpk(alpha, w_b, w_h, n)
     lo, hi = w_b * 10 ** inner_decades, w_h * 10 ** -inner_decades
     w = np.logspace(np.log10(lo), np.log10(hi), n_points)
-    resp = np.asarray(approx(1j * w)).ravel()
+    s = 1j * w
+    resp = gain * np.prod([(s - z) / (s - p) for z, p in zip(zeros, poles)], axis=0)  # product form: well conditioned
     ideal = (1j * w) ** alpha
     mag_db = 20 * np.log10(np.abs(resp) / np.abs(ideal))
     phase = np.degrees(np.angle(resp / ideal))

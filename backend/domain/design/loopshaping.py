@@ -260,7 +260,7 @@ def phase_lead_for(max_phase_deg: float, center_rad_s: float, gain: float = 1.0)
     """Lead network with its maximum phase ``max_phase_deg`` at ``center_rad_s``.
 
     ``alpha = (1 + sin phi)/(1 - sin phi)``, zero ``w/sqrt(alpha)``, pole ``w sqrt(alpha)``.  The NDT
-    pre-compensator (zero 6.5, pole 40 rad/s) is the case phi = 45.6 deg at w = 16.1 rad/s.
+    pre-compensator (zero 6.5, pole 40 rad/s) is the case phi = 46.1 deg at w = 16.1 rad/s.
     """
     if not 0 < max_phase_deg < 90:
         raise ValueError("max_phase_deg must be in (0, 90)")

@@ -2,17 +2,20 @@
 
 The Lokomat's passive actuator forces are modelled as functions of the hip and knee angles.  The thesis
 fits a *sum of two one-variable Fourier series* (eq. 4.25) and compares it with piecewise-linear
-interpolation (eq. 4.29, partitions of equal width "method I" or equal point count "method II") and with
-polynomials (eq. 4.31), which it describes "in 1-D for simplicity but [...] easily extended to two
-dimensional models".  **Our 2-D extension (a deliberate choice):** every family keeps the additive
-structure of eq. 4.25, ``f(theta_h, theta_k) = g_h(theta_h) + g_k(theta_k)``, with ``g`` of the family's
-form and the order ``n`` applied to each variable.  A tensor-product grid would leave most cells empty,
-because the gait data lie on a closed curve in the (theta_h, theta_k) plane.
+interpolation (eq. 4.29, sub-domains of equal width "method I" or equal point count "method II") and
+with polynomials (eq. 4.31), which it describes "in 1-D for simplicity but [...] easily extended to two
+dimensional models".  **Our 2-D extensions (deliberate choices):**
 
-Orders: Fourier ``n`` harmonics per variable (``1 + 4n`` parameters, regressors exactly as eq. 4.27);
-polynomial degree ``n`` per variable (``1 + 2n``); interpolation ``n`` sub-domains per variable, each a
-line ``a_j + b_j theta`` (eq. 4.29), ``4n`` parameters of which one is redundant (both variables' pieces
-each sum to a constant), which the minimum-norm least-squares solution handles.
+* Fourier: exactly eq. 4.25, ``g_h(theta_h) + g_k(theta_k)``, ``n`` harmonics each (``1 + 4n``
+  parameters, regressors as eq. 4.27).
+* Polynomial: the same additive structure, degree ``n`` per variable (``1 + 2n`` parameters).  Table
+  4.3 has polynomial fits within a point or so of the Fourier fits for every subject, which is what an
+  additive structure of similar flexibility gives.
+* Interpolation: ``n x n`` cells of the (theta_h, theta_k) plane, each with its own plane
+  ``a + b theta_h + c theta_k`` fitted on its own points, as the thesis says the sub-domains are
+  ("must be done for each sub-domain separately").  This is not additive, and on gait data (a closed
+  curve in the plane, where an additive sum cannot tell swing from stance at equal angles) method II
+  fits best, as in Table 4.3 for S1 and S2.  See :class:`PiecewiseLinearMap` for the partitions.
 
 Fitting: the thesis solves the normal equations (eq. 2.14).  We call :func:`numpy.linalg.lstsq` (SVD)
 instead, because ``Phi^T Phi`` becomes nearly singular at high Fourier orders over the limited angle
@@ -50,10 +53,10 @@ KIND_TITLES: dict[str, str] = {
     "polynomial": "Polynomial",
 }
 
-#: fewest training points a sub-domain of a piecewise-linear map may hold (a line needs 2; one more so
-#: that the line is not an exact fit through its points).  Method I fails below this (thesis 4.3.6:
+#: fewest training points a cell of a piecewise-linear map may hold (a plane needs 3; one more so that
+#: the plane is not an exact fit through its points).  Method I fails below this (thesis 4.3.6:
 #: equal-width partitions "can lead to sub-domains being created that have no data points").
-MIN_POINTS_PER_PARTITION = 3
+MIN_POINTS_PER_PARTITION = 4
 
 
 def fit_pct(y: ArrayLike, y_hat: ArrayLike) -> float:
@@ -241,30 +244,37 @@ PartitionMethod = Literal["equal_width", "equal_count"]
 
 
 class EmptyPartitionError(ValueError):
-    """A sub-domain of a piecewise-linear map holds too few training points to fit its line."""
+    """A sub-domain of a piecewise-linear map holds too few training points to fit its plane."""
 
 
 @dataclass(frozen=True, slots=True)
 class PiecewiseLinearMap:
-    """Sum of two piecewise-linear functions of ``n`` sub-domains each (thesis eq. 4.29 per variable).
+    """Piecewise-linear map over ``n x n`` cells of the (theta_h, theta_k) plane (thesis eq. 4.29 in 2-D).
 
-    ``method="equal_width"`` is interpolation method I (equal-width sub-domains; the sub-domain is found
-    in O(1) by eq. 4.30), ``"equal_count"`` method II (equal number of training points per sub-domain;
-    found by binary search, O(log n), rather than the linear "search" the thesis calls sluggish).
-    ``edges_*`` are the ``n + 1`` sub-domain boundaries (training minimum and maximum at the ends);
-    angles beyond them use the first or last line (linear extrapolation).  ``a_*``/``b_*`` are the
-    intercept and slope of each sub-domain's line.  The map is discontinuous at the boundaries, as
-    the thesis notes.
+    Each cell (sub-domain) has its own plane ``a + b theta_h + c theta_k``, the 2-D form of eq. 4.29's
+    ``a_j + b_j theta``, fitted by least squares on that cell's points alone ("must be done for each
+    sub-domain separately", thesis 4.3.6).  The map is discontinuous at cell boundaries, as the thesis
+    notes.
+
+    * ``method="equal_width"`` (interpolation method I): an equal-width grid, ``edges_h`` and
+      ``edges_k[0]`` (``n + 1`` boundaries each); the cell is found in O(1) by eq. 4.30.  The gait data
+      lie on a closed curve, so many cells are empty: a cell with fewer than ``min_points`` training
+      points uses the plane of the nearest populated cell (``planes`` holds a plane for every cell).
+      This is the method's weakness the thesis names (sub-domains "that have no data points").
+    * ``method="equal_count"`` (method II): ``n`` hip-angle bands holding equal numbers of points, each
+      split into ``n`` knee-angle cells holding equal numbers of points (``edges_k[i]`` per band), so
+      every cell has the same count; the cell is found by two binary searches, O(log n), instead of
+      the "searching through the data" the thesis calls sluggish.
+
+    Angles beyond the outer boundaries use the outermost cell's plane.  ``planes[i * n + j]`` is the
+    ``(a, b, c)`` of hip band ``i``, knee cell ``j``.
     """
 
     method: str
     order: int
     edges_h: tuple[float, ...]
-    edges_k: tuple[float, ...]
-    a_h: tuple[float, ...]
-    b_h: tuple[float, ...]
-    a_k: tuple[float, ...]
-    b_k: tuple[float, ...]
+    edges_k: tuple[tuple[float, ...], ...]
+    planes: tuple[tuple[float, float, float], ...]
 
     @property
     def kind(self) -> str:
@@ -272,63 +282,62 @@ class PiecewiseLinearMap:
 
     @property
     def n_params(self) -> int:
-        return 4 * self.order
+        return 3 * self.order * self.order
 
-    def _index(self, theta: float, edges: tuple[float, ...]) -> int:
+    def _cell(self, theta_h: float, theta_k: float) -> int:
         n = self.order
+        eh = self.edges_h
         if self.method == "equal_width":
             # eq. 4.30, ceil(theta / width) with 1-based partitions; the thesis's form assumes the range
             # starts at 0, so we subtract the lower edge first (the evident intent).
-            width = (edges[-1] - edges[0]) / n
-            j = math.ceil((theta - edges[0]) / width) - 1
+            ek = self.edges_k[0]
+            i = math.ceil((theta_h - eh[0]) / ((eh[-1] - eh[0]) / n)) - 1
+            j = math.ceil((theta_k - ek[0]) / ((ek[-1] - ek[0]) / n)) - 1
         else:
-            j = bisect.bisect_right(edges, theta, 1, n) - 1
-        return 0 if j < 0 else (n - 1 if j >= n else j)
+            i = bisect.bisect_right(eh, theta_h, 1, n) - 1
+            i = 0 if i < 0 else (n - 1 if i >= n else i)
+            j = bisect.bisect_right(self.edges_k[i], theta_k, 1, n) - 1
+        i = 0 if i < 0 else (n - 1 if i >= n else i)
+        j = 0 if j < 0 else (n - 1 if j >= n else j)
+        return i * n + j
 
     def __call__(self, theta_h_rad: float, theta_k_rad: float) -> float:
-        i = self._index(theta_h_rad, self.edges_h)
-        j = self._index(theta_k_rad, self.edges_k)
-        return self.a_h[i] + self.b_h[i] * theta_h_rad + self.a_k[j] + self.b_k[j] * theta_k_rad
+        a, b, c = self.planes[self._cell(theta_h_rad, theta_k_rad)]
+        return a + b * theta_h_rad + c * theta_k_rad
+
+    def cells(self, theta_h_rad: ArrayLike, theta_k_rad: ArrayLike) -> NDArray[np.intp]:
+        """Cell index of each sample (vectorised :meth:`_cell`)."""
+        th = np.asarray(theta_h_rad, dtype=float)
+        tk = np.asarray(theta_k_rad, dtype=float)
+        n = self.order
+        eh = np.asarray(self.edges_h)
+        if self.method == "equal_width":
+            ek = np.asarray(self.edges_k[0])
+            i = np.ceil((th - eh[0]) / ((eh[-1] - eh[0]) / n)).astype(np.intp) - 1
+            j = np.ceil((tk - ek[0]) / ((ek[-1] - ek[0]) / n)).astype(np.intp) - 1
+            i = np.clip(i, 0, n - 1)
+        else:
+            i = np.clip(np.searchsorted(eh[1:n], th, side="right"), 0, n - 1)
+            ek_all = np.asarray(self.edges_k)  # (n, n + 1)
+            inner = ek_all[i][:, 1:n]
+            j = (inner <= tk[:, None]).sum(axis=1)
+        j = np.clip(j, 0, n - 1)
+        return (i * n + j).astype(np.intp)
 
     def predict(self, theta_h_rad: ArrayLike, theta_k_rad: ArrayLike) -> NDArray[np.float64]:
         th = np.asarray(theta_h_rad, dtype=float)
         tk = np.asarray(theta_k_rad, dtype=float)
-        ih = _partition_index(th, self.edges_h, self.method)
-        ik = _partition_index(tk, self.edges_k, self.method)
-        a_h, b_h = np.asarray(self.a_h), np.asarray(self.b_h)
-        a_k, b_k = np.asarray(self.a_k), np.asarray(self.b_k)
-        return a_h[ih] + b_h[ih] * th + a_k[ik] + b_k[ik] * tk
+        p = np.asarray(self.planes, dtype=float)[self.cells(th, tk)]
+        return p[:, 0] + p[:, 1] * th + p[:, 2] * tk
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "kind": self.kind,
             "order": self.order,
             "edges_h": list(self.edges_h),
-            "edges_k": list(self.edges_k),
-            "a_h": list(self.a_h),
-            "b_h": list(self.b_h),
-            "a_k": list(self.a_k),
-            "b_k": list(self.b_k),
+            "edges_k": [list(e) for e in self.edges_k],
+            "planes": [list(p) for p in self.planes],
         }
-
-
-def _partition_edges(x: NDArray[np.float64], n: int, method: str) -> NDArray[np.float64]:
-    if method == "equal_width":
-        return np.linspace(float(x.min()), float(x.max()), n + 1)
-    if method == "equal_count":
-        return np.quantile(x, np.linspace(0.0, 1.0, n + 1))
-    raise ValueError(f"unknown partition method {method!r}")
-
-
-def _partition_index(x: NDArray[np.float64], edges: Sequence[float], method: str) -> NDArray[np.intp]:
-    n = len(edges) - 1
-    e = np.asarray(edges, dtype=float)
-    if method == "equal_width":
-        width = (e[-1] - e[0]) / n
-        j = np.ceil((x - e[0]) / width).astype(np.intp) - 1
-    else:
-        j = np.searchsorted(e[1:n], x, side="right").astype(np.intp)
-    return np.clip(j, 0, n - 1)
 
 
 def fit_piecewise_linear_map(
@@ -339,48 +348,68 @@ def fit_piecewise_linear_map(
     method: PartitionMethod,
     min_points: int = MIN_POINTS_PER_PARTITION,
 ) -> PiecewiseLinearMap:
-    """Least-squares additive piecewise-linear map (eq. 4.29 per variable, criterion 4.26).
+    """Least-squares piecewise-linear map on ``order x order`` cells (eq. 4.29 in 2-D, criterion 4.26).
 
-    All sub-domains of both variables are fitted jointly (one least-squares problem), because the two
-    variables' contributions add.  Raises :class:`EmptyPartitionError` when a sub-domain has fewer than
-    ``min_points`` training points (typical of method I at high ``order``).
+    Raises :class:`EmptyPartitionError` when method II's cells would hold fewer than ``min_points``
+    points, or when method I has no populated cell at all.
     """
     if order < 1:
         raise ValueError("number of partitions must be >= 1")
     th = np.asarray(theta_h_rad, dtype=float)
     tk = np.asarray(theta_k_rad, dtype=float)
-    eh = _partition_edges(th, order, method)
-    ek = _partition_edges(tk, order, method)
-    if eh[-1] <= eh[0] or ek[-1] <= ek[0]:
-        raise ValueError("an input variable is constant: no partitions possible")
-    ih = _partition_index(th, eh, method)
-    ik = _partition_index(tk, ek, method)
-    for name, idx in (("hip", ih), ("knee", ik)):
-        counts = np.bincount(idx, minlength=order)
-        if counts.min() < min_points:
-            raise EmptyPartitionError(
-                f"{method} partition of the {name} angle into {order}: a sub-domain holds "
-                f"{int(counts.min())} points (< {min_points})"
-            )
-    n_rows = th.size
-    phi = np.zeros((n_rows, 4 * order))
-    rows = np.arange(n_rows)
-    phi[rows, ih] = 1.0
-    phi[rows, order + ih] = th
-    phi[rows, 2 * order + ik] = 1.0
-    phi[rows, 3 * order + ik] = tk
-    coef = _lstsq(phi, y)
+    y_arr = np.asarray(y, dtype=float)
     n = order
-    return PiecewiseLinearMap(
+    if np.ptp(th) <= 0.0 or np.ptp(tk) <= 0.0:
+        raise ValueError("an input variable is constant: no partitions possible")
+    if method == "equal_width":
+        eh = np.linspace(th.min(), th.max(), n + 1)
+        ek_rows = [np.linspace(tk.min(), tk.max(), n + 1)]
+    elif method == "equal_count":
+        if th.size < min_points * n * n:
+            raise EmptyPartitionError(
+                f"{th.size} points cannot fill {n}x{n} equal-count cells with {min_points} points each"
+            )
+        eh = np.quantile(th, np.linspace(0.0, 1.0, n + 1))
+        band = np.clip(np.searchsorted(eh[1:n], th, side="right"), 0, n - 1)
+        ek_rows = []
+        for i in range(n):
+            sel = tk[band == i]
+            if sel.size < min_points * n:
+                raise EmptyPartitionError(f"hip band {i} holds {sel.size} points, fewer than {min_points * n}")
+            ek_rows.append(np.quantile(sel, np.linspace(0.0, 1.0, n + 1)))
+    else:
+        raise ValueError(f"unknown partition method {method!r}")
+    shell = PiecewiseLinearMap(
         method=method,
-        order=order,
+        order=n,
         edges_h=tuple(float(v) for v in eh),
-        edges_k=tuple(float(v) for v in ek),
-        a_h=tuple(float(v) for v in coef[0:n]),
-        b_h=tuple(float(v) for v in coef[n : 2 * n]),
-        a_k=tuple(float(v) for v in coef[2 * n : 3 * n]),
-        b_k=tuple(float(v) for v in coef[3 * n : 4 * n]),
+        edges_k=tuple(tuple(float(v) for v in row) for row in ek_rows),
+        planes=((0.0, 0.0, 0.0),) * (n * n),
     )
+    cell = shell.cells(th, tk)
+    planes: list[tuple[float, float, float] | None] = [None] * (n * n)
+    for c in range(n * n):
+        sel = cell == c
+        m = int(np.count_nonzero(sel))
+        if m < min_points:
+            if method == "equal_count":
+                raise EmptyPartitionError(f"cell {c} holds {m} points (< {min_points})")
+            continue
+        phi = np.column_stack([np.ones(m), th[sel], tk[sel]])
+        coef, *_ = np.linalg.lstsq(phi, y_arr[sel], rcond=None)
+        planes[c] = (float(coef[0]), float(coef[1]), float(coef[2]))
+    populated = [c for c in range(n * n) if planes[c] is not None]
+    if not populated:
+        raise EmptyPartitionError("no cell holds enough points")
+    filled: list[tuple[float, float, float]] = []
+    for c in range(n * n):
+        p = planes[c]
+        if p is None:  # method I: borrow the nearest populated cell's plane
+            ci, cj = divmod(c, n)
+            near = min(populated, key=lambda d: ((d // n - ci) ** 2 + (d % n - cj) ** 2, d))
+            p = planes[near]
+        filled.append(p)  # type: ignore[arg-type]
+    return PiecewiseLinearMap(method, n, shell.edges_h, shell.edges_k, tuple(filled))
 
 
 # ------------------------------------------------------------------------------------ common / selection
@@ -428,11 +457,8 @@ def map_from_dict(d: dict[str, Any]) -> AnyMap:
             method=kind.removeprefix("interp_"),
             order=int(d["order"]),
             edges_h=tuple(float(v) for v in d["edges_h"]),
-            edges_k=tuple(float(v) for v in d["edges_k"]),
-            a_h=tuple(float(v) for v in d["a_h"]),
-            b_h=tuple(float(v) for v in d["b_h"]),
-            a_k=tuple(float(v) for v in d["a_k"]),
-            b_k=tuple(float(v) for v in d["b_k"]),
+            edges_k=tuple(tuple(float(v) for v in row) for row in d["edges_k"]),
+            planes=tuple((float(p[0]), float(p[1]), float(p[2])) for p in d["planes"]),
         )
     raise ValueError(f"unknown map kind {kind!r}")
 
@@ -447,7 +473,7 @@ class Candidate:
 
 def default_candidates(
     fourier_orders: Iterable[int] = range(1, 9),
-    interp_orders: Iterable[int] = range(2, 17),
+    interp_orders: Iterable[int] = range(2, 13),
     polynomial_orders: Iterable[int] = range(1, 9),
 ) -> tuple[Candidate, ...]:
     """The structures compared in thesis Table 4.3 over a range of orders (Fig. 4.12 shows Fourier 1-8)."""

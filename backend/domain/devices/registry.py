@@ -30,6 +30,9 @@ class StationRegistry:
     def mode(self, kind: str) -> str:
         return self.modes.get(kind, "sim")
 
+    def has_real_driver(self, kind: str) -> bool:
+        return kind in _REAL
+
     def build(self, kind: str, *, preset: Any, seed: int, patient: Mapping[str, Any]) -> Station:
         """A station of ``kind``: the preset's simulated station, or the configured real driver."""
         if self.mode(kind) == "real":

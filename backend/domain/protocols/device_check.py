@@ -23,6 +23,8 @@ RATE_TOLERANCE = 0.02
 class DeviceCheckParams(ProtocolParams):
     tare_s: float = Field(2.0, ge=0.5, le=30.0, description="tare phase duration (s)")
     duration_s: float = Field(10.0, ge=1.0, le=600.0, description="streaming phase duration (s)")
+    control_rate_hz: float = Field(200.0, ge=100.0, le=1000.0,
+                                   description="loop rate (Hz); the sensors keep their own rates")
 
 
 class _Welford:
@@ -49,10 +51,9 @@ class _Welford:
 
 
 class DeviceCheckRun(ProtocolRun):
-    control_rate_hz = 200.0
-
     def __init__(self, params: DeviceCheckParams, station: StationInfo) -> None:
         self.params = params
+        self.control_rate_hz = params.control_rate_hz
         self.info = station
         self._phase = "tare"
         self._tare = {(s.name, c.name): _Welford() for s in station.streams for c in s.channels if c.tareable}

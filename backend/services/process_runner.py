@@ -1,0 +1,251 @@
+"""Realtime sessions in their own process.
+
+Measured on this 2-core machine (bench/bench_loop_lateness.py): a RealClock runner *thread* inside the web process
+misses deadlines at 1 kHz (p99 ~6 ms with 10 WebSocket viewers) and reaches p99 ~11 ms with a CPU-bound thread in the
+web process, because every thread of the process shares one GIL.  A runner in a child process has its own
+interpreter and GIL, and asks the kernel for real-time scheduling (SCHED_FIFO) when it may.
+
+:class:`ProcessRunner` is the parent's proxy with the interface the session manager uses (``command``, ``estop``,
+``status``, ``wait``, ``done``, ``state``...).  The child builds the station and the protocol run itself (only ids,
+parameters and the seed cross the process boundary), runs the ordinary :class:`SessionRunner`, and sends its
+documents back through a pipe; a receiver thread in the parent hands them to the subscribers (recorder, live hub).
+E-stop goes down the command pipe and is applied by a listener thread in the child at once (``station.safe()``),
+and by the loop at its next tick.  If the child dies, the parent ends the session ``faulted``.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import os
+import threading
+from array import array
+from typing import Any, Mapping, Sequence
+
+from backend.domain.runner.documents import Document, LiveDoc, RunStop, StateDoc, Subscriber
+from backend.domain.runner.lifecycle import LifecycleError, SessionState, check
+
+log = logging.getLogger(__name__)
+_CTX = mp.get_context("spawn")  # never fork a multi-threaded web server
+
+
+def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN001
+    """Entry point of the session process."""
+    import queue
+
+    from backend.domain.devices.registry import StationRegistry
+    from backend.domain.protocols.registry import default_registry
+    from backend.domain.runner.clocks import RealClock
+    from backend.domain.runner.runner import SessionRunner
+    from sim_devices import presets as sim_presets
+
+    realtime = _try_realtime_priority()
+    import gc
+
+    gc.freeze()  # objects from the imports are never collected: keeps the collector's pauses short in the loop
+    out: "queue.SimpleQueue[Document | None]" = queue.SimpleQueue()
+    try:
+        definition = default_registry().get(spec["protocol"])
+        params = definition.parse_params(spec["params"])
+        preset = sim_presets.get(spec["preset"]) if spec["preset"] else None
+        station = StationRegistry(spec["modes"]).build(spec["station"], preset=preset, seed=spec["seed"],
+                                                       patient=spec["patient"])
+        runner = SessionRunner(
+            session_id=spec["session_id"], definition=definition, params=params, station=station,
+            clock=RealClock(), patient=spec["patient"], seed=spec["seed"], subscribers=[out.put],
+            batch_s=spec["batch_s"], live_fps=spec["live_fps"],
+        )
+    except Exception as exc:  # noqa: BLE001 - report to the parent, which ends the session
+        docs_conn.send(("error", f"session could not start: {exc}"))
+        return
+
+    def sender() -> None:
+        while True:
+            doc = out.get()
+            if doc is None:
+                return
+            docs_conn.send(("doc", doc))
+
+    def listener() -> None:
+        import time
+
+        # commands sent right after start wait until the loop has started (the runner refuses them before)
+        while runner.state == SessionState.CREATED:
+            time.sleep(0.001)
+        while True:
+            try:
+                msg = cmd_conn.recv()
+            except (EOFError, OSError):
+                runner.estop(None)  # the parent is gone: nobody supervises this session any more
+                return
+            kind = msg[0]
+            if kind == "estop":
+                runner.estop(msg[1])
+            elif kind == "command":
+                _, name, user, data = msg
+                try:
+                    runner.command(name, user, **data)
+                except LifecycleError:
+                    pass
+            elif kind == "event":
+                _, ev_kind, message, data, user = msg
+                runner.event(ev_kind, message, data, user_id=user)
+
+    th_send = threading.Thread(target=sender, daemon=True)
+    th_send.start()
+    threading.Thread(target=listener, daemon=True).start()
+    docs_conn.send(("ready", {"realtime_priority": realtime, "pid": os.getpid()}))
+    runner.run_blocking()
+    docs_conn.send(("lateness", runner.lateness_s))
+    out.put(None)
+    th_send.join(10)
+    docs_conn.send(("exit", None))
+
+
+def _try_realtime_priority() -> bool:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))  # type: ignore[attr-defined]
+        return True
+    except (AttributeError, PermissionError, OSError):
+        try:
+            os.nice(-10)
+        except OSError:
+            pass
+        return False
+
+
+class ProcessRunner:
+    """Parent-side proxy of a session running in a child process."""
+
+    def __init__(self, spec: dict[str, Any], subscribers: Sequence[Subscriber]) -> None:
+        self.spec = spec
+        self.session_id: int = spec["session_id"]
+        self.subscribers = list(subscribers)
+        self.state = SessionState.CREATED
+        self.reason: str | None = None
+        self.t_s = 0.0
+        self.period_s = 0.0
+        self.lateness_s = array("d")
+        self.results_data: dict[str, Any] | None = None
+        self.realtime_priority: bool | None = None
+        self._phase: str | None = None
+        self._phase_elapsed = 0.0
+        self._phase_duration: float | None = None
+        self._done = threading.Event()
+        self._ready = threading.Event()
+        self._lock = threading.Lock()
+        self._proc: Any = None
+        self._cmd_conn: Any = None
+        self._pending_events: list[tuple] = []
+
+    # -- interface used by the session manager ---------------------------------------------------------
+    def command(self, name: str, user_id: int | None = None, **data: Any) -> None:
+        with self._lock:
+            check(name, self.state)
+            if name == "start":
+                self._spawn()
+                self.state = SessionState.RUNNING
+                return
+        self._send(("command", name, user_id, data))
+
+    def event(self, kind: str, message: str, data: Mapping[str, Any] | None = None, user_id: int | None = None) -> None:
+        msg = ("event", kind, message, dict(data or {}), user_id)
+        if self._cmd_conn is None:
+            self._pending_events.append(msg)
+        else:
+            self._send(msg)
+
+    def estop(self, user_id: int | None = None) -> None:
+        self._send(("estop", user_id))
+
+    def wait(self, timeout: float | None = None) -> bool:
+        return self._done.wait(timeout)
+
+    @property
+    def done(self) -> bool:
+        return self._done.is_set()
+
+    def status(self) -> dict[str, Any]:
+        return {"state": self.state.value, "phase": self._phase, "phase_elapsed_s": round(self._phase_elapsed, 6),
+                "phase_duration_s": self._phase_duration, "t_s": round(self.t_s, 6), "reason": self.reason}
+
+    # -- internals -------------------------------------------------------------------------------------
+    def _send(self, msg: tuple) -> None:
+        conn = self._cmd_conn
+        if conn is None:
+            return
+        try:
+            conn.send(msg)
+        except (OSError, ValueError):
+            log.warning("session %s process unreachable for %s", self.session_id, msg[0])
+
+    def _spawn(self) -> None:
+        docs_parent, docs_child = _CTX.Pipe(duplex=False)
+        cmd_child, cmd_parent = _CTX.Pipe(duplex=False)
+        self._proc = _CTX.Process(target=_child_main, args=(self.spec, docs_child, cmd_child),
+                                  name=f"session-{self.session_id}", daemon=True)
+        self._proc.start()
+        docs_child.close()
+        cmd_child.close()
+        self._cmd_conn = cmd_parent
+        for msg in self._pending_events:
+            self._send(msg)
+        self._pending_events.clear()
+        threading.Thread(target=self._receive, args=(docs_parent,), daemon=True,
+                         name=f"session-{self.session_id}-rx").start()
+
+    def _dispatch(self, doc: Document) -> None:
+        if isinstance(doc, StateDoc):
+            self.state = SessionState(doc.state)
+            self._phase = doc.phase
+            self.t_s = doc.t_s
+            if doc.reason is not None:
+                self.reason = doc.reason
+        elif isinstance(doc, LiveDoc):
+            f = doc.frame
+            self.t_s = f["t_s"]
+            self._phase = f["phase"]
+            self._phase_elapsed = f["phase_elapsed_s"]
+            self._phase_duration = f["phase_duration_s"]
+        elif isinstance(doc, RunStop):
+            self.state = SessionState(doc.state)
+            self.reason = doc.reason
+            self.results_data = doc.results
+            self.t_s = doc.t_s
+        for sub in self.subscribers:
+            try:
+                sub(doc)
+            except Exception:  # noqa: BLE001
+                log.exception("subscriber failed")
+
+    def _receive(self, conn) -> None:  # noqa: ANN001
+        stopped = False
+        try:
+            while True:
+                try:
+                    kind, payload = conn.recv()
+                except (EOFError, OSError):
+                    break
+                if kind == "doc":
+                    self._dispatch(payload)
+                    stopped = stopped or isinstance(payload, RunStop)
+                elif kind == "ready":
+                    self.realtime_priority = payload["realtime_priority"]
+                    self._ready.set()
+                elif kind == "lateness":
+                    self.lateness_s = payload
+                elif kind == "error":
+                    self._dispatch(RunStop(self.session_id, SessionState.FAULTED.value, payload, 0.0,
+                                           {"error": payload, "partial": True}))
+                    stopped = True
+                elif kind == "exit":
+                    break
+        finally:
+            if not stopped:
+                # the child died without ending the session: its actuators are no longer commanded
+                reason = "session process died"
+                self._dispatch(RunStop(self.session_id, SessionState.FAULTED.value, reason, self.t_s,
+                                       {"error": reason, "partial": True}))
+            if self._proc is not None:
+                self._proc.join(5)
+            self._done.set()
