@@ -226,6 +226,9 @@ class ProcessRunner:
                     kind, payload = conn.recv()
                 except (EOFError, OSError):
                     break
+                except Exception:  # noqa: BLE001 - a message torn by the child's death
+                    log.exception("session %s: unreadable message from its process", self.session_id)
+                    break
                 if kind == "doc":
                     self._dispatch(payload)
                     stopped = stopped or isinstance(payload, RunStop)

@@ -15,8 +15,10 @@ What this module adds around the published method, and why:
 - **Gaps.**  Occluded markers (NaN) are filled by a cubic spline only for gaps up to ``max_gap_s`` (default
   0.1 s = 10 frames at 100 Hz; longer gaps stay gaps), as commercial software does ("fill gaps up to N frames").
   An extremum at the border of a gap is never reported: the true extremum may be inside the gap.
-- **Filtering.**  4th-order zero-lag Butterworth low-pass at ``cutoff_hz`` (6 Hz, Winter's customary cut-off for
-  marker data) on each contiguous run of samples (scipy ``sosfiltfilt``).
+- **Filtering.**  4th-order zero-lag Butterworth low-pass at ``cutoff_hz`` on each contiguous run of samples
+  (scipy ``sosfiltfilt``).  10 Hz, not the customary 6 Hz: with 0.5 mm marker noise the noise needs little
+  filtering, while a 6 Hz filter moves the extremum of a long, asymmetric paretic swing by ~10 ms (measured on
+  the simulated walker: paretic HS error -43 ms at 6 Hz vs -34 ms at 10 Hz; the real trial is unchanged).
 - **Axes from the data**, never assumed: the vertical is the mean direction from the heels to the pelvis (or,
   without pelvis markers, the heel's second principal axis with the sign of its stance-skewed distribution); the
   direction of progression is the pelvis's horizontal velocity when the pelvis travels (overground; followed
@@ -177,12 +179,16 @@ def _pelvis(markers: Mapping[str, FloatArray]) -> tuple[FloatArray | None, str]:
     return None, "feet"
 
 
-def _vertical_from_heel(heel: FloatArray) -> FloatArray:
-    """Vertical without a pelvis: of the heel's three principal axes, the walking axis has the largest range and
-    the vertical the second (heel lift ~0.15-0.3 m vs lateral sway of a few cm); its sign points to the long tail
-    of the heel's distribution (the heel rests on the ground for most of the cycle)."""
-    h = heel[np.isfinite(heel).all(axis=1)]
-    h = h - h.mean(axis=0)
+def _vertical_from_heels(heels: Sequence[FloatArray]) -> FloatArray:
+    """Vertical without a pelvis: of each heel's principal axes (each heel about its own mean, so the step width
+    does not count), the walking axis has the largest range and the vertical the second (heel lift ~0.1-0.3 m vs
+    a few cm of lateral sway); its sign points to the long tail of the heel's distribution (the heel rests on
+    the ground for most of the cycle)."""
+    centred = []
+    for heel in heels:
+        h = heel[np.isfinite(heel).all(axis=1)]
+        centred.append(h - h.mean(axis=0))
+    h = np.concatenate(centred)
     _, _, vt = np.linalg.svd(h, full_matrices=False)
     axis = vt[1]
     proj = h @ axis
@@ -277,7 +283,7 @@ def find_axes(
         with np.errstate(invalid="ignore"):
             pelvis = np.nanmean(np.stack(feet), axis=0)
         pelvis = np.where(np.isfinite(np.stack(feet)).all(axis=(0, 2))[:, None], pelvis, np.nan)
-        coarse = _vertical_from_heel(np.concatenate([lh, rh]))
+        coarse = _vertical_from_heels([lh, rh])
     else:
         with np.errstate(invalid="ignore"):
             d = pelvis - 0.5 * (lh + rh)
@@ -385,7 +391,7 @@ def detect_gait_events(
     markers: Mapping[str, FloatArray],
     *,
     max_gap_s: float = 0.1,
-    cutoff_hz: float = 6.0,
+    cutoff_hz: float = 10.0,
 ) -> GaitEvents:
     """Zeni et al. (2008) coordinate-based HS/TO detection.  ``markers``: name -> ``(n, 3)`` positions in mm.
 

@@ -239,7 +239,7 @@ def analyze_trial(
     *,
     filename: str | None = None,
     max_gap_s: float = 0.1,
-    cutoff_hz: float = 6.0,
+    cutoff_hz: float = 10.0,
 ) -> dict[str, Any]:
     """Gait events, per-cycle swing times, step lengths and asymmetry indices (NDT eqs. 12-13), and the summary.
 

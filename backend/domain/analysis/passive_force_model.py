@@ -14,8 +14,9 @@ phase's orthosis samples.  It
    fitted on the first half (so the reported fit is an honest out-of-sample fit of the model in use);
 4. runs the estimation scheme over the *validation* half and takes the mean apparent work rate as the
    offset of eq. 4.41 (the thesis says "the N passive data samples"; on the training half the residuals,
-   and so the offset, would be optimistically small), and the sd of each segment's apparent power
-   (used by :func:`~backend.domain.analysis.work_rate.expected_estimate_bias_w`).
+   and so the offset, would be optimistically small), each segment's share of it (mean ``|W|``, for
+   the rectification-corrected estimate) and the sd of each segment's apparent power (used by
+   :func:`~backend.domain.analysis.work_rate.expected_estimate_bias_w`).
 
 The result serialises to a plain dict (stored with the session, reused for the cross-validation of
 Table 4.2 by :func:`cross_validation_table`).
@@ -134,6 +135,7 @@ class PassiveCalibration:
     model: PassiveForceModel
     offset_w: float
     segment_residual_sd_w: tuple[float, float, float, float]
+    segment_mean_abs_w: tuple[float, float, float, float]
     fit_pct: float
     table: Mapping[str, Mapping[str, tuple[int, float]]]
     candidates: tuple[tuple[str, int, float | None], ...]
@@ -147,8 +149,10 @@ class PassiveCalibration:
     def estimator(
         self, bandwidth_rad_s: float = FILTER_BANDWIDTH_RAD_S, geometry: LokomatGeometry = LOKOMAT_GEOMETRY
     ) -> WorkRateEstimator:
-        """A fresh runtime estimator using this model and offset."""
-        return WorkRateEstimator(self.model.maps, self.offset_w, bandwidth_rad_s, geometry)
+        """A fresh runtime estimator using this model, offset and per-segment passive levels."""
+        return WorkRateEstimator(
+            self.model.maps, self.offset_w, bandwidth_rad_s, geometry, segment_noise_w=self.segment_mean_abs_w
+        )
 
     def table_rows(self) -> list[dict[str, Any]]:
         """Table 4.3 as rows ``{"channel", "Fourier": fit, "Interp. I": ..., ...}`` (fits in %)."""
@@ -165,6 +169,7 @@ class PassiveCalibration:
             "model": self.model.to_dict(),
             "offset_w": self.offset_w,
             "segment_residual_sd_w": dict(zip(SEGMENTS, self.segment_residual_sd_w)),
+            "segment_mean_abs_w": dict(zip(SEGMENTS, self.segment_mean_abs_w)),
             "fit_pct": self.fit_pct,
             "table": {c: {k: list(v) for k, v in t.items()} for c, t in self.table.items()},
             "candidates": [list(c) for c in self.candidates],
@@ -175,10 +180,12 @@ class PassiveCalibration:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "PassiveCalibration":
         sd = d["segment_residual_sd_w"]
+        ma = d["segment_mean_abs_w"]
         return cls(
             model=PassiveForceModel.from_dict(d["model"]),
             offset_w=float(d["offset_w"]),
             segment_residual_sd_w=tuple(float(sd[s]) for s in SEGMENTS),  # type: ignore[arg-type]
+            segment_mean_abs_w=tuple(float(ma[s]) for s in SEGMENTS),  # type: ignore[arg-type]
             fit_pct=float(d["fit_pct"]),
             table={c: {k: (int(v[0]), float(v[1])) for k, v in t.items()} for c, t in d["table"].items()},
             candidates=tuple((str(c[0]), int(c[1]), None if c[2] is None else float(c[2])) for c in d["candidates"]),
@@ -252,11 +259,13 @@ def calibrate_passive_model(
         raise ValueError("validation half too short to compute the passive offset")
     offset = passive_offset_w(np.abs(seg).sum(axis=1))
     sd = tuple(float(x) for x in seg.std(axis=0, ddof=1))
+    mean_abs = tuple(float(x) for x in np.abs(seg).mean(axis=0))
     table = {c: best_by_kind(results[c]) for c in FORCE_CHANNELS}
     return PassiveCalibration(
         model=model,
         offset_w=offset,
         segment_residual_sd_w=sd,  # type: ignore[arg-type]
+        segment_mean_abs_w=mean_abs,  # type: ignore[arg-type]
         fit_pct=float(np.mean([chosen_fit[c] for c in FORCE_CHANNELS])),
         table=table,
         candidates=tuple(mean_fits),

@@ -47,6 +47,7 @@ offset of eq. 4.41 and returns a ready estimator.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
@@ -254,6 +255,37 @@ def display_bias_range_w(level_w: float, residual_sd_w: Sequence[float]) -> tupl
     return even, one
 
 
+def _folded_mean_unit(z: float) -> float:
+    """``E|z + e|`` for ``e ~ N(0, 1)``."""
+    return math.sqrt(2.0 / math.pi) * math.exp(-0.5 * z * z) + z * math.erf(z / math.sqrt(2.0))
+
+
+_Z_GRID: tuple[float, ...] = tuple(0.02 * i for i in range(0, 501))  # 0 .. 10
+_M_GRID: tuple[float, ...] = tuple(_folded_mean_unit(z) for z in _Z_GRID)  # strictly increasing
+
+
+def rectification_corrected_w(mean_abs_w: float, noise_mean_abs_w: float) -> float:
+    """Invert the noise rectification of one segment (our extension, not in the thesis).
+
+    ``mean_abs_w`` is the filtered ``|W_S,segment|``; ``noise_mean_abs_w`` the same quantity in passive
+    walking (the segment's share of the offset of eq. 4.41).  Treating the segment power as a constant
+    ``P`` plus Gaussian error of sd ``s = noise_mean_abs_w / sqrt(2/pi)``, solves ``E|P + e| = mean_abs_w``
+    for ``|P|`` (0 when the reading is at or below the passive level).  Plain Python, a table lookup.
+    """
+    if noise_mean_abs_w <= 0.0:
+        return max(0.0, mean_abs_w)
+    sd = noise_mean_abs_w / _M_GRID[0]
+    m = mean_abs_w / sd
+    if m <= _M_GRID[0]:
+        return 0.0
+    if m >= _M_GRID[-1]:
+        return mean_abs_w
+    j = bisect.bisect_right(_M_GRID, m)
+    m0, m1 = _M_GRID[j - 1], _M_GRID[j]
+    z = _Z_GRID[j - 1] + (m - m0) / (m1 - m0) * (_Z_GRID[j] - _Z_GRID[j - 1])
+    return z * sd
+
+
 # ---------------------------------------------------------------------------------------- step object
 
 
@@ -263,7 +295,9 @@ class WorkRateEstimate:
 
     ``segments_w`` in :data:`SEGMENTS` order (eqs. 4.9-4.10, signed), ``raw_w`` their absolute sum (4.32),
     ``filtered_w`` after the 1.2 rad/s low-pass, ``estimate_w = filtered_w - offset_w`` (4.41; not clipped,
-    it can read slightly negative in passive walking).
+    it can read slightly negative in passive walking).  ``corrected_w`` (only when the estimator was
+    given per-segment passive levels) is our rectification-corrected estimate: each segment's filtered
+    modulus passed through :func:`rectification_corrected_w`, then summed.
     """
 
     t_s: float
@@ -271,6 +305,7 @@ class WorkRateEstimate:
     raw_w: float
     filtered_w: float
     estimate_w: float
+    corrected_w: float | None = None
 
 
 PassiveMap = Callable[[float, float], float]
@@ -281,12 +316,13 @@ class WorkRateEstimator:
 
     ``passive_maps`` maps each force channel (:data:`FORCE_CHANNELS`) to a passive force model
     ``F^P(theta_h_rad, theta_k_rad)`` in N (a fitted static map).  ``offset_w`` is eq. 4.41's passive
-    offset.  A sample lacking a channel or holding a non-finite value returns ``None`` and breaks the
+    offset.  ``segment_noise_w`` (optional, the four segments' mean ``|W|`` in passive walking, whose sum
+    is the offset) enables the rectification-corrected output ``corrected_w``.  A sample lacking a channel or holding a non-finite value returns ``None`` and breaks the
     interval chain (no work is computed across the gap); so does a gap longer than ``max_gap_s``.  The
     filter holds its value through gaps.
     """
 
-    __slots__ = ("_maps", "offset_w", "geometry", "max_gap_s", "_filter", "_prev", "last")
+    __slots__ = ("_maps", "offset_w", "geometry", "max_gap_s", "_filter", "_prev", "last", "_noise", "_seg_filters")
 
     def __init__(
         self,
@@ -295,6 +331,7 @@ class WorkRateEstimator:
         bandwidth_rad_s: float = FILTER_BANDWIDTH_RAD_S,
         geometry: LokomatGeometry = LOKOMAT_GEOMETRY,
         max_gap_s: float = 1.0,
+        segment_noise_w: Sequence[float] | None = None,
     ) -> None:
         missing = [c for c in FORCE_CHANNELS if c not in passive_maps]
         if missing:
@@ -308,11 +345,17 @@ class WorkRateEstimator:
         self._filter = FirstOrderLowPass(bandwidth_rad_s)
         self._prev: tuple[float, tuple[tuple[float, float, float, float], ...]] | None = None
         self.last: WorkRateEstimate | None = None
+        if segment_noise_w is not None and len(segment_noise_w) != 4:
+            raise ValueError("segment_noise_w needs one value per segment")
+        self._noise = None if segment_noise_w is None else tuple(float(x) for x in segment_noise_w)
+        self._seg_filters = tuple(FirstOrderLowPass(bandwidth_rad_s) for _ in range(4))
 
     def reset(self) -> None:
-        """Forget the previous sample and zero the filter."""
+        """Forget the previous sample and zero the filters."""
         self._prev = None
         self._filter.reset()
+        for f in self._seg_filters:
+            f.reset()
         self.last = None
 
     def update(self, t_s: float, values: Mapping[str, float]) -> WorkRateEstimate | None:
@@ -346,7 +389,17 @@ class WorkRateEstimator:
         ur, lr = interval_segment_powers_w(uh0, uk0, c0, d0, uh1, uk1, c1, d1, dt, g)
         raw = abs(ul) + abs(ll) + abs(ur) + abs(lr)  # eq. 4.32
         y = self._filter.update(raw, dt)
-        est = WorkRateEstimate(t_s, (ul, ll, ur, lr), raw, y, y - self.offset_w)
+        corrected = None
+        if self._noise is not None:
+            f0, f1, f2, f3 = self._seg_filters
+            n0, n1, n2, n3 = self._noise
+            corrected = (
+                rectification_corrected_w(f0.update(abs(ul), dt), n0)
+                + rectification_corrected_w(f1.update(abs(ll), dt), n1)
+                + rectification_corrected_w(f2.update(abs(ur), dt), n2)
+                + rectification_corrected_w(f3.update(abs(lr), dt), n3)
+            )
+        est = WorkRateEstimate(t_s, (ul, ll, ur, lr), raw, y, y - self.offset_w, corrected)
         self.last = est
         return est
 
