@@ -157,12 +157,14 @@ def phase_of(t_s: float, boundaries: Mapping[str, tuple[float, float]]) -> str |
 def split_by_phase(
     cycles: Sequence[GaitCycle], boundaries: Mapping[str, tuple[float, float]]
 ) -> dict[str, list[GaitCycle]]:
-    """Cycles grouped by phase; a cycle that straddles a phase change is dropped (it belongs to neither)."""
+    """Cycles grouped by phase: a cycle belongs to a phase ``[start, end]`` when it starts and ends inside it; a
+    cycle that straddles a phase change is dropped (it belongs to neither)."""
     out: dict[str, list[GaitCycle]] = {k: [] for k in boundaries}
     for c in cycles:
-        a, b = phase_of(c.t_start_s, boundaries), phase_of(c.t_end_s, boundaries)
-        if a is not None and a == b:
-            out[a].append(c)
+        for name, (a, b) in boundaries.items():
+            if a <= c.t_start_s and c.t_end_s <= b:
+                out[name].append(c)
+                break
     return out
 
 

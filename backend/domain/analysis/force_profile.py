@@ -7,8 +7,8 @@ Extraction (offline, numpy/scipy), per side, from a therapist session's rope for
   side's force is cut at the *opposite* heel strikes;
 - FFT dominant frequency (Fig. 4(b)); the two sides share it;
 - ``F_max`` / ``F_min``: the averages of the per-cycle maxima and minima (the definitions under eq. 1);
-- the timing of the pull: the per-cycle time of the force maximum after the opposite heel strike (s, and % of
-  the cycle), mean and SD.
+- the timing of the pull: per cycle, when the pull peaks after the opposite heel strike (s, and % of the cycle),
+  mean and SD, from the phase of the cycle's fundamental (robust to the rope's disturbance, see the code).
 
 Generation (run in the control loop at >= 200 Hz: plain Python per step, no numpy):
 
@@ -134,10 +134,15 @@ def extract_profile(
         raise ValueError("fewer than two usable gait cycles in the force record")
     maxima = np.array([float(np.max(f)) for _, (_, f) in segs])
     minima = np.array([float(np.min(f)) for _, (_, f) in segs])
-    delays = np.array([float(tt[int(np.argmax(f))]) for _, (tt, f) in segs])
     periods = np.array([p for p, _ in segs])
+    # timing of the pull: the phase of the cycle's fundamental (first Fourier coefficient over the cycle), not
+    # the arg-max: a broad, flat-topped pull's arg-max wanders by a tenth of a second with the rope's
+    # disturbance; the fundamental's peak is where a sinusoid (eq. 1) fitted to the cycle peaks
+    phase = np.empty(len(segs))
+    for i, (period, (tt, f)) in enumerate(segs):
+        z = np.sum((f - f.mean()) * np.exp(-2j * np.pi * tt / period))
+        phase[i] = (-np.angle(z) / (2.0 * np.pi)) % 1.0  # f ~ cos(w (t - d)) gives z ~ exp(-i w d)
     # a delay near the end of a cycle is the same pull as a small negative delay (the peak before the strike)
-    phase = delays / periods
     wrapped = np.where(phase > 0.5, phase - 1.0, phase)
     delays_w = wrapped * periods
     return ForceProfile(

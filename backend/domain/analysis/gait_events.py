@@ -19,11 +19,11 @@ What this module adds around the published method, and why:
   (scipy ``sosfiltfilt``).  10 Hz, not the customary 6 Hz: with 0.5 mm marker noise the noise needs little
   filtering, while a 6 Hz filter moves the extremum of a long, asymmetric paretic swing by ~10 ms (measured on
   the simulated walker: paretic HS error -43 ms at 6 Hz vs -34 ms at 10 Hz; the real trial is unchanged).
-- **Axes from the data**, never assumed: the vertical is the mean direction from the heels to the pelvis (or,
-  without pelvis markers, the heel's second principal axis with the sign of its stance-skewed distribution); the
-  direction of progression is the pelvis's horizontal velocity when the pelvis travels (overground; followed
-  sample by sample, so a curved path is fine) or, when it stays in place (treadmill), the principal horizontal axis
-  of the heel oscillation, signed so that the feet move backwards while on the belt.
+- **Axes from the data**, never assumed: the vertical is the normal of the floor (or belt) plane fitted to the
+  foot markers' stance samples, starting from the mean heel-to-pelvis direction (without pelvis markers: from the
+  heels' sagittal plane and their velocities); the direction of progression is the pelvis's horizontal velocity
+  when the pelvis travels (overground; followed sample by sample, so a curved path is fine) or, when it stays in
+  place (treadmill), opposite to the belt's motion under the stance foot.
 - **Peak picking.**  The stride period is estimated from the autocorrelation of the heel signal; extrema must
   be at least 0.6 stride apart and have a prominence of at least 20 % of the signal's range; the extremum time is
   refined by a parabola through the three samples around it (sub-frame timing at 100 Hz).
@@ -180,21 +180,34 @@ def _pelvis(markers: Mapping[str, FloatArray]) -> tuple[FloatArray | None, str]:
 
 
 def _vertical_from_heels(heels: Sequence[FloatArray]) -> FloatArray:
-    """Vertical without a pelvis: of each heel's principal axes (each heel about its own mean, so the step width
-    does not count), the walking axis has the largest range and the vertical the second (heel lift ~0.1-0.3 m vs
-    a few cm of lateral sway); its sign points to the long tail of the heel's distribution (the heel rests on
-    the ground for most of the cycle)."""
-    centred = []
+    """Vertical without a pelvis, from the heels alone.
+
+    A heel moves in a sagittal plane: its smallest principal axis (each heel about its own mean, so the step
+    width does not count) is lateral.  The direction of progression is the heels' mean velocity when the subject
+    travels (overground), or opposite to their median velocity on a treadmill (the heel spends most of the cycle
+    on the belt, moving backwards at belt speed).  The vertical is the in-plane axis perpendicular to it, pointing
+    to where the heel is during swing (the samples that move forward faster than the median)."""
+    pos, vel = [], []
     for heel in heels:
-        h = heel[np.isfinite(heel).all(axis=1)]
-        centred.append(h - h.mean(axis=0))
-    h = np.concatenate(centred)
-    _, _, vt = np.linalg.svd(h, full_matrices=False)
-    axis = vt[1]
-    proj = h @ axis
-    if np.median(proj) - proj.min() > proj.max() - np.median(proj):
-        axis = -axis
-    return axis
+        ok = np.isfinite(heel).all(axis=1)
+        h = heel[ok]
+        pos.append(h - h.mean(axis=0))
+        v = np.gradient(heel, axis=0)
+        vel.append(v[np.isfinite(v).all(axis=1)])
+    p, v = np.concatenate(pos), np.concatenate(vel)
+    _, _, vt = np.linalg.svd(p, full_matrices=False)
+    lateral = vt[2]
+    mean_v, median_v = v.mean(axis=0), np.median(v, axis=0)
+    fwd = mean_v if np.linalg.norm(mean_v) > 0.5 * np.linalg.norm(median_v) else -median_v
+    fwd = _unit(fwd - (fwd @ lateral) * lateral)
+    up = np.cross(lateral, fwd)
+    vv = np.concatenate([heel - np.nanmean(heel, axis=0) for heel in heels])
+    vv_v = np.concatenate([np.gradient(heel, axis=0) for heel in heels])
+    ok = np.isfinite(vv).all(axis=1) & np.isfinite(vv_v).all(axis=1)
+    swing = ok & (((vv_v - median_v) @ fwd) > np.nanpercentile(((vv_v - median_v) @ fwd)[ok], 70))
+    if float(np.mean(vv[swing] @ up)) < float(np.mean(vv[ok & ~swing] @ up)):
+        up = -up
+    return up
 
 
 def _floor_normal(feet: Sequence[FloatArray], coarse: FloatArray, iterations: int = 3) -> FloatArray:

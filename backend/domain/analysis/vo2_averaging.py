@@ -1,45 +1,53 @@
-"""Real-time averaging of breath-by-breath VO2 into regular samples (thesis 5.3.3, Fig. 5.2), and the ideal response.
+"""Real-time averaging of breath-by-breath VO2 into regular samples (thesis 5.3.3, Fig. 5.2); ideal response.
 
 Averaging (thesis 5.3.3, Fig. 5.2)
 ----------------------------------
-Breath-by-breath values arrive at the end of each breath, at irregular times.  Fig. 5.2 realises the 20 s average
-in real time with an integrator ``1/s``, a delay and a zero-order hold.  We read it as follows, and implement it
-exactly (not by numerical integration):
+Breath-by-breath values arrive at the end of each breath, at irregular times.  Fig. 5.2 realises the 20 s
+average in real time with an integrator ``1/s``, a delay and a zero-order hold.  We read it as follows, and
+implement it exactly (not by numerical integration):
 
 1. the breath signal ``v(t)`` is the latest breath value, held from the breath's arrival until the next one
    arrives (that is what a real-time block diagram sees between breath events);
-2. ``I(t) = integral of v`` (the ``1/s`` block); ``I(t) - I(t - T)`` (the delay of one period ``T``) is the integral
-   over the last period;
-3. the zero-order hold samples it every ``T`` (at ``t_k = t0 + k T``) and holds ``y_k = (I(t_k) - I(t_k - T)) / T``
-   until the next sample: "a particular sample of the averaged data set consisted of the mean of the VO2 samples
-   of the previous 20 s" (5.3.3), here the *time-weighted* mean (each breath value weighted by how long it was the
-   latest).  ``mode="breath_mean"`` gives the plain arithmetic mean of the breaths that arrived within the period,
-   the other reading of the sentence, for comparison.
+2. ``I(t) = integral of v`` (the ``1/s`` block); ``I(t) - I(t - T)`` (the delay of one period ``T``) is the
+   integral over the last period;
+3. the zero-order hold samples it every ``T`` (at ``t_k = t0 + k T``) and holds
+   ``y_k = (I(t_k) - I(t_k - T)) / T`` until the next sample: "a particular sample of the averaged data set
+   consisted of the mean of the VO2 samples of the previous 20 s" (5.3.3), here the *time-weighted* mean
+   (each breath value weighted by how long it was the latest).  ``mode="breath_mean"`` gives the plain
+   arithmetic mean of the breaths that arrived within the period, the other reading of the sentence.
 
-The period ``T`` is adjustable (20 s in the thesis: "the sampling time is set by the averaging period", 5.3.5).
+The period ``T`` is adjustable (20 s in the thesis: "the sampling time is set by the averaging period",
+5.3.5).
 
 Two deliberate additions, both off by default in the thesis reading (``max_hold_s=None``) and stated here:
-``max_hold_s`` stops holding a breath value longer than that after its arrival (a silent analyser must not look
-like a constant VO2), and a sample is reported as missing (``value=None``/NaN) when less than ``min_coverage``
-of its period had a held value; the mean is then over the covered time (``(I(t_k) - I(t_k - T)) / covered``).
+``max_hold_s`` stops holding a breath value longer than that after its arrival (a silent analyser must not
+look like a constant VO2), and a sample is reported as missing (``value=None``/NaN) when less than
+``min_coverage`` of its period had a held value; the mean is then over the covered time,
+``(I(t_k) - I(t_k - T)) / covered``.
 
 ``BreathAverager`` is the step object (fed breath by breath, plain Python); ``average_breaths`` the batch
-function (numpy, vectorised with cumulative sums: an independent implementation used to check the step object).
+function (numpy, vectorised with cumulative sums: an independent implementation used to check the step
+object).
 
 Ideal response (thesis 5.4.4, eq. 2.22)
 ---------------------------------------
-"The ideal response is that specified in terms of rise time and damping factor in the pole placement routine":
-the nominal closed loop from reference to output, ``q^-k B^- lambda / A_m`` with ``lambda = A_m(1) / B^-(1)``
-(eqs. 2.22-2.23), unit static gain.  ``IdealResponse`` (step) and ``ideal_response`` (batch, ``scipy.signal.lfilter``)
-filter a reference through it, starting from a steady state ``y0`` (e.g. the passive VO2 at which the controller is
-armed, thesis 5.3.6).  Polynomials are coefficient lists in ascending powers of q^-1.
+"The ideal response is that specified in terms of rise time and damping factor in the pole placement
+routine": the nominal closed loop from reference to output, ``q^-k B^- lambda / A_m`` with
+``lambda = A_m(1) / B^-(1)`` (eqs. 2.22-2.23), unit static gain.  ``IdealResponse`` (step) and
+``ideal_response`` (batch, ``scipy.signal.lfilter``) filter a reference through it, starting from a steady
+state ``y0`` (e.g. the passive VO2 at which the controller is armed, thesis 5.3.6).  Polynomials are
+coefficient lists in ascending powers of q^-1.
+
+Sample convention for identification and control: ``u(k)`` is the reference held over ``[kT, kT + T)`` and
+``y(k)`` the average over ``[(k-1)T, kT)`` (the ZOH output at ``kT``), so the averaging is the one sample of
+delay of thesis eq. 5.2.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Iterable, Sequence
 
 import numpy as np
 from scipy.signal import lfilter
@@ -51,7 +59,8 @@ AVERAGING_MODES = ("integral", "breath_mean")
 class AveragedSample:
     """One averaged sample: the mean over ``[t_s - period_s, t_s)``, available (and held) from ``t_s`` on.
 
-    ``n_breaths`` counts the breaths that arrived in that period (a breath exactly at a period's end belongs to
+    ``n_breaths`` counts the breaths that arrived in that period (a breath exactly at a period's end belongs
+    to
     the next one); ``coverage_s`` is how long a breath value was held during it.
     """
 
@@ -145,7 +154,7 @@ class BreathAverager:
         return smp
 
     def add_breath(self, t_s: float, value: float) -> list[AveragedSample]:
-        """A breath value arriving at ``t_s``; returns the periods this closes (those ending at or before it)."""
+        """A breath value arriving at ``t_s``; returns the periods this closes (ending at or before it)."""
         if t_s < self._t:
             self.late_breaths += 1
             t_s = self._t
@@ -179,7 +188,8 @@ def average_breaths(
     """Batch Fig. 5.2: averages over ``[t0 + (k-1) T, t0 + k T)`` for every period ending by ``t_end_s``.
 
     Returns ``(t_end_s, value, n_breaths)`` arrays; a missing sample is NaN.  ``t_end_s`` defaults to the last
-    breath time.  Vectorised: the held signal's integral and coverage at every window edge from cumulative sums.
+    breath time.  Vectorised: the held signal's integral and coverage at every window edge from cumulative
+    sums.
     """
     if mode not in AVERAGING_MODES:
         raise ValueError(f"mode must be one of {AVERAGING_MODES}")
@@ -195,7 +205,7 @@ def average_breaths(
         end = float(t_end_s)
     else:
         end = float(t_all[-1]) if t_all.size else float(t0_s)
-    n_win = int(math.floor((end - t0_s) / period_s + 1e-9))
+    n_win = math.floor((end - t0_s) / period_s + 1e-9)
     edges = t0_s + period_s * np.arange(n_win + 1)
     if n_win <= 0:
         empty = np.zeros(0)
@@ -260,10 +270,11 @@ def ideal_response(
     b_minus: Sequence[float] = (1.0,),
     y0: float | None = None,
 ) -> np.ndarray:
-    """The reference filtered by ``q^-k lambda B^- / A_m`` (thesis eqs. 2.22-2.23), from the steady state ``y0``.
+    """The reference filtered by ``q^-k lambda B^- / A_m`` (thesis eqs. 2.22-2.23), from the steady state
+    ``y0``.
 
-    ``y0`` defaults to the first reference value (the loop at rest on its reference).  One output per reference
-    sample, at the same sample times.
+    ``y0`` defaults to the first reference value (the loop at rest on its reference).  One output per
+    reference sample, at the same sample times.
     """
     r = np.asarray(reference, dtype=float)
     if r.size == 0:
@@ -274,10 +285,15 @@ def ideal_response(
 
 
 class IdealResponse:
-    """Step object of :func:`ideal_response`: ``step(r_k)`` once per sample period returns the ideal ``y_k``."""
+    """Step object of :func:`ideal_response`: ``step(r_k)`` once per sample period returns ``y_k``."""
 
     def __init__(
-        self, am: Sequence[float], *, delay_samples: int = 1, b_minus: Sequence[float] = (1.0,), y0: float = 0.0
+        self,
+        am: Sequence[float],
+        *,
+        delay_samples: int = 1,
+        b_minus: Sequence[float] = (1.0,),
+        y0: float = 0.0,
     ) -> None:
         self._num, self._den = _ideal_filter(am, b_minus, delay_samples)
         self.reset(y0)
