@@ -186,11 +186,12 @@ class _FractionalCore(ControllerBase):
         if init is not None:
             self.derivative.reset(e)
         x = self.derivative.step(e)
+        h = self.sample_time_s
         if init is not None:
             self._x_prev = x
-            self._i = (init - self.c0 * e - self.c1 * x) / self.c2 if self.c2 != 0 else 0.0
+            inc0 = h * x
+            self._i = ((init - self.c0 * e - self.c1 * x) / self.c2 - inc0) if self.c2 != 0 else 0.0
             self._pending_init = None
-        h = self.sample_time_s
         inc = 0.5 * h * (x + self._x_prev)
         i_new = self._i + inc
         v = self.c0 * e + self.c1 * x + self.c2 * i_new

@@ -136,6 +136,7 @@ class StateSpaceController(ControllerBase):
                 if ok:
                     self._ah = [[float(v) for v in row] for row in ah]
                     self._bh = [bi / self._d for bi in self._b]
+                    mode = "hanus"
             if not ok:
                 if mode == "hanus":
                     raise ValueError("Hanus anti-windup needs D != 0 and a stable A - B D^-1 C; use 'clamp'")

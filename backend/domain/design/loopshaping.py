@@ -53,6 +53,7 @@ __all__ = [
     "design_loopshaping",
     "phase_lead",
     "phase_lead_for",
+    "precompensator_for",
 ]
 
 TFLike = TF | Mapping[str, Any] | control.TransferFunction
@@ -267,3 +268,47 @@ def phase_lead_for(max_phase_deg: float, center_rad_s: float, gain: float = 1.0)
     s = np.sin(np.deg2rad(max_phase_deg))
     alpha = (1 + s) / (1 - s)
     return phase_lead(gain, center_rad_s / np.sqrt(alpha), center_rad_s * np.sqrt(alpha))
+
+
+def precompensator_for(
+    plant: TFLike,
+    controller: TFLike,
+    frequency_rad_s: float,
+    pole_zero_ratio: float | None = None,
+) -> TF:
+    """Phase-lead ``C_pre`` making the reference response exactly 1 at ``frequency_rad_s`` (NDT IV-C).
+
+    With ``T = P K/(1 + P K)`` (negative feedback), solve ``C_pre(j w0) T(j w0) = 1``: the lead supplies
+    the phase lag of T at w0 and the gain fixes the magnitude.  With ``pole_zero_ratio`` None the lead's
+    maximum phase is put at w0; otherwise the ratio is fixed and the zero is found on the branch above
+    ``w0/sqrt(ratio)`` (lead centred above w0), which is how the paper's ``0.737 (s/6.5+1)/(s/40+1)``
+    comes out for its G0, W, K_inf at 1 Hz (tested).
+    """
+    from scipy.optimize import brentq as _brentq
+
+    p, k = parse_tf(plant), parse_tf(controller)
+    w0 = float(frequency_rad_s)
+    if not w0 > 0:
+        raise ValueError("frequency_rad_s must be > 0")
+    s = 1j * w0
+    loop = complex(p(s) * k(s))
+    t = loop / (1 + loop)
+    lag = -np.angle(t)
+    if not 0 < lag < np.deg2rad(85):
+        raise ValueError(f"T has phase {np.degrees(-lag):.1f} deg at w0: a single lead cannot make it zero")
+    if pole_zero_ratio is None:
+        sn = np.sin(lag)
+        ratio = (1 + sn) / (1 - sn)
+        z = w0 / np.sqrt(ratio)
+    else:
+        ratio = float(pole_zero_ratio)
+        if not ratio > 1:
+            raise ValueError("pole_zero_ratio must be > 1 for a lead")
+        phase = lambda zz: np.arctan(w0 / zz) - np.arctan(w0 / (ratio * zz)) - lag  # noqa: E731
+        z_peak = w0 / np.sqrt(ratio)
+        if phase(z_peak) < 0:
+            raise ValueError("this pole/zero ratio cannot supply the needed phase lead")
+        z = _brentq(phase, z_peak, z_peak * 1e6)
+    lead = phase_lead(1.0, z, ratio * z)
+    gain = 1.0 / abs(complex(lead(s)) * t)
+    return phase_lead(gain, z, ratio * z)

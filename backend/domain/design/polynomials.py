@@ -152,7 +152,7 @@ def solve_diophantine(a: Poly, b: Poly, p: Poly, deg_r: int, deg_s: int) -> tupl
         m[j : j + bv.size, deg_r + 1 + j] = bv
     rhs = _pad(pv, n + 1)
     cond = np.linalg.cond(m)
-    if not np.isfinite(cond) or cond > 1e12:
+    if not np.isfinite(cond) or cond > 1e10:
         raise ValueError(
             "the Diophantine equation has no unique solution: A(1-q^-1) and q^-k B share a common factor "
             "(cancel it or change the model)"

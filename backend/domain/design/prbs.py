@@ -97,8 +97,10 @@ def prbs(
         state = rng.integers(0, 2, size=nbits)
         if not state.any():
             state[0] = 1
-        seq, _ = max_len_seq(nbits, state=state.astype(np.int8))
         chips_needed = -(-n_samples // min_hold)
+        period = 2 ** nbits - 1
+        # generate only what is needed (a 32-bit register has a period of 4e9 chips)
+        seq, _ = max_len_seq(nbits, state=state.astype(np.int8), length=min(period, chips_needed))
         reps = -(-chips_needed // seq.size)
         chips = np.tile(seq, reps)[:chips_needed]
         bits = np.repeat(chips, min_hold)[:n_samples]

@@ -26,8 +26,9 @@ by root-finding on the exact step response.  Thesis eq. 2.44, ``wn = atan(sqrt(1
 (tr sqrt(1-zeta^2))``, does not reproduce the thesis's own printed polynomials (3.2-3.3, 5.3-5.4): for
 tr = 2 s, zeta = 0.99 it gives wn = 0.50 rad/s while (3.2) implies wn = 1.60 rad/s; it is offered as
 ``definition="eq2.44"`` for comparison and both are reported.  The printed polynomials themselves imply
-wn*tr = 3.20 (cadence, with zeta = 0.999 rather than 0.99) and 2.90 (VO2, zeta = 0.90), against
-3.33 and 2.99 for the 10-90 % definition: consistent only approximately (seeds README).
+wn*tr = 3.20 with zeta = 0.999 rather than 0.99 (cadence: a 10-90 % rise time of 2.10 s, not 2 s) and
+wn*tr = 2.90 with zeta = 0.900 (VO2: 10-90 % rise times 199.1 s and 49.7 s for the stated 200 s and
+50 s): consistent with 10-90 % only approximately for the cadence loop, to 0.5 % for VO2.
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ state-space realisation and frequency responses.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 import control
 import numpy as np
