@@ -1,0 +1,335 @@
+"""The live 3D view of the patient, served by viser on its own port (loopback by default).
+
+What it draws, from the channels of the live frames (the same stream the dashboard charts):
+
+* **Motion capture (gait trials).**  Helen Hayes markers (NDT paper section II: "four on the waist, two on the thighs,
+  two on the knees, two on the shanks, two on the ankles, two on the toes, and two on the heels") from channels named
+  ``<stream>.<MARKER>_x_mm`` / ``_y_mm`` / ``_z_mm``, and the leg segments between them (pelvis ASIS-ASIS-SACR/PSIS,
+  thigh ASIS-KNE, shank KNE-ANK, foot ANK-HEE-TOE).  Millimetres become metres; the scene is centred horizontally on
+  the pelvis (or on all markers) so that a walker on a treadmill, or a bench anywhere in the lab, stays in view.
+* **Orthosis legs (work-rate tests).**  From ``*hip_angle_rad`` / ``*knee_angle_rad`` (or ``_deg``) channels with
+  ``left``/``right`` in the name: thesis eqs. 4.15-4.16, ``theta_1 = 3 pi / 2 + theta_h``, ``theta_2 = theta_1 -
+  theta_k``, the anticlockwise angles of thigh and shank from the walking direction (thesis Fig. 4.3), so a segment
+  of length L ends at ``(L cos theta, L sin theta)`` in the sagittal plane (x forward, z up).  Segment lengths are ours
+  (the thesis gives none): thigh and shank 0.43 m (0.245 of a 1.75 m body height, Winter's segment proportions),
+  hip joints 0.92 m high and 0.18 m apart.
+* **Rope forces (NDT trainer).**  The two ropes are attached at the ASIS (NDT paper section II), so each load cell's
+  force is an arrow starting at the ASIS marker (or a default ASIS position without motion capture), 0.01 m per lb,
+  at most 0.6 m.  The paper does not give the rope direction; we draw the pull forward (walking direction), which is
+  how the therapist's pull motivates the step (NDT paper section III).  A tared channel (``*_force_lb_tared``) is
+  preferred to the raw one; slack (<= 0 lb) draws no arrow.
+
+Left is the Okabe-Ito blue and right a darkened vermillion, the dashboard's colours (frontend_static/css/app.css).
+
+Runtime: :meth:`LiveScene.on_frame` runs on the web service's asyncio loop for every published frame and only keeps
+a reference to the newest one (O(1), never blocks).  A daemon thread turns the newest frame into geometry at most
+``max_hz`` times per second and only while a browser is connected.  The scene follows one session at a time (the one
+that published last, keeping it while it runs) and stops when that session ends (a final "ended" label).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+LEFT_RGB = (0, 114, 178)  # #0072b2
+RIGHT_RGB = (184, 78, 0)  # #b84e00
+CENTRE_RGB = (74, 85, 97)  # #4a5561
+SIDE_RGB = {"left": LEFT_RGB, "right": RIGHT_RGB, None: CENTRE_RGB}
+
+THIGH_M = 0.43
+SHANK_M = 0.43
+HIP_HEIGHT_M = 0.92
+HIP_HALF_WIDTH_M = 0.09
+ASIS_DEFAULT_M = {"left": (0.06, 0.12, 1.0), "right": (0.06, -0.12, 1.0)}
+ARROW_M_PER_LB = 0.01
+ARROW_MAX_M = 0.6
+MAX_UPDATE_HZ = 30.0
+ENDED_STATES = frozenset({"completed", "aborted", "faulted", "interrupted"})
+
+#: Helen Hayes segments per side (``S`` = L or R); a segment is drawn when both markers are present
+SIDE_SEGMENTS = (("ASI", "KNE"), ("KNE", "ANK"), ("ANK", "HEE"), ("HEE", "TOE"), ("ANK", "TOE"), ("THI", "KNE"),
+                 ("TIB", "ANK"))
+PELVIS_SEGMENTS = (("LASI", "RASI"), ("LASI", "SACR"), ("RASI", "SACR"), ("LASI", "LPSI"), ("RASI", "RPSI"),
+                   ("LPSI", "RPSI"))
+PELVIS_MARKERS = ("LASI", "RASI", "SACR", "LPSI", "RPSI")
+
+_MARKER = re.compile(r"^(?:[^.]*\.)?([A-Z][A-Z0-9]{2,})_([xyz])_mm$")
+_JOINT = re.compile(r"^(?:[^.]*\.)?(?:.*?(left|right|l|r)_)?(hip|knee)_angle_(rad|deg)$", re.IGNORECASE)
+_FORCE = re.compile(r"^(?:[^.]*\.)?(left|right)_force_lb(_tared)?$")
+
+Vec3 = tuple[float, float, float]
+
+
+def _finite(x: Any) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x)
+
+
+def side_of_marker(name: str) -> str | None:
+    """Helen Hayes names start with L or R (LASI, RHEE); SACR and the like belong to neither side."""
+    if name[0] == "L":
+        return "left"
+    if name[0] == "R":
+        return "right"
+    return None
+
+
+def markers_from_values(values: Mapping[str, Any]) -> dict[str, Vec3]:
+    """``{"mocap.LHEE_x_mm": 10.0, ...}`` -> ``{"LHEE": (x, y, z)}`` in metres; incomplete or NaN markers dropped."""
+    parts: dict[str, dict[str, float]] = {}
+    for key, v in values.items():
+        m = _MARKER.match(key)
+        if m and _finite(v):
+            parts.setdefault(m.group(1), {})[m.group(2)] = float(v) / 1000.0
+    return {name: (p["x"], p["y"], p["z"]) for name, p in parts.items() if len(p) == 3}
+
+
+def centre_horizontally(markers: Mapping[str, Vec3]) -> dict[str, Vec3]:
+    """Shift x and y so that the pelvis markers (or all markers) are centred on the origin; z is kept."""
+    ref = [markers[n] for n in PELVIS_MARKERS if n in markers] or list(markers.values())
+    if not ref:
+        return {}
+    cx = sum(p[0] for p in ref) / len(ref)
+    cy = sum(p[1] for p in ref) / len(ref)
+    return {n: (p[0] - cx, p[1] - cy, p[2]) for n, p in markers.items()}
+
+
+def marker_segments(markers: Mapping[str, Vec3]) -> list[tuple[Vec3, Vec3, str | None]]:
+    """Leg and pelvis segments between the markers present: ``(start, end, side)``."""
+    out: list[tuple[Vec3, Vec3, str | None]] = []
+    for a, b in PELVIS_SEGMENTS:
+        if a in markers and b in markers:
+            side = side_of_marker(a) if side_of_marker(a) == side_of_marker(b) else None
+            out.append((markers[a], markers[b], side))
+    for s, side in (("L", "left"), ("R", "right")):
+        for a, b in SIDE_SEGMENTS:
+            if s + a in markers and s + b in markers:
+                out.append((markers[s + a], markers[s + b], side))
+    return out
+
+
+def joint_angles_from_values(values: Mapping[str, Any]) -> dict[str | None, dict[str, float]]:
+    """``{"left": {"hip": rad, "knee": rad}, ...}`` from ``*hip_angle_rad``-like channels (degrees converted)."""
+    legs: dict[str | None, dict[str, float]] = {}
+    for key, v in values.items():
+        m = _JOINT.match(key)
+        if not m or not _finite(v):
+            continue
+        raw_side = (m.group(1) or "").lower()
+        side = {"left": "left", "l": "left", "right": "right", "r": "right"}.get(raw_side)
+        angle = float(v) if m.group(3).lower() == "rad" else math.radians(float(v))
+        legs.setdefault(side, {})[m.group(2).lower()] = angle
+    return {s: a for s, a in legs.items() if "hip" in a and "knee" in a}
+
+
+def orthosis_leg(hip_m: Vec3, theta_h_rad: float, theta_k_rad: float,
+                 thigh_m: float = THIGH_M, shank_m: float = SHANK_M) -> tuple[Vec3, Vec3, Vec3]:
+    """Hip, knee and ankle of one orthosis leg from the Lokomat's joint angles (thesis eqs. 4.15-4.16, Fig. 4.3).
+
+    ``theta_1 = 3 pi / 2 + theta_h`` and ``theta_2 = theta_1 - theta_k`` are the anticlockwise angles of thigh and
+    shank from the walking direction x, in the sagittal plane x-z (z up).
+    """
+    theta1 = 1.5 * math.pi + theta_h_rad
+    theta2 = theta1 - theta_k_rad
+    hx, hy, hz = hip_m
+    knee = (hx + thigh_m * math.cos(theta1), hy, hz + thigh_m * math.sin(theta1))
+    ankle = (knee[0] + shank_m * math.cos(theta2), hy, knee[2] + shank_m * math.sin(theta2))
+    return hip_m, knee, ankle
+
+
+def rope_forces_from_values(values: Mapping[str, Any]) -> dict[str, float]:
+    """``{"left": lb, "right": lb}``; a tared channel wins over the raw one."""
+    raw: dict[str, float] = {}
+    tared: dict[str, float] = {}
+    for key, v in values.items():
+        m = _FORCE.match(key)
+        if m and _finite(v):
+            (tared if m.group(2) else raw)[m.group(1)] = float(v)
+    return {**raw, **tared}
+
+
+def rope_arrows(forces: Mapping[str, float], markers: Mapping[str, Vec3]) -> list[tuple[Vec3, Vec3, str]]:
+    """Arrows at the ASIS: ``(start, end, side)``, forward, 0.01 m per lb up to 0.6 m; slack ropes draw nothing."""
+    out = []
+    for side, f in sorted(forces.items()):
+        if f <= 0.0:
+            continue
+        start = markers.get("LASI" if side == "left" else "RASI", ASIS_DEFAULT_M[side])
+        length = min(ARROW_MAX_M, ARROW_M_PER_LB * f)
+        out.append((start, (start[0] + length, start[1], start[2]), side))
+    return out
+
+
+@dataclass
+class SceneModel:
+    """Everything the scene shows for one frame (metres, viser's z-up world)."""
+
+    points: list[Vec3] = field(default_factory=list)
+    point_sides: list[str | None] = field(default_factory=list)
+    segments: list[tuple[Vec3, Vec3, str | None]] = field(default_factory=list)
+    arrows: list[tuple[Vec3, Vec3, str]] = field(default_factory=list)
+    label: str = ""
+
+
+def build_model(session_id: int, frame: Mapping[str, Any]) -> SceneModel:
+    """A frame of the live stream -> the geometry of the scene (pure function, unit-tested)."""
+    values = frame.get("values") or {}
+    model = SceneModel()
+    markers = centre_horizontally(markers_from_values(values))
+    for name, p in sorted(markers.items()):
+        model.points.append(p)
+        model.point_sides.append(side_of_marker(name))
+    model.segments.extend(marker_segments(markers))
+    for side, a in sorted(joint_angles_from_values(values).items(), key=lambda kv: str(kv[0])):
+        y = {"left": HIP_HALF_WIDTH_M, "right": -HIP_HALF_WIDTH_M}.get(side, 0.0)  # type: ignore[arg-type]
+        hip, knee, ankle = orthosis_leg((0.0, y, HIP_HEIGHT_M), a["hip"], a["knee"])
+        model.segments.append((hip, knee, side))
+        model.segments.append((knee, ankle, side))
+        model.points.extend((hip, knee, ankle))
+        model.point_sides.extend((side, side, side))
+    model.arrows = rope_arrows(rope_forces_from_values(values), markers)
+    state = frame.get("state", "")
+    phase = frame.get("phase")
+    model.label = f"session {session_id} · {state}" + (f" · {phase}" if phase and state not in ENDED_STATES else "")
+    return model
+
+
+class LiveScene:
+    """The viser server and its scene.  ``LiveScene(host, port)``; ``on_frame(session_id, frame)``; ``stop()``."""
+
+    def __init__(self, host: str, port: int, *, max_hz: float = MAX_UPDATE_HZ) -> None:
+        import viser  # imported here: the service runs without the 3D view when viser is disabled
+
+        self.server = viser.ViserServer(host=host, port=port, label="RehabLoop 3D view", verbose=False)
+        self.host = self.server.get_host()
+        self.port = self.server.get_port()
+        self.min_period_s = 1.0 / max_hz
+        self.session_id: int | None = None
+        self.ended = False
+        self.updates = 0
+        self.model: SceneModel | None = None
+        self._latest: tuple[int, Mapping[str, Any]] | None = None
+        self._last_seen_wall = 0.0
+        self._wake = threading.Event()
+        self._stopping = threading.Event()
+        self._handles: dict[str, Any] = {}
+        self._shapes: dict[str, tuple[int, ...]] = {}
+        scene = self.server.scene
+        scene.set_up_direction("+z")
+        scene.add_grid("/ground", width=3.0, height=3.0, cell_size=0.25, section_size=1.0)
+        self._handles["label"] = scene.add_label("/label", "waiting for a session", position=(0.0, 0.0, 1.55),
+                                                 font_size_mode="screen", font_screen_scale=1.6,
+                                                 anchor="bottom-center")
+        self.server.initial_camera.position = (1.7, -1.9, 1.3)
+        self.server.initial_camera.look_at = (0.0, 0.0, 0.7)
+        gui = self.server.gui
+        # no share button: it would open a tunnel to an outside server, and this view must stay on the machine
+        gui.configure_theme(show_share_button=False, show_logo=False, brand_color=(11, 92, 171))
+        gui.add_markdown("**RehabLoop live view.** Left side blue, right side vermillion; rope forces are arrows "
+                         "at the ASIS (1 cm per lb).")
+        gui.main_panel.minimize()
+        self.server.on_client_connect(lambda _client: self._wake.set())
+        self._thread = threading.Thread(target=self._run, name="viser-scene", daemon=True)
+        self._thread.start()
+
+    @property
+    def url(self) -> str:
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "") else self.host
+        return f"http://{host}:{self.port}/"
+
+    # -- the asyncio loop calls this for every frame: keep it O(1) ------------------------------------------
+    def on_frame(self, session_id: int, frame: Mapping[str, Any]) -> None:
+        now = time.monotonic()
+        current = self.session_id
+        if current is not None and session_id != current and not self.ended and now - self._last_seen_wall < 2.0:
+            return  # keep following the running session
+        if session_id == current and self.ended:
+            return  # that session ended: the view stays stopped until another session streams
+        if session_id != current:
+            self.ended = False
+        self.session_id = session_id
+        self._last_seen_wall = now
+        self._latest = (session_id, frame)
+        self._wake.set()
+
+    def stop(self) -> None:
+        self._stopping.set()
+        self._wake.set()
+        self._thread.join(timeout=2.0)
+        try:
+            self.server.stop()
+        except Exception:  # noqa: BLE001 - shutting down anyway
+            log.exception("viser did not stop cleanly")
+
+    # -- the scene thread -----------------------------------------------------------------------------------
+    def _run(self) -> None:
+        last = 0.0
+        while not self._stopping.is_set():
+            self._wake.wait(timeout=1.0)
+            self._wake.clear()
+            if self._stopping.is_set():
+                break
+            wait = self.min_period_s - (time.monotonic() - last)
+            if wait > 0:
+                time.sleep(wait)
+            latest = self._latest
+            if latest is None or not self.server.get_clients():
+                continue  # nobody watches: do no work (a connecting browser wakes us)
+            last = time.monotonic()
+            try:
+                self._apply(*latest)
+            except Exception:  # noqa: BLE001 - the 3D view must never take the service down
+                log.exception("3D view update failed")
+
+    def _apply(self, session_id: int, frame: Mapping[str, Any]) -> None:
+        model = build_model(session_id, frame)
+        if frame.get("state") in ENDED_STATES:
+            self.ended = True
+            model.label += " · view stopped"
+        self.model = model
+        scene = self.server.scene
+        self._handles["label"].text = model.label
+
+        pts = np.array(model.points or [(0.0, 0.0, 0.0)], dtype=np.float32)
+        cols = np.array([SIDE_RGB[s] for s in model.point_sides] or [CENTRE_RGB], dtype=np.uint8)
+        self._put("points", (len(pts),), lambda: scene.add_point_cloud(
+            "/patient/points", pts, cols, point_size=0.035, point_shape="circle"), points=pts, colors=cols,
+            visible=bool(model.points))
+
+        segs = np.array([(a, b) for a, b, _ in model.segments] or [((0, 0, 0), (0, 0, 0))], dtype=np.float32)
+        seg_cols = np.array([(SIDE_RGB[s], SIDE_RGB[s]) for _, _, s in model.segments] or [(CENTRE_RGB, CENTRE_RGB)],
+                            dtype=np.uint8)
+        self._put("segments", (len(segs),), lambda: scene.add_line_segments(
+            "/patient/segments", segs, seg_cols, thickness=0.02), points=segs, colors=seg_cols,
+            visible=bool(model.segments))
+
+        arr = np.array([(a, b) for a, b, _ in model.arrows] or [((0, 0, 0), (0.001, 0, 0))], dtype=np.float32)
+        arr_cols = np.array([SIDE_RGB[s] for _, _, s in model.arrows] or [CENTRE_RGB], dtype=np.uint8)
+        self._put("arrows", (len(arr),), lambda: scene.add_arrows(
+            "/patient/ropes", arr, arr_cols, shaft_radius=0.012, head_radius=0.03, head_length=0.06),
+            points=arr, colors=arr_cols, visible=bool(model.arrows))
+        self.updates += 1
+
+    def _put(self, key: str, shape: tuple[int, ...], create: Any, *, points: np.ndarray, colors: np.ndarray,
+             visible: bool) -> None:
+        """Update a node in place, or create it again when its number of elements changed."""
+        handle = self._handles.get(key)
+        if handle is None or self._shapes.get(key) != shape:
+            if handle is not None:
+                handle.remove()
+            handle = create()
+            self._handles[key] = handle
+            self._shapes[key] = shape
+        else:
+            handle.points = points
+            handle.colors = colors
+        handle.visible = visible
