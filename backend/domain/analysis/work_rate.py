@@ -39,6 +39,13 @@ Bias of the absolute-value sum (thesis 4.3.7, eqs. 4.33-4.40) -- shown to the cl
    moduli; the thesis (4.5) saw this in the final passive phase and recommends not showing the estimate
    to the subject there.
 
+Measured on the simulator (docs/work_rate.md): item 2 dominates.  With passive fits of 75-85 % the
+offset is 5-8 W, and a subject truly producing 14 W reads about 7 W (5 Hz) or 8 W (100 Hz).  We therefore
+also offer ``corrected_w`` (our extension, not the thesis's): each segment's filtered modulus is mapped
+back through the folded-normal mean (:func:`rectification_corrected_w`) before summing.  It reads within
+a few percent of the truth at 100 Hz and 80-85 % of it at 5 Hz (the rest is lost to the 5 Hz sampling of
+the gait), at the price of a +2-3 W reading for a passive subject.  ``estimate_w`` stays the thesis's.
+
 Runtime use: :class:`WorkRateEstimator` is the step object the loop calls once per orthosis sample
 (plain Python, no numpy).  The passive model is fitted at the end of the passive phase with
 :func:`backend.domain.analysis.passive_force_model.calibrate_passive_model`, which also computes the

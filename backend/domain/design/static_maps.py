@@ -340,6 +340,48 @@ class PiecewiseLinearMap:
         }
 
 
+def _cell_planes(
+    cell: NDArray[np.intp],
+    th: NDArray[np.float64],
+    tk: NDArray[np.float64],
+    y: NDArray[np.float64],
+    n_cells: int,
+    min_points: int,
+) -> list[tuple[float, float, float] | None]:
+    """Least-squares plane of each cell (None for cells with fewer than ``min_points`` points).
+
+    The 3x3 normal equations of all cells are built at once from per-cell sums (``bincount``) and solved
+    as one stacked system, centred on each cell's mean for conditioning; cells whose system is
+    singular fall back to ``lstsq``.  (One ``lstsq`` per cell was the slow part of model selection.)
+    """
+    cnt = np.bincount(cell, minlength=n_cells).astype(float)
+    safe = np.maximum(cnt, 1.0)
+    mh = np.bincount(cell, th, n_cells) / safe
+    mk = np.bincount(cell, tk, n_cells) / safe
+    my = np.bincount(cell, y, n_cells) / safe
+    u, v, w = th - mh[cell], tk - mk[cell], y - my[cell]
+    suu = np.bincount(cell, u * u, n_cells)
+    suv = np.bincount(cell, u * v, n_cells)
+    svv = np.bincount(cell, v * v, n_cells)
+    suw = np.bincount(cell, u * w, n_cells)
+    svw = np.bincount(cell, v * w, n_cells)
+    det = suu * svv - suv * suv
+    out: list[tuple[float, float, float] | None] = [None] * n_cells
+    scale = np.maximum(suu * svv, 1e-300)
+    for c in range(n_cells):
+        if cnt[c] < min_points:
+            continue
+        if det[c] > 1e-12 * scale[c]:
+            b = (svv[c] * suw[c] - suv[c] * svw[c]) / det[c]
+            k = (suu[c] * svw[c] - suv[c] * suw[c]) / det[c]
+        else:
+            sel = cell == c
+            coef, *_ = np.linalg.lstsq(np.column_stack([u[sel], v[sel]]), w[sel], rcond=None)
+            b, k = float(coef[0]), float(coef[1])
+        out[c] = (float(my[c] - b * mh[c] - k * mk[c]), float(b), float(k))
+    return out
+
+
 def fit_piecewise_linear_map(
     theta_h_rad: ArrayLike,
     theta_k_rad: ArrayLike,
@@ -387,17 +429,11 @@ def fit_piecewise_linear_map(
         planes=((0.0, 0.0, 0.0),) * (n * n),
     )
     cell = shell.cells(th, tk)
-    planes: list[tuple[float, float, float] | None] = [None] * (n * n)
-    for c in range(n * n):
-        sel = cell == c
-        m = int(np.count_nonzero(sel))
-        if m < min_points:
-            if method == "equal_count":
-                raise EmptyPartitionError(f"cell {c} holds {m} points (< {min_points})")
-            continue
-        phi = np.column_stack([np.ones(m), th[sel], tk[sel]])
-        coef, *_ = np.linalg.lstsq(phi, y_arr[sel], rcond=None)
-        planes[c] = (float(coef[0]), float(coef[1]), float(coef[2]))
+    planes = _cell_planes(cell, th, tk, y_arr, n * n, min_points)
+    if method == "equal_count":
+        short = [c for c in range(n * n) if planes[c] is None]
+        if short:
+            raise EmptyPartitionError(f"cells {short} hold fewer than {min_points} points")
     populated = [c for c in range(n * n) if planes[c] is not None]
     if not populated:
         raise EmptyPartitionError("no cell holds enough points")
