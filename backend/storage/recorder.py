@@ -19,7 +19,17 @@ from sqlalchemy import insert, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend.domain.runner.documents import Chunk, Document, EventDoc, LiveDoc, RunStart, RunStop, StateDoc
-from backend.storage.models import SampleChunk, SessionChannel, SessionEvent, SessionResult, TrainingSession
+from backend.storage.models import (
+    Patient,
+    SampleChunk,
+    SessionChannel,
+    SessionEvent,
+    SessionResult,
+    TrainingSession,
+)
+
+#: patient fields a completed protocol may set through ``results['patient_updates']``
+PATIENT_UPDATABLE = ("max_work_rate_w", "vo2_peak_ml_min")
 
 log = logging.getLogger(__name__)
 _LITTLE = sys.byteorder == "little"
@@ -132,3 +142,32 @@ class Recorder:
             db.execute(update(TrainingSession).where(TrainingSession.id == doc.session_id).values(
                 state=doc.state, reason=doc.reason, ended_at=now, elapsed_s=doc.t_s,
             ))
+            updates = doc.results.get("patient_updates") if isinstance(doc.results, dict) else None
+            if doc.state == "completed" and updates:
+                self._update_patient(db, doc.session_id, updates, now)
+
+    def _update_patient(self, db: Session, session_id: int, updates: dict, now: datetime) -> None:
+        """Apply what a completed protocol learnt about its patient (maximal work rate, force profile, VO2 model):
+        whitelisted scalar fields, and ``models`` merged by key.  Recorded as a session event."""
+        session = db.get(TrainingSession, session_id)
+        if session is None:
+            return
+        patient = db.get(Patient, session.patient_id)
+        if patient is None:
+            return
+        changed: dict = {}
+        for key in PATIENT_UPDATABLE:
+            if key in updates and updates[key] is not None:
+                changed[key] = {"from": getattr(patient, key), "to": updates[key]}
+                setattr(patient, key, updates[key])
+        models = updates.get("models")
+        if isinstance(models, dict) and models:
+            merged = dict(patient.models or {})
+            for k, v in models.items():
+                merged[k] = {**v, "session_id": session_id, "at": now.isoformat()} if isinstance(v, dict) else v
+            patient.models = merged
+            changed["models"] = sorted(models)
+        if changed:
+            patient.updated_at = now
+            db.add(SessionEvent(session_id=session_id, at=now, kind="setting", message="patient record updated",
+                                data={"patient_id": patient.id, "changes": changed}))

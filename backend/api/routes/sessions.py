@@ -60,6 +60,12 @@ def list_sessions(principal: Operator, db: SessionDep, manager: ManagerDep,
 
 @router.post("", status_code=201, response_model=SessionOut)
 def create_session(body: SessionIn, principal: Operator, db: SessionDep, manager: ManagerDep) -> SessionOut:
+    definition = manager.protocols.protocols.get(body.protocol)
+    if definition is not None and principal.role not in ("clinician", "admin"):
+        restricted = sorted(k for k in definition.clinician_only_params if body.params.get(k) not in (None, ""))
+        if restricted:
+            raise HTTPException(status.HTTP_403_FORBIDDEN,
+                                f"only a clinician may set {', '.join(restricted)} (a safety override)")
     s = manager.create(db, patient_id=body.patient_id, protocol=body.protocol, params=body.params, clock=body.clock,
                        preset=body.preset, seed=body.seed, user_id=principal.id)
     db.commit()

@@ -66,6 +66,15 @@ class RunContext(Protocol):
 
     def end_phase(self, reason: str) -> None: ...
 
+    def request_pause(self, reason: str) -> None:
+        """Pause the session (a suspender: a signal left its band); it stays paused until a person resumes."""
+        ...
+
+    @property
+    def realtime(self) -> bool:
+        """True under RealClock (a person may be watching live), False in fast simulated time."""
+        ...
+
     def fault(self, message: str) -> None: ...
 
     def set_live(self, key: str, value: Any) -> None: ...
@@ -112,6 +121,9 @@ class ProtocolDefinition(ABC):
     #: station kinds this protocol can run on (``None``: any)
     stations: ClassVar[tuple[str, ...] | None] = None
     Params: ClassVar[type[ProtocolParams]]
+    #: parameters only a clinician (or admin) may set, e.g. a safety override with its reason (audited with the
+    #: session's creation event)
+    clinician_only_params: ClassVar[tuple[str, ...]] = ()
 
     @abstractmethod
     def phases(self, params: ProtocolParams) -> list[Phase]:

@@ -244,6 +244,16 @@ class SessionRunner:
     def end_phase(self, reason: str) -> None:
         self._end_phase_reason = reason
 
+    def request_pause(self, reason: str) -> None:
+        """A protocol's suspender pauses the session (e.g. heart rate above its ceiling); a person resumes."""
+        if self.state == SessionState.RUNNING:
+            self.alarm("high", "suspended", reason)
+            self._commands.put(("pause", None, {"reason": reason}))
+
+    @property
+    def realtime(self) -> bool:
+        return self.clock.realtime
+
     def fault(self, message: str) -> None:
         self.supervisor.trip(Fault("protocol", message, None, self.t_s))
 
