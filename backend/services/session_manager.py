@@ -117,6 +117,10 @@ class SessionManager:
         except KeyError as exc:
             raise Invalid("protocol", str(exc.args[0])) from None
         parsed = definition.parse_params(params)  # pydantic ValidationError -> 422 with field paths
+        try:
+            definition.check_patient(parsed, patient_dict(patient))
+        except ValueError as exc:
+            raise Invalid("patient_id", str(exc)) from None
         kind = self._station_kind(definition.id, preset)
         if self.stations.mode(kind) == "sim" and preset is None:
             preset = self.default_preset(definition.id)
@@ -191,7 +195,7 @@ class SessionManager:
                 session_id=session_id, definition=definition, params=params, station=station,
                 clock=RealClock() if clock == "realtime" else SimClock(), patient=patient, seed=seed,
                 subscribers=subscribers,
-                batch_s=self.batch_s, live_fps=self.live_fps,
+                batch_s=self.batch_s, live_fps=self.live_fps if self.live_publish is not None else 0.0,
             )
             runner.event("command", "start", {}, user_id=user_id)
             self.runners[session_id] = runner

@@ -61,6 +61,7 @@ register(
         protocols=("aba_gait", "device_check"),
         station="ndt",
         make_station=lambda seed, patient: make_ndt_station(seed, patient, PATIENT_1),
+        patient={"paretic_side": "left", "rope_force_limit_lb": 15.0},
         description="Hemiparetic walker on a BWS treadmill, left paretic, 70 steps/min at 0.35 m/s; "
         "two rope drives around G0, DPM-3 load cells, VZ4000 markers (Helen Hayes).",
     )
@@ -72,6 +73,7 @@ register(
         protocols=("aba_gait", "device_check"),
         station="ndt",
         make_station=lambda seed, patient: make_ndt_station(seed, patient, PATIENT_2),
+        patient={"paretic_side": "right", "rope_force_limit_lb": 15.0},
         description="Hemiparetic walker with very variable swing times, right paretic, 80 steps/min at "
         "0.45 m/s; same trainer hardware as Patient I.",
     )

@@ -133,6 +133,9 @@ class ProtocolDefinition(ABC):
     def create_run(self, params: ProtocolParams, station: StationInfo, patient: Mapping[str, Any]) -> ProtocolRun:
         """A fresh run object for one session."""
 
+    def check_patient(self, params: ProtocolParams, patient: Mapping[str, Any]) -> None:
+        """Raise ValueError when the patient record lacks what this protocol needs (checked at creation)."""
+
     def parse_params(self, raw: Mapping[str, Any] | None) -> ProtocolParams:
         return self.Params.model_validate(dict(raw or {}))
 

@@ -47,6 +47,8 @@ log = logging.getLogger(__name__)
 
 #: most points per channel in one live frame (the dashboard's charts need no more at 30 frames/s)
 LIVE_POINTS_PER_FRAME = 64
+#: streams with more channels than this publish only their newest values in live frames
+LIVE_SERIES_MAX_CHANNELS = 16
 
 
 class StationLatched(Exception):
@@ -54,28 +56,43 @@ class StationLatched(Exception):
 
 
 class _StreamBuffer:
-    __slots__ = ("spec", "columns", "t", "v", "n_channels", "live_t", "live_v")
+    __slots__ = ("spec", "columns", "order", "t", "v", "n_channels", "live_t", "live_v", "live_series")
 
     def __init__(self, spec: StreamSpec) -> None:
         self.spec = spec
         self.columns = {c.name: i for i, c in enumerate(spec.channels)}
+        self.order = tuple(self.columns)
         self.n_channels = len(spec.channels)
         self.t = array("d")
         self.v = array("d")
         self.live_t = array("d")
         self.live_v = array("d")
+        #: wide streams (motion capture: 48 channels) send only their newest values live, no series
+        self.live_series = self.n_channels <= LIVE_SERIES_MAX_CHANNELS
 
     def add(self, t_s: float, values: Mapping[str, float]) -> None:
-        row = [math.nan] * self.n_channels
-        cols = self.columns
-        for name, value in values.items():
-            i = cols.get(name)
-            if i is not None:
-                row[i] = value
+        if len(values) == self.n_channels and tuple(values) == self.order:
+            row = values.values()  # the usual case: a sample with every channel, in the spec's order
+        else:
+            full = [math.nan] * self.n_channels
+            cols = self.columns
+            for name, value in values.items():
+                i = cols.get(name)
+                if i is not None:
+                    full[i] = value
+            row = full  # type: ignore[assignment]
         self.t.append(t_s)
         self.v.extend(row)
-        self.live_t.append(t_s)
-        self.live_v.extend(row)
+        if self.live_series:
+            self.live_t.append(t_s)
+            self.live_v.extend(row)
+        else:  # keep just the newest row
+            if len(self.live_t):
+                self.live_t[0] = t_s
+                self.live_v[:] = array("d", row)
+            else:
+                self.live_t.append(t_s)
+                self.live_v.extend(row)
 
     def take(self) -> tuple[array, array]:
         t, v = self.t, self.v
@@ -122,7 +139,8 @@ class SessionRunner:
         self.period_s = 1.0 / self.control_rate_hz
         self.supervisor = supervisor or SafetySupervisor(station.info, self.period_s)
         self.batch_s = batch_s
-        self.live_period_s = 1.0 / live_fps
+        #: live frames at most this often (wall time); live_fps <= 0: none (nobody watches, e.g. the CLI)
+        self.live_period_s = 1.0 / live_fps if live_fps > 0 else math.inf
         self.max_duration_s = max_duration_s
 
         self.state = SessionState.CREATED
@@ -395,6 +413,9 @@ class SessionRunner:
             if now_wall >= next_live_wall:
                 self._publish_live()
                 next_live_wall = now_wall + self.live_period_s
+            elif self.live_period_s == math.inf and k % 4096 == 0:
+                for buf in self._buffers.values():  # nobody watches: keep the live buffers from growing
+                    buf.take_live()
         self._flush()
 
     def _handle_commands(self) -> bool:
@@ -514,10 +535,16 @@ class SessionRunner:
             ts = [t[i] for i in idx]
             newest_t = t[-1] if newest_t is None else max(newest_t, t[-1])
             m = buf.n_channels
+            prefix = buf.spec.name + "."
+            if not buf.live_series:
+                last = (n - 1) * m
+                for name, col in buf.columns.items():
+                    values[prefix + name] = _json_float(v[last + col])
+                continue
             for name, col in buf.columns.items():
                 col_vals = [_json_float(v[i * m + col]) for i in idx]
-                series[f"{buf.spec.name}.{name}"] = [ts, col_vals]
-                values[f"{buf.spec.name}.{name}"] = col_vals[-1]
+                series[prefix + name] = [ts, col_vals]
+                values[prefix + name] = col_vals[-1]
         phase = self.phase
         frame = {
             "type": "frame",

@@ -35,8 +35,9 @@ class SafetySupervisor:
         self._last_cmd: dict[str, float] = {a.name: a.safe_value for a in info.actuators}
         self._last_sample_t: dict[str, float] = {}
         self._start_t: float = 0.0
-        self._ranges = {
-            (s.name, c.name): (c.low, c.high) for s in info.streams for c in s.channels
+        #: stream -> channel -> (low, high)
+        self._ranges: dict[str, dict[str, tuple[float, float]]] = {
+            s.name: {c.name: (c.low, c.high) for c in s.channels} for s in info.streams
         }
         # silence allowed per stream: watchdog_periods of its own period, plus one control period because
         # samples are only seen at control ticks
@@ -99,19 +100,21 @@ class SafetySupervisor:
 
     def observe(self, samples: Iterable[Sample], t_s: float) -> Fault | None:
         """Check a batch of new samples and every stream's silence at session time ``t_s``."""
+        ranges_of = self._ranges
         for smp in samples:
             self._last_sample_t[smp.stream] = smp.t_s
+            ranges = ranges_of.get(smp.stream)
+            if ranges is None:
+                continue
             for name, value in smp.values.items():
-                lo_hi = self._ranges.get((smp.stream, name))
-                if lo_hi is None:
+                lo_hi = ranges.get(name)
+                # NaN fails both comparisons: a gap (an occluded marker) is not a fault, so test it last
+                if lo_hi is None or lo_hi[0] <= value <= lo_hi[1] or value != value:
                     continue
-                if math.isnan(value):
-                    continue  # a gap (e.g. an occluded marker) is not a fault
-                if not (lo_hi[0] <= value <= lo_hi[1]):
-                    return self.trip(
-                        Fault("out_of_range", f"{smp.stream}.{name} = {value:g} outside "
-                              f"[{lo_hi[0]:g}, {lo_hi[1]:g}]", smp.stream, t_s)
-                    )
+                return self.trip(
+                    Fault("out_of_range", f"{smp.stream}.{name} = {value:g} outside "
+                          f"[{lo_hi[0]:g}, {lo_hi[1]:g}]", smp.stream, t_s)
+                )
         for stream, last in self._last_sample_t.items():
             silent = t_s - last
             if silent > self._silence_s[stream]:
