@@ -14,7 +14,7 @@ from fastapi.staticfiles import StaticFiles
 from backend import __version__
 from backend.api import errors
 from backend.api.live import LiveHub
-from backend.api.routes import auth, catalog, health, live, patients, safety, sessions, users
+from backend.api.routes import auth, catalog, health, live, patients, safety, scene, sessions, users
 from backend.core.database import make_engine, make_session_factory
 from backend.core.settings import PROJECT_ROOT, Settings, get_settings
 from backend.domain.devices.registry import StationRegistry
@@ -79,20 +79,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         n = manager.mark_interrupted()
         if n:
             log.warning("%d session(s) found unfinished at start-up marked interrupted", n)
-        scene = None
+        live_scene = None
         if settings.viser_enabled:
             try:
                 from backend.api.scene import LiveScene
 
-                scene = LiveScene(settings.viser_host, settings.viser_port)
-                hub.listeners.append(scene.on_frame)
-                app.state.scene = scene
+                live_scene = LiveScene(settings.viser_host, settings.viser_port)
+                hub.listeners.append(live_scene.on_frame)
+                app.state.scene = live_scene
             except Exception:  # noqa: BLE001 - the 3D view is optional; the service runs without it
                 log.exception("3D view (viser) could not start")
         yield
         manager.close()
-        if scene is not None:
-            scene.stop()
+        if live_scene is not None:
+            live_scene.stop()
         engine.dispose()
 
     app = FastAPI(title="RehabLoop", version=__version__, lifespan=lifespan, docs_url="/docs",
@@ -104,7 +104,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.live_hub = hub
     app.state.scene = None
     errors.install(app)
-    for r in (health, auth, users, patients, catalog, sessions, safety, live):
+    for r in (health, auth, users, patients, catalog, sessions, safety, live, scene):
         app.include_router(r.router, prefix=API_PREFIX)
     _include_optional(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)

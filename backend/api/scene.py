@@ -5,8 +5,13 @@ What it draws, from the channels of the live frames (the same stream the dashboa
 * **Motion capture (gait trials).**  Helen Hayes markers (NDT paper section II: "four on the waist, two on the thighs,
   two on the knees, two on the shanks, two on the ankles, two on the toes, and two on the heels") from channels named
   ``<stream>.<MARKER>_x_mm`` / ``_y_mm`` / ``_z_mm``, and the leg segments between them (pelvis ASIS-ASIS-SACR/PSIS,
-  thigh ASIS-KNE, shank KNE-ANK, foot ANK-HEE-TOE).  Millimetres become metres; the scene is centred horizontally on
-  the pelvis (or on all markers) so that a walker on a treadmill, or a bench anywhere in the lab, stays in view.
+  thigh ASIS-KNE, shank KNE-ANK, foot ANK-HEE-TOE).  Millimetres become metres.  A tracker has its own axes (the
+  NDT simulator's: y up, a random heading), so the scene does not assume them: it draws the walker in a *body
+  frame* found from the markers themselves (:func:`body_frame`: up from the feet to the pelvis, left from RASI to
+  LASI, forward = left x up, origin on the floor under the pelvis), smoothed over time by :class:`LiveScene`, so
+  the walker stands upright in the middle of the view whatever the lab.  Without pelvis and foot markers the lab's
+  own z is taken as up and the markers are only centred horizontally.  (The gait analysis finds its axes by a plane
+  fit over a whole trial, backend/domain/analysis/gait_events.py; a live view needs an answer per frame, cheaply.)
 * **Orthosis legs (work-rate tests).**  From ``*hip_angle_rad`` / ``*knee_angle_rad`` (or ``_deg``) channels with
   ``left``/``right`` in the name: thesis eqs. 4.15-4.16, ``theta_1 = 3 pi / 2 + theta_h``, ``theta_2 = theta_1 -
   theta_k``, the anticlockwise angles of thigh and shank from the walking direction (thesis Fig. 4.3), so a segment
@@ -54,6 +59,8 @@ ASIS_DEFAULT_M = {"left": (0.06, 0.12, 1.0), "right": (0.06, -0.12, 1.0)}
 ARROW_M_PER_LB = 0.01
 ARROW_MAX_M = 0.6
 MAX_UPDATE_HZ = 30.0
+#: an occluded marker is drawn at its last position for this long (a camera loses a marker for a few frames)
+OCCLUSION_HOLD_S = 0.3
 ENDED_STATES = frozenset({"completed", "aborted", "faulted", "interrupted"})
 
 #: Helen Hayes segments per side (``S`` = L or R); a segment is drawn when both markers are present
@@ -101,6 +108,89 @@ def centre_horizontally(markers: Mapping[str, Vec3]) -> dict[str, Vec3]:
     cx = sum(p[0] for p in ref) / len(ref)
     cy = sum(p[1] for p in ref) / len(ref)
     return {n: (p[0] - cx, p[1] - cy, p[2]) for n, p in markers.items()}
+
+
+FOOT_MARKERS = ("LHEE", "RHEE", "LTOE", "RTOE", "LANK", "RANK")
+
+
+def _sub(a: Vec3, b: Vec3) -> Vec3:
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+def _dot(a: Vec3, b: Vec3) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a: Vec3, b: Vec3) -> Vec3:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _unit(a: Vec3) -> Vec3 | None:
+    n = math.sqrt(_dot(a, a))
+    return (a[0] / n, a[1] / n, a[2] / n) if n > 1e-9 else None
+
+
+def _mean(ps: list[Vec3]) -> Vec3:
+    k = len(ps)
+    return (sum(p[0] for p in ps) / k, sum(p[1] for p in ps) / k, sum(p[2] for p in ps) / k)
+
+
+#: a body frame: origin (on the floor under the pelvis) and the forward, left and up unit vectors, lab coordinates
+Frame = tuple[Vec3, Vec3, Vec3, Vec3]
+
+
+def body_frame(markers: Mapping[str, Vec3]) -> Frame | None:
+    """The walker's frame from its markers: up = feet -> pelvis, left = RASI -> LASI (made orthogonal to up),
+    forward = left x up; origin on the floor (the lowest foot marker's height) under the pelvis centroid.
+
+    ``None`` without both ASIS and at least one foot marker.  Plain Python: it runs for every drawn frame.
+    """
+    if "LASI" not in markers or "RASI" not in markers:
+        return None
+    pelvis = [markers[n] for n in PELVIS_MARKERS if n in markers]
+    feet = [markers[n] for n in FOOT_MARKERS if n in markers]
+    if not feet:
+        return None
+    centre = _mean(pelvis)
+    up = _unit(_sub(centre, _mean(feet)))
+    if up is None:
+        return None
+    lat = _sub(markers["LASI"], markers["RASI"])
+    left = _unit(_sub(lat, tuple(_dot(lat, up) * u for u in up)))  # type: ignore[arg-type]
+    if left is None:
+        return None
+    forward = _cross(left, up)
+    floor = min(_dot(_sub(f, centre), up) for f in feet)  # <= 0: the lowest foot marker below the pelvis
+    origin = tuple(c + floor * u for c, u in zip(centre, up))
+    return origin, forward, left, up  # type: ignore[return-value]
+
+
+def to_body(markers: Mapping[str, Vec3], frame: Frame) -> dict[str, Vec3]:
+    """Lab coordinates -> (forward, left, up) coordinates of ``frame``."""
+    origin, fx, fy, fz = frame
+    out = {}
+    for n, p in markers.items():
+        d = _sub(p, origin)
+        out[n] = (_dot(d, fx), _dot(d, fy), _dot(d, fz))
+    return out
+
+
+def smooth_frame(old: Frame | None, new: Frame | None, alpha: float = 0.1) -> Frame | None:
+    """Exponential smoothing of a body frame (the feet move at every step; the view should not sway with them).
+
+    The origin follows the pelvis quickly (the walker stays centred), the axes slowly; they are re-orthonormalised.
+    """
+    if new is None or old is None:
+        return new
+    mix = lambda a, b, k: tuple((1 - k) * x + k * y for x, y in zip(a, b))  # noqa: E731
+    up = _unit(mix(old[3], new[3], alpha))  # type: ignore[arg-type]
+    left0 = mix(old[2], new[2], alpha)
+    if up is None:
+        return new
+    left = _unit(_sub(left0, tuple(_dot(left0, up) * u for u in up)))  # type: ignore[arg-type]
+    if left is None:
+        return new
+    return mix(old[0], new[0], 0.5), _cross(left, up), left, up  # type: ignore[return-value]
 
 
 def marker_segments(markers: Mapping[str, Vec3]) -> list[tuple[Vec3, Vec3, str | None]]:
@@ -180,11 +270,18 @@ class SceneModel:
     label: str = ""
 
 
-def build_model(session_id: int, frame: Mapping[str, Any]) -> SceneModel:
-    """A frame of the live stream -> the geometry of the scene (pure function, unit-tested)."""
+def build_model(session_id: int, frame: Mapping[str, Any], axes: Frame | None = None,
+                lab_markers: Mapping[str, Vec3] | None = None) -> SceneModel:
+    """A frame of the live stream -> the geometry of the scene (pure function, unit-tested).
+
+    ``axes``: the body frame to draw the markers in (the caller's smoothed one); by default this frame's own.
+    ``lab_markers``: the markers to draw (the caller's, with short occlusions bridged); by default this frame's.
+    """
     values = frame.get("values") or {}
     model = SceneModel()
-    markers = centre_horizontally(markers_from_values(values))
+    lab = dict(lab_markers) if lab_markers is not None else markers_from_values(values)
+    axes = axes or body_frame(lab)
+    markers = to_body(lab, axes) if axes is not None else centre_horizontally(lab)
     for name, p in sorted(markers.items()):
         model.points.append(p)
         model.point_sides.append(side_of_marker(name))
@@ -222,6 +319,10 @@ class LiveScene:
         self._wake = threading.Event()
         self._stopping = threading.Event()
         self._handles: dict[str, Any] = {}
+        self._axes: Frame | None = None
+        self._axes_session: int | None = None
+        self._seen: dict[str, tuple[Vec3, float]] = {}
+        self._generation = 0
         self._shapes: dict[str, tuple[int, ...]] = {}
         scene = self.server.scene
         scene.set_up_direction("+z")
@@ -284,6 +385,7 @@ class LiveScene:
             latest = self._latest
             if latest is None or not self.server.get_clients():
                 continue  # nobody watches: do no work (a connecting browser wakes us)
+            self._latest = None  # each frame is drawn once (viser replays the scene to browsers that join later)
             last = time.monotonic()
             try:
                 self._apply(*latest)
@@ -291,7 +393,17 @@ class LiveScene:
                 log.exception("3D view update failed")
 
     def _apply(self, session_id: int, frame: Mapping[str, Any]) -> None:
-        model = build_model(session_id, frame)
+        if session_id != self._axes_session:
+            self._axes, self._axes_session, self._seen = None, session_id, {}
+        now = time.monotonic()
+        lab = markers_from_values(frame.get("values") or {})
+        for name, p in lab.items():
+            self._seen[name] = (p, now)
+        for name, (p, at) in self._seen.items():  # a marker occluded for a moment keeps its last position
+            if name not in lab and now - at <= OCCLUSION_HOLD_S:
+                lab[name] = p
+        self._axes = smooth_frame(self._axes, body_frame(lab))
+        model = build_model(session_id, frame, self._axes, lab)
         if frame.get("state") in ENDED_STATES:
             self.ended = True
             model.label += " · view stopped"
@@ -301,32 +413,37 @@ class LiveScene:
 
         pts = np.array(model.points or [(0.0, 0.0, 0.0)], dtype=np.float32)
         cols = np.array([SIDE_RGB[s] for s in model.point_sides] or [CENTRE_RGB], dtype=np.uint8)
-        self._put("points", (len(pts),), lambda: scene.add_point_cloud(
-            "/patient/points", pts, cols, point_size=0.035, point_shape="circle"), points=pts, colors=cols,
+        self._put("points", (len(pts),), lambda name: scene.add_point_cloud(
+            name, pts, cols, point_size=0.035, point_shape="circle"), points=pts, colors=cols,
             visible=bool(model.points))
 
         segs = np.array([(a, b) for a, b, _ in model.segments] or [((0, 0, 0), (0, 0, 0))], dtype=np.float32)
         seg_cols = np.array([(SIDE_RGB[s], SIDE_RGB[s]) for _, _, s in model.segments] or [(CENTRE_RGB, CENTRE_RGB)],
                             dtype=np.uint8)
-        self._put("segments", (len(segs),), lambda: scene.add_line_segments(
-            "/patient/segments", segs, seg_cols, thickness=0.02), points=segs, colors=seg_cols,
+        self._put("segments", (len(segs),), lambda name: scene.add_line_segments(
+            name, segs, seg_cols, thickness=0.02), points=segs, colors=seg_cols,
             visible=bool(model.segments))
 
         arr = np.array([(a, b) for a, b, _ in model.arrows] or [((0, 0, 0), (0.001, 0, 0))], dtype=np.float32)
         arr_cols = np.array([SIDE_RGB[s] for _, _, s in model.arrows] or [CENTRE_RGB], dtype=np.uint8)
-        self._put("arrows", (len(arr),), lambda: scene.add_arrows(
-            "/patient/ropes", arr, arr_cols, shaft_radius=0.012, head_radius=0.03, head_length=0.06),
+        self._put("arrows", (len(arr),), lambda name: scene.add_arrows(
+            name, arr, arr_cols, shaft_radius=0.012, head_radius=0.03, head_length=0.06),
             points=arr, colors=arr_cols, visible=bool(model.arrows))
         self.updates += 1
 
     def _put(self, key: str, shape: tuple[int, ...], create: Any, *, points: np.ndarray, colors: np.ndarray,
              visible: bool) -> None:
-        """Update a node in place, or create it again when its number of elements changed."""
+        """Update a node in place, or replace it when its number of elements changed.
+
+        The replacement gets a new name: viser keeps the latest message per node name, so removing and re-adding
+        one name in quick succession can leave a client with the old geometry.
+        """
         handle = self._handles.get(key)
         if handle is None or self._shapes.get(key) != shape:
             if handle is not None:
                 handle.remove()
-            handle = create()
+            self._generation += 1
+            handle = create(f"/patient/{key}_{self._generation}")
             self._handles[key] = handle
             self._shapes[key] = shape
         else:

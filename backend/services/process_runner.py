@@ -43,7 +43,9 @@ def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN
     import gc
 
     gc.freeze()  # objects from the imports are never collected: keeps the collector's pauses short in the loop
-    out: "queue.SimpleQueue[Document | None]" = queue.SimpleQueue()
+    # every message to the parent goes through this queue and the one sender thread: two threads writing to the
+    # same pipe interleave their bytes and the parent reads garbage
+    out: "queue.SimpleQueue[tuple[str, Any] | None]" = queue.SimpleQueue()
     try:
         definition = default_registry().get(spec["protocol"])
         params = definition.parse_params(spec["params"])
@@ -52,7 +54,8 @@ def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN
                                                        patient=spec["patient"])
         runner = SessionRunner(
             session_id=spec["session_id"], definition=definition, params=params, station=station,
-            clock=RealClock(), patient=spec["patient"], seed=spec["seed"], subscribers=[out.put],
+            clock=RealClock(), patient=spec["patient"], seed=spec["seed"],
+            subscribers=[lambda doc: out.put(("doc", doc))],
             batch_s=spec["batch_s"], live_fps=spec["live_fps"],
         )
     except Exception as exc:  # noqa: BLE001 - report to the parent, which ends the session
@@ -61,10 +64,10 @@ def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN
 
     def sender() -> None:
         while True:
-            doc = out.get()
-            if doc is None:
+            msg = out.get()
+            if msg is None:
                 return
-            docs_conn.send(("doc", doc))
+            docs_conn.send(msg)
 
     def listener() -> None:
         import time
@@ -94,12 +97,12 @@ def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN
     th_send = threading.Thread(target=sender, daemon=True)
     th_send.start()
     threading.Thread(target=listener, daemon=True).start()
-    docs_conn.send(("ready", {"realtime_priority": realtime, "pid": os.getpid()}))
+    out.put(("ready", {"realtime_priority": realtime, "pid": os.getpid()}))
     runner.run_blocking()
-    docs_conn.send(("lateness", runner.lateness_s))
+    out.put(("lateness", runner.lateness_s))
+    out.put(("exit", None))
     out.put(None)
     th_send.join(10)
-    docs_conn.send(("exit", None))
 
 
 def _try_realtime_priority() -> bool:

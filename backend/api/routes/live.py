@@ -75,10 +75,12 @@ async def live_ws(websocket: WebSocket, session_id: int) -> None:
             if cookie and same_origin and authenticate_token(db, app.state.settings, cookie) is not None:
                 allowed = True
         exists = db.get(TrainingSession, session_id) is not None
+    # accept, then close with a reason code: a close before accept reaches a browser as a bare 1006, which a client
+    # cannot tell from a network drop
+    await websocket.accept()
     if not allowed or not exists:
         await websocket.close(code=4401 if not allowed else 4404)
         return
-    await websocket.accept()
     hub = app.state.live_hub
     q = hub.subscribe(session_id)
     try:

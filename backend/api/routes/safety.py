@@ -58,7 +58,27 @@ def rearm(name: str, principal: Clinical, request: Request, db: SessionDep, mana
 def alarms(principal: AnyUser, db: SessionDep, limit: int = 50) -> list[dict[str, Any]]:
     rows = db.scalars(select(SessionEvent).where(SessionEvent.kind.in_(["alarm", "estop"]))
                       .order_by(SessionEvent.id.desc()).limit(min(max(limit, 1), 500)))
+    rows = list(rows)
+    acked = {e.data.get("alarm_id") for e in db.scalars(select(SessionEvent).where(
+        SessionEvent.kind == "alarm_ack", SessionEvent.session_id.in_({e.session_id for e in rows})))}
     return [{"id": e.id, "session_id": e.session_id, "at": e.at.isoformat(), "t_s": e.t_s, "kind": e.kind,
-             "message": e.message, "level": e.data.get("level", "high")} for e in rows]
+             "message": e.message, "level": e.data.get("level", "high"), "code": e.data.get("code"),
+             "acknowledged": e.id in acked} for e in rows]
 
 
+
+
+@router.post("/alarms/{event_id}/ack")
+def acknowledge_alarm(event_id: int, principal: AnyUser, db: SessionDep) -> dict[str, Any]:
+    """A person acknowledges an alarm; recorded as a session event with who and when (audited)."""
+    alarm = db.get(SessionEvent, event_id)
+    if alarm is None or alarm.kind not in ("alarm", "estop"):
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no alarm {event_id}")
+    done = db.scalar(select(SessionEvent).where(SessionEvent.session_id == alarm.session_id,
+                                                SessionEvent.kind == "alarm_ack",
+                                                SessionEvent.message == f"alarm {event_id} acknowledged"))
+    if done is None:
+        db.add(SessionEvent(session_id=alarm.session_id, kind="alarm_ack", message=f"alarm {event_id} acknowledged",
+                            user_id=principal.id, data={"alarm_id": event_id, "alarm": alarm.message}))
+        db.commit()
+    return {"id": event_id, "acknowledged": True}

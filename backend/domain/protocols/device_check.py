@@ -16,7 +16,8 @@ from pydantic import Field
 from backend.domain.devices.base import ChannelSpec, Sample, StationInfo, StreamSpec
 from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolParams, ProtocolRun, RunContext
 
-#: a stream passes the rate check when its achieved rate is within this fraction of nominal
+#: a stream passes the rate check when its achieved rate is within its ``StreamSpec.rate_tolerance_fraction``
+#: of nominal (this default for clocked sensors; breath-by-breath streams set a wider band)
 RATE_TOLERANCE = 0.02
 
 
@@ -62,6 +63,7 @@ class DeviceCheckRun(ProtocolRun):
         self._counts = {s.name: 0 for s in station.streams}
         self._stream_t0: float | None = None
         self._stream_t1: float | None = None
+        self._active_s: float | None = None
 
     def derived_streams(self) -> Sequence[StreamSpec]:
         tared = tuple(
@@ -83,6 +85,7 @@ class DeviceCheckRun(ProtocolRun):
     def on_phase_end(self, phase: Phase, ctx: RunContext) -> None:
         if phase.name == "stream":
             self._stream_t1 = ctx.t_s
+            self._active_s = ctx.phase_elapsed_s  # paused time does not count: nothing is tallied while paused
 
     def step(self, t_s: float, samples: Sequence[Sample], ctx: RunContext) -> Mapping[str, float]:
         if self._phase == "tare":
@@ -110,9 +113,12 @@ class DeviceCheckRun(ProtocolRun):
         return {}
 
     def results(self, ctx: RunContext) -> dict[str, Any]:
-        t0 = self._stream_t0 if self._stream_t0 is not None else 0.0
-        t1 = self._stream_t1 if self._stream_t1 is not None else ctx.t_s
-        duration = max(t1 - t0, 1e-9)
+        if self._active_s is not None:
+            duration = max(self._active_s, 1e-9)
+        elif self._stream_t0 is not None and self._phase == "stream":
+            duration = max(ctx.phase_elapsed_s, 1e-9)  # ended during streaming (abort, e-stop)
+        else:
+            duration = 1e-9
         channels = []
         streams = []
         all_pass = True
@@ -121,7 +127,7 @@ class DeviceCheckRun(ProtocolRun):
             received = self._counts[s.name]
             rate = received / duration
             missing = max(0.0, expected - received)
-            rate_ok = abs(rate - s.rate_hz) <= RATE_TOLERANCE * s.rate_hz + 1.0 / duration
+            rate_ok = abs(rate - s.rate_hz) <= s.rate_tolerance_fraction * s.rate_hz + 1.0 / duration
             stream_pass = rate_ok
             streams.append({
                 "stream": s.name, "nominal_rate_hz": s.rate_hz, "achieved_rate_hz": round(rate, 3),

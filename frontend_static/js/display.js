@@ -1,0 +1,249 @@
+// Patient biofeedback display (/display/<token>): what the patient sees, read-only, for one session.
+//
+// It follows the frame's `patient_view` (set per phase by the protocol):
+//   "target": the target and the patient's estimate as a big bar and a short trace (work-rate tests, thesis 4.4:
+//             "the estimated work rate was displayed ... along with the reference work rate signal");
+//             a target without an estimate (VO2 control, thesis 5.3.4) shows the target only;
+//   "phase":  the phase, time left and guidance; for gait trials the asymmetry marker and its target band;
+//   "relax":  nothing but "Relax" (the final passive phase of SET/IET: the patient must not see feedback).
+// The values come from the frame's `display` object (frame.live.display on the server), documented in
+// docs/frontend.md.  The token scopes the page to one session; an expired or foreign token is refused.
+
+import { LiveSocket } from "./live_socket.js";
+import { latency } from "./metrics.js";
+
+const TRACE_S = 15;
+const ENDED = new Set(["completed", "aborted", "faulted", "interrupted"]);
+const token = decodeURIComponent(location.pathname.split("/").filter(Boolean).pop() || "");
+const $ = (id) => document.getElementById(id);
+
+const view = {
+  sessionId: null, phases: [], frame: null, pendingWallMs: null, raf: 0, trace: [], scaleMax: 0, mode: "info",
+  refused: false,
+};
+window.__rehabloop = window.__rehabloop || {};
+window.__rehabloop.display = view;
+
+function fmtClock(s) {
+  if (s === null || s === undefined || !Number.isFinite(s)) return "";
+  const t = Math.max(0, Math.ceil(s));
+  return `${Math.floor(t / 60)}:${String(t % 60).padStart(2, "0")}`;
+}
+
+/** Whole numbers from 10 up, one decimal below: what can be read at 4 m. */
+function num(x) {
+  if (x === null || x === undefined || !Number.isFinite(x)) return "–";
+  return Math.abs(x) >= 10 ? x.toFixed(0) : x.toFixed(1);
+}
+
+function show(mode) {
+  view.mode = mode;
+  $("d-target").hidden = mode !== "target";
+  $("d-phase-view").hidden = mode !== "phase";
+  $("d-relax").hidden = mode !== "relax";
+  $("d-info").hidden = mode !== "info";
+  document.body.dataset.view = mode;
+}
+
+function info(text, title = "") {
+  $("d-info-text").textContent = text;
+  $("d-phase").textContent = title;
+  $("d-time").textContent = "";
+  show("info");
+}
+
+function refuse() {
+  view.refused = true;
+  info("This display link has expired or is not valid. Please ask your therapist for a new one.", "");
+  document.body.dataset.refused = "true";
+  $("d-conn").hidden = true;
+}
+
+// ---------------------------------------------------------------- drawing
+function phaseTitle(name) {
+  const p = view.phases.find((x) => x.name === name);
+  return p ? p.title : name || "";
+}
+
+function niceCeil(x) {
+  if (!(x > 0)) return 10;
+  const p = 10 ** Math.floor(Math.log10(x));
+  for (const m of [1, 1.5, 2, 2.5, 3, 4, 5, 6, 8, 10]) if (m * p >= x) return m * p;
+  return 10 * p;
+}
+
+function drawTarget(f, d) {
+  const unit = d.unit || "";
+  const target = d.target ?? null;
+  const est = d.estimate ?? null;
+  const band = Array.isArray(d.band) ? d.band : null;
+  const want = Math.max(target ?? 0, band ? band[1] : 0, est ?? 0) * 1.25;
+  view.scaleMax = d.scale_max || Math.max(niceCeil(want), view.scaleMax * 0.999); // never jumps down
+  const pct = (x) => `${Math.max(0, Math.min(100, (100 * x) / view.scaleMax))}%`;
+  $("d-fill").hidden = est === null;
+  if (est !== null) $("d-fill").style.height = pct(est);
+  $("d-target-line").style.bottom = pct(target ?? 0);
+  $("d-target-line").hidden = target === null;
+  $("d-band").hidden = !band;
+  if (band) {
+    $("d-band").style.bottom = pct(band[0]);
+    $("d-band").style.height = `calc(${pct(band[1])} - ${pct(band[0])})`;
+  }
+  $("d-estimate").textContent = num(est);
+  $("d-target-value").textContent = num(target);
+  $("d-estimate-unit").textContent = unit;
+  $("d-target-unit").textContent = unit;
+  document.querySelector(".d-num-you").hidden = est === null;
+  let cue = d.message || "";
+  if (!cue && est !== null && target !== null) {
+    const lo = band ? band[0] : target * 0.9;
+    const hi = band ? band[1] : target * 1.1;
+    cue = est < lo ? "▲ a little more" : est > hi ? "▼ a little less" : "● right on target";
+  }
+  $("d-cue").textContent = cue;
+  drawTrace();
+}
+
+function drawTrace() {
+  const c = $("d-trace");
+  const w = c.clientWidth;
+  const hgt = c.clientHeight;
+  if (!w || !hgt) return;
+  const dpr = window.devicePixelRatio || 1;
+  if (c.width !== Math.round(w * dpr)) { c.width = Math.round(w * dpr); c.height = Math.round(hgt * dpr); }
+  const g = c.getContext("2d");
+  g.setTransform(dpr, 0, 0, dpr, 0, 0);
+  g.clearRect(0, 0, w, hgt);
+  const pts = view.trace;
+  if (pts.length < 2) return;
+  // fills from the left, then scrolls: the newest point is at the right once TRACE_S seconds are shown
+  const t0 = Math.max(pts[pts.length - 1].t - TRACE_S, pts[0].t);
+  const x = (t) => (w * (t - t0)) / TRACE_S;
+  const y = (v) => hgt - 8 - (hgt - 16) * Math.max(0, Math.min(1, v / view.scaleMax));
+  const line = (key, color, width, dash) => {
+    g.beginPath();
+    g.setLineDash(dash);
+    g.lineWidth = width;
+    g.strokeStyle = color;
+    g.lineJoin = "round";
+    let started = false;
+    for (const p of pts) {
+      if (p[key] === null || p[key] === undefined) { started = false; continue; }
+      if (!started) { g.moveTo(x(p.t), y(p[key])); started = true; } else g.lineTo(x(p.t), y(p[key]));
+    }
+    g.stroke();
+  };
+  line("target", "#ffffff", 6, [18, 12]);
+  line("estimate", "#56b4e9", 9, []);
+}
+
+function drawPhase(f, d) {
+  const msg = d?.message || (f.state === "paused" ? "" : "Follow your therapist.");
+  $("d-message").textContent = msg;
+  const asym = d && typeof d.asymmetry_pct === "number" ? d.asymmetry_pct : null;
+  $("d-asym").hidden = asym === null;
+  if (asym !== null) {
+    const band = Array.isArray(d.asymmetry_band_pct) ? d.asymmetry_band_pct : [-5, 5];
+    const range = Math.max(30, Math.abs(asym) * 1.2, Math.abs(band[0]) * 2, Math.abs(band[1]) * 2);
+    const pos = (v) => `${50 + (50 * Math.max(-range, Math.min(range, v))) / range}%`;
+    $("d-asym-band").style.left = pos(band[0]);
+    $("d-asym-band").style.width = `calc(${pos(band[1])} - ${pos(band[0])})`;
+    $("d-asym-marker").style.left = pos(asym);
+    const inside = asym >= band[0] && asym <= band[1];
+    $("d-asym-value").textContent = `${inside ? "● inside the band" : "◆ outside the band"} (${asym.toFixed(0)} %)`;
+  }
+}
+
+function render() {
+  view.raf = 0;
+  const f = view.frame;
+  if (!f || view.refused) return;
+  if (ENDED.has(f.state)) {
+    info("Session finished. Well done!", "");
+    return;
+  }
+  if (f.state === "created") {
+    info("Get ready…", "");
+    return;
+  }
+  const left = f.phase_duration_s ? f.phase_duration_s - f.phase_elapsed_s : null;
+  const pv = f.patient_view || "phase";
+  const d = f.display || null;
+  if (pv === "relax") {
+    $("d-phase").textContent = "";
+    $("d-time").textContent = "";
+    show("relax");
+  } else {
+    $("d-phase").textContent = f.state === "paused" ? "Paused" : phaseTitle(f.phase);
+    $("d-time").textContent = fmtClock(left);
+    if (pv === "target" && d && (d.target !== undefined || d.estimate !== undefined)) {
+      show("target");
+      drawTarget(f, d);
+    } else {
+      show("phase");
+      drawPhase(f, d);
+    }
+  }
+  if (view.pendingWallMs !== null) {
+    latency.record("display", view.pendingWallMs);
+    view.pendingWallMs = null;
+  }
+}
+
+function onFrame(f) {
+  view.frame = f;
+  if (ENDED.has(f.state) && window.__rehabloop.displaySocket) setTimeout(() => window.__rehabloop.displaySocket.stop(), 500);
+  const d = f.display;
+  if (d && f.patient_view === "target") {
+    view.trace.push({ t: f.t_s, target: d.target ?? null, estimate: d.estimate ?? null });
+    while (view.trace.length && view.trace[0].t < f.t_s - TRACE_S) view.trace.shift();
+  }
+  if (f.sample_wall_time_s) view.pendingWallMs = f.sample_wall_time_s * 1000;
+  if (!view.raf) view.raf = requestAnimationFrame(render);
+}
+
+view.feed = onFrame; // the browser tests draw known frames through the same path as the socket's
+
+async function loadSession() {
+  const res = await fetch(`/api/v1/display/${encodeURIComponent(token)}/session`, { cache: "no-store", credentials: "omit" });
+  if (res.status === 401 || res.status === 404) return null;
+  if (!res.ok) throw new Error(`HTTP ${res.status}`);
+  return res.json();
+}
+
+async function start() {
+  if (!token) return refuse();
+  let meta;
+  for (;;) {
+    try {
+      meta = await loadSession();
+      break;
+    } catch {
+      info("Waiting for the connection…");
+      await new Promise((r) => setTimeout(r, 2000));
+    }
+  }
+  if (!meta) return refuse();
+  view.sessionId = meta.session_id;
+  view.phases = meta.phases || [];
+  if (ENDED.has(meta.state)) info("Session finished. Well done!");
+  else info(meta.state === "created" ? "Get ready…" : "Connecting…");
+  const socket = new LiveSocket(meta.session_id, {
+    token,
+    onFrame,
+    onStatus(status, st) {
+      if (status === "unauthorized" || status === "not_found") { refuse(); return; }
+      if (status === "closed") {
+        // a refused handshake looks like a network drop to the browser (HTTP 403, close code 1006): ask again
+        loadSession().then((m) => { if (!m) { socket.stop(); refuse(); } }).catch(() => {});
+      }
+      $("d-conn").hidden = status === "open" || status === "stopped" || view.refused;
+      if (status === "open" && st.reconnected) loadSession().then((m) => { if (m) view.phases = m.phases || view.phases; }).catch(() => {});
+    },
+  });
+  socket.connect();
+  window.__rehabloop.displaySocket = socket;
+  window.addEventListener("resize", () => { if (view.mode === "target") drawTrace(); });
+}
+
+start();

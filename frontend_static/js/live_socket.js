@@ -1,0 +1,104 @@
+// The live WebSocket of one session, reconnecting after a network drop.
+//
+// Status: "connecting" -> "open" -> ("closed" -> "connecting" -> "open")* -> "stopped".  Backoff 0.25 s doubling to
+// 4 s (with jitter).  The server sends a heartbeat every 5 s when no frame is due, so 12 s of silence means the
+// connection is dead even if the browser has not noticed (a cable pulled out): it is closed and opened again.
+// Close code 4401 (not allowed: login expired) and 4404 (no such session) stop the retries.
+
+const SILENCE_MS = 12_000;
+
+export class LiveSocket {
+  constructor(sessionId, { token = null, onFrame, onStatus }) {
+    this.sessionId = sessionId;
+    this.token = token;
+    this.onFrame = onFrame;
+    this.onStatus = onStatus || (() => {});
+    this.ws = null;
+    this.stopped = false;
+    this.attempt = 0;
+    this.opens = 0;
+    this.lastMessageMs = 0;
+    this.retryTimer = 0;
+    this.watchTimer = setInterval(() => this._watch(), 1000);
+  }
+
+  url() {
+    const proto = location.protocol === "https:" ? "wss:" : "ws:";
+    const q = this.token ? `?token=${encodeURIComponent(this.token)}` : "";
+    return `${proto}//${location.host}/api/v1/ws/sessions/${this.sessionId}${q}`;
+  }
+
+  connect() {
+    if (this.stopped) return;
+    this.onStatus("connecting", { attempt: this.attempt });
+    let ws;
+    try {
+      ws = new WebSocket(this.url());
+    } catch (err) {
+      this._retry();
+      return;
+    }
+    this.ws = ws;
+    ws.onopen = () => {
+      this.attempt = 0;
+      this.opens += 1;
+      this.lastMessageMs = Date.now();
+      this.onStatus("open", { reconnected: this.opens > 1 });
+    };
+    ws.onmessage = (ev) => {
+      this.lastMessageMs = Date.now();
+      let msg;
+      try { msg = JSON.parse(ev.data); } catch { return; }
+      if (msg.type === "frame") this.onFrame(msg);
+    };
+    ws.onclose = (ev) => {
+      if (this.ws !== ws) return;
+      this.ws = null;
+      if (ev.code === 4401 || ev.code === 4404) {
+        this.stopped = true;
+        this.onStatus(ev.code === 4401 ? "unauthorized" : "not_found", { code: ev.code });
+        return;
+      }
+      if (this.stopped) return;
+      this.onStatus("closed", { code: ev.code });
+      this._retry();
+    };
+    ws.onerror = () => { /* onclose follows */ };
+  }
+
+  _retry() {
+    if (this.stopped) return;
+    this.attempt += 1;
+    const base = Math.min(4000, 250 * 2 ** (this.attempt - 1));
+    clearTimeout(this.retryTimer);
+    this.retryTimer = setTimeout(() => this.connect(), base * (0.8 + 0.4 * Math.random()));
+  }
+
+  _watch() {
+    if (this.ws && this.ws.readyState === WebSocket.OPEN && Date.now() - this.lastMessageMs > SILENCE_MS) {
+      const ws = this.ws;
+      this.ws = null;
+      ws.onclose = null;
+      try { ws.close(); } catch { /* already closing */ }
+      this.onStatus("closed", { code: 0, silent: true });
+      this._retry();
+    }
+  }
+
+  get connected() {
+    return Boolean(this.ws && this.ws.readyState === WebSocket.OPEN);
+  }
+
+  /** Stop for good (page left, session ended). */
+  stop() {
+    this.stopped = true;
+    clearTimeout(this.retryTimer);
+    clearInterval(this.watchTimer);
+    if (this.ws) {
+      const ws = this.ws;
+      this.ws = null;
+      try { ws.close(1000); } catch { /* closing */ }
+    }
+    this.onStatus("stopped", {});
+  }
+}

@@ -1,0 +1,53 @@
+// Lokomat work-rate protocols (thesis ch. 4): max_effort, set (step exercise test), iet (incremental exercise test).
+// Results keys per API_CONTRACT.md: max_work_rate_w, passive_model {type, order, fit_pct},
+// tracking {rmse_w, within_10pct_fraction}.  The live panel shows target vs estimate when the frame's
+// live.display carries them (the same object the patient display draws).
+
+import { fmtNum, h } from "../dom.js";
+import { registerProtocol } from "./registry.js";
+
+
+function summary(host, r) {
+  const rows = [];
+  if (r.max_work_rate_w !== undefined) rows.push(["Maximal work rate", `${fmtNum(r.max_work_rate_w, 1)} W`]);
+  if (r.passive_model) rows.push(["Passive force model", `${r.passive_model.type} order ${r.passive_model.order}, fit ${fmtNum(r.passive_model.fit_pct, 1)} %`]);
+  if (r.tracking) {
+    if (r.tracking.rmse_w !== undefined) rows.push(["Tracking RMSE", `${fmtNum(r.tracking.rmse_w, 2)} W`]);
+    if (r.tracking.within_10pct_fraction !== undefined) rows.push(["Time within ±10 % of target", `${fmtNum(100 * r.tracking.within_10pct_fraction, 1)} %`]);
+  }
+  if (!rows.length) return false;
+  host.append(h("table", { class: "data kv", id: "work-rate-summary" }, h("tbody", {}, rows.map(([k, v]) => h("tr", {}, h("th", { scope: "row" }, k), h("td", {}, v))))));
+  return false; // the generic tree below still shows everything else
+}
+
+function trend(r) {
+  const out = [];
+  if (typeof r.max_work_rate_w === "number") out.push({ metric: "max_work_rate_w", label: "max work rate", unit: "W", value: r.max_work_rate_w });
+  if (typeof r.tracking?.rmse_w === "number") out.push({ metric: "rmse_w", label: "tracking RMSE", unit: "W", value: r.tracking.rmse_w });
+  if (typeof r.tracking?.within_10pct_fraction === "number") out.push({ metric: "within_10pct", label: "within ±10 %", unit: "%", value: 100 * r.tracking.within_10pct_fraction });
+  return out;
+}
+
+/** Clinician's live panel: target and estimate as numbers, from frame.live.display. */
+function live(host) {
+  const target = h("strong", { class: "countdown", id: "wr-target" }, "–");
+  const est = h("strong", { class: "countdown", id: "wr-estimate" }, "–");
+  host.append(h("section", { class: "card", "aria-label": "Work rate target and estimate" },
+    h("h3", {}, "Work rate"),
+    h("div", { class: "grid-2" }, h("div", {}, h("div", { class: "countdown-label" }, "target (W)"), target),
+      h("div", {}, h("div", { class: "countdown-label" }, "estimate (W)"), est))));
+  return {
+    onFrame(f) {
+      const d = f.live?.display;
+      if (!d) return;
+      target.textContent = d.target === null || d.target === undefined ? "–" : fmtNum(d.target, 1);
+      est.textContent = d.estimate === null || d.estimate === undefined ? "–" : fmtNum(d.estimate, 1);
+    },
+    destroy() {},
+  };
+}
+
+for (const id of ["max_effort", "set", "iet"]) {
+  registerProtocol(id, { results: summary, trend, live });
+}
+

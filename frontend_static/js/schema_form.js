@@ -1,0 +1,140 @@
+// A form generated from a protocol's JSON Schema (pydantic's model_json_schema): numbers with units and bounds,
+// booleans, choices (enum / Literal), optional values (anyOf with null), number lists and nested objects.
+// Bounds are shown as hints and the browser does not block the form: the server validates and its field-level
+// messages (422) are shown next to the fields.
+
+import { unitOf } from "./channels.js";
+import { fmtNum, h } from "./dom.js";
+import { field } from "./ui.js";
+
+function deref(schema, root) {
+  if (schema && schema.$ref) {
+    const name = schema.$ref.split("/").pop();
+    return { ...(root.$defs?.[name] || {}), ...schema, $ref: undefined };
+  }
+  return schema || {};
+}
+
+/** The non-null alternative of an Optional field and whether null is allowed. */
+function unwrap(schema, root) {
+  const s = deref(schema, root);
+  const alts = s.anyOf || s.oneOf;
+  if (alts) {
+    const nonNull = alts.filter((a) => a.type !== "null");
+    const nullable = nonNull.length < alts.length;
+    if (nonNull.length === 1) return { s: { ...deref(nonNull[0], root), ...s, anyOf: undefined, oneOf: undefined }, nullable };
+    const consts = nonNull.map((a) => deref(a, root)).filter((a) => a.const !== undefined);
+    if (consts.length === nonNull.length) return { s: { ...s, enum: consts.map((a) => a.const) }, nullable };
+  }
+  return { s, nullable: false };
+}
+
+function unitFrom(name, s) {
+  const u = unitOf(name);
+  if (u) return u;
+  const m = (s.description || "").match(/\(([^()]{1,12})\)\s*$/);
+  return m ? m[1] : "";
+}
+
+function labelFrom(name, s) {
+  const d = (s.description || "").replace(/\s*\([^()]{1,12}\)\s*$/, "").trim();
+  const text = d || s.title || name.replace(/_/g, " ");
+  return text.charAt(0).toUpperCase() + text.slice(1);
+}
+
+function boundsHint(s, unit) {
+  const lo = s.minimum ?? s.exclusiveMinimum;
+  const hi = s.maximum ?? s.exclusiveMaximum;
+  const u = unit ? ` ${unit}` : "";
+  const parts = [];
+  if (lo !== undefined && hi !== undefined) parts.push(`${s.exclusiveMinimum !== undefined ? "above " : ""}${fmtNum(lo, 3).replace(/\.?0+$/, "")}`
+    + ` to ${fmtNum(hi, 3).replace(/\.?0+$/, "")}${u}${s.exclusiveMaximum !== undefined ? " (exclusive)" : ""}`);
+  else if (lo !== undefined) parts.push(`${s.exclusiveMinimum !== undefined ? "above" : "at least"} ${lo}${u}`);
+  else if (hi !== undefined) parts.push(`${s.exclusiveMaximum !== undefined ? "below" : "at most"} ${hi}${u}`);
+  if (s.default !== undefined && s.default !== null && typeof s.default !== "object") parts.push(`default ${s.default}${u}`);
+  return parts.join("; ");
+}
+
+/**
+ * Build the fields of `schema` into `host`.  Returns {fields: {"params.x": field}, values(): object}.
+ * `prefix` is the error-location prefix ("params").
+ */
+export function schemaForm(host, schema, { prefix = "params", idPrefix = "param", initial = {} } = {}) {
+  const fields = {};
+  const getters = [];
+
+  function build(container, objSchema, path, init) {
+    const props = objSchema.properties || {};
+    const required = new Set(objSchema.required || []);
+    const grid = h("div", { class: "form-grid" });
+    container.appendChild(grid);
+    for (const [name, raw] of Object.entries(props)) {
+      const { s, nullable } = unwrap(raw, schema);
+      const key = [...path, name];
+      const id = `${idPrefix}-${key.join("-")}`;
+      const start = init?.[name] !== undefined ? init[name] : s.default;
+      if (s.type === "object" && s.properties) {
+        const fs = h("fieldset", { class: "group" }, h("legend", {}, labelFrom(name, s)));
+        container.appendChild(fs);
+        build(fs, s, key, start || {});
+        continue;
+      }
+      const unit = unitFrom(name, s);
+      let control;
+      let read;
+      if (s.enum) {
+        control = h("select", { name },
+          nullable || !required.has(name) ? h("option", { value: "" }, s.default === undefined ? "– choose –" : `default (${s.default})`) : null,
+          s.enum.map((v) => h("option", { value: String(v), selected: start === v }, String(v))));
+        read = () => (control.value === "" ? undefined : s.enum.find((v) => String(v) === control.value));
+      } else if (s.type === "boolean") {
+        control = h("select", { name },
+          h("option", { value: "true", selected: start === true }, "yes"),
+          h("option", { value: "false", selected: start === false }, "no"));
+        read = () => control.value === "true";
+      } else if (s.type === "number" || s.type === "integer") {
+        control = h("input", { name, type: "text", inputmode: s.type === "integer" ? "numeric" : "decimal",
+          value: start === undefined || start === null ? "" : String(start), autocomplete: "off" });
+        read = () => {
+          const t = control.value.trim();
+          if (t === "") return nullable && s.default === undefined ? null : undefined;
+          const n = Number(t.replace(",", "."));
+          return Number.isFinite(n) ? n : t; // a non-number goes to the server, which says why it is wrong
+        };
+      } else if (s.type === "array") {
+        control = h("input", { name, type: "text", value: Array.isArray(start) ? start.join(", ") : "", autocomplete: "off" });
+        read = () => {
+          const t = control.value.trim();
+          if (t === "") return undefined;
+          return t.split(/[,;\s]+/).filter(Boolean).map((x) => (Number.isFinite(Number(x)) ? Number(x) : x));
+        };
+      } else {
+        control = h("input", { name, type: "text", value: start ?? "", autocomplete: "off" });
+        read = () => (control.value === "" ? (nullable ? null : undefined) : control.value);
+      }
+      const f = field({ id, label: labelFrom(name, s), unit, control, required: required.has(name),
+        hint: [boundsHint(s, unit), s.type === "array" ? "comma-separated" : ""].filter(Boolean).join("; ") });
+      grid.appendChild(f.wrap);
+      fields[[prefix, ...key].join(".")] = f;
+      getters.push([key, read]);
+    }
+  }
+
+  build(host, deref(schema, schema), [], initial);
+  if (!Object.keys(fields).length) host.appendChild(h("p", { class: "muted" }, "This protocol has no settings."));
+
+  return {
+    fields,
+    values() {
+      const out = {};
+      for (const [key, read] of getters) {
+        const v = read();
+        if (v === undefined) continue;
+        let o = out;
+        for (const k of key.slice(0, -1)) o = o[k] || (o[k] = {});
+        o[key[key.length - 1]] = v;
+      }
+      return out;
+    },
+  };
+}

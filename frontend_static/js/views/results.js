@@ -1,0 +1,186 @@
+// Results of an ended session, laid out as the printable session report (css/print.css): patient code, date,
+// protocol, settings used, who ran it, the results (protocol view + every result value), recorded signals, the
+// event log; CSV export of chosen channels.
+
+import { API, get } from "../api.js";
+import { labelOf, unitOf } from "../channels.js";
+import { staticChart } from "../charts.js";
+import { fmtClock, fmtDateTime, h, replace } from "../dom.js";
+import { keyLabel, protocolHooks, renderTree, valueText } from "../protocols/index.js";
+import { stateBadge } from "../ui.js";
+
+const MAX_PLOT_POINTS = 20_000;
+
+/**
+ * samples.csv -> columns.  Channels of different streams have their own time stamps, so a row holds only some of
+ * them: an empty cell becomes `undefined`, which uPlot joins over (it is "no sample of this stream now"), while
+ * `null` breaks the line (see breakGaps).
+ */
+export function parseCsv(text) {
+  const lines = text.trim().split(/\r?\n/);
+  const header = lines[0].split(",");
+  const cols = header.map(() => []);
+  for (let i = 1; i < lines.length; i += 1) {
+    const parts = lines[i].split(",");
+    for (let j = 0; j < header.length; j += 1) {
+      const v = parts[j];
+      cols[j].push(v === undefined || v === "" ? undefined : Number(v));
+    }
+  }
+  return { header, cols };
+}
+
+/**
+ * Where a channel has no sample for much longer than its usual spacing (paused protocol, dropout), insert a row
+ * with `null` for it, so that the line is broken there instead of drawn straight across.
+ */
+export function breakGaps(x, ys) {
+  const thr = ys.map((y) => {
+    const d = [];
+    let last = null;
+    for (let i = 0; i < x.length && d.length < 2000; i += 1) {
+      if (y[i] === undefined || y[i] === null) continue;
+      if (last !== null) d.push(x[i] - x[last]);
+      last = i;
+    }
+    d.sort((a, b) => a - b);
+    return d.length ? Math.max(0.25, 4 * d[Math.floor(d.length / 2)]) : Infinity;
+  });
+  const lastT = ys.map(() => null);
+  const ox = [];
+  const oy = ys.map(() => []);
+  for (let i = 0; i < x.length; i += 1) {
+    const brk = ys.map((y, s) => y[i] !== undefined && y[i] !== null && lastT[s] !== null && x[i] - lastT[s] > thr[s]);
+    if (brk.some(Boolean) && ox.length) {
+      ox.push((ox[ox.length - 1] + x[i]) / 2);
+      ys.forEach((_, s) => oy[s].push(brk[s] ? null : undefined));
+    }
+    ox.push(x[i]);
+    ys.forEach((y, s) => {
+      oy[s].push(y[i]);
+      if (y[i] !== undefined && y[i] !== null) lastT[s] = x[i];
+    });
+  }
+  return { x: ox, ys: oy };
+}
+
+export async function render(main, params) {
+  const id = Number(params.id);
+  const session = await get(`/sessions/${id}`);
+  let results;
+  try {
+    results = await get(`/sessions/${id}/results`);
+  } catch (err) {
+    if (err.status !== 409) throw err;
+    main.append(h("h1", {}, `Session #${id}`), h("p", { class: "form-error", role: "alert", id: "results-not-ready" },
+      `Results are ready when the session has ended (it is ${session.state}). `,
+      h("a", { href: `#/sessions/${id}/live` }, "Go to the live session")));
+    return;
+  }
+  const [patient, protocols, events, channels] = await Promise.all([
+    get(`/patients/${session.patient_id}`), get("/protocols"), get(`/sessions/${id}/events`), get(`/sessions/${id}/channels`)]);
+  const protocol = protocols.find((p) => p.id === session.protocol) || { title: session.protocol, params_schema: {} };
+  const hooks = protocolHooks(session.protocol);
+  const created = events.find((e) => e.kind === "command" && e.message === "created");
+  const started = events.find((e) => e.kind === "command" && e.message === "start");
+  const runBy = [...new Set([created?.username, started?.username].filter(Boolean))].join(", ") || "–";
+  const props = protocol.params_schema?.properties || {};
+
+  const settingsRows = Object.entries(session.params || {}).map(([k, v]) => {
+    const unit = unitOf(k);
+    const desc = props[k]?.description?.replace(/\s*\([^()]*\)\s*$/, "");
+    return h("tr", {}, h("th", { scope: "row" }, desc ? `${desc[0].toUpperCase()}${desc.slice(1)}` : keyLabel(k)),
+      h("td", { class: "mono" }, k), h("td", { class: "num" }, `${valueText(v)}${unit ? ` ${unit}` : ""}`));
+  });
+
+  // ---------------------------------------------------------------- report header
+  main.append(
+    h("div", { class: "print-only" }, h("p", { class: "muted" }, `RehabLoop session report · printed ${new Date().toLocaleString()}`)),
+    h("div", { class: "page-head" },
+      h("h1", { id: "report-title" }, `Session report #${id}: ${protocol.title}`),
+      h("div", { class: "actions no-print" },
+        h("button", { type: "button", class: "btn", id: "print-report", onclick: () => window.print() }, "Print report"),
+        h("a", { class: "btn", href: `#/sessions/${id}/live` }, "Live view"))),
+    h("section", { class: "card", "aria-label": "Session" }, h("div", { class: "report-head", id: "report-head" },
+      h("div", {}, h("span", { class: "lbl" }, "Patient code"), h("strong", { id: "report-patient" }, patient.code)),
+      h("div", {}, h("span", { class: "lbl" }, "Date"), h("strong", { id: "report-date" }, fmtDateTime(session.started_at || session.created_at))),
+      h("div", {}, h("span", { class: "lbl" }, "Protocol"), h("strong", {}, protocol.title)),
+      h("div", {}, h("span", { class: "lbl" }, "State"), stateBadge(session.state), session.reason ? h("div", { class: "hint" }, session.reason) : null),
+      h("div", {}, h("span", { class: "lbl" }, "Run by"), h("strong", { id: "report-user" }, runBy)),
+      h("div", {}, h("span", { class: "lbl" }, "Duration"), h("strong", {}, fmtClock(session.t_s))),
+      h("div", {}, h("span", { class: "lbl" }, "Clock"), h("strong", {}, session.clock === "fast" ? "fast simulation" : "real time")),
+      h("div", {}, h("span", { class: "lbl" }, "Devices"), h("strong", {}, session.preset ? `simulated: ${session.preset}` : "real")),
+      h("div", {}, h("span", { class: "lbl" }, "Seed"), h("strong", {}, String(session.seed))))),
+    h("section", { class: "card", "aria-labelledby": "settings-h" }, h("h2", { id: "settings-h" }, "Settings used"),
+      settingsRows.length ? h("table", { class: "data kv", id: "settings-table" }, h("thead", {}, h("tr", {},
+        h("th", { scope: "col" }, "Setting"), h("th", { scope: "col" }, "Name"), h("th", { scope: "col", class: "num" }, "Value"))),
+      h("tbody", {}, settingsRows)) : h("p", { class: "empty" }, "No settings.")));
+
+  // ---------------------------------------------------------------- results
+  const resultsHost = h("div", { id: "protocol-results" });
+  const treeHost = h("div", { class: "json-tree", id: "results-tree" });
+  main.append(h("section", { class: "card", "aria-labelledby": "results-h" }, h("h2", { id: "results-h" }, "Results"),
+    results.error ? h("p", { class: "form-error" }, results.error) : null, resultsHost, treeHost));
+  const replaced = hooks.results ? hooks.results(resultsHost, results, { session, protocol, patient, channels }) : false;
+  if (!replaced) {
+    if (hooks.results) treeHost.append(h("h3", {}, "All result values"));
+    treeHost.append(renderTree(results));
+  }
+
+  // ---------------------------------------------------------------- recorded signals + CSV
+  const keys = channels.map((c) => `${c.stream}.${c.name}`);
+  const preferred = new Set(hooks.defaultChannels ? hooks.defaultChannels(channels) : keys.slice(0, 4));
+  const picker = h("fieldset", { class: "channel-picker no-print", id: "channel-picker" }, h("legend", { class: "sr-only" }, "Channels"),
+    channels.map((c) => {
+      const key = `${c.stream}.${c.name}`;
+      const cid = `ch-${key.replace(/[^A-Za-z0-9_-]/g, "_")}`;
+      return h("label", { class: "check-row", for: cid }, h("input", { type: "checkbox", id: cid, value: key, checked: preferred.has(key) }),
+        `${c.stream}.${c.name}`);
+    }));
+  const chosen = () => Array.from(picker.querySelectorAll("input:checked")).map((i) => i.value);
+  const csvLink = h("a", { class: "btn btn-primary", id: "csv-export", download: `session-${id}.csv` }, "Download CSV");
+  const plotBtn = h("button", { type: "button", class: "btn", id: "plot-channels" }, "Plot selected");
+  const plotHost = h("div", { class: "chart-host", id: "recorded-plot" });
+  const updateLink = () => {
+    const sel = chosen();
+    csvLink.href = `${API}/sessions/${id}/samples.csv${sel.length ? `?channels=${encodeURIComponent(sel.join(","))}` : ""}`;
+    csvLink.textContent = sel.length ? `Download CSV (${sel.length} channel${sel.length === 1 ? "" : "s"})` : "Download CSV (all channels)";
+  };
+  picker.addEventListener("change", updateLink);
+  updateLink();
+
+  async function plot() {
+    const sel = chosen();
+    if (!sel.length) return replace(plotHost, h("p", { class: "empty" }, "Choose channels to plot."));
+    replace(plotHost, h("p", { class: "muted" }, "Loading…"));
+    const res = await fetch(`${API}/sessions/${id}/samples.csv?channels=${encodeURIComponent(sel.join(","))}`, { credentials: "same-origin" });
+    if (!res.ok) return replace(plotHost, h("p", { class: "form-error" }, `Could not load the samples (HTTP ${res.status}).`));
+    const { header, cols } = parseCsv(await res.text());
+    let { x, ys } = breakGaps(cols[0], cols.slice(1));
+    if (x.length > MAX_PLOT_POINTS) { // decimate for the screen; the CSV keeps every sample
+      const step = Math.ceil(x.length / MAX_PLOT_POINTS);
+      const pick = (a) => a.filter((_, i) => i % step === 0);
+      x = pick(x);
+      ys = ys.map(pick);
+    }
+    plotHost.replaceChildren();
+    const units = new Set(header.slice(1).map((k) => unitOf(k.split(".").pop())));
+    window.__rehabloop.resultsPlot = staticChart(plotHost, { x, xLabel: "session time (s)", yLabel: units.size === 1 ? Array.from(units)[0] : "",
+      columns: header.slice(1).map((k, i) => ({ label: `${k.split(".")[0]} · ${labelOf(k.split(".").pop())}`, name: k.split(".").pop(), values: ys[i] })) });
+    plotHost.dataset.points = String(x.length);
+  }
+  plotBtn.addEventListener("click", plot);
+
+  main.append(h("section", { class: "card", "aria-labelledby": "signals-h" }, h("h2", { id: "signals-h" }, "Recorded signals"),
+    channels.length ? [picker, h("div", { class: "row no-print" }, plotBtn, csvLink), plotHost]
+      : h("p", { class: "empty" }, "Nothing was recorded.")));
+  if (channels.length && preferred.size) await plot();
+
+  // ---------------------------------------------------------------- events (audit)
+  main.append(h("section", { class: "card", "aria-labelledby": "ev-h" }, h("h2", { id: "ev-h" }, "Event log"),
+    h("div", { class: "table-wrap" }, h("table", { class: "data", id: "events-table" },
+      h("thead", {}, h("tr", {}, ["Time", "Session time", "Kind", "What", "Who"].map((t) => h("th", { scope: "col" }, t)))),
+      h("tbody", {}, events.map((e) => h("tr", {},
+        h("td", {}, fmtDateTime(e.at, { seconds: true })), h("td", {}, e.t_s === null ? "–" : fmtClock(e.t_s)),
+        h("td", {}, e.kind), h("td", {}, e.message), h("td", {}, e.username || "system"))))))));
+}

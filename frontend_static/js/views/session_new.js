@@ -1,0 +1,92 @@
+// New session: patient, protocol, virtual patient (simulation), clock, seed, and the protocol's own settings
+// generated from its JSON Schema.  Creating does not start it: the live page has the Start button, so the patient
+// display can be opened and the patient prepared first.
+
+import { get, post } from "../api.js";
+import { fmtClock, h, navigate, replace } from "../dom.js";
+import { schemaForm } from "../schema_form.js";
+import { field, setFieldError, showErrors } from "../ui.js";
+
+export async function render(main, _params, query) {
+  const [patients, protocols, presets] = await Promise.all([get("/patients"), get("/protocols"), get("/presets")]);
+  const fields = {};
+  const patientSel = h("select", { name: "patient_id" },
+    h("option", { value: "" }, "– choose a patient –"),
+    patients.map((p) => h("option", { value: String(p.id), selected: String(p.id) === query.get("patient") }, p.code)));
+  fields.patient_id = field({ id: "ns-patient", label: "Patient", control: patientSel, required: true });
+  const protoSel = h("select", { name: "protocol" },
+    protocols.map((p) => h("option", { value: p.id, selected: p.id === query.get("protocol") }, p.title)));
+  fields.protocol = field({ id: "ns-protocol", label: "Protocol", control: protoSel, required: true });
+  const presetSel = h("select", { name: "preset" });
+  fields.preset = field({ id: "ns-preset", label: "Virtual patient (simulated devices)", control: presetSel,
+    hint: "Which simulated patient and station the session runs against" });
+  const clockRow = h("div", { class: "radio-row", role: "radiogroup", "aria-labelledby": "ns-clock-label" },
+    h("label", {}, h("input", { type: "radio", name: "clock", value: "realtime", checked: true, id: "ns-clock-realtime" }), "Real time"),
+    h("label", {}, h("input", { type: "radio", name: "clock", value: "fast", id: "ns-clock-fast" }), "Fast simulation (as fast as the computer allows)"));
+  const clockErr = h("div", { class: "field-error", hidden: true, id: "ns-clock-error" });
+  const clockWrap = h("div", { class: "field" }, h("span", { id: "ns-clock-label", class: "field-label" }, h("strong", {}, "Clock")), clockRow, clockErr);
+  fields.clock = { wrap: clockWrap, input: clockRow.querySelector("input"), error: clockErr };
+  fields.seed = field({ id: "ns-seed", label: "Random seed", hint: "Optional: the same seed gives the same simulated patient and noise",
+    control: h("input", { name: "seed", type: "text", inputmode: "numeric", autocomplete: "off" }) });
+  const desc = h("p", { class: "muted", id: "ns-desc" });
+  const phases = h("ol", { class: "timeline", id: "ns-phases", "aria-label": "Phases of this protocol" });
+  const paramsHost = h("div", { id: "ns-params" });
+  const formError = h("div", { class: "form-error", role: "alert", hidden: true, tabindex: "-1", id: "ns-error" });
+  const submit = h("button", { type: "submit", class: "btn btn-primary btn-big", id: "ns-create" }, "Create session");
+  let form = null;
+
+  function protocol() {
+    return protocols.find((p) => p.id === protoSel.value) || protocols[0];
+  }
+
+  function showProtocol() {
+    const p = protocol();
+    desc.textContent = p ? p.description : "";
+    const offered = presets.filter((x) => x.protocols.includes(p.id));
+    replace(presetSel, offered.map((x) => h("option", { value: x.id }, `${x.title}`)));
+    if (!offered.length) presetSel.appendChild(h("option", { value: "" }, "none offers this protocol (real devices)"));
+    replace(phases, (p.phases || []).map((ph) => h("li", { style: { flexGrow: String(Math.max(1, Math.min(6, (ph.duration_s || 60) / 30))) } },
+      h("span", { class: "ph-title" }, ph.title),
+      h("span", { class: "ph-dur" }, ph.duration_s ? fmtClock(ph.duration_s) : "until advanced"))));
+    paramsHost.replaceChildren();
+    form = schemaForm(paramsHost, p.params_schema, { prefix: "params" });
+  }
+  protoSel.addEventListener("change", showProtocol);
+
+  const el = h("form", { class: "form card", novalidate: true, id: "session-form" },
+    formError,
+    h("div", { class: "form-grid" }, fields.patient_id.wrap, fields.protocol.wrap),
+    desc,
+    h("h2", {}, "Phases"), phases,
+    h("fieldset", { class: "group" }, h("legend", {}, "Simulation"),
+      h("div", { class: "form-grid" }, fields.preset.wrap, fields.seed.wrap), clockWrap),
+    h("fieldset", { class: "group" }, h("legend", {}, "Protocol settings"), paramsHost),
+    h("div", { class: "form-actions" }, submit, h("a", { class: "btn", href: query.get("patient") ? `#/patients/${query.get("patient")}` : "#/sessions" }, "Cancel")));
+
+  el.addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    const all = { ...fields, ...form.fields };
+    if (!patientSel.value) {
+      for (const f of Object.values(all)) setFieldError(f, "");
+      setFieldError(fields.patient_id, "Choose the patient.");
+      patientSel.focus();
+      return;
+    }
+    const seedText = fields.seed.input.value.trim();
+    const body = { patient_id: Number(patientSel.value), protocol: protoSel.value, params: form.values(),
+      clock: el.querySelector("input[name=clock]:checked").value, preset: presetSel.value || null,
+      seed: seedText === "" ? null : Number.isFinite(Number(seedText)) ? Number(seedText) : seedText };
+    submit.disabled = true;
+    try {
+      const s = await post("/sessions", body);
+      navigate(`#/sessions/${s.id}/live`);
+    } catch (err) {
+      showErrors(err, all, formError);
+    } finally {
+      submit.disabled = false;
+    }
+  });
+  main.append(h("div", { class: "page-head" }, h("h1", {}, "New session")), el);
+  showProtocol();
+  (patientSel.value ? protoSel : patientSel).focus();
+}

@@ -1,0 +1,206 @@
+"""backend/api/scene.py without a browser: the geometry it draws, checked against hand computations, and the viser
+server it runs (loopback only, HTTP page served, frames applied at most 30 times a second, O(1) on the event loop).
+
+These need no browser and are not marked ``browser`` (they run in ``make test-fast``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import urllib.request
+
+import pytest
+
+from backend.api import scene as sc
+from tests.browser.live_server import free_port
+
+
+# ------------------------------------------------------------------------------------------------ pure geometry
+def test_orthosis_leg_hand_computed_poses() -> None:
+    hip = (0.0, 0.09, 0.92)
+    # standing: thigh and shank hang straight down (theta_1 = 3 pi / 2, thesis eq. 4.15)
+    _, knee, ankle = sc.orthosis_leg(hip, 0.0, 0.0, thigh_m=0.4, shank_m=0.5)
+    assert knee == pytest.approx((0.0, 0.09, 0.52), abs=1e-12)
+    assert ankle == pytest.approx((0.0, 0.09, 0.02), abs=1e-12)
+    # sitting: hip flexed 90 deg puts the thigh forward, knee flexed 90 deg puts the shank straight down (eq. 4.16)
+    _, knee, ankle = sc.orthosis_leg(hip, math.pi / 2, math.pi / 2, thigh_m=0.4, shank_m=0.5)
+    assert knee == pytest.approx((0.4, 0.09, 0.92), abs=1e-12)
+    assert ankle == pytest.approx((0.4, 0.09, 0.42), abs=1e-12)
+
+
+@pytest.mark.parametrize("theta_h, theta_k", [(0.3, 0.6), (-0.2, 0.05), (0.44, 1.12)])
+def test_orthosis_leg_matches_angles_from_the_vertical(theta_h: float, theta_k: float) -> None:
+    """Independent formulation: the thigh is theta_h forward of the downward vertical, the shank theta_h - theta_k."""
+    hip = (0.1, -0.09, 0.9)
+    _, knee, ankle = sc.orthosis_leg(hip, theta_h, theta_k)
+    kx = hip[0] + sc.THIGH_M * math.sin(theta_h)
+    kz = hip[2] - sc.THIGH_M * math.cos(theta_h)
+    ax = kx + sc.SHANK_M * math.sin(theta_h - theta_k)
+    az = kz - sc.SHANK_M * math.cos(theta_h - theta_k)
+    assert knee == pytest.approx((kx, hip[1], kz), abs=1e-12)
+    assert ankle == pytest.approx((ax, hip[1], az), abs=1e-12)
+    assert math.dist(hip, knee) == pytest.approx(sc.THIGH_M) and math.dist(knee, ankle) == pytest.approx(sc.SHANK_M)
+
+
+def test_markers_are_metres_centred_on_the_pelvis_and_incomplete_ones_dropped() -> None:
+    values = {"mocap.LASI_x_mm": 1100.0, "mocap.LASI_y_mm": 2120.0, "mocap.LASI_z_mm": 950.0,
+              "mocap.RASI_x_mm": 1100.0, "mocap.RASI_y_mm": 1880.0, "mocap.RASI_z_mm": 960.0,
+              "mocap.LHEE_x_mm": 900.0, "mocap.LHEE_y_mm": 2100.0, "mocap.LHEE_z_mm": 60.0,
+              "mocap.RHEE_x_mm": None, "mocap.RHEE_y_mm": 1900.0, "mocap.RHEE_z_mm": 60.0,  # occluded
+              "mocap.LTOE_x_mm": float("nan"), "mocap.LTOE_y_mm": 1.0, "mocap.LTOE_z_mm": 1.0,
+              "load_cells.left_force_lb": 3.0}
+    m = sc.centre_horizontally(sc.markers_from_values(values))
+    assert set(m) == {"LASI", "RASI", "LHEE"}
+    assert m["LASI"] == pytest.approx((0.0, 0.12, 0.95))
+    assert m["RASI"] == pytest.approx((0.0, -0.12, 0.96))
+    assert m["LHEE"] == pytest.approx((-0.2, 0.1, 0.06))
+
+
+def test_helen_hayes_segments_connect_the_markers_present() -> None:
+    names = ["LASI", "RASI", "SACR", "LKNE", "LANK", "LHEE", "LTOE", "RKNE"]
+    markers = {n: (float(i), 0.0, 0.0) for i, n in enumerate(names)}
+    segs = {(a[0], b[0], side) for a, b, side in sc.marker_segments(markers)}
+    idx = {n: float(i) for i, n in enumerate(names)}
+    expected = {(idx["LASI"], idx["RASI"], None), (idx["LASI"], idx["SACR"], None), (idx["RASI"], idx["SACR"], None),
+                (idx["LASI"], idx["LKNE"], "left"), (idx["LKNE"], idx["LANK"], "left"), (idx["LANK"], idx["LHEE"], "left"),
+                (idx["LHEE"], idx["LTOE"], "left"), (idx["LANK"], idx["LTOE"], "left"), (idx["RASI"], idx["RKNE"], "right")}
+    assert segs == expected
+
+
+def test_rope_arrows_at_the_asis_scaled_by_force_tared_preferred_slack_hidden() -> None:
+    values = {"load_cells.left_force_lb": 12.0, "tared.left_force_lb_tared": 10.0, "load_cells.right_force_lb": -0.4,
+              "x.right_force_lb_tared": 80.0}
+    forces = sc.rope_forces_from_values(values)
+    assert forces == {"left": 10.0, "right": 80.0}
+    asis = {"LASI": (0.0, 0.12, 0.95)}
+    arrows = {side: (a, b) for a, b, side in sc.rope_arrows(forces, asis)}
+    assert arrows["left"][0] == (0.0, 0.12, 0.95)
+    assert arrows["left"][1] == pytest.approx((0.10, 0.12, 0.95))  # 10 lb x 0.01 m/lb
+    assert arrows["right"][0] == sc.ASIS_DEFAULT_M["right"]  # no RASI marker: the default ASIS
+    assert math.dist(*arrows["right"]) == pytest.approx(sc.ARROW_MAX_M)  # 80 lb is capped at 0.6 m
+    assert sc.rope_arrows({"left": 0.0, "right": -1.0}, asis) == []
+
+
+def test_joint_angles_in_degrees_and_radians_per_side() -> None:
+    values = {"lokomat.left_hip_angle_rad": 0.2, "lokomat.left_knee_angle_rad": 0.5,
+              "lokomat.right_hip_angle_deg": 10.0, "lokomat.right_knee_angle_deg": 30.0,
+              "lokomat.left_hip_torque_nm": 3.0}
+    legs = sc.joint_angles_from_values(values)
+    assert legs["left"] == {"hip": 0.2, "knee": 0.5}
+    assert legs["right"] == pytest.approx({"hip": math.radians(10), "knee": math.radians(30)})
+
+
+def test_build_model_colours_and_label() -> None:
+    frame = {"state": "running", "phase": "B", "values": {
+        "lokomat.left_hip_angle_rad": 0.0, "lokomat.left_knee_angle_rad": 0.0,
+        "lokomat.right_hip_angle_rad": 0.0, "lokomat.right_knee_angle_rad": 0.0}}
+    m = sc.build_model(7, frame)
+    assert m.label == "session 7 · running · B"
+    assert len(m.segments) == 4 and {s for _, _, s in m.segments} == {"left", "right"}
+    left_hip = [p for p, s in zip(m.points, m.point_sides) if s == "left"][0]
+    assert left_hip == (0.0, sc.HIP_HALF_WIDTH_M, sc.HIP_HEIGHT_M)
+    assert sc.SIDE_RGB["left"] == (0, 114, 178) and sc.SIDE_RGB["right"] == (184, 78, 0)  # = css/app.css
+
+
+# ------------------------------------------------------------------------------------------------ the viser server
+@pytest.fixture(scope="module")
+def viser_scene():  # noqa: ANN201 - one viser server for the module: starting and stopping one takes ~1.5 s
+    s = sc.LiveScene("127.0.0.1", free_port())
+    yield s
+    s.stop()
+
+
+@pytest.fixture
+def live_scene(viser_scene: sc.LiveScene) -> sc.LiveScene:
+    viser_scene.session_id, viser_scene.ended, viser_scene._latest = None, False, None  # noqa: SLF001
+    return viser_scene
+
+
+def bench_frame(state: str = "running", x_mm: float = 100.0) -> dict:
+    v = {}
+    for name, (x, y, z) in {"LASI": (x_mm, 120.0, 950.0), "RASI": (x_mm, -120.0, 950.0),
+                            "LHEE": (x_mm - 200, 100.0, 60.0), "RHEE": (x_mm + 150, -100.0, 60.0)}.items():
+        v[f"mocap.{name}_x_mm"], v[f"mocap.{name}_y_mm"], v[f"mocap.{name}_z_mm"] = x, y, z
+    v["tared.left_force_lb_tared"] = 15.0
+    v["tared.right_force_lb_tared"] = 5.0
+    return {"state": state, "phase": "stream", "values": v}
+
+
+def test_viser_serves_its_page_on_loopback_only(live_scene: sc.LiveScene) -> None:
+    assert live_scene.host == "127.0.0.1"
+    assert live_scene.url == f"http://127.0.0.1:{live_scene.port}/"
+    with urllib.request.urlopen(live_scene.url, timeout=5) as r:
+        body = r.read(4000).decode("utf-8", "replace")
+        assert r.status == 200 and "<html" in body.lower()
+
+
+def test_on_frame_is_constant_time_and_follows_one_session(live_scene: sc.LiveScene) -> None:
+    frame = bench_frame()
+    n = 20000
+    t0 = time.perf_counter()
+    for _ in range(n):
+        live_scene.on_frame(1, frame)
+    per_call_us = (time.perf_counter() - t0) / n * 1e6
+    assert per_call_us < 20, per_call_us  # a dictionary update, nothing more, on the event loop
+    live_scene.on_frame(2, bench_frame(x_mm=900.0))  # another session while session 1 streams: ignored
+    assert live_scene.session_id == 1
+    live_scene._apply(1, bench_frame("aborted"))  # noqa: SLF001 - what the scene thread does with the last frame
+    assert live_scene.ended and live_scene.model.label.endswith("view stopped")
+    live_scene.on_frame(1, bench_frame())  # frames of the ended session do not restart the view
+    assert live_scene.ended
+    live_scene.on_frame(2, bench_frame())  # a new session does
+    assert live_scene.session_id == 2 and not live_scene.ended
+
+
+def test_apply_builds_the_nodes_and_updates_them_in_place(live_scene: sc.LiveScene) -> None:
+    live_scene._apply(3, bench_frame(x_mm=100.0))  # noqa: SLF001
+    pts = live_scene._handles["points"]  # noqa: SLF001
+    assert pts.points.shape == (4, 3) and pts.visible
+    assert live_scene._handles["arrows"].points.shape == (2, 2, 3)  # noqa: SLF001
+    first = pts
+    for _ in range(30):  # the walker moved 0.3 m in the lab: the smoothed body frame follows it
+        live_scene._apply(3, bench_frame(x_mm=400.0))  # noqa: SLF001 - same markers: the same node, new positions
+    assert live_scene._handles["points"] is first  # noqa: SLF001
+    lab = sc.markers_from_values(bench_frame(x_mm=400.0)["values"])
+    expected = sc.to_body(lab, sc.body_frame(lab))
+    for p, n in zip(live_scene.model.points, sorted(lab)):
+        assert p == pytest.approx(expected[n], abs=1e-6)
+
+
+STANDING = {"LASI": (0.05, 0.12, 0.95), "RASI": (0.05, -0.12, 0.95), "LPSI": (-0.1, 0.05, 1.0),
+            "RPSI": (-0.1, -0.05, 1.0), "LKNE": (0.06, 0.1, 0.5), "RKNE": (0.06, -0.1, 0.5),
+            "LHEE": (-0.05, 0.1, 0.05), "RHEE": (-0.05, -0.1, 0.05), "LTOE": (0.15, 0.1, 0.0), "RTOE": (0.15, -0.1, 0.0)}
+
+
+def _tracker(p: tuple[float, float, float], heading_rad: float) -> tuple[float, float, float]:
+    """A right-handed tracker frame like the NDT simulator's: y up, a heading about the vertical, its own origin."""
+    x, y, z = p
+    c, s = math.cos(heading_rad), math.sin(heading_rad)
+    xh, yh = c * x - s * y, s * x + c * y  # heading about the vertical
+    return (1.7 + xh, 0.4 + z, -2.2 - yh)  # (x_lab, y_lab = up, z_lab): det = +1, a rotation, not a mirror
+
+
+@pytest.mark.parametrize("heading_rad", [0.0, 0.6, 2.5, -1.9])
+def test_body_frame_is_the_same_whatever_the_trackers_axes(heading_rad: float) -> None:
+    """Rigid motions of the lab frame (rotation, y-up relabelling, translation) do not change the drawn walker."""
+    lab = {n: _tracker(p, heading_rad) for n, p in STANDING.items()}
+    ref = sc.to_body(STANDING, sc.body_frame(STANDING))
+    got = sc.to_body(lab, sc.body_frame(lab))
+    for n in STANDING:
+        assert got[n] == pytest.approx(ref[n], abs=1e-9)
+    # and it is upright: the feet on the floor, the pelvis ~0.95 m above it, left markers on the left
+    assert min(got[n][2] for n in ("LTOE", "RTOE", "LHEE", "RHEE")) == pytest.approx(0.0, abs=1e-9)
+    assert 0.9 < got["LASI"][2] < 1.0 and got["LASI"][1] > 0 > got["RASI"][1]
+    assert got["LTOE"][0] > got["LHEE"][0]  # toes in front of the heels: forward is forward
+
+
+def test_smoothed_frame_stays_orthonormal() -> None:
+    a = sc.body_frame(STANDING)
+    tilted = {n: _tracker(p, 0.3) for n, p in STANDING.items()}
+    b = sc.body_frame(tilted)
+    f = sc.smooth_frame(a, b, alpha=0.5)
+    _, fx, fy, fz = f
+    for u in (fx, fy, fz):
+        assert sc._dot(u, u) == pytest.approx(1.0)  # noqa: SLF001
+    assert sc._dot(fx, fy) == pytest.approx(0.0, abs=1e-12) and sc._dot(fy, fz) == pytest.approx(0.0, abs=1e-12)  # noqa: SLF001
