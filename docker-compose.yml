@@ -8,7 +8,7 @@ services:
       REHABLOOP_VAR_DIR: /data
       REHABLOOP_HOST: 0.0.0.0          # inside the container; published on the host's loopback only below
       REHABLOOP_PORT: "8000"
-      REHABLOOP_STATIONS: '{"bench": "sim", "ndt": "sim", "lokomat": "sim", "vo2": "sim"}'
+      REHABLOOP_STATIONS: '{"bench": "sim", "ndt": "sim", "lokomat": "sim", "lokomat_vo2": "sim"}'
     ports:
       - "127.0.0.1:8000:8000"
     volumes:

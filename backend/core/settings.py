@@ -25,7 +25,7 @@ class Settings(BaseSettings):
 
     #: device mode per station kind; everything simulated unless configured otherwise
     stations: dict[str, DeviceMode] = Field(
-        default_factory=lambda: {"bench": "sim", "ndt": "sim", "lokomat": "sim", "vo2": "sim"}
+        default_factory=lambda: {"bench": "sim", "ndt": "sim", "lokomat": "sim", "lokomat_vo2": "sim"}
     )
 
     secret_key: str = Field(default="", description="generated and kept under var/ on first run")

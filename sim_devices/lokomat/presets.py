@@ -23,6 +23,16 @@ from sim_devices.presets import Preset, register
 
 PROTOCOLS = ("max_effort", "set", "iet", "device_check")
 
+#: the patient record a simulation creates for each virtual patient: Table 4.1's mass and the maximal work rate
+#: our ``max_effort`` measures on the preset (seed 1, the default rectification-corrected estimate at 5 Hz), as if
+#: it came from the thesis's familiarisation session (4.3.11), so that ``set``/``iet`` run on their own.  It is a
+#: measurement: the subject's true maximum stays the preset's (35, 40, 18 W), which the estimate reads low.
+PATIENT_RECORDS: dict[str, dict[str, Any]] = {
+    "lokomat_s1": {"body_mass_kg": 102.0, "max_work_rate_w": 29.0},
+    "lokomat_s2": {"body_mass_kg": 112.0, "max_work_rate_w": 31.0},
+    "lokomat_s3": {"body_mass_kg": 70.0, "max_work_rate_w": 15.0},
+}
+
 #: Table 4.1 (age, sex, mass, BWS, lesion, ASIA) and our chosen constants
 SUBJECTS: dict[str, dict[str, Any]] = {
     "lokomat_s1": {
@@ -109,6 +119,7 @@ for _pid, _s in SUBJECTS.items():
             protocols=PROTOCOLS,
             station="lokomat",
             make_station=_factory(_pid),
+            patient=dict(PATIENT_RECORDS[_pid]),
             description=(
                 f"{_t['sex']}, {_t['age_yr']} y, {_t['mass_kg']} kg, BWS {_t['bws_kg']} kg, lesion {_t['lesion']}, "
                 f"ASIA {_t['asia']}; true maximal work rate {_s['params'].max_work_rate_w:g} W (chosen)"

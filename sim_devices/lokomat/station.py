@@ -6,7 +6,7 @@ Stream ``orthosis`` (default 5 Hz as in the thesis, 4.3.1; configurable up to 10
 and knee joint angles (rad, flexion positive) and the forces of the hip drive (actuator 1) and knee drive
 (actuator 2) in N, positive pushing the drive longer.  Channel names are those of
 :mod:`backend.domain.analysis.work_rate` (``left_hip_angle_rad``, ..., ``right_knee_force_n``).  Samples
-carry timing jitter and occasional drop-outs.
+carry timing jitter and occasional, isolated drop-outs (never two in a row).
 
 Actuators (written by the runner through ``write``, already limited):
 
@@ -193,6 +193,7 @@ class LokomatStation:
         self._stance_share = [lf.machine_stance_share for lf in self.fitting.legs]
         self._posture = [[0.0, 0.0], [0.0, 0.0]]
         self._faults: dict[str, str] = {}
+        self._dropped_last = False
         self._last_values: dict[str, float] | None = None
         self._display = (0.0, 0.0, False)
         self._truth_raw = 0.0
@@ -437,7 +438,11 @@ class LokomatStation:
         if fault == "silent":
             return None
         n = self._sn
-        if self._sens_rng.random() < self.dropout_probability:
+        # isolated drop-outs, never two in a row (as sim_devices/stream_timing.py): a longer silence is a
+        # fault for the watchdog (2 periods at 5 Hz), injected with inject_fault, not bad luck in a long session
+        drop = self._sens_rng.random() < self.dropout_probability and not self._dropped_last
+        self._dropped_last = drop
+        if drop:
             return None
         jit = max(-0.4, min(0.4, self.jitter_sd_s * n() / self.sample_period_s)) * self.sample_period_s
         ts = t_nom + jit

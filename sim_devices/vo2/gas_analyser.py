@@ -48,7 +48,10 @@ HR_CHANNELS = (ChannelSpec("hr_bpm", "1/min", 25.0, 230.0, noise_sd_max=6.0),)
 def gas_analyser_streams(breath_rate_hz: float = 1.0 / 3.8) -> tuple[StreamSpec, ...]:
     return (
         StreamSpec(
-            BREATH_STREAM, breath_rate_hz, BREATH_CHANNELS, max_dropout_fraction=0.35, watchdog_periods=6.0
+            BREATH_STREAM, breath_rate_hz, BREATH_CHANNELS, max_dropout_fraction=0.35, watchdog_periods=6.0,
+            # the breathing rate is the person's (gamma-distributed breaths, CV 0.2): device_check accepts
+            # +-50 % of the resting rate, which still catches an analyser losing every other breath
+            rate_tolerance_fraction=0.5,
         ),
         StreamSpec(HR_STREAM, 1.0, HR_CHANNELS, max_dropout_fraction=0.03, watchdog_periods=3.0),
     )

@@ -35,7 +35,18 @@ from sim_devices.vo2.subjects import SUBJECTS, VirtualSubject, draw_subject
 from sim_devices.vo2.work_rate_follower import WorkRateFollowerStation
 
 STATION_KIND = "lokomat_vo2"
-PROTOCOLS = ("vo2_identification", "vo2_control", "device_check")
+PROTOCOLS = ("vo2_identification", "vo2_control", "max_effort", "device_check")
+#: the patient record a simulation creates: Table 5.1's mass, the maximal work rate our ``max_effort`` measures
+#: on the preset (seed 1, rectification-corrected estimate at 5 Hz; thesis 5.3.6: the first, familiarisation
+#: session determined it) and the VO2 peak of the subject (as from an earlier exercise test) for the suspender.
+#: Measurements, not the truth: the subjects' true maxima are 120, 115, 120, 85, 110 W.
+PATIENT_RECORDS: dict[str, dict[str, Any]] = {
+    "vo2_sa": {"body_mass_kg": 72.0, "max_work_rate_w": 98.0, "vo2_peak_ml_min": 3456.0},
+    "vo2_sb": {"body_mass_kg": 72.0, "max_work_rate_w": 92.0, "vo2_peak_ml_min": 3312.0},
+    "vo2_sc": {"body_mass_kg": 98.0, "max_work_rate_w": 99.0, "vo2_peak_ml_min": 4116.0},
+    "vo2_sd": {"body_mass_kg": 62.0, "max_work_rate_w": 68.0, "vo2_peak_ml_min": 2480.0},
+    "vo2_se": {"body_mass_kg": 71.0, "max_work_rate_w": 88.0, "vo2_peak_ml_min": 3550.0},
+}
 LOKOMAT_MODULES = ("sim_devices.lokomat.station", "sim_devices.lokomat.subject")
 WALKING_SPEED_M_S = 0.05
 
@@ -141,6 +152,7 @@ def _register() -> None:
                 station=STATION_KIND,
                 make_station=lambda seed, patient, _sid=sid: make_vo2_station(_sid, seed, patient),
                 description=subject.description,
+                patient=dict(PATIENT_RECORDS[sid]),
             )
         )
 

@@ -56,8 +56,10 @@ def test_kill9_loses_at_most_one_batch_and_marks_interrupted(tmp_path: Path) -> 
                                                    "clock": "realtime", "params": {"duration_s": 120}},
                          headers=h).json()["id"]
         assert httpx.post(f"{base}/sessions/{sid}/start", headers=h).status_code == 200
-        time.sleep(3.0)
-        t_before_kill = httpx.get(f"{base}/sessions/{sid}", headers=h).json()["t_s"]
+        deadline = time.monotonic() + 60  # the session process takes a moment to spawn on a loaded machine
+        while (t_before_kill := httpx.get(f"{base}/sessions/{sid}", headers=h).json()["t_s"] or 0.0) < 3.0:
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(10)
     finally:

@@ -50,6 +50,10 @@ class StreamSpec:
     #: the watchdog faults the session when the stream is silent for more than this many of its periods
     #: (2 for regular streams; irregular ones such as breath-by-breath gas analysis set more)
     watchdog_periods: float = 2.0
+    #: device_check passes the stream when its achieved rate is within this fraction of ``rate_hz``: 2 % for a
+    #: clocked sensor; a stream of events paced by physiology (breath-by-breath gas analysis: the breathing rate
+    #: of the person, CV ~20 % per breath) sets a plausibility band instead
+    rate_tolerance_fraction: float = 0.02
 
     @property
     def period_s(self) -> float:

@@ -3,13 +3,17 @@
 Thesis 4.4.2 asks "whether the Fourier series parameters need be determined anew before each active testing
 session": Table 4.2 fits each session's passive data with the models of the other sessions and finds that
 another day's model fits much worse (the straps are fitted anew every day), so 4.5 recommends a new passive
-model before every active test.  We keep the last :data:`HISTORY_LENGTH` sessions' passive models on the patient
-record (``patient["models"]["passive_force_model"]``, written through ``results["patient_updates"]`` and merged
+model before every active test.  We keep the last :data:`HISTORY_LENGTH` sessions' passive models on the
+patient
+record (``patient["models"]["passive_force_model"]``, written through ``results["patient_updates"]`` and
+merged
 by the recorder) and, at the end of every Lokomat session, fit *this* session's validation data with each of
 them: one row of Table 4.2 (the other rows would need the earlier sessions' data, which the protocol does not
-see).  The cells are the fit of eq. 2.15 per drive; Table 4.2 itself uses the lower (knee) drive of the left leg.
+see).  The cells are the fit of eq. 2.15 per drive; Table 4.2 itself uses the lower (knee) drive of the left
+leg.
 
-Stored per model: the fitted maps (``PassiveForceModel.to_dict``), its own validation fit, the offset of eq. 4.41,
+Stored per model: the fitted maps (``PassiveForceModel.to_dict``), its own validation fit, the offset of eq.
+4.41,
 the protocol and session.  The maps of one model are a few kB to a few tens of kB of JSON.
 """
 
@@ -50,11 +54,16 @@ def stored_entries(patient: Mapping[str, Any]) -> list[dict[str, Any]]:
 
 def entry_label(entry: Mapping[str, Any]) -> str:
     sid = entry.get("session_id")
-    return f"{entry.get('protocol', 'session')} #{sid}" if sid is not None else str(entry.get("protocol", "stored"))
+    return (
+        f"{entry.get('protocol', 'session')} #{sid}"
+        if sid is not None
+        else str(entry.get("protocol", "stored"))
+    )
 
 
-def patient_record_update(patient: Mapping[str, Any], cal: PassiveCalibration, protocol: str,
-                          session_id: int) -> dict[str, Any]:
+def patient_record_update(
+    patient: Mapping[str, Any], cal: PassiveCalibration, protocol: str, session_id: int
+) -> dict[str, Any]:
     """The new ``models["passive_force_model"]`` value: this session's model as ``current``, the previous
     ones (with their session ids) in ``history``, at most :data:`HISTORY_LENGTH` in all."""
     previous = stored_entries(patient)
@@ -65,12 +74,13 @@ def patient_record_update(patient: Mapping[str, Any], cal: PassiveCalibration, p
         "offset_w": cal.offset_w,
         "fit_pct": cal.fit_pct,
     }
-    history = previous[-(HISTORY_LENGTH - 1):] if HISTORY_LENGTH > 1 else []
+    history = previous[-(HISTORY_LENGTH - 1) :] if HISTORY_LENGTH > 1 else []
     return {"current": current, "history": history, "own_session_id": session_id}
 
 
-def cross_validation(entries: list[dict[str, Any]], cal: PassiveCalibration, validation_data: Mapping[str, Any],
-                     own_label: str) -> dict[str, Any]:
+def cross_validation(
+    entries: list[dict[str, Any]], cal: PassiveCalibration, validation_data: Mapping[str, Any], own_label: str
+) -> dict[str, Any]:
     """One row of Table 4.2: this session's validation data under every stored model and its own.
 
     Returns ``{"channel", "rows": [{"model", "fit_pct" (Table 4.2's drive), "mean_fit_pct" (four drives),
@@ -99,23 +109,35 @@ def cross_validation(entries: list[dict[str, Any]], cal: PassiveCalibration, val
             "an earlier session's passive model fits today's passive walking much worse ("
             + ", ".join(f"{lab}: {'n/a' if m is None else f'{m:.1f}'} %" for lab, m in worse)
             + f" vs {own_mean:.1f} % for today's model): calibrate a new passive model before every active test "
-            "(thesis 4.4.2, 4.5)")
+            "(thesis 4.4.2, 4.5)"
+        )
     if not entries:
-        reasons.append("no earlier passive model on the patient record to compare with; thesis 4.5 recommends a "
-                       "new passive model before every active test")
+        reasons.append(
+            "no earlier passive model on the patient record to compare with; thesis 4.5 recommends a "
+            "new passive model before every active test"
+        )
     if cal.fit_pct < 70.0:
-        reasons.append(f"today's passive model fits only {cal.fit_pct:.1f} % (Table 4.3: 53-89 %): check the strap "
-                       "fitting and spasticity before trusting the estimate")
+        reasons.append(
+            f"today's passive model fits only {cal.fit_pct:.1f} % (Table 4.3: 53-89 %): check the strap "
+            "fitting and spasticity before trusting the estimate"
+        )
     recalibrate = bool(worse) or not entries or cal.fit_pct < 70.0
-    reusable = [r["model"] for r in rows[1:] if r.get("mean_fit_pct") is not None
-                and r["mean_fit_pct"] >= own_mean - RECALIBRATE_DROP_PCT]
+    reusable = [
+        r["model"]
+        for r in rows[1:]
+        if r.get("mean_fit_pct") is not None and r["mean_fit_pct"] >= own_mean - RECALIBRATE_DROP_PCT
+    ]
     return {
         "channel": TABLE_4_2_CHANNEL,
         "data": own_label,
         "rows": rows,
         "own_fit_pct": round(own_mean, 2),
-        "recommendation": {"recalibrate": recalibrate, "reasons": reasons, "reusable_models": reusable,
-                           "drop_threshold_pct": RECALIBRATE_DROP_PCT},
+        "recommendation": {
+            "recalibrate": recalibrate,
+            "reasons": reasons,
+            "reusable_models": reusable,
+            "drop_threshold_pct": RECALIBRATE_DROP_PCT,
+        },
     }
 
 

@@ -17,5 +17,11 @@ def refuse(protocol_id: str, param: str, message: str) -> NoReturn:
     """Raise a ``ValidationError`` for ``param`` with ``message`` (shown to the user as it is)."""
     raise ValidationError.from_exception_data(
         protocol_id,
-        [{"type": PydanticCustomError("protocol_refused", "{reason}", {"reason": message}), "loc": (param,), "input": None}],
+        [
+            {
+                "type": PydanticCustomError("protocol_refused", "{reason}", {"reason": message}),
+                "loc": (param,),
+                "input": None,
+            }
+        ],
     )

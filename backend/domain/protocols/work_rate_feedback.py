@@ -1,13 +1,15 @@
 """The inner loop shared by the Lokomat protocols: passive calibration, the work-rate estimate, the display.
 
-Thesis Fig. 4.11 (section 4.3.10): the subject sees a target work rate and the estimate of their own active work
+Thesis Fig. 4.11 (section 4.3.10): the subject sees a target work rate and the estimate of their own active
+work
 rate on a screen and adjusts their effort.  This module holds the parts that ``max_effort``, ``set``, ``iet``
 (chapter 4) and ``vo2_identification``/``vo2_control`` (chapter 5, whose plant contains this loop, Fig. 5.3)
 share:
 
 * :class:`PassiveCollector` keeps the orthosis samples of the primary passive phase after a settling time and
   calibrates the passive force model at its end (thesis 4.3.5-4.3.8, ``calibrate_passive_model``);
-* :class:`WorkRateFeedback` feeds every orthosis sample to the runtime estimator (eqs. 4.9-4.41) and says which
+* :class:`WorkRateFeedback` feeds every orthosis sample to the runtime estimator (eqs. 4.9-4.41) and says
+  which
   estimate the display shows (``feedback_estimate``, below), and builds the display actuator commands the
   simulated subject (and a real screen) reacts to;
 * :class:`TrackingStats` accumulates the RMSE and the fraction of time within +-10 % of the target;
@@ -21,8 +23,10 @@ Which estimate drives the biofeedback (``feedback_estimate``):
   offset, which is right at zero power but reads low by up to that offset once the subject works (docs/
   work_rate.md: a subject truly at 14 W reads ~7-8 W).  That error is nearly *additive*, so a target set as a
   fraction of a maximum measured with the same estimate (thesis 4.3.11: 40 % in the SET) is not that fraction
-  of the subject's true maximum; the corrected estimate's error is nearly *proportional* (-15..-20 % at 5 Hz, a
-  few % at 100 Hz), so fractions of the maximum keep their meaning.  Measured in docs/protocols_work_rate_vo2.md.
+  of the subject's true maximum; the corrected estimate's error is nearly *proportional* (-15..-20 % at 5 Hz,
+  a
+  few % at 100 Hz), so fractions of the maximum keep their meaning.  Measured in
+  docs/protocols_work_rate_vo2.md.
 * ``"thesis"``: the thesis's estimate exactly (eq. 4.41), to reproduce the thesis's scheme.
 
 Both are always recorded and reported, with the simulator's truth when there is one.
@@ -80,7 +84,9 @@ def check_work_rate_station(info: StationInfo) -> None:
     lacks the display actuators."""
     names = {s.name for s in info.streams}
     if ORTHOSIS_STREAM not in names and DIRECT_STREAM not in names:
-        raise ValueError(f"station {info.name} has neither an {ORTHOSIS_STREAM!r} nor a {DIRECT_STREAM!r} stream")
+        raise ValueError(
+            f"station {info.name} has neither an {ORTHOSIS_STREAM!r} nor a {DIRECT_STREAM!r} stream"
+        )
     acts = {a.name for a in info.actuators}
     missing = [a for a in DISPLAY_ACTUATORS if a not in acts]
     if missing:
@@ -124,8 +130,10 @@ class PassiveCollector:
     def calibrate(self) -> PassiveCalibration:
         """Fit and choose the passive model (first half fits, second validates; thesis 4.3.5, 4.5)."""
         if len(self.samples) < 40:
-            raise ValueError(f"only {len(self.samples)} passive orthosis samples: the passive phase was too short "
-                             f"or the sensors were silent")
+            raise ValueError(
+                f"only {len(self.samples)} passive orthosis samples: the passive phase was too short "
+                f"or the sensors were silent"
+            )
         t, values = samples_to_arrays(self.samples)
         return calibrate_passive_model(t, values)
 
@@ -196,7 +204,9 @@ class WorkRateFeedback:
             if r is None:
                 continue
             corrected = r.corrected_w if r.corrected_w is not None else r.estimate_w
-            fs = FeedbackSample(r.t_s, r.estimate_w, corrected, r.estimate_w if thesis else corrected, r.raw_w)
+            fs = FeedbackSample(
+                r.t_s, r.estimate_w, corrected, r.estimate_w if thesis else corrected, r.raw_w
+            )
             out.append(fs)
             self.last = fs
         return out
@@ -213,8 +223,9 @@ class WorkRateFeedback:
         return display_bias_range_w(level_w, self.calibration.segment_residual_sd_w)
 
 
-def display_commands(walking_speed_m_s: float, target_w: float, estimate_w: float | None,
-                     visible: bool) -> dict[str, float]:
+def display_commands(
+    walking_speed_m_s: float, target_w: float, estimate_w: float | None, visible: bool
+) -> dict[str, float]:
     """Every display actuator, written every control period (the runner holds nothing for us)."""
     return {
         "gait_speed_m_s": walking_speed_m_s,
@@ -224,8 +235,13 @@ def display_commands(walking_speed_m_s: float, target_w: float, estimate_w: floa
     }
 
 
-def display_frame(target_w: float | None, estimate_w: float | None, scale_max_w: float,
-                  message: str = "", band_fraction: float = 0.1) -> dict[str, Any]:
+def display_frame(
+    target_w: float | None,
+    estimate_w: float | None,
+    scale_max_w: float,
+    message: str = "",
+    band_fraction: float = 0.1,
+) -> dict[str, Any]:
     """The patient display's object (frontend_static/js/display.js): target, estimate, +-10 % band, scale."""
     band = None
     if target_w is not None and target_w > 0.0:
@@ -271,8 +287,14 @@ class TrackingStats:
 
     def to_dict(self, digits: int = 3) -> dict[str, float | int | None]:
         if self.n == 0:
-            return {"rmse_w": None, "within_10pct_fraction": None, "mean_error_w": None, "mean_w": None,
-                    "mean_target_w": None, "n": 0}
+            return {
+                "rmse_w": None,
+                "within_10pct_fraction": None,
+                "mean_error_w": None,
+                "mean_w": None,
+                "mean_target_w": None,
+                "n": 0,
+            }
         return {
             "rmse_w": round(math.sqrt(self.sse / self.n), digits),
             "within_10pct_fraction": round(self.inside / self.n, digits),
@@ -319,6 +341,28 @@ def truth_probe(station: Any) -> Callable[[], Mapping[str, Any]] | None:
         if isinstance(d, Mapping) and "active_work_rate_w" in d:
             return fn
     return None
+
+
+def json_safe(obj: Any) -> Any:
+    """Results are stored and served as JSON: non-finite floats become ``None``, numpy scalars and tuples
+    plain
+    Python (a NaN in a response would make the API fail)."""
+    if isinstance(obj, Mapping):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if obj is None or isinstance(obj, (str, bool)):
+        return obj
+    kind = getattr(getattr(obj, "dtype", None), "kind", None)  # numpy scalars
+    if kind == "b":
+        return bool(obj)
+    if kind in ("i", "u") or (kind is None and isinstance(obj, int)):
+        return int(obj)
+    try:
+        f = float(obj)
+    except (TypeError, ValueError):
+        return str(obj)
+    return f if math.isfinite(f) else None
 
 
 def rounded(x: float | None, digits: int = 3) -> float | None:

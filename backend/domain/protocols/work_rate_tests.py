@@ -1,16 +1,20 @@
 """Lokomat work-rate protocols of thesis chapter 4: ``max_effort``, ``set`` (step exercise test), ``iet``
 (incremental exercise test).
 
-Thesis 4.3.11: "the experimental sessions consisted of 4 distinct phases ... a rest phase where the subject simply
-stood in the Lokomat, a primary passive walking phase, an active walking phase, and a secondary passive walking
+Thesis 4.3.11: "the experimental sessions consisted of 4 distinct phases ... a rest phase where the subject
+simply
+stood in the Lokomat, a primary passive walking phase, an active walking phase, and a secondary passive
+walking
 phase".  The primary passive phase calibrates the passive force model (4.3.5-4.3.8; first half fits, second
 validates, model type and order chosen by validation fit as 4.5 recommends); in the active phase the subject
 follows a target by biofeedback (Fig. 4.11) -- a step from 0 to 40 % of the maximal work rate (SET), or a ramp
 that reaches the maximum in about 10 minutes (IET).  "The characteristics of the SETs and IETs were determined
 using data from maximal effort tests conducted during initial familiarisation sessions where the subjects
 performed brief periods of maximal volitional force production": ``max_effort``.  The estimate is shown in the
-active phase only: 4.5 recommends hiding it in the final passive phase, where subjects seeing an elevated reading
-pushed against the motion (the patient display shows "relax"; ``show_estimate_in_final_passive`` reproduces the
+active phase only: 4.5 recommends hiding it in the final passive phase, where subjects seeing an elevated
+reading
+pushed against the motion (the patient display shows "relax"; ``show_estimate_in_final_passive`` reproduces
+the
 thesis's original set-up).
 
 Choices the thesis leaves open (stated, all parameters):
@@ -21,19 +25,24 @@ Choices the thesis leaves open (stated, all parameters):
 * which estimate the display shows: ``feedback_estimate`` (see :mod:`.work_rate_feedback`; default the
   rectification-corrected one, the thesis's one on request; both always reported);
 * tracking statistics (results ``tracking``: RMSE, fraction within +-10 % of the target) over the active phase
-  after ``tracking_settle_s`` (30 s: the subject's step response), on the *displayed* estimate, the quantity the
+  after ``tracking_settle_s`` (30 s: the subject's step response), on the *displayed* estimate, the quantity
+  the
   subject controls; the same for the other estimate and, on a simulator, for the true active work rate;
-* IET end: the clinician advances the phase, or the subject "can no longer follow": the displayed estimate stays
+* IET end: the clinician advances the phase, or the subject "can no longer follow": the displayed estimate
+  stays
   below ``(1 - end_shortfall_fraction)`` of the target for ``end_after_s`` once the target is above
   ``end_min_target_fraction`` of the maximum; ``max_active_s`` bounds the phase;
 * maximal effort: each bout's work rate is the mean displayed estimate over the bout after ``bout_settle_s``
   (the 1.8 s rise of the 1.2 rad/s filter plus the subject's reaction), the maximum is the best bout.
 
-Results per API_CONTRACT.md (``max_work_rate_w``, ``passive_model {type, order, fit_pct}``, ``tracking {rmse_w,
-within_10pct_fraction}``) plus the offset in the secondary passive phase, the Table 4.2 cross-validation against
+Results per API_CONTRACT.md (``max_work_rate_w``, ``passive_model {type, order, fit_pct}``, ``tracking
+{rmse_w,
+within_10pct_fraction}``) plus the offset in the secondary passive phase, the Table 4.2 cross-validation
+against
 the passive models of earlier sessions stored on the patient (:mod:`.passive_model_history`), a recalibration
 recommendation, the expected bias of the thesis's estimate (eqs. 4.33-4.41) and, for a simulated station, the
-estimates against the simulator's ground truth (``simulator_truth``, never a measurement).  ``patient_updates``
+estimates against the simulator's ground truth (``simulator_truth``, never a measurement).
+``patient_updates``
 stores this session's passive model (and, for ``max_effort``, the maximal work rate).
 """
 
@@ -66,6 +75,7 @@ from backend.domain.protocols.work_rate_feedback import (
     check_work_rate_station,
     display_commands,
     display_frame,
+    json_safe,
     rounded,
     sample_rate_hz,
     truth_probe,
@@ -83,48 +93,75 @@ RELAX_MESSAGE = "Relax. Let the machine walk you."
 
 class WorkRateParams(ProtocolParams):
     rest_s: float = Field(120.0, ge=5.0, le=1800.0, description="rest phase, standing in the Lokomat (s)")
-    passive_s: float = Field(240.0, ge=30.0, le=1800.0,
-                             description="primary passive walking phase: passive model calibration (s)")
-    settle_s: float = Field(15.0, ge=0.0, le=120.0,
-                            description="start of the passive phase left out of the calibration (s)")
+    passive_s: float = Field(
+        240.0, ge=30.0, le=1800.0, description="primary passive walking phase: passive model calibration (s)"
+    )
+    settle_s: float = Field(
+        15.0, ge=0.0, le=120.0, description="start of the passive phase left out of the calibration (s)"
+    )
     gait_speed_m_s: float = Field(0.5, ge=0.1, le=0.9, description="treadmill and reference-gait speed (m/s)")
     feedback_estimate: Literal["corrected", "thesis"] = Field(
-        "corrected", description="estimate shown to the subject: 'corrected' (rectification-corrected, default) or "
-        "'thesis' (eq. 4.41 exactly)")
+        "corrected",
+        description="estimate shown to the subject: 'corrected' (rectification-corrected, default) or "
+        "'thesis' (eq. 4.41 exactly)",
+    )
     max_work_rate_w: float | None = Field(
-        None, gt=0.0, le=500.0, description="maximal work rate (W); default: the patient record's (max_effort)")
+        None,
+        gt=0.0,
+        le=500.0,
+        description="maximal work rate (W); default: the patient record's (max_effort)",
+    )
     control_rate_hz: float = Field(10.0, ge=5.0, le=100.0, description="loop rate (Hz)")
 
     @model_validator(mode="after")
     def _settle_inside_passive(self) -> "WorkRateParams":
         if self.settle_s > 0.5 * self.passive_s:
-            raise ValueError("settle_s must be at most half of passive_s (the rest calibrates the passive model)")
+            raise ValueError(
+                "settle_s must be at most half of passive_s (the rest calibrates the passive model)"
+            )
         return self
 
 
 class SetParams(WorkRateParams):
     active_s: float = Field(600.0, ge=30.0, le=3600.0, description="active phase, the step (s)")
-    step_fraction: float = Field(0.4, gt=0.0, le=1.0, description="target as a fraction of the maximum (thesis: 0.4)")
+    step_fraction: float = Field(
+        0.4, gt=0.0, le=1.0, description="target as a fraction of the maximum (thesis: 0.4)"
+    )
     final_passive_s: float = Field(240.0, ge=10.0, le=1800.0, description="secondary passive phase (s)")
     show_estimate_in_final_passive: bool = Field(
-        False, description="show the estimate in the final passive phase (the thesis's original set-up; 4.5 "
-        "recommends not to)")
-    tracking_settle_s: float = Field(30.0, ge=0.0, le=600.0,
-                                     description="start of the active phase left out of the tracking statistics (s)")
+        False,
+        description="show the estimate in the final passive phase (the thesis's original set-up; 4.5 "
+        "recommends not to)",
+    )
+    tracking_settle_s: float = Field(
+        30.0,
+        ge=0.0,
+        le=600.0,
+        description="start of the active phase left out of the tracking statistics (s)",
+    )
 
 
 class IetParams(WorkRateParams):
-    ramp_to_max_s: float = Field(600.0, ge=60.0, le=3600.0,
-                                 description="time for the ramp to reach the maximal work rate (thesis: ~10 min)")
-    ramp_start_fraction: float = Field(0.0, ge=0.0, lt=1.0, description="target at the start of the ramp, "
-                                       "fraction of the maximum")
+    ramp_to_max_s: float = Field(
+        600.0,
+        ge=60.0,
+        le=3600.0,
+        description="time for the ramp to reach the maximal work rate (thesis: ~10 min)",
+    )
+    ramp_start_fraction: float = Field(
+        0.0, ge=0.0, lt=1.0, description="target at the start of the ramp, fraction of the maximum"
+    )
     max_active_s: float = Field(900.0, ge=30.0, le=5400.0, description="longest active phase (s)")
-    end_shortfall_fraction: float = Field(0.2, gt=0.0, lt=1.0,
-                                          description="'cannot follow': estimate below (1 - this) x target")
+    end_shortfall_fraction: float = Field(
+        0.2, gt=0.0, lt=1.0, description="'cannot follow': estimate below (1 - this) x target"
+    )
     end_after_s: float = Field(20.0, ge=2.0, le=300.0, description="... for this long (s) ends the ramp")
-    end_min_target_fraction: float = Field(0.25, ge=0.0, le=1.0,
-                                           description="the end rule applies once the target is above this "
-                                           "fraction of the maximum")
+    end_min_target_fraction: float = Field(
+        0.25,
+        ge=0.0,
+        le=1.0,
+        description="the end rule applies once the target is above this fraction of the maximum",
+    )
     final_passive_s: float = Field(240.0, ge=10.0, le=1800.0, description="secondary passive phase (s)")
     show_estimate_in_final_passive: bool = Field(False, description="as for set")
     tracking_settle_s: float = Field(30.0, ge=0.0, le=600.0, description="as for set")
@@ -135,8 +172,9 @@ class MaxEffortParams(WorkRateParams):
     passive_s: float = Field(180.0, ge=30.0, le=1800.0, description="passive calibration phase (s)")
     bouts: int = Field(3, ge=1, le=10, description="bouts of maximal voluntary effort")
     bout_s: float = Field(12.0, ge=4.0, le=60.0, description="length of a bout (s)")
-    bout_settle_s: float = Field(4.0, ge=0.0, le=30.0,
-                                 description="start of a bout left out of its mean (filter rise, reaction) (s)")
+    bout_settle_s: float = Field(
+        4.0, ge=0.0, le=30.0, description="start of a bout left out of its mean (filter rise, reaction) (s)"
+    )
     recovery_s: float = Field(60.0, ge=10.0, le=600.0, description="passive walking after each bout (s)")
 
     @model_validator(mode="after")
@@ -146,8 +184,9 @@ class MaxEffortParams(WorkRateParams):
         return self
 
 
-def resolve_max_work_rate(protocol_id: str, params: WorkRateParams, patient: Mapping[str, Any],
-                          required: bool = True) -> tuple[float | None, str]:
+def resolve_max_work_rate(
+    protocol_id: str, params: WorkRateParams, patient: Mapping[str, Any], required: bool = True
+) -> tuple[float | None, str]:
     """The maximal work rate the targets are fractions of: the parameter, else the patient record."""
     if params.max_work_rate_w is not None:
         return float(params.max_work_rate_w), "parameter"
@@ -155,8 +194,12 @@ def resolve_max_work_rate(protocol_id: str, params: WorkRateParams, patient: Map
     if v is not None and float(v) > 0.0:
         return float(v), "patient record"
     if required:
-        refuse(protocol_id, "max_work_rate_w", "the patient has no maximal work rate on record: run max_effort first "
-               "(thesis 4.3.11) or set max_work_rate_w")
+        refuse(
+            protocol_id,
+            "max_work_rate_w",
+            "the patient has no maximal work rate on record: run max_effort first "
+            "(thesis 4.3.11) or set max_work_rate_w",
+        )
     return None, "unknown"
 
 
@@ -169,8 +212,14 @@ class WorkRateRun(ProtocolRun):
 
     protocol_id = "work_rate"
 
-    def __init__(self, params: WorkRateParams, info: StationInfo, patient: Mapping[str, Any],
-                 max_work_rate_w: float | None, max_source: str) -> None:
+    def __init__(
+        self,
+        params: WorkRateParams,
+        info: StationInfo,
+        patient: Mapping[str, Any],
+        max_work_rate_w: float | None,
+        max_source: str,
+    ) -> None:
         self.params = params
         self.info = info
         self.patient = dict(patient)
@@ -191,8 +240,12 @@ class WorkRateRun(ProtocolRun):
         self._probe = None
         self._truth_w: float | None = None
         self._last_passive: list[Sample] = []
-        self.secondary = {"estimate": RunningMean(), "corrected": RunningMean(), "displayed": RunningMean(),
-                          "truth": RunningMean()}
+        self.secondary = {
+            "estimate": RunningMean(),
+            "corrected": RunningMean(),
+            "displayed": RunningMean(),
+            "truth": RunningMean(),
+        }
         self.t_end_s: float | None = None
 
     # ---------------------------------------------------------------------------------------- setup
@@ -237,10 +290,17 @@ class WorkRateRun(ProtocolRun):
                 return
             self.feedback.set_calibration(cal, self.collector.samples[-3:])
             s = cal.summary()
-            ctx.event("setting", f"passive model: {s['type']} order {s['order']}, fit {s['fit_pct']:.1f} %, "
-                      f"offset {cal.offset_w:.2f} W",
-                      {"passive_model": s, "offset_w": round(cal.offset_w, 3), "n_train": cal.n_train,
-                       "n_valid": cal.n_valid})
+            ctx.event(
+                "setting",
+                f"passive model: {s['type']} order {s['order']}, fit {s['fit_pct']:.1f} %, "
+                f"offset {cal.offset_w:.2f} W",
+                {
+                    "passive_model": s,
+                    "offset_w": round(cal.offset_w, 3),
+                    "n_train": cal.n_train,
+                    "n_valid": cal.n_valid,
+                },
+            )
         self.phase_ended(phase, ctx)
 
     def phase_kind(self, phase: Phase) -> str:
@@ -248,6 +308,10 @@ class WorkRateRun(ProtocolRun):
         return phase.name.split("_")[0] if phase.name.startswith(("bout_", "recovery_")) else phase.name
 
     # hooks for subclasses
+    def has_target(self, kind: str) -> bool:
+        """Phases in which ``update_target`` sets the target (the others walk passively or rest)."""
+        return kind in ("active", "bout")
+
     def phase_started(self, phase: Phase, ctx: RunContext) -> None: ...
 
     def phase_ended(self, phase: Phase, ctx: RunContext) -> None: ...
@@ -266,7 +330,7 @@ class WorkRateRun(ProtocolRun):
         elapsed = t_s - self.phase_t0
         if kind == "passive":
             self.collector.add(samples)
-        if kind in ("active", "bout"):
+        if self.has_target(kind):
             self.update_target(t_s, elapsed, ctx)
         new = self.feedback.update(samples)
         if new:
@@ -274,9 +338,17 @@ class WorkRateRun(ProtocolRun):
             if probe is not None:
                 self._truth_w = float(probe().get("active_work_rate_w", math.nan))
             for fs in new:
-                ctx.record(WORK_RATE_RECORD, fs.t_s, {"target_w": self.target_w, "estimate_w": fs.estimate_w,
-                                                      "corrected_w": fs.corrected_w, "displayed_w": fs.displayed_w,
-                                                      "raw_w": fs.raw_w})
+                ctx.record(
+                    WORK_RATE_RECORD,
+                    fs.t_s,
+                    {
+                        "target_w": self.target_w,
+                        "estimate_w": fs.estimate_w,
+                        "corrected_w": fs.corrected_w,
+                        "displayed_w": fs.displayed_w,
+                        "raw_w": fs.raw_w,
+                    },
+                )
                 if kind == "final":
                     sec = self.secondary
                     sec["estimate"].add(fs.estimate_w)
@@ -297,18 +369,21 @@ class WorkRateRun(ProtocolRun):
         ctx.set_live("display", display_frame(view_target, shown, self.scale_max_w(), self.message))
         cal = fb.calibration
         bias = fb.bias_range_w(self.target_w) if self.target_w > 0 else None
-        ctx.set_live("work_rate", {
-            "target_w": rounded(self.target_w, 2),
-            "estimate_w": rounded(last.estimate_w if last else None, 2),
-            "corrected_w": rounded(last.corrected_w if last else None, 2),
-            "displayed_w": rounded(last.displayed_w if last else None, 2),
-            "feedback_estimate": self.params.feedback_estimate,
-            "estimate_visible_to_patient": bool(self.visible and last is not None),
-            "max_work_rate_w": self.max_work_rate_w,
-            "passive_model": cal.summary() if cal else None,
-            "offset_w": rounded(cal.offset_w, 3) if cal else None,
-            "thesis_estimate_bias_range_w": [round(b, 2) for b in bias] if bias else None,
-        })
+        ctx.set_live(
+            "work_rate",
+            {
+                "target_w": rounded(self.target_w, 2),
+                "estimate_w": rounded(last.estimate_w if last else None, 2),
+                "corrected_w": rounded(last.corrected_w if last else None, 2),
+                "displayed_w": rounded(last.displayed_w if last else None, 2),
+                "feedback_estimate": self.params.feedback_estimate,
+                "estimate_visible_to_patient": bool(self.visible and last is not None),
+                "max_work_rate_w": self.max_work_rate_w,
+                "passive_model": cal.summary() if cal else None,
+                "offset_w": rounded(cal.offset_w, 3) if cal else None,
+                "thesis_estimate_bias_range_w": [round(b, 2) for b in bias] if bias else None,
+            },
+        )
 
     # ---------------------------------------------------------------------------------------- results
     def on_stop(self, ctx: RunContext, state: str) -> None:
@@ -357,7 +432,7 @@ class WorkRateRun(ProtocolRun):
             "corrected_mean_w": rounded(sec["corrected"].mean),
             "n": sec["displayed"].n,
             "note": "mean estimate in the secondary passive phase; the thesis (4.4.4) found it did not return to "
-                    "zero (residual effort, spasticity, resisting a visible reading)",
+            "zero (residual effort, spasticity, resisting a visible reading)",
         }
         return out
 
@@ -368,7 +443,7 @@ class WorkRateRun(ProtocolRun):
         return {PATIENT_MODEL_KEY: patient_record_update(self.patient, cal, self.protocol_id, ctx.session_id)}
 
 
-def _truth_note() -> str:
+def truth_note() -> str:
     return "ground truth of the simulated subject (station.truth()), not a measurement: for honest comparison only"
 
 
@@ -382,8 +457,15 @@ def _error_stats() -> dict[str, TrackingStats]:
 class ExerciseTestRun(WorkRateRun):
     """SET and IET: rest, passive, active (step or ramp), final passive."""
 
-    def __init__(self, params: SetParams | IetParams, info: StationInfo, patient: Mapping[str, Any],
-                 max_work_rate_w: float, max_source: str, protocol_id: str) -> None:
+    def __init__(
+        self,
+        params: SetParams | IetParams,
+        info: StationInfo,
+        patient: Mapping[str, Any],
+        max_work_rate_w: float,
+        max_source: str,
+        protocol_id: str,
+    ) -> None:
         super().__init__(params, info, patient, max_work_rate_w, max_source)
         self.protocol_id = protocol_id
         self.tp: SetParams | IetParams = params
@@ -466,24 +548,38 @@ class ExerciseTestRun(WorkRateRun):
         if isinstance(p, IetParams) and self.end_requested is None:
             m = self.max_work_rate_w or 0.0
             tgt = self.target_w
-            if tgt >= p.end_min_target_fraction * m and fs.displayed_w < (1.0 - p.end_shortfall_fraction) * tgt:
+            if (
+                tgt >= p.end_min_target_fraction * m
+                and fs.displayed_w < (1.0 - p.end_shortfall_fraction) * tgt
+            ):
                 if self.shortfall_since is None:
                     self.shortfall_since = fs.t_s
                 elif fs.t_s - self.shortfall_since >= p.end_after_s:
-                    self.end_requested = (f"the subject could no longer follow: estimate below "
-                                          f"{100 * (1 - p.end_shortfall_fraction):.0f} % of the target for "
-                                          f"{p.end_after_s:g} s")
-                    ctx.event("phase", "incremental test ended: " + self.end_requested,
-                              {"target_w": round(tgt, 2), "estimate_w": round(fs.displayed_w, 2)})
+                    self.end_requested = (
+                        f"the subject could no longer follow: estimate below "
+                        f"{100 * (1 - p.end_shortfall_fraction):.0f} % of the target for "
+                        f"{p.end_after_s:g} s"
+                    )
+                    ctx.event(
+                        "phase",
+                        "incremental test ended: " + self.end_requested,
+                        {"target_w": round(tgt, 2), "estimate_w": round(fs.displayed_w, 2)},
+                    )
                     ctx.end_phase(self.end_requested)
             else:
                 self.shortfall_since = None
 
     def results(self, ctx: RunContext) -> dict[str, Any]:
+        return json_safe(self._results(ctx))
+
+    def _results(self, ctx: RunContext) -> dict[str, Any]:
         out = self.common_results(ctx)
         tr = self.tracking.to_dict()
-        out["tracking"] = {**tr, "estimate": out["feedback_estimate"],
-                           "from_s_into_active": self.tp.tracking_settle_s}
+        out["tracking"] = {
+            **tr,
+            "estimate": out["feedback_estimate"],
+            "from_s_into_active": self.tp.tracking_settle_s,
+        }
         out["tracking_by_estimate"] = {k: v.to_dict() for k, v in self.tracking_by.items()}
         if self.protocol_id == "set":
             assert isinstance(self.tp, SetParams)
@@ -491,29 +587,44 @@ class ExerciseTestRun(WorkRateRun):
             out["step_fraction"] = self.tp.step_fraction
         else:
             assert isinstance(self.tp, IetParams)
-            out["ramp"] = {"slope_w_per_min": rounded(60.0 * (self.max_work_rate_w or 0.0)
-                                                     * (1.0 - self.tp.ramp_start_fraction) / self.tp.ramp_to_max_s, 3),
-                           "ramp_to_max_s": self.tp.ramp_to_max_s}
+            out["ramp"] = {
+                "slope_w_per_min": rounded(
+                    60.0
+                    * (self.max_work_rate_w or 0.0)
+                    * (1.0 - self.tp.ramp_start_fraction)
+                    / self.tp.ramp_to_max_s,
+                    3,
+                ),
+                "ramp_to_max_s": self.tp.ramp_to_max_s,
+            }
             out["peak_work_rate_w"] = rounded(self.peak_30s_w, 2)
-            out["active_end"] = {"reason": self.active_end_reason, "elapsed_s": rounded(self.active_elapsed_s, 1),
-                                 "target_w": rounded(self.target_at_end_w, 2)}
+            out["active_end"] = {
+                "reason": self.active_end_reason,
+                "elapsed_s": rounded(self.active_elapsed_s, 1),
+                "target_w": rounded(self.target_at_end_w, 2),
+            }
         out["secondary_passive"] = self.secondary_results()
-        bias = self.feedback.bias_range_w(self.target_w if self.protocol_id == "set" else
-                                          0.4 * (self.max_work_rate_w or 0.0))
+        level = (self.tp.step_fraction if isinstance(self.tp, SetParams) else 0.4) * (
+            self.max_work_rate_w or 0.0
+        )
+        bias = self.feedback.bias_range_w(level)
         if bias:
-            out["thesis_estimate_bias_range_w"] = {"at_w": rounded(self.target_w, 2),
-                                                   "power_spread_evenly": round(bias[0], 3),
-                                                   "power_in_one_segment": round(bias[1], 3),
-                                                   "note": "expected noise-rectification bias of the thesis's "
-                                                           "estimate (eqs. 4.33-4.41)"}
+            out["thesis_estimate_bias_range_w"] = {
+                "at_w": rounded(level, 2),
+                "power_spread_evenly": round(bias[0], 3),
+                "power_in_one_segment": round(bias[1], 3),
+                "note": "expected noise-rectification bias of the thesis's estimate (eqs. 4.33-4.41)",
+            }
         if self._probe is not None:
             sec = self.secondary["truth"].mean
             out["simulator_truth"] = {
-                "note": _truth_note(),
+                "note": truth_note(),
                 "active_mean_true_w": rounded(self.active_truth.mean),
                 "tracking_true_vs_target": self.tracking_truth.to_dict(),
-                "estimate_minus_truth": {k: {"mean_w": v.to_dict()["mean_error_w"], "rmse_w": v.to_dict()["rmse_w"]}
-                                         for k, v in self.vs_truth.items()},
+                "estimate_minus_truth": {
+                    k: {"mean_w": v.to_dict()["mean_error_w"], "rmse_w": v.to_dict()["rmse_w"]}
+                    for k, v in self.vs_truth.items()
+                },
                 "secondary_passive_true_mean_w": rounded(sec),
             }
             try:
@@ -533,8 +644,14 @@ class ExerciseTestRun(WorkRateRun):
 class MaxEffortRun(WorkRateRun):
     protocol_id = "max_effort"
 
-    def __init__(self, params: MaxEffortParams, info: StationInfo, patient: Mapping[str, Any],
-                 prior_max_w: float | None, max_source: str) -> None:
+    def __init__(
+        self,
+        params: MaxEffortParams,
+        info: StationInfo,
+        patient: Mapping[str, Any],
+        prior_max_w: float | None,
+        max_source: str,
+    ) -> None:
         super().__init__(params, info, patient, prior_max_w, max_source)
         self.mp = params
         self.bouts: list[dict[str, Any]] = []
@@ -550,9 +667,15 @@ class MaxEffortRun(WorkRateRun):
             self.target_w = MAXIMAL_EFFORT_TARGET_W
             self.message = "Push as hard as you can!"
             self.view_target = None
-            self._bout = {"name": phase.name, "t0": ctx.t_s, "displayed": RunningMean(),
-                          "thesis": RunningMean(), "corrected": RunningMean(), "truth": RunningMean(),
-                          "peak": None}
+            self._bout = {
+                "name": phase.name,
+                "t0": ctx.t_s,
+                "displayed": RunningMean(),
+                "thesis": RunningMean(),
+                "corrected": RunningMean(),
+                "truth": RunningMean(),
+                "peak": None,
+            }
         else:
             self.view_target = None
 
@@ -560,8 +683,10 @@ class MaxEffortRun(WorkRateRun):
         super()._publish(ctx)
         if self.phase is not None and self.phase.name.startswith("bout_"):
             last = self.feedback.last
-            ctx.set_live("display", display_frame(None, last.displayed_w if last else None, self.scale_max_w(),
-                                                  self.message))
+            ctx.set_live(
+                "display",
+                display_frame(None, last.displayed_w if last else None, self.scale_max_w(), self.message),
+            )
 
     def update_target(self, t_s: float, elapsed_s: float, ctx: RunContext) -> None:
         self.target_w = MAXIMAL_EFFORT_TARGET_W
@@ -593,27 +718,35 @@ class MaxEffortRun(WorkRateRun):
         return best["displayed"].mean, best
 
     def results(self, ctx: RunContext) -> dict[str, Any]:
+        return json_safe(self._results(ctx))
+
+    def _results(self, ctx: RunContext) -> dict[str, Any]:
         out = self.common_results(ctx)
         measured, best = self.measured_max()
         out["max_work_rate_w"] = rounded(measured, 2)
         out["previous_max_work_rate_w"] = rounded(self.max_work_rate_w, 2)
-        out["bouts"] = [{
-            "phase": b["name"],
-            "mean_w": rounded(b["displayed"].mean, 2),
-            "peak_w": rounded(b["peak"], 2),
-            "thesis_estimate_mean_w": rounded(b["thesis"].mean, 2),
-            "corrected_mean_w": rounded(b["corrected"].mean, 2),
-            "n": b["displayed"].n,
-        } for b in self.bouts]
-        out["bout_rule"] = (f"mean displayed estimate ({out['feedback_estimate']}) over each bout after "
-                            f"{self.mp.bout_settle_s:g} s; the maximum is the best bout")
+        out["bouts"] = [
+            {
+                "phase": b["name"],
+                "mean_w": rounded(b["displayed"].mean, 2),
+                "peak_w": rounded(b["peak"], 2),
+                "thesis_estimate_mean_w": rounded(b["thesis"].mean, 2),
+                "corrected_mean_w": rounded(b["corrected"].mean, 2),
+                "n": b["displayed"].n,
+            }
+            for b in self.bouts
+        ]
+        out["bout_rule"] = (
+            f"mean displayed estimate ({out['feedback_estimate']}) over each bout after "
+            f"{self.mp.bout_settle_s:g} s; the maximum is the best bout"
+        )
         if self._probe is not None:
             try:
                 true_max = self._probe().get("max_work_rate_w")
             except Exception:  # noqa: BLE001
                 true_max = None
             out["simulator_truth"] = {
-                "note": _truth_note(),
+                "note": truth_note(),
                 "true_max_work_rate_w": rounded(true_max),
                 "bouts_true_mean_w": [rounded(b["truth"].mean, 2) for b in self.bouts],
             }
@@ -643,9 +776,11 @@ def _common_phases(p: WorkRateParams) -> list[Phase]:
 class SetTest(ProtocolDefinition):
     id = "set"
     title = "Step exercise test (SET)"
-    description = ("Rest, passive walking (passive force model calibration), a step of the target work rate from 0 "
-                   "to 40 % of the maximum followed by biofeedback, passive walking with the estimate hidden "
-                   "(thesis 4.3.11, 4.5).")
+    description = (
+        "Rest, passive walking (passive force model calibration), a step of the target work rate from 0 "
+        "to 40 % of the maximum followed by biofeedback, passive walking with the estimate hidden "
+        "(thesis 4.3.11, 4.5)."
+    )
     stations = LOKOMAT_STATIONS
     Params = SetParams
 
@@ -661,7 +796,9 @@ class SetTest(ProtocolDefinition):
         super().check_station(station)
         check_work_rate_station(station)
 
-    def create_run(self, params: ProtocolParams, station: StationInfo, patient: Mapping[str, Any]) -> ProtocolRun:
+    def create_run(
+        self, params: ProtocolParams, station: StationInfo, patient: Mapping[str, Any]
+    ) -> ProtocolRun:
         assert isinstance(params, SetParams)
         m, src = resolve_max_work_rate(self.id, params, patient)
         assert m is not None
@@ -671,9 +808,11 @@ class SetTest(ProtocolDefinition):
 class IetTest(ProtocolDefinition):
     id = "iet"
     title = "Incremental exercise test (IET)"
-    description = ("Rest, passive walking (calibration), a target ramp reaching the maximal work rate in about 10 "
-                   "minutes until the subject can no longer follow (or the clinician ends it), passive walking with "
-                   "the estimate hidden (thesis 4.3.11).")
+    description = (
+        "Rest, passive walking (calibration), a target ramp reaching the maximal work rate in about 10 "
+        "minutes until the subject can no longer follow (or the clinician ends it), passive walking with "
+        "the estimate hidden (thesis 4.3.11)."
+    )
     stations = LOKOMAT_STATIONS
     Params = IetParams
 
@@ -689,7 +828,9 @@ class IetTest(ProtocolDefinition):
         super().check_station(station)
         check_work_rate_station(station)
 
-    def create_run(self, params: ProtocolParams, station: StationInfo, patient: Mapping[str, Any]) -> ProtocolRun:
+    def create_run(
+        self, params: ProtocolParams, station: StationInfo, patient: Mapping[str, Any]
+    ) -> ProtocolRun:
         assert isinstance(params, IetParams)
         m, src = resolve_max_work_rate(self.id, params, patient)
         assert m is not None
@@ -699,9 +840,11 @@ class IetTest(ProtocolDefinition):
 class MaxEffort(ProtocolDefinition):
     id = "max_effort"
     title = "Maximal effort test (familiarisation)"
-    description = ("Rest, passive walking (calibration), short bouts of maximal voluntary effort with the estimate "
-                   "shown, passive recovery after each: the best bout is the patient's maximal work rate, stored on "
-                   "the patient record (thesis 4.3.11, 5.3.6).")
+    description = (
+        "Rest, passive walking (calibration), short bouts of maximal voluntary effort with the estimate "
+        "shown, passive recovery after each: the best bout is the patient's maximal work rate, stored on "
+        "the patient record (thesis 4.3.11, 5.3.6)."
+    )
     stations = LOKOMAT_STATIONS
     Params = MaxEffortParams
 
@@ -717,7 +860,9 @@ class MaxEffort(ProtocolDefinition):
         super().check_station(station)
         check_work_rate_station(station)
 
-    def create_run(self, params: ProtocolParams, station: StationInfo, patient: Mapping[str, Any]) -> ProtocolRun:
+    def create_run(
+        self, params: ProtocolParams, station: StationInfo, patient: Mapping[str, Any]
+    ) -> ProtocolRun:
         assert isinstance(params, MaxEffortParams)
         m, src = resolve_max_work_rate(self.id, params, patient, required=False)
         return MaxEffortRun(params, station, patient, m, src)
