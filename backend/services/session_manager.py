@@ -126,10 +126,12 @@ class SessionManager:
             preset = self.default_preset(definition.id)
         if clock == "fast" and self.stations.mode(kind) == "real":
             raise Invalid("clock", "a real station runs only in realtime")
+        seed = seed if seed is not None else secrets.randbelow(2**31)
+        if self.stations.mode(kind) == "sim" and preset is not None:
+            self._dry_run(definition, parsed, preset, seed, patient_dict(patient))
         session = TrainingSession(
             patient_id=patient_id, protocol=definition.id, params=parsed.model_dump(mode="json"), clock=clock,
-            preset=preset, seed=seed if seed is not None else secrets.randbelow(2**31), state="created",
-            created_by=user_id,
+            preset=preset, seed=seed, state="created", created_by=user_id,
         )
         db.add(session)
         db.flush()
@@ -137,6 +139,26 @@ class SessionManager:
                             data={"protocol": definition.id, "params": session.params, "preset": preset,
                                   "clock": clock, "seed": session.seed}))
         return session
+
+    @staticmethod
+    def _dry_run(definition: Any, params: Any, preset_id: str, seed: int, patient: dict[str, Any]) -> None:
+        """Build the simulated station and the run once, so that what only the run can check (the patient's
+        maximal work rate, a stored model's vector margin...) is refused at creation (422), not at start.
+        pydantic ValidationErrors (located at a parameter) pass through; other ValueErrors name the params."""
+        from pydantic import ValidationError
+
+        station = sim_presets.get(preset_id).make_station(seed, dict(patient))
+        try:
+            definition.create_run(params, station.info, patient)
+        except ValidationError:
+            raise
+        except ValueError as exc:
+            raise Invalid("params", str(exc)) from None
+        finally:
+            try:
+                station.stop()
+            except Exception:  # noqa: BLE001 - a dry-run station that cannot stop cleanly is simply dropped
+                pass
 
     def default_preset(self, protocol: str) -> str:
         for p in sim_presets.all_presets():

@@ -56,16 +56,15 @@ def test_max_effort_then_set_through_the_api(client, login) -> None:  # noqa: AN
     protos = {p["id"]: p for p in client.get("/api/v1/protocols", headers=h).json()}
     assert {"max_effort", "set", "iet", "vo2_identification", "vo2_control"} <= set(protos)
     assert [p["name"] for p in protos["set"]["phases"]] == ["rest", "passive", "active", "final"]
-    # no maximal work rate yet: set is refused with the reason, as a parameter error
+    # no maximal work rate yet: set is refused at creation with the reason, as a parameter error
+    n_before = len(client.get(f"/api/v1/sessions?patient_id={pid}", headers=h).json())
     r = client.post(
         "/api/v1/sessions",
         json={"patient_id": pid, "protocol": "set", "clock": "fast", "preset": "lokomat_s1"},
         headers=h,
     )
-    sid = r.json()["id"]
-    r = client.post(f"/api/v1/sessions/{sid}/start", headers=h)
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "params", "max_work_rate_w"]
-    assert client.get(f"/api/v1/sessions/{sid}", headers=h).json()["state"] == "created"
+    assert len(client.get(f"/api/v1/sessions?patient_id={pid}", headers=h).json()) == n_before  # nothing stored
     # familiarisation: max_effort stores the maximum on the patient
     _, me = run_session(
         client,
@@ -164,17 +163,14 @@ def test_arming_rule_422_and_clinician_only_override_403(client, login) -> None:
         "preset": "vo2_sa",
         "params": {"design_model": "custom", "custom_model": LOW_MARGIN_MODEL},
     }
+    # refused at creation (the arming rule is checked before anything is stored)
     r = client.post("/api/v1/sessions", json=body, headers=hr)
-    assert r.status_code == 201
-    sid = r.json()["id"]
-    r = client.post(f"/api/v1/sessions/{sid}/start", headers=hr)
     assert r.status_code == 422
     err = r.json()["detail"][0]
     assert (
         err["loc"] == ["body", "params", "vector_margin_override_reason"]
         and "vector margin 0.45" in err["msg"]
     )
-    assert client.post(f"/api/v1/sessions/{sid}/abort", headers=hr).status_code == 200
     # the override: refused to a researcher, accepted (and audited) for a clinician
     over = {**body, "params": {**body["params"], "vector_margin_override_reason": "supervised, HR monitored"}}
     r = client.post("/api/v1/sessions", json=over, headers=hr)

@@ -288,9 +288,16 @@ def rectification_corrected_w(mean_abs_w: float, noise_mean_abs_w: float) -> flo
     if m >= _M_GRID[-1]:
         return mean_abs_w
     j = bisect.bisect_right(_M_GRID, m)
-    m0, m1 = _M_GRID[j - 1], _M_GRID[j]
-    z = _Z_GRID[j - 1] + (m - m0) / (m1 - m0) * (_Z_GRID[j] - _Z_GRID[j - 1])
-    return z * sd
+    # the table brackets the root; bisection on the folded mean refines it (linear interpolation alone is off
+    # by up to 25 % near z = 0, where E|z + e| is flat: found by the property test)
+    lo, hi = _Z_GRID[j - 1], _Z_GRID[j]
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        if expected_abs_w(mid, 1.0) < m:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi) * sd
 
 
 # ---------------------------------------------------------------------------------------- step object
