@@ -70,6 +70,8 @@ def one(svc: Service, rate_hz: float, seconds: float, cpu_load: bool) -> dict:
     return {"rate_hz": rate_hz, "cpu_load_thread": cpu_load, "seconds": seconds,
             "lateness_ms": {k: (round(v, 3) if isinstance(v, float) else v) for k, v in stats.items()},
             "missed_deadlines": sum(1 for x in late_ms if x > period_ms),
+            # a stall makes several consecutive ticks late while the loop catches up: count the stalls too
+            "stalls": sum(1 for i, x in enumerate(late_ms) if x > period_ms and (i == 0 or late_ms[i - 1] <= period_ms)),
             "ws_frames_per_client": round(sum(counts) / len(counts)), "state": runner.state.value,
             "runner": type(runner).__name__, "realtime_priority": getattr(runner, "realtime_priority", None)}
 
@@ -89,11 +91,11 @@ def main() -> None:
                 print(json.dumps(res), flush=True)
     finally:
         svc.close()
-    print("\nrate_hz  cpu_thread  p50_ms  p99_ms  max_ms  missed")
+    print("\nrate_hz  cpu_thread  p50_ms  p99_ms  max_ms  missed  stalls")
     for r in results:
         s = r["lateness_ms"]
         print(f"{r['rate_hz']:7.0f}  {str(r['cpu_load_thread']):10s}  {s['p50']:6.3f}  {s['p99']:6.3f}  "
-              f"{s['max']:6.2f}  {r['missed_deadlines']}")
+              f"{s['max']:6.2f}  {r['missed_deadlines']:6d}  {r['stalls']:6d}")
 
 
 if __name__ == "__main__":

@@ -27,6 +27,8 @@ from backend.domain.runner.lifecycle import LifecycleError, SessionState, check
 
 log = logging.getLogger(__name__)
 _CTX = mp.get_context("spawn")  # never fork a multi-threaded web server
+LOOP_PRIORITY = 50
+HELPER_PRIORITY = 40
 
 
 def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN001
@@ -41,6 +43,14 @@ def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN
 
     realtime = _try_realtime_priority()
     import gc
+    import sys
+
+    # The loop thread waits for the GIL whenever the sender or listener thread holds it.  They get a real-time
+    # priority too (SCHED_FIFO is per thread on Linux; a normal process preempting them while they hold the GIL would
+    # stall the loop), but a lower one than the loop's, so the loop preempts them the moment it wakes (FIFO does not
+    # time-slice between equal priorities: a same-priority sender could keep the loop's core), and the GIL is handed
+    # over every 0.5 ms instead of 5 ms.
+    sys.setswitchinterval(0.0005)
 
     gc.freeze()  # objects from the imports are never collected: keeps the collector's pauses short in the loop
     # every message to the parent goes through this queue and the one sender thread: two threads writing to the
@@ -63,15 +73,27 @@ def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN
         return
 
     def sender() -> None:
+        # batches whatever has queued up into one message: fewer pickles, syscalls and wake-ups (each of which
+        # competes with the loop thread for the GIL; measured: a slow reader made the loop miss deadlines)
+        _try_realtime_priority(HELPER_PRIORITY)
         while True:
             msg = out.get()
+            batch = []
+            while msg is not None:
+                batch.append(msg)
+                try:
+                    msg = out.get_nowait()
+                except queue.Empty:
+                    break
+            if batch:
+                docs_conn.send(("batch", batch))
             if msg is None:
                 return
-            docs_conn.send(msg)
 
     def listener() -> None:
         import time
 
+        _try_realtime_priority(HELPER_PRIORITY)
         # commands sent right after start wait until the loop has started (the runner refuses them before)
         while runner.state == SessionState.CREATED:
             time.sleep(0.001)
@@ -105,9 +127,9 @@ def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN
     th_send.join(10)
 
 
-def _try_realtime_priority() -> bool:
+def _try_realtime_priority(priority: int = LOOP_PRIORITY) -> bool:
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))  # type: ignore[attr-defined]
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))  # type: ignore[attr-defined]
         return True
     except (AttributeError, PermissionError, OSError):
         try:
@@ -232,19 +254,13 @@ class ProcessRunner:
                 except Exception:  # noqa: BLE001 - a message torn by the child's death
                     log.exception("session %s: unreadable message from its process", self.session_id)
                     break
-                if kind == "doc":
-                    self._dispatch(payload)
-                    stopped = stopped or isinstance(payload, RunStop)
-                elif kind == "ready":
-                    self.realtime_priority = payload["realtime_priority"]
-                    self._ready.set()
-                elif kind == "lateness":
-                    self.lateness_s = payload
-                elif kind == "error":
-                    self._dispatch(RunStop(self.session_id, SessionState.FAULTED.value, payload, 0.0,
-                                           {"error": payload, "partial": True}))
-                    stopped = True
-                elif kind == "exit":
+                messages = payload if kind == "batch" else [(kind, payload)]
+                exited = False
+                for kind, payload in messages:
+                    stopped, exited = self._handle(kind, payload, stopped)
+                    if exited:
+                        break
+                if exited:
                     break
         finally:
             if not stopped:
@@ -255,3 +271,21 @@ class ProcessRunner:
             if self._proc is not None:
                 self._proc.join(5)
             self._done.set()
+
+    def _handle(self, kind: str, payload: Any, stopped: bool) -> tuple[bool, bool]:
+        """One message from the child; returns (session stopped, child exited)."""
+        if kind == "doc":
+            self._dispatch(payload)
+            stopped = stopped or isinstance(payload, RunStop)
+        elif kind == "ready":
+            self.realtime_priority = payload["realtime_priority"]
+            self._ready.set()
+        elif kind == "lateness":
+            self.lateness_s = payload
+        elif kind == "error":
+            self._dispatch(RunStop(self.session_id, SessionState.FAULTED.value, payload, 0.0,
+                                   {"error": payload, "partial": True}))
+            stopped = True
+        elif kind == "exit":
+            return stopped, True
+        return stopped, False

@@ -16,12 +16,14 @@ const ROUTES = [
   ["/sessions/:id/live", () => import("./views/live.js")],
   ["/sessions/:id/results", () => import("./views/results.js")],
   ["/stations", () => import("./views/stations.js")],
+  ["/gait", () => import("./views/gait_upload.js")],
   ["/users", () => import("./views/users.js")],
 ];
 
 const NAV = [
   { href: "#/patients", label: "Patients", show: () => true },
   { href: "#/sessions", label: "Sessions", show: () => true },
+  { href: "#/gait", label: "Gait analysis", show: () => true },
   { href: "#/stations", label: "Stations", show: () => true },
   { href: "#/users", label: "Users", show: () => can.manageUsers() },
 ];
