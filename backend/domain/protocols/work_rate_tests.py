@@ -773,7 +773,29 @@ def _common_phases(p: WorkRateParams) -> list[Phase]:
     ]
 
 
-class SetTest(ProtocolDefinition):
+class _LokomatProtocol(ProtocolDefinition):
+    """Shared by the work-rate protocols: they need the orthosis's forces, angles and feedback actuators."""
+
+    stations = LOKOMAT_STATIONS
+
+    def check_station(self, station: StationInfo) -> None:
+        super().check_station(station)
+        check_work_rate_station(station)
+
+
+class _ExerciseTest(_LokomatProtocol):
+    """SET and IET: the same run (ExerciseTestRun) with a step or a ramp target."""
+
+    def create_run(
+        self, params: ProtocolParams, station: StationInfo, patient: Mapping[str, Any]
+    ) -> ProtocolRun:
+        assert isinstance(params, (SetParams, IetParams))
+        m, src = resolve_max_work_rate(self.id, params, patient)
+        assert m is not None
+        return ExerciseTestRun(params, station, patient, m, src, self.id)
+
+
+class SetTest(_ExerciseTest):
     id = "set"
     title = "Step exercise test (SET)"
     description = (
@@ -781,7 +803,6 @@ class SetTest(ProtocolDefinition):
         "to 40 % of the maximum followed by biofeedback, passive walking with the estimate hidden "
         "(thesis 4.3.11, 4.5)."
     )
-    stations = LOKOMAT_STATIONS
     Params = SetParams
 
     def phases(self, params: ProtocolParams) -> list[Phase]:
@@ -792,20 +813,9 @@ class SetTest(ProtocolDefinition):
             Phase("final", "Passive walking", params.final_passive_s, final_view),
         ]
 
-    def check_station(self, station: StationInfo) -> None:
-        super().check_station(station)
-        check_work_rate_station(station)
-
-    def create_run(
-        self, params: ProtocolParams, station: StationInfo, patient: Mapping[str, Any]
-    ) -> ProtocolRun:
-        assert isinstance(params, SetParams)
-        m, src = resolve_max_work_rate(self.id, params, patient)
-        assert m is not None
-        return ExerciseTestRun(params, station, patient, m, src, self.id)
 
 
-class IetTest(ProtocolDefinition):
+class IetTest(_ExerciseTest):
     id = "iet"
     title = "Incremental exercise test (IET)"
     description = (
@@ -813,7 +823,6 @@ class IetTest(ProtocolDefinition):
         "minutes until the subject can no longer follow (or the clinician ends it), passive walking with "
         "the estimate hidden (thesis 4.3.11)."
     )
-    stations = LOKOMAT_STATIONS
     Params = IetParams
 
     def phases(self, params: ProtocolParams) -> list[Phase]:
@@ -824,20 +833,9 @@ class IetTest(ProtocolDefinition):
             Phase("final", "Passive walking", params.final_passive_s, final_view),
         ]
 
-    def check_station(self, station: StationInfo) -> None:
-        super().check_station(station)
-        check_work_rate_station(station)
-
-    def create_run(
-        self, params: ProtocolParams, station: StationInfo, patient: Mapping[str, Any]
-    ) -> ProtocolRun:
-        assert isinstance(params, IetParams)
-        m, src = resolve_max_work_rate(self.id, params, patient)
-        assert m is not None
-        return ExerciseTestRun(params, station, patient, m, src, self.id)
 
 
-class MaxEffort(ProtocolDefinition):
+class MaxEffort(_LokomatProtocol):
     id = "max_effort"
     title = "Maximal effort test (familiarisation)"
     description = (
@@ -845,7 +843,6 @@ class MaxEffort(ProtocolDefinition):
         "shown, passive recovery after each: the best bout is the patient's maximal work rate, stored on "
         "the patient record (thesis 4.3.11, 5.3.6)."
     )
-    stations = LOKOMAT_STATIONS
     Params = MaxEffortParams
 
     def phases(self, params: ProtocolParams) -> list[Phase]:
@@ -855,10 +852,6 @@ class MaxEffort(ProtocolDefinition):
             out.append(Phase(f"bout_{i}", f"Maximal effort {i} of {params.bouts}", params.bout_s, "target"))
             out.append(Phase(f"recovery_{i}", "Relax: passive walking", params.recovery_s, "phase"))
         return out
-
-    def check_station(self, station: StationInfo) -> None:
-        super().check_station(station)
-        check_work_rate_station(station)
 
     def create_run(
         self, params: ProtocolParams, station: StationInfo, patient: Mapping[str, Any]
