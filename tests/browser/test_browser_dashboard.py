@@ -64,7 +64,7 @@ def test_login_by_keyboard_and_role_aware_menus(page: Page, server: LiveServer) 
     page.keyboard.press("Enter")
     expect(page.locator("#whoami")).to_have_text("clinician")
     nav = page.locator("#nav a")
-    expect(nav).to_have_text(["Patients", "Sessions", "Stations"])
+    expect(nav).to_have_text(["Patients", "Sessions", "Gait analysis", "Stations"])
     expect(page.locator("#new-patient")).to_be_visible()
     # from the top of the page: the skip link, then the E-STOP, then the menu
     page.evaluate("""() => { document.activeElement.blur(); document.body.tabIndex = -1; document.body.focus();
@@ -81,11 +81,11 @@ def test_login_by_keyboard_and_role_aware_menus(page: Page, server: LiveServer) 
 
     login(page, server, "researcher")
     expect(page.locator("#new-patient")).to_have_count(0)  # researchers read patients, they do not create them
-    expect(page.locator("#nav a")).to_have_text(["Patients", "Sessions", "Stations"])
+    expect(page.locator("#nav a")).to_have_text(["Patients", "Sessions", "Gait analysis", "Stations"])
     page.locator("#logout").click()
 
     login(page, server, "admin")
-    expect(page.locator("#nav a")).to_have_text(["Patients", "Sessions", "Stations", "Users"])
+    expect(page.locator("#nav a")).to_have_text(["Patients", "Sessions", "Gait analysis", "Stations", "Users"])
     page.locator("#nav a", has_text="Users").click()
     page.locator("#nu-username").fill("physio2")
     page.locator("#nu-password").fill("short")
