@@ -55,7 +55,7 @@ def test_csv_round_trip_and_analysis_shape(trial, tmp_path: Path) -> None:  # no
 
 
 def test_c3d_round_trip_with_events(trial, tmp_path: Path) -> None:  # noqa: ANN001
-    ezc3d = pytest.importorskip("ezc3d")
+    import ezc3d  # a pinned dependency: its absence is a failure, not a skip
     t, markers, events, _, _ = trial
     names = sorted(markers)
     c3d = ezc3d.c3d()

@@ -146,10 +146,9 @@ def test_composite_dispatch() -> None:
     assert fake.safed == 1
 
 
-def test_real_lokomat_is_the_orthosis_part_when_present() -> None:
+def test_real_lokomat_is_the_orthosis_part() -> None:
     classes = vo2_presets.lokomat_classes()
-    if classes is None:
-        pytest.skip("sim_devices.lokomat.station not importable here")
+    assert classes is not None, "sim_devices.lokomat is part of this build: the VO2 presets must use it"
     st = vo2_presets.make_vo2_station("vo2_se", 4, {})
     lok = st.parts[0]
     assert isinstance(lok, classes[0])
