@@ -37,8 +37,11 @@ migrate: setup
 run: setup
 	$(BIN)/rehabloop serve
 
+# every test, with a throwaway PostgreSQL on loopback for the portability tests (stopped afterwards, pass or fail)
 test: setup chromium
-	$(BIN)/python -m pytest
+	@url=$$(tools/test_postgres.sh start) || url=""; \
+	REHABLOOP_TEST_POSTGRES_URL=$$url $(BIN)/python -m pytest; rc=$$?; \
+	tools/test_postgres.sh stop; exit $$rc
 
 # unit and API tests only (no browser, no slow suites): the quick loop while developing
 test-fast: setup
