@@ -39,9 +39,9 @@ run: setup
 
 # every test, with a throwaway PostgreSQL on loopback for the portability tests (stopped afterwards, pass or fail)
 test: setup chromium
-	@url=$$(tools/test_postgres.sh start) || url=""; \
+	@url=$$(tests/postgres_server.sh start) || url=""; \
 	REHABLOOP_TEST_POSTGRES_URL=$$url $(BIN)/python -m pytest; rc=$$?; \
-	tools/test_postgres.sh stop; exit $$rc
+	tests/postgres_server.sh stop; exit $$rc
 
 # unit and API tests only (no browser, no slow suites): the quick loop while developing
 test-fast: setup

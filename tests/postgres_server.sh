@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # A throwaway PostgreSQL server on 127.0.0.1 for the portability tests (tests/integration/test_postgres.py).
-#   tools/test_postgres.sh start   -> prints the SQLAlchemy URL on stdout (installs Debian's postgresql if missing)
-#   tools/test_postgres.sh stop
+#   tests/postgres_server.sh start   -> prints the SQLAlchemy URL on stdout (installs Debian's postgresql if missing)
+#   tests/postgres_server.sh stop
 # Loopback only, trust auth, data in a temporary folder that stop removes.
 set -euo pipefail
 PORT=${REHABLOOP_TEST_PG_PORT:-55432}
