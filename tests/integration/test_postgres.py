@@ -1,6 +1,6 @@
 """The schema and the storage paths on PostgreSQL through the same URL setting (the issue: nothing SQLite-only
-outside the engine set-up).  ``make test`` starts a throwaway server on 127.0.0.1 (tests/postgres_server.sh) and sets
-REHABLOOP_TEST_POSTGRES_URL; a bare ``pytest`` without it skips these, saying why."""
+outside the engine set-up).  ``make test`` starts a throwaway server on 127.0.0.1 (tests/postgres_server.sh)
+and sets REHABLOOP_TEST_POSTGRES_URL; a bare ``pytest`` without it skips these, saying why."""
 
 from __future__ import annotations
 
