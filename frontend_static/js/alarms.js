@@ -3,8 +3,10 @@
 //
 // Alarms come from live frames (`alarms`, each frame carries those raised since the previous one) and, after a page
 // load or a reconnection, from the session's events (kind "alarm"/"estop"), so none is missed during a drop.
-// Acknowledgement is kept in this browser (sessionStorage); the API has no acknowledgement endpoint yet.
+// Acknowledgement is recorded on the server (POST /sessions/{id}/alarms/ack: an audited "alarm_ack" session event,
+// seen by every screen through the events) and kept in this browser too (sessionStorage) for an instant redraw.
 
+import { post } from "./api.js";
 import { fmtClock, fmtDateTime, h, replace } from "./dom.js";
 import { banner, unbanner } from "./ui.js";
 
@@ -41,18 +43,34 @@ export class AlarmPanel {
       if (e.kind === "alarm") this.add({ t_s: e.t_s, at: e.at, level: e.data?.level || "high", code: e.data?.code || "alarm", message: e.message });
       else if (e.kind === "estop") this.add({ t_s: e.t_s, at: e.at, level: "high", code: "estop", message: `${e.message}${e.username ? ` (by ${e.username})` : ""}` });
     }
+    for (const e of events) {
+      if (e.kind === "alarm_ack" && e.data?.code) this.acked.add(AlarmPanel.id({ code: e.data.code, t_s: e.data.t_s, at: e.at }));
+    }
+    this.render();
   }
 
   ack(id) {
     this.acked.add(id);
     sessionStorage.setItem(this.key, JSON.stringify(Array.from(this.acked)));
     this.render();
+    this.record(id);
   }
 
   ackAll() {
-    for (const id of this.alarms.keys()) this.acked.add(id);
+    const fresh = Array.from(this.alarms.keys()).filter((id) => !this.acked.has(id));
+    for (const id of fresh) this.acked.add(id);
     sessionStorage.setItem(this.key, JSON.stringify(Array.from(this.acked)));
     this.render();
+    for (const id of fresh) this.record(id);
+  }
+
+  /** Record the acknowledgement on the server (who and when); a failure leaves the local mark and says so. */
+  record(id) {
+    const a = this.alarms.get(id);
+    if (!a) return;
+    post(`/sessions/${this.sessionId}/alarms/ack`, { code: String(a.code || "alarm").slice(0, 64),
+      t_s: typeof a.t_s === "number" ? a.t_s : null })
+      .catch((err) => console.warn(`alarm acknowledgement not recorded: ${err.message}`));
   }
 
   get unacked() {

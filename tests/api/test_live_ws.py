@@ -49,6 +49,15 @@ def test_ws_streams_frames_of_a_realtime_session(client, login, patient_id) -> N
     assert newest["values"]["load_cells.left_force_lb"] is not None
 
 
+def run_async(coro_fn):  # noqa: ANN001, ANN201
+    """asyncio.run in a thread of its own: Playwright's sync API (browser tests in the same pytest process) leaves
+    an event loop running in the main thread, where asyncio.run refuses to start."""
+    import concurrent.futures
+
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        return pool.submit(lambda: asyncio.run(coro_fn())).result()
+
+
 def test_client_queue_keeps_only_newest() -> None:
     async def main() -> list[int]:
         q = ClientQueue(maxlen=2)
@@ -56,7 +65,7 @@ def test_client_queue_keeps_only_newest() -> None:
             q.put({"i": i})
         return [(await q.get())["i"], (await q.get())["i"]]
 
-    assert asyncio.run(main()) == [8, 9]
+    assert run_async(main) == [8, 9]
 
 
 def test_hub_publish_from_another_thread_never_blocks() -> None:
@@ -85,5 +94,5 @@ def test_hub_publish_from_another_thread_never_blocks() -> None:
         assert len(slow.frames) == 2 and slow.dropped == 998
         return got[-1], elapsed
 
-    last, elapsed = asyncio.run(main())
+    last, elapsed = run_async(main)
     assert last == 999 and elapsed < 1.0

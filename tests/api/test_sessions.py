@@ -173,3 +173,17 @@ def test_display_token_scoped_and_read_only(client, login, patient_id) -> None: 
     with pytest.raises(Exception):
         with client.websocket_connect(f"/api/v1/ws/sessions/{other['id']}?token={tok}") as ws:
             ws.receive_json()
+
+
+def test_alarm_acknowledgement_is_recorded(client, login, patient_id) -> None:  # noqa: ANN001
+    h = login("clinician")
+    s = create(client, h, patient_id)
+    r = client.post(f"/api/v1/sessions/{s['id']}/alarms/ack", json={"code": "watchdog", "t_s": 3.25}, headers=h)
+    assert r.status_code == 201 and r.json()["acknowledged"] is True
+    ev = client.get(f"/api/v1/sessions/{s['id']}/events", headers=h).json()[-1]
+    assert ev["kind"] == "alarm_ack" and ev["username"] == "clinician" and ev["data"] == {"code": "watchdog",
+                                                                                          "t_s": 3.25}
+    bad = client.post(f"/api/v1/sessions/{s['id']}/alarms/ack", json={"code": "", "t_s": -1}, headers=h)
+    assert bad.status_code == 422 and {tuple(e["loc"]) for e in bad.json()["detail"]} == {("body", "code"),
+                                                                                        ("body", "t_s")}
+    assert client.post("/api/v1/sessions/999/alarms/ack", json={"code": "x"}, headers=h).status_code == 404

@@ -370,6 +370,17 @@ def test_device_fault_raises_a_high_alarm_until_acknowledged(page: Page, dserver
         page.reload()  # the alarm comes back from the session's events, still acknowledged in this browser
         expect(page.locator("#alarm-list li.alarm-high.acked")).to_have_count(1)
         expect(page.locator("[data-banner=alarm]")).to_have_count(0)
+        # the acknowledgement is recorded on the server (who, when) ...
+        deadline = time.monotonic() + 5
+        while not [e for e in dapi.get(f"/sessions/{sid}/events").json() if e["kind"] == "alarm_ack"]:
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+        ack = [e for e in dapi.get(f"/sessions/{sid}/events").json() if e["kind"] == "alarm_ack"][0]
+        assert ack["username"] == "clinician" and ack["data"]["code"] == "watchdog"
+        # ... so a screen without this browser's memory shows it acknowledged too
+        page.evaluate("() => sessionStorage.clear()")
+        page.reload()
+        expect(page.locator("#alarm-list li.alarm-high.acked")).to_have_count(1)
         page.locator("#nav a", has_text="Stations").click()
         expect(page.locator("[data-station=bench]")).to_contain_text("watchdog")
     finally:

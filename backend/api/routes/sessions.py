@@ -7,10 +7,12 @@ from datetime import datetime, timedelta, timezone
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Query, Request, status
+from pydantic import Field
 from fastapi.responses import StreamingResponse
 from sqlalchemy import select
 
 from backend.api.deps import Operator, SessionDep, SettingsDep, ManagerDep, audit
+from backend.api.schemas.common import Strict
 from backend.api.schemas.sessions import AbortIn, DisplayTokenOut, EventOut, SessionIn, SessionOut
 from backend.core.security import new_token, token_hash
 from backend.domain.runner.lifecycle import SessionState
@@ -171,3 +173,19 @@ def display_token(session_id: int, principal: Operator, request: Request, db: Se
                         user_id=principal.id, data={"expires_at": expires.isoformat()}))
     db.commit()
     return DisplayTokenOut(token=token, url=f"/display/{token}", expires_at=expires)
+
+
+class AlarmAckIn(Strict):
+    code: str = Field(min_length=1, max_length=64)
+    t_s: float | None = Field(None, ge=0, description="session time of the alarm (s)")
+
+
+@router.post("/{session_id}/alarms/ack", status_code=201)
+def acknowledge_session_alarm(session_id: int, body: AlarmAckIn, principal: Operator, db: SessionDep) -> dict[str, Any]:
+    """A person acknowledges one of the session's alarms (identified by its code and session time, as the live frames
+    carry them); recorded as an ``alarm_ack`` session event with who and when, so every screen sees it."""
+    _get(db, session_id)
+    db.add(SessionEvent(session_id=session_id, kind="alarm_ack", message=f"alarm {body.code} acknowledged",
+                        user_id=principal.id, data={"code": body.code, "t_s": body.t_s}))
+    db.commit()
+    return {"session_id": session_id, "code": body.code, "t_s": body.t_s, "acknowledged": True}
