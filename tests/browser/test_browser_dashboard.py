@@ -66,7 +66,9 @@ def test_login_by_keyboard_and_role_aware_menus(page: Page, server: LiveServer) 
     nav = page.locator("#nav a")
     expect(nav).to_have_text(["Patients", "Sessions", "Gait analysis", "Stations"])
     expect(page.locator("#new-patient")).to_be_visible()
-    # from the top of the page: the skip link, then the E-STOP, then the menu
+    # from the top of the page: the skip link, then the E-STOP, then the menu.  The router moves the focus to the
+    # main region once a view has rendered; wait for that first so it cannot race the key presses on a busy machine
+    page.wait_for_function("() => document.activeElement && document.activeElement.id === 'main'")
     page.evaluate("""() => { document.activeElement.blur(); document.body.tabIndex = -1; document.body.focus();
                              document.body.removeAttribute('tabindex'); }""")
     page.keyboard.press("Tab")
