@@ -53,6 +53,19 @@ def _mat(m: Any) -> list[list[float]]:
     return [[float(v) for v in row] for row in a]
 
 
+def _state_update(A: list[list[float]], x: list[float], b: list[float], w: float) -> list[float]:
+    """``A x + b w`` in plain Python (small systems: cheaper than numpy per step, see ARCHITECTURE.md)."""
+    n = len(x)
+    out = [0.0] * n
+    for i in range(n):
+        row = A[i]
+        acc = b[i] * w
+        for j in range(n):
+            acc += row[j] * x[j]
+        out[i] = acc
+    return out
+
+
 class DiscreteFilter:
     """A SISO discrete state-space filter ``x+ = A x + B w``, ``z = C x + D w`` (plain Python)."""
 
@@ -88,14 +101,7 @@ class DiscreteFilter:
         z = self._d * w
         for i in range(n):
             z += c[i] * x[i]
-        new = [0.0] * n
-        for i in range(n):
-            row = A[i]
-            acc = b[i] * w
-            for j in range(n):
-                acc += row[j] * x[j]
-            new[i] = acc
-        self.x = new
+        self.x = _state_update(A, x, b, w)
         return z
 
 
@@ -214,27 +220,12 @@ class StateSpaceController(ControllerBase):
         u = clamp(v, self._low, self._high)
         sat = u != v
         if n:
-            new = [0.0] * n
             if self.anti_windup == "hanus":
-                ah, bh = self._ah, self._bh
-                for i in range(n):
-                    row = ah[i]
-                    acc = bh[i] * u
-                    for j in range(n):
-                        acc += row[j] * x[j]
-                    new[i] = acc
-                self.x = new
+                self.x = _state_update(self._ah, x, self._bh, u)
             elif self.anti_windup == "clamp" and sat:
                 pass  # state frozen while saturated
             else:
-                A, b = self.A, self._b
-                for i in range(n):
-                    row = A[i]
-                    acc = b[i] * e
-                    for j in range(n):
-                        acc += row[j] * x[j]
-                    new[i] = acc
-                self.x = new
+                self.x = _state_update(self.A, x, self._b, e)
         self._last_u = u
         self._terms = {"r_filtered": rf, "e": e, "v": v, "u": u, "saturated": 1.0 if sat else 0.0}
         return u
