@@ -9,12 +9,15 @@ returns actuator commands.  ``on_stop`` is always called, whatever the reason th
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from concurrent.futures import Future
 from dataclasses import dataclass, field
-from typing import Any, Callable, ClassVar, Mapping, Protocol, Sequence
+from typing import Any, Callable, ClassVar, Mapping, Protocol, Sequence, TypeVar
 
 from pydantic import BaseModel, ConfigDict
 
 from backend.domain.devices.base import Sample, StationInfo, StreamSpec
+
+T = TypeVar("T")
 
 
 class ProtocolParams(BaseModel):
@@ -79,6 +82,13 @@ class RunContext(Protocol):
 
     def set_live(self, key: str, value: Any) -> None: ...
 
+    def offload(self, fn: Callable[..., T], *args: Any) -> "Future[T]":
+        """Run a long computation (a model fit) without stalling the control loop.
+
+        RealClock: in a worker thread below the loop's priority, so no tick waits for it; SimClock: at once, so a
+        simulated run stays deterministic.  Poll ``future.done()`` from ``step`` or ``phase_may_end``."""
+        ...
+
 
 class ProtocolRun:
     """One run of a protocol.  Override what you need; the defaults do nothing."""
@@ -96,6 +106,12 @@ class ProtocolRun:
     def on_start(self, ctx: RunContext) -> None: ...
 
     def on_phase_start(self, phase: Phase, ctx: RunContext) -> None: ...
+
+    def phase_may_end(self, phase: Phase, ctx: RunContext) -> bool:
+        """Asked every tick once the phase is due to end (duration reached, ``end_phase``, or advanced by a
+        person); False holds the phase on (e.g. until an offloaded calibration is done).  The protocol bounds the
+        hold itself (``ctx.fault`` when its computation does not finish)."""
+        return True
 
     def on_phase_end(self, phase: Phase, ctx: RunContext) -> None: ...
 

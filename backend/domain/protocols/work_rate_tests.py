@@ -50,11 +50,13 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from concurrent.futures import Future
 from typing import Any, Literal, Mapping, Sequence
 
 from pydantic import Field, model_validator
 
 from backend.domain.devices.base import Sample, StationInfo, StreamSpec
+from backend.domain.analysis.passive_force_model import PassiveCalibration
 from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolParams, ProtocolRun, RunContext
 from backend.domain.protocols.passive_model_history import (
     PATIENT_MODEL_KEY,
@@ -83,6 +85,8 @@ from backend.domain.protocols.work_rate_feedback import (
 )
 
 LOKOMAT_STATIONS = ("lokomat", "lokomat_vo2")
+#: the passive phase is held on at most this long for its model fit (measured 0.7-2.6 s) before the session faults
+CALIBRATION_TIMEOUT_S = 60.0
 #: patient["models"] key of the maximal-effort test's details
 MAX_EFFORT_MODEL_KEY = "work_rate_max"
 
@@ -237,6 +241,8 @@ class WorkRateRun(ProtocolRun):
         self.message = REST_MESSAGE
         self.view_target: float | None = None
         self.calibration_error: str | None = None
+        self._calibration: Future[PassiveCalibration] | None = None
+        self._calibration_asked_t_s = 0.0
         self._probe = None
         self._truth_w: float | None = None
         self._last_passive: list[Sample] = []
@@ -278,15 +284,40 @@ class WorkRateRun(ProtocolRun):
         self.phase_started(phase, ctx)
         self._publish(ctx)
 
+    def phase_may_end(self, phase: Phase, ctx: RunContext) -> bool:
+        """The primary passive phase ends once its passive model is fitted.  The fit (0.7-2.6 s of computation
+        at 100 Hz) runs off the loop (``ctx.offload``); the subject walks on passively meanwhile, and the samples
+        of that extra time are not part of the fit."""
+        if self.phase_kind(phase) != "passive" or self.feedback.direct:
+            return True
+        if self._calibration is None:
+            self.collector.stop()
+            self._calibration = ctx.offload(self.collector.calibrate)
+            self._calibration_asked_t_s = ctx.t_s
+        if self._calibration.done():
+            return True
+        if ctx.t_s - self._calibration_asked_t_s > CALIBRATION_TIMEOUT_S:
+            self._calibration.cancel()
+            self._calibration_failed(ctx, f"the fit took longer than {CALIBRATION_TIMEOUT_S:.0f} s")
+            return True
+        return False
+
+    def _calibration_failed(self, ctx: RunContext, why: str) -> None:
+        self.calibration_error = why
+        ctx.alarm("high", "calibration", f"passive calibration failed: {why}")
+        ctx.fault(f"passive calibration failed: {why}")
+
     def on_phase_end(self, phase: Phase, ctx: RunContext) -> None:
         if self.phase_kind(phase) == "passive" and not self.feedback.direct:
-            self.collector.stop()
+            fut = self._calibration
+            if fut is None or not fut.done() or fut.cancelled():
+                if self.calibration_error is None:
+                    self._calibration_failed(ctx, "the passive phase ended before its model was fitted")
+                return
             try:
-                cal = self.collector.calibrate()
+                cal = fut.result()
             except ValueError as exc:
-                self.calibration_error = str(exc)
-                ctx.alarm("high", "calibration", f"passive calibration failed: {exc}")
-                ctx.fault(f"passive calibration failed: {exc}")
+                self._calibration_failed(ctx, str(exc))
                 return
             self.feedback.set_calibration(cal, self.collector.samples[-3:])
             s = cal.summary()
@@ -299,6 +330,7 @@ class WorkRateRun(ProtocolRun):
                     "offset_w": round(cal.offset_w, 3),
                     "n_train": cal.n_train,
                     "n_valid": cal.n_valid,
+                    "fit_wait_s": round(ctx.t_s - self._calibration_asked_t_s, 3),
                 },
             )
         self.phase_ended(phase, ctx)

@@ -11,6 +11,10 @@ at session time ``t = k / control_rate_hz``:
 5. samples and derived channels buffered; chunks are emitted to subscribers every batch window, live frames at
    most ``live_fps`` times per wall second.
 
+A phase due to end (duration, the protocol's ``end_phase``, or a person's advance) ends at the first tick at which
+the protocol's ``phase_may_end`` agrees; long computations (model fits) go to ``offload``, a worker thread below the
+loop's priority under RealClock, so no tick waits for them.
+
 E-stop acts twice: the caller's thread calls ``station.safe()`` at once, and the loop, at its next tick (within one
 control period), writes safe commands and ends the session ``aborted`` with reason ``estop``.
 """
@@ -19,12 +23,14 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import queue
 import threading
 import time
 from array import array
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence, TypeVar
 
 from backend.domain.devices.base import DeviceError, Sample, Station, StreamSpec
 from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolParams, ProtocolRun, Task
@@ -42,13 +48,19 @@ from backend.domain.runner.documents import (
 )
 from backend.domain.runner.lifecycle import LifecycleError, SessionState, check
 from backend.domain.runner.supervisor import Fault, SafetySupervisor
+from backend.domain.runner.timing import loop_timing
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
 
 #: most points per channel in one live frame (the dashboard's charts need no more at 30 frames/s)
 LIVE_POINTS_PER_FRAME = 64
 #: streams with more channels than this publish only their newest values in live frames
 LIVE_SERIES_MAX_CHANNELS = 16
+#: a RealClock tick this late is reported as a "timing" event (at most one per STALL_EVENT_EVERY_S of session time);
+#: every tick's lateness is summarised in the results' ``loop_timing``
+STALL_EVENT_S = 0.010
+STALL_EVENT_EVERY_S = 10.0
 
 
 class StationLatched(Exception):
@@ -156,6 +168,9 @@ class SessionRunner:
         self._estop = threading.Event()
         self._estop_user: int | None = None
         self._end_phase_reason: str | None = None
+        #: a phase end waiting for the protocol's ``phase_may_end``: (reason, user id)
+        self._pending_end: tuple[str, int | None] | None = None
+        self._worker: ThreadPoolExecutor | None = None
         self._thread: threading.Thread | None = None
         self._done = threading.Event()
         self._state_lock = threading.Lock()
@@ -278,6 +293,22 @@ class SessionRunner:
     def set_live(self, key: str, value: Any) -> None:
         self._live[key] = value
 
+    def offload(self, fn: Callable[..., T], *args: Any) -> "Future[T]":
+        """RealClock: run ``fn`` in this session's worker thread (below the loop, see :func:`_worker_priority`);
+        SimClock: run it now, in the loop's thread, so a simulated session stays deterministic."""
+        if not self.clock.realtime:
+            fut: Future[T] = Future()
+            try:
+                fut.set_result(fn(*args))
+            except Exception as exc:  # noqa: BLE001 - handed to the protocol through the future
+                fut.set_exception(exc)
+            return fut
+        if self._worker is None:
+            self._worker = ThreadPoolExecutor(
+                max_workers=1, thread_name_prefix=f"session-{self.session_id}-worker", initializer=_worker_priority
+            )
+        return self._worker.submit(fn, *args)
+
     # -- the loop ------------------------------------------------------------------------------------------
     def _start_thread(self) -> None:
         if self.supervisor.fault is not None:
@@ -307,6 +338,8 @@ class SessionRunner:
             self._safe_quietly()
             self._finish(SessionState.FAULTED, f"internal error: {exc}")
         finally:
+            if self._worker is not None:
+                self._worker.shutdown(wait=False, cancel_futures=True)
             self._done.set()
 
     def _loop(self) -> None:
@@ -337,12 +370,18 @@ class SessionRunner:
         next_flush_wall = time.monotonic() + self.batch_s
         next_flush_t = 10.0  # SimClock: also flush every 10 s of session time
         next_live_wall = 0.0
+        next_stall_event_t = 0.0
         k = 0
         while True:
             t = k * period
             late = self.clock.sleep_until(t)
             if realtime:
                 self.lateness_s.append(late)
+                if late > STALL_EVENT_S and t >= next_stall_event_t:
+                    next_stall_event_t = t + STALL_EVENT_EVERY_S
+                    self.event("timing", f"control loop woke {late * 1e3:.1f} ms late "
+                               f"({late / period:.0f} periods at {self.control_rate_hz:g} Hz)",
+                               {"late_ms": round(late * 1e3, 2), "period_ms": round(period * 1e3, 3)})
             self.t_s = t
             if self._handle_commands():
                 break
@@ -352,10 +391,13 @@ class SessionRunner:
                 reason = self._end_phase_reason
                 if reason is None and phase.duration_s is not None and self.phase_elapsed_s >= phase.duration_s - 1e-9:
                     reason = "duration reached"
-                if reason is not None:
-                    self._end_phase_reason = None
-                    if not self._next_phase(reason, None):
-                        break
+                if reason is not None and self._pending_end is None:
+                    self._pending_end = (reason, None)
+                self._end_phase_reason = None
+            if self._pending_end is not None and self.state == SessionState.RUNNING:
+                if not self._end_phase_when_ready():
+                    break
+            if self.state == SessionState.RUNNING:
                 if self.max_duration_s is not None and t >= self.max_duration_s:
                     self._finish(SessionState.ABORTED, "maximal session duration reached")
                     break
@@ -442,7 +484,9 @@ class SessionRunner:
                 self._set_state(SessionState.RUNNING, None, user)
                 self.run.on_resume(self)
             elif name == "advance":
-                if not self._next_phase("advanced by user", user):
+                if self._pending_end is None:
+                    self._pending_end = ("advanced by user", user)
+                if not self._end_phase_when_ready():
                     return True
             elif name == "abort":
                 self._safe_quietly()
@@ -455,6 +499,16 @@ class SessionRunner:
         self.event("phase", f"phase {phase.name} started", {"phase": phase.name, "index": self.phase_index})
         self._emit(StateDoc(self.session_id, self.state.value, phase.name, self.t_s))
         self.run.on_phase_start(phase, self)
+
+    def _end_phase_when_ready(self) -> bool:
+        """End the pending phase if the protocol lets it; False when that ended the session."""
+        assert self._pending_end is not None
+        phase = self.phases[self.phase_index]
+        if not self.run.phase_may_end(phase, self):
+            return True
+        reason, user = self._pending_end
+        self._pending_end = None
+        return self._next_phase(reason, user)
 
     def _next_phase(self, reason: str, user_id: int | None) -> bool:
         """End the current phase; False when it was the last (the session is then completed)."""
@@ -492,6 +546,8 @@ class SessionRunner:
         except Exception as exc:  # noqa: BLE001
             log.exception("protocol results failed")
             results = {"error": f"results could not be computed: {exc}", "partial": True}
+        if self.clock.realtime and self.lateness_s:
+            results = {**results, "loop_timing": loop_timing(self.lateness_s, self.period_s)}
         self.results_data = results
         self._flush()
         self._publish_live()
@@ -569,6 +625,23 @@ class SessionRunner:
         }
         self._alarms = []
         self._emit(LiveDoc(self.session_id, frame))
+
+
+def _worker_priority() -> None:
+    """Initializer of the offload worker: below the loop, but never below the ordinary processes.
+
+    The worker shares the loop's GIL.  At an ordinary priority it would be preempted by any busy process while
+    holding the GIL, and the loop would wait for it (measured, bench/bench_offload.py: a 224 ms stall with a CPU-bound
+    process per core).  So under a real-time loop (SCHED_FIFO, inherited from the thread that creates the worker) it
+    runs at SCHED_FIFO 20 below the loop, and below the session process's helper threads: the loop preempts it the
+    moment it wakes and takes the GIL within one switch interval.  Ordinary processes wait for the fit on its core
+    (a fraction of a second to a few seconds, once per calibration).  Under an ordinary loop it stays as it is."""
+    try:
+        if os.sched_getscheduler(0) == os.SCHED_FIFO:
+            loop_priority = os.sched_getparam(0).sched_priority
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(max(1, loop_priority - 20)))
+    except (AttributeError, OSError):
+        pass
 
 
 def _json_float(x: float) -> float | None:

@@ -297,3 +297,111 @@ def test_chunks_carry_every_sample_once() -> None:
     assert times == sorted(times) and len(set(times)) == len(times)
     cmds = [x for x in docs if isinstance(x, Chunk) and x.stream == "commands"]
     assert sum(len(c.t_s) for c in cmds) == len(station.writes)
+
+
+class FitRun(SpeedRun):
+    """Holds the ``hold`` phase on until a slow computation, offloaded at the phase's end, is done."""
+
+    def __init__(self, params: SpeedParams, fit_s: float) -> None:
+        super().__init__(params)
+        self.fit_s = fit_s
+        self.future = None
+        self.fit_thread: str | None = None
+        self.asked_at: float | None = None
+        self.result_at_end: float | None = None
+
+    def _fit(self) -> float:
+        self.fit_thread = threading.current_thread().name
+        t_end = time.perf_counter() + self.fit_s
+        x = 0.0
+        while time.perf_counter() < t_end:  # pure Python: holds the GIL as a model fit's bookkeeping does
+            x += 1.0
+        return x
+
+    def phase_may_end(self, phase: Phase, ctx: RunContext) -> bool:
+        if phase.name != "hold":
+            return True
+        if self.future is None:
+            self.asked_at = ctx.t_s
+            self.future = ctx.offload(self._fit)
+        return self.future.done()
+
+    def on_phase_end(self, phase: Phase, ctx: RunContext) -> None:
+        super().on_phase_end(phase, ctx)
+        if phase.name == "hold":
+            self.result_at_end = self.future.result()
+
+
+class FitProtocol(SpeedProtocol):
+    id = "fit_test"
+
+    def __init__(self, fit_s: float) -> None:
+        super().__init__()
+        self.fit_s = fit_s
+
+    def phases(self, params: ProtocolParams) -> list[Phase]:
+        return [Phase("rest", "Rest", 0.2), Phase("hold", "Hold", params.hold_s), Phase("after", "After", 0.3)]
+
+    def create_run(self, params: ProtocolParams, station: StationInfo, patient: Mapping[str, Any]) -> ProtocolRun:
+        self.last_run = FitRun(params, self.fit_s)
+        return self.last_run
+
+
+def test_offload_under_simclock_runs_at_once_and_the_phase_ends_on_time() -> None:
+    d = FitProtocol(0.01)
+    r = SessionRunner(session_id=8, definition=d, params=d.parse_params({"hold_s": 0.5}), station=MotorStation(1),
+                      clock=SimClock())
+    r.run_blocking()
+    run = d.last_run
+    assert r.state == SessionState.COMPLETED
+    assert run.fit_thread == threading.current_thread().name  # deterministic: in the loop's own thread
+    assert run.result_at_end > 0
+    assert [n for n, _ in run.phase_starts] == ["rest", "hold", "after"]
+    assert run.phase_starts[2][1] == pytest.approx(0.7, abs=1e-9)  # no hold: 0.2 + 0.5
+    assert "loop_timing" not in r.results_data  # simulated time has no deadlines
+
+
+def test_offload_under_realclock_holds_the_phase_without_stalling_the_loop() -> None:
+    fit_s = 0.4
+    d = FitProtocol(fit_s)
+    r = SessionRunner(session_id=9, definition=d, params=d.parse_params({"hold_s": 0.3}), station=MotorStation(1),
+                      clock=RealClock())
+    r.command("start")
+    assert r.wait(10)
+    run = d.last_run
+    assert r.state == SessionState.COMPLETED
+    assert run.fit_thread.startswith("session-9-worker")
+    assert run.result_at_end > 0
+    # the hold phase lasted its 0.3 s plus the fit's wall time (the patient keeps walking; the data are kept)
+    hold_started, after_started = run.phase_starts[1][1], run.phase_starts[2][1]
+    assert after_started - hold_started >= 0.3 + fit_s - 0.02
+    # the loop kept its ticks while the worker computed: every 5 ms tick ran, none stalled for the fit (a fit in
+    # the loop's thread makes one tick ~400 ms late; the bound leaves room for this VM's own pauses, up to tens of ms)
+    during = r.lateness_s[int((hold_started + 0.3) * 200): int(after_started * 200)]
+    assert len(during) >= int(fit_s * 200) - 2
+    assert max(during) < 0.1, f"a tick was {max(during) * 1e3:.1f} ms late while the fit ran"
+    # the results carry the loop's own account of its deadlines
+    timing = r.results_data["loop_timing"]
+    assert timing["ticks"] == len(r.lateness_s) and timing["period_ms"] == 5.0
+    assert timing["lateness_max_ms"] == round(max(r.lateness_s) * 1e3, 3)
+    assert timing["missed_deadlines"] == sum(1 for x in r.lateness_s if x > 0.005)
+
+
+def test_a_person_advancing_a_held_phase_waits_for_the_fit_too() -> None:
+    d = FitProtocol(0.3)
+    r = SessionRunner(session_id=10, definition=d, params=d.parse_params({"hold_s": 30.0}),
+                      station=MotorStation(1), clock=RealClock())
+    r.command("start")
+    deadline = time.monotonic() + 5
+    while r.phase is None or r.phase.name != "hold":
+        assert time.monotonic() < deadline
+        time.sleep(0.005)
+    r.command("advance", user_id=4)
+    time.sleep(0.1)
+    assert r.phase.name == "hold"  # the fit is still running
+    deadline = time.monotonic() + 5
+    while r.phase.name == "hold":
+        assert time.monotonic() < deadline
+        time.sleep(0.005)
+    assert r.phase.name == "after" and d.last_run.result_at_end > 0
+    assert r.wait(5) and r.state == SessionState.COMPLETED
