@@ -214,6 +214,11 @@ def test_live_device_check_pause_resume_estop_results_csv_report_rearm(
     expect(page.locator("#report-user")).to_have_text("clinician")
     expect(page.locator("#settings-table")).to_contain_text("20 s")
     expect(page.locator("#verdict")).to_be_visible()
+    # the runner's own account of its deadlines (a real-time session), as the API gives it
+    timing = api.get(f"/sessions/{sid}/results").json()["loop_timing"]
+    assert timing["ticks"] > 100 and timing["period_ms"] == 5.0  # device_check runs at 200 Hz
+    expect(page.locator("#timing-missed")).to_have_text(str(timing["missed_deadlines"]))
+    assert float(page.locator("#timing-max").inner_text().removesuffix(" ms")) == timing["lateness_max_ms"]
     expect(page.locator("#channels-table tbody tr")).to_have_count(14)  # 2 load cells + 4 markers x 3 axes
     expect(page.locator("#recorded-plot canvas")).to_have_count(1)
     # the tared channels were not computed while paused: the plot breaks their lines there (null), never bridges

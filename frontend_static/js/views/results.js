@@ -64,6 +64,25 @@ export function breakGaps(x, ys) {
   return { x: ox, ys: oy };
 }
 
+/** How well a real-time session kept its control deadlines (results.loop_timing, written by the runner). */
+function loopTimingCard(lt) {
+  const row = (label, value, id) => h("tr", {}, h("th", { scope: "row" }, label), h("td", { class: "num", id }, value));
+  const ok = lt.missed_deadlines === 0;
+  return h("section", { class: "card", "aria-labelledby": "timing-h", id: "loop-timing" },
+    h("h2", { id: "timing-h" }, "Control-loop timing"),
+    h("p", { class: ok ? "muted" : "hint" }, ok
+      ? "Every control tick ran on time."
+      : `${lt.missed_deadlines} of ${lt.ticks} ticks ran more than one period late (${lt.stalls} stalls). ` +
+        "The loop caught up after each; samples keep their own time stamps. Check the events for long stalls."),
+    h("table", { class: "data kv" }, h("tbody", {},
+      row("Control period", `${lt.period_ms} ms`),
+      row("Ticks", String(lt.ticks)),
+      row("Lateness p50 / p99", `${lt.lateness_p50_ms} / ${lt.lateness_p99_ms} ms`),
+      row("Longest lateness", `${lt.lateness_max_ms} ms`, "timing-max"),
+      row("Missed deadlines", String(lt.missed_deadlines), "timing-missed"),
+      row("Stalls", String(lt.stalls)))));
+}
+
 export async function render(main, params) {
   const id = Number(params.id);
   const session = await get(`/sessions/${id}`);
@@ -126,6 +145,8 @@ export async function render(main, params) {
     if (hooks.results) treeHost.append(h("h3", {}, "All result values"));
     treeHost.append(renderTree(results));
   }
+
+  if (results.loop_timing) main.append(loopTimingCard(results.loop_timing));
 
   // ---------------------------------------------------------------- recorded signals + CSV
   const keys = channels.map((c) => `${c.stream}.${c.name}`);
