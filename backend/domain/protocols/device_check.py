@@ -139,10 +139,15 @@ class DeviceCheckRun(ProtocolRun):
                 reasons = []
                 gaps = w.gaps + missing
                 dropout_fraction = gaps / expected if expected else 1.0
+                # the specification's fraction, as a whole number of samples in this window: at least one dropout
+                # is tolerated however short the window (a 1 Hz stream over 10 s cannot show "3 %"), more only as
+                # the window allows
+                allowed = allowed_dropouts(s.max_dropout_fraction, expected)
                 if not rate_ok:
                     reasons.append(f"rate {rate:.2f} Hz, nominal {s.rate_hz:g} Hz")
-                if dropout_fraction > s.max_dropout_fraction:
-                    reasons.append(f"dropouts {100 * dropout_fraction:.2f} % > {100 * s.max_dropout_fraction:g} %")
+                if gaps > allowed + 1e-9:
+                    reasons.append(f"dropouts {gaps:.0f} ({100 * dropout_fraction:.2f} %) > {allowed} allowed "
+                                   f"({100 * s.max_dropout_fraction:g} % of {expected:.0f} samples, at least 1)")
                 if w.n < 2:
                     reasons.append("no data")
                 sd = w.sd
@@ -156,6 +161,7 @@ class DeviceCheckRun(ProtocolRun):
                     "stream": s.name, "channel": c.name, "unit": c.unit,
                     "achieved_rate_hz": round(rate, 3), "samples": w.n, "gaps": int(w.gaps),
                     "dropouts": round(missing), "dropout_fraction": round(dropout_fraction, 5),
+                    "allowed_dropouts": allowed,
                     "noise_sd": _r(sd), "offset": _r(w.mean),
                     "tare_offset": _r(self.offsets.get((s.name, c.name))),
                     "noise_sd_max": c.noise_sd_max, "offset_max": c.offset_max,
@@ -164,6 +170,14 @@ class DeviceCheckRun(ProtocolRun):
             all_pass = all_pass and stream_pass
         return {"station": self.info.name, "duration_s": round(duration, 4), "pass": all_pass,
                 "streams": streams, "channels": channels}
+
+
+def allowed_dropouts(max_fraction: float, expected_samples: float) -> int:
+    """Dropouts a window of ``expected_samples`` may have under a stream's ``max_dropout_fraction``: the fraction
+    rounded up to whole samples, at least one (none when the specification allows none)."""
+    if max_fraction <= 0.0:
+        return 0
+    return max(1, math.ceil(max_fraction * expected_samples - 1e-9))
 
 
 def _r(x: float | None) -> float | None:
