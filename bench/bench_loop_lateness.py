@@ -4,6 +4,10 @@ For 100 Hz and 1 kHz: a realtime device_check session runs for --seconds while 1
 recorder writes to SQLite; then the same with a CPU-bound pure-Python thread in the web process.  Prints lateness
 p50/p99/max (ms) and the number of missed deadlines (lateness > one period).
 
+During each run ``cyclictest`` (Debian rt-tests; see bench/_platform_floor.py) measures the platform's own floor
+under the same conditions: a C loop at SCHED_FIFO 99 on each CPU.  The misses it sees come from the kernel and the
+hypervisor and no program here can avoid them; the runner's misses are to be read against them.
+
     .venv/bin/python bench/bench_loop_lateness.py --seconds 60
 """
 
@@ -17,6 +21,7 @@ import time
 
 import websockets
 
+from bench._platform_floor import Cyclictest, StallProbe, attribute_stalls, available, count_misses
 from bench._service import Service, percentiles
 
 
@@ -59,19 +64,27 @@ def one(svc: Service, rate_hz: float, seconds: float, cpu_load: bool) -> dict:
     if burner:
         burner.start()
     time.sleep(0.5)
+    floor = Cyclictest(rate_hz, seconds + 3.0) if available() else None
+    probe = StallProbe(rate_hz, seconds + 3.0)
     svc.start(sid)
     runner = svc.app.state.manager.runners[sid]
     runner.wait(seconds + 30)
     stop.set()
     watchers.join(5)
+    floor_res = floor.result() if floor else None
+    platform_stalls = probe.stalls()
     late_ms = [x * 1000 for x in runner.lateness_s[int(rate_hz):]]  # skip the first second (warm-up)
     period_ms = 1000.0 / rate_hz
     stats = percentiles(late_ms)
+    missed, stalls = count_misses(late_ms, period_ms)
+    t0 = getattr(runner, "clock_t0_perf_s", None) or runner.clock.t0_perf_s
+    attribution = attribute_stalls([x / 1000 for x in late_ms], t0, 1.0 / rate_hz, int(rate_hz), platform_stalls)
     return {"rate_hz": rate_hz, "cpu_load_thread": cpu_load, "seconds": seconds,
             "lateness_ms": {k: (round(v, 3) if isinstance(v, float) else v) for k, v in stats.items()},
-            "missed_deadlines": sum(1 for x in late_ms if x > period_ms),
             # a stall makes several consecutive ticks late while the loop catches up: count the stalls too
-            "stalls": sum(1 for i, x in enumerate(late_ms) if x > period_ms and (i == 0 or late_ms[i - 1] <= period_ms)),
+            "missed_deadlines": missed, "stalls": stalls, "stall_attribution": attribution,
+            "probe_stalls": len(platform_stalls),
+            "platform_floor": floor_res.summary() if floor_res else "cyclictest not installed",
             "ws_frames_per_client": round(sum(counts) / len(counts)), "state": runner.state.value,
             "runner": type(runner).__name__, "realtime_priority": getattr(runner, "realtime_priority", None)}
 
@@ -91,11 +104,18 @@ def main() -> None:
                 print(json.dumps(res), flush=True)
     finally:
         svc.close()
-    print("\nrate_hz  cpu_thread  p50_ms  p99_ms  max_ms  missed  stalls")
+    print("\n'missed' = ticks later than one period (the runner runs every tick, catching up after a stall);")
+    print("cyclictest skips the periods it overran, so compare stalls; 'own' = runner stalls during which no")
+    print("probe loop (bare Python, FIFO 98, one per CPU) stalled too")
+    print("\n                      RehabLoop runner                         | cyclictest, same run, worst CPU")
+    print("rate_hz  cpu_thread  p50_ms  p99_ms  max_ms  missed  stalls  own | max_ms  stalls  steal_ms")
     for r in results:
         s = r["lateness_ms"]
+        f = r["platform_floor"]
+        w = max(f["per_cpu"].values(), key=lambda c: c["missed"]) if isinstance(f, dict) and f["per_cpu"] else None
+        fl = (f"{w['max_ms']:6.2f}  {w['stalls']:6d}  {f['steal_ms']:8.0f}" if w else "   n/a")
         print(f"{r['rate_hz']:7.0f}  {str(r['cpu_load_thread']):10s}  {s['p50']:6.3f}  {s['p99']:6.3f}  "
-              f"{s['max']:6.2f}  {r['missed_deadlines']:6d}  {r['stalls']:6d}")
+              f"{s['max']:6.2f}  {r['missed_deadlines']:6d}  {r['stalls']:6d}  {r['stall_attribution']['own']:3d} | {fl}")
 
 
 if __name__ == "__main__":

@@ -121,7 +121,7 @@ def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN
     threading.Thread(target=listener, daemon=True).start()
     out.put(("ready", {"realtime_priority": realtime, "pid": os.getpid()}))
     runner.run_blocking()
-    out.put(("lateness", runner.lateness_s))
+    out.put(("lateness", (runner.clock.t0_perf_s, runner.lateness_s)))
     out.put(("exit", None))
     out.put(None)
     th_send.join(10)
@@ -151,6 +151,8 @@ class ProcessRunner:
         self.t_s = 0.0
         self.period_s = 0.0
         self.lateness_s = array("d")
+        #: the child's ``time.perf_counter()`` at session time 0 (CLOCK_MONOTONIC: comparable across processes)
+        self.clock_t0_perf_s: float | None = None
         self.results_data: dict[str, Any] | None = None
         self.realtime_priority: bool | None = None
         self._phase: str | None = None
@@ -281,7 +283,7 @@ class ProcessRunner:
             self.realtime_priority = payload["realtime_priority"]
             self._ready.set()
         elif kind == "lateness":
-            self.lateness_s = payload
+            self.clock_t0_perf_s, self.lateness_s = payload
         elif kind == "error":
             self._dispatch(RunStop(self.session_id, SessionState.FAULTED.value, payload, 0.0,
                                    {"error": payload, "partial": True}))

@@ -42,6 +42,11 @@ class RealClock:
     def start(self) -> None:
         self._t0 = time.perf_counter()
 
+    @property
+    def t0_perf_s(self) -> float:
+        """``time.perf_counter()`` (CLOCK_MONOTONIC, the same in every process) at session time 0."""
+        return self._t0
+
     def now(self) -> float:
         return time.perf_counter() - self._t0
 

@@ -1,0 +1,211 @@
+"""The platform's own floor for wake-up lateness, measured by ``cyclictest`` (Debian package ``rt-tests``).
+
+``cyclictest`` is the standard tool for this: a C loop at SCHED_FIFO priority 99 with its memory locked
+(``mlockall``), one thread pinned to each CPU, sleeping to absolute deadlines with ``clock_nanosleep`` and recording
+how late every wake-up was.  Whatever it misses, no program on this machine can meet: its misses come from the kernel
+and the hypervisor (on this Firecracker VM the host deschedules a vCPU for up to tens of milliseconds; the ``steal``
+column of ``/proc/stat`` counts that time).
+
+Run alongside a RehabLoop session it measures the floor under the same conditions; ``bench_platform_floor`` runs it on
+its own.  Missed deadline = a wake-up later than one period; a stall = the first of a run of consecutive misses (the
+loop then catches up), counted the same way as for the RehabLoop runner.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from backend.domain.runner.timing import count_misses
+
+
+#: cyclictest writes 0 to /dev/cpu_dma_latency by default, which keeps every CPU out of deep idle states for the whole
+#: machine and so would change the conditions it measures; the kernel's default value (no constraint) leaves them be
+NO_PM_QOS_CONSTRAINT_US = 2_000_000_000
+
+
+def steal_ticks() -> int:
+    """Total CPU time stolen by the hypervisor, in USER_HZ ticks (``/proc/stat``, 8th value of the ``cpu`` line)."""
+    with open("/proc/stat") as fh:
+        parts = fh.readline().split()
+    return int(parts[8]) if len(parts) > 8 else 0
+
+
+@dataclass
+class FloorResult:
+    rate_hz: float
+    seconds: float
+    per_cpu: dict[int, dict[str, float]] = field(default_factory=dict)
+    steal_ms: float = 0.0
+
+    def summary(self) -> dict[str, object]:
+        return {"tool": "cyclictest (C, SCHED_FIFO 99, mlockall, one thread per CPU)", "rate_hz": self.rate_hz,
+                "seconds": self.seconds, "steal_ms": round(self.steal_ms, 1), "per_cpu": self.per_cpu}
+
+    @property
+    def worst(self) -> dict[str, float]:
+        """The CPU with the most missed deadlines."""
+        return max(self.per_cpu.values(), key=lambda c: c["missed"]) if self.per_cpu else {}
+
+
+class Cyclictest:
+    """One ``cyclictest`` run in the background; ``result()`` waits for it and reads its histogram file.
+
+    The histogram's limit is one period, so its overflows are exactly the missed deadlines, and cyclictest lists the
+    cycle number of each: a stall is an overflow whose previous cycle did not overflow.  (Its per-cycle ``-v`` output
+    is not used: under load it loses cycles.)"""
+
+    def __init__(self, rate_hz: float, seconds: float) -> None:
+        exe = shutil.which("cyclictest")
+        if exe is None:
+            raise FileNotFoundError("cyclictest not found: install Debian's rt-tests (make bench does)")
+        self.rate_hz, self.seconds = rate_hz, seconds
+        self.interval_us = round(1e6 / rate_hz)
+        self._steal0 = steal_ticks()
+        self._hist = tempfile.NamedTemporaryFile(prefix="cyclictest-", suffix=".txt", delete=False)
+        self._hist.close()
+        # -a with -t 2 -d 0: thread i pinned to CPU i, both at the same interval
+        self._proc = subprocess.Popen(
+            [exe, "-m", "-p", "99", "-t", "2", "-a", "-d", "0", "-i", str(self.interval_us),
+             "-D", f"{int(round(seconds))}", "--latency", str(NO_PM_QOS_CONSTRAINT_US), "-q",
+             "-h", str(self.interval_us), f"--histfile={self._hist.name}"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+    def result(self) -> FloorResult:
+        _, err = self._proc.communicate(timeout=self.seconds + 60)
+        steal_ms = (steal_ticks() - self._steal0) * 10.0  # USER_HZ = 100 on Linux
+        try:
+            if self._proc.returncode != 0:
+                raise RuntimeError(f"cyclictest failed ({self._proc.returncode}): {err.strip()[:300]}")
+            text = Path(self._hist.name).read_text()
+        finally:
+            Path(self._hist.name).unlink(missing_ok=True)
+        return parse_histogram(text, self.rate_hz, self.seconds, steal_ms)
+
+
+def parse_histogram(text: str, rate_hz: float, seconds: float, steal_ms: float) -> FloorResult:
+    """Per-CPU figures from a cyclictest ``--histfile`` whose limit is one period (see :class:`Cyclictest`)."""
+    counts: dict[int, list[tuple[int, int]]] = {}
+    header: dict[str, list[int]] = {}
+    overflow_cycles: dict[int, list[int]] = {}
+    for line in text.splitlines():
+        if line.startswith("# Thread "):
+            head, _, rest = line[len("# Thread "):].partition(":")
+            overflow_cycles[int(head)] = [int(x) for x in rest.split()]
+        elif line.startswith("# ") and ":" in line:
+            key, _, rest = line[2:].partition(":")
+            vals = rest.split()
+            if vals and all(v.isdigit() for v in vals):
+                header[key.strip()] = [int(v) for v in vals]
+        elif line and not line.startswith("#"):
+            cols = [int(c) for c in line.split()]
+            for cpu, n in enumerate(cols[1:]):
+                counts.setdefault(cpu, []).append((cols[0], n))
+    res = FloorResult(rate_hz, seconds, steal_ms=steal_ms)
+    for cpu, hist in sorted(counts.items()):
+        total = header["Total"][cpu]
+        overflows = header["Histogram Overflows"][cpu]
+        cycles = overflow_cycles.get(cpu, [])
+        stalls = sum(1 for i, c in enumerate(cycles) if i == 0 or cycles[i - 1] != c - 1)
+
+        def pct(p: float, hist: list[tuple[int, int]] = hist, total: int = total) -> float:
+            need, acc = p * total, 0
+            for us, n in hist:
+                acc += n
+                if acc >= need:
+                    return us / 1000
+            return math.inf  # in the overflow: beyond one period
+
+        res.per_cpu[cpu] = {"cycles": total, "p50_ms": round(pct(0.5), 3), "p99_ms": round(pct(0.99), 3),
+                            "max_ms": round(header["Max Latencies"][cpu] / 1000, 2), "missed": overflows,
+                            "stalls": stalls}
+    return res
+
+
+def available() -> bool:
+    return shutil.which("cyclictest") is not None
+
+
+#: run in a child interpreter by :class:`StallProbe`: a bare sleep loop on one CPU that prints the
+#: CLOCK_MONOTONIC time and length of every wake-up later than ``threshold`` (0.3 ms: a pause of the CPU shorter than
+#: a period shows there as a late wake-up too, though smaller than the pause)
+_PROBE = r"""
+import gc, json, os, sys, time
+cpu, period, seconds, threshold = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
+os.sched_setaffinity(0, {cpu})
+os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(98))
+gc.disable()
+out = []
+t0 = time.perf_counter() + 0.01
+n = int(seconds / period)
+for k in range(n):
+    target = t0 + k * period
+    d = target - time.perf_counter()
+    if d > 0:
+        time.sleep(d)
+    late = time.perf_counter() - target
+    if late > threshold:
+        out.append((target, late))
+print(json.dumps(out))
+"""
+
+
+class StallProbe:
+    """A bare Python sleep loop at SCHED_FIFO 98 pinned to each CPU, in its own process, recording when (on the
+    system-wide ``time.perf_counter`` clock, CLOCK_MONOTONIC) it woke late.  The runner's
+    stalls can then be attributed: one that overlaps a probe's stall was the platform's."""
+
+    def __init__(self, rate_hz: float, seconds: float, threshold_s: float = 0.0003) -> None:
+        import os
+        import sys
+
+        self.period_s = 1.0 / rate_hz
+        self._procs = [
+            subprocess.Popen([sys.executable, "-c", _PROBE, str(cpu), repr(self.period_s), repr(seconds),
+                              repr(threshold_s)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            for cpu in sorted(os.sched_getaffinity(0))
+        ]
+        self.seconds = seconds
+
+    def stalls(self) -> list[tuple[float, float]]:
+        """(due, woke) of every late probe wake-up on any CPU, perf_counter seconds."""
+        import json
+
+        out: list[tuple[float, float]] = []
+        for p in self._procs:
+            stdout, err = p.communicate(timeout=self.seconds + 60)
+            if p.returncode != 0:
+                raise RuntimeError(f"stall probe failed: {err.strip()[:300]}")
+            out += [(t, t + late) for t, late in json.loads(stdout)]
+        return sorted(out)
+
+
+def attribute_stalls(late_s: list[float], t0_perf_s: float, period_s: float, first_tick: int,
+                     platform: list[tuple[float, float]], slack_s: float = 0.002) -> dict[str, object]:
+    """Which of the runner's stalls the platform explains.
+
+    Tick ``first_tick + i`` was due at ``t0_perf_s + (first_tick + i) * period_s``.  A stall (the first of a run of
+    late ticks) is the platform's (``shared``) when a probe loop's late wake-up overlaps it and is at least as long
+    less one period (the probe sleeps to other instants, so the same pause delays it by up to a period less);
+    otherwise it is the runner's ``own``, listed with its time and length."""
+    shared = 0
+    own: list[dict[str, float]] = []
+    prev_late = False
+    for i, late in enumerate(late_s):
+        is_late = late > period_s
+        if is_late and not prev_late:
+            due = t0_perf_s + (first_tick + i) * period_s
+            woke = due + late
+            best = max((b - a for a, b in platform if a - slack_s <= woke and b + slack_s >= due), default=0.0)
+            if best >= late - period_s:
+                shared += 1
+            else:
+                own.append({"t_s": round((first_tick + i) * period_s, 3), "late_ms": round(late * 1e3, 2),
+                            "probe_ms": round(best * 1e3, 2)})
+        prev_late = is_late
+    return {"shared_with_platform": shared, "own": len(own), "own_stalls": own[:20]}

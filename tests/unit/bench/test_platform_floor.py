@@ -1,0 +1,57 @@
+"""The platform-floor helpers of the loop-lateness benchmark: cyclictest's histogram file, miss and stall counts,
+and the attribution of the runner's stalls to the platform's."""
+
+from __future__ import annotations
+
+import math
+
+from bench._platform_floor import attribute_stalls, count_misses, parse_histogram
+
+# a cyclictest --histfile with a 5 us limit, as rt-tests 2.4 writes it (two threads)
+HIST = """# Histogram
+000000 000000	000000
+000001 000003	000001
+000002 000004	000002
+000003 000001	000004
+000004 000000	000001
+# Total: 000000010 000000010
+# Min Latencies: 00001 00001
+# Avg Latencies: 00002 00003
+# Max Latencies: 00150 00003
+# Histogram Overflows: 00002 00002
+# Histogram Overflow at cycle number:
+# Thread 0: 00004 00005
+# Thread 1: 00001 00007
+"""
+
+
+def test_histogram_gives_misses_stalls_and_percentiles_per_cpu() -> None:
+    res = parse_histogram(HIST, 200_000.0, 1.0, steal_ms=30.0)
+    cpu0, cpu1 = res.per_cpu[0], res.per_cpu[1]
+    assert (cpu0["cycles"], cpu0["missed"], cpu0["stalls"]) == (10, 2, 1)  # cycles 4 and 5: one stall
+    assert (cpu1["missed"], cpu1["stalls"]) == (2, 2)  # cycles 1 and 7: two
+    assert cpu0["max_ms"] == 0.15 and cpu1["max_ms"] == 0.0
+    assert cpu0["p50_ms"] == 0.002  # 3 at 1 us, 4 at 2 us: the 5th of 10 is at 2 us
+    assert math.isinf(cpu0["p99_ms"])  # the 99th percentile lies in the overflow
+    assert res.worst is cpu0 or res.worst is cpu1
+    assert res.summary()["steal_ms"] == 30.0
+
+
+def test_consecutive_late_ticks_are_one_stall() -> None:
+    late = [0.1, 2.5, 1.6, 0.7, 0.2, 1.2, 0.1, 1.1]
+    assert count_misses(late, 1.0) == (4, 3)
+    assert count_misses([], 1.0) == (0, 0)
+
+
+def test_a_runner_stall_is_the_platforms_only_if_a_probe_stalled_as_long() -> None:
+    period = 0.001
+    t0 = 100.0
+    late = [0.0] * 10 + [0.009, 0.008] + [0.0] * 10 + [0.05] + [0.0] * 5
+    # the probe saw an 8.5 ms pause around tick 10 and only a 2 ms one around tick 22
+    platform = [(t0 + 0.0101, t0 + 0.0186), (t0 + 0.0225, t0 + 0.0245)]
+    res = attribute_stalls(late, t0, period, 0, platform)
+    assert res["shared_with_platform"] == 1
+    assert res["own"] == 1
+    assert res["own_stalls"][0]["t_s"] == 0.022 and res["own_stalls"][0]["late_ms"] == 50.0
+    # with no probe stall at all, both are the runner's
+    assert attribute_stalls(late, t0, period, 0, [])["own"] == 2
