@@ -83,7 +83,7 @@ def one(svc: Service, rate_hz: float, seconds: float, cpu_load: bool) -> dict:
             "lateness_ms": {k: (round(v, 3) if isinstance(v, float) else v) for k, v in stats.items()},
             # a stall makes several consecutive ticks late while the loop catches up: count the stalls too
             "missed_deadlines": missed, "stalls": stalls, "stall_attribution": attribution,
-            "probe_stalls": len(platform_stalls),
+            "probe_stalls": len(platform_stalls), "transport": getattr(runner, "transport_stats", None),
             "platform_floor": floor_res.summary() if floor_res else "cyclictest not installed",
             "ws_frames_per_client": round(sum(counts) / len(counts)), "state": runner.state.value,
             "runner": type(runner).__name__, "realtime_priority": getattr(runner, "realtime_priority", None)}

@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import multiprocessing as mp
 import os
+import pickle
 import threading
 from array import array
 from typing import Any, Mapping, Sequence
@@ -29,11 +30,14 @@ log = logging.getLogger(__name__)
 _CTX = mp.get_context("spawn")  # never fork a multi-threaded web server
 LOOP_PRIORITY = 50
 HELPER_PRIORITY = 40
+#: the session process sends its documents in batches of at most about this many pickled bytes
+BATCH_MAX_BYTES = 256 * 1024
 
 
 def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN001
     """Entry point of the session process."""
     import queue
+    import time
 
     from backend.domain.devices.registry import StationRegistry
     from backend.domain.protocols.registry import default_registry
@@ -73,26 +77,41 @@ def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN
         return
 
     def sender() -> None:
-        # batches whatever has queued up into one message: fewer pickles, syscalls and wake-ups (each of which
-        # competes with the loop thread for the GIL; measured: a slow reader made the loop miss deadlines)
+        # batches whatever has queued up into one message: fewer syscalls and wake-ups (each of which competes with
+        # the loop thread for the GIL; measured: a slow reader made the loop miss deadlines).  Every message is
+        # pickled on its own: pickling runs in C without ever handing the GIL over, so one pickle of a whole
+        # backlog (the parent read slowly for a while) would hold the loop off for as long as it takes.  A batch
+        # is a list of those bytes (pickled again by a plain copy), cut at BATCH_MAX_BYTES.
         _try_realtime_priority(HELPER_PRIORITY)
+        stats = {"messages": 0, "batches": 0, "max_pickle_ms": 0.0, "pickles_over_1ms": 0}
         while True:
             msg = out.get()
-            batch = []
+            batch: list[bytes] = []
+            size = 0
             while msg is not None:
-                batch.append(msg)
+                if msg[0] == "exit":  # the parent stops reading at "exit": the sender's figures go first
+                    batch.append(pickle.dumps(("transport", stats)))
+                t0 = time.perf_counter()
+                data = pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL)
+                took_ms = (time.perf_counter() - t0) * 1e3
+                stats["max_pickle_ms"] = max(stats["max_pickle_ms"], took_ms)
+                stats["pickles_over_1ms"] += took_ms > 1.0
+                batch.append(data)
+                size += len(data)
+                if size >= BATCH_MAX_BYTES:
+                    break
                 try:
                     msg = out.get_nowait()
                 except queue.Empty:
                     break
             if batch:
+                stats["messages"] += len(batch)
+                stats["batches"] += 1
                 docs_conn.send(("batch", batch))
             if msg is None:
                 return
 
     def listener() -> None:
-        import time
-
         _try_realtime_priority(HELPER_PRIORITY)
         # commands sent right after start wait until the loop has started (the runner refuses them before)
         while runner.state == SessionState.CREATED:
@@ -153,6 +172,8 @@ class ProcessRunner:
         self.lateness_s = array("d")
         #: the child's ``time.perf_counter()`` at session time 0 (CLOCK_MONOTONIC: comparable across processes)
         self.clock_t0_perf_s: float | None = None
+        #: the child's sender: messages, batches, the longest single pickle (ms) and how many took over 1 ms
+        self.transport_stats: dict[str, Any] | None = None
         self.results_data: dict[str, Any] | None = None
         self.realtime_priority: bool | None = None
         self._phase: str | None = None
@@ -256,7 +277,7 @@ class ProcessRunner:
                 except Exception:  # noqa: BLE001 - a message torn by the child's death
                     log.exception("session %s: unreadable message from its process", self.session_id)
                     break
-                messages = payload if kind == "batch" else [(kind, payload)]
+                messages = [pickle.loads(b) for b in payload] if kind == "batch" else [(kind, payload)]
                 exited = False
                 for kind, payload in messages:
                     stopped, exited = self._handle(kind, payload, stopped)
@@ -284,6 +305,8 @@ class ProcessRunner:
             self._ready.set()
         elif kind == "lateness":
             self.clock_t0_perf_s, self.lateness_s = payload
+        elif kind == "transport":
+            self.transport_stats = payload
         elif kind == "error":
             self._dispatch(RunStop(self.session_id, SessionState.FAULTED.value, payload, 0.0,
                                    {"error": payload, "partial": True}))
