@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed-stamp
 VENDOR := frontend_static/vendor/uplot/uPlot.iife.min.js
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: run test setup migrate bench bench-quick chromium clean test-fast
+.PHONY: run test setup migrate bench bench-quick chromium rt-tests clean test-fast
 
 setup: $(STAMP) $(VENDOR)
 
@@ -31,6 +31,13 @@ chromium:
 	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) \
 	  || { echo "could not install chromium (need root and the Debian mirror)"; exit 1; }; }
 
+# Debian's rt-tests for the benchmarks: cyclictest measures the machine's own wake-up floor beside the runner
+rt-tests:
+	@command -v cyclictest >/dev/null 2>&1 || { \
+	  echo "installing Debian rt-tests (cyclictest) for the benchmarks"; \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq rt-tests >/dev/null) \
+	  || { echo "could not install rt-tests (need root and the Debian mirror)"; exit 1; }; }
+
 migrate: setup
 	$(BIN)/rehabloop migrate
 
@@ -47,7 +54,7 @@ test: setup chromium
 test-fast: setup
 	$(BIN)/python -m pytest -m "not slow and not browser" -q
 
-bench: setup
+bench: setup rt-tests
 	$(BIN)/python bench/run_all.py
 
 clean:

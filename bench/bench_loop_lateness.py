@@ -107,13 +107,14 @@ def main() -> None:
     print("\n'missed' = ticks later than one period (the runner runs every tick, catching up after a stall);")
     print("cyclictest skips the periods it overran, so compare stalls; 'own' = runner stalls during which no")
     print("probe loop (bare Python, FIFO 98, one per CPU) stalled too")
-    print("\n                      RehabLoop runner                         | cyclictest, same run, worst CPU")
-    print("rate_hz  cpu_thread  p50_ms  p99_ms  max_ms  missed  stalls  own | max_ms  stalls  steal_ms")
+    print("\n                      RehabLoop runner                         | cyclictest, same run")
+    print("rate_hz  cpu_thread  p50_ms  p99_ms  max_ms  missed  stalls  own | max_ms  stalls/cpu  steal_ms")
     for r in results:
         s = r["lateness_ms"]
         f = r["platform_floor"]
-        w = max(f["per_cpu"].values(), key=lambda c: c["missed"]) if isinstance(f, dict) and f["per_cpu"] else None
-        fl = (f"{w['max_ms']:6.2f}  {w['stalls']:6d}  {f['steal_ms']:8.0f}" if w else "   n/a")
+        cpus = list(f["per_cpu"].values()) if isinstance(f, dict) else []
+        fl = (f"{max(c['max_ms'] for c in cpus):6.2f}  {'/'.join(str(c['stalls']) for c in cpus):>9s}  "
+              f"{f['steal_ms']:8.0f}" if cpus else "   n/a")
         print(f"{r['rate_hz']:7.0f}  {str(r['cpu_load_thread']):10s}  {s['p50']:6.3f}  {s['p99']:6.3f}  "
               f"{s['max']:6.2f}  {r['missed_deadlines']:6d}  {r['stalls']:6d}  {r['stall_attribution']['own']:3d} | {fl}")
 

@@ -8,14 +8,15 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-#: (module, arguments); the loop-lateness run takes 4 x 60 s
+#: (module, arguments); the loop-lateness run takes 4 x 60 s, the platform floor 4 x 60 s
 BENCHES: list[tuple[str, list[str]]] = [
     ("bench.bench_storage", []),
     ("bench.bench_simclock", []),
     ("bench.bench_ws_latency", ["--clients", "20", "--seconds", "20"]),
     ("bench.bench_loop_lateness", ["--seconds", "60"]),
+    ("bench.bench_platform_floor", ["--seconds", "60"]),
 ]
-OPTIONAL = ["bench_design", "bench_controllers", "bench_work_rate", "bench_aba_session", "bench_vo2_visit",
+OPTIONAL = ["bench_offload", "bench_design", "bench_controllers", "bench_work_rate", "bench_aba_session", "bench_vo2_visit",
             "bench_set_session", "bench_browser_latency"]
 
 
