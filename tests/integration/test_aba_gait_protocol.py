@@ -128,3 +128,36 @@ def test_patient_without_paretic_side_is_refused(client, login) -> None:  # noqa
     r = client.post("/api/v1/sessions", json={"patient_id": pid, "protocol": "aba_gait", "preset": "ndt_patient_1"},
                     headers=h)
     assert r.status_code == 422 and "paretic side" in r.json()["detail"][0]["msg"]
+
+
+@pytest.mark.slow
+def test_realtime_session_calibrates_gait_detection_off_the_loop_and_detects_cycles() -> None:
+    """RealClock: the gait-axis calibration after 10 s of walking runs in the session's worker (ctx.offload); the
+    live detector then finds gait cycles while the force loop keeps running."""
+    from backend.domain.runner.clocks import RealClock
+    from backend.domain.runner.documents import Chunk, EventDoc
+
+    d = default_registry().get("aba_gait")
+    patient = {"paretic_side": get("ndt_patient_1").patient["paretic_side"], "code": "rt"}
+    station = get("ndt_patient_1").make_station(5, patient)
+    docs: list[Any] = []
+    r = SessionRunner(session_id=3, definition=d, params=d.parse_params({"tare_s": 1.0, "a1_s": 60.0}),
+                      station=station, clock=RealClock(), patient=patient, subscribers=[docs.append], batch_s=0.2)
+    r.command("start")
+    deadline = time.monotonic() + 40
+    calibrated = None
+    while time.monotonic() < deadline and calibrated is None:
+        calibrated = next((x for x in docs if isinstance(x, EventDoc) and x.message == "gait detection calibrated"),
+                          None)
+        time.sleep(0.05)
+    assert calibrated is not None, "no calibration within 40 s"
+    assert 11.0 <= calibrated.t_s < 14.0  # 1 s tare + 10 s of walking, plus the fit's own time
+    cycles: list[Any] = []
+    while time.monotonic() < deadline and len(cycles) < 2:
+        cycles = [x for x in docs if isinstance(x, Chunk) and x.stream == "gait_cycles"]
+        time.sleep(0.1)
+    r.command("abort")
+    assert r.wait(10)
+    assert cycles, "the live detector found no gait cycle after calibration"
+    assert min(t for c in cycles for t in c.t_s) > calibrated.t_s
+    assert r.results_data["loop_timing"]["period_ms"] == 4.0  # the 250 Hz force loop ran throughout

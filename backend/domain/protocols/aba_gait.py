@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 from array import array
+from concurrent.futures import Future
 from typing import Any, Literal, Mapping, Sequence
 
 import numpy as np
@@ -140,6 +141,7 @@ class AbaGaitRun(ProtocolRun):
         self.phase_t0 = 0.0
         self.boundaries: dict[str, tuple[float, float]] = {}
         self.live: LiveGaitEvents | None = None
+        self._gait_fit: Future[tuple[Any, LiveAxes]] | None = None
         self.live_cycles: list[dict[str, Any]] = []
         self.walk_t0: float | None = None
         self.loops: dict[str, RopeForceLoop] | None = None
@@ -372,8 +374,10 @@ class AbaGaitRun(ProtocolRun):
         if self.walk_t0 is None:
             return
         if self.live is None:
-            if smp.t_s - self.walk_t0 >= CALIBRATION_S:
+            if self._gait_fit is None and smp.t_s - self.walk_t0 >= CALIBRATION_S:
                 self._calibrate_live(smp.t_s, ctx)
+            if self._gait_fit is not None and self._gait_fit.done():
+                self._live_calibrated(smp.t_s, ctx)
             return
         events = self.live.feed(smp.t_s, smp.values)
         if not events:
@@ -388,17 +392,25 @@ class AbaGaitRun(ProtocolRun):
             self._on_live_cycle(cycle, ctx)
 
     def _calibrate_live(self, t_s: float, ctx: RunContext) -> None:
+        """Find the walking axes from the first ``CALIBRATION_S`` of walking (offline detector, Zeni et al.), off
+        the loop (``ctx.offload``: 14 ms, 3-4 periods of the 250 Hz force loop); the live detector starts when done."""
         t, cols = self.mocap.window(self.walk_t0 or 0.0, t_s + 1e-9)
         markers = {m: np.stack([cols[f"{m}_{a}_mm"] for a in "xyz"], axis=1) for m in self.markers}
+        self._gait_fit = ctx.offload(_fit_live_axes, t, markers, tuple(self.markers))
+
+    def _live_calibrated(self, t_s: float, ctx: RunContext) -> None:
+        fut, self._gait_fit = self._gait_fit, None
+        assert fut is not None
         try:
-            ev = detect_gait_events(t, markers)
-            self.live = LiveGaitEvents(LiveAxes.from_events(ev, self.markers), self.paretic)  # type: ignore[arg-type]
-            ctx.event("setting", "gait detection calibrated",
-                      {"stride_period_s": round(ev.stride_period_s, 3), "mode": ev.axes.mode,
-                       "pelvis": ev.axes.pelvis_reference})
+            ev, axes = fut.result()
         except ValueError as exc:
             self.walk_t0 = t_s  # try again on the next window
             ctx.alarm("medium", "gait_calibration", f"gait detection not calibrated yet: {exc}")
+            return
+        self.live = LiveGaitEvents(axes, self.paretic)  # type: ignore[arg-type]
+        ctx.event("setting", "gait detection calibrated",
+                  {"stride_period_s": round(ev.stride_period_s, 3), "mode": ev.axes.mode,
+                   "pelvis": ev.axes.pelvis_reference})
 
     def _on_live_cycle(self, cycle: Any, ctx: RunContext) -> None:
         phase = self.phase.name if self.phase else None
@@ -498,6 +510,13 @@ class AbaGaitRun(ProtocolRun):
             except Exception:  # noqa: BLE001 - truth is a bonus for simulated sessions
                 pass
         return out
+
+
+def _fit_live_axes(t: np.ndarray, markers: Mapping[str, np.ndarray], names: Sequence[str]) -> tuple[Any, LiveAxes]:
+    """The offline gait-event detection of a calibration window and the live detector's axes from it (a pure
+    function: it runs in the session's worker thread under RealClock)."""
+    ev = detect_gait_events(t, dict(markers))
+    return ev, LiveAxes.from_events(ev, list(names))
 
 
 def _f(x: float) -> float | None:
