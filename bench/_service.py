@@ -28,7 +28,7 @@ def free_port() -> int:
 
 
 class Service:
-    def __init__(self) -> None:
+    def __init__(self, **settings: object) -> None:
         self.tmp = tempfile.TemporaryDirectory()
         url = f"sqlite:///{Path(self.tmp.name) / 'bench.db'}"
         upgrade_to_head(url)
@@ -39,7 +39,7 @@ class Service:
         engine.dispose()
         self.port = free_port()
         self.settings = Settings(database_url=url, var_dir=Path(self.tmp.name), viser_enabled=False,
-                                 login_max_failures=100)
+                                 login_max_failures=100, **settings)
         self.app = create_app(self.settings)
         config = uvicorn.Config(self.app, host="127.0.0.1", port=self.port, log_level="warning")
         self.server = uvicorn.Server(config)

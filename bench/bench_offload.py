@@ -19,6 +19,8 @@ import sys
 import time
 from typing import Any
 
+from bench._platform_floor import StallProbe, attribute_stalls
+
 CTX = mp.get_context("spawn")
 
 
@@ -59,7 +61,9 @@ def measure(seed: int, out: Any) -> None:
     r.run.collector.calibrate()  # the same fit again, in this (the loop's) thread
     inline_s = time.perf_counter() - t0
     rest = list(r.lateness_s[int(rate_skip := 1.0 / period):])
-    out.put({"state": r.state.value, "fifo": fifo, "passive_samples": len(r.run.collector.samples),
+    i_due = int(due / period)
+    out.put({"t0_perf_s": r.clock.t0_perf_s, "period_s": period, "fit_window_first_tick": i_due,
+             "fit_window_late_s": window, "state": r.state.value, "fifo": fifo, "passive_samples": len(r.run.collector.samples),
              "fit_wait_s": wait_s, "ticks_during_fit": len(window),
              "max_late_during_fit_ms": round(max(window) * 1e3, 2),
              "max_late_whole_session_ms": round(max(rest) * 1e3, 2),
@@ -72,6 +76,7 @@ def one(seed: int, load: bool) -> dict[str, Any]:
     for b in burners:
         b.start()
     try:
+        probe = StallProbe(100.0, 130.0)
         q = CTX.Queue()
         p = CTX.Process(target=measure, args=(seed, q))
         p.start()
@@ -80,7 +85,11 @@ def one(seed: int, load: bool) -> dict[str, Any]:
     finally:
         for b in burners:
             b.terminate()
-    return {"cpu_burners": len(burners), **res}
+    platform = probe.stalls()
+    # was the worst tick during the fit a stall of the platform (a probe loop per CPU stalled as long)?
+    attribution = attribute_stalls(res.pop("fit_window_late_s"), res.pop("t0_perf_s"), res["period_s"],
+                                   res.pop("fit_window_first_tick"), platform)
+    return {"cpu_burners": len(burners), **res, "fit_window_stalls": attribution}
 
 
 def main() -> None:
@@ -90,11 +99,13 @@ def main() -> None:
     rows = [one(a.seed, load) for load in (False, True)]
     for r in rows:
         print(json.dumps(r), flush=True)
-    print("\nburners  passive_samples  fit_s  ticks_during  max_late_ms  session_max_ms  missed  fit_in_loop_s")
+    print("\n'own' = stalls during the fit that no probe loop (bare Python, FIFO 98, one per CPU) shared")
+    print("burners  passive_samples  fit_s  ticks_during  max_late_ms  own  session_max_ms  missed  fit_in_loop_s")
     for r in rows:
         print(f"{r['cpu_burners']:7d}  {r['passive_samples']:15d}  {r['fit_wait_s']:5.2f}  {r['ticks_during_fit']:12d}  "
-              f"{r['max_late_during_fit_ms']:11.2f}  {r['max_late_whole_session_ms']:14.2f}  "
-              f"{r['missed_whole_session']:6d}  {r['same_fit_in_loop_thread_s']:13.3f}")
+              f"{r['max_late_during_fit_ms']:11.2f}  {r['fit_window_stalls']['own']:3d}  "
+              f"{r['max_late_whole_session_ms']:14.2f}  {r['missed_whole_session']:6d}  "
+              f"{r['same_fit_in_loop_thread_s']:13.3f}")
 
 
 if __name__ == "__main__":

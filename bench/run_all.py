@@ -16,7 +16,7 @@ BENCHES: list[tuple[str, list[str]]] = [
     ("bench.bench_loop_lateness", ["--seconds", "60"]),
     ("bench.bench_platform_floor", ["--seconds", "60"]),
 ]
-OPTIONAL = ["bench_tick_work", "bench_offload", "bench_design", "bench_controllers", "bench_work_rate", "bench_aba_session", "bench_vo2_visit",
+OPTIONAL = ["bench_priority", "bench_tick_work", "bench_offload", "bench_design", "bench_controllers", "bench_work_rate", "bench_aba_session", "bench_vo2_visit",
             "bench_set_session", "bench_browser_latency"]
 
 

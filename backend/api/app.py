@@ -70,7 +70,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     manager = SessionManager(
         factory, default_registry(), StationRegistry(settings.stations),
         batch_s=settings.record_batch_s, live_fps=settings.live_max_fps, live_publish=hub.publish,
-        realtime_in_process=settings.realtime_runner == "process",
+        realtime_in_process=settings.realtime_runner == "process", realtime_priority=settings.realtime_priority,
     )
 
     @asynccontextmanager

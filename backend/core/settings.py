@@ -45,6 +45,9 @@ class Settings(BaseSettings):
     #: realtime sessions run in a child process ("process", measured: bench/bench_loop_lateness.py) or in a
     #: thread of the web process ("thread": simpler to debug, misses deadlines under load)
     realtime_runner: Literal["process", "thread"] = "process"
+    #: SCHED_FIFO priority of a session process's loop (its helper threads run one below); the top one by default,
+    #: measured: docs/realtime_loop.md.  Lower it where other real-time processes must come first.
+    realtime_priority: int = Field(default=99, ge=2, le=99)
 
     viser_host: str = "127.0.0.1"
     viser_port: int = Field(default=8081, ge=1, le=65535)

@@ -28,8 +28,12 @@ from backend.domain.runner.lifecycle import LifecycleError, SessionState, check
 
 log = logging.getLogger(__name__)
 _CTX = mp.get_context("spawn")  # never fork a multi-threaded web server
-LOOP_PRIORITY = 50
-HELPER_PRIORITY = 40
+#: SCHED_FIFO priority of the session loop (and of an offloaded fit); its helper threads (sender, listener) run one
+#: below.  Default the top one (settings.realtime_priority), because on this VM real-time threads at lower
+#: priorities are held off for up to ~170 ms at times while those at 99 are not (measured side by side:
+#: bench/bench_priority.py; docs/realtime_loop.md).  RT throttling (95 % per CPU) keeps a runaway loop from freezing
+#: a core.
+LOOP_PRIORITY = 99
 #: the session process sends its documents in batches of at most about this many pickled bytes
 BATCH_MAX_BYTES = 256 * 1024
 
@@ -45,9 +49,10 @@ def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN
     from backend.domain.runner.runner import SessionRunner
     from sim_devices import presets as sim_presets
 
-    realtime = _try_realtime_priority()
     import gc
     import sys
+
+    priority = int(spec.get("priority", LOOP_PRIORITY))
 
     # The loop thread waits for the GIL whenever the sender or listener thread holds it.  They get a real-time
     # priority too (SCHED_FIFO is per thread on Linux; a normal process preempting them while they hold the GIL would
@@ -70,7 +75,7 @@ def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN
             session_id=spec["session_id"], definition=definition, params=params, station=station,
             clock=RealClock(), patient=spec["patient"], seed=spec["seed"],
             subscribers=[lambda doc: out.put(("doc", doc))],
-            batch_s=spec["batch_s"], live_fps=spec["live_fps"],
+            batch_s=spec["batch_s"], live_fps=spec["live_fps"], on_loop_end=_leave_realtime,
         )
     except Exception as exc:  # noqa: BLE001 - report to the parent, which ends the session
         docs_conn.send(("error", f"session could not start: {exc}"))
@@ -82,7 +87,7 @@ def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN
         # pickled on its own: pickling runs in C without ever handing the GIL over, so one pickle of a whole
         # backlog (the parent read slowly for a while) would hold the loop off for as long as it takes.  A batch
         # is a list of those bytes (pickled again by a plain copy), cut at BATCH_MAX_BYTES.
-        _try_realtime_priority(HELPER_PRIORITY)
+        _try_realtime_priority(priority - 1)
         stats = {"messages": 0, "batches": 0, "max_pickle_ms": 0.0, "pickles_over_1ms": 0}
         while True:
             msg = out.get()
@@ -112,7 +117,7 @@ def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN
                 return
 
     def listener() -> None:
-        _try_realtime_priority(HELPER_PRIORITY)
+        _try_realtime_priority(priority - 1)
         # commands sent right after start wait until the loop has started (the runner refuses them before)
         while runner.state == SessionState.CREATED:
             time.sleep(0.001)
@@ -135,6 +140,10 @@ def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN
                 _, ev_kind, message, data, user = msg
                 runner.event(ev_kind, message, data, user_id=user)
 
+    # real-time priority only now: building the station and the protocol run (lazy imports of the simulators,
+    # controller design) is CPU-bound and would otherwise starve every ordinary process on its core, the web
+    # server included (measured: a 0.9 s stall of a lower-priority probe while a FIFO child started)
+    realtime = _try_realtime_priority(priority)
     th_send = threading.Thread(target=sender, daemon=True)
     th_send.start()
     threading.Thread(target=listener, daemon=True).start()
@@ -144,6 +153,16 @@ def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN
     out.put(("exit", None))
     out.put(None)
     th_send.join(10)
+
+
+def _leave_realtime() -> None:
+    """The loop thread back to ordinary scheduling once its loop has ended (results may take seconds of CPU, which at
+    a real-time priority would starve every ordinary process on the core: measured 146 ms for cyclictest's own
+    neighbour when a FIFO 99 session finished)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # type: ignore[attr-defined]
+    except (AttributeError, PermissionError, OSError):
+        pass
 
 
 def _try_realtime_priority(priority: int = LOOP_PRIORITY) -> bool:

@@ -75,7 +75,9 @@ class SessionManager:
         live_fps: float = 30.0,
         live_publish: Callable[[int, dict[str, Any]], None] | None = None,
         realtime_in_process: bool = True,
+        realtime_priority: int = 99,
     ) -> None:
+        self.realtime_priority = realtime_priority
         #: realtime sessions run in their own process (see process_runner.py for the measurements)
         self.realtime_in_process = realtime_in_process
         self.factory = factory
@@ -201,7 +203,8 @@ class SessionManager:
                     raise Conflict(f"station {kind!r} is configured 'real' but no real driver is installed")
                 spec = {"session_id": session_id, "protocol": protocol, "params": params.model_dump(mode="json"),
                         "preset": preset_id, "seed": seed, "patient": patient, "station": kind,
-                        "modes": dict(self.stations.modes), "batch_s": self.batch_s, "live_fps": self.live_fps}
+                        "modes": dict(self.stations.modes), "batch_s": self.batch_s, "live_fps": self.live_fps,
+                        "priority": self.realtime_priority}
                 proc_runner = ProcessRunner(spec, subscribers)
                 proc_runner.event("command", "start", {}, user_id=user_id)
                 self.runners[session_id] = proc_runner  # type: ignore[assignment]

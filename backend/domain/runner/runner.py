@@ -133,8 +133,12 @@ class SessionRunner:
         batch_s: float = 0.5,
         live_fps: float = 30.0,
         max_duration_s: float | None = None,
+        on_loop_end: Callable[[], None] | None = None,
     ) -> None:
         self.session_id = session_id
+        #: called once, in the loop's thread, when the loop has ended and before the results are computed (the
+        #: session process leaves its real-time priority there: results can take seconds of CPU)
+        self._on_loop_end = on_loop_end
         self.definition = definition
         self.params = params
         self.station = station
@@ -532,6 +536,11 @@ class SessionRunner:
         self._emit(StateDoc(self.session_id, state.value, phase, self.t_s, reason))
 
     def _finish(self, state: SessionState, reason: str | None, user_id: int | None = None) -> None:
+        if self._on_loop_end is not None:
+            try:
+                self._on_loop_end()
+            except Exception:  # noqa: BLE001
+                log.exception("on_loop_end failed")
         self._set_state(state, reason, user_id)
         if reason:
             self.event("end", f"session {state.value}: {reason}", {"state": state.value}, user_id=user_id)
@@ -628,18 +637,25 @@ class SessionRunner:
 
 
 def _worker_priority() -> None:
-    """Initializer of the offload worker: below the loop, but never below the ordinary processes.
+    """Initializer of the offload worker: the loop's own real-time priority.
 
-    The worker shares the loop's GIL.  At an ordinary priority it would be preempted by any busy process while
-    holding the GIL, and the loop would wait for it (measured, bench/bench_offload.py: a 224 ms stall with a CPU-bound
-    process per core).  So under a real-time loop (SCHED_FIFO, inherited from the thread that creates the worker) it
-    runs at SCHED_FIFO 20 below the loop, and below the session process's helper threads: the loop preempts it the
-    moment it wakes and takes the GIL within one switch interval.  Ordinary processes wait for the fit on its core
-    (a fraction of a second to a few seconds, once per calibration).  Under an ordinary loop it stays as it is."""
+    The worker shares the loop's GIL, and the loop waits whenever a thread holding it is not running, so the worker
+    must never be held off while it computes.  Measured with bench/bench_offload.py (a fit of 0.2-0.4 s, a CPU-bound
+    ordinary process per core):
+
+    * ordinary priority (nice 10): busy processes preempted it holding the GIL, the loop stalled 224 ms;
+    * SCHED_FIFO two below the loop (97 under 99): 19-68 ms stalls of the loop not shared by the platform probes
+      (on this VM real-time threads below the top priority are at times held off, docs/realtime_loop.md);
+    * SCHED_FIFO at the loop's priority: at most 2.8 ms.  FIFO threads of equal priority do not preempt each other,
+      but the worker gives the CPU up each time it hands the GIL to the loop (it then waits for the GIL itself), so
+      the loop runs within one switch interval (0.5 ms) plus the longest C call of the fit (up to 4 ms).
+
+    Ordinary processes wait for the fit on its core (a fraction of a second to a few seconds, once per calibration).
+    Under an ordinary loop (no SCHED_FIFO to inherit) it stays as it is."""
     try:
         if os.sched_getscheduler(0) == os.SCHED_FIFO:
             loop_priority = os.sched_getparam(0).sched_priority
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(max(1, loop_priority - 20)))
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(loop_priority))
     except (AttributeError, OSError):
         pass
 
