@@ -1,7 +1,7 @@
 """Benchmark: a model fit during a real-time session does not stall the control loop.
 
 A SET (thesis 4.3.11) with short phases runs in RealClock in a child process set up like a session process
-(SCHED_FIFO 50, GIL switch interval 0.5 ms), with the orthosis sampled at 100 Hz and the loop at 100 Hz.  At the
+(SCHED_FIFO 99, GIL switch interval 0.5 ms), with the orthosis sampled at 100 Hz and the loop at 100 Hz.  At the
 end of the primary passive phase the passive force model is fitted (thesis 4.3.5-4.3.8) by ``ctx.offload`` in the
 session's worker thread while the loop runs on.  Printed: how long the fit took, the loop's worst lateness while it
 ran, and, for comparison, the same fit timed in the loop's thread (what a tick would have waited before).  Once on

@@ -2,7 +2,7 @@
 the tick's wake-up to its next sleep: a loop can only keep its deadlines if this stays well inside the period.
 
 ``device_check`` on the simulated bench station at 1 kHz in RealClock, in this process set up like a session process
-(SCHED_FIFO 50 when allowed, GIL switch interval 0.5 ms) with a thread pickling every document as the session
+(SCHED_FIFO 99 when allowed, GIL switch interval 0.5 ms) with a thread pickling every document as the session
 process's sender does.
 
     .venv/bin/python -m bench.bench_tick_work --seconds 20
@@ -46,8 +46,8 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=1000.0)
     a = ap.parse_args()
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
-        policy = "SCHED_FIFO 50"
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(99))
+        policy = "SCHED_FIFO 99"
     except (AttributeError, PermissionError, OSError):
         policy = "SCHED_OTHER"
     sys.setswitchinterval(0.0005)

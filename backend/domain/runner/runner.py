@@ -12,8 +12,8 @@ at session time ``t = k / control_rate_hz``:
    most ``live_fps`` times per wall second.
 
 A phase due to end (duration, the protocol's ``end_phase``, or a person's advance) ends at the first tick at which
-the protocol's ``phase_may_end`` agrees; long computations (model fits) go to ``offload``, a worker thread below the
-loop's priority under RealClock, so no tick waits for them.
+the protocol's ``phase_may_end`` agrees; long computations (model fits) go to ``offload``, a worker thread under RealClock
+(at the loop's own real-time priority, see ``_worker_priority``), so no tick waits for them.
 
 E-stop acts twice: the caller's thread calls ``station.safe()`` at once, and the loop, at its next tick (within one
 control period), writes safe commands and ends the session ``aborted`` with reason ``estop``.
@@ -298,7 +298,7 @@ class SessionRunner:
         self._live[key] = value
 
     def offload(self, fn: Callable[..., T], *args: Any) -> "Future[T]":
-        """RealClock: run ``fn`` in this session's worker thread (below the loop, see :func:`_worker_priority`);
+        """RealClock: run ``fn`` in this session's worker thread (see :func:`_worker_priority`);
         SimClock: run it now, in the loop's thread, so a simulated session stays deterministic."""
         if not self.clock.realtime:
             fut: Future[T] = Future()
