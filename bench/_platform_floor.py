@@ -13,9 +13,12 @@ loop then catches up), counted the same way as for the RehabLoop runner.
 
 from __future__ import annotations
 
+import json
 import math
+import os
 import shutil
 import subprocess
+import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,11 +48,6 @@ class FloorResult:
     def summary(self) -> dict[str, object]:
         return {"tool": "cyclictest (C, SCHED_FIFO 99, mlockall, one thread per CPU)", "rate_hz": self.rate_hz,
                 "seconds": self.seconds, "steal_ms": round(self.steal_ms, 1), "per_cpu": self.per_cpu}
-
-    @property
-    def worst(self) -> dict[str, float]:
-        """The CPU with the most missed deadlines."""
-        return max(self.per_cpu.values(), key=lambda c: c["missed"]) if self.per_cpu else {}
 
 
 class Cyclictest:
@@ -160,9 +158,6 @@ class StallProbe:
     stalls can then be attributed: one that overlaps a probe's stall was the platform's."""
 
     def __init__(self, rate_hz: float, seconds: float, threshold_s: float = 0.0003) -> None:
-        import os
-        import sys
-
         self.period_s = 1.0 / rate_hz
         self._procs = [
             subprocess.Popen([sys.executable, "-c", _PROBE, str(cpu), repr(self.period_s), repr(seconds),
@@ -174,8 +169,6 @@ class StallProbe:
 
     def stalls(self) -> list[tuple[float, float]]:
         """(due, woke) of every late probe wake-up on any CPU, perf_counter seconds."""
-        import json
-
         out: list[tuple[float, float]] = []
         for p in self._procs:
             stdout, err = p.communicate(timeout=self.seconds + 60)

@@ -60,7 +60,8 @@ def measure(seed: int, out: Any) -> None:
     t0 = time.perf_counter()
     r.run.collector.calibrate()  # the same fit again, in this (the loop's) thread
     inline_s = time.perf_counter() - t0
-    rest = list(r.lateness_s[int(rate_skip := 1.0 / period):])
+    warmup_ticks = int(1.0 / period)  # the first second is not counted
+    rest = list(r.lateness_s[warmup_ticks:])
     i_due = int(due / period)
     out.put({"t0_perf_s": r.clock.t0_perf_s, "period_s": period, "fit_window_first_tick": i_due,
              "fit_window_late_s": window, "state": r.state.value, "fifo": fifo, "passive_samples": len(r.run.collector.samples),
@@ -68,7 +69,7 @@ def measure(seed: int, out: Any) -> None:
              "max_late_during_fit_ms": round(max(window) * 1e3, 2),
              "max_late_whole_session_ms": round(max(rest) * 1e3, 2),
              "missed_whole_session": sum(1 for x in rest if x > period),
-             "same_fit_in_loop_thread_s": round(inline_s, 3), "skipped_ticks": int(rate_skip)})
+             "same_fit_in_loop_thread_s": round(inline_s, 3), "skipped_ticks": warmup_ticks})
 
 
 def one(seed: int, load: bool) -> dict[str, Any]:

@@ -33,7 +33,6 @@ def test_histogram_gives_misses_stalls_and_percentiles_per_cpu() -> None:
     assert cpu0["max_ms"] == 0.15 and cpu1["max_ms"] == 0.0
     assert cpu0["p50_ms"] == 0.002  # 3 at 1 us, 4 at 2 us: the 5th of 10 is at 2 us
     assert math.isinf(cpu0["p99_ms"])  # the 99th percentile lies in the overflow
-    assert res.worst is cpu0 or res.worst is cpu1
     assert res.summary()["steal_ms"] == 30.0
 
 
