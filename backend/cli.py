@@ -95,9 +95,18 @@ def cmd_create_user(args: argparse.Namespace) -> int:
         import getpass
 
         password = getpass.getpass("password: ")
-    if len(password) < 10:
-        print("error: the password needs at least 10 characters", file=sys.stderr)
+    # the API's own schema: the same whitespace handling (stripped, as at login) and the same rules
+    from pydantic import ValidationError
+
+    from backend.api.schemas.auth import UserIn
+
+    try:
+        new = UserIn(username=args.name, password=password, role=args.role)
+    except ValidationError as exc:
+        for e in exc.errors():
+            print(f"error: {'.'.join(map(str, e['loc']))}: {e['msg']}", file=sys.stderr)
         return 2
+    password = new.password
     settings = _settings(args.db)
     upgrade_to_head(settings.resolved_database_url())
     engine = make_engine(settings.resolved_database_url())

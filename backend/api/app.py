@@ -14,7 +14,8 @@ from fastapi.staticfiles import StaticFiles
 from backend import __version__
 from backend.api import errors
 from backend.api.live import LiveHub
-from backend.api.routes import auth, catalog, health, live, patients, safety, scene, sessions, users
+from backend.api import security_headers
+from backend.api.routes import audit, auth, catalog, health, live, patients, safety, scene, sessions, users
 from backend.core.database import make_engine, make_session_factory
 from backend.core.settings import PROJECT_ROOT, Settings, get_settings
 from backend.domain.devices.registry import StationRegistry
@@ -104,10 +105,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.live_hub = hub
     app.state.scene = None
     errors.install(app)
-    for r in (health, auth, users, patients, catalog, sessions, safety, live, scene):
+    for r in (health, auth, users, patients, catalog, sessions, safety, live, scene, audit):
         app.include_router(r.router, prefix=API_PREFIX)
     _include_optional(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    security_headers.install(app, settings)  # outermost: every answer gets the headers, refusals too
 
     if STATIC_DIR.exists():
         app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")

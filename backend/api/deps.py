@@ -7,6 +7,7 @@ from datetime import datetime, timedelta, timezone
 from typing import Annotated, Any, Callable, Iterator
 
 from fastapi import Depends, HTTPException, Request, status
+from starlette.requests import HTTPConnection
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
@@ -54,8 +55,30 @@ class Principal:
         return self.user.role
 
 
-def client_of(request: Request) -> str:
-    return request.client.host if request.client else "unknown"
+def client_of(request: HTTPConnection) -> str:
+    """The client's address for the audit log and the login limits: the TCP peer, unless the peer is one of the
+    trusted proxies (setting ``trusted_proxies``); only then X-Forwarded-For is believed, read from the right and
+    skipping trusted hops (a client can prepend anything to the header, but not what its proxy appends)."""
+    peer = request.client.host if request.client else "unknown"
+    settings = getattr(request.app.state, "settings", None)
+    proxies = getattr(settings, "trusted_proxies", None)
+    if not proxies or not _is_trusted(peer, proxies):
+        return peer[:64]
+    hops = [h.strip() for part in request.headers.getlist("x-forwarded-for") for h in part.split(",") if h.strip()]
+    for hop in reversed(hops):
+        if not _is_trusted(hop, proxies):
+            return hop[:64]
+    return (hops[0] if hops else peer)[:64]
+
+
+def _is_trusted(address: str, proxies: list[str]) -> bool:
+    import ipaddress
+
+    try:
+        ip = ipaddress.ip_address(address)
+    except ValueError:
+        return False
+    return any(ip in ipaddress.ip_network(p, strict=False) for p in proxies)
 
 
 def _token_from(request: Request) -> tuple[str | None, bool]:

@@ -1,17 +1,48 @@
-"""Live fan-out of session frames to WebSocket clients.
+"""Live fan-out of session frames to WebSocket clients, and the registry of open live connections.
 
 The runner publishes at most ``live_fps`` frames per second from its own thread; :meth:`LiveHub.publish` hands the
 frame to the event loop with ``call_soon_threadsafe`` and returns at once.  Each client has its own bounded queue
 that keeps only the newest frames (ARCHITECTURE.md: a slow viewer must never stall the loop or other viewers).
+
+Revocation reaches open connections: every live socket is registered (:class:`LiveConnection`) with the credential
+it was opened with (auth session and user, or display token).  Logout, a password change, a deactivation
+(:meth:`LiveHub.end_auth_sessions`, :meth:`LiveHub.end_user`) close the affected sockets at once with close code
+4401 and a reason; a watcher task re-checks every :data:`RECHECK_S` seconds, while sockets are open, the in-memory
+deadlines (display-token expiry, absolute login expiry) and asks a validator (a database check supplied by the
+WebSocket route, run off the event loop) about everything else, so a credential ended anywhere closes its sockets
+within 5 s.  The hub also keeps the single-use WebSocket tickets (:class:`TicketStore`).
 """
 
 from __future__ import annotations
 
 import asyncio
+import hashlib
+import secrets
+import threading
+import time
 from collections import deque
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable
 
 CLIENT_QUEUE_FRAMES = 2
+#: close code of a socket whose credential ended (logout, password change, deactivation, link expiry)
+CLOSE_REVOKED = 4401
+SESSION_ENDED = "session ended"
+LINK_EXPIRED = "link expired"
+#: how often open sockets are re-checked against their credentials (s); revocation through the API is immediate
+RECHECK_S = 2.0
+TICKET_TTL_S = 30.0
+#: outstanding tickets per user at most (a script asking in a loop cannot grow the store without bound)
+TICKETS_PER_USER = 32
+
+
+class LiveClosed(Exception):
+    """Raised by :meth:`ClientQueue.get` once the connection was ended by the server (code, reason)."""
+
+    def __init__(self, code: int, reason: str) -> None:
+        super().__init__(code, reason)
+        self.code = code
+        self.reason = reason
 
 
 class ClientQueue:
@@ -19,6 +50,7 @@ class ClientQueue:
         self.frames: deque[dict[str, Any]] = deque(maxlen=maxlen)
         self.event = asyncio.Event()
         self.dropped = 0
+        self.closed: tuple[int, str] | None = None
 
     def put(self, frame: dict[str, Any]) -> None:
         if len(self.frames) == self.frames.maxlen:
@@ -26,11 +58,94 @@ class ClientQueue:
         self.frames.append(frame)
         self.event.set()
 
+    def close(self, code: int, reason: str) -> None:
+        """Event loop only: the next :meth:`get` raises :class:`LiveClosed` (pending frames are not delivered)."""
+        if self.closed is None:
+            self.closed = (code, reason)
+        self.event.set()
+
     async def get(self) -> dict[str, Any]:
-        while not self.frames:
+        while not self.frames or self.closed is not None:
+            if self.closed is not None:
+                raise LiveClosed(*self.closed)
             self.event.clear()
             await self.event.wait()
         return self.frames.popleft()
+
+
+@dataclass(eq=False)
+class LiveConnection:
+    """One open live socket and the credential it was opened with (what revocation is matched against)."""
+
+    session_id: int
+    queue: ClientQueue
+    user_id: int | None = None
+    auth_session_id: int | None = None
+    display_token_id: int | None = None
+    #: wall-clock time (epoch s) at which the credential ends whatever happens (display expiry, absolute timeout)
+    expires_at: float | None = None
+    opened_at: float = field(default_factory=time.time)
+
+    @property
+    def expiry_reason(self) -> str:
+        return LINK_EXPIRED if self.display_token_id is not None else SESSION_ENDED
+
+
+#: a validator gets a snapshot of the open connections and returns those to close, with their reasons
+Validator = Callable[[list[LiveConnection]], list[tuple[LiveConnection, str]]]
+
+
+@dataclass
+class Ticket:
+    user_id: int
+    auth_session_id: int
+    expires_monotonic: float
+
+
+class TicketStore:
+    """Short-lived single-use WebSocket tickets: the dashboard asks one (``POST /ws-ticket``) right before it opens
+    a socket, so the long-lived login token never appears in a URL.  Only the SHA-256 of a ticket is kept.
+    Thread-safe (routes run in the thread pool, the socket handler on the event loop)."""
+
+    def __init__(self, ttl_s: float = TICKET_TTL_S) -> None:
+        self.ttl_s = ttl_s
+        self._lock = threading.Lock()
+        self._tickets: dict[str, Ticket] = {}
+
+    @staticmethod
+    def _key(ticket: str) -> str:
+        return hashlib.sha256(ticket.encode()).hexdigest()
+
+    def issue(self, user_id: int, auth_session_id: int) -> str:
+        ticket = secrets.token_urlsafe(32)
+        now = time.monotonic()
+        with self._lock:
+            for k in [k for k, t in self._tickets.items() if t.expires_monotonic <= now]:
+                del self._tickets[k]
+            mine = sorted((t.expires_monotonic, k) for k, t in self._tickets.items() if t.user_id == user_id)
+            for _, k in mine[: max(0, len(mine) - TICKETS_PER_USER + 1)]:
+                del self._tickets[k]
+            self._tickets[self._key(ticket)] = Ticket(user_id, auth_session_id, now + self.ttl_s)
+        return ticket
+
+    def redeem(self, ticket: str) -> Ticket | None:
+        """The ticket's owner, once: a second use, an unknown or an expired ticket gives None."""
+        with self._lock:
+            t = self._tickets.pop(self._key(ticket), None)
+        if t is None or t.expires_monotonic <= time.monotonic():
+            return None
+        return t
+
+    def drop_auth_sessions(self, ids: Iterable[int]) -> None:
+        wanted = set(ids)
+        with self._lock:
+            for k in [k for k, t in self._tickets.items() if t.auth_session_id in wanted]:
+                del self._tickets[k]
+
+    def drop_user(self, user_id: int) -> None:
+        with self._lock:
+            for k in [k for k, t in self._tickets.items() if t.user_id == user_id]:
+                del self._tickets[k]
 
 
 class LiveHub:
@@ -39,6 +154,11 @@ class LiveHub:
         self.latest: dict[int, dict[str, Any]] = {}
         self.clients: dict[int, set[ClientQueue]] = {}
         self.listeners: list = []  # callables(session_id, frame) run on the event loop (e.g. the viser scene)
+        self.connections: set[LiveConnection] = set()  # event loop only
+        self.tickets = TicketStore()
+        self.recheck_s = RECHECK_S
+        self._validator: Validator | None = None
+        self._watcher: asyncio.Task | None = None
 
     def bind(self, loop: asyncio.AbstractEventLoop) -> None:
         self.loop = loop
@@ -72,3 +192,72 @@ class LiveHub:
             s.discard(q)
             if not s:
                 del self.clients[session_id]
+
+    # -- the registry of open connections (event loop) ----------------------------------------------------
+    def register(self, conn: LiveConnection, validator: Validator | None = None) -> None:
+        """Event loop only.  Registers an open socket; starts the watcher (it runs only while sockets are open)."""
+        if validator is not None:
+            self._validator = validator
+        self.connections.add(conn)
+        if self._watcher is None or self._watcher.done():
+            self._watcher = asyncio.get_running_loop().create_task(self._watch(), name="live-revocation-watch")
+
+    def unregister(self, conn: LiveConnection) -> None:
+        self.connections.discard(conn)
+        if not self.connections and self._watcher is not None:
+            self._watcher.cancel()  # nothing to watch; the next register starts it again
+            self._watcher = None
+
+    def _close(self, pred: Callable[[LiveConnection], bool], reason: str | None) -> None:
+        for conn in list(self.connections):
+            if pred(conn):
+                conn.queue.close(CLOSE_REVOKED, reason or conn.expiry_reason)
+
+    def close_where(self, pred: Callable[[LiveConnection], bool], reason: str | None = None) -> None:
+        """Any thread: close the open sockets ``pred`` selects (code 4401, ``reason`` or the credential's own)."""
+        loop = self.loop
+        try:
+            running = asyncio.get_running_loop()
+        except RuntimeError:
+            running = None
+        if running is not None and running is loop:
+            self._close(pred, reason)
+        elif loop is not None and not loop.is_closed():
+            try:
+                loop.call_soon_threadsafe(self._close, pred, reason)
+            except RuntimeError:  # loop closing: its sockets close with it
+                pass
+
+    def end_auth_sessions(self, ids: Iterable[int], reason: str = SESSION_ENDED) -> None:
+        """Logout and the like: close every socket opened with one of these auth sessions; drop their tickets."""
+        wanted = frozenset(ids)
+        self.tickets.drop_auth_sessions(wanted)
+        self.close_where(lambda c: c.auth_session_id in wanted, reason)
+
+    def end_user(self, user_id: int, reason: str = SESSION_ENDED) -> None:
+        """Password change, deactivation: close every socket of the user's logins; drop their tickets."""
+        self.tickets.drop_user(user_id)
+        self.close_where(lambda c: c.user_id == user_id and c.display_token_id is None, reason)
+
+    def expire(self, now: float | None = None) -> int:
+        """Event loop only: close the sockets whose credential's deadline has passed; how many."""
+        now = time.time() if now is None else now
+        due = [c for c in self.connections if c.expires_at is not None and c.expires_at <= now]
+        for c in due:
+            c.queue.close(CLOSE_REVOKED, c.expiry_reason)
+        return len(due)
+
+    async def _watch(self) -> None:
+        while self.connections:
+            await asyncio.sleep(self.recheck_s)
+            self.expire()
+            validator = self._validator
+            snapshot = [c for c in self.connections if c.queue.closed is None]
+            if validator is None or not snapshot:
+                continue
+            try:
+                ended = await asyncio.to_thread(validator, snapshot)
+            except Exception:  # noqa: BLE001 - a failed check (database busy) is retried at the next period
+                continue
+            for conn, reason in ended:
+                conn.queue.close(CLOSE_REVOKED, reason)

@@ -30,17 +30,29 @@ Runtime: :meth:`LiveScene.on_frame` runs on the web service's asyncio loop for e
 a reference to the newest one (O(1), never blocks).  A daemon thread turns the newest frame into geometry at most
 ``max_hz`` times per second and only while a browser is connected.  The scene follows one session at a time (the one
 that published last, keeping it while it runs) and stops when that session ends (a final "ended" label).
+
+Access (issue 11): viser has no authentication of its own, and any page in a browser on the machine could open a
+WebSocket to its port and watch the patient move.  So the scene is served under a random secret path made at each
+start (``/<secret>/``, 32 random bytes; everything else answers 404), and a WebSocket must come from the 3D view's
+own origin (its port on this host's names; another page's ``Origin`` gets 403).  The secret is only handed out by
+``GET /api/v1/scene`` to a logged-in user (audited).  viser has no hook for this: :func:`_guarded_serve` wraps the
+``process_request`` it passes to ``websockets``' ``serve`` while the server starts (the only time it is called).
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import hmac
 import logging
 import math
 import re
+import secrets
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from http import HTTPStatus
+from typing import Any, Callable, Iterator, Mapping
 
 import numpy as np
 
@@ -300,13 +312,74 @@ def build_model(session_id: int, frame: Mapping[str, Any], axes: Frame | None = 
     return model
 
 
+_serve_patch_lock = threading.Lock()
+LOOPBACK_NAMES = ("localhost", "127.0.0.1", "[::1]")
+
+
+def allowed_origins(host: str, port: int) -> set[str]:
+    """The origins the 3D view's own page can have: its port on the loopback names (and its host, if named)."""
+    names = set(LOOPBACK_NAMES)
+    if host not in ("", "0.0.0.0", "::"):
+        names.add(f"[{host}]" if ":" in host else host)
+    return {f"{scheme}://{n}:{port}".lower() for n in names for scheme in ("http", "https")}
+
+
+def make_guard(secret: str, origins: Callable[[], set[str]]) -> Callable[[Any, Any, Any], Any]:
+    """A ``process_request`` for websockets' ``serve`` that admits only ``/<secret>`` paths (the prefix is removed
+    before viser's own handler sees an HTTP request) and only WebSockets from ``origins()`` (or without Origin:
+    not a browser)."""
+    prefix = f"/{secret}"
+
+    def guard(inner: Any, connection: Any, request: Any) -> Any:  # noqa: ANN401
+        path, sep, query = request.path.partition("?")
+        head, rest = path[: len(prefix)], path[len(prefix):]
+        if not hmac.compare_digest(head.encode(), prefix.encode()) or (rest and not rest.startswith("/")):
+            return connection.respond(HTTPStatus.NOT_FOUND, "not found\n")
+        if request.headers.get("Upgrade", "").lower() == "websocket":
+            origin = request.headers.get("Origin")
+            if origin is not None and origin.lower() not in origins():
+                return connection.respond(HTTPStatus.FORBIDDEN, "origin not allowed\n")
+            return inner(connection, request) if inner is not None else None
+        if inner is None:
+            return None
+        return inner(connection, dataclasses.replace(request, path=(rest or "/") + sep + query))
+
+    return guard
+
+
+@contextlib.contextmanager
+def _guarded_serve(guard: Callable[[Any, Any, Any], Any]) -> Iterator[None]:
+    """While the block runs, ``websockets.asyncio.server.serve`` wraps the ``process_request`` it is given with
+    ``guard`` (viser calls it once, from its server thread, before its constructor returns)."""
+    import websockets.asyncio.server as ws_server
+
+    with _serve_patch_lock:
+        real = ws_server.serve
+
+        def serve(*args: Any, process_request: Any = None, **kwargs: Any) -> Any:  # noqa: ANN401
+            return real(*args, process_request=lambda c, r: guard(process_request, c, r), **kwargs)
+
+        ws_server.serve = serve  # type: ignore[assignment, misc]
+        try:
+            yield
+        finally:
+            ws_server.serve = real  # type: ignore[misc]
+
+
 class LiveScene:
-    """The viser server and its scene.  ``LiveScene(host, port)``; ``on_frame(session_id, frame)``; ``stop()``."""
+    """The viser server and its scene.  ``LiveScene(host, port)``; ``on_frame(session_id, frame)``; ``stop()``.
+
+    ``url`` (with the per-start secret path) is what a logged-in dashboard embeds; nothing else gets the scene."""
 
     def __init__(self, host: str, port: int, *, max_hz: float = MAX_UPDATE_HZ) -> None:
         import viser  # imported here: the service runs without the 3D view when viser is disabled
 
-        self.server = viser.ViserServer(host=host, port=port, label="RehabLoop 3D view", verbose=False)
+        self.secret = secrets.token_urlsafe(32)
+        self.port = port
+        self.host = host
+        guard = make_guard(self.secret, lambda: allowed_origins(self.host, self.port))
+        with _guarded_serve(guard):
+            self.server = viser.ViserServer(host=host, port=port, label="RehabLoop 3D view", verbose=False)
         self.host = self.server.get_host()
         self.port = self.server.get_port()
         self.min_period_s = 1.0 / max_hz
@@ -343,9 +416,14 @@ class LiveScene:
         self._thread.start()
 
     @property
+    def path(self) -> str:
+        """The secret path the scene is served under (``/<secret>/``)."""
+        return f"/{self.secret}/"
+
+    @property
     def url(self) -> str:
         host = "127.0.0.1" if self.host in ("0.0.0.0", "") else self.host
-        return f"http://{host}:{self.port}/"
+        return f"http://{host}:{self.port}{self.path}"
 
     # -- the asyncio loop calls this for every frame: keep it O(1) ------------------------------------------
     def on_frame(self, session_id: int, frame: Mapping[str, Any]) -> None:

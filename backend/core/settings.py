@@ -6,10 +6,10 @@ import os
 import secrets
 from functools import lru_cache
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field, field_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 DeviceMode = Literal["sim", "real"]
@@ -36,6 +36,12 @@ class Settings(BaseSettings):
     login_window_s: int = Field(default=300, ge=10, le=86400)
     max_body_bytes: int = Field(default=20 * 1024 * 1024, ge=1024)
     cookie_secure: bool = False  # set true behind TLS
+    #: failed logins per client address (any username) in ``login_window_s`` before that client is refused
+    login_max_failures_per_client: int = Field(default=20, ge=1, le=10_000)
+    #: reverse proxies whose X-Forwarded-For (and X-Forwarded-Proto) is believed: addresses or networks, comma
+    #: separated or a JSON list (``REHABLOOP_TRUSTED_PROXIES=127.0.0.1,10.0.0.0/8``); empty: the peer address is
+    #: the client, whatever the headers say
+    trusted_proxies: Annotated[list[str], NoDecode] = Field(default_factory=list)
 
     #: live stream coalescing (frames per second per client, at most)
     live_max_fps: float = Field(default=30.0, gt=0, le=60)
@@ -52,6 +58,24 @@ class Settings(BaseSettings):
     viser_host: str = "127.0.0.1"
     viser_port: int = Field(default=8081, ge=1, le=65535)
     viser_enabled: bool = True
+
+    @field_validator("trusted_proxies", mode="before")
+    @classmethod
+    def _proxy_list(cls, v: object) -> object:
+        """``"a, b"`` or ``'["a", "b"]'`` -> ``["a", "b"]``; each an IP address or network (checked here)."""
+        import ipaddress
+        import json
+
+        if isinstance(v, str):
+            v = json.loads(v) if v.strip().startswith("[") else [p for p in v.split(",")]
+        if isinstance(v, list):
+            v = [str(p).strip() for p in v if str(p).strip()]
+            for p in v:
+                try:
+                    ipaddress.ip_network(p, strict=False)
+                except ValueError:
+                    raise ValueError(f"not an IP address or network: {p!r}") from None
+        return v
 
     @field_validator("host", "viser_host")
     @classmethod

@@ -52,9 +52,13 @@ function info(text, title = "") {
   show("info");
 }
 
-function refuse() {
+/** The link was refused or has ended (the server closes the socket with 4401 "link expired" when it expires). */
+function refuse(reason = "") {
   view.refused = true;
-  info("This display link has expired or is not valid. Please ask your therapist for a new one.", "");
+  view.refusedReason = reason;
+  if (window.__rehabloop.displaySocket) window.__rehabloop.displaySocket.stop();
+  info("Link expired: this display link has expired or is not valid. Please ask your therapist for a new one.",
+    "Link expired");
   document.body.dataset.refused = "true";
   $("d-conn").hidden = true;
 }
@@ -232,7 +236,7 @@ async function start() {
     token,
     onFrame,
     onStatus(status, st) {
-      if (status === "unauthorized" || status === "not_found") { refuse(); return; }
+      if (status === "unauthorized" || status === "not_found") { refuse(st.reason || ""); return; }
       if (status === "closed") {
         // a refused handshake looks like a network drop to the browser (HTTP 403, close code 1006): ask again
         loadSession().then((m) => { if (!m) { socket.stop(); refuse(); } }).catch(() => {});

@@ -3,14 +3,27 @@
 // Status: "connecting" -> "open" -> ("closed" -> "connecting" -> "open")* -> "stopped".  Backoff 0.25 s doubling to
 // 4 s (with jitter).  The server sends a heartbeat every 5 s when no frame is due, so 12 s of silence means the
 // connection is dead even if the browser has not noticed (a cable pulled out): it is closed and opened again.
-// Close code 4401 (not allowed: login expired) and 4404 (no such session) stop the retries.
+// Close code 4401 (not allowed, or the credential ended: logout, password change, deactivation, display link
+// expired; the server's reason says which) and 4404 (no such session) stop the retries.
+//
+// Authentication: with `token` (the patient display's display token) it is sent as `?token=`.  Without, the
+// dashboard asks a single-use ticket (`POST /api/v1/ws-ticket`, valid 30 s) right before each connection and sends
+// `?ticket=`: the login token never appears in a URL.
+
+import { post } from "./api.js";
 
 const SILENCE_MS = 12_000;
 
+async function askTicket() {
+  const out = await post("/ws-ticket", {}, { allow401: true });
+  return out.ticket;
+}
+
 export class LiveSocket {
-  constructor(sessionId, { token = null, onFrame, onStatus }) {
+  constructor(sessionId, { token = null, ticket = askTicket, onFrame, onStatus }) {
     this.sessionId = sessionId;
     this.token = token;
+    this.askTicket = ticket;
     this.onFrame = onFrame;
     this.onStatus = onStatus || (() => {});
     this.ws = null;
@@ -22,18 +35,33 @@ export class LiveSocket {
     this.watchTimer = setInterval(() => this._watch(), 1000);
   }
 
-  url() {
+  url(ticket = null) {
     const proto = location.protocol === "https:" ? "wss:" : "ws:";
-    const q = this.token ? `?token=${encodeURIComponent(this.token)}` : "";
+    let q = "";
+    if (this.token) q = `?token=${encodeURIComponent(this.token)}`;
+    else if (ticket) q = `?ticket=${encodeURIComponent(ticket)}`;
     return `${proto}//${location.host}/api/v1/ws/sessions/${this.sessionId}${q}`;
   }
 
-  connect() {
+  async connect() {
     if (this.stopped) return;
     this.onStatus("connecting", { attempt: this.attempt });
+    let ticket = null;
+    if (!this.token && this.askTicket) {
+      try {
+        ticket = await this.askTicket();
+      } catch (err) {
+        if (err && err.status === 401) {
+          this.stopped = true;
+          this.onStatus("unauthorized", { code: 4401, reason: "session ended" });
+        } else this._retry();
+        return;
+      }
+      if (this.stopped) return;
+    }
     let ws;
     try {
-      ws = new WebSocket(this.url());
+      ws = new WebSocket(this.url(ticket));
     } catch (err) {
       this._retry();
       return;
@@ -56,7 +84,7 @@ export class LiveSocket {
       this.ws = null;
       if (ev.code === 4401 || ev.code === 4404) {
         this.stopped = true;
-        this.onStatus(ev.code === 4401 ? "unauthorized" : "not_found", { code: ev.code });
+        this.onStatus(ev.code === 4401 ? "unauthorized" : "not_found", { code: ev.code, reason: ev.reason || "" });
         return;
       }
       if (this.stopped) return;

@@ -34,7 +34,7 @@ def test_live_page_embeds_the_viser_scene_fed_by_the_live_stream(
     expect(page.locator("#btn-scene")).to_have_attribute("aria-expanded", "true")
     frame = page.locator("#scene-frame")
     # another loopback name than the dashboard's, so the 3D view renders in its own browser process
-    expect(frame).to_have_attribute("src", f"http://localhost:{scene.port}/")
+    expect(frame).to_have_attribute("src", f"http://localhost:{scene.port}{scene.path}")  # the secret path
     expect(frame).to_have_attribute("title", "3D view of the patient (viser)")
 
     deadline = time.monotonic() + 30

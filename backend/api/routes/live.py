@@ -1,17 +1,40 @@
-"""The live WebSocket and the patient display's read-only view of its one session."""
+"""The live WebSocket, its tickets, and the patient display's read-only view of its one session.
+
+Authentication of ``WS /ws/sessions/{id}``, in this order:
+
+* ``?ticket=``: a single-use ticket from ``POST /ws-ticket`` (valid 30 s, one connection), what the dashboard
+  uses, so that the login token never appears in a URL (URLs end up in logs and browser history);
+* ``?token=``: a login token (scripts; kept for compatibility, the access log redacts it) or a patient-display
+  token of that session (read-only frames without patient identity);
+* the session cookie, only from the same origin, scheme included (``Origin`` must be ``http(s)://<Host>``).
+
+Every open socket is registered in the live hub with its credential; when the credential ends (logout, password
+change, deactivation, display-link expiry) the socket is closed with code 4401 and the reason ("session ended",
+"link expired"), at once for revocations through the API and within :data:`backend.api.live.RECHECK_S` seconds
+otherwise (the hub's watcher asks :func:`still_valid`).  Opening a live view is audited (``live_view``,
+``display_view``).
+"""
 
 from __future__ import annotations
 
 import asyncio
-from datetime import datetime, timezone
+from dataclasses import dataclass
+from datetime import datetime, timedelta, timezone
 from typing import Any
 
-from fastapi import APIRouter, HTTPException, WebSocket, WebSocketDisconnect, status
+from fastapi import APIRouter, HTTPException, Request, WebSocket, WebSocketDisconnect, status
+from fastapi.concurrency import run_in_threadpool
+from pydantic import BaseModel
 from sqlalchemy import select
+from sqlalchemy.orm import Session
 
-from backend.api.deps import SESSION_COOKIE, ManagerDep, SessionDep, authenticate_token
+from backend.api.deps import SESSION_COOKIE, CurrentUser, ManagerDep, SessionDep, authenticate_token
+from backend.api.deps import _is_trusted  # the same proxy test as client_of
+from backend.api.live import LINK_EXPIRED, SESSION_ENDED, TICKET_TTL_S, LiveClosed, LiveConnection
+from backend.api.routes.audit import audit_read
 from backend.core.security import token_hash
-from backend.storage.models import DisplayToken, TrainingSession
+from backend.core.settings import Settings
+from backend.storage.models import AuthSession, DisplayToken, TrainingSession
 
 router = APIRouter(tags=["live"])
 
@@ -20,14 +43,21 @@ DISPLAY_KEYS = ("type", "session_id", "t_s", "wall_time_s", "sample_wall_time_s"
                 "phase_elapsed_s", "phase_duration_s", "patient_view", "display")
 
 
-def display_token_session(db, token: str) -> int | None:  # noqa: ANN001
+def _aware(dt: datetime) -> datetime:
+    return dt if dt.tzinfo else dt.replace(tzinfo=timezone.utc)
+
+
+def display_token_row(db: Session, token: str) -> DisplayToken | None:
+    """The display token's row while it has not expired."""
     row = db.scalar(select(DisplayToken).where(DisplayToken.token_hash == token_hash(token)))
-    if row is None:
+    if row is None or _aware(row.expires_at) <= datetime.now(timezone.utc):
         return None
-    exp = row.expires_at if row.expires_at.tzinfo else row.expires_at.replace(tzinfo=timezone.utc)
-    if exp <= datetime.now(timezone.utc):
-        return None
-    return row.session_id
+    return row
+
+
+def display_token_session(db: Session, token: str) -> int | None:
+    row = display_token_row(db, token)
+    return row.session_id if row is not None else None
 
 
 def display_frame(frame: dict[str, Any]) -> dict[str, Any]:
@@ -54,35 +84,139 @@ def display_session(token: str, db: SessionDep, manager: ManagerDep) -> dict[str
             "phase": live["phase"] if live else s.phase, "phases": phases}
 
 
+class TicketOut(BaseModel):
+    ticket: str
+    expires_in_s: float
+
+
+@router.post("/ws-ticket", response_model=TicketOut, status_code=201)
+def ws_ticket(principal: CurrentUser, request: Request) -> TicketOut:
+    """A single-use ticket for one live WebSocket of the caller (``?ticket=``), valid 30 s; it belongs to the
+    caller's login session, and ends with it."""
+    ticket = request.app.state.live_hub.tickets.issue(principal.id, principal.auth.id)
+    return TicketOut(ticket=ticket, expires_in_s=TICKET_TTL_S)
+
+
+@dataclass
+class Grant:
+    """Who may watch: a login (user and auth session) or a display token, with its hard deadline."""
+
+    user_id: int | None
+    auth_session_id: int | None = None
+    display_token_id: int | None = None
+    expires_at: float | None = None
+
+    @property
+    def display_only(self) -> bool:
+        return self.display_token_id is not None
+
+
+def _auth_grant(auth: Any) -> Grant:  # noqa: ANN401 - an AuthSession row or the auth cache's AuthInfo
+    return Grant(user_id=auth.user_id, auth_session_id=auth.id, expires_at=_aware(auth.expires_at).timestamp())
+
+
+def _auth_session_alive(row: AuthSession | None, settings: Settings, now: datetime) -> bool:
+    return (row is not None and not row.revoked and row.user.active and now < _aware(row.expires_at)
+            and now - _aware(row.last_seen_at) <= timedelta(seconds=settings.session_idle_timeout_s))
+
+
+def same_origin(websocket: WebSocket, settings: Settings) -> bool:
+    """``Origin`` is this server's own origin, scheme included (``https://host`` for ``wss``).  No Origin at all
+    (not a browser) passes: the check is against other pages in a browser, which always send one."""
+    origin = websocket.headers.get("origin")
+    if origin is None:
+        return True
+    scheme = "https" if websocket.url.scheme == "wss" else "http"
+    forwarded = websocket.headers.get("x-forwarded-proto")
+    peer = websocket.client.host if websocket.client else ""
+    if forwarded and settings.trusted_proxies and _is_trusted(peer, settings.trusted_proxies):
+        scheme = "https" if forwarded.split(",")[0].strip().lower() in ("https", "wss") else "http"
+    host = websocket.headers.get("host", "")
+    return bool(host) and origin.lower() == f"{scheme}://{host}".lower()
+
+
+def authorize(websocket: WebSocket, session_id: int) -> tuple[Grant | None, bool]:
+    """Blocking (runs in a worker thread): the grant of this handshake or None, and whether the session exists.
+    Audits the opening of the view."""
+    app = websocket.app
+    settings: Settings = app.state.settings
+    params = websocket.query_params
+    grant: Grant | None = None
+    with app.state.session_factory() as db:
+        now = datetime.now(timezone.utc)
+        ticket = params.get("ticket")
+        token = params.get("token")
+        if ticket:
+            t = app.state.live_hub.tickets.redeem(ticket)
+            row = db.get(AuthSession, t.auth_session_id) if t is not None else None
+            if t is not None and _auth_session_alive(row, settings, now):
+                assert row is not None
+                grant = _auth_grant(row)
+        elif token:
+            auth = authenticate_token(db, settings, token)
+            if auth is not None:
+                grant = _auth_grant(auth)
+            else:
+                row = display_token_row(db, token)
+                if row is not None and row.session_id == session_id:
+                    grant = Grant(user_id=None, display_token_id=row.id,
+                                  expires_at=_aware(row.expires_at).timestamp())
+        else:
+            cookie = websocket.cookies.get(SESSION_COOKIE)
+            if cookie and same_origin(websocket, settings):
+                auth = authenticate_token(db, settings, cookie)
+                if auth is not None:
+                    grant = _auth_grant(auth)
+        exists = db.get(TrainingSession, session_id) is not None
+        if grant is not None and exists:
+            if grant.display_only:
+                audit_read(db, websocket, None, "display_view", "session", session_id,
+                           dedup_key=grant.display_token_id, display_token_id=grant.display_token_id)
+            else:
+                audit_read(db, websocket, grant.user_id, "live_view", "session", session_id,
+                           via="ticket" if ticket else "token" if token else "cookie")
+            db.commit()
+    return grant, exists
+
+
+def still_valid(app: Any, conns: list[LiveConnection]) -> list[tuple[LiveConnection, str]]:  # noqa: ANN401
+    """Blocking (the hub's watcher runs it in a thread): the open sockets whose credential has ended, and why."""
+    settings: Settings = app.state.settings
+    auth_ids = {c.auth_session_id for c in conns if c.auth_session_id is not None}
+    display_ids = {c.display_token_id for c in conns if c.display_token_id is not None}
+    now = datetime.now(timezone.utc)
+    with app.state.session_factory() as db:
+        alive_auth = {r.id for r in db.scalars(select(AuthSession).where(AuthSession.id.in_(auth_ids)))
+                      if _auth_session_alive(r, settings, now)} if auth_ids else set()
+        alive_display = {r.id for r in db.scalars(select(DisplayToken).where(DisplayToken.id.in_(display_ids)))
+                         if _aware(r.expires_at) > now} if display_ids else set()
+    ended = []
+    for c in conns:
+        if c.display_token_id is not None and c.display_token_id not in alive_display:
+            ended.append((c, LINK_EXPIRED))
+        elif c.auth_session_id is not None and c.auth_session_id not in alive_auth:
+            ended.append((c, SESSION_ENDED))
+    return ended
+
+
 @router.websocket("/ws/sessions/{session_id}")
 async def live_ws(websocket: WebSocket, session_id: int) -> None:
     app = websocket.app
-    token = websocket.query_params.get("token")
-    display_only = False
-    with app.state.session_factory() as db:
-        allowed = False
-        if token:
-            auth = authenticate_token(db, app.state.settings, token)
-            if auth is not None:
-                allowed = True
-            elif display_token_session(db, token) == session_id:
-                allowed, display_only = True, True
-        else:
-            cookie = websocket.cookies.get(SESSION_COOKIE)
-            origin = websocket.headers.get("origin")
-            host = websocket.headers.get("host")
-            same_origin = origin is None or origin.split("://", 1)[-1] == host
-            if cookie and same_origin and authenticate_token(db, app.state.settings, cookie) is not None:
-                allowed = True
-        exists = db.get(TrainingSession, session_id) is not None
+    grant, exists = await run_in_threadpool(authorize, websocket, session_id)
     # accept, then close with a reason code: a close before accept reaches a browser as a bare 1006, which a client
     # cannot tell from a network drop
     await websocket.accept()
-    if not allowed or not exists:
-        await websocket.close(code=4401 if not allowed else 4404)
+    if grant is None or not exists:
+        await websocket.close(code=4401 if grant is None else 4404,
+                              reason="not authenticated" if grant is None else "no such session")
         return
     hub = app.state.live_hub
     q = hub.subscribe(session_id)
+    conn = LiveConnection(session_id=session_id, queue=q, user_id=grant.user_id,
+                          auth_session_id=grant.auth_session_id, display_token_id=grant.display_token_id,
+                          expires_at=grant.expires_at)
+    hub.register(conn, lambda conns: still_valid(app, conns))
+    hub.expire()  # a credential that ends while the handshake ran
     try:
         while True:
             try:
@@ -90,8 +224,15 @@ async def live_ws(websocket: WebSocket, session_id: int) -> None:
             except asyncio.TimeoutError:
                 await websocket.send_json({"type": "heartbeat", "session_id": session_id})
                 continue
-            await websocket.send_json(display_frame(frame) if display_only else frame)
+            await websocket.send_json(display_frame(frame) if grant.display_only else frame)
+    except LiveClosed as closed:
+        try:
+            await websocket.close(code=closed.code, reason=closed.reason)
+        except RuntimeError:  # the client went first
+            pass
     except (WebSocketDisconnect, RuntimeError):
         pass
     finally:
+        hub.unregister(conn)
         hub.unsubscribe(session_id, q)
+

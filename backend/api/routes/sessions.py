@@ -12,6 +12,7 @@ from fastapi.responses import StreamingResponse
 from sqlalchemy import select
 
 from backend.api.deps import Operator, SessionDep, SettingsDep, ManagerDep, audit
+from backend.api.routes.audit import audit_read
 from backend.api.schemas.common import Strict
 from backend.api.schemas.sessions import AbortIn, DisplayTokenOut, EventOut, SessionIn, SessionOut
 from backend.core.security import new_token, token_hash
@@ -75,8 +76,12 @@ def create_session(body: SessionIn, principal: Operator, db: SessionDep, manager
 
 
 @router.get("/{session_id}", response_model=SessionOut)
-def read_session(session_id: int, principal: Operator, db: SessionDep, manager: ManagerDep) -> SessionOut:
-    return session_out(_get(db, session_id), manager)
+def read_session(session_id: int, principal: Operator, request: Request, db: SessionDep,
+                 manager: ManagerDep) -> SessionOut:
+    s = _get(db, session_id)
+    if audit_read(db, request, principal.id, "session_read", "session", session_id, patient_id=s.patient_id):
+        db.commit()  # audited once per user and session per 5 min (the live page polls)
+    return session_out(s, manager)
 
 
 def _lifecycle(name: str):  # noqa: ANN202
@@ -101,8 +106,11 @@ for _name in ("start", "pause", "resume", "advance", "abort"):
 
 
 @router.get("/{session_id}/events", response_model=list[EventOut])
-def session_events(session_id: int, principal: Operator, db: SessionDep) -> list[EventOut]:
-    _get(db, session_id)
+def session_events(session_id: int, principal: Operator, request: Request, db: SessionDep) -> list[EventOut]:
+    s = _get(db, session_id)
+    if audit_read(db, request, principal.id, "session_events_read", "session", session_id,
+                  patient_id=s.patient_id):
+        db.commit()
     rows = db.execute(
         select(SessionEvent, User.username).outerjoin(User, User.id == SessionEvent.user_id)
         .where(SessionEvent.session_id == session_id).order_by(SessionEvent.id)

@@ -26,7 +26,9 @@ const LOOPBACK = ["127.0.0.1", "localhost"];
 export function sceneUrl(info, loc = location) {
   let host = ["0.0.0.0", "::", ""].includes(info.host) ? loc.hostname : info.host;
   if (LOOPBACK.includes(host) && LOOPBACK.includes(loc.hostname)) host = loc.hostname === "localhost" ? "127.0.0.1" : "localhost";
-  return `${loc.protocol}//${host}:${info.port}/`;
+  // the scene is served under a per-start secret path (backend/api/scene.py): only a logged-in page learns it
+  const path = typeof info.path === "string" && info.path.startsWith("/") ? info.path : "/";
+  return `${loc.protocol}//${host}:${info.port}${path}`;
 }
 const ENDED = new Set(["completed", "aborted", "faulted", "interrupted"]);
 const ALLOWED = {
@@ -271,7 +273,8 @@ export async function render(main, params) {
       banner("conn", "bad", `CONNECTION LOST: reconnecting to the live stream${info.attempt ? ` (attempt ${info.attempt})` : ""}… `
         + "The session keeps running on the server; use E-STOP if in doubt.");
     } else if (status === "unauthorized") {
-      banner("conn", "bad", "The live stream refused this login: log in again.");
+      banner("conn", "bad", `The live stream ended for this login${info.reason ? ` (${info.reason})` : ""}: log in again.`);
+      get("/users/me").catch(() => {}); // a 401 here sends us to the login page
     }
   }
 

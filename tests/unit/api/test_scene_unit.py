@@ -129,7 +129,7 @@ def bench_frame(state: str = "running", x_mm: float = 100.0) -> dict:
 
 def test_viser_serves_its_page_on_loopback_only(live_scene: sc.LiveScene) -> None:
     assert live_scene.host == "127.0.0.1"
-    assert live_scene.url == f"http://127.0.0.1:{live_scene.port}/"
+    assert live_scene.url == f"http://127.0.0.1:{live_scene.port}{live_scene.path}"  # behind the secret path
     with urllib.request.urlopen(live_scene.url, timeout=5) as r:
         body = r.read(4000).decode("utf-8", "replace")
         assert r.status == 200 and "<html" in body.lower()
