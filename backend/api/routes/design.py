@@ -1,23 +1,32 @@
-"""Control design endpoints: JSON in, JSON out (API_CONTRACT.md).  CPU-bound work runs off the event loop;
-a request the method cannot serve (improper or unstable plant, singular Diophantine equation) is a 422 saying why."""
+"""Control design endpoints: JSON in, JSON out (API_CONTRACT.md).
+
+The computations run in a sandboxed worker process (``backend.services.sandbox``) with a wall-clock timeout:
+slycot and the other native code they call can spin with the GIL held or crash on a hostile request, and that
+must cost one request (503 with Retry-After, or 422), never the service.  The request schemas bound the inputs
+(``backend/api/schemas/design.py``) so that a valid request finishes well inside the timeout.  A request the method
+cannot serve (improper or unstable plant, singular Diophantine equation) is a 422 saying why."""
 
 from __future__ import annotations
 
-import asyncio
 import math
 from typing import Any, Callable
 
-from fastapi import APIRouter, HTTPException
+from fastapi import APIRouter, Request
 
 from backend.api.deps import Operator
+from backend.api.routes.gait import raise_for, sandbox_of
 from backend.api.schemas.design import ArxIn, FopiIn, LoopShapingIn, NuGapIn, RstIn
 from backend.domain.design.arx import identify_arx
 from backend.domain.design.fractional import design_fopi
 from backend.domain.design.loopshaping import design_loopshaping
 from backend.domain.design.nugap import nominal_of_family, nu_gap
 from backend.domain.design.rst_design import design_rst
+from backend.services.sandbox import SandboxError, call_to_dict
 
 router = APIRouter(prefix="/design", tags=["design"])
+
+#: wall-clock time of one design computation in its worker; the bounded inputs take at most a few seconds
+DESIGN_TIMEOUT_S = 15.0
 
 
 def _clean(x: Any) -> Any:
@@ -36,14 +45,17 @@ def _clean(x: Any) -> Any:
     return x
 
 
-async def _run(fn: Callable[[], Any]) -> Any:
+async def _run(request: Request, fn: Callable[..., Any], *args: Any, to_dict: bool = True, **kwargs: Any) -> Any:
+    """``fn(*args, **kwargs)`` (its ``to_dict()`` with ``to_dict``) in the sandbox; JSON-safe result."""
+    sandbox = sandbox_of(request)
     try:
-        return _clean(await asyncio.to_thread(fn))
-    except ValueError as exc:
-        raise HTTPException(422, [{"loc": ["body"], "msg": str(exc), "type": "value_error"}]) from None
-    except (ArithmeticError, __import__("numpy").linalg.LinAlgError) as exc:
-        raise HTTPException(422, [{"loc": ["body"], "msg": f"the design failed numerically: {exc}",
-                                   "type": "value_error"}]) from None
+        if to_dict:
+            out = await sandbox.run_async(call_to_dict, fn, *args, timeout_s=DESIGN_TIMEOUT_S, **kwargs)
+        else:
+            out = await sandbox.run_async(fn, *args, timeout_s=DESIGN_TIMEOUT_S, **kwargs)
+    except SandboxError as exc:
+        raise_for(exc, ["body"])
+    return _clean(out)
 
 
 def _spec(v: Any) -> Any:
@@ -51,39 +63,38 @@ def _spec(v: Any) -> Any:
 
 
 @router.post("/rst")
-async def rst(body: RstIn, principal: Operator) -> dict[str, Any]:
+async def rst(body: RstIn, principal: Operator, request: Request) -> dict[str, Any]:
     """RST pole placement with integral action (thesis 2.3): R, S, T, Am, Ao, vector margin, Nyquist data."""
-    return await _run(lambda: design_rst(
-        body.A, body.B, body.delay, _spec(body.Am), _spec(body.Ao), body.sample_time_s, body.integral,
-        cancel_zeros=body.cancel_zeros, Af=_spec(body.Af) if body.Af is not None else None,
-        rise_time_definition=body.rise_time_definition).to_dict())
+    return await _run(request, design_rst, body.A, body.B, body.delay, _spec(body.Am), _spec(body.Ao),
+                      body.sample_time_s, body.integral, cancel_zeros=body.cancel_zeros,
+                      Af=_spec(body.Af) if body.Af is not None else None,
+                      rise_time_definition=body.rise_time_definition)
 
 
 @router.post("/loopshaping")
-async def loopshaping(body: LoopShapingIn, principal: Operator) -> dict[str, Any]:
+async def loopshaping(body: LoopShapingIn, principal: Operator, request: Request) -> dict[str, Any]:
     """McFarlane-Glover H-infinity loop shaping (NDT IV-B): b_opt, b_achieved, K, W K (negative feedback)."""
-    return await _run(lambda: design_loopshaping(body.plant.model_dump(), body.weight.model_dump(),
-                                                 body.gamma_factor, body.order).to_dict())
+    return await _run(request, design_loopshaping, body.plant.model_dump(), body.weight.model_dump(),
+                      body.gamma_factor, body.order)
 
 
 @router.post("/nu-gap")
-async def nugap(body: NuGapIn, principal: Operator) -> dict[str, Any]:
+async def nugap(body: NuGapIn, principal: Operator, request: Request) -> dict[str, Any]:
     """Vinnicombe nu-gap of two plants, or the nominal of a family (argmin max gap, NDT IV-A)."""
     if body.family is not None:
-        fam = [t.model_dump() for t in body.family]
-        return await _run(lambda: nominal_of_family(fam).to_dict())
+        return await _run(request, nominal_of_family, [t.model_dump() for t in body.family])
     g1, g2 = body.g1.model_dump(), body.g2.model_dump()  # type: ignore[union-attr]
-    return await _run(lambda: {"nu_gap": nu_gap(g1, g2)})
+    return {"nu_gap": await _run(request, nu_gap, g1, g2, to_dict=False)}
 
 
 @router.post("/fopi")
-async def fopi(body: FopiIn, principal: Operator) -> dict[str, Any]:
+async def fopi(body: FopiIn, principal: Operator, request: Request) -> dict[str, Any]:
     """PI^lambda tuning (SCKAFO eqs. 14-18) for a plant gain/(s (T s + 1))."""
-    return await _run(lambda: design_fopi(body.plant.gain, body.plant.time_constant, body.crossover_rad_s,
-                                          body.phase_margin_deg, lam=body.lambda_).to_dict())
+    return await _run(request, design_fopi, body.plant.gain, body.plant.time_constant, body.crossover_rad_s,
+                      body.phase_margin_deg, lam=body.lambda_)
 
 
 @router.post("/arx")
-async def arx(body: ArxIn, principal: Operator) -> dict[str, Any]:
+async def arx(body: ArxIn, principal: Operator, request: Request) -> dict[str, Any]:
     """ARX order table and model choice (thesis 2.2, Tables 3.1/5.2)."""
-    return await _run(lambda: identify_arx(body.u, body.y, [tuple(o) for o in body.orders], body.split).to_dict())
+    return await _run(request, identify_arx, body.u, body.y, [tuple(o) for o in body.orders], body.split)

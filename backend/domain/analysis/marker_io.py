@@ -22,6 +22,7 @@ import math
 import os
 import re
 import tempfile
+from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Union
@@ -106,6 +107,10 @@ def read_c3d(source: Source) -> MarkerTrial:
     else:
         path = os.fspath(source)
         name = Path(path).name
+        with open(path, "rb") as fh:
+            head = fh.read(512)
+        if len(head) < 512 or head[1] != 0x50:
+            raise ValueError("not a C3D file (the header's second byte is not 0x50)")
     try:
         try:
             c3d = ezc3d.c3d(path, extract_forceplat_data=False)
@@ -147,6 +152,25 @@ def read_c3d(source: Source) -> MarkerTrial:
 # ---------------------------------------------------------------------------------------------------------
 # CSV
 # ---------------------------------------------------------------------------------------------------------
+#: the csv module's limit on one field (128 KiB): a longer field is refused with a reason, not a crash
+CSV_FIELD_LIMIT = csv.field_size_limit()
+#: how many names an error message lists at most ("... and N more"), and how long each may be
+_LIST_AT_MOST = 20
+_NAME_AT_MOST = 40
+
+
+def _short(text: str, at_most: int = _NAME_AT_MOST) -> str:
+    """``text`` cut to ``at_most`` characters (an ellipsis marks the cut): error messages stay readable."""
+    return text if len(text) <= at_most else text[: at_most - 1] + "\u2026"
+
+
+def _name_list(names: list[str]) -> str:
+    """At most ``_LIST_AT_MOST`` names, each shortened, then "and N more": a bounded message for any header."""
+    shown = ", ".join(_short(n) for n in names[:_LIST_AT_MOST])
+    rest = len(names) - _LIST_AT_MOST
+    return f"{shown} and {rest} more" if rest > 0 else shown
+
+
 def _parse_float(cell: str, row: int, col: str) -> float:
     c = cell.strip()
     if c == "" or c.lower() in ("nan", "na", "null", "none"):
@@ -154,35 +178,85 @@ def _parse_float(cell: str, row: int, col: str) -> float:
     try:
         return float(c)
     except ValueError:
-        raise ValueError(f"row {row}, column {col!r}: {cell!r} is not a number") from None
+        raise ValueError(f"row {row}, column {_short(col)!r}: {_short(cell)!r} is not a number") from None
+
+
+def _csv_text(source: Source) -> tuple[io.TextIOBase, str]:
+    """A text stream over the CSV (never the whole file as one string) and its display name."""
+    if isinstance(source, (bytes, bytearray)):
+        return io.TextIOWrapper(io.BytesIO(bytes(source)), encoding="utf-8-sig", newline=""), "upload.csv"
+    if isinstance(source, str) and ("\n" in source or "," in source) and not os.path.exists(source):
+        return io.StringIO(source, newline=""), "text"
+    p = Path(os.fspath(source))
+    return open(p, encoding="utf-8-sig", newline=""), p.name
 
 
 def read_marker_csv(source: Source) -> MarkerTrial:
-    """Read a marker CSV (path, bytes or text): ``t_s`` then ``<MARKER>_x/_y/_z`` columns in mm."""
-    if isinstance(source, (bytes, bytearray)):
+    """Read a marker CSV (path, bytes or text): ``t_s`` then ``<MARKER>_x/_y/_z`` columns in mm.
+
+    Streamed: rows are parsed one at a time into packed float columns (8 bytes a value), so a 20 MB upload
+    costs tens of MB, not the lists of strings of the whole file.  Row numbers in messages are the file's
+    lines.  A field over :data:`CSV_FIELD_LIMIT` characters (the csv module's limit) is refused with a reason."""
+    stream, name = _csv_text(source)
+    with stream:
         try:
-            text = bytes(source).decode("utf-8-sig")
+            return _read_csv_stream(stream, name)
         except UnicodeDecodeError:
             raise ValueError("unreadable CSV: not UTF-8 text") from None
-        name = "upload.csv"
-    elif isinstance(source, str) and ("\n" in source or "," in source) and not os.path.exists(source):
-        text, name = source, "text"
-    else:
-        p = Path(os.fspath(source))
-        try:
-            text = p.read_text(encoding="utf-8-sig")
-        except UnicodeDecodeError:
-            raise ValueError("unreadable CSV: not UTF-8 text") from None
-        name = p.name
+
+
+def _read_csv_stream(stream: io.TextIOBase, name: str) -> MarkerTrial:
+    sample = stream.read(4096)
+    stream.seek(0)
     try:
-        dialect = csv.Sniffer().sniff(text[:4096], delimiters=",;\t")
+        dialect: Any = csv.Sniffer().sniff(sample, delimiters=",;\t")
     except csv.Error:
         dialect = csv.excel
-    rows = list(csv.reader(io.StringIO(text), dialect))
-    rows = [r for r in rows if any(c.strip() for c in r)]
-    if len(rows) < 2:
+    reader = csv.reader(stream, dialect)
+    try:
+        header: list[str] | None = None
+        t_col = -1
+        markers_cols: dict[str, dict[str, int]] = {}
+        t_vals = array("d")
+        columns: dict[tuple[str, str], array] = {}
+        n_rows = 0
+        for r in reader:
+            if not any(c.strip() for c in r):
+                continue
+            if header is None:
+                header = [h.strip() for h in r]
+                t_col, markers_cols = _csv_columns(header)
+                columns = {(m, a): array("d") for m in markers_cols for a in "xyz"}
+                continue
+            row = reader.line_num
+            if len(r) < len(header):
+                raise ValueError(f"row {row} has {len(r)} cells, the header has {len(header)}")
+            t_vals.append(_parse_float(r[t_col], row, header[t_col]))
+            for (m, a), col in columns.items():
+                j = markers_cols[m][a]
+                col.append(_parse_float(r[j], row, header[j]))
+            n_rows += 1
+    except csv.Error as exc:
+        if "field limit" in str(exc):
+            raise ValueError(f"unreadable CSV: a field on line {reader.line_num} is longer than "
+                             f"{CSV_FIELD_LIMIT // 1024} KiB; a marker CSV has short numeric cells") from None
+        raise ValueError(f"unreadable CSV (line {reader.line_num}): {_short(str(exc), 200)}") from None
+    if header is None or n_rows == 0:
         raise ValueError("unreadable CSV: it needs a header row and data rows")
-    header = [h.strip() for h in rows[0]]
+    t_s = np.frombuffer(t_vals, dtype=float).copy()
+    if not np.all(np.isfinite(t_s)):
+        raise ValueError("the time column has empty or non-numeric cells")
+    if len(t_s) > 1 and not np.all(np.diff(t_s) > 0):
+        raise ValueError("time stamps in 't_s' must increase strictly")
+    markers = {
+        m: np.column_stack([np.frombuffer(columns[(m, a)], dtype=float) for a in "xyz"]) for m in markers_cols
+    }
+    rate = 1.0 / float(np.median(np.diff(t_s))) if len(t_s) > 1 else math.nan
+    return MarkerTrial(t_s - t_s[0], markers, rate, name)
+
+
+def _csv_columns(header: list[str]) -> tuple[int, dict[str, dict[str, int]]]:
+    """The time column's index and, per marker with all three axes, the index of each axis's column."""
     lower = [h.lower() for h in header]
     t_col = next((lower.index(c) for c in _TIME_COLUMNS if c in lower), None)
     if t_col is None:
@@ -195,24 +269,7 @@ def read_marker_csv(source: Source) -> MarkerTrial:
     markers_cols = {k: v for k, v in cols.items() if set(v) == {"x", "y", "z"}}
     if not markers_cols:
         raise ValueError("the CSV has no marker columns named <MARKER>_x, <MARKER>_y, <MARKER>_z")
-    data = []
-    for i, r in enumerate(rows[1:], start=2):
-        if len(r) < len(header):
-            raise ValueError(f"row {i} has {len(r)} cells, the header has {len(header)}")
-        data.append(r)
-    t_s = np.array([_parse_float(r[t_col], i, header[t_col]) for i, r in enumerate(data, start=2)])
-    if not np.all(np.isfinite(t_s)):
-        raise ValueError("the time column has empty or non-numeric cells")
-    if len(t_s) > 1 and not np.all(np.diff(t_s) > 0):
-        raise ValueError("time stamps in 't_s' must increase strictly")
-    markers = {}
-    for mname, c in markers_cols.items():
-        markers[mname] = np.array(
-            [[_parse_float(r[c[a]], i, header[c[a]]) for a in "xyz"] for i, r in enumerate(data, start=2)],
-            dtype=float,
-        )
-    rate = 1.0 / float(np.median(np.diff(t_s))) if len(t_s) > 1 else math.nan
-    return MarkerTrial(t_s - t_s[0], markers, rate, name)
+    return t_col, markers_cols
 
 
 def read_trial(source: Source, filename: str | None = None) -> MarkerTrial:
@@ -252,7 +309,8 @@ def analyze_trial(
     tr = trial if isinstance(trial, MarkerTrial) else read_trial(trial, filename)
     missing = [m for m in ("LHEE", "RHEE") if m not in tr.markers]
     if missing:
-        raise ValueError(f"missing heel marker(s): {', '.join(missing)} (found: {', '.join(sorted(tr.markers))})")
+        found = _name_list(sorted(tr.markers)) or "none"
+        raise ValueError(f"missing heel marker(s): {', '.join(missing)} (found: {found})")
     events = detect_gait_events(tr.t_s, tr.markers, max_gap_s=max_gap_s, cutoff_hz=cutoff_hz)
     cycles, rejected = cycles_from_events(events, paretic_side)
     if len(cycles) < 2:
