@@ -46,7 +46,8 @@ def audit_read(db: Session, request: HTTPConnection, user_id: int | None, action
         if last is not None and now - last < READ_DEDUP_S:
             return False
         if len(seen) >= _MAX_REMEMBERED:
-            for k in [k for k, t in seen.items() if now - t >= READ_DEDUP_S] or list(seen)[: _MAX_REMEMBERED // 2]:
+            old = [k for k, t in seen.items() if now - t >= READ_DEDUP_S]
+            for k in old or list(seen)[: _MAX_REMEMBERED // 2]:
                 del seen[k]
         seen[key] = now
     audit(db, request, user_id, action, target_type, target_id, **detail)  # type: ignore[arg-type]

@@ -132,8 +132,8 @@ def _limits(request: Request, db: SessionDep, settings: Settings, username: str,
     device = device_of(request, settings, username)
     if device is not None:
         return [(("device", username, device), settings.login_max_failures)], device
-    known = db.scalar(select(LoginAttempt.id).where(LoginAttempt.username == username, LoginAttempt.client == client,
-                                                    LoginAttempt.success.is_(True)).limit(1))
+    known = db.scalar(select(LoginAttempt.id).where(
+        LoginAttempt.username == username, LoginAttempt.client == client, LoginAttempt.success.is_(True)).limit(1))
     if known is not None:
         return [(("known", username, client), settings.login_max_failures)], None
     return [(("user", username), settings.login_max_failures),

@@ -95,7 +95,8 @@ def update_user(user_id: DbId, body: UserPatch, principal: Admin, request: Reque
 
 
 @router.post("/me/password", status_code=204)
-def change_own_password(body: PasswordChange, principal: CurrentUser, request: Request, db: SessionDep) -> Response:
+def change_own_password(body: PasswordChange, principal: CurrentUser, request: Request,
+                        db: SessionDep) -> Response:
     """Change one's own password (the current one is asked again).  Every login of the user ends, this one too:
     log in again with the new password."""
     user = db.get(User, principal.id)
