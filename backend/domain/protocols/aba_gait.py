@@ -51,7 +51,14 @@ from backend.domain.analysis.gait_events import detect_gait_events
 from backend.domain.analysis.live_gait import LiveAxes, LiveGaitEvents
 from backend.domain.control.ndt_force_loop import RopeForceLoop, design_force_loop
 from backend.domain.devices.base import ChannelSpec, Sample, StationInfo, StreamSpec
-from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolParams, ProtocolRun, RunContext
+from backend.domain.protocols.base import (
+    SAFETY,
+    Phase,
+    ProtocolDefinition,
+    ProtocolParams,
+    ProtocolRun,
+    RunContext,
+)
 
 SIDES = ("left", "right")
 OPPOSITE = {"left": "right", "right": "left"}
@@ -74,18 +81,22 @@ class AbaGaitParams(ProtocolParams):
                           description="rest of the patient between the two A-B-A (s); the paper: about 30 min")
     rest_phase_s: float = Field(60.0, ge=5.0, le=7200.0,
                                 description="length of the rest phase in the session (s); advance it by hand")
-    force_limit_lb: float | None = Field(None, gt=0.5, le=40.0,
+    force_limit_lb: float | None = Field(None, json_schema_extra=SAFETY, gt=0.5, le=40.0,
                                          description="rope force limit (lb); default: the patient's, else 15 lb")
-    over_limit_margin_lb: float = Field(3.0, ge=0.5, le=10.0, description="fault above limit + margin (lb)")
-    ramp_s: float = Field(5.0, ge=0.0, le=60.0, description="ramp-in and ramp-out of the trainer's force (s)")
+    over_limit_margin_lb: float = Field(3.0, json_schema_extra=SAFETY, ge=0.5, le=10.0,
+                                        description="fault above limit + margin (lb)")
+    ramp_s: float = Field(5.0, json_schema_extra=SAFETY, ge=0.0, le=60.0,
+                          description="ramp-in and ramp-out of the trainer's force (s)")
     profile: Literal["sinusoid", "phase_locked"] = Field(
         "phase_locked", description="re-timed at each detected opposite heel strike (default), or the paper's "
         "fixed-frequency sinusoid (drifts out of phase unless the patient entrains to it)")
     reference_path: Literal["paper", "two_dof"] = Field(
         "two_dof", description="paper: C_pre on the whole reference; two_dof: mean fed forward (see docs)")
     loop_rate_hz: float = Field(250.0, ge=200.0, le=1000.0, description="force loop rate (Hz)")
-    default_f_max_lb: float = Field(6.0, gt=0.5, le=40.0, description="trainer profile when none is learnt (lb)")
-    default_f_min_lb: float = Field(1.0, ge=0.5, le=20.0, description="trainer profile when none is learnt (lb)")
+    default_f_max_lb: float = Field(6.0, json_schema_extra=SAFETY, gt=0.5, le=40.0,
+                                    description="trainer profile when none is learnt (lb)")
+    default_f_min_lb: float = Field(1.0, json_schema_extra=SAFETY, ge=0.5, le=20.0,
+                                    description="trainer profile when none is learnt (lb)")
     default_pull_delay_pct: float = Field(5.0, ge=-30.0, le=60.0,
                                           description="force maximum after the opposite heel strike (% of cycle)")
 

@@ -8,22 +8,75 @@ returns actuator commands.  ``on_stop`` is always called, whatever the reason th
 
 from __future__ import annotations
 
+import sys
 from abc import ABC, abstractmethod
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any, Callable, ClassVar, Mapping, Protocol, Sequence, TypeVar
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, field_validator
 
 from backend.domain.devices.base import Sample, StationInfo, StreamSpec
 
 T = TypeVar("T")
 
+#: ``json_schema_extra`` of a safety-relevant parameter (a force limit, a margin, an override, a work-rate cap,
+#: a suspender's ceiling): only a clinician or an admin may set it to anything but its default.  The marker is
+#: also in the parameters' JSON Schema (``"safety": true``), so that the dashboard can show it.
+SAFETY: dict[str, Any] = {"safety": True}
 
-class ProtocolParams(BaseModel):
-    """Base of every protocol's parameter model: unknown fields are rejected, values validated on assignment."""
 
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+def _is_safety(extra: object) -> bool:
+    return isinstance(extra, dict) and extra.get("safety") is True
+
+
+def safety_fields(model: type[BaseModel]) -> tuple[str, ...]:
+    """The names of a params model's safety-relevant fields (marked :data:`SAFETY`, inherited ones included).
+
+    Derived from the model, not listed by hand, so that the role check cannot forget a new safety field."""
+    return tuple(name for name, f in model.model_fields.items() if _is_safety(f.json_schema_extra))
+
+
+def safety_overrides(params: BaseModel) -> list[str]:
+    """The safety fields of validated ``params`` whose value differs from the field's default (sorted).
+
+    Compared after validation, so that a value equal to the default (``0.5`` for ``0.50``, a blank reason that
+    the model turns into ``None``) is not an override."""
+    model = type(params)
+    out = []
+    for name in safety_fields(model):
+        default = model.model_fields[name].get_default(call_default_factory=True, validated_data={})
+        if getattr(params, name) != default:
+            out.append(name)
+    return sorted(out)
+
+
+def _reject_subnormal(value: Any) -> Any:
+    """Raise for a subnormal float (``5e-324`` passes ``gt=0`` but is no physical quantity), also in lists."""
+    if isinstance(value, float) and value != 0.0 and abs(value) < sys.float_info.min:
+        raise ValueError(f"{value!r} is a subnormal number: not a physical quantity")
+    if isinstance(value, (list, tuple)):
+        for v in value:
+            _reject_subnormal(v)
+    return value
+
+
+class FiniteModel(BaseModel):
+    """Floats are finite (no NaN or Infinity, ``allow_inf_nan=False``) and never subnormal, in every field."""
+
+    model_config = ConfigDict(allow_inf_nan=False)
+
+    @field_validator("*", mode="after")
+    @classmethod
+    def _no_subnormal(cls, v: Any) -> Any:
+        return _reject_subnormal(v)
+
+
+class ProtocolParams(FiniteModel):
+    """Base of every protocol's parameter model: unknown fields are rejected, values validated on assignment,
+    floats finite and normal (:class:`FiniteModel`)."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
 
 @dataclass(frozen=True, slots=True)
@@ -137,9 +190,13 @@ class ProtocolDefinition(ABC):
     #: station kinds this protocol can run on (``None``: any)
     stations: ClassVar[tuple[str, ...] | None] = None
     Params: ClassVar[type[ProtocolParams]]
-    #: parameters only a clinician (or admin) may set, e.g. a safety override with its reason (audited with the
-    #: session's creation event)
-    clinician_only_params: ClassVar[tuple[str, ...]] = ()
+
+    @property
+    def clinician_only_params(self) -> tuple[str, ...]:
+        """Parameters only a clinician (or admin) may set to a non-default value: the params model's safety
+        fields (:func:`safety_fields`), e.g. a force limit or a safety override with its reason (audited with
+        the session's creation event)."""
+        return safety_fields(self.Params)
 
     @abstractmethod
     def phases(self, params: ProtocolParams) -> list[Phase]:

@@ -65,14 +65,22 @@ import math
 from typing import Any, Literal, Mapping, Sequence
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from backend.domain.analysis.vo2_averaging import AveragedSample, BreathAverager, IdealResponse
 from backend.domain.control.rst import RSTController
 from backend.domain.design.arx import ArxModel, identify_arx
 from backend.domain.design.prbs import hold_lengths, prbs
 from backend.domain.devices.base import ChannelSpec, Sample, StationInfo, StreamSpec
-from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolParams, ProtocolRun, RunContext
+from backend.domain.protocols.base import (
+    SAFETY,
+    FiniteModel,
+    Phase,
+    ProtocolDefinition,
+    ProtocolParams,
+    ProtocolRun,
+    RunContext,
+)
 from backend.domain.protocols.refusal import refuse
 from backend.domain.protocols.vo2_design import (
     VO2_MODEL_KEY,
@@ -159,14 +167,18 @@ class Vo2Params(WorkRateParams):
         "volitional feedback); false: target only",
     )
     hr_ceiling_bpm: float = Field(
-        170.0, ge=60.0, le=230.0, description="suspender: heart-rate ceiling (1/min)"
+        170.0, json_schema_extra=SAFETY,
+        ge=60.0, le=230.0, description="suspender: heart-rate ceiling (1/min)"
     )
-    hr_ceiling_hold_s: float = Field(5.0, ge=0.0, le=60.0, description="... exceeded for this long (s)")
+    hr_ceiling_hold_s: float = Field(5.0, json_schema_extra=SAFETY, ge=0.0, le=60.0,
+                                     description="... exceeded for this long (s)")
     vo2_ceiling_fraction: float = Field(
-        0.8, gt=0.0, le=1.0, description="suspender: 20 s VO2 above this fraction of the VO2 peak"
+        0.8, json_schema_extra=SAFETY,
+        ge=0.05, le=1.0, description="suspender: 20 s VO2 above this fraction of the VO2 peak"
     )
     vo2_peak_ml_min: float | None = Field(
-        None, gt=0.0, le=8000.0, description="VO2 peak (ml/min); default: the patient record's"
+        None, json_schema_extra=SAFETY,
+        ge=100.0, le=8000.0, description="VO2 peak (ml/min); default: the patient record's"
     )
 
 
@@ -198,13 +210,15 @@ class Vo2IdentificationParams(Vo2Params):
         return self
 
 
-class ModelIn(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    A: list[float] = Field(min_length=1)
-    B: list[float] = Field(min_length=1)
+class ModelIn(FiniteModel):
+    """A VO2 model given in the parameters: finite coefficients (no NaN stored), bounded lengths."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    A: list[float] = Field(min_length=1, max_length=64)
+    B: list[float] = Field(min_length=1, max_length=64)
     k: int = Field(ge=1, le=10)
-    label: str = "custom"
-    sample_time_s: float = 20.0
+    label: str = Field("custom", max_length=200)
+    sample_time_s: float = Field(20.0, gt=0.0, le=3600.0)
 
 
 class Vo2ControlParams(Vo2Params):
@@ -228,7 +242,8 @@ class Vo2ControlParams(Vo2Params):
         "session", description="reference at arming: this session's passive VO2, or the identification's"
     )
     max_target_fraction: float = Field(
-        0.5, gt=0.0, le=1.0, description="work-rate target saturated to [0, this x maximum] (thesis: 0.5)"
+        0.5, json_schema_extra=SAFETY,
+        ge=0.01, le=1.0, description="work-rate target saturated to [0, this x maximum] (thesis: 0.5)"
     )
     design_model: str = Field(
         "auto",
@@ -236,7 +251,8 @@ class Vo2ControlParams(Vo2Params):
     )
     custom_model: ModelIn | None = Field(None, description="the model for design_model = 'custom'")
     min_model_fit_pct: float = Field(
-        10.0, ge=-100.0, le=100.0, description="a stored model needs this validation fit to design from"
+        10.0, json_schema_extra=SAFETY,
+        ge=-100.0, le=100.0, description="a stored model needs this validation fit to design from"
     )
     am_rise_time_s: float = Field(200.0, ge=20.0, le=2000.0, description="A_m rise time (thesis 200 s)")
     am_damping: float = Field(0.9, gt=0.0, le=2.0, description="A_m damping (thesis 0.9)")
@@ -248,9 +264,10 @@ class Vo2ControlParams(Vo2Params):
     prefilter_rise_time_s: float = Field(300.0, ge=20.0, le=3000.0, description="A_f rise time (s)")
     prefilter_damping: float = Field(1.0, gt=0.0, le=2.0, description="A_f damping")
     anti_windup: bool = Field(True, description="anti-windup realisation of thesis eq. 2.41 (false: naive)")
-    min_vector_margin: float = Field(0.5, ge=0.0, le=2.0, description="arming rule (thesis 2.3.11: 0.5)")
+    min_vector_margin: float = Field(0.5, json_schema_extra=SAFETY, ge=0.0, le=2.0,
+                                     description="arming rule (thesis 2.3.11: 0.5)")
     vector_margin_override_reason: str | None = Field(
-        None,
+        None, json_schema_extra=SAFETY,
         max_length=500,
         description="clinician only: arm although the vector margin is below the minimum",
     )
@@ -1194,7 +1211,6 @@ class Vo2Control(ProtocolDefinition):
     )
     stations = LOKOMAT_STATIONS
     Params = Vo2ControlParams
-    clinician_only_params = ("vector_margin_override_reason",)
 
     def phases(self, params: ProtocolParams) -> list[Phase]:
         assert isinstance(params, Vo2ControlParams)

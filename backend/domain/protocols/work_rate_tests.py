@@ -57,7 +57,14 @@ from pydantic import Field, model_validator
 
 from backend.domain.devices.base import Sample, StationInfo, StreamSpec
 from backend.domain.analysis.passive_force_model import PassiveCalibration
-from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolParams, ProtocolRun, RunContext
+from backend.domain.protocols.base import (
+    SAFETY,
+    Phase,
+    ProtocolDefinition,
+    ProtocolParams,
+    ProtocolRun,
+    RunContext,
+)
 from backend.domain.protocols.passive_model_history import (
     PATIENT_MODEL_KEY,
     cross_validation,
@@ -110,8 +117,8 @@ class WorkRateParams(ProtocolParams):
         "'thesis' (eq. 4.41 exactly)",
     )
     max_work_rate_w: float | None = Field(
-        None,
-        gt=0.0,
+        None, json_schema_extra=SAFETY,
+        ge=1.0,
         le=500.0,
         description="maximal work rate (W); default: the patient record's (max_effort)",
     )
@@ -129,7 +136,7 @@ class WorkRateParams(ProtocolParams):
 class SetParams(WorkRateParams):
     active_s: float = Field(600.0, ge=30.0, le=3600.0, description="active phase, the step (s)")
     step_fraction: float = Field(
-        0.4, gt=0.0, le=1.0, description="target as a fraction of the maximum (thesis: 0.4)"
+        0.4, ge=0.01, le=1.0, description="target as a fraction of the maximum (thesis: 0.4)"
     )
     final_passive_s: float = Field(240.0, ge=10.0, le=1800.0, description="secondary passive phase (s)")
     show_estimate_in_final_passive: bool = Field(

@@ -53,7 +53,7 @@ def test_phases_and_parameters() -> None:
     ]
     c = REGISTRY.get("vo2_control")
     assert [p.name for p in c.phases(c.parse_params({}))] == ["rest", "passive", "armed", "active"]
-    assert c.clinician_only_params == ("vector_margin_override_reason",)
+    assert {"vector_margin_override_reason", "min_vector_margin"} <= set(c.clinician_only_params)
     with pytest.raises(ValidationError):
         d.parse_params({"low_fraction": 0.5, "high_fraction": 0.25})
     with pytest.raises(ValidationError):
