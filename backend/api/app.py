@@ -7,12 +7,13 @@ import logging
 from contextlib import asynccontextmanager
 from typing import AsyncIterator
 
-from fastapi import FastAPI
+from fastapi import Depends, FastAPI
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException
 
 from backend import __version__
-from backend.api import errors
+from backend.api import errors, openapi
 from backend.api.live import LiveHub
 from backend.api import security_headers
 from backend.api.routes import audit, auth, catalog, health, live, patients, safety, scene, sessions, users
@@ -20,6 +21,7 @@ from backend.core.database import make_engine, make_session_factory
 from backend.core.settings import PROJECT_ROOT, Settings, get_settings
 from backend.domain.devices.registry import StationRegistry
 from backend.domain.protocols.registry import default_registry
+from backend.storage.migrate import secure_sqlite_file, secure_var_dir
 from backend.services.session_manager import SessionManager
 
 log = logging.getLogger(__name__)
@@ -28,7 +30,11 @@ STATIC_DIR = PROJECT_ROOT / "frontend_static"
 
 
 class BodySizeLimit:
-    """Pure ASGI middleware: refuse bodies over ``max_bytes`` (413) before they are read into memory."""
+    """Pure ASGI middleware: refuse bodies over ``max_bytes`` (413) before they are read into memory.
+
+    A declared ``Content-Length`` over the limit is refused at once; a chunked body (no length) is counted as it
+    arrives and refused when it passes the limit.  That refusal is raised from ``receive`` as an HTTPException,
+    which FastAPI's body parsing passes through (any other exception there becomes a 400)."""
 
     def __init__(self, app, max_bytes: int) -> None:  # noqa: ANN001
         self.app = app
@@ -50,22 +56,38 @@ class BodySizeLimit:
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
                 if seen > self.max_bytes:
-                    raise _TooLarge()
+                    raise _TooLarge(self.max_bytes)
             return message
 
+        started = False
+
+        async def tracking_send(message):  # noqa: ANN001, ANN202
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
         try:
-            await self.app(scope, limited_receive, send)
+            await self.app(scope, limited_receive, tracking_send)
         except _TooLarge:
-            await JSONResponse({"detail": f"request body over {self.max_bytes} bytes"}, 413)(scope, receive, send)
+            if not started:  # read outside a route (by a middleware): answer here
+                await JSONResponse({"detail": f"request body over {self.max_bytes} bytes"}, 413)(
+                    scope, receive, send)
 
 
-class _TooLarge(Exception):
-    pass
+class _TooLarge(HTTPException):
+    """A body over the limit (413); an HTTPException so that route body parsing re-raises it as it is."""
+
+    def __init__(self, max_bytes: int = 0) -> None:
+        super().__init__(413, f"request body over {max_bytes} bytes")
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
-    engine = make_engine(settings.resolved_database_url())
+    url = settings.resolved_database_url()
+    secure_var_dir(settings.var_dir)  # database and secret key: the owner's only
+    secure_sqlite_file(url)
+    engine = make_engine(url)
     factory = make_session_factory(engine)
     hub = LiveHub()
     manager = SessionManager(
@@ -97,7 +119,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         engine.dispose()
 
     app = FastAPI(title="RehabLoop", version=__version__, lifespan=lifespan, docs_url="/docs",
-                  openapi_url=f"{API_PREFIX}/openapi.json")
+                  openapi_url=f"{API_PREFIX}/openapi.json", dependencies=[Depends(errors.single_valued_query)])
     app.state.settings = settings
     app.state.engine = engine
     app.state.session_factory = factory
@@ -108,6 +130,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for r in (health, auth, users, patients, catalog, sessions, safety, live, scene, audit):
         app.include_router(r.router, prefix=API_PREFIX)
     _include_optional(app)
+    openapi.install(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     security_headers.install(app, settings)  # outermost: every answer gets the headers, refusals too
 

@@ -3,6 +3,13 @@
 It is the glue between the API (or the CLI) and the domain runner: sessions live in the database; a started
 session has a :class:`SessionRunner` in its own thread; storage and the live hub are subscribers of its documents.
 Station faults and e-stops latch per station kind until a person re-arms (``rearm``).
+
+One running session per station: a realtime session holds its station (the station kind, until named station
+instances exist) from its start until it has ended, paused included; starting a second realtime session on the same
+station is a :class:`Conflict` (409) naming the session and the user that hold it.  The check and the claim are made
+under one lock, so parallel starts cannot both pass.  Fast-clock (SimClock) sessions build their own simulated
+station in memory and hold none: any number of them may run beside each other and beside a realtime session.  The
+lock is per process: one service process owns the stations.
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ from backend.domain.runner.documents import Document, RunStop
 from backend.domain.runner.lifecycle import LifecycleError, SessionState
 from backend.domain.runner.runner import SessionRunner
 from backend.services.process_runner import ProcessRunner
-from backend.storage.models import Patient, SessionEvent, TrainingSession
+from backend.storage.models import Patient, SessionEvent, TrainingSession, User
 from backend.storage.recorder import Recorder
 from sim_devices import presets as sim_presets
 
@@ -64,6 +71,14 @@ class Latch:
     session_id: int | None
 
 
+@dataclass(frozen=True)
+class Holder:
+    """The realtime session that holds a station, and the user who started it."""
+
+    session_id: int
+    user_id: int | None
+
+
 class SessionManager:
     def __init__(
         self,
@@ -90,6 +105,8 @@ class SessionManager:
         self.runners: dict[int, SessionRunner] = {}
         self.latches: dict[str, Latch] = {}
         self.session_station: dict[int, str] = {}
+        #: station kind -> the realtime session holding it (released when that session's runner is done)
+        self.holders: dict[str, Holder] = {}
         self._lock = threading.RLock()
         #: hooks run with (session_id, stop document) after a session ended and its stop was written
         self.on_end: list[Callable[[int, RunStop], None]] = []
@@ -195,6 +212,8 @@ class SessionManager:
             latch = self.latches.get(kind)
             if latch is not None:
                 raise Conflict(f"station {kind} is latched ({latch.reason}); a person must re-arm it first")
+            if clock == "realtime":
+                self._check_free(kind)
             definition = self.protocols.get(protocol)
             params = definition.parse_params(params_raw)
             subscribers = [self.recorder, self._subscriber(session_id, kind)]
@@ -209,6 +228,7 @@ class SessionManager:
                 proc_runner.event("command", "start", {}, user_id=user_id)
                 self.runners[session_id] = proc_runner  # type: ignore[assignment]
                 self.session_station[session_id] = kind
+                self.holders[kind] = Holder(session_id, user_id)
                 proc_runner.command("start", user_id)
                 return proc_runner  # type: ignore[return-value]
             preset = sim_presets.get(preset_id) if preset_id else None
@@ -225,8 +245,35 @@ class SessionManager:
             runner.event("command", "start", {}, user_id=user_id)
             self.runners[session_id] = runner
             self.session_station[session_id] = kind
+            if clock == "realtime":
+                self.holders[kind] = Holder(session_id, user_id)
             runner.command("start", user_id)
             return runner
+
+    def holder(self, kind: str) -> Holder | None:
+        """The realtime session holding station ``kind``, or None when it is free (a holder whose runner is done
+        is released here)."""
+        with self._lock:
+            h = self.holders.get(kind)
+            if h is None:
+                return None
+            runner = self.runners.get(h.session_id)
+            if runner is None or runner.done:
+                del self.holders[kind]
+                return None
+            return h
+
+    def _check_free(self, kind: str) -> None:
+        """Conflict when another realtime session holds station ``kind`` (called under the lock)."""
+        h = self.holder(kind)
+        if h is None:
+            return
+        username = None
+        if h.user_id is not None:
+            with self.factory() as db:
+                username = db.scalar(select(User.username).where(User.id == h.user_id))
+        raise Conflict(f"station {kind} is in use by session {h.session_id} (started by "
+                       f"{username or 'nobody'}); one session runs on a station at a time")
 
     def _subscriber(self, session_id: int, kind: str) -> Callable[[Document], None]:
         from backend.domain.runner.documents import LiveDoc

@@ -1,11 +1,19 @@
-"""Run Alembic migrations programmatically (used by ``rehabloop migrate``/``serve`` and the tests)."""
+"""Run Alembic migrations programmatically (used by ``rehabloop migrate``/``serve`` and the tests), and keep the
+SQLite database private: the file is created with mode 0600 (the journal files SQLite makes next to it take the
+same mode) and the directory holding it with the secret key (``var/``) is made 0700 by :func:`secure_var_dir`."""
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 from alembic import command
 from alembic.config import Config
+from sqlalchemy.engine import make_url
 
 from backend.core.settings import PROJECT_ROOT
+
+SQLITE_SIDE_FILES = ("-wal", "-shm", "-journal")
 
 
 def alembic_config(url: str) -> Config:
@@ -15,7 +23,41 @@ def alembic_config(url: str) -> Config:
     return cfg
 
 
+def sqlite_file(url: str) -> Path | None:
+    """The database file of a SQLite URL; None for other databases and in-memory SQLite."""
+    parsed = make_url(url)
+    if not parsed.drivername.startswith("sqlite"):
+        return None
+    database = parsed.database or ""
+    if database in ("", ":memory:") or database.startswith("file:"):
+        return None
+    return Path(database)
+
+
+def secure_sqlite_file(url: str) -> Path | None:
+    """Create the SQLite file with mode 0600 before SQLite does (it would use the umask: world-readable), or
+    tighten an existing one and its journal files to 0600.  Returns the file (None when the URL has none)."""
+    path = sqlite_file(url)
+    if path is None:
+        return None
+    if not path.parent.exists():
+        path.parent.mkdir(parents=True, mode=0o700)
+    fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o600)  # an empty file is an empty SQLite database
+    os.close(fd)
+    for p in (path, *(path.with_name(path.name + suffix) for suffix in SQLITE_SIDE_FILES)):
+        if p.exists():
+            os.chmod(p, 0o600)
+    return path
+
+
+def secure_var_dir(var_dir: Path) -> None:
+    """The service's private directory (database, secret key): created or tightened to mode 0700."""
+    var_dir.mkdir(parents=True, exist_ok=True, mode=0o700)
+    os.chmod(var_dir, 0o700)
+
+
 def upgrade_to_head(url: str) -> None:
+    secure_sqlite_file(url)
     command.upgrade(alembic_config(url), "head")
 
 

@@ -15,6 +15,7 @@ import anyio.to_thread
 from fastapi import APIRouter, File, Form, HTTPException, Request, UploadFile
 
 from backend.api.deps import Operator, SessionDep, audit
+from backend.api.schemas.common import DB_ID_MAX
 from backend.domain.analysis.marker_io import analyze_trial
 from backend.services.sandbox import JobFailed, Sandbox, SandboxError, default_sandbox
 
@@ -70,7 +71,7 @@ async def analyze(
     db: SessionDep,
     file: UploadFile = File(..., description="C3D file, or CSV with t_s and <MARKER>_x/_y/_z columns in mm"),
     paretic_side: Literal["left", "right"] = Form(...),
-    patient_id: int | None = Form(None, ge=1),
+    patient_id: int | None = Form(None, ge=1, le=DB_ID_MAX),
 ) -> dict[str, Any]:
     """Heel strikes and toe-offs from heel and toe markers, swing time and step length per side per cycle, and the
     asymmetry indices of NDT eqs. 12-13 with the given paretic side.  422 with the reason for a trial that cannot be

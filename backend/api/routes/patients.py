@@ -1,4 +1,7 @@
-"""Patients.  Every read and write of a patient record is audited."""
+"""Patients.  Every read and write of a patient record is audited.
+
+``?q=`` searches the patient code for the literal text: LIKE wildcards (``%``, ``_``) and the escape character are
+escaped, so ``q=%`` finds codes containing ``%`` (none: codes are ``[A-Za-z0-9_-]``), not every patient."""
 
 from __future__ import annotations
 
@@ -6,6 +9,7 @@ from fastapi import APIRouter, HTTPException, Query, Request, status
 from sqlalchemy import select
 
 from backend.api.deps import Clinical, Operator, SessionDep, audit
+from backend.api.schemas.common import DbId
 from backend.api.schemas.patients import PatientIn, PatientOut, PatientPatch
 from backend.storage.models import Patient
 
@@ -14,6 +18,11 @@ router = APIRouter(prefix="/patients", tags=["patients"])
 
 def _out(p: Patient) -> PatientOut:
     return PatientOut.model_validate(p, from_attributes=True)
+
+
+def like_literal(text: str, escape: str = "\\") -> str:
+    """``text`` with LIKE's wildcards and the escape character escaped (use with ``escape=escape``)."""
+    return text.replace(escape, escape * 2).replace("%", escape + "%").replace("_", escape + "_")
 
 
 def get_patient_or_404(db: SessionDep, patient_id: int) -> Patient:
@@ -28,7 +37,7 @@ def list_patients(principal: Operator, request: Request, db: SessionDep,
                   q: str | None = Query(None, max_length=32, description="search in the patient code")) -> list[PatientOut]:
     stmt = select(Patient).order_by(Patient.code)
     if q:
-        stmt = stmt.where(Patient.code.ilike(f"%{q}%"))
+        stmt = stmt.where(Patient.code.ilike(f"%{like_literal(q)}%", escape="\\"))
     rows = [_out(p) for p in db.scalars(stmt)]
     audit(db, request, principal.id, "patient_list", "patient", None, q=q, count=len(rows))
     db.commit()
@@ -48,7 +57,7 @@ def create_patient(body: PatientIn, principal: Clinical, request: Request, db: S
 
 
 @router.get("/{patient_id}", response_model=PatientOut)
-def read_patient(patient_id: int, principal: Operator, request: Request, db: SessionDep) -> PatientOut:
+def read_patient(patient_id: DbId, principal: Operator, request: Request, db: SessionDep) -> PatientOut:
     p = get_patient_or_404(db, patient_id)
     audit(db, request, principal.id, "patient_read", "patient", p.id)
     db.commit()
@@ -56,7 +65,7 @@ def read_patient(patient_id: int, principal: Operator, request: Request, db: Ses
 
 
 @router.patch("/{patient_id}", response_model=PatientOut)
-def update_patient(patient_id: int, body: PatientPatch, principal: Clinical, request: Request,
+def update_patient(patient_id: DbId, body: PatientPatch, principal: Clinical, request: Request,
                    db: SessionDep) -> PatientOut:
     p = get_patient_or_404(db, patient_id)
     changes = body.model_dump(exclude_unset=True)

@@ -8,6 +8,7 @@ from fastapi import APIRouter, HTTPException, Request, status
 from sqlalchemy import select
 
 from backend.api.deps import AnyUser, Clinical, ManagerDep, SessionDep, audit
+from backend.api.schemas.common import DbId
 from backend.storage.models import SessionEvent, TrainingSession
 
 router = APIRouter(tags=["safety"])
@@ -69,7 +70,7 @@ def alarms(principal: AnyUser, db: SessionDep, limit: int = 50) -> list[dict[str
 
 
 @router.post("/alarms/{event_id}/ack")
-def acknowledge_alarm(event_id: int, principal: AnyUser, db: SessionDep) -> dict[str, Any]:
+def acknowledge_alarm(event_id: DbId, principal: AnyUser, db: SessionDep) -> dict[str, Any]:
     """A person acknowledges an alarm; recorded as a session event with who and when (audited)."""
     alarm = db.get(SessionEvent, event_id)
     if alarm is None or alarm.kind not in ("alarm", "estop"):

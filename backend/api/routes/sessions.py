@@ -1,4 +1,14 @@
-"""Sessions: create, lifecycle, status, events, results, recorded samples, display tokens."""
+"""Sessions: create, lifecycle, status, events, results, recorded samples, display tokens.
+
+Who may do what (researchers script sessions; clinicians are responsible for the patient):
+
+- safety parameters (the params models' fields marked ``SAFETY``: force limits, margins, overrides, work-rate caps,
+  suspender ceilings) may be set to a non-default value by a clinician or an admin only; a researcher gets 403
+  naming the fields;
+- a researcher may start, pause, resume, advance or abort only the sessions they created (403 otherwise), so that
+  nobody's script interferes with a clinician's live session; clinicians and admins may command any session;
+- the e-stop (``POST /estop``) stays open to every authenticated user: it only ever makes things safe.
+"""
 
 from __future__ import annotations
 
@@ -14,7 +24,9 @@ from sqlalchemy import select
 from backend.api.deps import Operator, SessionDep, SettingsDep, ManagerDep, audit
 from backend.api.routes.audit import audit_read
 from backend.api.schemas.common import Strict
+from backend.api.schemas.common import DB_ID_MAX, DbId
 from backend.api.schemas.sessions import AbortIn, DisplayTokenOut, EventOut, SessionIn, SessionOut
+from backend.domain.protocols.base import safety_overrides
 from backend.core.security import new_token, token_hash
 from backend.domain.runner.lifecycle import SessionState
 from backend.storage import timeseries
@@ -54,7 +66,8 @@ def session_out(s: TrainingSession, manager: ManagerDep) -> SessionOut:
 
 @router.get("", response_model=list[SessionOut])
 def list_sessions(principal: Operator, db: SessionDep, manager: ManagerDep,
-                  patient_id: int | None = Query(None, ge=1), limit: int = Query(100, ge=1, le=1000)) -> list[SessionOut]:
+                  patient_id: int | None = Query(None, ge=1, le=DB_ID_MAX),
+                  limit: int = Query(100, ge=1, le=1000)) -> list[SessionOut]:
     stmt = select(TrainingSession).order_by(TrainingSession.id.desc()).limit(limit)
     if patient_id is not None:
         stmt = stmt.where(TrainingSession.patient_id == patient_id)
@@ -65,10 +78,11 @@ def list_sessions(principal: Operator, db: SessionDep, manager: ManagerDep,
 def create_session(body: SessionIn, principal: Operator, db: SessionDep, manager: ManagerDep) -> SessionOut:
     definition = manager.protocols.protocols.get(body.protocol)
     if definition is not None and principal.role not in ("clinician", "admin"):
-        restricted = sorted(k for k in definition.clinician_only_params if body.params.get(k) not in (None, ""))
+        restricted = safety_overrides(definition.parse_params(body.params))  # ValidationError -> 422
         if restricted:
             raise HTTPException(status.HTTP_403_FORBIDDEN,
-                                f"only a clinician may set {', '.join(restricted)} (a safety override)")
+                                f"only a clinician or an admin may set {', '.join(restricted)} (safety "
+                                f"parameters; leave them at their defaults)")
     s = manager.create(db, patient_id=body.patient_id, protocol=body.protocol, params=body.params, clock=body.clock,
                        preset=body.preset, seed=body.seed, user_id=principal.id)
     db.commit()
@@ -76,7 +90,7 @@ def create_session(body: SessionIn, principal: Operator, db: SessionDep, manager
 
 
 @router.get("/{session_id}", response_model=SessionOut)
-def read_session(session_id: int, principal: Operator, request: Request, db: SessionDep,
+def read_session(session_id: DbId, principal: Operator, request: Request, db: SessionDep,
                  manager: ManagerDep) -> SessionOut:
     s = _get(db, session_id)
     if audit_read(db, request, principal.id, "session_read", "session", session_id, patient_id=s.patient_id):
@@ -85,9 +99,13 @@ def read_session(session_id: int, principal: Operator, request: Request, db: Ses
 
 
 def _lifecycle(name: str):  # noqa: ANN202
-    def endpoint(session_id: int, principal: Operator, db: SessionDep, manager: ManagerDep,
+    def endpoint(session_id: DbId, principal: Operator, db: SessionDep, manager: ManagerDep,
                  body: AbortIn | None = None) -> SessionOut:
-        _get(db, session_id)
+        s = _get(db, session_id)
+        if principal.role not in ("clinician", "admin") and s.created_by != principal.id:
+            raise HTTPException(status.HTTP_403_FORBIDDEN,
+                                f"a researcher may {name} only the sessions they created (session {session_id} "
+                                f"was created by someone else); the e-stop stays open to everyone")
         if name == "start":
             manager.start(session_id, principal.id)
         else:
@@ -106,7 +124,7 @@ for _name in ("start", "pause", "resume", "advance", "abort"):
 
 
 @router.get("/{session_id}/events", response_model=list[EventOut])
-def session_events(session_id: int, principal: Operator, request: Request, db: SessionDep) -> list[EventOut]:
+def session_events(session_id: DbId, principal: Operator, request: Request, db: SessionDep) -> list[EventOut]:
     s = _get(db, session_id)
     if audit_read(db, request, principal.id, "session_events_read", "session", session_id,
                   patient_id=s.patient_id):
@@ -120,7 +138,7 @@ def session_events(session_id: int, principal: Operator, request: Request, db: S
 
 
 @router.get("/{session_id}/results")
-def session_results(session_id: int, principal: Operator, request: Request, db: SessionDep,
+def session_results(session_id: DbId, principal: Operator, request: Request, db: SessionDep,
                     manager: ManagerDep) -> dict[str, Any]:
     s = _get(db, session_id)
     live = manager.status(session_id)
@@ -138,14 +156,14 @@ def session_results(session_id: int, principal: Operator, request: Request, db: 
 
 
 @router.get("/{session_id}/channels")
-def session_channels(session_id: int, principal: Operator, db: SessionDep) -> list[dict[str, Any]]:
+def session_channels(session_id: DbId, principal: Operator, db: SessionDep) -> list[dict[str, Any]]:
     _get(db, session_id)
     return [{"stream": c.stream, "name": c.name, "unit": c.unit, "rate_hz": c.rate_hz}
             for c in timeseries.list_channels(db, session_id)]
 
 
 @router.get("/{session_id}/samples.csv")
-def session_samples(session_id: int, principal: Operator, request: Request, db: SessionDep,
+def session_samples(session_id: DbId, principal: Operator, request: Request, db: SessionDep,
                     channels: str | None = Query(None, max_length=4000,
                                                  description="comma-separated channel names (stream.name or name)")
                     ) -> StreamingResponse:
@@ -170,7 +188,7 @@ def session_samples(session_id: int, principal: Operator, request: Request, db: 
 
 
 @router.post("/{session_id}/display-token", response_model=DisplayTokenOut, status_code=201)
-def display_token(session_id: int, principal: Operator, request: Request, db: SessionDep,
+def display_token(session_id: DbId, principal: Operator, request: Request, db: SessionDep,
                   settings: SettingsDep) -> DisplayTokenOut:
     _get(db, session_id)
     token = new_token()
@@ -189,7 +207,7 @@ class AlarmAckIn(Strict):
 
 
 @router.post("/{session_id}/alarms/ack", status_code=201)
-def acknowledge_session_alarm(session_id: int, body: AlarmAckIn, principal: Operator, db: SessionDep) -> dict[str, Any]:
+def acknowledge_session_alarm(session_id: DbId, body: AlarmAckIn, principal: Operator, db: SessionDep) -> dict[str, Any]:
     """A person acknowledges one of the session's alarms (identified by its code and session time, as the live frames
     carry them); recorded as an ``alarm_ack`` session event with who and when, so every screen sees it."""
     _get(db, session_id)

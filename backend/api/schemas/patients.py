@@ -1,11 +1,10 @@
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
-from backend.api.schemas.common import Strict
+from backend.api.schemas.common import Strict, UtcDateTime
 
 Side = Literal["left", "right"]
 
@@ -14,9 +13,9 @@ class PatientFields(Strict):
     paretic_side: Side | None = None
     body_mass_kg: float | None = Field(None, ge=15, le=300, description="body mass (kg)")
     body_weight_support_pct: float | None = Field(None, ge=0, le=100, description="body-weight support (% of weight)")
-    max_work_rate_w: float | None = Field(None, gt=0, le=1000, description="maximal active work rate (W)")
+    max_work_rate_w: float | None = Field(None, ge=1, le=1000, description="maximal active work rate (W)")
     vo2_peak_ml_min: float | None = Field(None, ge=100, le=8000, description="peak oxygen uptake (ml/min)")
-    rope_force_limit_lb: float | None = Field(None, gt=0, le=40, description="NDT rope force limit (lb), under the "
+    rope_force_limit_lb: float | None = Field(None, gt=0.5, le=40, description="NDT rope force limit (lb), under the "
                                                                          "50 lb load-cell range")
     notes: str = Field("", max_length=4000)
 
@@ -31,9 +30,9 @@ class PatientPatch(Strict):
     paretic_side: Side | None = None
     body_mass_kg: float | None = Field(None, ge=15, le=300)
     body_weight_support_pct: float | None = Field(None, ge=0, le=100)
-    max_work_rate_w: float | None = Field(None, gt=0, le=1000)
+    max_work_rate_w: float | None = Field(None, ge=1, le=1000)
     vo2_peak_ml_min: float | None = Field(None, ge=100, le=8000)
-    rope_force_limit_lb: float | None = Field(None, gt=0, le=40)
+    rope_force_limit_lb: float | None = Field(None, gt=0.5, le=40)
     notes: str | None = Field(None, max_length=4000)
 
 
@@ -48,5 +47,5 @@ class PatientOut(BaseModel):
     rope_force_limit_lb: float | None
     notes: str
     models: dict[str, Any]
-    created_at: datetime
-    updated_at: datetime
+    created_at: UtcDateTime
+    updated_at: UtcDateTime

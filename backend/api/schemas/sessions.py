@@ -1,15 +1,14 @@
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
-from backend.api.schemas.common import Strict
+from backend.api.schemas.common import DB_ID_MAX, Strict, UtcDateTime
 
 
 class SessionIn(Strict):
-    patient_id: int = Field(ge=1)
+    patient_id: int = Field(ge=1, le=DB_ID_MAX)
     protocol: str = Field(min_length=1, max_length=32)
     params: dict[str, Any] = Field(default_factory=dict)
     clock: Literal["realtime", "fast"] = "realtime"
@@ -36,15 +35,15 @@ class SessionOut(BaseModel):
     seed: int
     reason: str | None
     created_by: int | None
-    created_at: datetime
-    started_at: datetime | None
-    ended_at: datetime | None
+    created_at: UtcDateTime
+    started_at: UtcDateTime | None
+    ended_at: UtcDateTime | None
     phases: list[dict[str, Any]]
 
 
 class EventOut(BaseModel):
     id: int
-    at: datetime
+    at: UtcDateTime
     t_s: float | None
     kind: str
     message: str
@@ -56,4 +55,4 @@ class EventOut(BaseModel):
 class DisplayTokenOut(BaseModel):
     token: str
     url: str
-    expires_at: datetime
+    expires_at: UtcDateTime
