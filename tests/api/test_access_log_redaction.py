@@ -1,0 +1,75 @@
+"""Issue 11: bearer tokens in WebSocket URLs were written to the access log.  Here the service runs under uvicorn
+exactly as ``rehabloop serve`` starts it (the app made first, then uvicorn's own logging set-up at info level), a
+script connects with ``?token=`` and a display page is fetched, and the log records must not hold the tokens."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import socket
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import uvicorn
+
+from backend.core.settings import Settings
+from tests.api.test_live_ws import run_async
+from tests.conftest import PASSWORDS
+
+
+class _Collect(logging.Handler):
+    def __init__(self) -> None:
+        super().__init__()
+        self.lines: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.lines.append(record.getMessage())
+
+
+def test_tokens_never_reach_uvicorns_logs(settings: Settings, tmp_path: Path) -> None:
+    import websockets
+
+    from backend.api.app import create_app
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    app = create_app(settings)  # as cmd_serve: the app (and its log filters) before uvicorn configures logging
+    config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="info", lifespan="on")
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    collect = _Collect()
+    loggers = [logging.getLogger(n) for n in ("uvicorn.access", "uvicorn.error")]
+    try:
+        deadline = time.monotonic() + 20
+        while not server.started and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert server.started
+        for lg in loggers:
+            lg.addHandler(collect)
+        base = f"http://127.0.0.1:{port}"
+        token = httpx.post(f"{base}/api/v1/auth/login",
+                           json={"username": "researcher", "password": PASSWORDS["researcher"]}).json()["access_token"]
+        httpx.get(f"{base}/api/v1/users/me?token={token}")
+        httpx.get(f"{base}/display/display-secret-123")
+
+        async def ws() -> None:
+            async with websockets.connect(f"ws://127.0.0.1:{port}/api/v1/ws/sessions/1?token={token}") as c:
+                try:
+                    await asyncio.wait_for(c.recv(), 2)
+                except Exception:  # noqa: BLE001 - closed with 4404 (no session 1): the handshake is what we log
+                    pass
+
+        run_async(ws)
+        time.sleep(0.3)
+    finally:
+        for lg in loggers:
+            lg.removeHandler(collect)
+        server.should_exit = True
+        thread.join(timeout=15)
+    text = "\n".join(collect.lines)
+    assert "/api/v1/ws/sessions/1?token=[redacted]" in text and "/display/[redacted]" in text, text
+    assert token not in text and "display-secret-123" not in text
