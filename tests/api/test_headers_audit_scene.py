@@ -98,6 +98,9 @@ def test_audit_log_api_admin_only_filters_and_pages(client, login, patient_id) -
     assert past["entries"] == []
     bad = client.get("/api/v1/audit", params={"limit": 0, "since": "yesterday"}, headers=admin)
     assert bad.status_code == 422 and {e["loc"][-1] for e in bad.json()["detail"]} == {"limit", "since"}
+    for name, edge in (("since", "0001-01-01T00:00:00+01:00"), ("until", "9999-12-31T23:59:59-01:00")):
+        bad = client.get("/api/v1/audit", params={name: edge}, headers=admin)  # was a 500 (OverflowError)
+        assert bad.status_code == 422 and bad.json()["detail"][0]["loc"] == ["query", name]
 
 
 # --------------------------------------------------------------------------------------------- the 3D view

@@ -13,7 +13,7 @@ import time
 from datetime import datetime, timezone
 from typing import Any
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, HTTPException, Query
 from pydantic import BaseModel
 from sqlalchemy import select
 from sqlalchemy.orm import Session
@@ -54,9 +54,14 @@ def audit_read(db: Session, request: HTTPConnection, user_id: int | None, action
     return True
 
 
-def _utc(dt: datetime) -> datetime:
-    """Naive means UTC (as stored); aware values are converted (SQLite compares the stored text)."""
-    return dt.replace(tzinfo=timezone.utc) if dt.tzinfo is None else dt.astimezone(timezone.utc)
+def _utc(dt: datetime, name: str) -> datetime:
+    """Naive means UTC (as stored); aware values are converted (SQLite compares the stored text).  A time whose
+    UTC is outside years 1-9999 (``0001-01-01T00:00+01:00``) is a 422 for that field."""
+    try:
+        return dt.replace(tzinfo=timezone.utc) if dt.tzinfo is None else dt.astimezone(timezone.utc)
+    except OverflowError:
+        raise HTTPException(422, [{"loc": ["query", name], "msg": "outside the years 1 to 9999 in UTC",
+                                   "type": "value_error"}]) from None
 
 
 class AuditOut(BaseModel):
@@ -101,9 +106,9 @@ def read_audit(principal: Admin, db: SessionDep,
     if client is not None:
         stmt = stmt.where(AuditEntry.client == client)
     if since is not None:
-        stmt = stmt.where(AuditEntry.at >= _utc(since))
+        stmt = stmt.where(AuditEntry.at >= _utc(since, "since"))
     if until is not None:
-        stmt = stmt.where(AuditEntry.at < _utc(until))
+        stmt = stmt.where(AuditEntry.at < _utc(until, "until"))
     if before_id is not None:
         stmt = stmt.where(AuditEntry.id < before_id)
     rows = db.execute(stmt.order_by(AuditEntry.id.desc()).limit(limit + 1)).all()
