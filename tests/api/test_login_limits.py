@@ -74,6 +74,15 @@ def test_limiter_window_and_release() -> None:
     assert not isinstance(lim.reserve([tuple(keys)], 10, now=10.5), float)  # r1 left the window
 
 
+def test_limiter_forgets_keys_nobody_tries_again(monkeypatch) -> None:  # noqa: ANN001
+    monkeypatch.setattr("backend.api.routes.auth.PRUNE_ABOVE_KEYS", 100)
+    lim = LoginLimiter()
+    for i in range(150):
+        lim.reserve([(("user", f"u{i}"), 5)], 10, now=float(i) / 100)
+    lim.reserve([(("user", "late"), 5)], 10, now=100.0)  # all the others left the window long ago
+    assert len(lim._failures) == 1  # noqa: SLF001
+
+
 def test_audit_client_ignores_forwarded_for_unless_the_peer_is_a_trusted_proxy(settings, app) -> None:  # noqa: ANN001
     from backend.api.app import create_app
 

@@ -41,6 +41,7 @@ router = APIRouter(prefix="/auth", tags=["auth"])
 DEVICE_COOKIE = "rehabloop_device"
 DEVICE_COOKIE_PATH = "/api/v1/auth"
 DEVICE_COOKIE_MAX_AGE_S = 180 * 24 * 3600
+PRUNE_ABOVE_KEYS = 10_000
 
 
 @dataclass
@@ -62,6 +63,9 @@ class LoginLimiter:
         the seconds until it frees (nothing counted)."""
         now = time.monotonic() if now is None else now
         with self._lock:
+            if len(self._failures) > PRUNE_ABOVE_KEYS:  # keys nobody tries again would otherwise stay forever
+                for key in [k for k, q in self._failures.items() if not q or q[-1] <= now - window_s]:
+                    del self._failures[key]
             retry = 0.0
             for key, limit in limits:
                 q = self._failures.get(key)
