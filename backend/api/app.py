@@ -7,14 +7,20 @@ import logging
 from contextlib import asynccontextmanager
 from typing import AsyncIterator
 
+import anyio.to_thread
 from fastapi import Depends, FastAPI
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.requests import Request
 from starlette.exceptions import HTTPException
 
 from backend import __version__
 from backend.api import errors, openapi
+from backend.api import auth_cache
+from backend.api.deps import client_of
+from backend.api.estop_journal import EstopJournal
 from backend.api.live import LiveHub
+from backend.api.load_control import AdmissionLimit, RateLimit, rate_rules
 from backend.api import security_headers
 from backend.api.routes import audit, auth, catalog, health, live, patients, safety, scene, sessions, users
 from backend.core.database import make_engine, make_session_factory
@@ -87,8 +93,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     url = settings.resolved_database_url()
     secure_var_dir(settings.var_dir)  # database and secret key: the owner's only
     secure_sqlite_file(url)
-    engine = make_engine(url)
+    engine = make_engine(url, pool_size=settings.db_pool_size, max_overflow=settings.db_max_overflow,
+                         pool_timeout_s=settings.db_pool_timeout_s)
     factory = make_session_factory(engine)
+    cache = auth_cache.for_engine(engine, ttl_s=settings.auth_cache_ttl_s, flush_s=settings.auth_touch_flush_s)
+    journal = EstopJournal(url, settings.var_dir / "estop_journal.jsonl")
     hub = LiveHub()
     manager = SessionManager(
         factory, default_registry(), StationRegistry(settings.stations),
@@ -99,6 +108,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         hub.bind(asyncio.get_running_loop())
+        # bounded worker threads; the reserve above api_max_concurrent serves /health and WebSocket handshakes
+        anyio.to_thread.current_default_thread_limiter().total_tokens = settings.api_threads
+        try:
+            journal.replay()
+        except Exception:  # noqa: BLE001 - the records stay in the journal file for the next start
+            log.exception("e-stop journal could not be replayed")
         n = manager.mark_interrupted()
         if n:
             log.warning("%d session(s) found unfinished at start-up marked interrupted", n)
@@ -114,6 +129,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 log.exception("3D view (viser) could not start")
         yield
         manager.close()
+        journal.close()
+        cache.flush()
         if live_scene is not None:
             live_scene.stop()
         engine.dispose()
@@ -123,6 +140,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.engine = engine
     app.state.session_factory = factory
+    app.state.auth_cache = cache
+    app.state.estop_journal = journal
     app.state.manager = manager
     app.state.live_hub = hub
     app.state.scene = None
@@ -130,8 +149,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for r in (health, auth, users, patients, catalog, sessions, safety, live, scene, audit):
         app.include_router(r.router, prefix=API_PREFIX)
     _include_optional(app)
+    safety.install_fast_path(app, API_PREFIX)  # the e-stop ahead of every FastAPI dependency
     openapi.install(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    # outermost last: rate limits first (a refused request takes no admission slot), then the admission queue
+    app.add_middleware(AdmissionLimit, max_concurrent=settings.api_max_concurrent,
+                       max_queued=settings.api_max_queued, queue_timeout_s=settings.api_queue_timeout_s,
+                       exempt=_unqueued)
+    app.add_middleware(RateLimit, rules=rate_rules(API_PREFIX, settings.rate_limit_expensive,
+                                                   settings.rate_limit_session_create), client_of=client_of)
     security_headers.install(app, settings)  # outermost: every answer gets the headers, refusals too
 
     if STATIC_DIR.exists():
@@ -146,11 +172,21 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             return FileResponse(STATIC_DIR / "display.html", headers={"Cache-Control": "no-store"})
 
     @app.get("/health", include_in_schema=False)
-    def root_health() -> JSONResponse:
-        with factory() as db:
-            return health.health(db)
+    async def root_health(request: Request) -> JSONResponse:
+        return await health.health(request)
 
     return app
+
+
+def _unqueued(path: str) -> bool:
+    """Paths that never wait in the admission queue: the e-stop and the health checks; and the compute routes
+    (control design, gait analysis), which are async, run in the sandbox's worker processes and wait in its own
+    bounded queue: holding an admission slot for their seconds of computation would starve every other request."""
+    return path in _UNQUEUED or path.startswith(_COMPUTE)
+
+
+_UNQUEUED = frozenset({f"{API_PREFIX}/estop", f"{API_PREFIX}/health", "/health"})
+_COMPUTE = (f"{API_PREFIX}/design/", f"{API_PREFIX}/gait/analyze")
 
 
 def _include_optional(app: FastAPI) -> None:

@@ -3,18 +3,19 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from datetime import datetime, timedelta, timezone
 from typing import Annotated, Any, Callable, Iterator
 
 from fastapi import Depends, HTTPException, Request, status
 from starlette.requests import HTTPConnection
-from sqlalchemy import select
+from fastapi.concurrency import run_in_threadpool
 from sqlalchemy.orm import Session
 
+from backend.api import auth_cache
+from backend.api.auth_cache import AuthCache, AuthInfo, UserInfo
 from backend.core.security import Role, same, token_hash
 from backend.core.settings import Settings
 from backend.services.session_manager import SessionManager
-from backend.storage.models import AuditEntry, AuthSession, User
+from backend.storage.models import AuditEntry
 
 SESSION_COOKIE = "rehabloop_session"
 CSRF_COOKIE = "rehabloop_csrf"
@@ -27,11 +28,11 @@ def get_db(request: Request) -> Iterator[Session]:
         yield db
 
 
-def get_settings_dep(request: Request) -> Settings:
+async def get_settings_dep(request: Request) -> Settings:  # async: no worker thread for an attribute read
     return request.app.state.settings
 
 
-def get_manager(request: Request) -> SessionManager:
+async def get_manager(request: Request) -> SessionManager:
     return request.app.state.manager
 
 
@@ -42,8 +43,10 @@ ManagerDep = Annotated[SessionManager, Depends(get_manager)]
 
 @dataclass
 class Principal:
-    user: User
-    auth: AuthSession
+    """The authenticated caller: snapshots of its user and login session (from the auth cache, no ORM objects)."""
+
+    user: UserInfo
+    auth: AuthInfo
     via_cookie: bool
 
     @property
@@ -89,31 +92,37 @@ def _token_from(request: Request) -> tuple[str | None, bool]:
     return (cookie, True) if cookie else (None, False)
 
 
-def authenticate_token(db: Session, settings: Settings, token: str) -> AuthSession | None:
-    """The live auth session of a token, sliding its idle timeout; None when unknown, revoked or expired."""
-    auth = db.scalar(select(AuthSession).where(AuthSession.token_hash == token_hash(token)))
-    if auth is None or auth.revoked or not auth.user.active:
-        return None
-    now = datetime.now(timezone.utc)
-    expires = _aware(auth.expires_at)
-    last = _aware(auth.last_seen_at)
-    if now >= expires or now - last > timedelta(seconds=settings.session_idle_timeout_s):
-        return None
-    if (now - last).total_seconds() > 15:
-        auth.last_seen_at = now
-        db.commit()
-    return auth
+def auth_cache_of(app: Any) -> AuthCache:
+    """The app's cache of validated tokens (``app.state.auth_cache``, made by ``create_app``)."""
+    return app.state.auth_cache
 
 
-def _aware(dt: datetime) -> datetime:
-    return dt if dt.tzinfo else dt.replace(tzinfo=timezone.utc)
+def authenticate_token(db: Session, settings: Settings, token: str) -> AuthInfo | None:
+    """The live auth session of a token, sliding its idle timeout; None when unknown, revoked or expired.
+
+    From the in-memory cache when it holds the token (no connection taken), else read from ``db`` and cached.
+    """
+    cache = auth_cache.for_engine(db.get_bind(), ttl_s=settings.auth_cache_ttl_s,
+                                  flush_s=settings.auth_touch_flush_s)
+    return cache.authenticate(db, token_hash(token), settings.session_idle_timeout_s)
 
 
-def current_principal(request: Request, db: SessionDep, settings: SettingsDep) -> Principal:
+async def current_principal(request: Request, settings: SettingsDep) -> Principal:
+    """The caller, from the auth cache without a thread or a connection; on a miss the database is read in a worker
+    thread with a session of its own, returned before the handler runs (no connection held while waiting)."""
     token, via_cookie = _token_from(request)
     if not token:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "not authenticated", {"WWW-Authenticate": "Bearer"})
-    auth = authenticate_token(db, settings, token)
+    cache = auth_cache_of(request.app)
+    digest = token_hash(token)
+    auth = cache.get(digest, settings.session_idle_timeout_s)
+    if auth is None:
+        auth = await run_in_threadpool(cache.validate_own_session, digest, settings.session_idle_timeout_s,
+                                       request.app.state.session_factory)
+    return principal_from(request, auth, via_cookie)
+
+
+def principal_from(request: Request, auth: AuthInfo | None, via_cookie: bool) -> Principal:
     if auth is None:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "session expired or revoked: log in again",
                             {"WWW-Authenticate": "Bearer"})
@@ -130,7 +139,7 @@ CurrentUser = Annotated[Principal, Depends(current_principal)]
 def require(*roles: Role) -> Callable[[Principal], Principal]:
     allowed = {r.value for r in roles}
 
-    def dep(principal: CurrentUser) -> Principal:
+    async def dep(principal: CurrentUser) -> Principal:  # async: a role check needs no worker thread
         if principal.role not in allowed:
             raise HTTPException(status.HTTP_403_FORBIDDEN,
                                 f"role {principal.role} may not do this (needs {' or '.join(sorted(allowed))})")

@@ -8,7 +8,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
@@ -55,6 +55,30 @@ class Settings(BaseSettings):
     #: measured: docs/realtime_loop.md.  Lower it where other real-time processes must come first.
     realtime_priority: int = Field(default=99, ge=2, le=99)
 
+    #: database pool: sized above the request concurrency (a request may hold two connections) plus the
+    #: background writers; a checkout that waits longer than ``db_pool_timeout_s`` answers 503 with Retry-After
+    db_pool_size: int = Field(default=40, ge=1, le=500)
+    db_max_overflow: int = Field(default=10, ge=0, le=500)
+    db_pool_timeout_s: float = Field(default=3.0, gt=0, le=60)
+    #: worker threads for blocking request handlers (anyio's default is 40); a reserve above ``api_max_concurrent``
+    #: keeps /health and the WebSocket handshakes served while the admitted requests use theirs
+    api_threads: int = Field(default=16, ge=4, le=512)
+    #: HTTP requests handled at once; more wait in a bounded queue, and are answered 503 with Retry-After when the
+    #: queue is full or after ``api_queue_timeout_s`` (``/estop`` and ``/health`` never wait here).  Few: on two
+    #: cores more Python threads add no throughput, only GIL convoys that delay the event loop (and the e-stop)
+    api_max_concurrent: int = Field(default=8, ge=1, le=512)
+    api_max_queued: int = Field(default=400, ge=0, le=100_000)
+    api_queue_timeout_s: float = Field(default=1.5, gt=0, le=60)
+    #: validated login tokens are trusted from memory this long before the database is read again (logout,
+    #: revocation and user changes through the service invalidate at once; this bounds out-of-process changes)
+    auth_cache_ttl_s: float = Field(default=5.0, ge=0, le=300)
+    #: the sliding idle clock is written to the database in batches this often (off the request path)
+    auth_touch_flush_s: float = Field(default=5.0, gt=0, le=60)
+    #: per client address, on the expensive routes (limits syntax, e.g. "30/minute"): control design, gait
+    #: analysis, sample exports; and session creation.  429 with Retry-After beyond it.
+    rate_limit_expensive: str = "30/minute"
+    rate_limit_session_create: str = "60/minute"
+
     viser_host: str = "127.0.0.1"
     viser_port: int = Field(default=8081, ge=1, le=65535)
     viser_enabled: bool = True
@@ -81,6 +105,23 @@ class Settings(BaseSettings):
     @classmethod
     def _loopback_default_warning(cls, v: str) -> str:
         return v.strip()
+
+    @field_validator("rate_limit_expensive", "rate_limit_session_create")
+    @classmethod
+    def _rate_limit_syntax(cls, v: str) -> str:
+        from limits import parse
+
+        try:
+            parse(v)
+        except ValueError as exc:
+            raise ValueError(f"not a rate limit such as '30/minute': {exc}") from None
+        return v
+
+    @model_validator(mode="after")
+    def _thread_reserve(self) -> "Settings":
+        if self.api_threads <= self.api_max_concurrent:
+            raise ValueError("api_threads must be above api_max_concurrent (a reserve for /health and handshakes)")
+        return self
 
     def resolved_database_url(self) -> str:
         if self.database_url:

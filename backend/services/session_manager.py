@@ -315,16 +315,38 @@ class SessionManager:
             raise Conflict(str(exc)) from None
 
     def estop(self, user_id: int | None) -> list[int]:
-        """Every actuator safe, every running session aborted with reason ``estop``, every station latched."""
+        """Every actuator safe, every running session aborted with reason ``estop``, every station latched.
+
+        Never waits for the manager's lock (a start holds it through database reads and a process spawn): the
+        stations are latched first, then every runner known now is stopped.  A start already past its latch check
+        registers its runner under the lock; the sweep under the lock (now if it is free, else in a thread as soon
+        as it is) stops that one too.
+        """
+        now = datetime.now(timezone.utc)
+        for kind in set(self.stations.modes) | set(self.session_station.values()):
+            self.latches.setdefault(kind, Latch("estop", now, None))
+        stopped = self._estop_sweep(user_id, set())
+        if self._lock.acquire(blocking=False):
+            try:
+                stopped += self._estop_sweep(user_id, set(stopped))
+            finally:
+                self._lock.release()
+        else:
+            def late_sweep(already: set[int]) -> None:
+                with self._lock:
+                    late = self._estop_sweep(user_id, already)
+                if late:
+                    log.warning("e-stop: %d session(s) started during the e-stop stopped too: %s", len(late), late)
+
+            threading.Thread(target=late_sweep, args=(set(stopped),), name="estop-sweep", daemon=True).start()
+        return stopped
+
+    def _estop_sweep(self, user_id: int | None, already: set[int]) -> list[int]:
         stopped = []
-        with self._lock:
-            for sid, runner in list(self.runners.items()):
-                if not runner.done:
-                    runner.estop(user_id)
-                    stopped.append(sid)
-            now = datetime.now(timezone.utc)
-            for kind in set(self.stations.modes) | set(self.session_station.values()):
-                self.latches.setdefault(kind, Latch("estop", now, None))
+        for sid, runner in list(self.runners.items()):
+            if sid not in already and not runner.done:
+                runner.estop(user_id)
+                stopped.append(sid)
         return stopped
 
     def rearm(self, kind: str) -> Latch | None:

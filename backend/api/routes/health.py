@@ -1,22 +1,62 @@
+"""``GET /health``: liveness and database reachability, answered on the event loop.
+
+It takes no worker thread and no pooled connection (a burst that uses them all must not make the service look
+dead): the database is pinged through a connection of its own in a one-thread executor, pings that arrive while one
+is under way share it, and a ping slower than :data:`DB_TIMEOUT_S` reports ``"db": "slow"`` (503)."""
+
 from __future__ import annotations
 
-from fastapi import APIRouter
+import asyncio
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
-from sqlalchemy import text
+from sqlalchemy import Engine, text
 
 from backend import __version__
-from backend.api.deps import SessionDep
+from backend.core.database import make_engine
 
 router = APIRouter(tags=["health"])
 
+#: a database that does not answer a ``SELECT 1`` within this is reported slow
+DB_TIMEOUT_S = 1.0
+
+
+class DbProbe:
+    """``SELECT 1`` through an unpooled connection in a thread of its own; concurrent callers share one ping."""
+
+    def __init__(self, engine: Engine) -> None:
+        self.engine = make_engine(engine.url.render_as_string(hide_password=False), dedicated=True)
+        self.executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="health-db")
+        self._inflight: asyncio.Future[Any] | None = None
+
+    def _ping(self) -> None:
+        with self.engine.connect() as conn:
+            conn.execute(text("SELECT 1"))
+
+    async def state(self, timeout_s: float = DB_TIMEOUT_S) -> str:
+        if self._inflight is None or self._inflight.done():
+            self._inflight = asyncio.get_running_loop().run_in_executor(self.executor, self._ping)
+        try:
+            await asyncio.wait_for(asyncio.shield(self._inflight), timeout_s)
+            return "ok"
+        except TimeoutError:
+            return "slow"
+        except Exception:  # noqa: BLE001 - unreachable, locked, misconfigured: reported, never raised
+            return "unavailable"
+
+
+def probe_of(app: Any) -> DbProbe:  # noqa: ANN401
+    probe = getattr(app.state, "db_probe", None)
+    if probe is None:
+        probe = app.state.db_probe = DbProbe(app.state.engine)
+    return probe
+
 
 @router.get("/health")
-def health(db: SessionDep) -> JSONResponse:
-    try:
-        db.execute(text("SELECT 1"))
-        db_state = "ok"
-    except Exception:  # noqa: BLE001
-        db_state = "unavailable"
+async def health(request: Request) -> JSONResponse:
+    db_state = await probe_of(request.app).state()
     code = 200 if db_state == "ok" else 503
     return JSONResponse({"status": "ok" if code == 200 else "degraded", "db": db_state, "version": __version__},
                         status_code=code)

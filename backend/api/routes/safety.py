@@ -2,32 +2,94 @@
 
 from __future__ import annotations
 
-from typing import Any
+import asyncio
+import time
+from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, Request, status
+from fastapi import APIRouter, Depends, HTTPException, Request, status
+from fastapi.responses import JSONResponse
 from sqlalchemy import select
+from starlette.routing import Route
 
-from backend.api.deps import AnyUser, Clinical, ManagerDep, SessionDep, audit
+from backend.api.deps import (AnyUser, Clinical, ManagerDep, Principal, SessionDep, _token_from, audit, client_of,
+                              principal_from)
+from backend.api.estop_journal import EstopRecord
 from backend.api.schemas.common import DbId
+from backend.core.security import token_hash
 from backend.storage.models import SessionEvent, TrainingSession
 
 router = APIRouter(tags=["safety"])
 
 
+#: the states in which a stopped session has been acted on (its loop ended, its actuators safe)
+_ENDED = {"aborted", "completed", "faulted", "interrupted"}
+
+
+async def estop_principal(request: Request) -> Principal:
+    """Who pressed: from the auth cache, a stale entry included (stopping is always safe); a token the cache does not
+    know is checked through the e-stop journal's own connection in its own executor, never the request pool."""
+    token, via_cookie = _token_from(request)
+    if not token:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "not authenticated", {"WWW-Authenticate": "Bearer"})
+    app = request.app
+    idle = app.state.settings.session_idle_timeout_s
+    digest = token_hash(token)
+    auth = app.state.auth_cache.get(digest, idle, allow_stale=True)
+    if auth is None:
+        journal = app.state.estop_journal
+        auth = await asyncio.get_running_loop().run_in_executor(
+            journal.auth_executor, journal.validate_token, app.state.auth_cache, digest, idle)
+    return principal_from(request, auth, via_cookie)
+
+
+EstopUser = Annotated[Principal, Depends(estop_principal)]
+
+
 @router.post("/estop")
-def estop(principal: AnyUser, request: Request, db: SessionDep, manager: ManagerDep) -> dict[str, Any]:
+async def estop(principal: EstopUser, request: Request) -> dict[str, Any]:
     """Every actuator to its safe state, every running session aborted (reason ``estop``), every station latched.
 
-    Any authenticated user may press it.
+    Any authenticated user may press it.  Runs on the event loop and waits for nothing else: no database connection
+    and no worker thread.  The action comes first; the record (a session event per stopped session, an audit entry)
+    is handed to the e-stop journal, which writes it right after (``backend/api/estop_journal.py``).  The answer
+    comes once every stopped session has left its running state (at most 5 s), with ``acted_ms``: from the press
+    to that moment.  Requests are served by :func:`estop_fast_path` (this route documents the API).
     """
+    return await _estop(principal, request)
+
+
+async def _estop(principal: Principal, request: Request) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    manager = request.app.state.manager
     stopped = manager.estop(principal.id)
-    for sid in stopped:
-        db.add(SessionEvent(session_id=sid, kind="estop", message="emergency stop", user_id=principal.id))
-    audit(db, request, principal.id, "estop", None, None, sessions=stopped)
-    db.commit()
-    for sid in stopped:
-        manager.wait(sid, 5)
-    return {"stopped_sessions": stopped, "latched_stations": sorted(manager.latches)}
+    latched = sorted(manager.latches)
+    request.app.state.estop_journal.submit(EstopRecord(principal.id, client_of(request), stopped, latched))
+    deadline = t0 + 5.0
+    states: dict[int, str | None] = {}
+    while True:
+        states = {sid: _state(manager, sid) for sid in stopped}
+        if all(s in _ENDED for s in states.values()) or time.perf_counter() > deadline:
+            break
+        await asyncio.sleep(0.002)
+    return {"stopped_sessions": stopped, "latched_stations": latched, "session_states": states,
+            "acted_ms": round((time.perf_counter() - t0) * 1000, 3)}
+
+
+async def estop_fast_path(request: Request) -> JSONResponse:
+    """``POST /estop`` as a plain Starlette endpoint, ahead of FastAPI's routes: app-wide FastAPI dependencies
+    (a sync one runs in the request threadpool) cannot put the e-stop behind other work."""
+    principal = await estop_principal(request)
+    return JSONResponse(await _estop(principal, request))
+
+
+def install_fast_path(app: Any, prefix: str) -> None:  # noqa: ANN401
+    """Serve ``POST {prefix}/estop`` with :func:`estop_fast_path` (the FastAPI route stays for the OpenAPI schema)."""
+    app.router.routes.insert(0, Route(f"{prefix}/estop", estop_fast_path, methods=["POST"], name="estop_fast_path"))
+
+
+def _state(manager: Any, sid: int) -> str | None:
+    status_ = manager.status(sid)
+    return status_["state"] if status_ else None
 
 
 @router.get("/stations")
@@ -41,7 +103,9 @@ def stations(principal: AnyUser, manager: ManagerDep) -> list[dict[str, Any]]:
 @router.post("/stations/{name}/rearm")
 def rearm(name: str, principal: Clinical, request: Request, db: SessionDep, manager: ManagerDep) -> dict[str, Any]:
     """A person confirms the station is safe again after a fault or an e-stop."""
-    running = [sid for sid, r in manager.runners.items() if not r.done and manager.session_station.get(sid) == name]
+    # running = not yet ended (an e-stopped session whose process still finishes its results is not running)
+    running = [sid for sid, r in list(manager.runners.items())
+               if not r.done and manager.session_station.get(sid) == name and _state(manager, sid) not in _ENDED]
     if running:
         raise HTTPException(status.HTTP_409_CONFLICT, f"sessions {running} still running on {name}")
     latch = manager.rearm(name)
