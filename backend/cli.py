@@ -70,9 +70,17 @@ def cmd_serve(args: argparse.Namespace) -> int:
         print(f"first run: created user '{first[0]}' with password  {first[1]}")
         print("           (shown once; create named users and change it)")
     print("=" * 64, flush=True)
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info",
-                ws_max_size=1 << 20)
+    uvicorn.run(create_app(settings), **uvicorn_options(settings))
     return 0
+
+
+def uvicorn_options(settings) -> dict[str, Any]:  # noqa: ANN001
+    """How ``serve`` runs uvicorn.  ``proxy_headers=False``: uvicorn would otherwise take the client address and
+    scheme from X-Forwarded-For/-Proto of any peer on loopback (its default ``forwarded_allow_ips``), and every local
+    process could forge the audit log's client; the service reads them itself, only from
+    ``REHABLOOP_TRUSTED_PROXIES`` (``backend.api.deps.client_of``)."""
+    return {"host": settings.host, "port": settings.port, "log_level": "info", "ws_max_size": 1 << 20,
+            "proxy_headers": False}
 
 
 def _version() -> str:
