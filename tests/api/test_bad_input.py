@@ -65,6 +65,16 @@ def test_subnormal_and_zero_refused_for_positive_quantities(client, login, patie
         assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "params", "max_work_rate_w"]
 
 
+def test_booleans_are_not_numbers(client, login, patient_id) -> None:  # noqa: ANN001
+    """Pydantic's lax mode read ``false`` as 0.0 (Schemathesis: a schema-violating request accepted)."""
+    h = login("clinician")
+    r = client.post("/api/v1/patients", json={"code": "BOOL1", "body_weight_support_pct": False}, headers=h)
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "body_weight_support_pct"]
+    r = client.post("/api/v1/sessions", json={"patient_id": patient_id, "protocol": "device_check",
+                                              "params": {"duration_s": True}}, headers=h)
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "params", "duration_s"]
+
+
 def test_like_wildcards_in_q_are_literal(client, login) -> None:  # noqa: ANN001
     h = login("clinician")
     for code in ("AB_1", "ABX1", "CD-2"):

@@ -9,12 +9,13 @@ returns actuator commands.  ``on_stop`` is always called, whatever the reason th
 from __future__ import annotations
 
 import sys
+import typing
 from abc import ABC, abstractmethod
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any, Callable, ClassVar, Mapping, Protocol, Sequence, TypeVar
 
-from pydantic import BaseModel, ConfigDict, field_validator
+from pydantic import BaseModel, ConfigDict, ValidationInfo, field_validator
 
 from backend.domain.devices.base import Sample, StationInfo, StreamSpec
 
@@ -61,10 +62,33 @@ def _reject_subnormal(value: Any) -> Any:
     return value
 
 
+def _mentions(annotation: Any, kinds: tuple[type, ...]) -> bool:
+    """Whether a type annotation is, or contains (unions, lists, tuples), one of ``kinds``."""
+    if annotation in kinds:
+        return True
+    return any(_mentions(a, kinds) for a in typing.get_args(annotation))
+
+
+def _has_bool(value: Any) -> bool:
+    if isinstance(value, bool):
+        return True
+    return isinstance(value, (list, tuple)) and any(_has_bool(v) for v in value)
+
+
 class FiniteModel(BaseModel):
-    """Floats are finite (no NaN or Infinity, ``allow_inf_nan=False``) and never subnormal, in every field."""
+    """Floats are finite (no NaN or Infinity, ``allow_inf_nan=False``) and never subnormal, in every field; and a
+    boolean is not a number (pydantic's lax mode reads ``true`` as 1.0: a 1 W maximal work rate)."""
 
     model_config = ConfigDict(allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_as_number(cls, v: Any, info: ValidationInfo) -> Any:
+        if _has_bool(v) and info.field_name is not None:
+            annotation = cls.model_fields[info.field_name].annotation
+            if _mentions(annotation, (int, float)) and not _mentions(annotation, (bool,)):
+                raise ValueError("a boolean is not a number")
+        return v
 
     @field_validator("*", mode="after")
     @classmethod

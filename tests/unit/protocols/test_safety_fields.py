@@ -47,8 +47,8 @@ def test_redefined_fields_keep_their_mark(model) -> None:  # noqa: ANN001
 
 
 @pytest.mark.parametrize("model", MODELS, ids=lambda m: m.__name__)
-@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, 5e-324])
-def test_every_float_field_refuses_non_finite_and_subnormal(model, bad) -> None:  # noqa: ANN001
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, 5e-324, True, False])
+def test_every_float_field_refuses_non_finite_subnormal_and_booleans(model, bad) -> None:  # noqa: ANN001
     floats = [n for n, f in model.model_fields.items() if "float" in str(f.annotation)]
     assert floats, model.__name__
     for name in floats:
