@@ -10,7 +10,13 @@ carry timing jitter and occasional, isolated drop-outs (never two in a row).
 
 Actuators (written by the runner through ``write``, already limited):
 
-* ``gait_speed_m_s`` -- treadmill and reference-gait speed, 0 = standing (rest phase); safe value 0.
+* ``gait_speed_m_s`` -- treadmill and reference-gait speed, 0 = standing (rest phase); safe value 0.  The
+  orthosis drives move the legs along the reference gait at this speed, so it is the command that acts on the
+  patient: its ``patient_channels`` are the four drive forces, and the runner's force governor slows the gait
+  (at the speed's own rate limit, never a sudden stop) as the largest of them approaches
+  ``DRIVE_FORCE_CEILING_N`` or the limit a protocol declares.  Measured for the ceiling: 530 N at most over a
+  ``max_effort`` and a ``set`` session (lokomat_s1, s2), so the ceiling's band (from 960 N) is not reached in
+  an ordinary session; no hard cap (the drive forces are not proportional to the speed).
 * ``target_work_rate_w`` -- the target shown on the patient display; 0 means "walk passively".  A target
   far above the subject's capacity (e.g. the top of its range) asks for a maximal effort.
 * ``estimate_work_rate_w`` -- the work-rate estimate the display shows (the protocol's estimator output).
@@ -61,6 +67,9 @@ from sim_devices.lokomat.strap_fitting import StrapFitting, draw_fitting
 from sim_devices.lokomat.subject import NormalDraws, SubjectParams, VirtualSubject
 
 FAULT_KINDS = ("silent", "stuck", "out_of_range")
+#: the orthosis drives' ceiling of force on the patient's legs (N): the governor's limit unless a protocol
+#: declares a lower one
+DRIVE_FORCE_CEILING_N = 1200.0
 NOMINAL_SPEED_M_S = 0.5  # 1.8 km/h, a usual Lokomat speed for incomplete SCI
 MAX_SAMPLE_RATE_HZ = 100.0
 
@@ -145,7 +154,10 @@ class LokomatStation:
             title=title,
             streams=(StreamSpec(ORTHOSIS_STREAM, sample_rate_hz, _channels(), max_dropout_fraction=0.02),),
             actuators=(
-                ActuatorSpec("gait_speed_m_s", "m/s", 0.0, 0.9, 0.0, max_rate_per_s=0.1),
+                ActuatorSpec("gait_speed_m_s", "m/s", 0.0, 0.9, 0.0, max_rate_per_s=0.1,
+                             patient_channels=tuple(f"{ORTHOSIS_STREAM}.{ch}" for leg in LEGS
+                                                    for ch in (leg.hip_force, leg.knee_force)),
+                             patient_limit=DRIVE_FORCE_CEILING_N),
                 ActuatorSpec("target_work_rate_w", "W", 0.0, 500.0, 0.0),
                 ActuatorSpec("estimate_work_rate_w", "W", -200.0, 500.0, 0.0),
                 ActuatorSpec("estimate_visible", "1", 0.0, 1.0, 0.0),

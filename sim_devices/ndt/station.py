@@ -2,9 +2,13 @@
 
 Hardware modelled:
 
-- two rope drives (left/right ASIS): stepper motor -> rope -> load cell, each a plant drawn from the family around
-  G0 (:mod:`sim_devices.ndt.rope_drive`), commanded in kHz of step pulses (actuators ``left_motor_rate_khz``,
-  ``right_motor_rate_khz``: +-10 kHz, at most 200 kHz/s change, safe value 0);
+- two rope drives (left/right ASIS): stepper motor -> rope -> load cell, each a plant drawn from the family
+  around G0 (:mod:`sim_devices.ndt.rope_drive`), commanded in kHz of step pulses (actuators
+  ``left_motor_rate_khz``, ``right_motor_rate_khz``: +-10 kHz, at most 200 kHz/s change, safe value 0).  Each
+  acts on the patient through its load cell (``patient_channels``): the runner's force governor keeps the rope
+  force below the patient's limit, with the command's contribution capped at limit / 5.43 lb per kHz (the
+  largest DC gain of the plant family, whose step responses do not overshoot it) and a device ceiling of 40 lb
+  (``ROPE_FORCE_CEILING_LB``);
 - two DPM-3 load cells (Table I): read at 60 Hz, resolution +-0.02 % of full scale (0.01 lb), white noise
   (0.02 lb SD, chosen: Table I gives no noise figure), a tare offset from the rope's preload, slow drift;
   50 lb full scale: the reading clips at +-50 lb and the channel ``<side>_overload`` reads 1 while it does.
@@ -37,7 +41,14 @@ import numpy as np
 from pydantic import BaseModel, Field
 
 from backend.domain.devices.base import ActuatorSpec, ChannelSpec, Sample, StationInfo, StreamSpec
-from sim_devices.ndt.rope_drive import FAMILY_SD, RopeDrive, RopePlant, sample_plant
+from sim_devices.ndt.rope_drive import (
+    FAMILY_SD,
+    FAMILY_TRUNCATE_SD,
+    G0_GAIN,
+    RopeDrive,
+    RopePlant,
+    sample_plant,
+)
 from sim_devices.ndt.therapist import TherapistParams, VirtualTherapist
 from sim_devices.ndt.walker import HELEN_HAYES_MARKERS, HemipareticWalker, WalkerParams
 
@@ -52,6 +63,10 @@ MOCAP_RESOLUTION_MM = 0.015
 MOTOR_LIMIT_KHZ = 10.0
 MOTOR_RATE_LIMIT_KHZ_S = 200.0
 FAULT_KINDS = ("silent", "stuck", "out_of_range")
+#: the rope drive's own ceiling of the force on the patient (the governor's limit if no protocol declares one)
+ROPE_FORCE_CEILING_LB = 40.0
+#: the largest steady-state rope force per kHz over the plant family (gain at +2.5 SD)
+ROPE_GAIN_MAX_LB_PER_KHZ = G0_GAIN * math.exp(FAMILY_TRUNCATE_SD * FAMILY_SD)
 
 LOAD_CELLS = StreamSpec(
     "load_cells",
@@ -73,7 +88,10 @@ MOCAP = StreamSpec(
     max_dropout_fraction=0.03,
 )
 ACTUATORS = tuple(
-    ActuatorSpec(f"{side}_motor_rate_khz", "kHz", -MOTOR_LIMIT_KHZ, MOTOR_LIMIT_KHZ, 0.0, MOTOR_RATE_LIMIT_KHZ_S)
+    ActuatorSpec(f"{side}_motor_rate_khz", "kHz", -MOTOR_LIMIT_KHZ, MOTOR_LIMIT_KHZ, 0.0,
+                 MOTOR_RATE_LIMIT_KHZ_S,
+                 patient_channels=(f"load_cells.{side}_force_lb",), patient_limit=ROPE_FORCE_CEILING_LB,
+                 gain_per_unit=ROPE_GAIN_MAX_LB_PER_KHZ, one_sided=True)
     for side in SIDES
 )
 NDT_INFO = StationInfo("ndt", "NDT rope trainer (2 rope drives, 2 load cells, motion capture)",

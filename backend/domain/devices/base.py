@@ -67,6 +67,18 @@ class ActuatorSpec:
     Every command the runner writes is clamped to ``[low, high]`` and its change per second to
     ``max_rate_per_s`` (``None``: unlimited) by the safety supervisor before it reaches the station.
     ``safe_value`` is what the actuator is set to on e-stop, fault or end of session.
+
+    An actuator that acts on the patient (a rope's tension, an orthosis drive's force, a stimulator's evoked
+    force) names the channels that measure that action in ``patient_channels`` (``"stream.channel"``); the
+    supervisor's force governor (``backend.domain.runner.force_governor``) then shrinks its commands as the
+    reading approaches the patient's limit, so that the limit is not overrun (the protocol declares the limit,
+    a :class:`PatientLimit`; ``patient_limit`` is the device's own ceiling, used when it declares none).
+    ``gain_per_unit`` is the largest steady-state change of that reading per unit of command over the devices
+    of this kind (an upper bound: lb per kHz of a rope drive): the governor caps the command's contribution to
+    ``limit / gain_per_unit`` (``None``: the reading is not proportional to the command, no cap).
+    ``one_sided``: only commands above ``safe_value`` raise the reading's magnitude (a rope only pulls, a
+    treadmill only walks forwards); ``False``: both signs do (a torque), and the governor acts on the reading
+    in the command's direction.
     """
 
     name: str
@@ -75,6 +87,27 @@ class ActuatorSpec:
     high: float
     safe_value: float = 0.0
     max_rate_per_s: float | None = None
+    patient_channels: tuple[str, ...] = ()
+    patient_limit: float | None = None
+    gain_per_unit: float | None = None
+    one_sided: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class PatientLimit:
+    """A protocol's limit of what one actuator may exert on this patient, in the unit of its patient channels.
+
+    ``band``: the margin below ``limit`` in which the governor shrinks the admissible command linearly to the
+    safe value (``None``: a fifth of the limit).  ``offset`` is subtracted from every reading first (the
+    channel's tare, known to the protocol after its tare phase).  ``channels`` overrides the actuator's
+    ``patient_channels``. A limit above the device's ``patient_limit`` is taken at the device's.
+    """
+
+    actuator: str
+    limit: float
+    band: float | None = None
+    offset: float = 0.0
+    channels: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True, slots=True)

@@ -15,6 +15,14 @@ A phase due to end (duration, the protocol's ``end_phase``, or a person's advanc
 the protocol's ``phase_may_end`` agrees; long computations (model fits) go to ``offload``, a worker thread under RealClock
 (at the loop's own real-time priority, see ``_worker_priority``), so no tick waits for them.
 
+Patient limits: the protocol may declare them (``patient_limits()`` on its run, asked at the start and at
+every phase start); the supervisor's force governor applies them to every command (``force_governor``), and
+what it did is recorded per tick as the ``governor`` stream (fraction of each command let through), a
+``governor`` event per engagement and ``force_governor`` in the results.  A protocol may refuse a person's
+"next phase" while the next phase cannot start safely (``advance_refusal(phase, next_phase, ctx)`` on its run
+returns the reason): the command then raises :class:`CommandRefused` (the API's 409) and the reason is shown
+live.
+
 E-stop acts twice: the caller's thread calls ``station.safe()`` at once, and the loop, at its next tick (within one
 control period), writes safe commands and ends the session ``aborted`` with reason ``estop``.
 """
@@ -46,6 +54,7 @@ from backend.domain.runner.documents import (
     StateDoc,
     Subscriber,
 )
+from backend.domain.runner.force_governor import admitted_channels
 from backend.domain.runner.lifecycle import LifecycleError, SessionState, check
 from backend.domain.runner.supervisor import Fault, SafetySupervisor
 from backend.domain.runner.timing import loop_timing
@@ -63,8 +72,27 @@ STALL_EVENT_S = 0.010
 STALL_EVENT_EVERY_S = 10.0
 
 
+#: the governor counts as engaged on a tick that let less than this fraction of a command through
+GOVERNOR_ENGAGED = 0.999
+#: an engagement ends after this long without the governor reducing the command (session time)
+GOVERNOR_RELEASE_S = 1.0
+#: a new engagement raises an alarm if the last alarm for that actuator is older than this (else an event)
+GOVERNOR_ALARM_EVERY_S = 30.0
+
+
 class StationLatched(Exception):
     """The station's supervisor holds a latched fault or e-stop: a person must re-arm it first."""
+
+
+class CommandRefused(LifecycleError):
+    """The protocol refuses a command the state would allow (e.g. "next phase" into B before the calibration B
+    needs is done); the message says why (the API answers 409 with it)."""
+
+    def __init__(self, command: str, state: SessionState, reason: str) -> None:
+        Exception.__init__(self, reason)
+        self.command = command
+        self.state = state
+        self.reason = reason
 
 
 class _StreamBuffer:
@@ -193,6 +221,16 @@ class SessionRunner:
                     tuple(ChannelSpec(a.name, a.unit, a.low, a.high) for a in station.info.actuators),
                 )
             )
+            governed = self.supervisor.governor.governed
+            if governed:
+                streams.append(StreamSpec("governor", self.control_rate_hz, tuple(
+                    ChannelSpec(name, "fraction", 0.0, 1.0)
+                    for name in admitted_channels(dict.fromkeys(governed, 1.0)))))
+        #: force governor: actuator -> open engagement {t0, last_t, lowest}; per actuator totals, alarm times
+        self._gov_open: dict[str, dict[str, float]] = {}
+        self._gov_totals: dict[str, dict[str, float]] = {}
+        self._gov_alarm_t: dict[str, float] = {}
+        self._gov_described: dict[str, Any] | None = None
         names = [s.name for s in streams]
         if len(set(names)) != len(names):
             raise ValueError(f"duplicate stream names {names}")
@@ -234,6 +272,10 @@ class SessionRunner:
         """Queue a lifecycle command; raises LifecycleError when the current state does not allow it."""
         with self._state_lock:
             check(name, self.state)
+            if name == "advance":
+                why = self._advance_refusal()
+                if why is not None:
+                    raise CommandRefused(name, self.state, why)
             if name == "start":
                 self._start_thread()
                 return
@@ -368,8 +410,10 @@ class SessionRunner:
         station.start(0.0)
         sup.start(0.0)
         run.on_start(self)
+        self._declare_patient_limits()
         self._phase_started()
         cmd_buf = self._buffers.get("commands")
+        gov_buf = self._buffers.get("governor")
         realtime = self.clock.realtime
         next_flush_wall = time.monotonic() + self.batch_s
         next_flush_t = 10.0  # SimClock: also flush every 10 s of session time
@@ -445,6 +489,8 @@ class SessionRunner:
                     station.write(t, period, limited)
                     if cmd_buf is not None:
                         cmd_buf.add(t, limited)
+                    if gov_buf is not None:
+                        self._governor_tick(t, gov_buf)
             except DeviceError as exc:
                 self._safe_quietly()
                 sup.trip(Fault("device_error", str(exc), None, t))
@@ -488,6 +534,10 @@ class SessionRunner:
                 self._set_state(SessionState.RUNNING, None, user)
                 self.run.on_resume(self)
             elif name == "advance":
+                why = self._advance_refusal()
+                if why is not None:  # the protocol's state changed since the command was accepted
+                    self.event("command", f"advance refused: {why}", {"refused": True}, user_id=user)
+                    continue
                 if self._pending_end is None:
                     self._pending_end = ("advanced by user", user)
                 if not self._end_phase_when_ready():
@@ -503,6 +553,82 @@ class SessionRunner:
         self.event("phase", f"phase {phase.name} started", {"phase": phase.name, "index": self.phase_index})
         self._emit(StateDoc(self.session_id, self.state.value, phase.name, self.t_s))
         self.run.on_phase_start(phase, self)
+        self._declare_patient_limits()
+
+    # -- force governor and refusals (see the module docstring) ----------------------------------------------
+    def _declare_patient_limits(self) -> None:
+        """Hand the protocol's patient limits to the supervisor's force governor (an event when they
+        change)."""
+        declared = getattr(self.run, "patient_limits", None)
+        if callable(declared):
+            self.supervisor.declare_patient_limits(declared())
+        gov = self.supervisor.governor
+        if not gov.governed:
+            return
+        described = gov.describe()
+        if described != self._gov_described:
+            self._gov_described = described
+            limits = ", ".join(f"{a} <= {r['limit']:g} on {'/'.join(r['channels'])} ({r['source']})"
+                               for a, r in described.items())
+            self.event("setting", f"force governor: {limits or 'no limits'}", {"force_governor": described})
+
+    def _advance_refusal(self) -> str | None:
+        """The protocol's reason not to advance now (``advance_refusal`` on its run), or None."""
+        hook = getattr(self.run, "advance_refusal", None)
+        if not callable(hook) or self.phase_index >= len(self.phases):
+            return None
+        nxt = self.phases[self.phase_index + 1] if self.phase_index + 1 < len(self.phases) else None
+        return hook(self.phases[self.phase_index], nxt, self)
+
+    def _governor_tick(self, t: float, buf: _StreamBuffer) -> None:
+        """Record what the governor let through this tick; open and close its engagements (events, alarm)."""
+        gov = self.supervisor.governor
+        admitted = gov.admitted
+        buf.add(t, admitted_channels(admitted))
+        if not self._gov_open and min(admitted.values()) >= GOVERNOR_ENGAGED:
+            return  # the usual tick: nothing reduced, no engagement open
+        for name, frac in admitted.items():
+            ep = self._gov_open.get(name)
+            if frac < GOVERNOR_ENGAGED:
+                tot = self._gov_totals.setdefault(
+                    name, {"engaged_s": 0.0, "engagements": 0, "lowest_admitted": 1.0})
+                tot["engaged_s"] += self.period_s
+                tot["lowest_admitted"] = min(tot["lowest_admitted"], frac)
+                if ep is None:
+                    tot["engagements"] += 1
+                    self._gov_open[name] = {"t0": t, "last_t": t, "lowest": frac}
+                    rule = gov.rules[name]
+                    y = gov.reading[name]
+                    seen = "no reading yet" if y is None else f"reading {y:.2f}"
+                    where = ", ".join(f"{s}.{c}" for s, c in rule.channels)
+                    msg = (f"force governor reduced {name} to {100 * frac:.0f} % of its command ({seen}, "
+                           f"limit {rule.limit:g} on {where})")
+                    if t - self._gov_alarm_t.get(name, -math.inf) >= GOVERNOR_ALARM_EVERY_S:
+                        self._gov_alarm_t[name] = t
+                        self.alarm("medium", "force_governor", msg)
+                    else:
+                        self.event("governor", msg, {"actuator": name, "admitted": round(frac, 4)})
+                else:
+                    ep["last_t"] = t
+                    if frac < ep["lowest"]:
+                        ep["lowest"] = frac
+            elif ep is not None and t - ep["last_t"] >= GOVERNOR_RELEASE_S:
+                del self._gov_open[name]
+                held = ep["last_t"] - ep["t0"]
+                self.event("governor", f"force governor released {name} after {held:.2f} s "
+                           f"(lowest {100 * ep['lowest']:.0f} % of the command)",
+                           {"actuator": name, "duration_s": round(ep["last_t"] - ep["t0"], 4),
+                            "lowest_admitted": round(ep["lowest"], 4)})
+
+    def _governor_summary(self) -> dict[str, Any]:
+        gov = self.supervisor.governor
+        out: dict[str, Any] = {}
+        for name in gov.governed:
+            tot = self._gov_totals.get(name, {"engaged_s": 0.0, "engagements": 0, "lowest_admitted": 1.0})
+            out[name] = {"engaged_s": round(tot["engaged_s"], 4), "engagements": int(tot["engagements"]),
+                         "lowest_admitted": round(tot["lowest_admitted"], 4),
+                         "rule": gov.rules[name].describe() if name in gov.rules else None}
+        return out
 
     def _end_phase_when_ready(self) -> bool:
         """End the pending phase if the protocol lets it; False when that ended the session."""
@@ -557,6 +683,8 @@ class SessionRunner:
             results = {"error": f"results could not be computed: {exc}", "partial": True}
         if self.clock.realtime and self.lateness_s:
             results = {**results, "loop_timing": loop_timing(self.lateness_s, self.period_s)}
+        if self.supervisor.governor.governed:
+            results = {**results, "force_governor": self._governor_summary()}
         self.results_data = results
         self._flush()
         self._publish_live()

@@ -1,11 +1,17 @@
 """Safety supervisor: command limits, sensor watchdogs, range checks and the latched fault.
 
-The supervisor sits between the controllers and the station: every command goes through :meth:`limit`
-(clamp to the actuator's range, then to its maximal rate of change); every batch of samples goes through
-:meth:`observe` (values outside a channel's physical range, NaN, and streams silent for more than
-``watchdog_periods`` of their periods raise a fault).  A fault *latches*: from then on :meth:`limit` returns
-only safe values until a person calls :meth:`rearm` (the runner ends the session as ``faulted``; the latch
-lives on the station's supervisor so the next session on that station cannot start before re-arming).
+The supervisor sits between the controllers and the station: every command goes through :meth:`limit` (clamp
+to the actuator's range, then the force governor for actuators that act on the patient, then the maximal rate
+of change); every batch of samples goes through :meth:`observe` (values outside a channel's physical range,
+NaN, and streams silent for more than ``watchdog_periods`` of their periods raise a fault).  A fault
+*latches*: from then on :meth:`limit` returns only safe values until a person calls :meth:`rearm` (the runner
+ends the session as ``faulted``; the latch lives on the station's supervisor so the next session on that
+station cannot start before re-arming).
+
+The force governor (:mod:`backend.domain.runner.force_governor`) keeps what an actuator exerts on the patient
+below the patient's limit *before* it happens; the protocols' own over-limit checks (fault after the fact)
+stay as the second line.  Its limits are reset to the devices' ceilings by :meth:`start` and declared by the
+runner from the protocol (:meth:`declare_patient_limits`).
 """
 
 from __future__ import annotations
@@ -15,7 +21,8 @@ import threading
 from dataclasses import dataclass
 from typing import Iterable, Mapping
 
-from backend.domain.devices.base import Sample, StationInfo
+from backend.domain.devices.base import PatientLimit, Sample, StationInfo
+from backend.domain.runner.force_governor import ForceGovernor
 
 
 @dataclass(frozen=True, slots=True)
@@ -35,6 +42,7 @@ class SafetySupervisor:
         self._last_cmd: dict[str, float] = {a.name: a.safe_value for a in info.actuators}
         self._last_sample_t: dict[str, float] = {}
         self._start_t: float = 0.0
+        self.governor = ForceGovernor(info)
         #: stream -> channel -> (low, high)
         self._ranges: dict[str, dict[str, tuple[float, float]]] = {
             s.name: {c.name: (c.low, c.high) for c in s.channels} for s in info.streams
@@ -66,8 +74,14 @@ class SafetySupervisor:
     def safe_commands(self) -> dict[str, float]:
         return {a.name: a.safe_value for a in self.info.actuators}
 
+    def declare_patient_limits(self, limits: Iterable[PatientLimit]) -> None:
+        """The protocol's patient limits for the force governor (ValueError for an actuator it cannot
+        govern)."""
+        self.governor.declare(limits)
+
     def limit(self, commands: Mapping[str, float], period_s: float) -> dict[str, float]:
-        """Clamp every command to its actuator's range and rate; unknown names are rejected (ValueError).
+        """Clamp every command to its actuator's range, the patient's limit (force governor) and its rate;
+        unknown names are rejected (ValueError).
 
         Actuators the caller leaves out hold their last command.  While a fault is latched the answer is the
         safe values, whatever was asked.
@@ -77,12 +91,15 @@ class SafetySupervisor:
             self._last_cmd.update(out)
             return out
         out: dict[str, float] = {}
+        govern = self.governor.govern
         for spec in self.info.actuators:
             prev = self._last_cmd[spec.name]
             value = commands.get(spec.name, prev)
             if not math.isfinite(value):
                 value = spec.safe_value
             value = min(max(value, spec.low), spec.high)
+            if spec.patient_channels:
+                value = govern(spec.name, value, period_s)
             if spec.max_rate_per_s is not None:
                 step = spec.max_rate_per_s * period_s
                 value = min(max(value, prev - step), prev + step)
@@ -97,9 +114,14 @@ class SafetySupervisor:
     def start(self, t_s: float) -> None:
         self._start_t = t_s
         self._last_sample_t = {s.name: t_s for s in self.info.streams}
+        self.governor.reset()
 
     def observe(self, samples: Iterable[Sample], t_s: float) -> Fault | None:
-        """Check a batch of new samples and every stream's silence at session time ``t_s``."""
+        """Check a batch of new samples and every stream's silence at session time ``t_s``; the force governor
+        takes its readings from them."""
+        if not isinstance(samples, (list, tuple)):
+            samples = list(samples)
+        self.governor.observe(samples)
         ranges_of = self._ranges
         for smp in samples:
             self._last_sample_t[smp.stream] = smp.t_s
