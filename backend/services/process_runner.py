@@ -25,6 +25,7 @@ from typing import Any, Mapping, Sequence
 
 from backend.domain.runner.documents import Document, LiveDoc, RunStop, StateDoc, Subscriber
 from backend.domain.runner.lifecycle import LifecycleError, SessionState, check
+from backend.domain.runner.runner import CommandRefused
 
 log = logging.getLogger(__name__)
 _CTX = mp.get_context("spawn")  # never fork a multi-threaded web server
@@ -204,11 +205,16 @@ class ProcessRunner:
         self._proc: Any = None
         self._cmd_conn: Any = None
         self._pending_events: list[tuple] = []
+        #: the protocol's reason not to advance now, from the child's latest live frame (``advance_blocked``)
+        self._advance_blocked: str | None = None
 
     # -- interface used by the session manager ---------------------------------------------------------
     def command(self, name: str, user_id: int | None = None, **data: Any) -> None:
         with self._lock:
             check(name, self.state)
+            if name == "advance" and self._advance_blocked:
+                # the child's loop refuses it too (an event): this answers the caller with the reason (409)
+                raise CommandRefused(name, self.state, self._advance_blocked)
             if name == "start":
                 self._spawn()
                 self.state = SessionState.RUNNING
@@ -274,6 +280,7 @@ class ProcessRunner:
             self._phase = f["phase"]
             self._phase_elapsed = f["phase_elapsed_s"]
             self._phase_duration = f["phase_duration_s"]
+            self._advance_blocked = (f.get("live") or {}).get("advance_blocked")
         elif isinstance(doc, RunStop):
             self.state = SessionState(doc.state)
             self.reason = doc.reason

@@ -20,10 +20,17 @@ In the loop (250 Hz by default, see ``backend.domain.control.ndt_force_loop`` fo
   (section III: dominant frequency, mean maxima/minima, timing after the opposite heel strike) is extracted and used
   by a following trainer B, and stored on the patient.
 
-Safety: the actuators are rate- and range-limited by the supervisor; a rope force more than ``over_limit_margin_lb``
-above the limit for 0.25 s faults the session (ropes released); a load cell at its 50 lb full scale raises the
-overload flag, which the supervisor treats as out of range (fault, ropes released); the e-stop and the load-cell
-watchdog release the ropes.
+Safety: a trainer B cannot start before the live gait detector is calibrated and has seen
+``MIN_STRIDES_FOR_B`` strides (the phase-locked profile and the stride frequency need them; started earlier,
+the profile switched on mid-B as a step that drove the ropes to 23.5-29 lb against a 20 lb limit): a person's
+"next phase" into it is refused with the reason (``advance_refusal``, the API's 409; shown live as
+``advance_blocked``), and A's end is held until then (at most ``B_HOLD_MAX_S``, then a fault).  The rope force
+limit is declared to the runner's force governor (``patient_limits``: per rope, on its load cell, minus the
+tare), which shrinks the motor command in a band below the limit and caps its contribution, so the limit is
+not overrun; the actuators are rate- and range-limited by the supervisor; a rope force more than
+``over_limit_margin_lb`` above the limit for 0.25 s still faults the session (ropes released: the second
+line); a load cell at its 50 lb full scale raises the overload flag, which the supervisor treats as out of
+range (fault, ropes released); the e-stop and the load-cell watchdog release the ropes.
 
 Results: per phase mean/SD/n of both indices from the offline Zeni detection of the whole block (the live detector
 is for display), Table II layout with improvement marks, the Fig. 8 per-cycle series, force tracking RMSE per side
@@ -50,7 +57,7 @@ from backend.domain.analysis.force_profile import (
 from backend.domain.analysis.gait_events import detect_gait_events
 from backend.domain.analysis.live_gait import LiveAxes, LiveGaitEvents
 from backend.domain.control.ndt_force_loop import RopeForceLoop, design_force_loop
-from backend.domain.devices.base import ChannelSpec, Sample, StationInfo, StreamSpec
+from backend.domain.devices.base import ChannelSpec, PatientLimit, Sample, StationInfo, StreamSpec
 from backend.domain.protocols.base import (
     SAFETY,
     Phase,
@@ -66,6 +73,10 @@ GUIDE_SUFFIX = {"therapist": "th", "trainer": "tr"}
 #: markers the analysis needs (heels, toes, pelvis); the rest of the Helen Hayes set is not buffered
 ANALYSIS_MARKERS = ("LHEE", "RHEE", "LTOE", "RTOE", "SACR", "LPSI", "RPSI", "LASI", "RASI")
 CALIBRATION_S = 10.0  # walking needed before the live detector's axes are found
+#: strides the live detector must have seen before a trainer B may start (``_recent_stride_s`` needs as many)
+MIN_STRIDES_FOR_B = 6
+#: the longest A is held on past its end waiting for that calibration; then the session faults
+B_HOLD_MAX_S = 120.0
 DEFAULT_FORCE_LIMIT_LB = 15.0
 
 
@@ -141,7 +152,11 @@ class AbaGaitRun(ProtocolRun):
         mocap = station.stream("mocap")
         present = {c.name[: -len("_x_mm")] for c in mocap.channels if c.name.endswith("_x_mm")}
         self.markers = [m for m in ANALYSIS_MARKERS if m in present]
-        self.u_limit = {s: station.actuator(f"{s}_motor_rate_khz").high for s in SIDES}
+        # the force loop saturates where the force governor caps the motor command (limit / the drive's
+        # largest gain): its anti-windup then knows the command it really gets (measured: with the +-10 kHz
+        # actuator range as its limit, the loop wound up against the governor's cap and held the rope at the
+        # band for 50 s)
+        self.u_limit = {s: self._motor_cap(station, s) for s in SIDES}
         self.mocap = _Buffer([f"{m}_{a}_mm" for m in self.markers for a in "xyz"])
         self.forces = _Buffer(["left", "right", "left_ref", "right_ref"])
         self.tare = {s: [0.0, 0] for s in SIDES}
@@ -173,6 +188,9 @@ class AbaGaitRun(ProtocolRun):
         self.loop_design: dict[str, Any] | None = None
         self.b_window: tuple[float, float] | None = None
         self.analysis_errors: list[str] = []
+        self.next_phase: Phase | None = phases[0] if phases else None
+        self.hold_since: float | None = None
+        self.blocked_shown: str | None = None
 
     # -- streams ---------------------------------------------------------------------------------------
     def derived_streams(self) -> Sequence[StreamSpec]:
@@ -196,9 +214,88 @@ class AbaGaitRun(ProtocolRun):
     def _part(phase: Phase) -> str:
         return phase.name.split("_")[0]
 
+    # -- safety: patient limits and phase-B gating --------------------------------------------------------
+    def _motor_cap(self, station: StationInfo, side: str) -> float:
+        spec = station.actuator(f"{side}_motor_rate_khz")
+        if spec.gain_per_unit:
+            return min(spec.high, float(self.limit_lb) / spec.gain_per_unit)
+        return spec.high
+
+    def patient_limits(self) -> list[PatientLimit]:
+        """The rope force limit for the runner's force governor, per rope on its own load cell (minus its
+        tare)."""
+        return [PatientLimit(f"{s}_motor_rate_khz", float(self.limit_lb), offset=self.offset[s],
+                             channels=(f"load_cells.{s}_force_lb",)) for s in SIDES]
+
+    def _is_trainer_b(self, phase: Phase | None) -> bool:
+        return phase is not None and self._part(phase) == "B" and self._guide_of(phase) == "trainer"
+
+    def b_not_ready(self) -> str | None:
+        """Why a trainer B cannot start yet (the live gait detector's calibration), or None when it can."""
+        if self.live is None:
+            walked = 0.0
+            if self.walk_t0 is not None and len(self.mocap.t):
+                walked = self.mocap.t[-1] - self.walk_t0
+            if self._gait_fit is not None:
+                return "phase B needs the gait detector's calibration: calibrating"
+            return (f"phase B needs the gait detector's calibration: {min(walked, CALIBRATION_S):.0f} of "
+                    f"{CALIBRATION_S:.0f} s of walking recorded")
+        n = self._strides_seen()
+        if n < MIN_STRIDES_FOR_B:
+            return f"phase B needs the gait detector's calibration: {n} of {MIN_STRIDES_FOR_B} strides seen"
+        return None
+
+    def _strides_seen(self) -> int:
+        if self.live is None:
+            return 0
+        n = 0
+        for s in SIDES:
+            hs = self.live.hs[s][-(MIN_STRIDES_FOR_B + 1):]
+            n += sum(1 for a, b in zip(hs, hs[1:]) if 0.5 < b - a < 4.0)
+        return n
+
+    def advance_refusal(self, phase: Phase, next_phase: Phase | None, ctx: RunContext) -> str | None:
+        """The runner asks before a person's "next phase": the tare cannot be skipped (the load cells' zero,
+        which the force governor's readings are taken from, is measured in it); a trainer B is refused until
+        it can start."""
+        if self._part(phase) == "tare":
+            return "the tare phase cannot be skipped: the load cells' zero is measured in it (ropes slack)"
+        return self.b_not_ready() if self._is_trainer_b(next_phase) else None
+
+    def phase_may_end(self, phase: Phase, ctx: RunContext) -> bool:
+        """A phase before a trainer B is held on until B can start (bounded by ``B_HOLD_MAX_S``, then a
+        fault)."""
+        if not self._is_trainer_b(self.next_phase):
+            return True
+        why = self.b_not_ready()
+        if why is None:
+            if self.hold_since is not None:
+                held = ctx.t_s - self.hold_since
+                ctx.event("setting", f"{phase.name} held {held:.1f} s for B's calibration",
+                          {"held_s": round(held, 3)})
+                self.hold_since = None
+            return True
+        if self.hold_since is None:
+            self.hold_since = ctx.t_s
+            ctx.alarm("medium", "phase_held", f"{phase.name} continues: {why}")
+        elif ctx.t_s - self.hold_since > B_HOLD_MAX_S:
+            ctx.fault(f"{why} ({B_HOLD_MAX_S:.0f} s after {phase.name} was due to end)")
+        return False
+
+    def _show_blocked(self, ctx: RunContext) -> None:
+        """Live field ``advance_blocked``: why the Next-phase button cannot advance now (None: it can)."""
+        why = self.advance_refusal(self.phase, self.next_phase, ctx) if self.phase is not None else None
+        if why != self.blocked_shown:
+            self.blocked_shown = why
+            ctx.set_live("advance_blocked", why)
+
     def on_phase_start(self, phase: Phase, ctx: RunContext) -> None:
         self.phase = phase
         self.phase_t0 = ctx.t_s
+        i = self.phases.index(phase) if phase in self.phases else -1
+        self.next_phase = self.phases[i + 1] if 0 <= i < len(self.phases) - 1 else None
+        self.hold_since = None
+        self._show_blocked(ctx)
         part = self._part(phase)
         if phase.name == "A1" or phase.name.startswith("A1_"):
             if self.walk_t0 is None:
@@ -384,6 +481,8 @@ class AbaGaitRun(ProtocolRun):
         self.mocap.add(smp.t_s, smp.values)
         if self.walk_t0 is None:
             return
+        if self.blocked_shown is not None:
+            self._show_blocked(ctx)
         if self.live is None:
             if self._gait_fit is None and smp.t_s - self.walk_t0 >= CALIBRATION_S:
                 self._calibrate_live(smp.t_s, ctx)

@@ -48,6 +48,8 @@ export async function render(main, params) {
     state: session.state, phase: session.phase, phaseElapsed: session.phase_elapsed_s || 0,
     phaseDuration: session.phase_duration_s, t: session.t_s || 0, reason: session.reason,
     lastDataMs: null, frames: 0, transitMinMs: Infinity, skewMs: 0, values: {}, valuesDirty: false,
+    // the protocol's reason why "Next phase" cannot advance now (live frames: live.advance_blocked), or null
+    advanceBlocked: null,
   };
   window.__rehabloop.live = live;
   let socket = null;
@@ -63,6 +65,8 @@ export async function render(main, params) {
     start: btn("start", "Start", "btn btn-primary btn-big"), pause: btn("pause", "Pause"), resume: btn("resume", "Resume", "btn btn-primary btn-big"),
     advance: btn("advance", "Next phase"), abort: btn("abort", "Abort…", "btn btn-danger btn-big"),
   };
+  // why "Next phase" is refused now (e.g. phase B waits for the gait detector's calibration); the button says it too
+  const advanceNote = h("span", { class: "muted", id: "advance-blocked", role: "status", hidden: true });
   const displayBtn = h("button", { type: "button", class: "btn", id: "btn-display" }, "Patient display…");
   const sceneBtn = h("button", { type: "button", class: "btn", id: "btn-scene", "aria-expanded": "false", "aria-controls": "scene-card" }, "Show 3D view");
   const resultsLink = h("a", { class: "btn btn-primary btn-big", id: "results-link", href: `#/sessions/${id}/results`, hidden: true }, "View results");
@@ -86,7 +90,7 @@ export async function render(main, params) {
       h("div", { class: "countdown-box" }, countdown, countdownLabel)),
     timeline,
     h("div", { class: "controls", role: "group", "aria-label": "Session controls" },
-      buttons.start, buttons.pause, buttons.resume, buttons.advance, buttons.abort,
+      buttons.start, buttons.pause, buttons.resume, buttons.advance, advanceNote, buttons.abort,
       h("span", { class: "sep", "aria-hidden": "true" }), displayBtn, sceneBtn, resultsLink,
       h("span", { class: "spacer" }), conn),
     sceneCard,
@@ -131,7 +135,14 @@ export async function render(main, params) {
     const phase = session.phases.find((p) => p.name === live.phase);
     for (const [name, b] of Object.entries(buttons)) {
       let ok = ALLOWED[name].includes(live.state);
-      if (name === "advance") ok = ok && Boolean(phase && phase.manual_advance);
+      if (name === "advance") {
+        ok = ok && Boolean(phase && phase.manual_advance);
+        const why = ok && !ENDED.has(live.state) ? live.advanceBlocked : null;
+        if (why) ok = false;
+        b.title = why || "";
+        advanceNote.textContent = why || "";
+        advanceNote.hidden = !why;
+      }
       b.disabled = !ok;
       b.hidden = (name === "start" && live.state !== "created") || (name === "resume" && live.state !== "paused")
         || (name === "pause" && live.state === "paused");
@@ -236,10 +247,14 @@ export async function render(main, params) {
     live.phaseElapsed = f.phase_elapsed_s;
     for (const a of f.alarms || []) alarms.add(a);
     if (extra) extra.onFrame(f);
+    const blocked = (f.live && f.live.advance_blocked) || null;
     const changed = f.state !== live.state || f.phase !== live.phase;
+    const blockedChanged = blocked !== live.advanceBlocked;
     live.state = f.state;
     live.phase = f.phase;
+    live.advanceBlocked = blocked;
     if (f.reason) live.reason = f.reason;
+    if (blockedChanged && !changed) drawState();
     if (changed) {
       drawState();
       refreshEvents();
