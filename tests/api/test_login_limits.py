@@ -60,6 +60,12 @@ def test_one_client_guessing_many_usernames_is_limited(client, settings) -> None
     assert codes[:limit] == [401] * limit and set(codes[limit:]) == {429}
     r = client.post(LOGIN, json={"username": "admin", "password": "x"})
     assert r.status_code == 429 and int(r.headers["Retry-After"]) > 0
+    for _ in range(20):
+        assert client.post(LOGIN, json={"username": "admin", "password": "x"}).status_code == 429
+    with client.app.state.session_factory() as db:  # refusals audited once per username and client per 5 min
+        limited = db.scalars(select(AuditEntry).where(AuditEntry.action == "login_rate_limited")).all()
+    refused = {f"user{i % 7}" for i in range(limit, limit + 3)} | {"admin"}
+    assert sorted(a.detail["username"] for a in limited) == sorted(refused)
 
 
 def test_limiter_window_and_release() -> None:

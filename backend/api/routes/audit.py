@@ -13,7 +13,7 @@ import time
 from datetime import datetime, timezone
 from typing import Any
 
-from fastapi import APIRouter, HTTPException, Query
+from fastapi import APIRouter, HTTPException, Query, Request
 from pydantic import BaseModel
 from sqlalchemy import select
 from sqlalchemy.orm import Session
@@ -83,7 +83,7 @@ class AuditPage(BaseModel):
 
 
 @router.get("/audit", response_model=AuditPage)
-def read_audit(principal: Admin, db: SessionDep,
+def read_audit(principal: Admin, request: Request, db: SessionDep,
                user_id: int | None = Query(None, ge=1, le=DB_ID_MAX),
                action: list[str] | None = Query(None, max_length=64, description="one or more actions (repeat)"),
                target_type: str | None = Query(None, max_length=32),
@@ -114,6 +114,8 @@ def read_audit(principal: Admin, db: SessionDep,
     rows = db.execute(stmt.order_by(AuditEntry.id.desc()).limit(limit + 1)).all()
     more = len(rows) > limit
     rows = rows[:limit]
+    if audit_read(db, request, principal.id, "audit_read", "audit", None):  # who read the log (once per 5 min)
+        db.commit()
     entries = [AuditOut(id=a.id, at=a.at, user_id=a.user_id, username=name, action=a.action,
                         target_type=a.target_type, target_id=a.target_id, client=a.client, detail=a.detail or {})
                for a, name in rows]

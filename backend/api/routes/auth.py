@@ -31,6 +31,7 @@ from sqlalchemy import select, update
 from backend.api import auth_cache
 from backend.api.deps import CSRF_COOKIE, SESSION_COOKIE, CurrentUser, SessionDep, SettingsDep, audit, client_of
 from backend.api.live import SESSION_ENDED
+from backend.api.routes.audit import audit_read
 from backend.api.schemas.auth import LoginIn, LoginOut, UserOut
 from backend.core.security import DUMMY_HASH, new_token, token_hash, verify_password
 from backend.core.settings import Settings
@@ -151,9 +152,10 @@ def login(body: LoginIn, request: Request, response: Response, db: SessionDep, s
     reserved = limiter_of(request).reserve(limits, settings.login_window_s)
     if not isinstance(reserved, _Reservation):
         wait_s = max(1, int(reserved + 0.999))
-        audit(db, request, None, "login_rate_limited", "user", None, username=body.username,
-              scope=str(limits[0][0][0]) if len(limits) == 1 else "user_or_client")
-        db.commit()
+        # once per username and client per 5 min: a flood of refused guesses must not flood the audit log
+        if audit_read(db, request, None, "login_rate_limited", "user", None, dedup_key=(body.username, client),
+                      username=body.username, scope=str(limits[0][0][0]) if len(limits) == 1 else "user_or_client"):
+            db.commit()
         raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS,
                             f"too many failed logins; try again in {max(1, round(wait_s / 60))} min",
                             {"Retry-After": str(wait_s)})
