@@ -15,6 +15,8 @@ BENCHES: list[tuple[str, list[str]]] = [
     ("bench.bench_ws_latency", ["--clients", "20", "--seconds", "20"]),
     ("bench.bench_loop_lateness", ["--seconds", "60"]),
     ("bench.bench_platform_floor", ["--seconds", "60"]),
+    ("bench.bench_load", []),  # 200 parallel requests x 3 rounds, 500 WebSockets, an e-stop in every burst
+    ("bench.bench_soak", ["--seconds", "300"]),  # memory, descriptors and threads over 5 min of mixed load
 ]
 OPTIONAL = ["bench_priority", "bench_tick_work", "bench_offload", "bench_design", "bench_controllers", "bench_work_rate", "bench_aba_session", "bench_vo2_visit",
             "bench_set_session", "bench_browser_latency"]
