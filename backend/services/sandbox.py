@@ -171,7 +171,10 @@ def _worker_main(conn: Connection, memory_bytes: int, preload: tuple[str, ...]) 
         importlib.import_module(name)
     limit = _address_space_bytes() + memory_bytes
     resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
-    conn.send(("ready", os.getpid()))
+    try:
+        conn.send(("ready", os.getpid()))
+    except OSError:  # the parent gave up on this worker (closed, or start-up too slow)
+        return
     while True:
         try:
             data = conn.recv_bytes()
@@ -282,17 +285,19 @@ class Sandbox:
                 return
             w = _Worker(self.limits)
             self._workers.add(w)
+            self._starting += 1
             self.stats["started"] += 1
         threading.Thread(target=self._wait_ready, args=(w,), name="sandbox-start", daemon=True).start()
 
     def _wait_ready(self, w: _Worker) -> None:
-        if w.wait_ready(self.limits.start_timeout_s):
-            self.stats["ready_s"].append(w.ready_s)
-            with self._lock:
-                if not self._closed:
-                    self._idle.put(w)
-                    return
-        elif not self._closed:
+        ready = w.wait_ready(self.limits.start_timeout_s)
+        with self._lock:
+            self._starting -= 1
+            if ready and not self._closed:
+                self.stats["ready_s"].append(w.ready_s)
+                self._idle.put(w)
+                return
+        if not ready and not self._closed:
             log.error("a sandbox worker did not start (%s)", _signal_name(w.proc.exitcode))
         self._forget(w)
 
@@ -309,14 +314,20 @@ class Sandbox:
         return code
 
     def _acquire(self, deadline: float) -> _Worker:
+        """A live idle worker, waiting until ``deadline`` for a busy one (or longer for one that is starting, up
+        to ``start_timeout_s``: on a loaded machine the imports alone can take more than ``queue_wait_s``)."""
+        start_deadline = time.monotonic() + self.limits.start_timeout_s
         while True:
             try:
                 w = self._idle.get_nowait()
             except queue.Empty:
                 self._spawn()  # no-op when every worker is already there (busy or starting)
                 try:
-                    w = self._idle.get(timeout=max(0.0, deadline - time.monotonic()))
+                    w = self._idle.get(timeout=0.05)
                 except queue.Empty:
+                    now = time.monotonic()
+                    if now < deadline or (self._starting > 0 and now < start_deadline):
+                        continue
                     self.stats["busy"] += 1
                     raise SandboxBusy("every analysis worker is busy; try again shortly",
                                       self.limits.retry_after_s) from None

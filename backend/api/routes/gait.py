@@ -24,8 +24,9 @@ router = APIRouter(prefix="/gait", tags=["gait"])
 MAX_TRIAL_BYTES = 20 * 1024 * 1024
 #: bytes copied from the upload to the spool file at a time
 CHUNK_BYTES = 1024 * 1024
-#: wall-clock time the analysis of one trial may take in its worker (a 20 MB CSV takes a few seconds)
-ANALYSIS_TIMEOUT_S = 60.0
+#: wall-clock time the analysis of one trial may take in its worker: a 20 MB CSV (124 000 frames) takes about 5 s
+#: on a quiet 2-core machine (1.5 s parsing, 3.5 s the stride-period autocorrelation) and up to 30 s under load
+ANALYSIS_TIMEOUT_S = 120.0
 
 
 def _unprocessable(field: str, msg: str) -> HTTPException:
