@@ -1,8 +1,9 @@
 """Schemathesis over the whole OpenAPI document, against the ASGI app (no network), authenticated as an admin.
 
-Every operation gets ``--examples`` generated cases (valid and invalid ones: positive and negative generation),
-each sent in-process and checked by Schemathesis's checks (server errors, response schema conformance, status codes
-and content types documented, invalid data rejected...).  Prints the number of cases and of failures by check.
+Every operation gets ``--examples`` generated cases (valid and invalid ones: positive and negative
+generation), each sent in-process and checked by Schemathesis's checks (server errors, response schema
+conformance, status codes and content types documented, invalid data rejected...).  Prints the number of cases
+and of failures by check.
 
     .venv/bin/python -m bench.bench_fuzz --examples 200 --scenarios 100 --steps 10
 
@@ -25,9 +26,10 @@ import hypothesis
 import hypothesis.errors
 from hypothesis import HealthCheck, Phase, given
 
-#: operations left out: the e-stop latches every station (later starts are then 409 by design, which is right but
-#: stops the fuzz from reaching the rest), logout ends the admin's own login, and the password change would lock
-#: the fuzzer out (as would an admin's password reset of themself: such cases are skipped, see ``_locks_out``)
+#: operations left out: the e-stop latches every station (later starts are then 409 by design, which is right
+#: but stops the fuzz from reaching the rest), logout ends the admin's own login, and the password change
+#: would lock the fuzzer out (as would an admin's password reset of themself: such cases are skipped, see
+#: ``_locks_out``)
 SKIPPED = {("POST", "/api/v1/estop"), ("POST", "/api/v1/auth/logout"), ("POST", "/api/v1/users/me/password")}
 
 
@@ -39,7 +41,7 @@ def _locks_out(case: Any, admin_id: int | None) -> bool:
 
 @dataclass
 class FuzzCounts:
-    """What a run found: cases sent, answers by status class, failures by check title (with one example each)."""
+    """What a run found: cases sent, answers by status class, failures by check title (one example each)."""
 
     cases: int = 0
     operations: int = 0
@@ -77,7 +79,7 @@ def _failures_of(exc: BaseException) -> list[BaseException]:
 
 def run_fuzz(app: Any, headers: dict[str, str], examples: int, *, seed: int = 0,
              include: Callable[[str, str], bool] | None = None) -> FuzzCounts:
-    """Send ``examples`` generated cases per operation (half valid, half invalid) and count what the checks say."""
+    """Send ``examples`` generated cases per operation (half valid, half invalid); count the failures."""
     admin_id = getattr(app.state, "fuzz_admin_id", None)
     import schemathesis
     from schemathesis import GenerationMode
@@ -131,11 +133,12 @@ def run_fuzz(app: Any, headers: dict[str, str], examples: int, *, seed: int = 0,
     return counts
 
 
-def run_stateful(app: Any, headers: dict[str, str], scenarios: int, steps: int, *, seed: int = 0) -> FuzzCounts:
+def run_stateful(app: Any, headers: dict[str, str], scenarios: int, steps: int, *,
+                 seed: int = 0) -> FuzzCounts:
     """Schemathesis's stateful run: sequences of calls along the links it infers between operations (a created
-    patient's id into ``GET /patients/{id}``, a session's into ``/start``...), every answer checked; counted like
-    :func:`run_fuzz`.  "Schema-valid request rejected" is left out of the checks here (see the test's docstring):
-    one such 422 would otherwise end each scenario."""
+    patient's id into ``GET /patients/{id}``, a session's into ``/start``...), every answer checked; counted
+    like :func:`run_fuzz`.  "Schema-valid request rejected" is left out of the checks here (see the test's
+    docstring): one such 422 would otherwise end each scenario."""
     import schemathesis
     from hypothesis.stateful import run_state_machine_as_test
     from schemathesis.specs.openapi.checks import positive_data_acceptance
@@ -179,7 +182,8 @@ def run_stateful(app: Any, headers: dict[str, str], scenarios: int, steps: int, 
 
 
 def make_app(tmp: Path, **overrides: Any) -> tuple[Any, dict[str, str]]:
-    """A fresh migrated database with an admin, a patient, and an app on it; returns (app, admin bearer headers).
+    """A fresh migrated database with an admin, a patient, and an app on it; returns (app, admin bearer
+    headers).
 
     Rate limits are lifted (the fuzz is one client sending hundreds of requests a second)."""
     from fastapi.testclient import TestClient
@@ -202,7 +206,8 @@ def make_app(tmp: Path, **overrides: Any) -> tuple[Any, dict[str, str]]:
     engine.dispose()
     kwargs: dict[str, Any] = {"database_url": url, "var_dir": tmp / "var", "secret_key": "fuzz",
                               "viser_enabled": False, "realtime_runner": "thread"}
-    for name, value in (("rate_limit_expensive", "100000/minute"), ("rate_limit_session_create", "100000/minute"),
+    for name, value in (("rate_limit_expensive", "100000/minute"),
+                        ("rate_limit_session_create", "100000/minute"),
                         ("login_max_failures", 100)):
         if name in Settings.model_fields:
             kwargs[name] = value
@@ -222,14 +227,16 @@ def make_app(tmp: Path, **overrides: Any) -> tuple[Any, dict[str, str]]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--examples", type=int, default=200, help="cases per operation (half valid, half invalid)")
+    ap.add_argument("--examples", type=int, default=200,
+                    help="cases per operation (half valid, half invalid)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--scenarios", type=int, default=100, help="stateful scenarios (0: no stateful run)")
     ap.add_argument("--steps", type=int, default=10, help="calls per stateful scenario, at most")
     args = ap.parse_args()
     runs = [("stateless", lambda app, h: run_fuzz(app, h, args.examples, seed=args.seed))]
     if args.scenarios:
-        runs.append(("stateful", lambda app, h: run_stateful(app, h, args.scenarios, args.steps, seed=args.seed)))
+        runs.append(("stateful",
+                     lambda app, h: run_stateful(app, h, args.scenarios, args.steps, seed=args.seed)))
     for name, run in runs:
         with tempfile.TemporaryDirectory() as tmp:
             app, headers = make_app(Path(tmp))

@@ -38,9 +38,9 @@ STATIC_DIR = PROJECT_ROOT / "frontend_static"
 class BodySizeLimit:
     """Pure ASGI middleware: refuse bodies over ``max_bytes`` (413) before they are read into memory.
 
-    A declared ``Content-Length`` over the limit is refused at once; a chunked body (no length) is counted as it
-    arrives and refused when it passes the limit.  That refusal is raised from ``receive`` as an HTTPException,
-    which FastAPI's body parsing passes through (any other exception there becomes a 400)."""
+    A declared ``Content-Length`` over the limit is refused at once; a chunked body (no length) is counted as
+    it arrives and refused when it passes the limit.  That refusal is raised from ``receive`` as an
+    HTTPException, which FastAPI's body parsing passes through (any other exception there becomes a 400)."""
 
     def __init__(self, app, max_bytes: int) -> None:  # noqa: ANN001
         self.app = app
@@ -136,7 +136,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         engine.dispose()
 
     app = FastAPI(title="RehabLoop", version=__version__, lifespan=lifespan, docs_url="/docs",
-                  openapi_url=f"{API_PREFIX}/openapi.json", dependencies=[Depends(errors.single_valued_query)])
+                  openapi_url=f"{API_PREFIX}/openapi.json",
+                  dependencies=[Depends(errors.single_valued_query)])
     app.state.settings = settings
     app.state.engine = engine
     app.state.session_factory = factory

@@ -1,9 +1,9 @@
 """Error answers: 422 with field-level messages, 409 for lifecycle conflicts, 404, never a bare 500.
 
-A 422 never echoes the rejected input: it may be NaN or Infinity, which JSON cannot encode (the default handler
-then failed with a 500), or a large body.  A 405 lists in ``Allow`` every method the path answers to (Starlette
-names only the first route's methods, and each method is its own route here).  A scalar query parameter given twice
-is a 422 (:func:`single_valued_query`)."""
+A 422 never echoes the rejected input: it may be NaN or Infinity, which JSON cannot encode (the default
+handler then failed with a 500), or a large body.  A 405 lists in ``Allow`` every method the path answers to
+(Starlette names only the first route's methods, and each method is its own route here).  A scalar query
+parameter given twice is a 422 (:func:`single_valued_query`)."""
 
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ def field_errors(exc: ValidationError, prefix: tuple[str | int, ...]) -> list[di
 
 
 def _json_safe(value: Any) -> Any:
-    """A JSON-encodable copy of an error's context: finite numbers, strings, booleans, None; the rest as text."""
+    """A JSON-encodable copy of an error's context: finite numbers, strings, booleans, None; else text."""
     if value is None or isinstance(value, (bool, str)):
         return value
     if isinstance(value, int):
@@ -95,8 +95,8 @@ def _query_params(dependant: Any) -> list[Any]:
 
 
 def single_valued_query(request: HTTPConnection) -> None:  # HTTPConnection: WebSocket routes get it too
-    """An app-wide dependency: a scalar query parameter given more than once is a 422 (FastAPI would silently keep
-    the last value, accepting a request its OpenAPI schema says is invalid)."""
+    """An app-wide dependency: a scalar query parameter given more than once is a 422 (FastAPI would silently
+    keep the last value, accepting a request its OpenAPI schema says is invalid)."""
     route = request.scope.get("route")
     dependant = getattr(route, "dependant", None)
     if dependant is None or not request.query_params:

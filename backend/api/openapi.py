@@ -1,14 +1,15 @@
 """The OpenAPI document, made to agree with what the API answers.
 
-FastAPI documents each route's success answer and 422.  This module adds, centrally (so that no route decorator has
-to list them):
+FastAPI documents each route's success answer and 422.  This module adds, centrally (so that no route
+decorator has to list them):
 
-- the security schemes (bearer token, or the session cookie with the CSRF header on writes) and, per operation, the
-  security requirement of routes that depend on the current user;
-- the error answers each route can give, derived from its dependencies and method: 401 (authenticated), 403 (a role
-  check, or the CSRF check of a cookie-authenticated write), 404 (a path parameter names a row), 409 (writes and
-  results, whose state may not allow them), 413 (a body), 422 (any parameter or body), 429 (rate-limited routes),
-  503 (every route: the request queue or the database pool may be full), each with the ``{"detail": ...}`` body;
+- the security schemes (bearer token, or the session cookie with the CSRF header on writes) and, per
+  operation, the security requirement of routes that depend on the current user;
+- the error answers each route can give, derived from its dependencies and method: 401 (authenticated), 403 (a
+  role check, or the CSRF check of a cookie-authenticated write), 404 (a path parameter names a row), 409
+  (writes and results, whose state may not allow them), 413 (a body), 422 (any parameter or body), 429
+  (rate-limited routes), 503 (every route: the request queue or the database pool may be full), each with the
+  ``{"detail": ...}`` body;
 - the media type of file downloads (``*.csv`` is ``text/csv``, not JSON).
 """
 
@@ -27,7 +28,8 @@ BEARER = "bearerAuth"
 COOKIE = "cookieAuth"
 UNSAFE = {"POST", "PUT", "PATCH", "DELETE"}
 MEDIA_BY_SUFFIX = {".csv": "text/csv", ".pdf": "application/pdf", ".zip": "application/zip"}
-#: path fragments of the rate-limited routes (settings: rate_limit_expensive, rate_limit_session_create, login)
+#: path fragments of the rate-limited routes (settings: rate_limit_expensive, rate_limit_session_create,
+#: login)
 RATE_LIMITED = ("/auth/login", "/design/", "/gait/", "/samples.csv", "/export/", "/report.pdf")
 DESCRIPTIONS = {
     400: "The body could not be decoded",
@@ -86,8 +88,9 @@ def api_routes(app: FastAPI) -> Iterator[Any]:
 
 
 def _authenticated(calls: set[Callable[..., Any]]) -> bool:
-    """The route resolves the caller (``deps.current_principal`` or a ``*_principal`` of its own, as the e-stop's)."""
-    return deps.current_principal in calls or any(getattr(c, "__name__", "").endswith("principal") for c in calls)
+    """The route resolves the caller (``deps.current_principal``, or a ``*_principal`` as the e-stop's)."""
+    return deps.current_principal in calls or any(
+        getattr(c, "__name__", "").endswith("principal") for c in calls)
 
 
 def error_codes(route: Any, method: str) -> set[int]:
@@ -127,14 +130,15 @@ def _error_response(code: int) -> dict[str, Any]:
 
 
 def build_openapi(app: FastAPI) -> dict[str, Any]:
-    """The app's OpenAPI document with security, error answers and media types completed (cached on the app)."""
+    """The app's OpenAPI document, security, error answers and media types completed (cached on the app)."""
     if app.openapi_schema:
         return app.openapi_schema
     doc = get_openapi(title=app.title, version=app.version, routes=app.routes, description=app.description)
     components = doc.setdefault("components", {})
     components.setdefault("schemas", {}).update({"Error": ERROR_SCHEMA, "ErrorItem": ERROR_ITEM_SCHEMA})
     components["securitySchemes"] = {
-        BEARER: {"type": "http", "scheme": "bearer", "description": "access_token from POST /api/v1/auth/login"},
+        BEARER: {"type": "http", "scheme": "bearer",
+                 "description": "access_token from POST /api/v1/auth/login"},
         COOKIE: {"type": "apiKey", "in": "cookie", "name": deps.SESSION_COOKIE,
                  "description": f"session cookie; writes also need the {deps.CSRF_HEADER} header"},
     }

@@ -5,11 +5,11 @@ session has a :class:`SessionRunner` in its own thread; storage and the live hub
 Station faults and e-stops latch per station kind until a person re-arms (``rearm``).
 
 One running session per station: a realtime session holds its station (the station kind, until named station
-instances exist) from its start until it has ended, paused included; starting a second realtime session on the same
-station is a :class:`Conflict` (409) naming the session and the user that hold it.  The check and the claim are made
-under one lock, so parallel starts cannot both pass.  Fast-clock (SimClock) sessions build their own simulated
-station in memory and hold none: any number of them may run beside each other and beside a realtime session.  The
-lock is per process: one service process owns the stations.
+instances exist) from its start until it has ended, paused included; starting a second realtime session on the
+same station is a :class:`Conflict` (409) naming the session and the user that hold it.  The check and the
+claim are made under one lock, so parallel starts cannot both pass.  Fast-clock (SimClock) sessions build
+their own simulated station in memory and hold none: any number of them may run beside each other and beside a
+realtime session.  The lock is per process: one service process owns the stations.
 """
 
 from __future__ import annotations
@@ -251,8 +251,8 @@ class SessionManager:
             return runner
 
     def holder(self, kind: str) -> Holder | None:
-        """The realtime session holding station ``kind``, or None when it is free (a holder whose runner is done
-        is released here)."""
+        """The realtime session holding station ``kind``, or None when it is free (a holder whose runner is
+        done is released here)."""
         with self._lock:
             h = self.holders.get(kind)
             if h is None:

@@ -1,6 +1,7 @@
-"""Run Alembic migrations programmatically (used by ``rehabloop migrate``/``serve`` and the tests), and keep the
-SQLite database private: the file is created with mode 0600 (the journal files SQLite makes next to it take the
-same mode) and the directory holding it with the secret key (``var/``) is made 0700 by :func:`secure_var_dir`."""
+"""Run Alembic migrations programmatically (used by ``rehabloop migrate``/``serve`` and the tests), and keep
+the SQLite database private: the file is created with mode 0600 (the journal files SQLite makes next to it
+take the same mode) and the directory holding it with the secret key (``var/``) is made 0700 by
+:func:`secure_var_dir`."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
-"""Bad input everywhere gets a 4xx that can be encoded, never a 500: ids past 64 bits, NaN and Infinity, subnormal
-numbers, LIKE wildcards, oversized chunked bodies, repeated query parameters; 405 lists every method; timestamps
-carry their time zone; the pause/abort policy for researchers."""
+"""Bad input everywhere gets a 4xx that can be encoded, never a 500: ids past 64 bits, NaN and Infinity,
+subnormal numbers, LIKE wildcards, oversized chunked bodies, repeated query parameters; 405 lists every
+method; timestamps carry their time zone; the pause/abort policy for researchers."""
 
 from __future__ import annotations
 
@@ -21,8 +21,10 @@ def test_ids_past_64_bits_are_422_in_path_and_query(client, login, big) -> None:
     for method, url in [("GET", f"/api/v1/sessions/{big}"), ("GET", f"/api/v1/sessions/{big}/events"),
                         ("POST", f"/api/v1/sessions/{big}/abort"), ("GET", f"/api/v1/patients/{big}"),
                         ("PATCH", f"/api/v1/patients/{big}"), ("GET", f"/api/v1/sessions?patient_id={big}"),
-                        ("POST", f"/api/v1/alarms/{big}/ack"), ("POST", f"/api/v1/sessions/{big}/alarms/ack")]:
-        body = {"notes": "x"} if method == "PATCH" else ({"code": "A"} if url.endswith("alarms/ack") else None)
+                        ("POST", f"/api/v1/alarms/{big}/ack"),
+                        ("POST", f"/api/v1/sessions/{big}/alarms/ack")]:
+        body = {"notes": "x"} if method == "PATCH" else (
+            {"code": "A"} if url.endswith("alarms/ack") else None)
         r = client.request(method, url, headers=h, json=body)
         assert r.status_code == 422, (method, url, r.status_code, r.text)
     r = client.post("/api/v1/sessions", json={"patient_id": big, "protocol": "device_check"}, headers=h)
@@ -43,9 +45,9 @@ def test_non_finite_numbers_are_422_that_encode(client, login, patient_id, token
                      (f"/api/v1/patients/{patient_id}", f'{{"max_work_rate_w": {token}}}'),
                      ("/api/v1/sessions", f'{{"patient_id": {patient_id}, "protocol": "device_check", '
                                           f'"params": {{"duration_s": {token}}}}}'),
-                     ("/api/v1/sessions", f'{{"patient_id": {patient_id}, "protocol": "vo2_control", "params": '
-                                          f'{{"design_model": "custom", "custom_model": {{"A": [1, {token}], '
-                                          f'"B": [0.5], "k": 1}}}}}}')]:
+                     ("/api/v1/sessions", f'{{"patient_id": {patient_id}, "protocol": "vo2_control", '
+                                          f'"params": {{"design_model": "custom", "custom_model": '
+                                          f'{{"A": [1, {token}], "B": [0.5], "k": 1}}}}}}')]:
         method = "PATCH" if url.count("/") == 4 else "POST"
         r = client.request(method, url, content=raw, headers=h)
         assert r.status_code == 422, (url, r.status_code, r.text)
@@ -54,14 +56,16 @@ def test_non_finite_numbers_are_422_that_encode(client, login, patient_id, token
         assert token not in r.text.replace("finite", "")
 
 
-def test_subnormal_and_zero_refused_for_positive_quantities(client, login, patient_id) -> None:  # noqa: ANN001
+def test_subnormal_and_zero_refused_for_positive_quantities(  # noqa: ANN001
+        client, login, patient_id) -> None:
     """A subnormal maximal work rate passed gt=0 and a SET ran with a 0 W target."""
     h = login("clinician")
     for value in (5e-324, 1e-310, 0.0, 1e-300):
         r = client.patch(f"/api/v1/patients/{patient_id}", json={"max_work_rate_w": value}, headers=h)
         assert r.status_code == 422, (value, r.text)
-        r = client.post("/api/v1/sessions", json={"patient_id": patient_id, "protocol": "set", "clock": "fast",
-                                                  "params": {"max_work_rate_w": value}}, headers=h)
+        r = client.post("/api/v1/sessions", json={"patient_id": patient_id, "protocol": "set",
+                                                  "clock": "fast", "params": {"max_work_rate_w": value}},
+                        headers=h)
         assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "params", "max_work_rate_w"]
 
 
@@ -126,13 +130,14 @@ def test_timestamps_carry_their_time_zone(client, login, patient_id) -> None:  #
     events = client.get(f"/api/v1/sessions/{s['id']}/events", headers=h).json()
     token = client.post(f"/api/v1/sessions/{s['id']}/display-token", headers=h).json()
     for value in (s["created_at"], patient["created_at"], patient["updated_at"], events[0]["at"],
-                  token["expires_at"], client.get(f"/api/v1/sessions/{s['id']}", headers=h).json()["created_at"]):
+                  token["expires_at"],
+                  client.get(f"/api/v1/sessions/{s['id']}", headers=h).json()["created_at"]):
         assert datetime.fromisoformat(value).utcoffset() is not None, value
 
 
 def test_researcher_commands_only_own_sessions(client, login, patient_id) -> None:  # noqa: ANN001
-    """Policy: a researcher may start/pause/resume/advance/abort only the sessions they created; clinicians and
-    admins any; the e-stop stays open to everyone."""
+    """Policy: a researcher may start/pause/resume/advance/abort only the sessions they created; clinicians
+    and admins any; the e-stop stays open to everyone."""
     hc, hr = login("clinician"), login("researcher")
     theirs = create(client, hc, patient_id)
     for name in ("start", "pause", "resume", "advance", "abort"):

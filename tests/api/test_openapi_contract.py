@@ -1,5 +1,5 @@
-"""The OpenAPI document agrees with the API: security schemes, the error answers of each route, CSV as text/csv,
-time-zoned timestamps, safety marks in the protocols' parameter schemas."""
+"""The OpenAPI document agrees with the API: security schemes, the error answers of each route, CSV as
+text/csv, time-zoned timestamps, safety marks in the protocols' parameter schemas."""
 
 from __future__ import annotations
 
@@ -25,7 +25,8 @@ def test_security_schemes_and_requirements(client) -> None:  # noqa: ANN001
 def test_error_answers_documented_by_dependencies(client) -> None:  # noqa: ANN001
     paths = _doc(client)["paths"]
     codes = lambda path, method: set(paths[path][method]["responses"])  # noqa: E731
-    assert {"401", "403", "404", "409", "413", "422", "503"} <= codes("/api/v1/sessions/{session_id}/start", "post")
+    start = codes("/api/v1/sessions/{session_id}/start", "post")
+    assert {"401", "403", "404", "409", "413", "422", "503"} <= start
     assert {"401", "403", "404", "422"} <= codes("/api/v1/patients/{patient_id}", "get")
     assert {"409"} <= codes("/api/v1/sessions/{session_id}/results", "get")
     assert {"401", "429", "422"} <= codes("/api/v1/auth/login", "post")
@@ -35,7 +36,8 @@ def test_error_answers_documented_by_dependencies(client) -> None:  # noqa: ANN0
             assert "503" in op["responses"], (method, path)
             for code, resp in op["responses"].items():
                 if code.startswith(("4", "5")):
-                    assert resp["content"]["application/json"]["schema"] == {"$ref": "#/components/schemas/Error"}
+                    schema = resp["content"]["application/json"]["schema"]
+                    assert schema == {"$ref": "#/components/schemas/Error"}
 
 
 def test_csv_documented_as_text_csv(client) -> None:  # noqa: ANN001

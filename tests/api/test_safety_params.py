@@ -1,5 +1,6 @@
-"""Safety parameters are clinician-only: every field marked ``SAFETY`` in every protocol's params model, against every
-role.  Parametrised from the models themselves, so a new safety field is covered without editing this file."""
+"""Safety parameters are clinician-only: every field marked ``SAFETY`` in every protocol's params model,
+against every role.  Parametrised from the models themselves, so a new safety field is covered without editing
+this file."""
 
 from __future__ import annotations
 
@@ -36,7 +37,8 @@ def shared(tmp_path_factory):  # noqa: ANN001, ANN201
             db.add(User(username=role, password_hash=hash_password(pw), role=role))
         db.commit()
     engine.dispose()
-    kwargs: dict[str, Any] = {"database_url": url, "var_dir": tmp / "var", "secret_key": "t", "viser_enabled": False}
+    kwargs: dict[str, Any] = {"database_url": url, "var_dir": tmp / "var", "secret_key": "t",
+                              "viser_enabled": False}
     if "rate_limit_session_create" in Settings.model_fields:
         kwargs["rate_limit_session_create"] = "100000/minute"
     with TestClient(create_app(Settings(**kwargs))) as c:
@@ -95,8 +97,8 @@ def test_every_protocol_with_actuators_has_safety_fields() -> None:
 @pytest.mark.parametrize(("protocol", "field"), CASES, ids=[f"{p}.{f}" for p, f in CASES])
 @pytest.mark.parametrize("role", ["researcher", "clinician", "admin"])
 def test_safety_field_by_role(shared, role, protocol, field) -> None:  # noqa: ANN001
-    """A researcher setting a safety field to a non-default value gets 403 naming it; a clinician or an admin is
-    not refused for it (the session may still be refused for other reasons: 422)."""
+    """A researcher setting a safety field to a non-default value gets 403 naming it; a clinician or an admin
+    is not refused for it (the session may still be refused for other reasons: 422)."""
     client, headers, patient_id = shared
     value = non_default_value(REGISTRY.get(protocol).Params, field)
     r = client.post("/api/v1/sessions", json={"patient_id": patient_id, "protocol": protocol, "clock": "fast",
@@ -120,7 +122,7 @@ def test_researcher_may_send_the_default(shared, protocol, field) -> None:  # no
 
 
 def test_researcher_cannot_lower_the_vector_margin(client, login) -> None:  # noqa: ANN001
-    """The finding: a researcher armed vo2_control at vector margin 0.452 with min_vector_margin 0 and no override."""
+    """The finding: a researcher armed vo2_control at vector margin 0.452 (min margin 0, no override)."""
     from tests.api.test_protocol_runs import LOW_MARGIN_MODEL, new_patient
 
     hc, hr = login("clinician"), login("researcher")
@@ -134,5 +136,6 @@ def test_researcher_cannot_lower_the_vector_margin(client, login) -> None:  # no
 
 def test_invalid_params_are_422_before_the_role_check(client, login, patient_id) -> None:  # noqa: ANN001
     r = client.post("/api/v1/sessions", json={"patient_id": patient_id, "protocol": "vo2_control",
-                                              "params": {"min_vector_margin": -1}}, headers=login("researcher"))
+                                              "params": {"min_vector_margin": -1}},
+                    headers=login("researcher"))
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "params", "min_vector_margin"]

@@ -1,7 +1,8 @@
 """Patients.  Every read and write of a patient record is audited.
 
-``?q=`` searches the patient code for the literal text: LIKE wildcards (``%``, ``_``) and the escape character are
-escaped, so ``q=%`` finds codes containing ``%`` (none: codes are ``[A-Za-z0-9_-]``), not every patient."""
+``?q=`` searches the patient code for the literal text: LIKE wildcards (``%``, ``_``) and the escape character
+are escaped, so ``q=%`` finds codes containing ``%`` (none: codes are ``[A-Za-z0-9_-]``), not every
+patient."""
 
 from __future__ import annotations
 

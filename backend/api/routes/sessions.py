@@ -2,11 +2,12 @@
 
 Who may do what (researchers script sessions; clinicians are responsible for the patient):
 
-- safety parameters (the params models' fields marked ``SAFETY``: force limits, margins, overrides, work-rate caps,
-  suspender ceilings) may be set to a non-default value by a clinician or an admin only; a researcher gets 403
-  naming the fields;
-- a researcher may start, pause, resume, advance or abort only the sessions they created (403 otherwise), so that
-  nobody's script interferes with a clinician's live session; clinicians and admins may command any session;
+- safety parameters (the params models' fields marked ``SAFETY``: force limits, margins, overrides, work-rate
+  caps, suspender ceilings) may be set to a non-default value by a clinician or an admin only; a researcher
+  gets 403 naming the fields;
+- a researcher may start, pause, resume, advance or abort only the sessions they created (403 otherwise), so
+  that nobody's script interferes with a clinician's live session; clinicians and admins may command any
+  session;
 - the e-stop (``POST /estop``) stays open to every authenticated user: it only ever makes things safe.
 """
 
@@ -104,8 +105,8 @@ def _lifecycle(name: str):  # noqa: ANN202
         s = _get(db, session_id)
         if principal.role not in ("clinician", "admin") and s.created_by != principal.id:
             raise HTTPException(status.HTTP_403_FORBIDDEN,
-                                f"a researcher may {name} only the sessions they created (session {session_id} "
-                                f"was created by someone else); the e-stop stays open to everyone")
+                                f"a researcher may {name} only the sessions they created (session "
+                                f"{session_id} was created by someone else); the e-stop is open to everyone")
         if name == "start":
             manager.start(session_id, principal.id)
         else:
@@ -207,7 +208,8 @@ class AlarmAckIn(Strict):
 
 
 @router.post("/{session_id}/alarms/ack", status_code=201)
-def acknowledge_session_alarm(session_id: DbId, body: AlarmAckIn, principal: Operator, db: SessionDep) -> dict[str, Any]:
+def acknowledge_session_alarm(session_id: DbId, body: AlarmAckIn, principal: Operator,
+                              db: SessionDep) -> dict[str, Any]:
     """A person acknowledges one of the session's alarms (identified by its code and session time, as the live frames
     carry them); recorded as an ``alarm_ack`` session event with who and when, so every screen sees it."""
     _get(db, session_id)

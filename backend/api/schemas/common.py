@@ -1,10 +1,13 @@
 """Shared pydantic bases and types for request and response bodies.
 
-- :class:`Strict` (request bodies): unknown fields rejected, floats finite (no NaN or Infinity) and never subnormal.
-- :data:`DbId` (path parameters) and :data:`DB_ID_MAX`: integer ids within the 64-bit signed range of SQLite's and
-  PostgreSQL's integer keys, so that a larger id is a 422 instead of an overflow (500) in the database driver.
-- :data:`UtcDateTime` (response fields): a datetime always written with its UTC offset (``Z``); SQLite gives naive
-  values back, which are UTC by construction (every timestamp is written as ``datetime.now(timezone.utc)``).
+- :class:`Strict` (request bodies): unknown fields rejected, floats finite (no NaN or Infinity) and never
+  subnormal.
+- :data:`DbId` (path parameters) and :data:`DB_ID_MAX`: integer ids within the 64-bit signed range of SQLite's
+  and PostgreSQL's integer keys, so that a larger id is a 422 instead of an overflow (500) in the database
+  driver.
+- :data:`UtcDateTime` (response fields): a datetime always written with its UTC offset (``Z``); SQLite gives
+  naive values back, which are UTC by construction (every timestamp is written as
+  ``datetime.now(timezone.utc)``).
 """
 
 from __future__ import annotations

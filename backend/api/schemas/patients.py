@@ -15,8 +15,9 @@ class PatientFields(Strict):
     body_weight_support_pct: float | None = Field(None, ge=0, le=100, description="body-weight support (% of weight)")
     max_work_rate_w: float | None = Field(None, ge=1, le=1000, description="maximal active work rate (W)")
     vo2_peak_ml_min: float | None = Field(None, ge=100, le=8000, description="peak oxygen uptake (ml/min)")
-    rope_force_limit_lb: float | None = Field(None, gt=0.5, le=40, description="NDT rope force limit (lb), under the "
-                                                                         "50 lb load-cell range")
+    rope_force_limit_lb: float | None = Field(None, gt=0.5, le=40,
+                                              description="NDT rope force limit (lb), under the 50 lb "
+                                                          "load-cell range")
     notes: str = Field("", max_length=4000)
 
 

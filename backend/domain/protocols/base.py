@@ -21,9 +21,9 @@ from backend.domain.devices.base import Sample, StationInfo, StreamSpec
 
 T = TypeVar("T")
 
-#: ``json_schema_extra`` of a safety-relevant parameter (a force limit, a margin, an override, a work-rate cap,
-#: a suspender's ceiling): only a clinician or an admin may set it to anything but its default.  The marker is
-#: also in the parameters' JSON Schema (``"safety": true``), so that the dashboard can show it.
+#: ``json_schema_extra`` of a safety-relevant parameter (a force limit, a margin, an override, a work-rate
+#: cap, a suspender's ceiling): only a clinician or an admin may set it to anything but its default.  The
+#: marker is also in the parameters' JSON Schema (``"safety": true``), so that the dashboard can show it.
 SAFETY: dict[str, Any] = {"safety": True}
 
 
@@ -76,8 +76,8 @@ def _has_bool(value: Any) -> bool:
 
 
 class FiniteModel(BaseModel):
-    """Floats are finite (no NaN or Infinity, ``allow_inf_nan=False``) and never subnormal, in every field; and a
-    boolean is not a number (pydantic's lax mode reads ``true`` as 1.0: a 1 W maximal work rate)."""
+    """Floats are finite (no NaN or Infinity, ``allow_inf_nan=False``) and never subnormal, in every field;
+    and a boolean is not a number (pydantic's lax mode reads ``true`` as 1.0: a 1 W maximal work rate)."""
 
     model_config = ConfigDict(allow_inf_nan=False)
 
