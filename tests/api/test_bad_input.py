@@ -149,3 +149,14 @@ def test_researcher_commands_only_own_sessions(client, login, patient_id) -> Non
     assert client.post(f"/api/v1/sessions/{other_own['id']}/abort", headers=hc).status_code == 200
     assert client.post(f"/api/v1/sessions/{theirs['id']}/abort", headers=login("admin")).status_code == 200
     assert client.post("/api/v1/estop", headers=hr).status_code == 200
+
+
+def test_live_socket_with_an_id_past_64_bits_is_refused(client, login) -> None:  # noqa: ANN001
+    """It overflowed in the database driver (OverflowError out of the socket handler)."""
+    from starlette.websockets import WebSocketDisconnect
+
+    token = login("admin")["Authorization"][7:]
+    with pytest.raises(WebSocketDisconnect) as closed:
+        with client.websocket_connect(f"/api/v1/ws/sessions/{2**64}?token={token}") as ws:
+            ws.receive_json()
+    assert closed.value.code == 1008

@@ -32,6 +32,7 @@ from backend.api.deps import SESSION_COOKIE, CurrentUser, ManagerDep, SessionDep
 from backend.api.deps import _is_trusted  # the same proxy test as client_of
 from backend.api.live import LINK_EXPIRED, SESSION_ENDED, TICKET_TTL_S, LiveClosed, LiveConnection
 from backend.api.routes.audit import audit_read
+from backend.api.schemas.common import DbId
 from backend.core.security import token_hash
 from backend.core.settings import Settings
 from backend.storage.models import AuthSession, DisplayToken, TrainingSession
@@ -200,7 +201,7 @@ def still_valid(app: Any, conns: list[LiveConnection]) -> list[tuple[LiveConnect
 
 
 @router.websocket("/ws/sessions/{session_id}")
-async def live_ws(websocket: WebSocket, session_id: int) -> None:
+async def live_ws(websocket: WebSocket, session_id: DbId) -> None:
     app = websocket.app
     grant, exists = await run_in_threadpool(authorize, websocket, session_id)
     # accept, then close with a reason code: a close before accept reaches a browser as a bare 1006, which a client
