@@ -17,8 +17,9 @@ pytestmark = pytest.mark.browser
 
 def test_next_phase_shows_why_b_cannot_start(page: Page, server: LiveServer, api: httpx.Client,
                                              patient: dict[str, Any], rearmed: None) -> None:
-    body = {"patient_id": patient["id"], "protocol": "aba_gait", "clock": "realtime", "preset": "ndt_patient_1",
-            "seed": 1, "params": {"guide": "trainer", "tare_s": 1.0, "a1_s": 60, "b_s": 20, "a2_s": 20}}
+    body = {"patient_id": patient["id"], "protocol": "aba_gait", "clock": "realtime",
+            "preset": "ndt_patient_1", "seed": 1,
+            "params": {"guide": "trainer", "tare_s": 1.0, "a1_s": 60, "b_s": 20, "a2_s": 20}}
     r = api.post("/sessions", json=body)
     assert r.status_code == 201, r.text
     sid = r.json()["id"]

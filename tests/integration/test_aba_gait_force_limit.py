@@ -181,3 +181,26 @@ def test_advance_into_b_is_409_with_the_reason_over_the_api(client, login) -> No
         assert seen["tare"].startswith("the tare phase cannot be skipped")
     assert client.get(f"/api/v1/sessions/{sid}", headers=h).json()["phase"] == "A1"
     assert client.post(f"/api/v1/sessions/{sid}/abort", headers=h).status_code == 200
+
+
+def test_a_is_held_while_calibration_fails_then_the_session_faults(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A's duration ends before the gait detector could calibrate (here it never can): A is held on with an
+    alarm, the ropes stay idle, and after B_HOLD_MAX_S the session faults instead of starting B blind."""
+
+    def no_axes(*args: Any) -> Any:  # noqa: ANN401
+        raise ValueError("no strides found")
+
+    monkeypatch.setattr(aba_gait, "_fit_live_axes", no_axes)
+    d = default_registry().get("aba_gait")
+    patient = {"paretic_side": "left", "code": "ndt_patient_1"}
+    rec = Recorder()
+    r = SessionRunner(session_id=1, definition=d, params=d.parse_params({"a1_s": 20, "b_s": 20, "a2_s": 20}),
+                      station=get("ndt_patient_1").make_station(1, patient), clock=SimClock(),
+                      patient=patient, subscribers=[rec], live_fps=0)
+    r.run_blocking()
+    assert r.state.value == "faulted" and "phase B needs the gait detector's calibration" in (r.reason or "")
+    held = [e for e in rec.events if e.kind == "alarm" and e.data.get("code") == "phase_held"]
+    assert len(held) == 1 and held[0].t_s == pytest.approx(TARE_S + 20.0, abs=0.01)
+    assert r.t_s == pytest.approx(TARE_S + 20.0 + aba_gait.B_HOLD_MAX_S, abs=0.1)
+    assert not any(e.message == "phase B started" for e in rec.events)
+    assert rec.max_force() < 3.0  # motors idle throughout (rope preload and the walker's tug only)

@@ -280,8 +280,8 @@ def test_runner_governs_records_and_reports() -> None:
 
 
 def test_lokomat_gait_speed_is_governed_by_the_drive_forces() -> None:
-    """The Lokomat's orthosis drives act on the legs at the gait speed: near the drive-force ceiling (1200 N, band
-    from 960 N) the governor slows the gait, at the speed's own rate limit."""
+    """The Lokomat's orthosis drives act on the legs at the gait speed: near the drive-force ceiling (1200 N,
+    band from 960 N) the governor slows the gait, at the speed's own rate limit."""
     from sim_devices.lokomat.station import DRIVE_FORCE_CEILING_N
     from sim_devices.presets import get
 
