@@ -11,7 +11,10 @@ Formats:
   station's ``<MARKER>_x_mm`` names are accepted too); an empty cell or ``nan`` is a gap.
 
 Errors are ``ValueError`` with a sentence a clinician can act on (unreadable content, missing heel markers, fewer
-than two gait cycles); the API turns them into a 4xx answer.
+than two gait cycles); the API turns them into a 4xx answer.  Messages are bounded whatever the file holds: at most
+20 marker names are listed ("... and N more"), and names and cells are cut to 40 characters.  A CSV is parsed
+row by row into packed columns (a 20 MB file costs tens of MB, not hundreds), and the API parses uploads in a
+sandboxed worker process (``backend.services.sandbox``), because ezc3d can crash on a corrupt C3D.
 """
 
 from __future__ import annotations
@@ -283,7 +286,8 @@ def read_trial(source: Source, filename: str | None = None) -> MarkerTrial:
         if len(source) > 1 and source[1] == 0x50:
             return read_c3d(source)
         return read_marker_csv(source)
-    head = Path(os.fspath(source)).read_bytes()[:2]
+    with open(os.fspath(source), "rb") as fh:
+        head = fh.read(2)
     return read_c3d(source) if len(head) > 1 and head[1] == 0x50 else read_marker_csv(source)
 
 
