@@ -35,7 +35,7 @@ SKIPPED = {("POST", "/api/v1/estop"), ("POST", "/api/v1/auth/logout"), ("POST", 
 
 def _locks_out(case: Any, admin_id: int | None) -> bool:
     """A case that would reset the fuzzing admin's own password (and so end its login)."""
-    return (admin_id is not None and case.method.upper() == "PATCH" and case.path.startswith("/users/")
+    return (admin_id is not None and case.method.upper() == "PATCH" and "/users/{user_id}" in case.path
             and (case.path_parameters or {}).get("user_id") == admin_id)
 
 
@@ -65,6 +65,13 @@ class FuzzCounts:
         for title, n in self.failures.most_common():
             lines.append(f"  {n:5d}  {title}: {self.examples[title][:300]}")
         return "\n".join(lines)
+
+
+def _status_key(code: int) -> str:
+    """Answers by class; 401 and 429 on their own (a run locked out or throttled would show here)."""
+    if code in (401, 429):
+        return str(code)
+    return f"{code // 100}xx" if code < 500 or code == 503 else "5xx_unexpected"
 
 
 def _failures_of(exc: BaseException) -> list[BaseException]:
@@ -115,7 +122,7 @@ def run_fuzz(app: Any, headers: dict[str, str], examples: int, *, seed: int = 0,
                     counts.examples.setdefault(title, f"{method} {full}: {exc}")
                     return
                 code = response.status_code
-                counts.statuses[f"{code // 100}xx" if code < 500 or code == 503 else "5xx_unexpected"] += 1
+                counts.statuses[_status_key(code)] += 1
                 try:
                     case.validate_response(response, headers=headers)
                 except BaseExceptionGroup as exc:  # every check failure is counted, none stops the run
@@ -133,8 +140,7 @@ def run_fuzz(app: Any, headers: dict[str, str], examples: int, *, seed: int = 0,
     return counts
 
 
-def run_stateful(app: Any, headers: dict[str, str], scenarios: int, steps: int, *,
-                 seed: int = 0) -> FuzzCounts:
+def run_stateful(app: Any, headers: dict[str, str], scenarios: int, steps: int) -> FuzzCounts:
     """Schemathesis's stateful run: sequences of calls along the links it infers between operations (a created
     patient's id into ``GET /patients/{id}``, a session's into ``/start``...), every answer checked; counted
     like :func:`run_fuzz`.  "Schema-valid request rejected" is left out of the checks here (see the test's
@@ -163,7 +169,7 @@ def run_stateful(app: Any, headers: dict[str, str], scenarios: int, steps: int, 
         def validate_response(self, response: Any, case: Any, additional_checks: Any = None,
                               **kwargs: Any) -> None:
             code = response.status_code
-            counts.statuses[f"{code // 100}xx" if code < 500 or code == 503 else "5xx_unexpected"] += 1
+            counts.statuses[_status_key(code)] += 1
             try:
                 case.validate_response(response, excluded_checks=[positive_data_acceptance], headers=headers)
             except BaseExceptionGroup as exc:
@@ -173,9 +179,19 @@ def run_stateful(app: Any, headers: dict[str, str], scenarios: int, steps: int, 
                     counts.examples.setdefault(title, f"{case.method} {case.path} -> {code}: "
                                                       f"{getattr(f, 'message', '') or f}")
 
-    run_state_machine_as_test(Workflow, settings=hypothesis.settings(
-        max_examples=scenarios, stateful_step_count=steps, deadline=None, database=None, derandomize=True,
-        phases=[Phase.generate], suppress_health_check=list(HealthCheck), print_blob=False))
+    # in rounds of a few scenarios: the database keeps what earlier scenarios created, so Hypothesis, which
+    # expects the same choices to lead to the same draws, may stop a long run as "flaky"; a round that stops so
+    # is counted (``flaky_rounds``) and the next one goes on
+    done = 0
+    while done < scenarios:
+        n = min(10, scenarios - done)
+        try:
+            run_state_machine_as_test(Workflow, settings=hypothesis.settings(
+                max_examples=n, stateful_step_count=steps, deadline=None, database=None,
+                phases=[Phase.generate], suppress_health_check=list(HealthCheck), print_blob=False))
+        except (hypothesis.errors.FlakyStrategyDefinition, hypothesis.errors.Flaky):
+            counts.statuses["flaky_rounds"] += 1
+        done += n
     counts.operations = len(list(schema.get_all_operations()))
     counts.seconds = time.perf_counter() - start
     return counts
@@ -236,7 +252,7 @@ def main() -> None:
     runs = [("stateless", lambda app, h: run_fuzz(app, h, args.examples, seed=args.seed))]
     if args.scenarios:
         runs.append(("stateful",
-                     lambda app, h: run_stateful(app, h, args.scenarios, args.steps, seed=args.seed)))
+                     lambda app, h: run_stateful(app, h, args.scenarios, args.steps)))
     for name, run in runs:
         with tempfile.TemporaryDirectory() as tmp:
             app, headers = make_app(Path(tmp))

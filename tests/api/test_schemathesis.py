@@ -32,6 +32,8 @@ def test_stateless_fuzz_finds_no_server_error_or_schema_violation(tmp_path: Path
     app, headers = make_app(tmp_path)
     try:
         counts = run_fuzz(app, headers, examples=10, seed=1)
+        me = app.state.fuzz_client.get("/api/v1/users/me", headers=headers)
+        assert me.status_code == 200, "the fuzz locked its admin out: the counts mean little"
     finally:
         app.state.manager.estop(None)
         app.state.fuzz_client.__exit__(None, None, None)
@@ -47,6 +49,8 @@ def test_stateful_fuzz_finds_no_server_error_or_schema_violation(tmp_path: Path)
     app, headers = make_app(tmp_path)
     try:
         counts = run_stateful(app, headers, scenarios=12, steps=6)
+        me = app.state.fuzz_client.get("/api/v1/users/me", headers=headers)
+        assert me.status_code == 200, "the fuzz locked its admin out: the counts mean little"
     finally:
         app.state.manager.estop(None)
         app.state.fuzz_client.__exit__(None, None, None)
