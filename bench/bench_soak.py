@@ -8,8 +8,8 @@ The load, all at once: reads (``--rate`` requests/s over the usual GETs), a real
 running (a new one, in a new process, whenever one ends), ``--viewers`` WebSocket viewers of it (in a process of
 their own), and a login + logout every ``--login-every`` seconds (auth cache entries made and invalidated).  Every
 ``--interval`` seconds the service process's VmRSS, open descriptors (``/proc/PID/fd``) and threads are sampled;
-the slope per hour of each is fitted by least squares after a warm-up (the first 20 % of the run) and printed with
-a verdict.  Every answer is counted: a 500 or no answer at all is a failure.
+the slope per hour of each is fitted (Theil-Sen, robust to transient peaks) after a warm-up (the first 20 % of
+the run) and printed with a verdict.  Every answer is counted: a 500 or no answer at all is a failure.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import time
 
 import httpx
 import numpy as np
+from scipy.stats import theilslopes
 
 from bench._loadgen import ServerProcess, Viewers, async_client
 
@@ -43,9 +44,11 @@ def sample(pid: int) -> tuple[float, int, int]:
 
 
 def slope_per_hour(t_s: list[float], ys: list[float]) -> float:
+    """Theil-Sen slope (the median of the pairwise slopes): a few transient peaks (a burst of threads, a big
+    answer being built) do not tilt it the way they tilt a least-squares line."""
     if len(t_s) < 3:
         return float("nan")
-    return float(np.polyfit(np.asarray(t_s), np.asarray(ys, dtype=float), 1)[0] * 3600)
+    return float(theilslopes(np.asarray(ys, dtype=float), np.asarray(t_s))[0] * 3600)
 
 
 async def reads(svc: ServerProcess, sid_box: list[int], rate: float, until: float, counts: dict[str, int]) -> None:

@@ -68,7 +68,7 @@ class Settings(BaseSettings):
     #: cores more Python threads add no throughput, only GIL convoys that delay the event loop (and the e-stop)
     api_max_concurrent: int = Field(default=8, ge=1, le=512)
     api_max_queued: int = Field(default=400, ge=0, le=100_000)
-    api_queue_timeout_s: float = Field(default=1.5, gt=0, le=60)
+    api_queue_timeout_s: float = Field(default=1.0, gt=0, le=60)
     #: validated login tokens are trusted from memory this long before the database is read again (logout,
     #: revocation and user changes through the service invalidate at once; this bounds out-of-process changes)
     auth_cache_ttl_s: float = Field(default=5.0, ge=0, le=300)
