@@ -378,3 +378,19 @@ def test_manager_estop_does_not_wait_for_its_lock(app) -> None:  # noqa: ANN001
         time.sleep(0.01)
     assert late.stopped  # the sweep under the lock, once it was free
     del manager.runners[101], manager.runners[102]
+
+
+@pytest.mark.parametrize(("method", "path", "rule"), [
+    ("POST", "/api/v1/design/arx", "design"), ("POST", "/api/v1/design/rst", "design"),
+    ("POST", "/api/v1/gait/analyze", "gait"), ("GET", "/api/v1/sessions/7/samples.csv", "export"),
+    ("GET", "/api/v1/sessions/7/report.pdf", "export"), ("GET", "/api/v1/sessions/7/export/bids", "export"),
+    ("POST", "/api/v1/sessions", "session_create"),
+    ("GET", "/api/v1/sessions", None), ("GET", "/api/v1/sessions/7", None), ("POST", "/api/v1/sessions/7/start", None),
+    ("POST", "/api/v1/estop", None), ("GET", "/api/v1/design/arx", None),
+])
+def test_expensive_routes_are_the_rate_limited_ones(method: str, path: str, rule: str | None) -> None:
+    from backend.api.load_control import rate_rules
+
+    matched = [r.name for r in rate_rules("/api/v1", "30/minute", "60/minute")
+               if method in r.methods and r.pattern.match(path)]
+    assert matched == ([rule] if rule else [])
