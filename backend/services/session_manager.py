@@ -258,7 +258,9 @@ class SessionManager:
             if h is None:
                 return None
             runner = self.runners.get(h.session_id)
-            if runner is None or runner.done:
+            if runner is None or runner.done or SessionState(runner.status()["state"]).ended:
+                # ended: its loop has stopped and its actuators are safe (a session process may still be
+                # computing its results, with the station no longer in use)
                 del self.holders[kind]
                 return None
             return h

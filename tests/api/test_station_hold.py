@@ -28,10 +28,9 @@ def test_second_realtime_session_on_a_station_is_409_naming_the_holder(  # noqa:
     fast = create(client, hr, patient_id, clock="fast")
     assert client.post(f"/api/v1/sessions/{fast['id']}/start", headers=hr).status_code == 200
     wait_state(client, hr, fast["id"], {"completed"})
-    # the holder ends: the station is free
+    # the holder ends: the station is free at once (its process may still be computing the results)
     assert client.post(f"/api/v1/sessions/{first['id']}/abort", headers=hc).status_code == 200
     wait_state(client, hc, first["id"], {"aborted"})
-    client.app.state.manager.wait(first["id"], 10)
     assert client.post(f"/api/v1/sessions/{second['id']}/start", headers=hr).status_code == 200
     wait_state(client, hr, second["id"], {"running"})
     assert client.post(f"/api/v1/sessions/{second['id']}/abort", headers=hr).status_code == 200
