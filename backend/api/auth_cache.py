@@ -80,13 +80,14 @@ class AuthCache:
     def __init__(self, engine: Engine, *, ttl_s: float = 5.0, flush_s: float = 5.0, max_entries: int = 20_000,
                  now: Callable[[], datetime] = lambda: datetime.now(timezone.utc),
                  monotonic: Callable[[], float] = time.monotonic) -> None:
-        self.engine = engine
+        #: weak: the registry below is keyed by the engine, and a strong reference from its value would keep
+        #: every engine (and its pool) of the process alive forever
+        self._engine = weakref.ref(engine)
         self.ttl_s = ttl_s
         self.flush_s = flush_s
         self.max_entries = max_entries
         self._now = now
         self._monotonic = monotonic
-        self._factory = sessionmaker(engine, expire_on_commit=False)
         self._lock = threading.Lock()
         self._entries: OrderedDict[str, _Entry] = OrderedDict()
         self._pending: dict[int, datetime] = {}  # auth id -> last_seen_at to write
@@ -154,8 +155,14 @@ class AuthCache:
     def validate_own_session(self, token_hash: str, idle_timeout_s: float,
                              factory: sessionmaker[Session] | None = None) -> AuthInfo | None:
         """:meth:`validate` with a short-lived session of its own, closed (connection returned) before returning."""
-        with (factory or self._factory)() as db:
+        with (factory or self._session)() as db:
             return self.validate(db, token_hash, idle_timeout_s)
+
+    def _session(self) -> Session:
+        engine = self._engine()
+        if engine is None:
+            raise RuntimeError("the database engine of this auth cache is gone")
+        return Session(engine, expire_on_commit=False)
 
     @staticmethod
     def _alive(entry: _Entry, now: datetime, idle_timeout_s: float) -> bool:
@@ -199,10 +206,10 @@ class AuthCache:
         """Write the pending ``last_seen_at`` values in one transaction; kept for the next try on failure."""
         with self._lock:
             batch, self._pending = self._pending, {}
-        if not batch:
+        if not batch or self._engine() is None:
             return 0
         try:
-            with self._factory() as db:
+            with self._session() as db:
                 db.info[_FLUSH_KEY] = True  # this bulk update is ours: the ORM hook must not empty the cache
                 with db.begin():
                     db.execute(update(AuthSession), [{"id": k, "last_seen_at": v} for k, v in batch.items()])

@@ -394,3 +394,19 @@ def test_expensive_routes_are_the_rate_limited_ones(method: str, path: str, rule
     matched = [r.name for r in rate_rules("/api/v1", "30/minute", "60/minute")
                if method in r.methods and r.pattern.match(path)]
     assert matched == ([rule] if rule else [])
+
+
+def test_auth_cache_registry_does_not_keep_engines_alive() -> None:
+    """One cache per engine, found by the engine; the cache must not keep its engine (and pool) alive."""
+    import gc
+    import weakref
+
+    from backend.core.database import make_engine
+
+    engine = make_engine("sqlite://")
+    cache = auth_cache.for_engine(engine)
+    assert auth_cache.for_engine(engine) is cache
+    ref = weakref.ref(engine)
+    del engine, cache
+    gc.collect()
+    assert ref() is None
