@@ -131,6 +131,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         manager.close()
         journal.close()
         cache.flush()
+        if getattr(app.state, "db_probe", None) is not None:
+            app.state.db_probe.close()
         if live_scene is not None:
             live_scene.stop()
         engine.dispose()

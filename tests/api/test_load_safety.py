@@ -410,3 +410,17 @@ def test_auth_cache_registry_does_not_keep_engines_alive() -> None:
     del engine, cache
     gc.collect()
     assert ref() is None
+
+
+def test_health_probe_thread_ends_with_the_app(settings) -> None:  # noqa: ANN001
+    from backend.api.app import create_app
+
+    with TestClient(create_app(settings)) as c:
+        assert c.get("/health").json()["db"] == "ok"
+        assert c.get("/api/v1/health").status_code == 200
+        assert any(t.name.startswith("health-db") for t in threading.enumerate())
+        probe = c.app.state.db_probe  # type: ignore[attr-defined]
+    deadline = time.monotonic() + 5
+    while any(t in threading.enumerate() for t in probe.executor._threads) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert not any(t in threading.enumerate() for t in probe.executor._threads)

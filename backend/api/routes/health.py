@@ -31,6 +31,11 @@ class DbProbe:
         self.executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="health-db")
         self._inflight: asyncio.Future[Any] | None = None
 
+    def close(self) -> None:
+        """At shutdown: the executor's thread ends, the engine lets its connections go."""
+        self.executor.shutdown(wait=False, cancel_futures=True)
+        self.engine.dispose()
+
     def _ping(self) -> None:
         with self.engine.connect() as conn:
             conn.execute(text("SELECT 1"))
