@@ -17,6 +17,8 @@ BENCHES: list[tuple[str, list[str]]] = [
     ("bench.bench_platform_floor", ["--seconds", "60"]),
     ("bench.bench_load", []),  # 200 parallel requests x 3 rounds, 500 WebSockets, an e-stop in every burst
     ("bench.bench_soak", ["--seconds", "300"]),  # memory, descriptors and threads over 5 min of mixed load
+    # Schemathesis over the whole OpenAPI: ~3800 stateless cases and 100 stateful scenarios, about 5 min
+    ("bench.bench_fuzz", ["--examples", "100", "--scenarios", "100", "--steps", "10"]),
 ]
 OPTIONAL = ["bench_priority", "bench_tick_work", "bench_offload", "bench_design", "bench_controllers", "bench_work_rate", "bench_aba_session", "bench_vo2_visit",
             "bench_set_session", "bench_browser_latency"]
