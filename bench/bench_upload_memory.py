@@ -7,6 +7,13 @@ each upload and its status.  Before the sandbox, the web process read the whole 
 into lists of strings: about 550 MB per 20 MB upload and 2.3 GB for four in parallel.
 
 Also prints a sandbox worker's start-up cost (spawn plus imports, until it takes a job) measured in this process.
+
+Measured on the 2-core development machine (2026-12-15, while other benchmarks ran: load 5-15), 20 MB CSV of
+124 210 rows: at rest the web process 217 MB, each of the two workers 151 MB; one upload: web process peak 219 MB,
+its worker's peak 219 MB; four in parallel: web process peak 226 MB, workers' peaks 219 / 220 MB (all four
+analysed, two at a time).  Worker start-up 1.4 s on a quiet machine, 3.7-5.6 s under that load.  The wall time of an
+analysis of that size is dominated by the full O(n^2) autocorrelation in ``gait_events.estimate_stride_period_s``
+(3.5 s of 5 s when quiet; minutes under that load), not by parsing (1.4 s of CPU, 4.1 s before streaming).
 """
 
 from __future__ import annotations

@@ -25,7 +25,8 @@ MAX_TRIAL_BYTES = 20 * 1024 * 1024
 #: bytes copied from the upload to the spool file at a time
 CHUNK_BYTES = 1024 * 1024
 #: wall-clock time the analysis of one trial may take in its worker: a 20 MB CSV (124 000 frames) takes about 5 s
-#: on a quiet 2-core machine (1.5 s parsing, 3.5 s the stride-period autocorrelation) and up to 30 s under load
+#: on a quiet 2-core machine (1.4 s parsing, 3.5 s the O(n^2) stride-period autocorrelation), but minutes on a
+#: heavily loaded one (bench/bench_upload_memory.py), where such an upload is then refused 503 after this long
 ANALYSIS_TIMEOUT_S = 120.0
 
 
