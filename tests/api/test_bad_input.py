@@ -135,6 +135,19 @@ def test_timestamps_carry_their_time_zone(client, login, patient_id) -> None:  #
         assert datetime.fromisoformat(value).utcoffset() is not None, value
 
 
+def test_alarm_times_carry_their_time_zone(client, login, patient_id) -> None:  # noqa: ANN001
+    import time
+
+    h = login("clinician")
+    s = create(client, h, patient_id, clock="realtime", params={"tare_s": 0.5, "duration_s": 60})
+    assert client.post(f"/api/v1/sessions/{s['id']}/start", headers=h).status_code == 200
+    assert client.post("/api/v1/estop", headers=h).status_code == 200
+    deadline = time.monotonic() + 10
+    while not (alarms := client.get("/api/v1/alarms", headers=h).json()) and time.monotonic() < deadline:
+        time.sleep(0.05)  # the e-stop's events are written right after the action
+    assert alarms and all(datetime.fromisoformat(a["at"]).utcoffset() is not None for a in alarms)
+
+
 def test_researcher_commands_only_own_sessions(client, login, patient_id) -> None:  # noqa: ANN001
     """Policy: a researcher may start/pause/resume/advance/abort only the sessions they created; clinicians
     and admins any; the e-stop stays open to everyone."""

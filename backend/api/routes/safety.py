@@ -14,7 +14,7 @@ from starlette.routing import Route
 from backend.api.deps import (AnyUser, Clinical, ManagerDep, Principal, SessionDep, _token_from, audit, client_of,
                               principal_from)
 from backend.api.estop_journal import EstopRecord
-from backend.api.schemas.common import DbId
+from backend.api.schemas.common import DbId, as_utc
 from backend.core.security import token_hash
 from backend.storage.models import SessionEvent, TrainingSession
 
@@ -126,7 +126,7 @@ def alarms(principal: AnyUser, db: SessionDep, limit: int = 50) -> list[dict[str
     rows = list(rows)
     acked = {e.data.get("alarm_id") for e in db.scalars(select(SessionEvent).where(
         SessionEvent.kind == "alarm_ack", SessionEvent.session_id.in_({e.session_id for e in rows})))}
-    return [{"id": e.id, "session_id": e.session_id, "at": e.at.isoformat(), "t_s": e.t_s, "kind": e.kind,
+    return [{"id": e.id, "session_id": e.session_id, "at": as_utc(e.at).isoformat(), "t_s": e.t_s, "kind": e.kind,
              "message": e.message, "level": e.data.get("level", "high"), "code": e.data.get("code"),
              "acknowledged": e.id in acked} for e in rows]
 

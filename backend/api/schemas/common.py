@@ -25,12 +25,13 @@ DB_ID_MAX = 2**63 - 1
 DbId = Annotated[int, Path(ge=1, le=DB_ID_MAX, description="id (1 to 2^63 - 1)")]
 
 
-def _as_utc(dt: datetime) -> datetime:
+def as_utc(dt: datetime) -> datetime:
+    """``dt`` in UTC with its offset; a naive value (SQLite gives them back) is UTC by construction."""
     return dt.replace(tzinfo=timezone.utc) if dt.tzinfo is None else dt.astimezone(timezone.utc)
 
 
 #: validated to UTC (naive values are UTC), written as RFC 3339 with its offset (``Z``); schema ``date-time``
-UtcDateTime = Annotated[datetime, AfterValidator(_as_utc)]
+UtcDateTime = Annotated[datetime, AfterValidator(as_utc)]
 
 
 class Strict(FiniteModel):
