@@ -4,6 +4,13 @@ The runner publishes at most ``live_fps`` frames per second from its own thread;
 frame to the event loop with ``call_soon_threadsafe`` and returns at once.  Each client has its own bounded queue
 that keeps only the newest frames (ARCHITECTURE.md: a slow viewer must never stall the loop or other viewers).
 
+Channel descriptors: the runner's start document carries the descriptor of every channel (unit, side, role,
+part, axis, rate); the session manager publishes them once as a ``{"type": "channels", ...}`` message.  The hub
+keeps the newest per session and hands it to every subscriber *before* any frame: a viewer that subscribes to a
+running session gets it first, and one that subscribes before the start gets it when the run starts, ahead of
+the first frame (it has its own slot in the client queue, so the dropping of old frames never drops it).  Viewers read
+what a channel is from these descriptors, never from its name (docs/frontend.md, "Live messages").
+
 Revocation reaches open connections: every live socket is registered (:class:`LiveConnection`) with the credential
 it was opened with (auth session and user, or display token).  Logout, a password change, a deactivation
 (:meth:`LiveHub.end_auth_sessions`, :meth:`LiveHub.end_user`) close the affected sockets at once with close code
@@ -45,12 +52,24 @@ class LiveClosed(Exception):
         self.reason = reason
 
 
+def is_channels(message: dict[str, Any]) -> bool:
+    """A channel-descriptor message (``type: "channels"``), not a frame."""
+    return message.get("type") == "channels"
+
+
 class ClientQueue:
     def __init__(self, maxlen: int = CLIENT_QUEUE_FRAMES) -> None:
         self.frames: deque[dict[str, Any]] = deque(maxlen=maxlen)
+        #: channel descriptors not delivered yet: always delivered before the frames (never dropped)
+        self.channels: dict[str, Any] | None = None
         self.event = asyncio.Event()
         self.dropped = 0
         self.closed: tuple[int, str] | None = None
+
+    def put_channels(self, message: dict[str, Any]) -> None:
+        """The session's channel descriptors: the next :meth:`get` returns them, before any frame."""
+        self.channels = message
+        self.event.set()
 
     def put(self, frame: dict[str, Any]) -> None:
         if len(self.frames) == self.frames.maxlen:
@@ -65,11 +84,14 @@ class ClientQueue:
         self.event.set()
 
     async def get(self) -> dict[str, Any]:
-        while not self.frames or self.closed is not None:
+        while (not self.frames and self.channels is None) or self.closed is not None:
             if self.closed is not None:
                 raise LiveClosed(*self.closed)
             self.event.clear()
             await self.event.wait()
+        if self.channels is not None:
+            message, self.channels = self.channels, None
+            return message
         return self.frames.popleft()
 
 
@@ -152,6 +174,8 @@ class LiveHub:
     def __init__(self) -> None:
         self.loop: asyncio.AbstractEventLoop | None = None
         self.latest: dict[int, dict[str, Any]] = {}
+        #: the newest channel-descriptor message per session (sent first to every new subscriber)
+        self.channels: dict[int, dict[str, Any]] = {}
         self.clients: dict[int, set[ClientQueue]] = {}
         self.listeners: list = []  # callables(session_id, frame) run on the event loop (e.g. the viser scene)
         self.connections: set[LiveConnection] = set()  # event loop only
@@ -164,8 +188,11 @@ class LiveHub:
         self.loop = loop
 
     def publish(self, session_id: int, frame: dict[str, Any]) -> None:
-        """Any thread.  Keeps the newest frame and schedules delivery; never blocks."""
-        self.latest[session_id] = frame
+        """Any thread.  Keeps the newest frame (or the descriptors) and schedules delivery; never blocks."""
+        if is_channels(frame):
+            self.channels[session_id] = frame
+        else:
+            self.latest[session_id] = frame
         loop = self.loop
         if loop is not None and not loop.is_closed():
             try:
@@ -174,14 +201,21 @@ class LiveHub:
                 pass
 
     def _fanout(self, session_id: int, frame: dict[str, Any]) -> None:
+        channels = is_channels(frame)
         for q in self.clients.get(session_id, ()):
-            q.put(frame)
+            if channels:
+                q.put_channels(frame)
+            else:
+                q.put(frame)
         for listener in self.listeners:
             listener(session_id, frame)
 
     def subscribe(self, session_id: int) -> ClientQueue:
+        """A new viewer's queue: the session's channel descriptors first (when known), then the newest frame."""
         q = ClientQueue()
         self.clients.setdefault(session_id, set()).add(q)
+        if session_id in self.channels:
+            q.put_channels(self.channels[session_id])
         if session_id in self.latest:
             q.put(self.latest[session_id])
         return q

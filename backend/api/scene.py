@@ -1,19 +1,21 @@
 """The live 3D view of the patient, served by viser on its own port (loopback by default).
 
-What it draws, from the channels of the live frames (the same stream the dashboard charts):
+What it draws, from the channels of the live frames (the same stream the dashboard charts).  What a channel
+is comes from the session's channel descriptors (the hub's first ``channels`` message: the producers'
+``ChannelSpec`` role, side, part, axis and unit), never from its name; without them only the label is drawn.
 
 * **Motion capture (gait trials).**  Helen Hayes markers (NDT paper section II: "four on the waist, two on the thighs,
-  two on the knees, two on the shanks, two on the ankles, two on the toes, and two on the heels") from channels named
-  ``<stream>.<MARKER>_x_mm`` / ``_y_mm`` / ``_z_mm``, and the leg segments between them (pelvis ASIS-ASIS-SACR/PSIS,
-  thigh ASIS-KNE, shank KNE-ANK, foot ANK-HEE-TOE).  Millimetres become metres.  A tracker has its own axes (the
+  two on the knees, two on the shanks, two on the ankles, two on the toes, and two on the heels") from the channels
+  of role ``marker`` (``part``: the marker, ``axis``: x/y/z, unit mm or m), and the leg segments between
+  them (pelvis ASIS-ASIS-SACR/PSIS, thigh ASIS-KNE, shank KNE-ANK, foot ANK-HEE-TOE).  Millimetres become metres.  A tracker has its own axes (the
   NDT simulator's: y up, a random heading), so the scene does not assume them: it draws the walker in a *body
   frame* found from the markers themselves (:func:`body_frame`: up from the feet to the pelvis, left from RASI to
   LASI, forward = left x up, origin on the floor under the pelvis), smoothed over time by :class:`LiveScene`, so
   the walker stands upright in the middle of the view whatever the lab.  Without pelvis and foot markers the lab's
   own z is taken as up and the markers are only centred horizontally.  (The gait analysis finds its axes by a plane
   fit over a whole trial, backend/domain/analysis/gait_events.py; a live view needs an answer per frame, cheaply.)
-* **Orthosis legs (work-rate tests).**  From ``*hip_angle_rad`` / ``*knee_angle_rad`` (or ``_deg``) channels with
-  ``left``/``right`` in the name: thesis eqs. 4.15-4.16, ``theta_1 = 3 pi / 2 + theta_h``, ``theta_2 = theta_1 -
+* **Orthosis legs (work-rate tests).**  From the channels of role ``joint_angle`` (``part`` hip / knee, a side,
+  unit rad or deg): thesis eqs. 4.15-4.16, ``theta_1 = 3 pi / 2 + theta_h``, ``theta_2 = theta_1 -
   theta_k``, the anticlockwise angles of thigh and shank from the walking direction (thesis Fig. 4.3), so a segment
   of length L ends at ``(L cos theta, L sin theta)`` in the sagittal plane (x forward, z up).  Segment lengths are ours
   (the thesis gives none): thigh and shank 0.43 m (0.245 of a 1.75 m body height, Winter's segment proportions),
@@ -21,8 +23,10 @@ What it draws, from the channels of the live frames (the same stream the dashboa
 * **Rope forces (NDT trainer).**  The two ropes are attached at the ASIS (NDT paper section II), so each load cell's
   force is an arrow starting at the ASIS marker (or a default ASIS position without motion capture), 0.01 m per lb,
   at most 0.6 m.  The paper does not give the rope direction; we draw the pull forward (walking direction), which is
-  how the therapist's pull motivates the step (NDT paper section III).  A tared channel (``*_force_lb_tared``) is
-  preferred to the raw one; slack (<= 0 lb) draws no arrow.
+  how the therapist's pull motivates the step (NDT paper section III).  The forces are the channels of
+  ``part`` ``rope`` with a side and role ``tared_force`` (aba_gait's ``force_ref.left_force_tared_lb``,
+  device_check's ``tared.left_force_lb_tared``), preferred to role ``force`` (the raw load cell); slack
+  (<= 0 lb) draws no arrow.
 
 Left is the Okabe-Ito blue and right a darkened vermillion, the dashboard's colours (frontend_static/css/app.css).
 
@@ -46,7 +50,6 @@ import dataclasses
 import hmac
 import logging
 import math
-import re
 import secrets
 import threading
 import time
@@ -55,6 +58,8 @@ from http import HTTPStatus
 from typing import Any, Callable, Iterator, Mapping
 
 import numpy as np
+
+from backend.domain.runner.documents import ChannelInfo
 
 log = logging.getLogger(__name__)
 
@@ -75,6 +80,10 @@ MAX_UPDATE_HZ = 30.0
 OCCLUSION_HOLD_S = 0.3
 ENDED_STATES = frozenset({"completed", "aborted", "faulted", "interrupted"})
 
+LB_PER_N = 1.0 / 4.4482216152605
+#: a marker coordinate in this unit -> metres
+METRES_PER = {"mm": 0.001, "m": 1.0}
+
 #: Helen Hayes segments per side (``S`` = L or R); a segment is drawn when both markers are present
 SIDE_SEGMENTS = (("ASI", "KNE"), ("KNE", "ANK"), ("ANK", "HEE"), ("HEE", "TOE"), ("ANK", "TOE"), ("THI", "KNE"),
                  ("TIB", "ANK"))
@@ -82,33 +91,42 @@ PELVIS_SEGMENTS = (("LASI", "RASI"), ("LASI", "SACR"), ("RASI", "SACR"), ("LASI"
                    ("LPSI", "RPSI"))
 PELVIS_MARKERS = ("LASI", "RASI", "SACR", "LPSI", "RPSI")
 
-_MARKER = re.compile(r"^(?:[^.]*\.)?([A-Z][A-Z0-9]{2,})_([xyz])_mm$")
-_JOINT = re.compile(r"^(?:[^.]*\.)?(?:.*?(left|right|l|r)_)?(hip|knee)_angle_(rad|deg)$", re.IGNORECASE)
-_FORCE = re.compile(r"^(?:[^.]*\.)?(left|right)_force_lb(_tared)?$")
-
 Vec3 = tuple[float, float, float]
+#: channel key (``"stream.channel"``) -> its descriptor
+Channels = Mapping[str, ChannelInfo]
+_DESCRIPTOR_FIELDS = ("stream", "name", "unit", "rate_hz", "column", "side", "role", "part", "axis")
 
 
 def _finite(x: Any) -> bool:
-    return isinstance(x, (int, float)) and math.isfinite(x)
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
-def side_of_marker(name: str) -> str | None:
-    """Helen Hayes names start with L or R (LASI, RHEE); SACR and the like belong to neither side."""
-    if name[0] == "L":
-        return "left"
-    if name[0] == "R":
-        return "right"
-    return None
+def channels_from_message(message: Mapping[str, Any]) -> dict[str, ChannelInfo]:
+    """The hub's ``{"type": "channels", "channels": [...]}`` message -> ``{key: ChannelInfo}``."""
+    out = {}
+    for d in message.get("channels") or ():
+        fields = {k: d[k] for k in _DESCRIPTOR_FIELDS if k in d}
+        info = ChannelInfo(**{"unit": "", "rate_hz": 0.0, "column": 0, **fields})
+        out[info.key] = info
+    return out
 
 
-def markers_from_values(values: Mapping[str, Any]) -> dict[str, Vec3]:
-    """``{"mocap.LHEE_x_mm": 10.0, ...}`` -> ``{"LHEE": (x, y, z)}`` in metres; incomplete or NaN markers dropped."""
+def marker_sides(channels: Channels) -> dict[str, str | None]:
+    """``{"LASI": "left", "SACR": None, ...}``: each marker's side as its producer declared it."""
+    return {c.part: c.side for c in channels.values() if c.role == "marker" and c.part}
+
+
+def markers_from_values(values: Mapping[str, Any], channels: Channels) -> dict[str, Vec3]:
+    """``{"mocap.LHEE_x_mm": 10.0, ...}`` -> ``{"LHEE": (x, y, z)}`` in metres, from the ``marker`` channels'
+    descriptors (part, axis, unit); incomplete or NaN markers dropped."""
     parts: dict[str, dict[str, float]] = {}
     for key, v in values.items():
-        m = _MARKER.match(key)
-        if m and _finite(v):
-            parts.setdefault(m.group(1), {})[m.group(2)] = float(v) / 1000.0
+        c = channels.get(key)
+        if c is None or c.role != "marker" or not c.part or c.axis not in ("x", "y", "z") or not _finite(v):
+            continue
+        scale = METRES_PER.get(c.unit)
+        if scale is not None:
+            parts.setdefault(c.part, {})[c.axis] = float(v) * scale
     return {name: (p["x"], p["y"], p["z"]) for name, p in parts.items() if len(p) == 3}
 
 
@@ -205,12 +223,14 @@ def smooth_frame(old: Frame | None, new: Frame | None, alpha: float = 0.1) -> Fr
     return mix(old[0], new[0], 0.5), _cross(left, up), left, up  # type: ignore[return-value]
 
 
-def marker_segments(markers: Mapping[str, Vec3]) -> list[tuple[Vec3, Vec3, str | None]]:
-    """Leg and pelvis segments between the markers present: ``(start, end, side)``."""
+def marker_segments(markers: Mapping[str, Vec3],
+                    sides: Mapping[str, str | None]) -> list[tuple[Vec3, Vec3, str | None]]:
+    """Leg and pelvis segments between the markers present: ``(start, end, side)``; ``sides``: each marker's
+    declared side (:func:`marker_sides`)."""
     out: list[tuple[Vec3, Vec3, str | None]] = []
     for a, b in PELVIS_SEGMENTS:
         if a in markers and b in markers:
-            side = side_of_marker(a) if side_of_marker(a) == side_of_marker(b) else None
+            side = sides.get(a) if sides.get(a) == sides.get(b) else None
             out.append((markers[a], markers[b], side))
     for s, side in (("L", "left"), ("R", "right")):
         for a, b in SIDE_SEGMENTS:
@@ -219,17 +239,19 @@ def marker_segments(markers: Mapping[str, Vec3]) -> list[tuple[Vec3, Vec3, str |
     return out
 
 
-def joint_angles_from_values(values: Mapping[str, Any]) -> dict[str | None, dict[str, float]]:
-    """``{"left": {"hip": rad, "knee": rad}, ...}`` from ``*hip_angle_rad``-like channels (degrees converted)."""
+def joint_angles_from_values(values: Mapping[str, Any],
+                             channels: Channels) -> dict[str | None, dict[str, float]]:
+    """``{"left": {"hip": rad, "knee": rad}, ...}`` from the ``joint_angle`` channels (part hip / knee, unit
+    rad or deg: degrees converted)."""
     legs: dict[str | None, dict[str, float]] = {}
     for key, v in values.items():
-        m = _JOINT.match(key)
-        if not m or not _finite(v):
+        c = channels.get(key)
+        if c is None or c.role != "joint_angle" or c.part not in ("hip", "knee") or not _finite(v):
             continue
-        raw_side = (m.group(1) or "").lower()
-        side = {"left": "left", "l": "left", "right": "right", "r": "right"}.get(raw_side)
-        angle = float(v) if m.group(3).lower() == "rad" else math.radians(float(v))
-        legs.setdefault(side, {})[m.group(2).lower()] = angle
+        if c.unit not in ("rad", "deg"):
+            continue
+        angle = float(v) if c.unit == "rad" else math.radians(float(v))
+        legs.setdefault(c.side, {})[c.part] = angle
     return {s: a for s, a in legs.items() if "hip" in a and "knee" in a}
 
 
@@ -248,14 +270,19 @@ def orthosis_leg(hip_m: Vec3, theta_h_rad: float, theta_k_rad: float,
     return hip_m, knee, ankle
 
 
-def rope_forces_from_values(values: Mapping[str, Any]) -> dict[str, float]:
-    """``{"left": lb, "right": lb}``; a tared channel wins over the raw one."""
+def rope_forces_from_values(values: Mapping[str, Any], channels: Channels) -> dict[str, float]:
+    """``{"left": lb, "right": lb}`` from the rope channels (``part == "rope"``, a side, unit lb or N); a
+    ``tared_force`` channel wins over the raw ``force`` one."""
     raw: dict[str, float] = {}
     tared: dict[str, float] = {}
     for key, v in values.items():
-        m = _FORCE.match(key)
-        if m and _finite(v):
-            (tared if m.group(2) else raw)[m.group(1)] = float(v)
+        c = channels.get(key)
+        if c is None or c.part != "rope" or c.side not in ("left", "right") or not _finite(v):
+            continue
+        if c.role not in ("force", "tared_force") or c.unit not in ("lb", "N"):
+            continue
+        lb = float(v) if c.unit == "lb" else float(v) * LB_PER_N
+        (tared if c.role == "tared_force" else raw)[c.side] = lb
     return {**raw, **tared}
 
 
@@ -282,30 +309,32 @@ class SceneModel:
     label: str = ""
 
 
-def build_model(session_id: int, frame: Mapping[str, Any], axes: Frame | None = None,
+def build_model(session_id: int, frame: Mapping[str, Any], channels: Channels, axes: Frame | None = None,
                 lab_markers: Mapping[str, Vec3] | None = None) -> SceneModel:
     """A frame of the live stream -> the geometry of the scene (pure function, unit-tested).
 
+    ``channels``: the session's channel descriptors (:func:`channels_from_message`): which value is what.
     ``axes``: the body frame to draw the markers in (the caller's smoothed one); by default this frame's own.
     ``lab_markers``: the markers to draw (the caller's, with short occlusions bridged); by default this frame's.
     """
     values = frame.get("values") or {}
     model = SceneModel()
-    lab = dict(lab_markers) if lab_markers is not None else markers_from_values(values)
+    sides = marker_sides(channels)
+    lab = dict(lab_markers) if lab_markers is not None else markers_from_values(values, channels)
     axes = axes or body_frame(lab)
     markers = to_body(lab, axes) if axes is not None else centre_horizontally(lab)
     for name, p in sorted(markers.items()):
         model.points.append(p)
-        model.point_sides.append(side_of_marker(name))
-    model.segments.extend(marker_segments(markers))
-    for side, a in sorted(joint_angles_from_values(values).items(), key=lambda kv: str(kv[0])):
+        model.point_sides.append(sides.get(name))
+    model.segments.extend(marker_segments(markers, sides))
+    for side, a in sorted(joint_angles_from_values(values, channels).items(), key=lambda kv: str(kv[0])):
         y = {"left": HIP_HALF_WIDTH_M, "right": -HIP_HALF_WIDTH_M}.get(side, 0.0)  # type: ignore[arg-type]
         hip, knee, ankle = orthosis_leg((0.0, y, HIP_HEIGHT_M), a["hip"], a["knee"])
         model.segments.append((hip, knee, side))
         model.segments.append((knee, ankle, side))
         model.points.extend((hip, knee, ankle))
         model.point_sides.extend((side, side, side))
-    model.arrows = rope_arrows(rope_forces_from_values(values), markers)
+    model.arrows = rope_arrows(rope_forces_from_values(values, channels), markers)
     state = frame.get("state", "")
     phase = frame.get("phase")
     model.label = f"session {session_id} · {state}" + (f" · {phase}" if phase and state not in ENDED_STATES else "")
@@ -388,6 +417,8 @@ class LiveScene:
         self.updates = 0
         self.model: SceneModel | None = None
         self._latest: tuple[int, Mapping[str, Any]] | None = None
+        #: channel descriptors per session (the hub's ``channels`` message), the newest few sessions
+        self.channels: dict[int, dict[str, ChannelInfo]] = {}
         self._last_seen_wall = 0.0
         self._wake = threading.Event()
         self._stopping = threading.Event()
@@ -427,6 +458,12 @@ class LiveScene:
 
     # -- the asyncio loop calls this for every frame: keep it O(1) ------------------------------------------
     def on_frame(self, session_id: int, frame: Mapping[str, Any]) -> None:
+        """A message of the live hub: a session's channel descriptors (once per run) or one of its frames."""
+        if frame.get("type") == "channels":
+            self.channels[session_id] = channels_from_message(frame)
+            while len(self.channels) > 8:  # a long-running service sees many sessions: keep the newest
+                del self.channels[next(iter(self.channels))]
+            return
         now = time.monotonic()
         current = self.session_id
         if current is not None and session_id != current and not self.ended and now - self._last_seen_wall < 2.0:
@@ -474,14 +511,15 @@ class LiveScene:
         if session_id != self._axes_session:
             self._axes, self._axes_session, self._seen = None, session_id, {}
         now = time.monotonic()
-        lab = markers_from_values(frame.get("values") or {})
+        channels = self.channels.get(session_id, {})
+        lab = markers_from_values(frame.get("values") or {}, channels)
         for name, p in lab.items():
             self._seen[name] = (p, now)
         for name, (p, at) in self._seen.items():  # a marker occluded for a moment keeps its last position
             if name not in lab and now - at <= OCCLUSION_HOLD_S:
                 lab[name] = p
         self._axes = smooth_frame(self._axes, body_frame(lab))
-        model = build_model(session_id, frame, self._axes, lab)
+        model = build_model(session_id, frame, channels, self._axes, lab)
         if frame.get("state") in ENDED_STATES:
             self.ended = True
             model.label += " · view stopped"

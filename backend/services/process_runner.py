@@ -275,12 +275,11 @@ class ProcessRunner:
             if doc.reason is not None:
                 self.reason = doc.reason
         elif isinstance(doc, LiveDoc):
-            f = doc.frame
-            self.t_s = f["t_s"]
-            self._phase = f["phase"]
-            self._phase_elapsed = f["phase_elapsed_s"]
-            self._phase_duration = f["phase_duration_s"]
-            self._advance_blocked = (f.get("live") or {}).get("advance_blocked")
+            self.t_s = doc.t_s
+            self._phase = doc.phase
+            self._phase_elapsed = doc.phase_elapsed_s
+            self._phase_duration = doc.phase_duration_s
+            self._advance_blocked = doc.live.advance_blocked
         elif isinstance(doc, RunStop):
             self.state = SessionState(doc.state)
             self.reason = doc.reason

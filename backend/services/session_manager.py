@@ -278,11 +278,14 @@ class SessionManager:
                        f"{username or 'nobody'}); one session runs on a station at a time")
 
     def _subscriber(self, session_id: int, kind: str) -> Callable[[Document], None]:
-        from backend.domain.runner.documents import LiveDoc
+        from backend.domain.runner.documents import LiveDoc, RunStart, channels_message
 
         def on_doc(doc: Document) -> None:
             if isinstance(doc, LiveDoc) and self.live_publish is not None:
-                self.live_publish(session_id, doc.frame)
+                self.live_publish(session_id, doc.to_json())
+            elif isinstance(doc, RunStart) and self.live_publish is not None:
+                # the channel descriptors: the live hub keeps them and sends them first to every viewer
+                self.live_publish(session_id, channels_message(session_id, doc.channels))
             elif isinstance(doc, RunStop):
                 if doc.state == SessionState.FAULTED.value or doc.reason == "estop":
                     self.latches.setdefault(kind, Latch(doc.reason or doc.state, datetime.now(timezone.utc),

@@ -1,7 +1,7 @@
 // uPlot charts: live ones fed by WebSocket frames (drawn at most once per animation frame, newest data only), and
 // static ones for recorded samples and trends.  uPlot is the global from /static/vendor/uplot (no build step).
 
-import { labelOf, seriesStyle, splitKey, unitOf } from "./channels.js";
+import { ChannelBook, groupOf, labelOf, seriesStyle } from "./descriptors.js";
 import { h } from "./dom.js";
 import { latency } from "./metrics.js";
 
@@ -24,23 +24,16 @@ function widthOf(el) {
   return Math.max(280, Math.floor(el.getBoundingClientRect().width || el.parentElement?.clientWidth || 600));
 }
 
-/** Channel key -> chart group: one chart per stream and unit; marker coordinates split per axis. */
-export function groupOf(key) {
-  const [stream, name] = splitKey(key);
-  const unit = unitOf(name);
-  const axis = name.match(/^[A-Z][A-Z0-9]{2,}_([xyz])_(mm|m)$/);
-  const id = `${stream}|${unit}${axis ? `|${axis[1]}` : ""}`;
-  const title = `${stream}${axis ? ` · ${axis[1]} axis` : ""}`;
-  return { id, title, unit };
-}
-
 /**
- * Live charts for every channel a session streams.  `addFrame(frame)` appends the frame's new points; the charts
- * redraw on the next animation frame only (several frames between two paints are drawn once).
+ * Live charts for every channel a session streams.  `setChannels(descriptors)` (the live socket's first message)
+ * says what each channel is: the charts group by stream and unit and colour by side from it.  `addFrame(frame)`
+ * appends the frame's new points; the charts redraw on the next animation frame only (several frames between two
+ * paints are drawn once).
  */
 export class LiveCharts {
-  constructor(host, { windowS = 10, heightPx = 210 } = {}) {
+  constructor(host, { windowS = 10, heightPx = 210, channels = null } = {}) {
     this.host = host;
+    this.channels = channels || new ChannelBook();
     this.windowS = windowS;
     this.heightPx = heightPx;
     this.groups = new Map();
@@ -55,12 +48,25 @@ export class LiveCharts {
     this.resize.observe(host);
   }
 
+  /** The session's channel descriptors (a new list rebuilds the charts: units or sides may have changed). */
+  setChannels(list) {
+    const sig = JSON.stringify(list);
+    if (sig === this.channelsSig) return; // a reconnection sends the same descriptors again: keep the history
+    this.channelsSig = sig;
+    this.channels.set(list);
+    for (const g of this.groups.values()) {
+      if (g.plot) g.plot.destroy();
+      g.card.remove();
+    }
+    this.groups.clear();
+  }
+
   addFrame(frame) {
     if (!this.ok || !frame.series) return;
     this.seq += 1;
     for (const [key, [ts, vs]] of Object.entries(frame.series)) {
       if (!ts.length) continue;
-      const meta = groupOf(key);
+      const meta = groupOf(this.channels.get(key));
       const g = this.groups.get(meta.id) || this._newGroup(meta);
       if (g.frameSeq !== this.seq) {
         // first channel of this group in this frame: append the stream's time stamps (shared by its channels)
@@ -158,8 +164,9 @@ export class LiveCharts {
       cursor: { drag: { x: false, y: false } },
       series: [{ label: "t (s)", value: (u, v) => (v === null ? "–" : v.toFixed(2)) },
         ...g.keys.map((key, i) => {
-          const st = seriesStyle(splitKey(key)[1], i);
-          return { label: labelOf(splitKey(key)[1]), stroke: st.stroke, width: 2, dash: st.dash || undefined,
+          const desc = this.channels.get(key);
+          const st = seriesStyle(desc, i);
+          return { label: labelOf(desc), stroke: st.stroke, width: 2, dash: st.dash || undefined,
             points: { show: false }, value: (u, v) => (v === null || v === undefined ? "–" : v.toFixed(3)) };
         })],
       axes: [{ ...AXIS, label: "session time (s)" }, { ...AXIS, label: g.unit || "", size: 64 }],
@@ -183,7 +190,7 @@ export function staticChart(host, { x, columns, xLabel = "t (s)", yLabel = "", t
     scales: { x: { time } },
     cursor: { drag: { x: true, y: false } },
     series: [{ label: xLabel }, ...columns.map((c, i) => {
-      const st = c.style || seriesStyle(c.name || c.label, i);
+      const st = c.style || seriesStyle(c.channel || null, i); // c.channel: the column's descriptor, if a channel
       return { label: c.label, stroke: st.stroke, width: 2, dash: st.dash || undefined,
         points: { show: points, size: 8, fill: st.stroke } };
     })],

@@ -9,6 +9,9 @@
 // Authentication: with `token` (the patient display's display token) it is sent as `?token=`.  Without, the
 // dashboard asks a single-use ticket (`POST /api/v1/ws-ticket`, valid 30 s) right before each connection and sends
 // `?ticket=`: the login token never appears in a URL.
+//
+// Messages (docs/frontend.md, "Live messages"): `channels` first (the channel descriptors, once the run has
+// started), then `frame`s and `heartbeat`s.
 
 import { post } from "./api.js";
 
@@ -20,11 +23,13 @@ async function askTicket() {
 }
 
 export class LiveSocket {
-  constructor(sessionId, { token = null, ticket = askTicket, onFrame, onStatus }) {
+  constructor(sessionId, { token = null, ticket = askTicket, onFrame, onChannels, onStatus }) {
     this.sessionId = sessionId;
     this.token = token;
     this.askTicket = ticket;
     this.onFrame = onFrame;
+    // the session's channel descriptors: the server's first message on every connection (and on a reconnection)
+    this.onChannels = onChannels || (() => {});
     this.onStatus = onStatus || (() => {});
     this.ws = null;
     this.stopped = false;
@@ -78,6 +83,7 @@ export class LiveSocket {
       let msg;
       try { msg = JSON.parse(ev.data); } catch { return; }
       if (msg.type === "frame") this.onFrame(msg);
+      else if (msg.type === "channels") this.onChannels(msg.channels || []);
     };
     ws.onclose = (ev) => {
       if (this.ws !== ws) return;

@@ -3,7 +3,7 @@
 // Bounds are shown as hints and the browser does not block the form: the server validates and its field-level
 // messages (422) are shown next to the fields.
 
-import { unitOf } from "./channels.js";
+import { keyUnit as unitOf } from "./units.js";
 import { fmtNum, h } from "./dom.js";
 import { field } from "./ui.js";
 

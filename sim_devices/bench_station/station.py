@@ -15,7 +15,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from backend.domain.devices.base import ChannelSpec, Sample, StationInfo, StreamSpec
+from backend.domain.devices.base import ChannelSpec, Sample, StationInfo, StreamSpec, marker_side
 from sim_devices.stream_timing import StreamTiming
 
 LOAD_CELL_FULL_SCALE_LB = 50.0
@@ -29,7 +29,8 @@ LOAD_CELLS = StreamSpec(
     "load_cells",
     60.0,
     tuple(
-        ChannelSpec(f"{side}_force_lb", "lb", -5.0, 55.0, noise_sd_max=0.05, offset_max=0.1, tareable=True)
+        ChannelSpec(f"{side}_force_lb", "lb", -5.0, 55.0, noise_sd_max=0.05, offset_max=0.1, tareable=True,
+                    side=side, role="force", part="rope")
         for side in ("left", "right")
     ),
 )
@@ -37,7 +38,8 @@ MOCAP = StreamSpec(
     "mocap",
     100.0,
     tuple(
-        ChannelSpec(f"{m}_{ax}_mm", "mm", -5000.0, 5000.0, noise_sd_max=1.0)
+        ChannelSpec(f"{m}_{ax}_mm", "mm", -5000.0, 5000.0, noise_sd_max=1.0, side=marker_side(m),
+                    role="marker", part=m, axis=ax)
         for m in BENCH_MARKERS
         for ax in "xyz"
     ),

@@ -88,12 +88,17 @@ _HIP_SHAPE_MAX, _KNEE_SHAPE_MAX = _shape_scales()
 def _channels() -> tuple[ChannelSpec, ...]:
     out = []
     for leg in LEGS:
-        out.append(ChannelSpec(leg.hip_angle, "rad", -0.8, 1.2, noise_sd_max=0.02))
-        out.append(ChannelSpec(leg.knee_angle, "rad", -0.3, 1.8, noise_sd_max=0.02))
+        side = leg.side if leg.side in ("left", "right") else None
+        out.append(ChannelSpec(leg.hip_angle, "rad", -0.8, 1.2, noise_sd_max=0.02, side=side,
+                               role="joint_angle", part="hip"))
+        out.append(ChannelSpec(leg.knee_angle, "rad", -0.3, 1.8, noise_sd_max=0.02, side=side,
+                               role="joint_angle", part="knee"))
         # at rest the standing subject's postural sway moves the drive forces by 14-18 N (hip) and
         # 25-34 N (knee) sd on top of the 4 N sensor noise; a faulty sensor shows much more
-        out.append(ChannelSpec(leg.hip_force, "N", -2500.0, 2500.0, noise_sd_max=40.0))
-        out.append(ChannelSpec(leg.knee_force, "N", -2500.0, 2500.0, noise_sd_max=60.0))
+        out.append(ChannelSpec(leg.hip_force, "N", -2500.0, 2500.0, noise_sd_max=40.0, side=side,
+                               role="force", part="hip_drive"))
+        out.append(ChannelSpec(leg.knee_force, "N", -2500.0, 2500.0, noise_sd_max=60.0, side=side,
+                               role="force", part="knee_drive"))
     return tuple(out)
 
 

@@ -40,7 +40,14 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from pydantic import BaseModel, Field
 
-from backend.domain.devices.base import ActuatorSpec, ChannelSpec, Sample, StationInfo, StreamSpec
+from backend.domain.devices.base import (
+    ActuatorSpec,
+    ChannelSpec,
+    Sample,
+    StationInfo,
+    StreamSpec,
+    marker_side,
+)
 from sim_devices.ndt.rope_drive import (
     FAMILY_SD,
     FAMILY_TRUNCATE_SD,
@@ -72,16 +79,19 @@ LOAD_CELLS = StreamSpec(
     "load_cells",
     LOAD_CELL_RATE_HZ,
     tuple(
-        ChannelSpec(f"{side}_force_lb", "lb", -5.0, 55.0, noise_sd_max=0.05, offset_max=0.1, tareable=True)
+        ChannelSpec(f"{side}_force_lb", "lb", -5.0, 55.0, noise_sd_max=0.05, offset_max=0.1, tareable=True,
+                    side=side, role="force", part="rope")
         for side in SIDES
     )
-    + tuple(ChannelSpec(f"{side}_overload", "flag", 0.0, 0.0) for side in SIDES),
+    + tuple(ChannelSpec(f"{side}_overload", "flag", 0.0, 0.0, side=side, role="flag", part="rope")
+            for side in SIDES),
 )
 MOCAP = StreamSpec(
     "mocap",
     MOCAP_RATE_HZ,
     tuple(
-        ChannelSpec(f"{m}_{ax}_mm", "mm", -5000.0, 5000.0, noise_sd_max=1.0)
+        ChannelSpec(f"{m}_{ax}_mm", "mm", -5000.0, 5000.0, noise_sd_max=1.0, side=marker_side(m),
+                    role="marker", part=m, axis=ax)
         for m in HELEN_HAYES_MARKERS
         for ax in "xyz"
     ),
@@ -91,7 +101,7 @@ ACTUATORS = tuple(
     ActuatorSpec(f"{side}_motor_rate_khz", "kHz", -MOTOR_LIMIT_KHZ, MOTOR_LIMIT_KHZ, 0.0,
                  MOTOR_RATE_LIMIT_KHZ_S,
                  patient_channels=(f"load_cells.{side}_force_lb",), patient_limit=ROPE_FORCE_CEILING_LB,
-                 gain_per_unit=ROPE_GAIN_MAX_LB_PER_KHZ, one_sided=True)
+                 gain_per_unit=ROPE_GAIN_MAX_LB_PER_KHZ, one_sided=True, side=side)
     for side in SIDES
 )
 NDT_INFO = StationInfo("ndt", "NDT rope trainer (2 rope drives, 2 load cells, motion capture)",

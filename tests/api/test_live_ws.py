@@ -96,3 +96,68 @@ def test_hub_publish_from_another_thread_never_blocks() -> None:
 
     last, elapsed = run_async(main)
     assert last == 999 and elapsed < 1.0
+
+
+def _first_messages(ws, n: int) -> list[dict]:  # noqa: ANN001
+    """The first ``n`` messages that are not heartbeats."""
+    out: list[dict] = []
+    while len(out) < n:
+        msg = ws.receive_json()
+        if msg["type"] != "heartbeat":
+            out.append(msg)
+    return out
+
+
+def test_ws_sends_the_channel_descriptors_first(client, login, patient_id) -> None:  # noqa: ANN001
+    """Issue 12: the units, sides and roles the producers declare reach every viewer before its first frame:
+    a viewer connected before the start, and one that joins while the session runs."""
+    h = login("clinician")
+    token = h["Authorization"].split()[1]
+    s = create(client, h, patient_id, clock="realtime", params={"tare_s": 0.5, "duration_s": 2})
+    url = f"/api/v1/ws/sessions/{s['id']}?token={token}"
+    with client.websocket_connect(url) as early:
+        client.post(f"/api/v1/sessions/{s['id']}/start", headers=h)
+        first, second = _first_messages(early, 2)
+        with client.websocket_connect(url) as late:  # joins a running session
+            late_first, late_second = _first_messages(late, 2)
+    for msg, then in ((first, second), (late_first, late_second)):
+        assert msg["type"] == "channels" and msg["session_id"] == s["id"]
+        assert then["type"] == "frame"
+        by_key = {c["key"]: c for c in msg["channels"]}
+        assert set(then["values"]) <= set(by_key)  # every value of a frame is described
+    left = by_key["load_cells.left_force_lb"]
+    assert left == {"key": "load_cells.left_force_lb", "stream": "load_cells", "name": "left_force_lb",
+                    "unit": "lb", "side": "left", "role": "force", "part": "rope", "axis": None, "rate_hz": 60.0}
+    assert by_key["mocap.RHEE_z_mm"]["role"] == "marker" and by_key["mocap.RHEE_z_mm"]["axis"] == "z"
+    assert by_key["mocap.RHEE_z_mm"]["side"] == "right" and by_key["mocap.RHEE_z_mm"]["part"] == "RHEE"
+    assert by_key["tared.right_force_lb_tared"]["role"] == "tared_force"
+
+
+def test_client_queue_delivers_the_descriptors_first_and_never_drops_them() -> None:
+    async def main() -> list[str]:
+        q = ClientQueue(maxlen=2)
+        q.put({"type": "frame", "i": 0})
+        q.put_channels({"type": "channels", "channels": []})
+        for i in range(1, 10):  # a slow viewer: old frames are dropped, the descriptors are not
+            q.put({"type": "frame", "i": i})
+        return [(await q.get())["type"] for _ in range(3)]
+
+    assert run_async(main) == ["channels", "frame", "frame"]
+
+
+def test_hub_hands_the_descriptors_to_a_new_subscriber_before_the_newest_frame() -> None:
+    async def main() -> tuple[list[str], list[str]]:
+        hub = LiveHub()
+        hub.bind(asyncio.get_running_loop())
+        before = hub.subscribe(5)  # subscribed before the run starts
+        hub.publish(5, {"type": "channels", "session_id": 5, "channels": []})
+        hub.publish(5, {"type": "frame", "session_id": 5})
+        await asyncio.sleep(0.01)
+        after = hub.subscribe(5)
+        return ([(await before.get())["type"], (await before.get())["type"]],
+                [(await after.get())["type"], (await after.get())["type"]])
+
+    assert run_async(main) == (["channels", "frame"], ["channels", "frame"])
+    hub = LiveHub()
+    hub.publish(5, {"type": "channels", "session_id": 5, "channels": []})
+    assert 5 not in hub.latest and hub.channels[5]["type"] == "channels"  # a frame is not replaced by it

@@ -176,6 +176,18 @@ def test_live_device_check_pause_resume_estop_results_csv_report_rearm(
     assert {"load_cells|lb", "mocap|mm|x", "mocap|mm|y", "mocap|mm|z"} <= set(points)
     assert points["load_cells|lb"] > 20
     expect(page.locator("#values tr[data-key='load_cells.left_force_lb'] td.num")).not_to_have_text("–")
+    # unit, side and role come from the channel descriptors the socket sent first (issue 12), not the name
+    left_row = page.locator("#values tr[data-key='load_cells.left_force_lb']")
+    expect(left_row).to_have_attribute("data-role", "force")
+    expect(left_row.locator("th")).to_have_class(re.compile(r"\bside-left\b"))
+    expect(left_row.locator("td").last).to_have_text("lb")
+    right_marker = page.locator("#values tr[data-key='mocap.RHEE_z_mm'] th")
+    expect(right_marker).to_have_class(re.compile(r"\bside-right\b"))
+    expect(page.locator("#values tr[data-key='tared.right_force_lb_tared']")).to_have_attribute("data-role",
+                                                                                                "tared_force")
+    described = page.evaluate(
+        "() => window.__rehabloop.live.channels.find((c) => c.key === 'mocap.LASI_x_mm')")
+    assert described["role"] == "marker" and described["part"] == "LASI" and described["axis"] == "x"
     expect(page.locator("[data-banner=stale]")).to_have_count(0)
     audit(page, "07_live_running")
 

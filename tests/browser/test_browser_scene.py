@@ -11,7 +11,7 @@ import httpx
 import pytest
 from playwright.sync_api import Page, expect
 
-from backend.api.scene import build_model
+from backend.api.scene import build_model, channels_from_message
 from tests.browser.conftest import audit, login
 from tests.browser.live_server import LiveServer
 
@@ -47,7 +47,9 @@ def test_live_page_embeds_the_viser_scene_fed_by_the_live_stream(
     # the scene shows what the stream says: the bench's 4 markers, centred on the pelvis, in metres
     model = scene.model
     assert len(model.points) == 4 and set(model.point_sides) == {"left", "right"}
-    truth = build_model(sid, server.app.state.live_hub.latest[sid])
+    hub = server.app.state.live_hub
+    # with the descriptors the hub sends first
+    truth = build_model(sid, hub.latest[sid], channels_from_message(hub.channels[sid]))
     for p, q in zip(model.points, truth.points):
         assert math.dist(p, q) < 0.005  # frames 1/30 s apart: marker noise is 0.5 mm RMS
     assert len(model.segments) == 1  # LASI-RASI: the bench has no knees, ankles or toes

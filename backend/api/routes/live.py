@@ -13,6 +13,9 @@ change, deactivation, display-link expiry) the socket is closed with code 4401 a
 "link expired"), at once for revocations through the API and within :data:`backend.api.live.RECHECK_S` seconds
 otherwise (the hub's watcher asks :func:`still_valid`).  Opening a live view is audited (``live_view``,
 ``display_view``).
+
+Messages: ``{"type": "channels", ...}`` first (the session's channel descriptors, once the run has started),
+then ``{"type": "frame", ...}`` and ``{"type": "heartbeat"}`` (docs/frontend.md, "Live messages").
 """
 
 from __future__ import annotations
@@ -30,7 +33,14 @@ from sqlalchemy.orm import Session
 
 from backend.api.deps import SESSION_COOKIE, CurrentUser, ManagerDep, SessionDep, authenticate_token
 from backend.api.deps import _is_trusted  # the same proxy test as client_of
-from backend.api.live import LINK_EXPIRED, SESSION_ENDED, TICKET_TTL_S, LiveClosed, LiveConnection
+from backend.api.live import (
+    LINK_EXPIRED,
+    SESSION_ENDED,
+    TICKET_TTL_S,
+    LiveClosed,
+    LiveConnection,
+    is_channels,
+)
 from backend.api.routes.audit import audit_read
 from backend.api.schemas.common import DbId
 from backend.core.security import token_hash
@@ -225,7 +235,9 @@ async def live_ws(websocket: WebSocket, session_id: DbId) -> None:
             except asyncio.TimeoutError:
                 await websocket.send_json({"type": "heartbeat", "session_id": session_id})
                 continue
-            await websocket.send_json(display_frame(frame) if grant.display_only else frame)
+            # the channel descriptors (first message) carry no patient identity: a display gets them as they are
+            await websocket.send_json(display_frame(frame) if grant.display_only and not is_channels(frame)
+                                      else frame)
     except LiveClosed as closed:
         try:
             await websocket.close(code=closed.code, reason=closed.reason)

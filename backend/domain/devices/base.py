@@ -14,18 +14,41 @@ the absence of samples.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Mapping, Protocol, Sequence, runtime_checkable
+from typing import Literal, Mapping, Protocol, Sequence, runtime_checkable
+
+Side = Literal["left", "right"]
+
+#: what a channel is, for every viewer (dashboard, patient display, 3D view), so that none parses names:
+#: ``measured`` a plain sensor reading; ``force`` a load cell's force; ``tared_force`` the same after its
+#: tare is subtracted; ``marker`` one coordinate (``axis``) of a motion-capture marker (``part``: its Helen
+#: Hayes name); ``joint_angle`` a joint's angle (``part``: ``hip`` / ``knee``); ``reference`` a set point;
+#: ``command`` what was written to an actuator; ``estimate`` a value computed from the measurements;
+#: ``flag`` a 0/1 status; ``status`` another bookkeeping value.
+ROLES = ("measured", "force", "tared_force", "marker", "joint_angle", "reference", "command", "estimate",
+         "flag", "status")
+
+
+def marker_side(marker: str) -> Side | None:
+    """The side of a Helen Hayes marker by its name's first letter (LASI left, RHEE right, SACR neither):
+    for the producers declaring their markers' channels, the only place a marker name is read."""
+    return "left" if marker[:1] == "L" else "right" if marker[:1] == "R" else None
 
 
 @dataclass(frozen=True, slots=True)
 class ChannelSpec:
     """One scalar channel of a stream.
 
-    ``name`` carries its unit as a suffix (``left_force_lb``, ``LHEE_z_mm``); ``unit`` repeats it for
-    display.  ``low``/``high`` is the physically valid range (values outside are a device fault),
-    ``noise_sd_max`` the largest standard deviation ``device_check`` accepts at rest (``None``: not checked),
+    ``name`` carries its unit as a suffix (``left_force_lb``, ``LHEE_z_mm``) for people reading a CSV;
+    ``unit`` is the unit for programs.  ``low``/``high`` is the physically valid range (values outside are a
+    device fault), ``noise_sd_max`` the largest standard deviation ``device_check`` accepts at rest (``None``: not checked),
     ``offset_max`` the largest absolute mean at rest after tare (``None``: not checked), and ``tareable``
     whether the channel's zero is set by taring at rest.
+
+    ``side``, ``role``, ``part`` and ``axis`` describe what the channel is (see :data:`ROLES`): they travel to
+    every viewer in the channel descriptors (``backend.domain.runner.documents.ChannelInfo``), which is how
+    the dashboard colours a left channel and the 3D view finds the rope forces and markers, never from the name.
+    ``part`` is the body part or device part measured (``"LASI"``, ``"hip"``, ``"rope"``), ``axis`` the
+    coordinate of a marker (``"x"``/``"y"``/``"z"``, the tracker's own axes).
     """
 
     name: str
@@ -36,6 +59,16 @@ class ChannelSpec:
     offset_max: float | None = None
     #: a force-like channel whose zero is set by taring at rest (device_check tares it first)
     tareable: bool = False
+    side: Side | None = None
+    role: str = "measured"
+    part: str | None = None
+    axis: Literal["x", "y", "z"] | None = None
+
+    def __post_init__(self) -> None:
+        if self.role not in ROLES:
+            raise ValueError(f"channel {self.name}: unknown role {self.role!r} (one of {', '.join(ROLES)})")
+        if self.side not in (None, "left", "right"):
+            raise ValueError(f"channel {self.name}: side must be 'left', 'right' or None, not {self.side!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -91,6 +124,8 @@ class ActuatorSpec:
     patient_limit: float | None = None
     gain_per_unit: float | None = None
     one_sided: bool = True
+    #: the side of the body it acts on (its command channel's descriptor carries it to the viewers)
+    side: Side | None = None
 
 
 @dataclass(frozen=True, slots=True)

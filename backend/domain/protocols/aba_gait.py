@@ -195,9 +195,10 @@ class AbaGaitRun(ProtocolRun):
     # -- streams ---------------------------------------------------------------------------------------
     def derived_streams(self) -> Sequence[StreamSpec]:
         force = tuple(
-            ChannelSpec(f"{s}_{k}", "lb", -100.0, 100.0) for s in SIDES for k in ("ref_lb", "force_tared_lb")
+            ChannelSpec(f"{s}_{k}", "lb", -100.0, 100.0, side=s, role=role, part="rope")
+            for s in SIDES for k, role in (("ref_lb", "reference"), ("force_tared_lb", "tared_force"))
         )
-        cycles = tuple(ChannelSpec(n, u, -1e6, 1e6) for n, u in (
+        cycles = tuple(ChannelSpec(n, u, -1e6, 1e6, role="estimate") for n, u in (
             ("asym_sp_pct", "%"), ("asym_sl_pct", "%"), ("swing_paretic_s", "s"), ("swing_non_paretic_s", "s"),
             ("step_paretic_m", "m"), ("step_non_paretic_m", "m")))
         return (StreamSpec("force_ref", 60.0, force), StreamSpec("gait_cycles", 1.0, cycles))

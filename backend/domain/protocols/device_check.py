@@ -67,7 +67,8 @@ class DeviceCheckRun(ProtocolRun):
 
     def derived_streams(self) -> Sequence[StreamSpec]:
         tared = tuple(
-            ChannelSpec(f"{c.name}_tared", c.unit, c.low - 100, c.high + 100)
+            ChannelSpec(f"{c.name}_tared", c.unit, c.low - 100, c.high + 100, side=c.side, role="tared_force",
+                        part=c.part)
             for s in self.info.streams
             for c in s.channels
             if c.tareable

@@ -49,6 +49,7 @@ from backend.domain.runner.documents import (
     Document,
     EventDoc,
     LiveDoc,
+    ProtocolLive,
     RunStart,
     RunStop,
     StateDoc,
@@ -218,13 +219,14 @@ class SessionRunner:
                 StreamSpec(
                     "commands",
                     self.control_rate_hz,
-                    tuple(ChannelSpec(a.name, a.unit, a.low, a.high) for a in station.info.actuators),
+                    tuple(ChannelSpec(a.name, a.unit, a.low, a.high, side=a.side, role="command")
+                          for a in station.info.actuators),
                 )
             )
             governed = self.supervisor.governor.governed
             if governed:
                 streams.append(StreamSpec("governor", self.control_rate_hz, tuple(
-                    ChannelSpec(name, "fraction", 0.0, 1.0)
+                    ChannelSpec(name, "fraction", 0.0, 1.0, role="status")
                     for name in admitted_channels(dict.fromkeys(governed, 1.0)))))
         #: force governor: actuator -> open engagement {t0, last_t, lowest}; per actuator totals, alarm times
         self._gov_open: dict[str, dict[str, float]] = {}
@@ -392,7 +394,7 @@ class SessionRunner:
         station, sup, run = self.station, self.supervisor, self.run
         period = self.period_s
         channels = [
-            ChannelInfo(b.spec.name, c.name, c.unit, b.spec.rate_hz, i)
+            ChannelInfo.of(b.spec, c, i)
             for b in self._buffers.values()
             for i, c in enumerate(b.spec.channels)
         ]
@@ -739,29 +741,28 @@ class SessionRunner:
                 series[prefix + name] = [ts, col_vals]
                 values[prefix + name] = col_vals[-1]
         phase = self.phase
-        frame = {
-            "type": "frame",
-            "session_id": self.session_id,
-            "t_s": self.t_s,
-            "sample_t_s": newest_t,
+        doc = LiveDoc(
+            session_id=self.session_id,
+            t_s=self.t_s,
+            sample_t_s=newest_t,
             # wall time the newest sample was taken (RealClock only): sensor-to-screen latency is measured from it
-            "sample_wall_time_s": (self._wall_t0 + newest_t) if (newest_t is not None and self.clock.realtime)
+            sample_wall_time_s=(self._wall_t0 + newest_t) if (newest_t is not None and self.clock.realtime)
             else None,
-            "wall_time_s": time.time(),
-            "state": self.state.value,
-            "reason": self.reason,
-            "phase": phase.name if phase else None,
-            "phase_index": self.phase_index,
-            "phase_elapsed_s": self.phase_elapsed_s,
-            "phase_duration_s": phase.duration_s if phase else None,
-            "patient_view": phase.patient_view if phase else "relax",
-            "values": values,
-            "series": series,
-            "live": dict(self._live),
-            "alarms": self._alarms,
-        }
+            wall_time_s=time.time(),
+            state=self.state.value,
+            reason=self.reason,
+            phase=phase.name if phase else None,
+            phase_index=self.phase_index,
+            phase_elapsed_s=self.phase_elapsed_s,
+            phase_duration_s=phase.duration_s if phase else None,
+            patient_view=phase.patient_view if phase else "relax",
+            values=values,
+            series=series,
+            live=ProtocolLive.of(self._live),
+            alarms=self._alarms,
+        )
         self._alarms = []
-        self._emit(LiveDoc(self.session_id, frame))
+        self._emit(doc)
 
 
 def _worker_priority() -> None:

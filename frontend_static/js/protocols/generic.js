@@ -1,7 +1,7 @@
 // The generic results renderer: any results JSON as readable tables (arrays of records become tables, objects
 // become definition lists, numbers get their unit from the key's suffix).
 
-import { labelOf, unitOf } from "../channels.js";
+import { keyLabel as labelOf, keyUnit as unitOf } from "../units.js";
 import { fmtNum, h } from "../dom.js";
 
 const SKIP = new Set(["session_id", "protocol", "state"]);

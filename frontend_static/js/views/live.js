@@ -6,7 +6,7 @@
 import { get, post } from "../api.js";
 import { AlarmPanel } from "../alarms.js";
 import { auth } from "../auth.js";
-import { channelTitle, labelOf, sideOf, splitKey, unitOf } from "../channels.js";
+import { ChannelBook, channelTitle, labelOf } from "../descriptors.js";
 import { LiveCharts } from "../charts.js";
 import { $, fmtClock, fmtDateTime, fmtNum, h, replace, toast } from "../dom.js";
 import { LiveSocket } from "../live_socket.js";
@@ -107,7 +107,9 @@ export async function render(main, params) {
             valuesBody))),
         h("section", { class: "card", "aria-labelledby": "events-h" }, h("h2", { id: "events-h" }, "Events"), eventsList))));
 
-  const charts = new LiveCharts(chartsHost, { windowS: 10 });
+  // what each channel is (unit, side, role): the live socket's first message; the values table and charts use it
+  const channels = new ChannelBook();
+  const charts = new LiveCharts(chartsHost, { windowS: 10, channels });
   window.__rehabloop.charts = charts;
   const alarms = new AlarmPanel(alarmsHost, id);
   alarms.addEvents(events);
@@ -186,13 +188,12 @@ export async function render(main, params) {
     for (const [key, v] of Object.entries(live.values)) {
       let cell = valueCells.get(key);
       if (!cell) {
-        const [, name] = splitKey(key);
-        const side = sideOf(name);
+        const desc = channels.get(key);
         cell = h("td", { class: "num" });
         valueCells.set(key, cell);
-        valuesBody.appendChild(h("tr", { dataset: { key } },
-          h("th", { scope: "row", class: side ? `side-${side}` : "", title: channelTitle(key) }, `${splitKey(key)[0]} · ${labelOf(name)}`),
-          cell, h("td", {}, unitOf(name))));
+        valuesBody.appendChild(h("tr", { dataset: { key, role: desc.role } },
+          h("th", { scope: "row", class: desc.side ? `side-${desc.side}` : "", title: channelTitle(desc) }, `${desc.stream} · ${labelOf(desc)}`),
+          cell, h("td", {}, desc.unit)));
       }
       cell.textContent = v === null || v === undefined ? "–" : fmtNum(v, Math.abs(v) >= 100 ? 1 : 3);
     }
@@ -231,6 +232,16 @@ export async function render(main, params) {
   }
 
   // ---------------------------------------------------------------- live frames
+  function onChannels(list) {
+    if (live.channels && JSON.stringify(live.channels) === JSON.stringify(list)) return; // a reconnection
+    charts.setChannels(list);
+    channels.set(list);
+    live.channels = list;
+    valueCells.clear(); // rows are rebuilt with the descriptors' units and sides
+    valuesBody.replaceChildren();
+    live.valuesDirty = true;
+  }
+
   let uiRaf = 0;
   function onFrame(f) {
     const recv = wallNowMs();
@@ -391,7 +402,7 @@ export async function render(main, params) {
   drawClock();
   refreshEvents();
   if (!ENDED.has(live.state)) {
-    socket = new LiveSocket(id, { onFrame, onStatus });
+    socket = new LiveSocket(id, { onFrame, onChannels, onStatus });
     socket.connect();
   } else onStatus("stopped", {});
   const staleTimer = setInterval(checkStale, 100);

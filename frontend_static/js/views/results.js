@@ -3,7 +3,8 @@
 // event log; CSV export of chosen channels.
 
 import { API, get } from "../api.js";
-import { labelOf, unitOf } from "../channels.js";
+import { ChannelBook, labelOf } from "../descriptors.js";
+import { keyUnit } from "../units.js";
 import { staticChart } from "../charts.js";
 import { fmtClock, fmtDateTime, h, replace } from "../dom.js";
 import { keyLabel, protocolHooks, renderTree, valueText } from "../protocols/index.js";
@@ -106,7 +107,7 @@ export async function render(main, params) {
   const props = protocol.params_schema?.properties || {};
 
   const settingsRows = Object.entries(session.params || {}).map(([k, v]) => {
-    const unit = unitOf(k);
+    const unit = keyUnit(k);
     const desc = props[k]?.description?.replace(/\s*\([^()]*\)\s*$/, "");
     return h("tr", {}, h("th", { scope: "row" }, desc ? `${desc[0].toUpperCase()}${desc.slice(1)}` : keyLabel(k)),
       h("td", { class: "mono" }, k), h("td", { class: "num" }, `${valueText(v)}${unit ? ` ${unit}` : ""}`));
@@ -150,6 +151,7 @@ export async function render(main, params) {
 
   // ---------------------------------------------------------------- recorded signals + CSV
   const keys = channels.map((c) => `${c.stream}.${c.name}`);
+  const book = new ChannelBook(channels);
   const preferred = new Set(hooks.defaultChannels ? hooks.defaultChannels(channels) : keys.slice(0, 4));
   const picker = h("fieldset", { class: "channel-picker no-print", id: "channel-picker" }, h("legend", { class: "sr-only" }, "Channels"),
     channels.map((c) => {
@@ -185,9 +187,11 @@ export async function render(main, params) {
       ys = ys.map(pick);
     }
     plotHost.replaceChildren();
-    const units = new Set(header.slice(1).map((k) => unitOf(k.split(".").pop())));
+    // the recorded channels' units come with them (GET /sessions/{id}/channels), not from their names
+    const descs = header.slice(1).map((k) => book.get(k));
+    const units = new Set(descs.map((d) => d.unit));
     window.__rehabloop.resultsPlot = staticChart(plotHost, { x, xLabel: "session time (s)", yLabel: units.size === 1 ? Array.from(units)[0] : "",
-      columns: header.slice(1).map((k, i) => ({ label: `${k.split(".")[0]} · ${labelOf(k.split(".").pop())}`, name: k.split(".").pop(), values: ys[i] })) });
+      columns: descs.map((d, i) => ({ label: `${d.stream} · ${labelOf(d)}`, channel: d, values: ys[i] })) });
     plotHost.dataset.points = String(x.length);
   }
   plotBtn.addEventListener("click", plot);

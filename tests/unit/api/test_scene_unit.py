@@ -6,6 +6,7 @@ These need no browser and are not marked ``browser`` (they run in ``make test-fa
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import urllib.request
@@ -13,6 +14,13 @@ import urllib.request
 import pytest
 
 from backend.api import scene as sc
+from backend.domain.protocols.aba_gait import AbaGait
+from backend.domain.protocols.device_check import DeviceCheck
+from backend.domain.runner.documents import ChannelInfo, channels_message, describe_streams
+from sim_devices.bench_station.station import BENCH_INFO
+from sim_devices.lokomat.presets import make_lokomat_station
+from sim_devices.ndt.station import NDT_INFO
+from sim_devices.ndt.walker import HELEN_HAYES_MARKERS
 from tests.browser.live_server import free_port
 
 
@@ -43,6 +51,66 @@ def test_orthosis_leg_matches_angles_from_the_vertical(theta_h: float, theta_k: 
     assert math.dist(hip, knee) == pytest.approx(sc.THIGH_M) and math.dist(knee, ankle) == pytest.approx(sc.SHANK_M)
 
 
+# --------------------------------------------------------------------------------------------- the producers' specs
+# The channels come from the producers' own declarations (the NDT and bench stations' streams, the protocols'
+# derived_streams(), the Lokomat's orthosis stream), described as the runner describes them in its start
+# document and the hub sends them: the scene must understand exactly what the producers emit.
+def _descriptors(streams) -> dict[str, ChannelInfo]:  # noqa: ANN001
+    message = channels_message(1, describe_streams(streams))
+    return sc.channels_from_message(message)
+
+
+def aba_gait_streams() -> list:
+    """The NDT station's streams and the derived streams aba_gait's run declares (what a session records)."""
+    d = AbaGait()
+    run = d.create_run(d.parse_params({}), NDT_INFO, {"paretic_side": "left"})
+    return [*NDT_INFO.streams, *run.derived_streams()]
+
+
+def device_check_bench_streams() -> list:
+    d = DeviceCheck()
+    run = d.create_run(d.parse_params({}), BENCH_INFO, {})
+    return [*BENCH_INFO.streams, *run.derived_streams()]
+
+
+NDT = _descriptors(aba_gait_streams())
+BENCH = _descriptors(device_check_bench_streams())
+LOKOMAT = _descriptors(make_lokomat_station("lokomat_s1", 0).info.streams)
+
+
+def test_the_3d_view_draws_aba_gaits_tared_rope_force() -> None:
+    """The bug of issue 12: aba_gait emits force_ref.<side>_force_tared_lb, the scene's name pattern wanted
+    <side>_force_lb_tared, so the tared rope force was never drawn (the raw load cell was, or nothing)."""
+    tared = [k for k, c in NDT.items() if c.role == "tared_force"]
+    assert sorted(tared) == ["force_ref.left_force_tared_lb", "force_ref.right_force_tared_lb"]
+    values = {"load_cells.left_force_lb": 12.4, "load_cells.right_force_lb": 3.1,  # raw: tare 2.4 / 1.1 lb
+              "force_ref.left_force_tared_lb": 10.0, "force_ref.right_force_tared_lb": 2.0,
+              "force_ref.left_ref_lb": 30.0, "force_ref.right_ref_lb": 30.0,  # a set point: not drawn
+              "load_cells.left_overload": 0.0}
+    assert sc.rope_forces_from_values(values, NDT) == {"left": 10.0, "right": 2.0}
+    model = sc.build_model(1, {"state": "running", "phase": "B", "values": values}, NDT)
+    arrows = {side: math.dist(a, b) for a, b, side in model.arrows}
+    assert arrows == pytest.approx({"left": 0.10, "right": 0.02})  # 0.01 m per tared lb, not per raw lb
+    # before the tare phase ends there is no tared value yet: the raw load cell is drawn
+    raw_only = {k: v for k, v in values.items() if not k.startswith("force_ref.")}
+    assert sc.rope_forces_from_values(raw_only, NDT) == {"left": 12.4, "right": 3.1}
+
+
+def test_device_checks_tared_channels_are_drawn_from_its_own_spec() -> None:
+    assert {k for k, c in BENCH.items() if c.role == "tared_force"} == {"tared.left_force_lb_tared",
+                                                                         "tared.right_force_lb_tared"}
+    values = {"load_cells.left_force_lb": 12.0, "tared.left_force_lb_tared": 10.0,
+              "load_cells.right_force_lb": 4.0, "tared.right_force_lb_tared": 80.0}
+    forces = sc.rope_forces_from_values(values, BENCH)
+    assert forces == {"left": 10.0, "right": 80.0}
+
+
+def test_without_descriptors_names_alone_draw_nothing() -> None:
+    """No name parsing left: a frame whose channels were not described draws no marker, force or leg."""
+    m = sc.build_model(1, bench_frame(), {})
+    assert m.points == [] and m.segments == [] and m.arrows == []
+
+
 def test_markers_are_metres_centred_on_the_pelvis_and_incomplete_ones_dropped() -> None:
     values = {"mocap.LASI_x_mm": 1100.0, "mocap.LASI_y_mm": 2120.0, "mocap.LASI_z_mm": 950.0,
               "mocap.RASI_x_mm": 1100.0, "mocap.RASI_y_mm": 1880.0, "mocap.RASI_z_mm": 960.0,
@@ -50,17 +118,24 @@ def test_markers_are_metres_centred_on_the_pelvis_and_incomplete_ones_dropped() 
               "mocap.RHEE_x_mm": None, "mocap.RHEE_y_mm": 1900.0, "mocap.RHEE_z_mm": 60.0,  # occluded
               "mocap.LTOE_x_mm": float("nan"), "mocap.LTOE_y_mm": 1.0, "mocap.LTOE_z_mm": 1.0,
               "load_cells.left_force_lb": 3.0}
-    m = sc.centre_horizontally(sc.markers_from_values(values))
+    m = sc.centre_horizontally(sc.markers_from_values(values, NDT))
     assert set(m) == {"LASI", "RASI", "LHEE"}
     assert m["LASI"] == pytest.approx((0.0, 0.12, 0.95))
     assert m["RASI"] == pytest.approx((0.0, -0.12, 0.96))
     assert m["LHEE"] == pytest.approx((-0.2, 0.1, 0.06))
 
 
+def test_every_ndt_marker_is_described_with_its_side() -> None:
+    sides = sc.marker_sides(NDT)
+    assert len(sides) == 16 and set(sides) == set(HELEN_HAYES_MARKERS)
+    assert sides["LASI"] == "left" and sides["RHEE"] == "right"
+
+
 def test_helen_hayes_segments_connect_the_markers_present() -> None:
     names = ["LASI", "RASI", "SACR", "LKNE", "LANK", "LHEE", "LTOE", "RKNE"]
     markers = {n: (float(i), 0.0, 0.0) for i, n in enumerate(names)}
-    segs = {(a[0], b[0], side) for a, b, side in sc.marker_segments(markers)}
+    sides = {**sc.marker_sides(NDT), "SACR": None}  # the NDT set has no SACR: a centre marker
+    segs = {(a[0], b[0], side) for a, b, side in sc.marker_segments(markers, sides)}
     idx = {n: float(i) for i, n in enumerate(names)}
     expected = {(idx["LASI"], idx["RASI"], None), (idx["LASI"], idx["SACR"], None), (idx["RASI"], idx["SACR"], None),
                 (idx["LASI"], idx["LKNE"], "left"), (idx["LKNE"], idx["LANK"], "left"), (idx["LANK"], idx["LHEE"], "left"),
@@ -68,11 +143,8 @@ def test_helen_hayes_segments_connect_the_markers_present() -> None:
     assert segs == expected
 
 
-def test_rope_arrows_at_the_asis_scaled_by_force_tared_preferred_slack_hidden() -> None:
-    values = {"load_cells.left_force_lb": 12.0, "tared.left_force_lb_tared": 10.0, "load_cells.right_force_lb": -0.4,
-              "x.right_force_lb_tared": 80.0}
-    forces = sc.rope_forces_from_values(values)
-    assert forces == {"left": 10.0, "right": 80.0}
+def test_rope_arrows_at_the_asis_scaled_by_force_slack_hidden() -> None:
+    forces = {"left": 10.0, "right": 80.0}
     asis = {"LASI": (0.0, 0.12, 0.95)}
     arrows = {side: (a, b) for a, b, side in sc.rope_arrows(forces, asis)}
     assert arrows["left"][0] == (0.0, 0.12, 0.95)
@@ -82,20 +154,24 @@ def test_rope_arrows_at_the_asis_scaled_by_force_tared_preferred_slack_hidden() 
     assert sc.rope_arrows({"left": 0.0, "right": -1.0}, asis) == []
 
 
-def test_joint_angles_in_degrees_and_radians_per_side() -> None:
-    values = {"lokomat.left_hip_angle_rad": 0.2, "lokomat.left_knee_angle_rad": 0.5,
-              "lokomat.right_hip_angle_deg": 10.0, "lokomat.right_knee_angle_deg": 30.0,
-              "lokomat.left_hip_torque_nm": 3.0}
-    legs = sc.joint_angles_from_values(values)
-    assert legs["left"] == {"hip": 0.2, "knee": 0.5}
-    assert legs["right"] == pytest.approx({"hip": math.radians(10), "knee": math.radians(30)})
+def test_joint_angles_of_the_lokomat_per_side_and_in_degrees() -> None:
+    angles = {c.key: c for c in LOKOMAT.values() if c.role == "joint_angle"}
+    assert len(angles) == 4 and {(c.side, c.part) for c in angles.values()} == {
+        ("left", "hip"), ("left", "knee"), ("right", "hip"), ("right", "knee")}
+    values = {k: 0.2 if c.part == "hip" else 0.5 for k, c in angles.items()}
+    values.update({k: 100.0 for k, c in LOKOMAT.items() if c.role == "force"})  # drive forces: not angles
+    legs = sc.joint_angles_from_values(values, LOKOMAT)
+    assert legs == {"left": {"hip": 0.2, "knee": 0.5}, "right": {"hip": 0.2, "knee": 0.5}}
+    # a device declaring degrees: converted (the unit comes from the descriptor, not from the name)
+    in_deg = {k: dataclasses.replace(c, unit="deg") for k, c in LOKOMAT.items()}
+    legs = sc.joint_angles_from_values({k: 30.0 for k in angles}, in_deg)
+    assert legs["right"] == pytest.approx({"hip": math.radians(30), "knee": math.radians(30)})
 
 
 def test_build_model_colours_and_label() -> None:
     frame = {"state": "running", "phase": "B", "values": {
-        "lokomat.left_hip_angle_rad": 0.0, "lokomat.left_knee_angle_rad": 0.0,
-        "lokomat.right_hip_angle_rad": 0.0, "lokomat.right_knee_angle_rad": 0.0}}
-    m = sc.build_model(7, frame)
+        k: 0.0 for k, c in LOKOMAT.items() if c.role == "joint_angle"}}
+    m = sc.build_model(7, frame, LOKOMAT)
     assert m.label == "session 7 · running · B"
     assert len(m.segments) == 4 and {s for _, _, s in m.segments} == {"left", "right"}
     left_hip = [p for p, s in zip(m.points, m.point_sides) if s == "left"][0]
@@ -114,6 +190,8 @@ def viser_scene():  # noqa: ANN201 - one viser server for the module: starting a
 @pytest.fixture
 def live_scene(viser_scene: sc.LiveScene) -> sc.LiveScene:
     viser_scene.session_id, viser_scene.ended, viser_scene._latest = None, False, None  # noqa: SLF001
+    for sid in (1, 2, 3):  # what the hub hands every listener when a run starts: the bench's descriptors
+        viser_scene.on_frame(sid, channels_message(sid, describe_streams(device_check_bench_streams())))
     return viser_scene
 
 
@@ -162,7 +240,7 @@ def test_apply_builds_the_nodes_and_updates_them_in_place(live_scene: sc.LiveSce
     for _ in range(30):  # the walker moved 0.3 m in the lab: the smoothed body frame follows it
         live_scene._apply(3, bench_frame(x_mm=400.0))  # noqa: SLF001 - same markers: the same node, new positions
     assert live_scene._handles["points"] is first  # noqa: SLF001
-    lab = sc.markers_from_values(bench_frame(x_mm=400.0)["values"])
+    lab = sc.markers_from_values(bench_frame(x_mm=400.0)["values"], BENCH)
     expected = sc.to_body(lab, sc.body_frame(lab))
     for p, n in zip(live_scene.model.points, sorted(lab)):
         assert p == pytest.approx(expected[n], abs=1e-6)
