@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Callable, Iterator
 
@@ -11,8 +12,15 @@ from fastapi.testclient import TestClient
 from backend.core.database import make_engine, make_session_factory
 from backend.core.security import hash_password
 from backend.core.settings import Settings
+from backend.domain.runner import loop_guard
 from backend.storage.migrate import upgrade_to_head
 from backend.storage.models import User
+
+#: strict loop guard in every test: a design or fit called on a runner's loop thread (not through
+#: ``ctx.offload``) raises LoopThreadViolation (backend/domain/runner/loop_guard.py); the environment variable
+#: carries it into the session processes that realtime sessions run in
+loop_guard.set_strict(True)
+os.environ["REHABLOOP_STRICT_LOOP"] = "1"
 
 PASSWORDS = {"admin": "admin-password-1", "clinician": "clinician-password-1", "researcher": "researcher-password-1"}
 

@@ -34,6 +34,8 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, Field
 
+from backend.domain.runner.loop_guard import off_loop
+
 Side = Literal["left", "right"]
 FloatArray = NDArray[np.float64]
 
@@ -63,6 +65,7 @@ def _clean(t_s: Sequence[float], force_lb: Sequence[float]) -> tuple[FloatArray,
     return t[ok], f[ok]
 
 
+@off_loop
 def dominant_frequency_hz(
     t_s: Sequence[float], force_lb: Sequence[float], *, f_lo_hz: float = 0.2, f_hi_hz: float = 3.0
 ) -> float:
@@ -109,6 +112,7 @@ def segment_by_cycles(
     return out
 
 
+@off_loop
 def extract_profile(
     t_s: Sequence[float],
     force_lb: Sequence[float],
@@ -157,6 +161,7 @@ def extract_profile(
     )
 
 
+@off_loop
 def build_expert_profiles(
     t_s: Sequence[float],
     left_force_lb: Sequence[float],

@@ -41,7 +41,9 @@ from typing import Literal, Mapping, Sequence
 import numpy as np
 from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
-from scipy.signal import butter, find_peaks, sosfiltfilt
+from scipy.signal import butter, fftconvolve, find_peaks, sosfiltfilt
+
+from backend.domain.runner.loop_guard import off_loop
 
 FloatArray = NDArray[np.float64]
 
@@ -282,6 +284,7 @@ def _belt_direction(
     return -axis if signs and np.mean(signs) > 0 else axis
 
 
+@off_loop
 def find_axes(
     markers: Mapping[str, FloatArray], rate_hz: float
 ) -> tuple[FloatArray, FloatArray, Literal["treadmill", "overground"], FloatArray, str]:
@@ -350,7 +353,8 @@ def estimate_stride_period_s(signal: FloatArray, rate_hz: float, lo_s: float = 0
     lo, hi = int(lo_s * rate_hz), int(min(hi_s * rate_hz, len(seg) - 1))
     if hi <= lo + 2:
         raise ValueError("the trial is too short or too gappy to find a gait cycle")
-    ac = np.correlate(seg, seg, mode="full")[len(seg) - 1 :]
+    # FFT autocorrelation: O(n log n); the direct np.correlate is O(n^2) and took minutes on a 20 MB trial
+    ac = fftconvolve(seg, seg[::-1], mode="full")[len(seg) - 1 :]
     ac = ac / ac[0]
     peaks, _ = find_peaks(ac[lo : hi + 1])
     if len(peaks) == 0:
@@ -399,6 +403,7 @@ def find_maxima(t_s: FloatArray, y: FloatArray, min_distance_s: float, rate_hz: 
 # ---------------------------------------------------------------------------------------------------------
 # the detector
 # ---------------------------------------------------------------------------------------------------------
+@off_loop
 def detect_gait_events(
     t_s: Sequence[float] | FloatArray,
     markers: Mapping[str, FloatArray],

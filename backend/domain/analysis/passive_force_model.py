@@ -53,6 +53,7 @@ from backend.domain.design.static_maps import (
     split_index,
 )
 from backend.domain.devices.base import Sample
+from backend.domain.runner.loop_guard import off_loop
 
 
 def samples_to_arrays(
@@ -194,6 +195,7 @@ class PassiveCalibration:
         )
 
 
+@off_loop
 def calibrate_passive_model(
     t_s: Sequence[float] | NDArray[np.float64],
     values: Mapping[str, Sequence[float] | NDArray[np.float64]],
@@ -289,6 +291,7 @@ def cross_fit_pct(
     return out
 
 
+@off_loop
 def cross_validation_table(
     models: Mapping[str, PassiveForceModel],
     datasets: Mapping[str, Mapping[str, Sequence[float] | NDArray[np.float64]]],

@@ -24,6 +24,8 @@ from typing import Iterable, Sequence
 import numpy as np
 from scipy.signal import lfilter, lfiltic
 
+from backend.domain.runner.loop_guard import off_loop
+
 __all__ = [
     "ArxModel",
     "ArxIdentification",
@@ -134,6 +136,7 @@ def _regressors(u: np.ndarray, y: np.ndarray, na: int, nb1: int, k: int) -> tupl
     return phi, y[t0:], t0
 
 
+@off_loop
 def estimate_arx(u: Sequence[float], y: Sequence[float], na: int, nb1: int, k: int) -> ArxModel:
     """Least-squares ARX estimate (thesis eq. 2.14) on deviation data ``u``, ``y``."""
     _check_orders(na, nb1, k)
@@ -188,6 +191,7 @@ def _validation_fit(model: ArxModel, u: np.ndarray, y: np.ndarray, start: int) -
     return fit_percent(y[start:], y_hat)
 
 
+@off_loop
 def arx_order_table(
     u: Sequence[float],
     y: Sequence[float],
@@ -237,6 +241,7 @@ def choose_model(models: Sequence[ArxModel], penalty_pct_per_parameter: float = 
     return max(scored, key=lambda m: (m.fit_pct - penalty_pct_per_parameter * m.n_parameters, -m.n_parameters))
 
 
+@off_loop
 def identify_arx(
     u: Sequence[float],
     y: Sequence[float],

@@ -43,6 +43,8 @@ import control
 import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
+from backend.domain.runner.loop_guard import off_loop
+
 __all__ = [
     "IPDDesign",
     "FopiDesign",
@@ -89,6 +91,7 @@ class IPDDesign:
         return {"alpha": self.alpha, "tau_ref": self.tau_ref, "kp": self.kp, "kd": self.kd}
 
 
+@off_loop
 def design_ipd(gain: float, time_constant: float, crossover_rad_s: float, phase_margin_deg: float) -> IPDDesign:
     """SCKAFO eqs. 5-7 (see module docstring)."""
     _check_plant(gain, time_constant)
@@ -214,6 +217,7 @@ def _flat_phase_solution(T: float, wc: float, pm_deg: float) -> float | None:
     return None
 
 
+@off_loop
 def design_fopi(
     gain: float,
     time_constant: float,

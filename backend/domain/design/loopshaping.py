@@ -42,6 +42,7 @@ import scipy.linalg
 from scipy.optimize import minimize_scalar
 
 from backend.domain.design.transfer_functions import TF, from_control, parse_tf, to_control
+from backend.domain.runner.loop_guard import off_loop
 
 __all__ = [
     "NcfSynthesis",
@@ -69,6 +70,7 @@ class NcfSynthesis:
     Z: np.ndarray
 
 
+@off_loop
 def ncf_synthesis(shaped_plant: TFLike | control.StateSpace, gamma_factor: float = 1.1) -> NcfSynthesis:
     """McFarlane-Glover normalised-coprime-factor synthesis (module docstring), SISO or MIMO state space."""
     if not gamma_factor >= 1.0:
@@ -119,6 +121,7 @@ def _b_integrand(p: TF, k: TF, w: np.ndarray, sign: float) -> np.ndarray:
     return np.abs(1.0 - pv * kv) / np.sqrt((1.0 + np.abs(kv) ** 2) * (1.0 + np.abs(pv) ** 2))
 
 
+@off_loop
 def stability_margin_b(plant: TFLike, controller: TFLike, feedback: str = "negative", n_grid: int = 4000) -> float:
     """``b(P, K)`` (NDT eq. 7; sign in the module docstring): ``inf_w |1 + P K| / sqrt((1+|P|^2)(1+|K|^2))``.
 
@@ -171,6 +174,7 @@ def _ncf_truncate(sys: control.StateSpace, order: int) -> control.StateSpace:
     return control.ss(red.A - Bm @ dmi @ red.C, Bn - Bm @ dmi @ Dn, dmi @ red.C, dmi @ Dn)
 
 
+@off_loop
 def reduce_controller(
     controller: control.StateSpace | TFLike,
     order: int,
@@ -230,6 +234,7 @@ class LoopShapingDesign:
         }
 
 
+@off_loop
 def design_loopshaping(plant: TFLike, weight: TFLike, gamma_factor: float = 1.1, order: int | None = None) -> LoopShapingDesign:
     """Shaped plant ``W G`` -> NCF synthesis -> optional reduction -> ``(b_opt, b_achieved, K, W K)``.
 

@@ -33,6 +33,7 @@ import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
 from backend.domain.design.transfer_functions import TF, parse_tf
+from backend.domain.runner.loop_guard import off_loop
 
 __all__ = [
     "chordal_distance",
@@ -125,6 +126,7 @@ def _frequency_grid(t1: TF, t2: TF, n: int) -> np.ndarray:
     return np.logspace(np.log10(lo), np.log10(hi), n)
 
 
+@off_loop
 def nu_gap(g1: TFLike, g2: TFLike, n_grid: int = 2000) -> float:
     """Vinnicombe nu-gap between two SISO continuous plants, in [0, 1] (module docstring)."""
     t1, t2 = _minimal(g1), _minimal(g2)
@@ -152,6 +154,7 @@ class FamilyNominal:
         return {"nominal_index": self.nominal_index, "max_gap": self.max_gap, "gaps": self.gaps.tolist()}
 
 
+@off_loop
 def nominal_of_family(family: Sequence[TFLike]) -> FamilyNominal:
     """``argmin_i max_j delta_nu(G_i, G_j)`` over the family (NDT paper section IV-A)."""
     plants = [_minimal(g) for g in family]
@@ -198,6 +201,7 @@ def _n_free(t0: TF) -> int:
     return sum(1 for c in t0.num if c != 0.0) + sum(1 for c in t0.den[1:] if c != 0.0)
 
 
+@off_loop
 def perturbed_family(
     g0: TFLike,
     n_plants: int = 10,

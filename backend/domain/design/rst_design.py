@@ -41,6 +41,7 @@ import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
 from backend.domain.design import polynomials as qp
+from backend.domain.runner.loop_guard import off_loop
 
 __all__ = [
     "RiseTimeSpec",
@@ -198,6 +199,7 @@ def _one_plus_loop_abs(A, B, k, R, S, w_ts: np.ndarray) -> np.ndarray:
     return np.abs(1.0 + qp.evaluate(num, z) / qp.evaluate(den, z))
 
 
+@off_loop
 def vector_margin(
     A: Sequence[float], B: Sequence[float], delay: int, R: Sequence[float], S: Sequence[float],
     sample_time_s: float = 1.0, n_grid: int = 20000,
@@ -328,6 +330,7 @@ def _require(d: Mapping[str, Any], key: str, name: str) -> Any:
     return d[key]
 
 
+@off_loop
 def design_rst(
     A: Sequence[float],
     B: Sequence[float],

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 import control
 import numpy as np
 
+from backend.domain.runner.loop_guard import off_loop
+
 __all__ = ["SckafoParameters", "TABLE3", "EQ4_PUBLISHED", "state_space", "transfer_function", "reduce_to_eq4"]
 
 
@@ -73,6 +75,7 @@ def transfer_function(p: SckafoParameters = TABLE3) -> control.TransferFunction:
     return control.tf(state_space(p))
 
 
+@off_loop
 def reduce_to_eq4(p: SckafoParameters = TABLE3) -> tuple[float, float]:
     """``(G, T)`` of the dominant-pole reduction (module docstring)."""
     sys = state_space(p)

@@ -40,6 +40,8 @@ from typing import Any, Iterable, Literal, Protocol, Sequence, Union
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from backend.domain.runner.loop_guard import off_loop
+
 MapKind = Literal["fourier", "interp_equal_width", "interp_equal_count", "polynomial"]
 
 #: the four model structures of thesis Table 4.3, in its column order
@@ -143,6 +145,7 @@ class FourierMap:
         return {"kind": self.kind, "order": self.order, "coef": list(self.coef)}
 
 
+@off_loop
 def fit_fourier_map(theta_h_rad: ArrayLike, theta_k_rad: ArrayLike, y: ArrayLike, order: int) -> FourierMap:
     """Least-squares Fourier map (eqs. 4.25-4.27, criterion 4.26)."""
     if order < 1:
@@ -223,6 +226,7 @@ def _center_scale(x: NDArray[np.float64]) -> tuple[float, float]:
     return 0.5 * (hi + lo), (half if half > 0.0 else 1.0)
 
 
+@off_loop
 def fit_polynomial_map(
     theta_h_rad: ArrayLike, theta_k_rad: ArrayLike, y: ArrayLike, order: int
 ) -> PolynomialMap:
@@ -382,6 +386,7 @@ def _cell_planes(
     return out
 
 
+@off_loop
 def fit_piecewise_linear_map(
     theta_h_rad: ArrayLike,
     theta_k_rad: ArrayLike,
@@ -461,6 +466,7 @@ def _lstsq(phi: NDArray[np.float64], y: ArrayLike) -> NDArray[np.float64]:
     return coef
 
 
+@off_loop
 def fit_map(kind: str, order: int, theta_h_rad: ArrayLike, theta_k_rad: ArrayLike, y: ArrayLike) -> AnyMap:
     """Fit a map of the given ``kind`` (one of :data:`MAP_KINDS`) and ``order`` by least squares."""
     if kind == "fourier":
@@ -543,6 +549,7 @@ def split_index(n_samples: int, split: float = 0.5) -> int:
     return k
 
 
+@off_loop
 def evaluate_candidates(
     theta_h_rad: ArrayLike,
     theta_k_rad: ArrayLike,
@@ -593,6 +600,7 @@ def best_by_kind(results: Iterable[CandidateResult]) -> dict[str, tuple[int, flo
     return best
 
 
+@off_loop
 def select_map(
     theta_h_rad: ArrayLike,
     theta_k_rad: ArrayLike,

@@ -18,6 +18,7 @@ import numpy as np
 import scipy.linalg
 
 from backend.domain.design.transfer_functions import TF, from_control
+from backend.domain.runner.loop_guard import off_loop
 
 __all__ = ["DiscreteStateSpace", "N4sidResult", "n4sid", "inverse_zoh"]
 
@@ -88,6 +89,7 @@ def inverse_zoh(model: DiscreteStateSpace) -> control.StateSpace:
     return control.ss(log[:n, :n], log[:n, n:], model.C, model.D)
 
 
+@off_loop
 def n4sid(
     u: Sequence[float],
     y: Sequence[float],

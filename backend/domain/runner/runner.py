@@ -57,6 +57,7 @@ from backend.domain.runner.documents import (
 )
 from backend.domain.runner.force_governor import admitted_channels
 from backend.domain.runner.lifecycle import LifecycleError, SessionState, check
+from backend.domain.runner.loop_guard import loop_ended, loop_thread, offloaded
 from backend.domain.runner.supervisor import Fault, SafetySupervisor
 from backend.domain.runner.timing import loop_timing
 
@@ -347,7 +348,8 @@ class SessionRunner:
         if not self.clock.realtime:
             fut: Future[T] = Future()
             try:
-                fut.set_result(fn(*args))
+                with offloaded():
+                    fut.set_result(fn(*args))
             except Exception as exc:  # noqa: BLE001 - handed to the protocol through the future
                 fut.set_exception(exc)
             return fut
@@ -380,7 +382,8 @@ class SessionRunner:
 
     def _run(self) -> None:
         try:
-            self._loop()
+            with loop_thread():  # no design or fit on this thread but through offload (loop_guard.py)
+                self._loop()
         except Exception as exc:  # noqa: BLE001 - a bug must still leave the actuators safe and the session ended
             log.exception("session %s runner crashed", self.session_id)
             self._safe_quietly()
@@ -669,6 +672,7 @@ class SessionRunner:
                 self._on_loop_end()
             except Exception:  # noqa: BLE001
                 log.exception("on_loop_end failed")
+        loop_ended()  # results and on_stop come after the last tick
         self._set_state(state, reason, user_id)
         if reason:
             self.event("end", f"session {state.value}: {reason}", {"state": state.value}, user_id=user_id)
