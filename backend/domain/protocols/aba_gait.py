@@ -20,6 +20,11 @@ In the loop (250 Hz by default, see ``backend.domain.control.ndt_force_loop`` fo
   (section III: dominant frequency, mean maxima/minima, timing after the opposite heel strike) is extracted and used
   by a following trainer B, and stored on the patient.
 
+Off the loop (``ctx.offload``; ``backend/domain/runner/loop_guard.py`` makes a design or fit in a hook fail the
+tests): the gait detector's calibration, the force loop's design (started once B may start and awaited by the
+phase before it, ``phase_may_end``), the therapist's profile (awaited by a following trainer B) and the block
+analyses (collected by the results).  Under SimClock they run at once, so a simulated session is as before.
+
 Safety: a trainer B cannot start before the live gait detector is calibrated and has seen
 ``MIN_STRIDES_FOR_B`` strides (the phase-locked profile and the stride frequency need them; started earlier,
 the profile switched on mid-B as a step that drove the ropes to 23.5-29 lb against a 20 lb limit): a person's
@@ -41,7 +46,9 @@ from __future__ import annotations
 
 import math
 from array import array
+from bisect import bisect_left
 from concurrent.futures import Future
+from concurrent.futures import TimeoutError as FutureTimeout
 from typing import Any, Literal, Mapping, Sequence
 
 import numpy as np
@@ -56,7 +63,7 @@ from backend.domain.analysis.force_profile import (
 )
 from backend.domain.analysis.gait_events import detect_gait_events
 from backend.domain.analysis.live_gait import LiveAxes, LiveGaitEvents
-from backend.domain.control.ndt_force_loop import RopeForceLoop, design_force_loop
+from backend.domain.control.ndt_force_loop import ForceLoopDesign, RopeForceLoop, design_force_loop
 from backend.domain.devices.base import ChannelSpec, PatientLimit, Sample, StationInfo, StreamSpec
 from backend.domain.protocols.base import (
     SAFETY,
@@ -77,6 +84,11 @@ CALIBRATION_S = 10.0  # walking needed before the live detector's axes are found
 MIN_STRIDES_FOR_B = 6
 #: the longest A is held on past its end waiting for that calibration; then the session faults
 B_HOLD_MAX_S = 120.0
+#: the longest A is held on for the force loop's design (off the loop, ``ctx.offload``); then the session
+#: faults
+DESIGN_MAX_S = 10.0
+#: the longest the results wait for an offloaded block analysis or profile learning (after the loop)
+RESULTS_WAIT_S = 120.0
 DEFAULT_FORCE_LIMIT_LB = 15.0
 
 
@@ -135,9 +147,10 @@ class _Buffer:
             col.append(values.get(n, math.nan))
 
     def window(self, t0: float, t1: float) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        t = np.frombuffer(self.t, dtype=float) if len(self.t) else np.empty(0)
-        i0, i1 = np.searchsorted(t, t0), np.searchsorted(t, t1)
-        return t[i0:i1].copy(), {n: np.frombuffer(c, dtype=float)[i0:i1].copy() for n, c in self.cols.items()}
+        """Copies of the samples with ``t0 <= t < t1``.  Safe from a worker thread while the loop appends: no
+        buffer is exported (an exported ``array`` cannot grow), each column is copied by one slice."""
+        i0, i1 = bisect_left(self.t, t0), bisect_left(self.t, t1)
+        return _copy(self.t, i0, i1), {n: _copy(c, i0, i1) for n, c in self.cols.items()}
 
 
 class AbaGaitRun(ProtocolRun):
@@ -191,6 +204,13 @@ class AbaGaitRun(ProtocolRun):
         self.next_phase: Phase | None = phases[0] if phases else None
         self.hold_since: float | None = None
         self.blocked_shown: str | None = None
+        # work off the loop (``ctx.offload``, see phase_may_end): the trainer's profile and force-loop design,
+        # the therapist's profile being learnt, the block analyses not collected yet
+        self._trainer_plan: tuple[str, dict[str, ForceProfile]] | None = None
+        self._loop_job: Future[tuple[ForceLoopDesign, dict[str, RopeForceLoop]]] | None = None
+        self._wait_since: float | None = None
+        self._learn_job: Future[dict[str, ForceProfile]] | None = None
+        self._block_jobs: list[tuple[str, Future[tuple[dict[str, Any], list[dict[str, Any]]]]]] = []
 
     # -- streams ---------------------------------------------------------------------------------------
     def derived_streams(self) -> Sequence[StreamSpec]:
@@ -264,8 +284,12 @@ class AbaGaitRun(ProtocolRun):
         return self.b_not_ready() if self._is_trainer_b(next_phase) else None
 
     def phase_may_end(self, phase: Phase, ctx: RunContext) -> bool:
-        """A phase before a trainer B is held on until B can start (bounded by ``B_HOLD_MAX_S``, then a
-        fault)."""
+        """A phase before a trainer B is held on until B can start: the gait detector's calibration (bounded
+        by ``B_HOLD_MAX_S``, then a fault), then the force loop's design, which starts here off the loop
+        (``ctx.offload``: 9-32 ms of H-infinity loop shaping, 2-8 periods at 250 Hz) and is awaited (bounded
+        by ``DESIGN_MAX_S``).  Under SimClock the design is done at once and B starts at the same tick as
+        before."""
+        self._collect_learnt(ctx)
         if not self._is_trainer_b(self.next_phase):
             return True
         why = self.b_not_ready()
@@ -275,12 +299,35 @@ class AbaGaitRun(ProtocolRun):
                 ctx.event("setting", f"{phase.name} held {held:.1f} s for B's calibration",
                           {"held_s": round(held, 3)})
                 self.hold_since = None
-            return True
+            return self._force_loop_ready(phase, ctx)
         if self.hold_since is None:
             self.hold_since = ctx.t_s
             ctx.alarm("medium", "phase_held", f"{phase.name} continues: {why}")
         elif ctx.t_s - self.hold_since > B_HOLD_MAX_S:
             ctx.fault(f"{why} ({B_HOLD_MAX_S:.0f} s after {phase.name} was due to end)")
+        return False
+
+    def _force_loop_ready(self, phase: Phase, ctx: RunContext) -> bool:
+        """Start the trainer's force-loop design off the loop (once B may start); whether it is done."""
+        if self._wait_since is None:
+            self._wait_since = ctx.t_s
+        if self._loop_job is None and self._learn_job is None:  # the therapist's profile, if any, is in
+            self._trainer_plan = self._plan_trainer()
+            prof = self._trainer_plan[1]
+            freq = 0.5 * (prof["left"].frequency_hz + prof["right"].frequency_hz)
+            self._loop_job = ctx.offload(_build_force_loops, self.p.reference_path, freq,
+                                         self.control_rate_hz, dict(self.u_limit))
+        job = self._loop_job
+        if job is not None and job.done():
+            exc = job.exception()
+            if exc is not None:
+                ctx.fault(f"the force loop could not be designed: {exc}")
+                return False
+            self._wait_since = None
+            return True
+        if ctx.t_s - self._wait_since > DESIGN_MAX_S:
+            what = "the therapist's profile" if job is None else "the force loop's design"
+            ctx.fault(f"{what} not ready {DESIGN_MAX_S:.0f} s after {phase.name} was due to end")
         return False
 
     def _show_blocked(self, ctx: RunContext) -> None:
@@ -339,7 +386,8 @@ class AbaGaitRun(ProtocolRun):
             self._analyse_block(self._guide_of(phase), phase.name[2:], ctx)
 
     # -- trainer ---------------------------------------------------------------------------------------
-    def _start_trainer(self, ctx: RunContext, b_end: float) -> None:
+    def _plan_trainer(self) -> tuple[str, dict[str, ForceProfile]]:
+        """The trainer's profile (source and per side), asked when B may start (phase_may_end)."""
         source, prof = self._profile_for_trainer()
         stride = self._recent_stride_s()
         if stride is not None:
@@ -347,10 +395,19 @@ class AbaGaitRun(ProtocolRun):
             # fixed-frequency sinusoid drift by a whole cycle over B; the stride measured now is the better
             # frequency for the paper's fixed sinusoid (the phase-locked profile re-times itself anyway).
             prof = {s: prof[s].model_copy(update={"frequency_hz": 1.0 / stride}) for s in SIDES}
-        freq = 0.5 * (prof["left"].frequency_hz + prof["right"].frequency_hz)
-        design = design_force_loop("paper", self.p.reference_path, freq)
+        return source, prof
+
+    def _start_trainer(self, ctx: RunContext, b_end: float) -> None:
+        """Switch the ropes' force loops on, with the design made off the loop as A ended (phase_may_end)."""
+        job, self._loop_job = self._loop_job, None
+        plan, self._trainer_plan = self._trainer_plan, None
+        if job is None or plan is None or not job.done() or job.exception() is not None:
+            ctx.fault("trainer B started without its force loop's design")  # phase_may_end prevents it
+            return
+        source, prof = plan
+        design, loops = job.result()
         self.loop_design = design.to_dict()
-        self.loops = {s: design.runtime(self.control_rate_hz, self.u_limit[s]) for s in SIDES}
+        self.loops = loops
         self.profiles = {}
         for s in SIDES:
             if self.p.profile == "phase_locked":
@@ -544,41 +601,65 @@ class AbaGaitRun(ProtocolRun):
         })
 
     # -- analysis ------------------------------------------------------------------------------------------
-    def _events(self, t0: float, t1: float) -> Any:
-        t, cols = self.mocap.window(t0, t1)
-        markers = {m: np.stack([cols[f"{m}_{a}_mm"] for a in "xyz"], axis=1) for m in self.markers}
-        return detect_gait_events(t, markers)
-
+    # Both run off the loop (``ctx.offload``: gait-event detection over a whole phase or block, 0.1-1 s); done
+    # at once under SimClock, so a simulated session's events and results are as when they ran in the hook.
     def _learn_profile(self, phase: Phase, ctx: RunContext) -> None:
+        """Learn the therapist's profile from B (section III) off the loop; a following trainer B waits for it
+        (``_force_loop_ready``)."""
         a, b = self.boundaries[phase.name]
+        self._learn_job = ctx.offload(_learn_expert_profiles, self.mocap, self.forces, tuple(self.markers),
+                                      a, b)
+        self._collect_learnt(ctx)
+
+    def _collect_learnt(self, ctx: RunContext, wait_s: float = 0.0, quiet: bool = False) -> None:
+        job = self._learn_job
+        if job is None or (not job.done() and wait_s <= 0.0):
+            return
+        self._learn_job = None
         try:
-            ev = self._events(a, b)
-            t, cols = self.forces.window(a, b)
-            self.learned = build_expert_profiles(t, cols["left"], cols["right"], ev.left_hs, ev.right_hs)
-            ctx.event("setting", "expert force profile learnt from the therapist",
-                      {s: self.learned[s].model_dump() for s in SIDES})
+            self.learned = job.result(timeout=wait_s or None)
+        except FutureTimeout:
+            self.analysis_errors.append(f"profile extraction: not finished within {wait_s:.0f} s")
+            return
         except ValueError as exc:
             self.analysis_errors.append(f"profile extraction: {exc}")
-            ctx.alarm("medium", "profile", f"no force profile could be learnt: {exc}")
+            if not quiet:
+                ctx.alarm("medium", "profile", f"no force profile could be learnt: {exc}")
+            return
+        if not quiet:
+            ctx.event("setting", "expert force profile learnt from the therapist",
+                      {s: self.learned[s].model_dump() for s in SIDES})
 
-    def _analyse_block(self, guide: str, suffix: str, ctx: RunContext | None) -> None:
+    def _analyse_block(self, guide: str, suffix: str, ctx: RunContext) -> None:
+        """Offline gait events of a whole A-B-A block off the loop; the results collect it."""
         names = {part: f"{part}{suffix}" for part in ("A1", "B", "A2")}
         if not all(n in self.boundaries for n in names.values()):
             return
         t0, t1 = self.boundaries[names["A1"]][0], self.boundaries[names["A2"]][1]
-        try:
-            ev = self._events(t0, t1)
-        except ValueError as exc:
-            self.analysis_errors.append(f"{guide} block: {exc}")
-            return
-        cycles, rejected = cycles_from_events(ev, self.paretic)  # type: ignore[arg-type]
-        by_phase = split_by_phase(cycles, {part: self.boundaries[n] for part, n in names.items()})
-        self.block_results[guide] = {"phases": phase_summaries(by_phase), "rejected_cycles": rejected,
-                                     "stride_period_s": ev.stride_period_s}
-        for part, cs in by_phase.items():
-            for c in cs:
-                self.block_cycles.append({"guide": guide, "phase": part, "t_end_s": c.t_end_s,
-                                          "asym_sp_pct": _f(c.asym_sp_pct), "asym_sl_pct": _f(c.asym_sl_pct)})
+        bounds = {part: self.boundaries[n] for part, n in names.items()}
+        job = ctx.offload(_block_analysis, self.mocap, tuple(self.markers), self.paretic, guide, t0, t1,
+                          bounds)
+        self._block_jobs.append((guide, job))
+        if job.done():
+            self._collect_blocks(0.0)
+
+    def _collect_blocks(self, wait_s: float) -> None:
+        """Take the finished block analyses in their order (waiting up to ``wait_s`` each for the results)."""
+        while self._block_jobs:
+            guide, job = self._block_jobs[0]
+            if not job.done() and wait_s <= 0.0:
+                return
+            self._block_jobs.pop(0)
+            try:
+                summary, rows = job.result(timeout=wait_s or None)
+            except FutureTimeout:
+                self.analysis_errors.append(f"{guide} block: not analysed within {wait_s:.0f} s")
+                continue
+            except ValueError as exc:
+                self.analysis_errors.append(f"{guide} block: {exc}")
+                continue
+            self.block_results[guide] = summary
+            self.block_cycles.extend(rows)
 
     def on_stop(self, ctx: RunContext, state: str) -> None:
         self.loops = None
@@ -587,6 +668,9 @@ class AbaGaitRun(ProtocolRun):
             therapist.release()
 
     def results(self, ctx: RunContext) -> dict[str, Any]:
+        # after the loop: wait for what is still being computed off it (RealClock only)
+        self._collect_learnt(ctx, RESULTS_WAIT_S, quiet=True)
+        self._collect_blocks(RESULTS_WAIT_S)
         main_guide = "trainer" if self.p.visit != "single" else self.p.guide
         phases = self.block_results.get(main_guide, {}).get("phases", {})
         rmse = {s: (math.sqrt(self.sq_err[s][0] / self.sq_err[s][1]) if self.sq_err[s][1] else None) for s in SIDES}
@@ -628,6 +712,46 @@ def _fit_live_axes(t: np.ndarray, markers: Mapping[str, np.ndarray], names: Sequ
     function: it runs in the session's worker thread under RealClock)."""
     ev = detect_gait_events(t, dict(markers))
     return ev, LiveAxes.from_events(ev, list(names))
+
+
+def _copy(col: array, i0: int, i1: int) -> np.ndarray:
+    """``col[i0:i1]`` as a numpy array of its own (one slice of the ``array``: no buffer stays exported)."""
+    return np.frombuffer(col[i0:i1], dtype=float) if i1 > i0 else np.empty(0)
+
+
+def _events(mocap: _Buffer, markers: Sequence[str], t0: float, t1: float) -> Any:
+    t, cols = mocap.window(t0, t1)
+    xyz = {m: np.stack([cols[f"{m}_{a}_mm"] for a in "xyz"], axis=1) for m in markers}
+    return detect_gait_events(t, xyz)
+
+
+def _learn_expert_profiles(mocap: _Buffer, forces: _Buffer, markers: Sequence[str], t0: float,
+                           t1: float) -> dict[str, ForceProfile]:
+    """The therapist's expert profile per side from one B phase (runs in the session's worker thread)."""
+    ev = _events(mocap, markers, t0, t1)
+    t, cols = forces.window(t0, t1)
+    return build_expert_profiles(t, cols["left"], cols["right"], ev.left_hs, ev.right_hs)
+
+
+def _block_analysis(mocap: _Buffer, markers: Sequence[str], paretic: str, guide: str, t0: float, t1: float,
+                    bounds: Mapping[str, tuple[float, float]]) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """Per-phase summaries and per-cycle rows of one A-B-A block (runs in the session's worker thread)."""
+    ev = _events(mocap, markers, t0, t1)
+    cycles, rejected = cycles_from_events(ev, paretic)  # type: ignore[arg-type]
+    by_phase = split_by_phase(cycles, dict(bounds))
+    summary = {"phases": phase_summaries(by_phase), "rejected_cycles": rejected,
+               "stride_period_s": ev.stride_period_s}
+    rows = [{"guide": guide, "phase": part, "t_end_s": c.t_end_s, "asym_sp_pct": _f(c.asym_sp_pct),
+             "asym_sl_pct": _f(c.asym_sl_pct)} for part, cs in by_phase.items() for c in cs]
+    return summary, rows
+
+
+def _build_force_loops(reference_path: Literal["paper", "two_dof"], frequency_hz: float, rate_hz: float,
+                       u_limit: Mapping[str, float]) -> tuple[ForceLoopDesign, dict[str, RopeForceLoop]]:
+    """The rope force loop's design at the profile frequency and each rope's discrete loop (runs in the
+    session's worker thread: 9-32 ms)."""
+    design = design_force_loop("paper", reference_path, frequency_hz)
+    return design, {s: design.runtime(rate_hz, u_limit[s]) for s in SIDES}
 
 
 def _f(x: float) -> float | None:
