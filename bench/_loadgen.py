@@ -91,18 +91,27 @@ class ServerProcess:
     def wait_state(self, sid: int, states: set[str], timeout: float = 30) -> dict[str, Any]:
         deadline = time.monotonic() + timeout
         while True:
-            body = httpx.get(f"{self.base}/sessions/{sid}", headers=self.h, timeout=30).json()
-            if body["state"] in states or time.monotonic() > deadline:
+            body = self._session_body(sid)
+            if body.get("state") in states or time.monotonic() > deadline:
                 return body
             time.sleep(0.05)
+
+    def _session_body(self, sid: int) -> dict[str, Any]:
+        """The session, or ``{}`` when the service answers something else (a 503 under load) or nothing."""
+        try:
+            r = httpx.get(f"{self.base}/sessions/{sid}", headers=self.h, timeout=30)
+        except httpx.HTTPError:
+            return {}
+        return r.json() if r.status_code == 200 else {}
 
     def wait_live(self, sid: int, timeout: float = 60) -> dict[str, Any]:
         """Until the session's loop really runs: a realtime session is ``running`` from its start command, but its
         process needs a second or more (imports; longer on a busy machine) before the loop ticks."""
         deadline = time.monotonic() + timeout
         while True:
-            body = httpx.get(f"{self.base}/sessions/{sid}", headers=self.h, timeout=30).json()
-            if (body.get("phase_elapsed_s") or 0) > 0.2 or body["state"] != "running" or time.monotonic() > deadline:
+            body = self._session_body(sid)
+            live = (body.get("phase_elapsed_s") or 0) > 0.2 or body.get("state", "running") != "running"
+            if live or time.monotonic() > deadline:
                 return body
             time.sleep(0.05)
 

@@ -95,10 +95,13 @@ async def logins(svc: ServerProcess, every_s: float, until: float, counts: dict[
 
 async def keep_session_running(svc: ServerProcess, sid_box: list[int], until: float, started: list[int]) -> None:
     while time.monotonic() < until:
-        state = (await asyncio.to_thread(svc.wait_state, sid_box[0], {"completed", "aborted", "faulted"}, 5))["state"]
-        if state != "running" and time.monotonic() < until:
-            sid = await asyncio.to_thread(svc.session, "device_check", {"tare_s": 0.5, "duration_s": 600})
-            await asyncio.to_thread(svc.start, sid)
+        body = await asyncio.to_thread(svc.wait_state, sid_box[0], {"completed", "aborted", "faulted"}, 5)
+        if body.get("state") not in (None, "running", "created") and time.monotonic() < until:
+            try:
+                sid = await asyncio.to_thread(svc.session, "device_check", {"tare_s": 0.5, "duration_s": 600})
+                await asyncio.to_thread(svc.start, sid)
+            except httpx.HTTPError:  # a 503 under load: try again at the next round
+                continue
             sid_box[0] = sid
             started.append(sid)
 
