@@ -70,11 +70,11 @@ def work_rate_record_spec(rate_hz: float) -> StreamSpec:
         WORK_RATE_RECORD,
         rate_hz,
         (
-            ChannelSpec("target_w", "W", 0.0, 500.0),
-            ChannelSpec("estimate_w", "W", -200.0, 500.0),
-            ChannelSpec("corrected_w", "W", -200.0, 500.0),
-            ChannelSpec("displayed_w", "W", -200.0, 500.0),
-            ChannelSpec("raw_w", "W", 0.0, 2000.0),
+            ChannelSpec("target_w", "W", 0.0, 500.0, role="reference"),
+            ChannelSpec("estimate_w", "W", -200.0, 500.0, role="estimate"),
+            ChannelSpec("corrected_w", "W", -200.0, 500.0, role="estimate"),
+            ChannelSpec("displayed_w", "W", -200.0, 500.0, role="estimate"),
+            ChannelSpec("raw_w", "W", 0.0, 2000.0, role="estimate"),
         ),
     )
 

@@ -72,3 +72,19 @@ def test_documents_cross_the_session_process_pipe() -> None:
     info = ChannelInfo("s", "a_lb", "lb", 60.0, 0, "right", "tared_force", "rope")
     start = RunStart(3, "aba_gait", [], [info], 250.0)
     assert pickle.loads(pickle.dumps(start)) == start
+
+
+def test_the_simulated_producers_declare_what_their_channels_are() -> None:
+    """Every channel of the NDT, bench and Lokomat stations says its role (none left at the default), and every
+    channel of one leg or rope says its side: a viewer needs nothing from the names."""
+    from backend.domain.protocols.work_rate_feedback import work_rate_record_spec
+    from sim_devices.bench_station.station import BENCH_INFO
+    from sim_devices.lokomat.presets import make_lokomat_station
+    from sim_devices.ndt.station import NDT_INFO
+
+    streams = [*NDT_INFO.streams, *BENCH_INFO.streams, *make_lokomat_station("lokomat_s1", 0).info.streams]
+    for c in describe_streams(streams):
+        assert c.role != "measured", c.key
+        assert c.side in ("left", "right") or c.part in ("SACR",), c.key
+    roles = {c.name: c.role for c in describe_streams([work_rate_record_spec(100.0)])}
+    assert roles["target_w"] == "reference" and roles["estimate_w"] == "estimate"
