@@ -163,6 +163,12 @@ class SessionChannel(Base):
     unit: Mapped[str] = mapped_column(String(16))
     rate_hz: Mapped[float] = mapped_column(Float)
     column: Mapped[int] = mapped_column(Integer)
+    #: the producer's descriptor (``ChannelSpec``): left/right, measured/reference/command/..., body part, axis;
+    #: NULL for sessions recorded before revision 0002
+    side: Mapped[str | None] = mapped_column(String(8), nullable=True)
+    role: Mapped[str | None] = mapped_column(String(16), nullable=True)
+    part: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    axis: Mapped[str | None] = mapped_column(String(8), nullable=True)
 
 
 class SampleChunk(Base):

@@ -123,7 +123,8 @@ class Recorder:
         if isinstance(doc, RunStart):
             db.execute(insert(SessionChannel), [
                 {"session_id": doc.session_id, "stream": c.stream, "name": c.name, "unit": c.unit,
-                 "rate_hz": c.rate_hz, "column": c.column}
+                 "rate_hz": c.rate_hz, "column": c.column, "side": c.side, "role": c.role, "part": c.part,
+                 "axis": c.axis}
                 for c in doc.channels
             ])
             db.execute(update(TrainingSession).where(TrainingSession.id == doc.session_id).values(started_at=now))

@@ -8,6 +8,7 @@ import io
 import time
 
 import pytest
+from starlette.websockets import WebSocketDisconnect
 
 
 def wait_state(client, h, sid, states, timeout=20.0):  # noqa: ANN001, ANN201
@@ -71,7 +72,10 @@ def test_fast_device_check_end_to_end(client, login, patient_id) -> None:  # noq
     r = client.get(f"/api/v1/sessions/{s['id']}/samples.csv?channels=nope", headers=h)
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["query", "channels"]
     chans = client.get(f"/api/v1/sessions/{s['id']}/channels", headers=h).json()
-    assert {"stream": "load_cells", "name": "left_force_lb", "unit": "lb", "rate_hz": 60.0} in chans
+    left = next(c for c in chans if c["stream"] == "load_cells" and c["name"] == "left_force_lb")
+    assert left["unit"] == "lb" and left["rate_hz"] == 60.0
+    # the producer's descriptor is stored with the recording (migration 0002), so the results page colours by side
+    assert left["side"] == "left" and left["role"] == "force"
 
 
 def test_create_validation(client, login, patient_id) -> None:  # noqa: ANN001
@@ -170,7 +174,7 @@ def test_display_token_scoped_and_read_only(client, login, patient_id) -> None: 
     assert client.post(f"/api/v1/sessions/{s['id']}/start", headers=dh).status_code == 401
     with client.websocket_connect(f"/api/v1/ws/sessions/{s['id']}?token={tok}"):
         pass
-    with pytest.raises(Exception):
+    with pytest.raises(WebSocketDisconnect):  # refused before it is accepted
         with client.websocket_connect(f"/api/v1/ws/sessions/{other['id']}?token={tok}") as ws:
             ws.receive_json()
 

@@ -34,3 +34,31 @@ def test_foreign_keys_enforced(tmp_path) -> None:  # noqa: ANN001
         conn.execute(text("INSERT INTO session_events (session_id, at, kind, message, data) "
                           "VALUES (999, CURRENT_TIMESTAMP, 'x', '', '{}')"))
     engine.dispose()
+
+
+def test_0002_keeps_channels_recorded_before_it(tmp_path) -> None:  # noqa: ANN001
+    """A channel row written under 0001 survives the descriptor columns of 0002 (NULL side and role)."""
+    from alembic import command
+
+    from backend.storage.migrate import alembic_config
+
+    url = f"sqlite:///{tmp_path / 'up.db'}"
+    cfg = alembic_config(url)
+    command.upgrade(cfg, "0001")
+    engine = make_engine(url)
+    with engine.begin() as conn:
+        conn.execute(text("INSERT INTO patients (id, code, paretic_side, body_mass_kg, body_weight_support_pct, "
+                          "rope_force_limit_lb, notes, models, created_at, updated_at) VALUES (1, 'P1', 'left', 70, 0, 15, "
+                          "'', '{}', CURRENT_TIMESTAMP, CURRENT_TIMESTAMP)"))
+        conn.execute(text("INSERT INTO sessions (id, patient_id, protocol, params, clock, seed, state, created_at, "
+                          "elapsed_s) VALUES (1, 1, 'device_check', '{}', 'simulated', 1, 'completed', "
+                          "CURRENT_TIMESTAMP, 0)"))
+        conn.execute(text("INSERT INTO session_channels (session_id, stream, name, unit, rate_hz, \"column\") "
+                          "VALUES (1, 'load_cells', 'left_force_lb', 'lb', 60, 0)"))
+    engine.dispose()
+    command.upgrade(cfg, "head")
+    engine = make_engine(url)
+    with engine.connect() as conn:
+        row = conn.execute(text("SELECT name, unit, side, role FROM session_channels")).one()
+    engine.dispose()
+    assert tuple(row) == ("left_force_lb", "lb", None, None)
