@@ -159,7 +159,8 @@ def session_results(session_id: DbId, principal: Operator, request: Request, db:
 @router.get("/{session_id}/channels")
 def session_channels(session_id: DbId, principal: Operator, db: SessionDep) -> list[dict[str, Any]]:
     _get(db, session_id)
-    return [{"stream": c.stream, "name": c.name, "unit": c.unit, "rate_hz": c.rate_hz}
+    return [{"stream": c.stream, "name": c.name, "unit": c.unit, "rate_hz": c.rate_hz, "side": c.side,
+             "role": c.role or "measured", "part": c.part, "axis": c.axis}
             for c in timeseries.list_channels(db, session_id)]
 
 
@@ -174,7 +175,9 @@ def session_samples(session_id: DbId, principal: Operator, request: Request, db:
     try:
         chosen = timeseries.resolve(all_ch, wanted) if wanted else all_ch
     except timeseries.UnknownChannel as exc:
-        raise HTTPException(422, [{"loc": ["query", "channels"], "msg": str(exc.args[0]), "type": "value_error"}])
+        raise HTTPException(
+            422, [{"loc": ["query", "channels"], "msg": str(exc.args[0]), "type": "value_error"}]
+        ) from exc
     audit(db, request, principal.id, "samples_export", "session", session_id, patient_id=s.patient_id,
           channels=[f"{c.stream}.{c.name}" for c in chosen])
     db.commit()
