@@ -64,7 +64,7 @@ from backend.domain.analysis.force_profile import (
 from backend.domain.analysis.gait_events import detect_gait_events
 from backend.domain.analysis.live_gait import LiveAxes, LiveGaitEvents
 from backend.domain.control.ndt_force_loop import ForceLoopDesign, RopeForceLoop, design_force_loop
-from backend.domain.devices.base import ChannelSpec, PatientLimit, Sample, StationInfo, StreamSpec
+from backend.domain.devices.base import ChannelSpec, PatientLimit, Sample, Side, StationInfo, StreamSpec
 from backend.domain.protocols.base import (
     SAFETY,
     Phase,
@@ -74,7 +74,7 @@ from backend.domain.protocols.base import (
     RunContext,
 )
 
-SIDES = ("left", "right")
+SIDES: tuple[Side, ...] = ("left", "right")
 OPPOSITE = {"left": "right", "right": "left"}
 GUIDE_SUFFIX = {"therapist": "th", "trainer": "tr"}
 #: markers the analysis needs (heels, toes, pelvis); the rest of the Helen Hayes set is not buffered
@@ -90,6 +90,8 @@ DESIGN_MAX_S = 10.0
 #: the longest the results wait for an offloaded block analysis or profile learning (after the loop)
 RESULTS_WAIT_S = 120.0
 DEFAULT_FORCE_LIMIT_LB = 15.0
+#: what a trainer B starts with: profile source, profile per side, force-loop design, discrete loop per rope
+TrainerPlan = tuple[str, dict[str, ForceProfile], ForceLoopDesign, dict[str, RopeForceLoop]]
 
 
 class AbaGaitParams(ProtocolParams):
@@ -169,7 +171,7 @@ class AbaGaitRun(ProtocolRun):
         # largest gain): its anti-windup then knows the command it really gets (measured: with the +-10 kHz
         # actuator range as its limit, the loop wound up against the governor's cap and held the rope at the
         # band for 50 s)
-        self.u_limit = {s: self._motor_cap(station, s) for s in SIDES}
+        self.u_limit: dict[str, float] = {s: self._motor_cap(station, s) for s in SIDES}
         self.mocap = _Buffer([f"{m}_{a}_mm" for m in self.markers for a in "xyz"])
         self.forces = _Buffer(["left", "right", "left_ref", "right_ref"])
         self.tare = {s: [0.0, 0] for s in SIDES}
@@ -206,8 +208,7 @@ class AbaGaitRun(ProtocolRun):
         self.blocked_shown: str | None = None
         # work off the loop (``ctx.offload``, see phase_may_end): the trainer's profile and force-loop design,
         # the therapist's profile being learnt, the block analyses not collected yet
-        self._trainer_plan: tuple[str, dict[str, ForceProfile]] | None = None
-        self._loop_job: Future[tuple[ForceLoopDesign, dict[str, RopeForceLoop]]] | None = None
+        self._loop_job: Future[TrainerPlan] | None = None
         self._wait_since: float | None = None
         self._learn_job: Future[dict[str, ForceProfile]] | None = None
         self._block_jobs: list[tuple[str, Future[tuple[dict[str, Any], list[dict[str, Any]]]]]] = []
@@ -312,11 +313,7 @@ class AbaGaitRun(ProtocolRun):
         if self._wait_since is None:
             self._wait_since = ctx.t_s
         if self._loop_job is None and self._learn_job is None:  # the therapist's profile, if any, is in
-            self._trainer_plan = self._plan_trainer()
-            prof = self._trainer_plan[1]
-            freq = 0.5 * (prof["left"].frequency_hz + prof["right"].frequency_hz)
-            self._loop_job = ctx.offload(_build_force_loops, self.p.reference_path, freq,
-                                         self.control_rate_hz, dict(self.u_limit))
+            self._loop_job = ctx.offload(self._prepare_trainer)
         job = self._loop_job
         if job is not None and job.done():
             exc = job.exception()
@@ -386,8 +383,17 @@ class AbaGaitRun(ProtocolRun):
             self._analyse_block(self._guide_of(phase), phase.name[2:], ctx)
 
     # -- trainer ---------------------------------------------------------------------------------------
+    def _prepare_trainer(self) -> TrainerPlan:
+        """The trainer's profile (source and per side), its force-loop design and each rope's discrete loop:
+        offloaded when B may start (phase_may_end).  In the worker it reads what the loop no longer changes
+        (the learnt or stored profile, the detector's axes) and the newest heel strikes (a list slice)."""
+        source, prof = self._plan_trainer()
+        freq = 0.5 * (prof["left"].frequency_hz + prof["right"].frequency_hz)
+        design, loops = _build_force_loops(self.p.reference_path, freq, self.control_rate_hz, dict(self.u_limit))
+        return source, prof, design, loops
+
     def _plan_trainer(self) -> tuple[str, dict[str, ForceProfile]]:
-        """The trainer's profile (source and per side), asked when B may start (phase_may_end)."""
+        """The trainer's profile: its source and one per side, at the stride measured now."""
         source, prof = self._profile_for_trainer()
         stride = self._recent_stride_s()
         if stride is not None:
@@ -400,12 +406,10 @@ class AbaGaitRun(ProtocolRun):
     def _start_trainer(self, ctx: RunContext, b_end: float) -> None:
         """Switch the ropes' force loops on, with the design made off the loop as A ended (phase_may_end)."""
         job, self._loop_job = self._loop_job, None
-        plan, self._trainer_plan = self._trainer_plan, None
-        if job is None or plan is None or not job.done() or job.exception() is not None:
+        if job is None or not job.done() or job.exception() is not None:
             ctx.fault("trainer B started without its force loop's design")  # phase_may_end prevents it
             return
-        source, prof = plan
-        design, loops = job.result()
+        source, prof, design, loops = job.result()
         self.loop_design = design.to_dict()
         self.loops = loops
         self.profiles = {}
@@ -447,7 +451,7 @@ class AbaGaitRun(ProtocolRun):
         if self.stored_profile is not None:
             return "the patient's expert database", self.stored_profile
         stride = self.live.axes.stride_period_s if self.live is not None else 1.5
-        out = {}
+        out: dict[str, ForceProfile] = {}
         for s in SIDES:
             out[s] = ForceProfile(side=s, f_max_lb=min(self.p.default_f_max_lb, self.limit_lb),
                                   f_min_lb=min(self.p.default_f_min_lb, self.limit_lb), frequency_hz=1.0 / stride,
