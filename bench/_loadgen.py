@@ -1,8 +1,9 @@
 """Load-test helpers: the real service in a child process (uvicorn on 127.0.0.1), and async request bursts.
 
-The service runs in its own process so that the load generator does not share its GIL, and so that its resident
-memory and open file descriptors can be read from ``/proc`` (bench_soak).  ``python -m bench._loadgen serve`` is
-the child's entry point (settings from ``REHABLOOP_*`` variables, as in production).
+The service runs in its own process so that the load generator does not share its GIL, and so that its
+resident memory and open file descriptors can be read from ``/proc`` (bench_soak).
+``python -m bench._loadgen serve`` is the child's entry point (settings from ``REHABLOOP_*`` variables, as in
+production).
 """
 
 from __future__ import annotations
@@ -105,8 +106,8 @@ class ServerProcess:
         return r.json() if r.status_code == 200 else {}
 
     def wait_live(self, sid: int, timeout: float = 60) -> dict[str, Any]:
-        """Until the session's loop really runs: a realtime session is ``running`` from its start command, but its
-        process needs a second or more (imports; longer on a busy machine) before the loop ticks."""
+        """Until the session's loop really runs: a realtime session is ``running`` from its start command, but
+        its process needs a second or more (imports; longer on a busy machine) before the loop ticks."""
         deadline = time.monotonic() + timeout
         while True:
             body = self._session_body(sid)
@@ -205,7 +206,8 @@ def async_client(n: int) -> httpx.AsyncClient:
 class Probe:
     """The E-STOP button and a /health sampler in a process of their own, so that what they measure is the
     service, not the load generator's busy event loop.  Commands on stdin, one JSON answer per line on stdout:
-    ``estop`` presses it; ``health`` returns the /health latencies (ms) and failures since the last ``health``."""
+    ``estop`` presses it; ``health`` returns the /health latencies (ms) and failures since the last
+    ``health``."""
 
     def __init__(self, root: str, token: str) -> None:
         self.proc = subprocess.Popen([sys.executable, "-m", "bench._loadgen", "probe", root, token], cwd=ROOT,
@@ -227,9 +229,10 @@ class Probe:
 
 
 class Viewers:
-    """WebSocket viewers in a process of their own (``python -m bench._loadgen viewers``): opens every URL given on
-    stdin (a JSON list), answers ``{"opened", "failed", "handshake_ms"}``, then keeps reading (counting frames) until
-    a line ``stop`` on stdin, and answers ``{"frames": {url: n}, "closed_cleanly": n}``."""
+    """WebSocket viewers in a process of their own (``python -m bench._loadgen viewers``): opens every URL
+    given on stdin (a JSON list), answers ``{"opened", "failed", "handshake_ms"}``, then keeps reading
+    (counting frames) until a line ``stop`` on stdin, and answers ``{"frames": {url: n}, "closed_cleanly":
+    n}``."""
 
     def __init__(self, urls: list[str]) -> None:
         self.proc = subprocess.Popen([sys.executable, "-m", "bench._loadgen", "viewers"], cwd=ROOT,

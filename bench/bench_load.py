@@ -1,20 +1,21 @@
-"""Load test: request bursts and many WebSockets against the real service (uvicorn in its own process, loopback),
-with a realtime session running and an E-STOP pressed in the middle of every burst.
+"""Load test: request bursts and many WebSockets against the real service (uvicorn in its own process,
+loopback), with a realtime session running and an E-STOP pressed in the middle of every burst.
 
-    .venv/bin/python -m bench.bench_load                     # 200 parallel requests x 3 rounds, 500 WebSockets
+    .venv/bin/python -m bench.bench_load             # 200 parallel requests x 3 rounds, 500 WebSockets
     .venv/bin/python -m bench.bench_load --requests 400 --ws 200 --rounds 1
 
-Targets (issue 11): no request waits more than 2 s; /health under 100 ms throughout; the E-STOP answered and acted
-on (the running realtime session aborted) within 100 ms; nothing lost: every request gets a real answer
+Targets (issue 11): no request waits more than 2 s; /health under 100 ms throughout; the E-STOP answered and
+acted on (the running realtime session aborted) within 100 ms; nothing lost: every request gets a real answer
 (2xx, 4xx such as 429, or 503 with Retry-After; never a 500, never a hang) and every e-stop is recorded.
 Of the WebSockets, ``--ws-live`` watch the running session (30 frames/s each) and the others an idle one.
-"""
+The E-STOP and the /health sampler run in a probe process, the viewers in another: what they measure is the
+service, not the load generator's busy event loop.  Each round also prints the service's CPU time and how long
+its threads waited for a CPU (the machine's other load)"""
 
 from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 import os
 import time
 from typing import Any

@@ -1,15 +1,16 @@
-"""Soak test: mixed load on the real service for a long time, watching its resident memory, open file descriptors
-and threads for growth.
+"""Soak test: mixed load on the real service for a long time, watching its resident memory, open file
+descriptors and threads for growth.
 
     .venv/bin/python -m bench.bench_soak                 # one hour
     .venv/bin/python -m bench.bench_soak --seconds 300   # five minutes
 
-The load, all at once: reads (``--rate`` requests/s over the usual GETs), a realtime device_check session always
-running (a new one, in a new process, whenever one ends), ``--viewers`` WebSocket viewers of it (in a process of
-their own), and a login + logout every ``--login-every`` seconds (auth cache entries made and invalidated).  Every
-``--interval`` seconds the service process's VmRSS, open descriptors (``/proc/PID/fd``) and threads are sampled;
-the slope per hour of each is fitted (Theil-Sen, robust to transient peaks) after a warm-up (the first 20 % of
-the run) and printed with a verdict.  Every answer is counted: a 500 or no answer at all is a failure.
+The load, all at once: reads (``--rate`` requests/s over the usual GETs), a realtime device_check session
+always running (a new one, in a new process, whenever one ends), ``--viewers`` WebSocket viewers of it (in a
+process of their own), and a login + logout every ``--login-every`` seconds (auth cache entries made and
+invalidated).  Every ``--interval`` seconds the service process's VmRSS, open descriptors (``/proc/PID/fd``)
+and threads are sampled; the slope per hour of each is fitted (Theil-Sen, robust to transient peaks) after a
+warm-up (the first 20 % of the run) and printed with a verdict.  Every answer is counted: a 500 or no answer
+at all is a failure.
 """
 
 from __future__ import annotations

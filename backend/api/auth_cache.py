@@ -1,17 +1,18 @@
 """In-memory cache of validated login tokens, so that authenticating a request takes no database connection.
 
-Why: every authenticated request used to read its auth session and write the sliding idle clock through a pooled
-connection; ~60 parallel requests then wedged the pool for its whole timeout and held the e-stop off for a minute.
-Now a token validated against the database is trusted from memory for ``ttl_s`` seconds (then read again), its idle
-clock slides in memory, and the new ``last_seen_at`` values are written in batches by one background thread.
+Why: every authenticated request used to read its auth session and write the sliding idle clock through a
+pooled connection; ~60 parallel requests then wedged the pool for its whole timeout and held the e-stop off
+for a minute.  Now a token validated against the database is trusted from memory for ``ttl_s`` seconds (then
+read again), its idle clock slides in memory, and the new ``last_seen_at`` values are written in batches by
+one background thread.
 
 What stays exact:
 - the absolute expiry and the idle timeout are checked on every request against the cached times;
-- logout, revocation, deactivation, role changes, and direct edits of ``auth_sessions``/``users`` made through the
-  ORM in this process invalidate at once: :func:`invalidate_token`, :func:`invalidate_auth`,
-  :func:`invalidate_user` and :func:`invalidate_all` can be called explicitly, and ORM hooks below call them for
-  attribute changes, bulk ``update``/``delete`` statements and deletions (again after the commit, so that a
-  validation racing the change cannot re-cache the old row);
+- logout, revocation, deactivation, role changes, and direct edits of ``auth_sessions``/``users`` made through
+  the ORM in this process invalidate at once: :func:`invalidate_token`, :func:`invalidate_auth`,
+  :func:`invalidate_user` and :func:`invalidate_all` can be called explicitly, and ORM hooks below call them
+  for attribute changes, bulk ``update``/``delete`` statements and deletions (again after the commit, so that
+  a validation racing the change cannot re-cache the old row);
 - changes made outside this process (another service process, raw SQL) are seen within ``ttl_s``.
 
 The e-stop may use a stale entry (past ``ttl_s``, still inside its idle and absolute limits, not invalidated):
@@ -96,8 +97,8 @@ class AuthCache:
 
     # -- lookups ---------------------------------------------------------------------------------------------
     def get(self, token_hash: str, idle_timeout_s: float, *, allow_stale: bool = False) -> AuthInfo | None:
-        """The cached, still valid session of a token, sliding its idle clock; None on a miss or once the entry is
-        older than ``ttl_s`` (unless ``allow_stale``: the e-stop).  Takes no database connection."""
+        """The cached, still valid session of a token, sliding its idle clock; None on a miss or once the
+        entry is older than ``ttl_s`` (unless ``allow_stale``: the e-stop).  Takes no database connection."""
         with self._lock:
             entry = self._entries.get(token_hash)
             if entry is None:
@@ -154,7 +155,8 @@ class AuthCache:
 
     def validate_own_session(self, token_hash: str, idle_timeout_s: float,
                              factory: sessionmaker[Session] | None = None) -> AuthInfo | None:
-        """:meth:`validate` with a short-lived session of its own, closed (connection returned) before returning."""
+        """:meth:`validate` with a short-lived session of its own, closed (connection returned) before
+        returning."""
         with (factory or self._session)() as db:
             return self.validate(db, token_hash, idle_timeout_s)
 
@@ -201,7 +203,7 @@ class AuthCache:
     def __len__(self) -> int:
         return len(self._entries)
 
-    # -- the idle clock's batched writes -----------------------------------------------------------------------
+    # -- the idle clock's batched writes ---------------------------------------------------------------------
     def flush(self) -> int:
         """Write the pending ``last_seen_at`` values in one transaction; kept for the next try on failure."""
         with self._lock:
@@ -277,7 +279,7 @@ def caches() -> list[AuthCache]:
         return list(_caches.values())
 
 
-# -- what other parts call ------------------------------------------------------------------------------------
+# -- what other parts call -----------------------------------------------------------------------------------
 def invalidate_token(token_hash: str) -> None:
     """Forget a token (logout, revocation): its next request is checked against the database."""
     for c in caches():
@@ -301,7 +303,7 @@ def invalidate_all() -> None:
         c.clear()
 
 
-# -- ORM hooks: changes made through SQLAlchemy in this process invalidate by themselves -----------------------
+# -- ORM hooks: changes made through SQLAlchemy in this process invalidate by themselves ---------------------
 _PENDING_KEY = "auth_cache_invalidate"
 _FLUSH_KEY = "auth_cache_flush"
 _WATCHED_TABLES = {AuthSession.__tablename__, User.__tablename__}
@@ -343,7 +345,8 @@ for _attr in (User.active, User.role, User.username, User.password_hash):
 
 @event.listens_for(Session, "do_orm_execute")
 def _on_bulk(state: Any) -> None:  # noqa: ANN401
-    """Bulk ``update``/``delete`` of the watched tables: forget everything (rare, and never on a request path)."""
+    """Bulk ``update``/``delete`` of the watched tables: forget everything (rare, and never on a request
+    path)."""
     if not (state.is_update or state.is_delete):
         return
     table = getattr(state.statement, "table", None)

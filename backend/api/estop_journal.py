@@ -8,11 +8,11 @@ Now the route acts first (``SessionManager.estop``) and hands an :class:`EstopRe
    this point loses nothing;
 2. it writes the session events (kind ``estop``) and the audit entry through an engine of its own (no pool: it
    never queues behind requests), retrying with back-off while the database is busy or unreachable;
-3. it appends a ``done`` line.  At start-up :meth:`EstopJournal.replay` writes every record that has no ``done``
-   line and is not in the database yet (matched by its ``record_id``), then empties the file.
+3. it appends a ``done`` line.  At start-up :meth:`EstopJournal.replay` writes every record that has no
+   ``done`` line and is not in the database yet (matched by its ``record_id``), then empties the file.
 
-The same thread pool-free engine answers the e-stop's authentication when the auth cache does not know the token
-(:meth:`EstopJournal.validate_token`, in a small executor of its own, not the request threadpool).
+The same thread pool-free engine answers the e-stop's authentication when the auth cache does not know the
+token (:meth:`EstopJournal.validate_token`, in a small executor of its own, not the request threadpool).
 """
 
 from __future__ import annotations
@@ -69,7 +69,7 @@ class EstopJournal:
         self.written = 0
         self.retries = 0
 
-    # -- the request side -------------------------------------------------------------------------------------
+    # -- the request side ------------------------------------------------------------------------------------
     def submit(self, record: EstopRecord) -> None:
         """Queue a record (returns at once)."""
         with self._idle:
@@ -87,8 +87,8 @@ class EstopJournal:
             return self._idle.wait_for(lambda: self._pending == 0, timeout)
 
     def close(self, timeout: float = 10.0) -> None:
-        """Write what is queued (within ``timeout``; what is not written stays in the journal file for the next
-        start), then stop the thread."""
+        """Write what is queued (within ``timeout``; what is not written stays in the journal file for the
+        next start), then stop the thread."""
         self.flush(timeout)
         self._closing = True
         self._q.put(None)
@@ -97,7 +97,7 @@ class EstopJournal:
         self.auth_executor.shutdown(wait=False, cancel_futures=True)
         self.engine.dispose()
 
-    # -- start-up ---------------------------------------------------------------------------------------------
+    # -- start-up --------------------------------------------------------------------------------------------
     def replay(self) -> int:
         """Write the records a previous run journalled but did not get into the database; returns how many."""
         if self.path is None or not self.path.exists():
@@ -126,7 +126,7 @@ class EstopJournal:
             self.path.write_text("")
         return len(todo)
 
-    # -- the writer thread ------------------------------------------------------------------------------------
+    # -- the writer thread -----------------------------------------------------------------------------------
     def _ensure_thread(self) -> None:
         if self._thread is not None and self._thread.is_alive():
             return

@@ -1,12 +1,13 @@
-"""Load control in front of the app (pure ASGI): a bounded admission queue (503) and per-client rate limits (429).
+"""Load control in front of the app (pure ASGI): a bounded admission queue (503) and per-client rate limits
+(429).
 
-Why: a burst of requests used to queue without bound for worker threads and pooled connections, so every request
-(the e-stop's included) waited behind it and many ended as 500s after SQLAlchemy's 30 s pool timeout.  Now at most
-``max_concurrent`` HTTP requests run at once, at most ``max_queued`` wait for a slot, none waits longer than
-``queue_timeout_s``, and the others are answered at once with 503 and ``Retry-After``: a client always gets a real
-answer quickly.  The e-stop and the health checks bypass the queue (they take no worker thread of the admitted
-ones: the e-stop runs on the event loop, the health check uses the thread reserve above ``max_concurrent``).
-WebSockets are not HTTP requests and are not counted here.
+Why: a burst of requests used to queue without bound for worker threads and pooled connections, so every
+request (the e-stop's included) waited behind it and many ended as 500s after SQLAlchemy's 30 s pool timeout.
+Now at most ``max_concurrent`` HTTP requests run at once, at most ``max_queued`` wait for a slot, none waits
+longer than ``queue_timeout_s``, and the others are answered at once with 503 and ``Retry-After``: a client
+always gets a real answer quickly.  The e-stop and the health checks bypass the queue (they take no worker
+thread of the admitted ones: the e-stop runs on the event loop, the health check uses the thread reserve above
+``max_concurrent``). WebSockets are not HTTP requests and are not counted here.
 
 Expensive routes (control design, gait analysis, sample exports, session creation) are rate limited per client
 address (``client_of``, which knows the trusted proxies) with the ``limits`` library's moving window: 429 with
@@ -50,7 +51,8 @@ class AdmissionStats:
 
 
 class AdmissionLimit:
-    """At most ``max_concurrent`` HTTP requests in the app; a FIFO queue of at most ``max_queued`` in front of it."""
+    """At most ``max_concurrent`` HTTP requests in the app; a FIFO queue of at most ``max_queued`` in front of
+    it."""
 
     def __init__(self, app: ASGIApp, *, max_concurrent: int, max_queued: int, queue_timeout_s: float,
                  exempt: Callable[[str], bool]) -> None:
@@ -121,7 +123,8 @@ class AdmissionLimit:
 
 @dataclass
 class RateRule:
-    """Requests whose method is in ``methods`` and whose path matches ``pattern`` share the limit ``limit``."""
+    """Requests whose method is in ``methods`` and whose path matches ``pattern`` share the limit
+    ``limit``."""
 
     name: str
     methods: frozenset[str]

@@ -1,5 +1,6 @@
-"""Issue 11, "the service never wedges and the E-STOP never waits": auth cache, pool timeout 503, admission queue,
-rate limits, the e-stop path without the pool, its journal, and the manager's e-stop without its lock."""
+"""Issue 11, "the service never wedges and the E-STOP never waits": auth cache, pool timeout 503, admission
+queue, rate limits, the e-stop path without the pool, its journal, and the manager's e-stop without its
+lock."""
 
 from __future__ import annotations
 
@@ -246,7 +247,8 @@ def test_rate_limit_settings_are_validated() -> None:
 
 # ----------------------------------------------------------------------------------------- e-stop path
 def test_estop_answers_without_a_worker_thread(client, app, login, patient_id) -> None:  # noqa: ANN001
-    """Every worker thread busy: the e-stop still answers (it runs on the event loop, like its dependencies)."""
+    """Every worker thread busy: the e-stop still answers (it runs on the event loop, like its
+    dependencies)."""
     h = login("researcher")
     assert client.get("/api/v1/users/me", headers=h).status_code == 200
     gate = threading.Event()
@@ -343,7 +345,8 @@ def test_estop_events_recorded_for_stopped_sessions(client, app, login, patient_
 
 
 def test_manager_estop_does_not_wait_for_its_lock(app) -> None:  # noqa: ANN001
-    """A start holds the manager's lock through database reads and a process spawn; the e-stop must not wait."""
+    """A start holds the manager's lock through database reads and a process spawn; the e-stop must not
+    wait."""
     manager = app.state.manager
 
     class Runner:

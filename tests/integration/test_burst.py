@@ -1,7 +1,7 @@
-"""A burst of parallel authenticated requests against the real service (uvicorn in its own process, loopback) with a
-realtime session running: no 500 and no hang (every answer 2xx/4xx/503), and the E-STOP, pressed mid-burst,
-answers and aborts the session.  Before issue 11 the same burst wedged the pool for 30 s and answered 40-80 of its
-requests with 500, and the e-stop came after 59 s."""
+"""A burst of parallel authenticated requests against the real service (uvicorn in its own process, loopback)
+with a realtime session running: no 500 and no hang (every answer 2xx/4xx/503), and the E-STOP, pressed
+mid-burst, answers and aborts the session.  Before issue 11 the same burst wedged the pool for 30 s and
+answered 40-80 of its requests with 500, and the e-stop came after 59 s."""
 
 from __future__ import annotations
 

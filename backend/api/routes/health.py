@@ -1,8 +1,9 @@
 """``GET /health``: liveness and database reachability, answered on the event loop.
 
 It takes no worker thread and no pooled connection (a burst that uses them all must not make the service look
-dead): the database is pinged through a connection of its own in a one-thread executor, pings that arrive while one
-is under way share it, and a ping slower than :data:`DB_TIMEOUT_S` reports ``"db": "slow"`` (503)."""
+dead): the database is pinged through a connection of its own in a one-thread executor, pings that arrive
+while one is under way share it, and a ping slower than :data:`DB_TIMEOUT_S` reports ``"db": "slow"``
+(503)."""
 
 from __future__ import annotations
 
@@ -24,7 +25,8 @@ DB_TIMEOUT_S = 1.0
 
 
 class DbProbe:
-    """``SELECT 1`` through an unpooled connection in a thread of its own; concurrent callers share one ping."""
+    """``SELECT 1`` through an unpooled connection in a thread of its own; concurrent callers share one
+    ping."""
 
     def __init__(self, engine: Engine) -> None:
         self.engine = make_engine(engine.url.render_as_string(hide_password=False), dedicated=True)
