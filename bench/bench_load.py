@@ -78,7 +78,8 @@ async def run(args: argparse.Namespace) -> int:
         health_bad: list[int] = []
         results: list[BurstResult] = []
         round_sids = [sid]
-        async with async_client(args.requests) as client:
+        if True:  # a fresh client (fresh connections) per round: an idle keep-alive connection that the server
+            # closes just as the client reuses it would show as a lost answer that the service never saw
             for rnd in range(args.rounds):
                 if rnd:
                     await asyncio.to_thread(svc.rearm_all)
@@ -93,7 +94,8 @@ async def run(args: argparse.Namespace) -> int:
                 t0 = time.perf_counter()
                 cpu0, wait0, load0 = cpu_s(svc.pid), runqueue_wait_s(svc.pid), os.getloadavg()[0]
                 estop_task = asyncio.create_task(_press_later(probe, args.estop_delay))
-                res = await burst(client, reqs, svc.h)
+                async with async_client(args.requests) as client:
+                    res = await burst(client, reqs, svc.h)
                 wall = time.perf_counter() - t0
                 cpu, waited = cpu_s(svc.pid) - cpu0, runqueue_wait_s(svc.pid) - wait0
                 es = await estop_task
