@@ -94,9 +94,12 @@ def _query_params(dependant: Any) -> list[Any]:
     return out
 
 
-def single_valued_query(request: HTTPConnection) -> None:  # HTTPConnection: WebSocket routes get it too
+async def single_valued_query(request: HTTPConnection) -> None:  # HTTPConnection: WebSocket routes get it too
     """An app-wide dependency: a scalar query parameter given more than once is a 422 (FastAPI would silently
-    keep the last value, accepting a request its OpenAPI schema says is invalid)."""
+    keep the last value, accepting a request its OpenAPI schema says is invalid).
+
+    ``async`` on purpose: it does no I/O, and a sync app-wide dependency would take a worker thread from the
+    bounded pool for every request (and put every request behind a busy pool)."""
     route = request.scope.get("route")
     dependant = getattr(route, "dependant", None)
     if dependant is None or not request.query_params:
