@@ -21,7 +21,7 @@ def wait_state(client, h, sid, states, timeout=20.0):  # noqa: ANN001, ANN201
     raise AssertionError(f"session {sid} never reached {states}: {body}")
 
 
-def create(client, h, patient_id, **kw):  # noqa: ANN001, ANN201
+def create(client, h, patient_id, **kw):  # noqa: ANN001, ANN003, ANN201
     body = {"patient_id": patient_id, "protocol": "device_check", "clock": "fast", "params": {"duration_s": 5},
             **kw}
     r = client.post("/api/v1/sessions", json=body, headers=h)
@@ -142,7 +142,13 @@ def test_estop_aborts_running_sessions_and_latches_until_rearm(client, login, pa
     assert r.status_code == 200 and s["id"] in r.json()["stopped_sessions"]
     body = wait_state(client, h, s["id"], {"aborted"})
     assert body["reason"] == "estop"
-    events = client.get(f"/api/v1/sessions/{s['id']}/events", headers=h).json()
+    # the e-stop acts first and writes its record just after (backend/api/estop_journal.py): wait for it
+    deadline = time.monotonic() + 5.0
+    while True:
+        events = client.get(f"/api/v1/sessions/{s['id']}/events", headers=h).json()
+        if any(e["kind"] == "estop" for e in events) or time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
     assert any(e["kind"] == "estop" and e["username"] == "researcher" for e in events)
     # latched: a new session on that station cannot start before a person re-arms it
     s2 = create(client, h, patient_id)
