@@ -23,7 +23,7 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from backend.domain.runner.timing import count_misses
+from backend.domain.runner.timing import count_misses as count_misses  # re-exported for the benches
 
 
 #: cyclictest writes 0 to /dev/cpu_dma_latency by default, which keeps every CPU out of deep idle states for the whole

@@ -31,7 +31,7 @@ CHROMIUM_ARGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-b
 TARGET_P99_MS = 50.0
 
 #: records, in the page, when each live frame arrives (before the app's own handler runs)
-ARRIVAL_HOOK = """
+ARRIVAL_HOOK = r"""
 window.__arrivals = [];
 const NativeWS = window.WebSocket;
 window.WebSocket = function (url, protocols) {

@@ -110,6 +110,7 @@ def run_fuzz(app: Any, headers: dict[str, str], examples: int, *, seed: int = 0,
             @hypothesis.seed(seed)
             @given(case=strategy)
             def one(case: Any) -> None:
+                where = f"{method} {full}"  # noqa: B023 - one() runs within this iteration only
                 if _locks_out(case, admin_id):
                     return
                 counts.cases += 1
@@ -119,7 +120,7 @@ def run_fuzz(app: Any, headers: dict[str, str], examples: int, *, seed: int = 0,
                     counts.statuses["5xx_unexpected"] += 1
                     title = f"Server error ({type(exc).__name__})"
                     counts.failures[title] += 1
-                    counts.examples.setdefault(title, f"{method} {full}: {exc}")
+                    counts.examples.setdefault(title, f"{where}: {exc}")
                     return
                 code = response.status_code
                 counts.statuses[_status_key(code)] += 1
@@ -130,7 +131,7 @@ def run_fuzz(app: Any, headers: dict[str, str], examples: int, *, seed: int = 0,
                         title = getattr(f, "title", None) or type(f).__name__
                         counts.failures[title] += 1
                         counts.examples.setdefault(
-                            title, f"{method} {full} -> {code}: {getattr(f, 'message', '') or f}")
+                            title, f"{where} -> {code}: {getattr(f, 'message', '') or f}")
 
             try:
                 one()

@@ -16,12 +16,14 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 
 import numpy as np
 
 from backend.domain.analysis.passive_force_model import calibrate_passive_model, samples_to_arrays
 from backend.domain.analysis.work_rate import WorkRateEstimator
 from backend.domain.design.static_maps import MAP_KINDS, Candidate, evaluate_candidates
+from backend.domain.devices.base import Sample
 from sim_devices.lokomat.presets import SUBJECTS, make_lokomat_station
 
 
@@ -83,7 +85,7 @@ def bench_set(preset: str, seed: int, rate_hz: float, fraction: float = 0.4) -> 
     t_est = 0.0
     wall0 = time.perf_counter()
 
-    def advance(until: float, on_samples=None) -> None:
+    def advance(until: float, on_samples: Callable[[list[Sample]], None] | None = None) -> None:
         nonlocal t, steps
         while t < until - 1e-9:
             t += dt
@@ -105,7 +107,7 @@ def bench_set(preset: str, seed: int, rate_hz: float, fraction: float = 0.4) -> 
         est.update(x.t_s, x.values)
     rec: list[tuple[float, float, float, float, float]] = []
 
-    def loop(target: float, visible: bool):
+    def loop(target: float, visible: bool) -> Callable[[list], None]:
         def on(samples: list) -> None:
             nonlocal t_est
             r = None

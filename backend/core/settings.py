@@ -15,6 +15,10 @@ PROJECT_ROOT = Path(__file__).resolve().parents[2]
 DeviceMode = Literal["sim", "real"]
 
 
+#: the default device mode of every station kind
+_ALL_SIMULATED: dict[str, DeviceMode] = {"bench": "sim", "ndt": "sim", "lokomat": "sim", "lokomat_vo2": "sim"}
+
+
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="REHABLOOP_", env_file=".env", extra="ignore")
 
@@ -24,9 +28,7 @@ class Settings(BaseSettings):
     port: int = Field(default=8000, ge=1, le=65535)
 
     #: device mode per station kind; everything simulated unless configured otherwise
-    stations: dict[str, DeviceMode] = Field(
-        default_factory=lambda: {"bench": "sim", "ndt": "sim", "lokomat": "sim", "lokomat_vo2": "sim"}
-    )
+    stations: dict[str, DeviceMode] = Field(default_factory=lambda: _ALL_SIMULATED.copy())
 
     secret_key: str = Field(default="", description="generated and kept under var/ on first run")
     session_idle_timeout_s: int = Field(default=30 * 60, ge=60, le=24 * 3600)

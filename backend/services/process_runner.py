@@ -66,6 +66,7 @@ def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN
     # every message to the parent goes through this queue and the one sender thread: two threads writing to the
     # same pipe interleave their bytes and the parent reads garbage
     out: "queue.SimpleQueue[tuple[str, Any] | None]" = queue.SimpleQueue()
+    clock = RealClock()  # kept typed: its t0_perf_s goes to the parent with the lateness
     try:
         definition = default_registry().get(spec["protocol"])
         params = definition.parse_params(spec["params"])
@@ -74,7 +75,7 @@ def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN
                                                        patient=spec["patient"])
         runner = SessionRunner(
             session_id=spec["session_id"], definition=definition, params=params, station=station,
-            clock=RealClock(), patient=spec["patient"], seed=spec["seed"],
+            clock=clock, patient=spec["patient"], seed=spec["seed"],
             subscribers=[lambda doc: out.put(("doc", doc))],
             batch_s=spec["batch_s"], live_fps=spec["live_fps"], on_loop_end=_leave_realtime,
         )
@@ -150,7 +151,7 @@ def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN
     threading.Thread(target=listener, daemon=True).start()
     out.put(("ready", {"realtime_priority": realtime, "pid": os.getpid()}))
     runner.run_blocking()
-    out.put(("lateness", (runner.clock.t0_perf_s, runner.lateness_s)))
+    out.put(("lateness", (clock.t0_perf_s, runner.lateness_s)))
     out.put(("exit", None))
     out.put(None)
     th_send.join(10)
@@ -161,14 +162,14 @@ def _leave_realtime() -> None:
     a real-time priority would starve every ordinary process on the core: measured 146 ms for cyclictest's own
     neighbour when a FIFO 99 session finished)."""
     try:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # type: ignore[attr-defined]
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     except (AttributeError, PermissionError, OSError):
         pass
 
 
 def _try_realtime_priority(priority: int = LOOP_PRIORITY) -> bool:
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))  # type: ignore[attr-defined]
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
         return True
     except (AttributeError, PermissionError, OSError):
         try:

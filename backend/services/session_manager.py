@@ -27,7 +27,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from backend.domain.devices.registry import StationRegistry, StationUnavailable
 from backend.domain.protocols.base import ProtocolRegistry
 from backend.domain.runner.clocks import RealClock, SimClock
-from backend.domain.runner.documents import Document, RunStop
+from backend.domain.runner.documents import Document, RunStop, Subscriber
 from backend.domain.runner.lifecycle import LifecycleError, SessionState
 from backend.domain.runner.runner import SessionRunner
 from backend.services.process_runner import ProcessRunner
@@ -216,7 +216,7 @@ class SessionManager:
                 self._check_free(kind)
             definition = self.protocols.get(protocol)
             params = definition.parse_params(params_raw)
-            subscribers = [self.recorder, self._subscriber(session_id, kind)]
+            subscribers: list[Subscriber] = [self.recorder, self._subscriber(session_id, kind)]
             if clock == "realtime" and self.realtime_in_process:
                 if self.stations.mode(kind) == "real" and not self.stations.has_real_driver(kind):
                     raise Conflict(f"station {kind!r} is configured 'real' but no real driver is installed")

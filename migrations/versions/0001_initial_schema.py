@@ -1,7 +1,7 @@
 """initial schema
 
 Revision ID: 0001
-Revises: 
+Revises:
 Create Date: 2026-12-14 00:41:09.719909
 """
 from typing import Sequence, Union

@@ -15,7 +15,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from backend.domain.devices.base import ChannelSpec, Sample, StationInfo, StreamSpec, marker_side
+from backend.domain.devices.base import AXES, ChannelSpec, Sample, StationInfo, StreamSpec, marker_side
 from sim_devices.stream_timing import StreamTiming
 
 LOAD_CELL_FULL_SCALE_LB = 50.0
@@ -41,7 +41,7 @@ MOCAP = StreamSpec(
         ChannelSpec(f"{m}_{ax}_mm", "mm", -5000.0, 5000.0, noise_sd_max=1.0, side=marker_side(m),
                     role="marker", part=m, axis=ax)
         for m in BENCH_MARKERS
-        for ax in "xyz"
+        for ax in AXES
     ),
     max_dropout_fraction=0.03,
 )

@@ -15,6 +15,7 @@ protocol measures it; a ``max_work_rate_w`` stored on the patient is a measureme
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 from sim_devices.lokomat.station import LokomatStation
@@ -103,7 +104,7 @@ def make_lokomat_station(
     return LokomatStation(subject_params(preset_id, patient), seed, title=title, **station_options)
 
 
-def _factory(preset_id: str):
+def _factory(preset_id: str) -> Callable[[int, dict[str, Any]], LokomatStation]:
     def make_station(seed: int, patient: dict[str, Any]) -> LokomatStation:
         return make_lokomat_station(preset_id, seed, patient)
 

@@ -51,7 +51,7 @@ import numpy as np
 
 from backend.domain.analysis.lokomat_geometry import LOKOMAT_GEOMETRY, THREE_HALVES_PI, LokomatGeometry
 from backend.domain.analysis.work_rate import FILTER_BANDWIDTH_RAD_S, LEGS, ORTHOSIS_STREAM
-from backend.domain.devices.base import ActuatorSpec, ChannelSpec, Sample, StationInfo, StreamSpec
+from backend.domain.devices.base import ActuatorSpec, ChannelSpec, Sample, Side, StationInfo, StreamSpec
 from sim_devices.lokomat.leg_mechanics import (
     G_M_S2,
     DrivePoints,
@@ -88,7 +88,7 @@ _HIP_SHAPE_MAX, _KNEE_SHAPE_MAX = _shape_scales()
 def _channels() -> tuple[ChannelSpec, ...]:
     out = []
     for leg in LEGS:
-        side = leg.side if leg.side in ("left", "right") else None
+        side: Side | None = "left" if leg.side == "left" else "right" if leg.side == "right" else None
         out.append(ChannelSpec(leg.hip_angle, "rad", -0.8, 1.2, noise_sd_max=0.02, side=side,
                                role="joint_angle", part="hip"))
         out.append(ChannelSpec(leg.knee_angle, "rad", -0.3, 1.8, noise_sd_max=0.02, side=side,

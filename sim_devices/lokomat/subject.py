@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -93,7 +94,9 @@ class NormalDraws:
 class Spasm:
     __slots__ = ("t0_s", "duration_s", "hip_nm", "knee_nm", "legs")
 
-    def __init__(self, t0_s: float, duration_s: float, hip_nm: float, knee_nm: float, legs: tuple[bool, bool]):
+    def __init__(
+        self, t0_s: float, duration_s: float, hip_nm: float, knee_nm: float, legs: tuple[bool, bool]
+    ) -> None:
         self.t0_s, self.duration_s, self.hip_nm, self.knee_nm, self.legs = t0_s, duration_s, hip_nm, knee_nm, legs
 
     def envelope(self, t_s: float) -> float:
@@ -123,7 +126,7 @@ class VirtualSubject:
         self._display: deque[tuple[float, float, float, bool]] = deque([(-1e9, 0.0, 0.0, False)])
         self.seen_target_w = 0.0
         self.seen_estimate_w: float | None = None
-        self.scripted_effort = None  # callable t_s -> u, overrides the controller (tests, benches)
+        self.scripted_effort: Callable[[float], float] | None = None  # callable t_s -> u, overrides the controller (tests, benches)
 
     # ------------------------------------------------------------------------------------ display
     def see(self, t_s: float, target_w: float, estimate_w: float, visible: bool) -> None:

@@ -41,9 +41,11 @@ import numpy as np
 from pydantic import BaseModel, Field
 
 from backend.domain.devices.base import (
+    AXES,
     ActuatorSpec,
     ChannelSpec,
     Sample,
+    Side,
     StationInfo,
     StreamSpec,
     marker_side,
@@ -59,7 +61,7 @@ from sim_devices.ndt.rope_drive import (
 from sim_devices.ndt.therapist import TherapistParams, VirtualTherapist
 from sim_devices.ndt.walker import HELEN_HAYES_MARKERS, HemipareticWalker, WalkerParams
 
-SIDES = ("left", "right")
+SIDES: tuple[Side, ...] = ("left", "right")
 LOAD_CELL_FULL_SCALE_LB = 50.0
 LOAD_CELL_RESOLUTION_LB = 0.0002 * LOAD_CELL_FULL_SCALE_LB  # +-0.02 % of full scale (Table I)
 LOAD_CELL_NOISE_SD_LB = 0.02
@@ -93,7 +95,7 @@ MOCAP = StreamSpec(
         ChannelSpec(f"{m}_{ax}_mm", "mm", -5000.0, 5000.0, noise_sd_max=1.0, side=marker_side(m),
                     role="marker", part=m, axis=ax)
         for m in HELEN_HAYES_MARKERS
-        for ax in "xyz"
+        for ax in AXES
     ),
     max_dropout_fraction=0.03,
 )
@@ -148,7 +150,7 @@ class _FrameClock:
 
     def due(self, t_s: float) -> list[tuple[int, float, bool]]:
         """``(index, timestamp, delivered)`` of every sample instant up to ``t_s`` not yet handled."""
-        out = []
+        out: list[tuple[int, float, bool]] = []
         while True:
             nominal = self.t0 + self.next_i * self.period_s
             if nominal > t_s:

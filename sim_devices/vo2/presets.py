@@ -142,6 +142,15 @@ def make_vo2_station(
     return CompositeStation(STATION_KIND, f"Gait orthosis with gas analyser: {subject.title}", [part, gas])
 
 
+def _station_maker(subject_id: str) -> Callable[[int, dict[str, Any]], Station]:
+    """``make_station`` for one subject (a closure per subject, not a lambda with a default argument)."""
+
+    def make(seed: int, patient: dict[str, Any]) -> Station:
+        return make_vo2_station(subject_id, seed, patient)
+
+    return make
+
+
 def _register() -> None:
     for sid, subject in SUBJECTS.items():
         register(
@@ -150,7 +159,7 @@ def _register() -> None:
                 title=subject.title,
                 protocols=PROTOCOLS,
                 station=STATION_KIND,
-                make_station=lambda seed, patient, _sid=sid: make_vo2_station(_sid, seed, patient),
+                make_station=_station_maker(sid),
                 description=subject.description,
                 patient=dict(PATIENT_RECORDS[sid]),
             )

@@ -56,8 +56,8 @@ def test_non_finite_numbers_are_422_that_encode(client, login, patient_id, token
         assert token not in r.text.replace("finite", "")
 
 
-def test_subnormal_and_zero_refused_for_positive_quantities(  # noqa: ANN001
-        client, login, patient_id) -> None:
+def test_subnormal_and_zero_refused_for_positive_quantities(
+        client, login, patient_id) -> None:  # noqa: ANN001
     """A subnormal maximal work rate passed gt=0 and a SET ran with a 0 W target."""
     h = login("clinician")
     for value in (5e-324, 1e-310, 0.0, 1e-300):

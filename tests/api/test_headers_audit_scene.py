@@ -53,7 +53,7 @@ def test_tokens_are_redacted_from_uvicorn_logs(caplog) -> None:  # noqa: ANN001
 
 
 def test_session_event_and_live_reads_are_audited_once_per_stretch(client, app, login,  # noqa: ANN001
-                                                                   patient_id) -> None:
+                                                                   patient_id) -> None:  # noqa: ANN001
     h = login("clinician")
     s = create(client, h, patient_id)
     for _ in range(3):  # the live page polls: one entry per user and session per 5 min

@@ -78,7 +78,7 @@ def test_password_change_checks_the_current_password(client) -> None:  # noqa: A
 
 
 def test_deactivation_closes_sockets_and_reactivation_does_not_revive_tokens(client, login,  # noqa: ANN001
-                                                                             patient_id) -> None:
+                                                                             patient_id) -> None:  # noqa: ANN001
     admin = login("admin")
     h, token = _login(client, "clinician")
     s = create(client, h, patient_id)
@@ -111,7 +111,7 @@ def test_admin_password_reset_and_role_change(client, login) -> None:  # noqa: A
 
 
 def test_revocation_outside_the_api_reaches_the_socket_through_the_watcher(client, app, fast_recheck,  # noqa: ANN001
-                                                                            patient_id) -> None:
+                                                                            patient_id) -> None:  # noqa: ANN001
     h, token = _login(client, "clinician")
     s = create(client, h, patient_id)
     with client.websocket_connect(f"/api/v1/ws/sessions/{s['id']}?token={token}") as ws:
@@ -123,7 +123,7 @@ def test_revocation_outside_the_api_reaches_the_socket_through_the_watcher(clien
 
 
 def test_display_socket_is_closed_when_its_link_expires(client, app, fast_recheck, login,  # noqa: ANN001
-                                                        patient_id) -> None:
+                                                        patient_id) -> None:  # noqa: ANN001
     h = login("clinician")
     s = create(client, h, patient_id)
     tok = client.post(f"/api/v1/sessions/{s['id']}/display-token", headers=h).json()["token"]

@@ -21,7 +21,7 @@ def wait_state(client, h, sid, states, timeout=60.0):  # noqa: ANN001, ANN201
     raise AssertionError(f"session {sid} never reached {states}: {body}")
 
 
-def new_patient(client, h, code, **fields):  # noqa: ANN001, ANN201
+def new_patient(client, h, code, **fields):  # noqa: ANN001, ANN003, ANN201
     r = client.post("/api/v1/patients", json={"code": code, **fields}, headers=h)
     assert r.status_code == 201, r.text
     return r.json()["id"]

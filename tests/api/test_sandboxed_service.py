@@ -7,7 +7,6 @@ session ended ``interrupted`` at the next start) and the second never got an ans
 
 from __future__ import annotations
 
-import os
 import socket
 import subprocess
 import sys

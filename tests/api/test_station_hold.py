@@ -9,8 +9,8 @@ from concurrent.futures import ThreadPoolExecutor
 from tests.api.test_sessions import create, wait_state
 
 
-def test_second_realtime_session_on_a_station_is_409_naming_the_holder(  # noqa: ANN001
-        client, login, patient_id) -> None:
+def test_second_realtime_session_on_a_station_is_409_naming_the_holder(
+        client, login, patient_id) -> None:  # noqa: ANN001
     hc, hr = login("clinician"), login("researcher")
     first = create(client, hc, patient_id, clock="realtime", params={"tare_s": 0.5, "duration_s": 60})
     second = create(client, hr, patient_id, clock="realtime", params={"tare_s": 0.5, "duration_s": 60})

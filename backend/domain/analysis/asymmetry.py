@@ -121,7 +121,7 @@ def cycles_from_events(
     return cycles, rejected
 
 
-def summarize(values: Iterable[float]) -> dict[str, float | int | None]:
+def summarize(values: Iterable[float | None]) -> dict[str, float | int | None]:
     """``{"mean", "sd", "n"}`` of the finite values (sample SD, ``ddof=1``); ``None`` where undefined."""
     v = [float(x) for x in values if x is not None and math.isfinite(x)]
     n = len(v)

@@ -38,6 +38,8 @@ from backend.domain.runner.loop_guard import off_loop
 
 Side = Literal["left", "right"]
 FloatArray = NDArray[np.float64]
+#: a time series as given: a list of floats or a numpy array (each function takes ``np.asarray`` of it)
+Series = Sequence[float] | FloatArray
 
 
 class ForceProfile(BaseModel):
@@ -56,7 +58,7 @@ class ForceProfile(BaseModel):
 # ---------------------------------------------------------------------------------------------------------
 # extraction
 # ---------------------------------------------------------------------------------------------------------
-def _clean(t_s: Sequence[float], force_lb: Sequence[float]) -> tuple[FloatArray, FloatArray]:
+def _clean(t_s: Series, force_lb: Series) -> tuple[FloatArray, FloatArray]:
     t = np.asarray(t_s, dtype=float)
     f = np.asarray(force_lb, dtype=float)
     if t.shape != f.shape or t.ndim != 1:
@@ -67,7 +69,7 @@ def _clean(t_s: Sequence[float], force_lb: Sequence[float]) -> tuple[FloatArray,
 
 @off_loop
 def dominant_frequency_hz(
-    t_s: Sequence[float], force_lb: Sequence[float], *, f_lo_hz: float = 0.2, f_hi_hz: float = 3.0
+    t_s: Series, force_lb: Series, *, f_lo_hz: float = 0.2, f_hi_hz: float = 3.0
 ) -> float:
     """Dominant frequency of a force record by FFT (NDT Fig. 4(b)).
 
@@ -100,7 +102,7 @@ def dominant_frequency_hz(
 
 
 def segment_by_cycles(
-    t_s: Sequence[float], force_lb: Sequence[float], boundaries_t_s: Sequence[float]
+    t_s: Series, force_lb: Series, boundaries_t_s: Series
 ) -> list[tuple[FloatArray, FloatArray]]:
     """The force cut into cycles ``[hs_k, hs_k+1)``: a list of ``(t - hs_k, force)`` pairs."""
     t, f = _clean(t_s, force_lb)
@@ -114,9 +116,9 @@ def segment_by_cycles(
 
 @off_loop
 def extract_profile(
-    t_s: Sequence[float],
-    force_lb: Sequence[float],
-    opposite_hs_t_s: Sequence[float],
+    t_s: Series,
+    force_lb: Series,
+    opposite_hs_t_s: Series,
     side: Side,
     *,
     max_stride_ratio: float = 1.6,
@@ -163,11 +165,11 @@ def extract_profile(
 
 @off_loop
 def build_expert_profiles(
-    t_s: Sequence[float],
-    left_force_lb: Sequence[float],
-    right_force_lb: Sequence[float],
-    left_hs_t_s: Sequence[float],
-    right_hs_t_s: Sequence[float],
+    t_s: Series,
+    left_force_lb: Series,
+    right_force_lb: Series,
+    left_hs_t_s: Series,
+    right_hs_t_s: Series,
 ) -> dict[str, ForceProfile]:
     """Both sides' profiles: the left rope against the right heel strikes and vice versa (section III)."""
     return {

@@ -175,7 +175,7 @@ def _pelvis(markers: Mapping[str, FloatArray]) -> tuple[FloatArray | None, str]:
             with np.errstate(invalid="ignore"):
                 p = np.nanmean(stack, axis=0) if len(names) > 1 else stack[0]
             # a mean over a partially occluded set would jump: use it only where all are seen
-            p = np.where(np.isfinite(stack).all(axis=(0, 2))[:, None], p, np.nan)
+            p = np.where(np.asarray(np.isfinite(stack).all(axis=(0, 2)))[:, None], p, np.nan)
             if np.isfinite(p).all(axis=1).mean() > 0.5:
                 return p, "+".join(names)
     return None, "feet"
@@ -251,7 +251,7 @@ def _belt_direction(
     heels in the lab frame while they are on the belt (each heel's lowest 30 % of samples).  If the heels do
     not move while low (no belt: walking on the spot), the principal horizontal axis of the heels' motion
     relative to the pelvis, signed by the same rule."""
-    hor = horizontal  # type: ignore[assignment]
+    hor = horizontal
     vels = []
     for heel in (lh, rh):
         v = np.gradient(heel, axis=0) * rate_hz
@@ -298,7 +298,7 @@ def find_axes(
     if pelvis is None:
         with np.errstate(invalid="ignore"):
             pelvis = np.nanmean(np.stack(feet), axis=0)
-        pelvis = np.where(np.isfinite(np.stack(feet)).all(axis=(0, 2))[:, None], pelvis, np.nan)
+        pelvis = np.where(np.asarray(np.isfinite(np.stack(feet)).all(axis=(0, 2)))[:, None], pelvis, np.nan)
         coarse = _vertical_from_heels([lh, rh])
     else:
         with np.errstate(invalid="ignore"):
@@ -467,7 +467,8 @@ def detect_gait_events(
     inter_heel = ap(clean["LHEE"] - clean["RHEE"])  # mm, positive when the left heel is in front
 
     def at(times: list[float], sign: float) -> tuple[float, ...]:
-        vals = np.interp(times, t, np.where(np.isfinite(inter_heel), inter_heel, np.nan)) if times else []
+        finite_inter_heel = np.where(np.isfinite(inter_heel), inter_heel, np.nan)
+        vals: FloatArray | list[float] = np.interp(times, t, finite_inter_heel) if times else []
         return tuple(float(sign * v / 1000.0) for v in vals)
 
     mean_dir = np.nanmean(direction, axis=0)

@@ -85,7 +85,7 @@ class LiveAxes:
                 break
         if not pelvis:
             raise ValueError("no pelvis markers: the live detector needs SACR, PSIS or ASIS markers")
-        return cls(tuple(events.axes.vertical), tuple(events.axes.walking), events.stride_period_s, pelvis)
+        return cls(events.axes.vertical, events.axes.walking, events.stride_period_s, pelvis)
 
 
 class LiveGaitEvents:

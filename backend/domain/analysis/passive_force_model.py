@@ -231,7 +231,7 @@ def calibrate_passive_model(
     for i in range(n_cand):
         rs = [results[c][i] for c in FORCE_CHANNELS]
         fits = [r.fit_pct for r in rs]
-        mean = None if any(f is None for f in fits) else float(np.mean(fits))  # type: ignore[arg-type]
+        mean = None if any(f is None for f in fits) else float(np.mean(fits))
         mean_fits.append((rs[0].kind, rs[0].order, mean))
 
     chosen: dict[str, AnyMap] = {}
@@ -241,8 +241,8 @@ def calibrate_passive_model(
             ok_r = [r for r in results[c] if r.fit_pct is not None and r.model is not None]
             if not ok_r:
                 raise ValueError(f"no passive model could be fitted for {c}")
-            best = max(ok_r, key=lambda r: r.fit_pct)  # type: ignore[arg-type, return-value]
-            chosen[c], chosen_fit[c] = best.model, best.fit_pct  # type: ignore[assignment]
+            best = max(ok_r, key=lambda r: r.fit_pct)
+            chosen[c], chosen_fit[c] = best.model, best.fit_pct
     else:
         valid = [(i, m) for i, (_, _, m) in enumerate(mean_fits) if m is not None]
         if not valid:
@@ -250,7 +250,7 @@ def calibrate_passive_model(
         i_best = max(valid, key=lambda im: im[1])[0]
         for c in FORCE_CHANNELS:
             r = results[c][i_best]
-            chosen[c], chosen_fit[c] = r.model, r.fit_pct  # type: ignore[assignment]
+            chosen[c], chosen_fit[c] = r.model, r.fit_pct
 
     model = PassiveForceModel(maps=chosen, fit_pct=chosen_fit)
     # offset (eq. 4.41) and residual spread on the validation half

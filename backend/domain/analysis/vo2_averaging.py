@@ -153,7 +153,7 @@ class BreathAverager:
         self._window_end = self._t0 + self._k * self.period_s
         return smp
 
-    def add_breath(self, t_s: float, value: float) -> list[AveragedSample]:
+    def add_breath(self, t_s: float, value: float | None) -> list[AveragedSample]:
         """A breath value arriving at ``t_s``; returns the periods this closes (ending at or before it)."""
         if t_s < self._t:
             self.late_breaths += 1

@@ -57,7 +57,7 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass
-from typing import Callable, Mapping, Sequence
+from typing import Callable, Mapping, Protocol, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -325,6 +325,20 @@ class WorkRateEstimate:
 PassiveMap = Callable[[float, float], float]
 
 
+class ArrayPassiveMap(Protocol):
+    """A fitted passive map evaluated over whole recordings (what ``design.static_maps`` fits)."""
+
+    def predict(
+        self, theta_h_rad: NDArray[np.float64], theta_k_rad: NDArray[np.float64]
+    ) -> NDArray[np.float64]: ...
+
+
+class ArrayPassiveMaps(Protocol):
+    """The offline estimate's maps by force channel: a mapping or a :class:`PassiveForceModel`."""
+
+    def __getitem__(self, channel: str, /) -> ArrayPassiveMap: ...
+
+
 class WorkRateEstimator:
     """Runtime active work-rate estimator (thesis Fig. 4.10): call :meth:`update` once per orthosis sample.
 
@@ -405,13 +419,13 @@ class WorkRateEstimator:
         y = self._filter.update(raw, dt)
         corrected = None
         if self._noise is not None:
-            f0, f1, f2, f3 = self._seg_filters
+            lp0, lp1, lp2, lp3 = self._seg_filters
             n0, n1, n2, n3 = self._noise
             corrected = (
-                rectification_corrected_w(f0.update(abs(ul), dt), n0)
-                + rectification_corrected_w(f1.update(abs(ll), dt), n1)
-                + rectification_corrected_w(f2.update(abs(ur), dt), n2)
-                + rectification_corrected_w(f3.update(abs(lr), dt), n3)
+                rectification_corrected_w(lp0.update(abs(ul), dt), n0)
+                + rectification_corrected_w(lp1.update(abs(ll), dt), n1)
+                + rectification_corrected_w(lp2.update(abs(ur), dt), n2)
+                + rectification_corrected_w(lp3.update(abs(lr), dt), n3)
             )
         est = WorkRateEstimate(t_s, (ul, ll, ur, lr), raw, y, y - self.offset_w, corrected)
         self.last = est
@@ -422,7 +436,7 @@ class WorkRateEstimator:
 
 
 def segment_powers_offline(
-    passive_maps: Mapping[str, PassiveMap] | Mapping[str, object],
+    passive_maps: ArrayPassiveMaps,
     t_s: NDArray[np.float64],
     values: Mapping[str, NDArray[np.float64]],
     geometry: LokomatGeometry = LOKOMAT_GEOMETRY,
@@ -452,8 +466,8 @@ def segment_powers_offline(
     for th, tk, f1, f2, leg in cols:
         th0 = np.where(ok, th, 0.0)
         tk0 = np.where(ok, tk, 0.0)
-        df1 = np.where(ok, passive_maps[leg.hip_force].predict(th0, tk0) - f1, 0.0)  # type: ignore[union-attr]
-        df2 = np.where(ok, passive_maps[leg.knee_force].predict(th0, tk0) - f2, 0.0)  # type: ignore[union-attr]
+        df1 = np.where(ok, passive_maps[leg.hip_force].predict(th0, tk0) - f1, 0.0)
+        df2 = np.where(ok, passive_maps[leg.knee_force].predict(th0, tk0) - f2, 0.0)
         th_mid = 0.5 * (th0[1:] + th0[:-1])
         tk_mid = 0.5 * (tk0[1:] + tk0[:-1])
         t1, t2 = segment_angles_array(th_mid, tk_mid)
@@ -469,7 +483,7 @@ def segment_powers_offline(
 
 
 def estimate_offline(
-    passive_maps: Mapping[str, object],
+    passive_maps: ArrayPassiveMaps,
     t_s: NDArray[np.float64],
     values: Mapping[str, NDArray[np.float64]],
     offset_w: float = 0.0,

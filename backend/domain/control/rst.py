@@ -63,7 +63,7 @@ class RSTController(ControllerBase):
         if self.anti_windup:
             if Ao is None:
                 raise ValueError("anti-windup (thesis 2.41) needs the observer polynomial Ao")
-            self.Ao = _floats("Ao", Ao)
+            self.Ao: list[float] | None = _floats("Ao", Ao)
             if abs(self.Ao[0] - 1.0) > 1e-12:
                 raise ValueError("Ao must be monic")
             n = max(len(self.Ao), len(self.R))

@@ -26,6 +26,9 @@ from scipy.signal import lfilter, lfiltic
 
 from backend.domain.runner.loop_guard import off_loop
 
+#: a sampled signal: a list of floats or a numpy array (each function takes ``np.asarray`` of it)
+Signal = Sequence[float] | np.ndarray
+
 __all__ = [
     "ArxModel",
     "ArxIdentification",
@@ -102,7 +105,7 @@ def _as_signal(name: str, x: Iterable[float]) -> np.ndarray:
 
 
 def remove_operating_point(
-    u: Sequence[float], y: Sequence[float], u0: float | None = None, y0: float | None = None
+    u: Signal, y: Signal, u0: float | None = None, y0: float | None = None
 ) -> tuple[np.ndarray, np.ndarray, float, float]:
     """Deviations from the operating point, thesis eqs. 2.1-2.2.
 
@@ -137,7 +140,7 @@ def _regressors(u: np.ndarray, y: np.ndarray, na: int, nb1: int, k: int) -> tupl
 
 
 @off_loop
-def estimate_arx(u: Sequence[float], y: Sequence[float], na: int, nb1: int, k: int) -> ArxModel:
+def estimate_arx(u: Signal, y: Signal, na: int, nb1: int, k: int) -> ArxModel:
     """Least-squares ARX estimate (thesis eq. 2.14) on deviation data ``u``, ``y``."""
     _check_orders(na, nb1, k)
     uu, yy = _as_signal("u", u), _as_signal("y", y)
@@ -152,9 +155,9 @@ def estimate_arx(u: Sequence[float], y: Sequence[float], na: int, nb1: int, k: i
 
 def simulate_arx(
     model: ArxModel,
-    u: Sequence[float],
-    u_past: Sequence[float] = (),
-    y_past: Sequence[float] = (),
+    u: Signal,
+    u_past: Signal = (),
+    y_past: Signal = (),
 ) -> np.ndarray:
     """Simulated output ``y-hat = q^-k B / A u`` (thesis eq. 2.8 with y-hat fed back).
 
@@ -173,7 +176,7 @@ def simulate_arx(
     return out
 
 
-def fit_percent(y: Sequence[float], y_hat: Sequence[float]) -> float:
+def fit_percent(y: Signal, y_hat: Signal) -> float:
     """Thesis eq. 2.15: ``100 (1 - sqrt(sum (y - y_hat)^2 / sum (y - mean y)^2))`` (can be negative)."""
     yy, yh = np.asarray(y, dtype=float), np.asarray(y_hat, dtype=float)
     if yy.shape != yh.shape or yy.size < 2:
@@ -193,8 +196,8 @@ def _validation_fit(model: ArxModel, u: np.ndarray, y: np.ndarray, start: int) -
 
 @off_loop
 def arx_order_table(
-    u: Sequence[float],
-    y: Sequence[float],
+    u: Signal,
+    y: Signal,
     orders: Iterable[Sequence[int]],
     split: float = 0.5,
 ) -> tuple[list[ArxModel], int]:
@@ -235,16 +238,19 @@ def choose_model(models: Sequence[ArxModel], penalty_pct_per_parameter: float = 
     4 percentage points per parameter reproduces both choices (any value above 10/3 does: arx411
     beats arx111 in Table 5.2 below that; see tests/unit/design/test_design_arx.py); it is a stated rule of thumb, not a statistical criterion.
     """
-    scored = [m for m in models if m.fit_pct is not None and np.isfinite(m.fit_pct)]
+    scored = [(m, fit) for m in models if (fit := m.fit_pct) is not None and np.isfinite(fit)]
     if not scored:
         raise ValueError("no model has a validation fit")
-    return max(scored, key=lambda m: (m.fit_pct - penalty_pct_per_parameter * m.n_parameters, -m.n_parameters))
+    best, _ = max(
+        scored, key=lambda mf: (mf[1] - penalty_pct_per_parameter * mf[0].n_parameters, -mf[0].n_parameters)
+    )
+    return best
 
 
 @off_loop
 def identify_arx(
-    u: Sequence[float],
-    y: Sequence[float],
+    u: Signal,
+    y: Signal,
     orders: Iterable[Sequence[int]],
     split: float = 0.5,
     u0: float | None = None,

@@ -206,7 +206,7 @@ def _flat_phase_solution(T: float, wc: float, pm_deg: float) -> float | None:
             r = resid(float(lam), branch)
             if r is not None and prev is not None and prev[1] is not None and np.sign(r) != np.sign(prev[1]):
                 try:
-                    sol = brentq(lambda x: resid(x, branch) or 0.0, prev[0], float(lam))
+                    sol = brentq(lambda x, b=branch: resid(x, b) or 0.0, prev[0], float(lam))
                 except ValueError:
                     sol = None
                 if sol is not None:
@@ -232,7 +232,7 @@ def design_fopi(
     flat = _flat_phase_solution(T, wc, pm)
     note = ""
     fixed = lam is not None
-    if fixed:
+    if lam is not None:
         if not 0 < float(lam) <= 1:
             raise ValueError("lambda must be in (0, 1]")
         lam_v = float(lam)
@@ -301,7 +301,7 @@ def oustaloup(alpha: float, w_b: float, w_h: float, n: int = 4) -> control.Trans
 
 
 def oustaloup_error(alpha: float, w_b: float, w_h: float, n: int = 4, n_points: int = 400,
-                    inner_decades: float = 0.0) -> dict[str, float]:
+                    inner_decades: float = 0.0) -> dict[str, Any]:
     """Largest magnitude (dB) and phase (deg) error of :func:`oustaloup` against ``(jw)^alpha``.
 
     Measured on ``[w_b 10^inner, w_h 10^-inner]`` (the approximation degrades near the band edges).

@@ -34,7 +34,7 @@ and it guarantees ``b(Ps, K) >= 1/gamma``.  Optional order reduction by balanced
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any, Mapping, TypeAlias
 
 import control
 import numpy as np
@@ -57,7 +57,7 @@ __all__ = [
     "precompensator_for",
 ]
 
-TFLike = TF | Mapping[str, Any] | control.TransferFunction
+TFLike: TypeAlias = TF | Mapping[str, Any] | control.TransferFunction
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,7 @@ against a numerically unwrapped winding number.  kappa is evaluated in homogeneo
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping, Sequence, TypeAlias
 
 import control
 import numpy as np
@@ -45,7 +45,7 @@ __all__ = [
     "perturbed_family",
 ]
 
-TFLike = TF | Mapping[str, Any] | control.TransferFunction
+TFLike: TypeAlias = TF | Mapping[str, Any] | control.TransferFunction
 
 
 def _minimal(tf: TFLike) -> TF:
@@ -86,9 +86,9 @@ def chordal_distance(g1: TFLike, g2: TFLike, omega_rad_s: np.ndarray | float) ->
     return out
 
 
-def _mirror(c: Sequence[float]) -> np.ndarray:
+def _mirror(coefs: Sequence[float] | np.ndarray) -> np.ndarray:
     """Coefficients (descending) of p(-s) from those of p(s)."""
-    c = np.asarray(c, dtype=float)
+    c = np.asarray(coefs, dtype=float)
     n = c.size - 1
     return c * np.array([(-1.0) ** (n - i) for i in range(c.size)])
 
@@ -238,7 +238,10 @@ def perturbed_family(
     gaps: list[float] = []
     for d in dirs:
         target = float(rng.uniform(min_fraction, 1.0) * max_gap)
-        f = lambda sc: nu_gap(t0, _perturb(t0, d, sc)) - target  # noqa: E731
+
+        def f(sc: float, d: np.ndarray = d, target: float = target) -> float:
+            return nu_gap(t0, _perturb(t0, d, sc)) - target
+
         hi = 1e-3
         while f(hi) < 0:
             hi *= 2.0

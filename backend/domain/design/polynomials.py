@@ -17,7 +17,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-Poly = Sequence[float]
+# A polynomial in z^-1, lowest power first: a list of floats, or the numpy array the other functions return.
+Poly = Sequence[float] | np.ndarray
 
 __all__ = [
     "as_poly",

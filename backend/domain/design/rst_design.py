@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Literal, Mapping, Sequence
+from typing import Any, Literal, Mapping
 
 import numpy as np
 from scipy.optimize import brentq, minimize_scalar
@@ -128,7 +128,7 @@ def second_order_polynomial(
     return qp.from_roots_z(roots)
 
 
-def implied_second_order(poly: Sequence[float], sample_time_s: float) -> dict[str, float]:
+def implied_second_order(poly: qp.Poly, sample_time_s: float) -> dict[str, float]:
     """wn, zeta and the 10-90 % rise time implied by a 2nd-order q^-1 polynomial (inverse of the above)."""
     p = qp.trim(poly)
     if p.size != 3:
@@ -141,7 +141,7 @@ def implied_second_order(poly: Sequence[float], sample_time_s: float) -> dict[st
 
 
 def factor_b(
-    B: Sequence[float], sample_time_s: float, cancel_radius: float = 0.9, cancel_damping: float = 0.5
+    B: qp.Poly, sample_time_s: float, cancel_radius: float = 0.9, cancel_damping: float = 0.5
 ) -> tuple[np.ndarray, np.ndarray]:
     """``B = B+ B-`` (thesis 2.3.4): B+ monic with the stable, well-damped zeros; B- the rest (and the gain)."""
     b = qp.trim(qp.as_poly(B))
@@ -193,7 +193,9 @@ def _loop(A: np.ndarray, B: np.ndarray, k: int, R: np.ndarray, S: np.ndarray) ->
     return qp.pmul(qp.delay(B, k), S), qp.pmul(A, R)
 
 
-def _one_plus_loop_abs(A, B, k, R, S, w_ts: np.ndarray) -> np.ndarray:
+def _one_plus_loop_abs(
+    A: np.ndarray, B: np.ndarray, k: int, R: np.ndarray, S: np.ndarray, w_ts: np.ndarray
+) -> np.ndarray:
     num, den = _loop(A, B, k, R, S)
     z = np.exp(1j * w_ts)
     return np.abs(1.0 + qp.evaluate(num, z) / qp.evaluate(den, z))
@@ -201,7 +203,7 @@ def _one_plus_loop_abs(A, B, k, R, S, w_ts: np.ndarray) -> np.ndarray:
 
 @off_loop
 def vector_margin(
-    A: Sequence[float], B: Sequence[float], delay: int, R: Sequence[float], S: Sequence[float],
+    A: qp.Poly, B: qp.Poly, delay: int, R: qp.Poly, S: qp.Poly,
     sample_time_s: float = 1.0, n_grid: int = 20000,
 ) -> tuple[float, float]:
     """``(min |1 + L(e^jwTs)|, w at the minimum in rad/s)`` for ``L = q^-k B S/(A R)`` (thesis 2.3.11).
@@ -226,7 +228,7 @@ def vector_margin(
 
 
 def nyquist_data(
-    A: Sequence[float], B: Sequence[float], delay: int, R: Sequence[float], S: Sequence[float],
+    A: qp.Poly, B: qp.Poly, delay: int, R: qp.Poly, S: qp.Poly,
     sample_time_s: float, n_points: int = 400,
 ) -> dict[str, list[float]]:
     """Points of the loop's Nyquist curve ``L(e^jwTs)`` for 0 < w <= pi/Ts (log-spaced, JSON-ready)."""
@@ -234,7 +236,7 @@ def nyquist_data(
     w_ts = np.logspace(-3, np.log10(np.pi), n_points)
     num, den = _loop(a, b, delay, r, s)
     z = np.exp(1j * w_ts)
-    L = qp.evaluate(num, z) / qp.evaluate(den, z)
+    L = np.asarray(qp.evaluate(num, z) / qp.evaluate(den, z))
     return {
         "omega_rad_s": (w_ts / sample_time_s).tolist(),
         "re": np.real(L).tolist(),
@@ -332,18 +334,18 @@ def _require(d: Mapping[str, Any], key: str, name: str) -> Any:
 
 @off_loop
 def design_rst(
-    A: Sequence[float],
-    B: Sequence[float],
+    A: qp.Poly,
+    B: qp.Poly,
     delay: int,
-    Am: Sequence[float] | RiseTimeSpec | Mapping[str, float],
-    Ao: Sequence[float] | RiseTimeSpec | Mapping[str, float],
+    Am: qp.Poly | RiseTimeSpec | Mapping[str, float],
+    Ao: qp.Poly | RiseTimeSpec | Mapping[str, float],
     sample_time_s: float,
     integral: bool = True,
     *,
     cancel_zeros: bool = True,
     cancel_radius: float = 0.9,
     cancel_damping: float = 0.5,
-    Af: Sequence[float] | RiseTimeSpec | Mapping[str, float] | None = None,
+    Af: qp.Poly | RiseTimeSpec | Mapping[str, float] | None = None,
     rise_time_definition: RiseTimeDefinition = "10-90",
 ) -> RSTDesign:
     """Pole-placement RST design (thesis 2.3.4-2.3.11); see the module docstring for every step.

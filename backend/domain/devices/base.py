@@ -17,6 +17,9 @@ from dataclasses import dataclass, field
 from typing import Literal, Mapping, Protocol, Sequence, runtime_checkable
 
 Side = Literal["left", "right"]
+Axis = Literal["x", "y", "z"]
+#: a marker's three coordinates, in channel order (typed, unlike iterating over ``"xyz"``)
+AXES: tuple[Axis, ...] = ("x", "y", "z")
 
 #: what a channel is, for every viewer (dashboard, patient display, 3D view), so that none parses names:
 #: ``measured`` a plain sensor reading; ``force`` a load cell's force; ``tared_force`` the same after its
@@ -62,7 +65,7 @@ class ChannelSpec:
     side: Side | None = None
     role: str = "measured"
     part: str | None = None
-    axis: Literal["x", "y", "z"] | None = None
+    axis: Axis | None = None
 
     def __post_init__(self) -> None:
         if self.role not in ROLES:

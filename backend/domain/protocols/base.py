@@ -132,7 +132,6 @@ class RunContext(Protocol):
 
     session_id: int
     t_s: float
-    phase: Phase | None
     phase_elapsed_s: float
     patient: Mapping[str, Any]
     seed: int
@@ -148,6 +147,11 @@ class RunContext(Protocol):
 
     def request_pause(self, reason: str) -> None:
         """Pause the session (a suspender: a signal left its band); it stays paused until a person resumes."""
+        ...
+
+    @property
+    def phase(self) -> Phase | None:
+        """The phase running now (read-only: a protocol ends one with :meth:`end_phase`)."""
         ...
 
     @property
@@ -230,8 +234,10 @@ class ProtocolDefinition(ABC):
     def create_run(self, params: ProtocolParams, station: StationInfo, patient: Mapping[str, Any]) -> ProtocolRun:
         """A fresh run object for one session."""
 
-    def check_patient(self, params: ProtocolParams, patient: Mapping[str, Any]) -> None:
-        """Raise ValueError when the patient record lacks what this protocol needs (checked at creation)."""
+    def check_patient(self, params: ProtocolParams, patient: Mapping[str, Any]) -> None:  # noqa: B027 - optional
+        """Raise ValueError when the patient record lacks what this protocol needs (checked at creation).
+
+        An optional hook, not abstract: by default every patient record is accepted."""
 
     def parse_params(self, raw: Mapping[str, Any] | None) -> ProtocolParams:
         return self.Params.model_validate(dict(raw or {}))

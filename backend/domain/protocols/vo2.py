@@ -1081,8 +1081,8 @@ class Vo2ControlRun(Vo2Run):
             models.append(("patient's identified model", stored))
         for label, m in REFERENCE_MODELS.items():
             models.append((f"{label} (reference identification)", m))
-        for m in self.cp.cross_check_models:
-            models.append((m.label, m.model_dump()))
+        for cm in self.cp.cross_check_models:
+            models.append((cm.label, cm.model_dump()))
         return models
 
 

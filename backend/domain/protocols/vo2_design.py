@@ -43,23 +43,23 @@ from backend.domain.design import polynomials as qp
 from backend.domain.design.rst_design import RSTDesign, design_rst, vector_margin
 
 #: thesis eq. (5.2), S_A's arx111 at Ts = 20 s, W -> ml/kg/min
-THESIS_EQ_5_2 = {"A": [1.0, -0.8602], "B": [0.01127], "k": 1, "sample_time_s": 20.0}
+THESIS_EQ_5_2: dict[str, Any] = {"A": [1.0, -0.8602], "B": [0.01127], "k": 1, "sample_time_s": 20.0}
 THESIS_SA_MASS_KG = 72.0
 #: patient["models"] key written by vo2_identification
 VO2_MODEL_KEY = "vo2_model"
 
 
-def model_static_gain(A: Sequence[float], B: Sequence[float]) -> float:
+def model_static_gain(A: qp.Poly, B: qp.Poly) -> float:
     a1 = qp.value_at_one(A)
     return math.inf if abs(a1) < 1e-12 else qp.value_at_one(B) / a1
 
 
-def model_is_stable(A: Sequence[float]) -> bool:
+def model_is_stable(A: qp.Poly) -> bool:
     a = qp.trim(qp.as_poly(A))
     return a.size == 1 or bool(np.all(np.abs(qp.roots_z(a)) < 1.0))
 
 
-def model_time_constant_s(A: Sequence[float], sample_time_s: float) -> float | None:
+def model_time_constant_s(A: qp.Poly, sample_time_s: float) -> float | None:
     """Continuous time constant of a first-order A (``-Ts / ln(pole)``), ``None`` otherwise."""
     a = qp.trim(qp.as_poly(A))
     if a.size != 2 or not 0.0 < -a[1] < 1.0:
@@ -137,7 +137,7 @@ def choose_design_model(
         m = {**dict(reference_models[key]), "source": f"reference model of {key} (vo2_reference_models)"}
     elif source == "auto":
         why = usability(stored, min_fit_pct) if isinstance(stored, Mapping) else ["none on record"]
-        if not why:
+        if isinstance(stored, Mapping) and not why:
             m = {
                 **dict(stored),
                 "source": f"patient record (vo2_identification session {stored.get('session_id')})",
@@ -188,7 +188,7 @@ def design_controller(
     )
 
 
-def closed_loop_check(design: RSTDesign, A: Sequence[float], B: Sequence[float], k: int) -> dict[str, Any]:
+def closed_loop_check(design: RSTDesign, A: qp.Poly, B: qp.Poly, k: int) -> dict[str, Any]:
     """The designed R, S closed around plant ``(A, B, k)``: poles of ``A R + q^-k B S`` and the vector margin."""
     a, b = qp.as_poly(A), qp.as_poly(B)
     char = qp.padd(qp.pmul(a, design.R), qp.pmul(qp.delay(b, int(k)), design.S))
@@ -210,7 +210,7 @@ def cross_subject_check(
     design: RSTDesign, models: Sequence[tuple[str, Mapping[str, Any]]]
 ) -> list[dict[str, Any]]:
     """Thesis 5.4.3 / Fig. 5.7 for each ``(label, {"A", "B", "k"})``."""
-    out = []
+    out: list[dict[str, Any]] = []
     for label, m in models:
         try:
             row = closed_loop_check(design, m["A"], m["B"], int(m["k"]))

@@ -51,7 +51,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from concurrent.futures import Future
-from typing import Any, Literal, Mapping, Sequence
+from typing import Any, Callable, Literal, Mapping, Sequence
 
 from pydantic import Field, model_validator
 
@@ -250,7 +250,7 @@ class WorkRateRun(ProtocolRun):
         self.calibration_error: str | None = None
         self._calibration: Future[PassiveCalibration] | None = None
         self._calibration_asked_t_s = 0.0
-        self._probe = None
+        self._probe: Callable[[], Mapping[str, Any]] | None = None
         self._truth_w: float | None = None
         self._last_passive: list[Sample] = []
         self.secondary = {

@@ -40,7 +40,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict
 from typing import Any, Callable, Mapping, Sequence, TypeVar
 
-from backend.domain.devices.base import DeviceError, Sample, Station, StreamSpec
+from backend.domain.devices.base import DeviceError, Station, StreamSpec
 from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolParams, ProtocolRun, Task
 from backend.domain.runner.clocks import Clock
 from backend.domain.runner.documents import (
@@ -721,7 +721,7 @@ class SessionRunner:
                 self._emit(Chunk(self.session_id, name, buf.n_channels, t, v))
 
     def _publish_live(self) -> None:
-        series: dict[str, list[list[float]]] = {}
+        series: dict[str, list[list[float | None]]] = {}
         values: dict[str, float | None] = {}
         newest_t = None
         for buf in self._buffers.values():

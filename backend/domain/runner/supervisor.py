@@ -90,7 +90,7 @@ class SafetySupervisor:
             out = self.safe_commands()
             self._last_cmd.update(out)
             return out
-        out: dict[str, float] = {}
+        out = {}
         govern = self.governor.govern
         for spec in self.info.actuators:
             prev = self._last_cmd[spec.name]

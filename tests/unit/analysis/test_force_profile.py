@@ -74,7 +74,7 @@ def test_phase_locked_profile_peaks_after_each_heel_strike() -> None:
     strikes = [1.0, 2.5, 4.0, 5.5]
     peaks = []
     dt = 0.005
-    for i, a in enumerate(strikes):
+    for a in strikes:
         gen.heel_strike(a)
         ts = np.arange(a, a + 1.5, dt)
         vals = [gen(x) for x in ts]

@@ -5,6 +5,8 @@ hand).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import pytest
@@ -12,6 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from backend.domain.analysis.vo2_averaging import (
+    AveragedSample,
     BreathAverager,
     IdealResponse,
     average_breaths,
@@ -22,7 +25,9 @@ from backend.domain.analysis.vo2_averaging import (
 AM_EQ_5_3 = [1.0, -1.5283, 0.5933]
 
 
-def _step_all(breaths, period_s=20.0, t_end=None, **kw):
+def _step_all(
+    breaths: Sequence[tuple[float, float]], period_s: float = 20.0, t_end: float | None = None, **kw: Any
+) -> list[AveragedSample]:
     avg = BreathAverager(period_s, 0.0, **kw)
     out = avg.add_breaths(breaths)
     if t_end is not None:
@@ -93,7 +98,9 @@ def test_adjustable_period_two_halves_make_the_whole() -> None:
     st.sampled_from(["integral", "breath_mean"]),
     st.sampled_from([10.0, 20.0, 30.0]),
 )
-def test_step_object_matches_batch(gaps, values, max_hold, mode, period) -> None:
+def test_step_object_matches_batch(
+    gaps: list[float], values: list[float], max_hold: float | None, mode: str, period: float
+) -> None:
     t = np.cumsum(gaps)
     v = np.asarray(values[: t.size])
     t_end = float(t[-1]) + 25.0

@@ -14,7 +14,7 @@ from backend.domain.control.statespace import StateSpaceController
 from backend.domain.design.rst_design import design_rst
 
 
-def _all():
+def _all() -> list[Controller]:
     return [
         PIDController(1.0, 0.5, 0.05, 0.01),
         # designed (not the rounded printed) polynomials: T(1) = S(1) and R(1) = 0 make the enable exact
@@ -27,7 +27,7 @@ def _all():
 
 
 @pytest.mark.parametrize("ctrl", _all(), ids=lambda c: type(c).__name__)
-def test_protocol_limits_reset_terms(ctrl) -> None:
+def test_protocol_limits_reset_terms(ctrl: Controller) -> None:
     assert isinstance(ctrl, Controller)
     ctrl.set_output_limits(-0.5, 0.5)
     assert ctrl.output_limits == (-0.5, 0.5)
@@ -43,7 +43,7 @@ def test_protocol_limits_reset_terms(ctrl) -> None:
 
 
 @pytest.mark.parametrize("ctrl", _all(), ids=lambda c: type(c).__name__)
-def test_disable_holds_and_enable_is_bumpless(ctrl) -> None:
+def test_disable_holds_and_enable_is_bumpless(ctrl: Controller) -> None:
     for _ in range(10):
         ctrl.step(1.0, 0.2)
     ctrl.disable(0.25)

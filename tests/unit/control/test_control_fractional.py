@@ -8,6 +8,7 @@ import control
 import numpy as np
 import pytest
 
+from backend.domain.control.base import Controller
 from backend.domain.control.fractional import (
     FractionalIPDController,
     FractionalPIController,
@@ -81,7 +82,7 @@ class Eq4Plant:
             self.theta += h * self.omega
 
 
-def _closed_loop(ctrl, n: int) -> np.ndarray:
+def _closed_loop(ctrl: Controller, n: int) -> np.ndarray:
     p = Eq4Plant()
     out = np.empty(n)
     for k in range(n):

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import pytest
 from scipy.signal import lfilter
 
+from backend.domain.control.base import Controller
 from backend.domain.control.rst import RSTController
 from backend.domain.design import polynomials as qp
 from backend.domain.design.rst_design import design_rst
@@ -19,7 +22,7 @@ VO2 = dict(A=[1.0, -0.8602], B=[0.01127], delay=1, Am=[1.0, -1.5283, 0.5933], Ao
 class ArxPlant:
     """A y = q^-k B u + d, plain Python (the test's own plant)."""
 
-    def __init__(self, A, B, k):
+    def __init__(self, A: Sequence[float], B: Sequence[float], k: int) -> None:
         self.A, self.B, self.k = list(A), list(B), k
         self.y = [0.0] * len(A)
         self.u = [0.0] * (k + len(B))
@@ -34,7 +37,9 @@ class ArxPlant:
         self.y = [new] + self.y[:-1]
 
 
-def _run(ctrl, plant, r, d=None):
+def _run(
+    ctrl: Controller, plant: ArxPlant, r: Sequence[float], d: Sequence[float] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     ys, us = [], []
     for t in range(len(r)):
         y = plant.output()

@@ -8,7 +8,7 @@ import pytest
 
 from backend.domain.control.statespace import DiscreteFilter, StateSpaceController
 from backend.domain.design.loopshaping import design_loopshaping, phase_lead
-from backend.domain.design.transfer_functions import to_control
+from backend.domain.design.transfer_functions import TF, to_control
 
 G0 = {"num": [-21.39, 339.4], "den": [1, 39.09, 64.89]}
 W = {"num": [4, 0.8], "den": [0.1225, 0.7, 1]}
@@ -16,12 +16,12 @@ K_PAPER = {"num": [3.746, 171.8, 1131], "den": [1, 84.06, 5588]}
 DT = 0.01
 
 
-def _final_controller():
+def _final_controller() -> TF:
     return design_loopshaping(G0, W, 1.1).final_controller
 
 
 @pytest.mark.parametrize("prewarp", [None, 2 * np.pi * 1.0])
-def test_matches_python_control_tustin_response(prewarp) -> None:
+def test_matches_python_control_tustin_response(prewarp: float | None) -> None:
     k = _final_controller()
     ctrl = StateSpaceController.from_continuous(k.to_dict(), DT, prewarp_rad_s=prewarp, anti_windup="none")
     rng = np.random.default_rng(3)

@@ -76,6 +76,6 @@ def test_output_limited_and_no_windup() -> None:
         assert -10.0 <= u <= 10.0
     assert u == pytest.approx(10.0)
     # ... and once the reference drops to the measured force it leaves the limit within 0.5 s (no wound-up state)
-    for k in range(int(0.5 * RATE)):
+    for _ in range(int(0.5 * RATE)):
         u = loop.step(5.0, 5.0, 5.0)
     assert abs(u) < 10.0

@@ -62,7 +62,9 @@ coef = st.floats(min_value=-4.0, max_value=4.0).filter(lambda x: abs(x) > 0.1)
 
 @settings(max_examples=60, deadline=None)
 @given(n1=coef, a11=coef, a10=coef, n2=coef, a21=coef, a20=coef)
-def test_property_winding_condition_matches_numeric_winding(n1, a11, a10, n2, a21, a20) -> None:
+def test_property_winding_condition_matches_numeric_winding(
+    n1: float, a11: float, a10: float, n2: float, a21: float, a20: float
+) -> None:
     g1 = {"num": [n1], "den": [1.0, a11, a10]}
     g2 = {"num": [n2], "den": [1.0, a21, a20]}
     wc = winding_condition(g1, g2)
@@ -76,7 +78,9 @@ def test_property_winding_condition_matches_numeric_winding(n1, a11, a10, n2, a2
 
 @settings(max_examples=60, deadline=None)
 @given(n1=coef, a11=coef, a10=coef, n2=coef, a21=coef, a20=coef)
-def test_property_symmetric_bounded_zero_on_equal(n1, a11, a10, n2, a21, a20) -> None:
+def test_property_symmetric_bounded_zero_on_equal(
+    n1: float, a11: float, a10: float, n2: float, a21: float, a20: float
+) -> None:
     g1 = {"num": [n1], "den": [1.0, a11, a10]}
     g2 = {"num": [n2], "den": [1.0, a21, a20]}
     d12, d21 = nu_gap(g1, g2), nu_gap(g2, g1)

@@ -33,7 +33,7 @@ coef = st.floats(-0.9, 0.9)
 @settings(max_examples=50, deadline=None)
 @given(a=st.lists(coef, min_size=1, max_size=3), b=st.lists(coef, min_size=1, max_size=2),
        p=st.lists(coef, min_size=1, max_size=5))
-def test_property_diophantine_solution_satisfies_equation(a, b, p) -> None:
+def test_property_diophantine_solution_satisfies_equation(a: list[float], b: list[float], p: list[float]) -> None:
     A = qp.from_roots_z(a)
     B = qp.delay(qp.from_roots_z(b), 1)
     P = qp.from_roots_z(p)

@@ -20,7 +20,6 @@ from backend.domain.design.rst_design import (
     natural_frequency,
     normalized_rise_time,
     second_order_polynomial,
-    vector_margin,
 )
 
 # Thesis eq. 3.1-3.3 (cadence, Ts = 0.2 s) and 5.2-5.4 (VO2, Ts = 20 s)
@@ -182,7 +181,10 @@ stable_root = st.floats(min_value=-0.9, max_value=0.9)
 @given(a1=stable_root, a2=stable_root, b0=st.floats(0.05, 5.0), b1=st.floats(-0.8, 0.8),
        k=st.integers(1, 3), am=st.tuples(stable_root, stable_root), ao=st.tuples(stable_root, stable_root),
        integral=st.booleans())
-def test_property_closed_loop_poles_are_roots_of_am_ao(a1, a2, b0, b1, k, am, ao, integral) -> None:
+def test_property_closed_loop_poles_are_roots_of_am_ao(
+    a1: float, a2: float, b0: float, b1: float, k: int, am: tuple[float, float], ao: tuple[float, float],
+    integral: bool,
+) -> None:
     """Without cancellation, the roots of A R + q^-k B S are exactly the roots of Am Ao."""
     # keep plant poles and the zero apart (a near-common factor makes the equation ill-posed)
     assume(min(abs(a1 - b1), abs(a2 - b1)) > 0.05 and abs(a1 - 1.0) > 0.05 and abs(a2 - 1.0) > 0.05)

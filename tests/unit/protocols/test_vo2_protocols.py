@@ -21,12 +21,14 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 
 import numpy as np
 import pytest
 from pydantic import ValidationError
 
 from backend.domain.analysis.vo2_averaging import average_breaths
+from backend.domain.devices.base import Sample, Station
 from backend.domain.protocols.vo2 import TABLE_5_2_ORDERS, Vo2Control
 from backend.domain.protocols.vo2_design import THESIS_EQ_5_2, cross_subject_check, design_controller
 from backend.domain.protocols.vo2_reference_models import REFERENCE_MODELS
@@ -316,13 +318,13 @@ def test_breath_watchdog_and_device_check_on_a_vo2_preset() -> None:
     assert max(gaps) < 0.5 * spec.watchdog_periods * spec.period_s
 
     class Silent:
-        def __init__(self, inner):  # noqa: ANN001
+        def __init__(self, inner: Station) -> None:
             self.inner, self.info = inner, inner.info
 
         def __getattr__(self, name):  # noqa: ANN001, ANN204
             return getattr(self.inner, name)
 
-        def read(self, t_s, period_s):  # noqa: ANN001, ANN201
+        def read(self, t_s: float, period_s: float) -> Sequence[Sample]:
             if t_s >= 30.0:
                 self.inner.inject_fault("breath", "silent")
             return self.inner.read(t_s, period_s)

@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 
 import pytest
 from pydantic import ValidationError
 
+from backend.domain.devices.base import Sample
 from backend.domain.protocols.passive_model_history import (
     HISTORY_LENGTH,
     patient_record_update,
@@ -264,7 +266,7 @@ def test_patient_record_keeps_the_last_four_passive_models() -> None:
 
 def test_silent_orthosis_faults_the_session_with_partial_results() -> None:
     class Failing(LokomatStation):
-        def read(self, t_s, period_s):  # noqa: ANN001, ANN201
+        def read(self, t_s: float, period_s: float) -> Sequence[Sample]:
             if t_s >= 150.0:
                 self.inject_fault("orthosis", "silent")
             return super().read(t_s, period_s)

@@ -13,7 +13,6 @@ from concurrent.futures import Future
 from typing import Any, Iterator, Literal, Mapping, Sequence
 
 import pytest
-from pydantic import Field
 
 from backend.domain.devices.base import Sample, StationInfo
 from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolParams, ProtocolRun, RunContext

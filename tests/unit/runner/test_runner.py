@@ -84,7 +84,7 @@ class SpeedProtocol(ProtocolDefinition):
         return self.last_run
 
 
-def make(params: dict | None = None, clock=None, station=None, **kw):  # noqa: ANN001, ANN201
+def make(params: dict | None = None, clock=None, station=None, **kw):  # noqa: ANN001, ANN003, ANN201
     definition = SpeedProtocol()
     docs: list = []
     station = station or MotorStation(1)

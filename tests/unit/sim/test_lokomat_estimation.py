@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from backend.domain.analysis.passive_force_model import (
+    PassiveCalibration,
     calibrate_passive_model,
     cross_validation_table,
     samples_to_arrays,
@@ -30,7 +31,9 @@ TABLE_4_3_LEFT_UPPER = {  # thesis Table 4.3, max fit per structure, upper actua
 }
 
 
-def passive_session(pid: str, seed: int, duration_s: float = 240.0, rate_hz: float = 5.0):
+def passive_session(
+    pid: str, seed: int, duration_s: float = 240.0, rate_hz: float = 5.0
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     st = make_lokomat_station(pid, seed, sample_rate_hz=rate_hz)
     st.start(0.0)
     st.write(0.0, 0.5, {"gait_speed_m_s": 0.5})
@@ -74,7 +77,9 @@ def test_a_model_from_another_strap_fitting_fits_worse_table_4_2() -> None:
     assert max(off) < max(diag)
 
 
-def run_scripted(pid: str, seed: int, effort: float, rate_hz: float, t_pass: float = 180.0, t_act: float = 150.0):
+def run_scripted(
+    pid: str, seed: int, effort: float, rate_hz: float, t_pass: float = 180.0, t_act: float = 150.0
+) -> tuple[PassiveCalibration, np.ndarray, np.ndarray, np.ndarray]:
     """Passive calibration, then a subject holding a known effort; mean estimate vs mean truth."""
     sp = dataclasses.replace(subject_params(pid), spasm_rate_per_min=0.0)
     t_on = 10.0 + t_pass

@@ -2,27 +2,28 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from backend.domain.analysis.vo2_averaging import average_breaths
-from backend.domain.devices.base import Station
+from backend.domain.devices.base import Sample, Station
 from sim_devices.vo2.gas_analyser import BREATH_STREAM, HR_STREAM, GasAnalyserStation
 from sim_devices.vo2.subjects import SUBJECTS
 
 
-def drive(station: GasAnalyserStation, t_end: float, dt: float = 0.1, t0: float = 0.0):
+def drive(station: GasAnalyserStation, t_end: float, dt: float = 0.1, t0: float = 0.0) -> list[Sample]:
     station.start(t0)
-    out = []
+    out: list[Sample] = []
     n = round((t_end - t0) / dt)
     for i in range(1, n + 1):
         out.extend(station.read(t0 + i * dt, dt))
     return out
 
 
-def breaths_of(samples, key="vo2_ml_min"):
+def breaths_of(samples: Iterable[Sample], key: str = "vo2_ml_min") -> tuple[np.ndarray, np.ndarray]:
     b = [(s.t_s, s.values[key]) for s in samples if s.stream == BREATH_STREAM]
     return np.array([x[0] for x in b]), np.array([x[1] for x in b])
 

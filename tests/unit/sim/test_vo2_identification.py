@@ -79,7 +79,7 @@ def arx111_fit(u: np.ndarray, y: np.ndarray, split: float = 0.5) -> tuple[float,
     return float(a1), float(b0), float(fit)
 
 
-def test_hyperventilation_worsens_the_arx_fit(monkeypatch) -> None:
+def test_hyperventilation_worsens_the_arx_fit(monkeypatch: pytest.MonkeyPatch) -> None:
     seeds = range(4)
     with_hyper = [arx111_fit(*identification_visit("vo2_sb", s)[:2])[2] for s in seeds]
     calm_sb = subjects_mod.SUBJECTS["vo2_sb"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -21,7 +22,14 @@ from sim_devices.vo2.subjects import SUBJECTS, draw_subject
 SA = SUBJECTS["vo2_sa"].kinetics.noiseless()
 
 
-def run(p: KineticsParams, work_rate, t_end_s: float, dt: float = 1.0, walking=True, start_walking=True):
+def run(
+    p: KineticsParams,
+    work_rate: float | Callable[[float], float],
+    t_end_s: float,
+    dt: float = 1.0,
+    walking: bool | Callable[[float], bool] = True,
+    start_walking: bool = True,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Noiseless response: work_rate(t) and walking(t) callables or constants; returns t, VO2, VCO2, HR."""
     k = Vo2Kinetics(p)
     k.reset(0.0, 0.0, start_walking)
@@ -62,7 +70,7 @@ def test_phase_ii_time_constant_and_delay_recovered_by_a_fit() -> None:
     y = vo2 - steady_state_vo2_ml_min(p, 0.0, True)
     f, tau1 = p.phase1_fraction_work, p.tau1_s
 
-    def model(t, gain, tau2, delay):
+    def model(t: np.ndarray, gain: float, tau2: float, delay: float) -> np.ndarray:
         ph2 = np.where(t > delay, 1.0 - np.exp(-(t - delay) / tau2), 0.0)
         return gain * 40.0 * (f * (1.0 - np.exp(-t / tau1)) + (1.0 - f) * ph2)
 
@@ -104,7 +112,10 @@ def test_slow_component_only_above_threshold() -> None:
     # from the relationship at moderate intensity", thesis 5.2.3) is delayed, then grows slowly
     excess = v_high - (base + (v_low - base) * above / (0.4 * thr))
     amp = p.slow_gain_ml_min_per_w * 30.0
-    at = lambda s: excess[int(np.searchsorted(t, s))]
+
+    def at(s: float) -> float:
+        return float(excess[int(np.searchsorted(t, s))])
+
     assert abs(at(90.0)) < 1e-6 * amp  # within the slow component's delay
     assert 0.4 * amp < at(360.0) < 0.8 * amp
     assert at(900.0) > 0.9 * amp
@@ -124,9 +135,9 @@ def test_vco2_slower_than_vo2_and_hr_faster() -> None:
     p = SA
     t, vo2, vco2, hr = run(p, 40.0, 1500.0, dt=0.5)
 
-    def t63(x):
+    def t63(x: np.ndarray) -> float:
         x = x - x[0]
-        return t[int(np.argmax(x >= 0.63 * x[-1]))]
+        return float(t[int(np.argmax(x >= 0.63 * x[-1]))])
 
     assert t63(vco2) > t63(vo2) + 15.0  # CO2 stores: slower (thesis 5.2.3)
     assert t63(hr) < t63(vo2) - 30.0  # cardiac output leads VO2 (thesis 5.2.3, [132])
@@ -146,7 +157,7 @@ def test_sa_consistent_with_eq_5_2_at_20_s() -> None:
     y = _average_20s(vo2 - steady_state_vo2_ml_min(p, 0.0, True), 0.5)
     k = np.arange(1, y.size + 1)  # sample k is the average over [20(k-1), 20k)
 
-    def resid(th):
+    def resid(th: np.ndarray) -> np.ndarray:
         a, b = th
         return b * (1 - a**k) / (1 - a) - y  # eq. 5.2 form: y(k) = a y(k-1) + b u(k-1)
 

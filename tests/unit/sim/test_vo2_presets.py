@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 import pytest
 
@@ -102,10 +104,10 @@ class _FakeOrthosis:
     def start(self, t_s: float) -> None:
         pass
 
-    def read(self, t_s: float, period_s: float):
+    def read(self, t_s: float, period_s: float) -> list[Sample]:
         return [Sample("angles", t_s - 0.01, {"hip_rad": 0.1})]
 
-    def write(self, t_s, period_s, commands) -> None:
+    def write(self, t_s: float, period_s: float, commands: Mapping[str, float]) -> None:
         self.writes.append(dict(commands))
 
     def safe(self) -> None:
@@ -115,10 +117,10 @@ class _FakeOrthosis:
     def stop(self) -> None:
         pass
 
-    def inject_fault(self, stream, kind) -> None:
+    def inject_fault(self, stream: str, kind: str) -> None:
         self.faults.append((stream, kind))
 
-    def show_target(self, target_w, estimate_visible=True) -> str:
+    def show_target(self, target_w: float, estimate_visible: bool = True) -> str:
         return f"target {target_w}"
 
     def truth(self) -> dict:
@@ -176,7 +178,7 @@ def test_real_lokomat_is_the_orthosis_part() -> None:
     assert tr["lokomat"]["active_work_rate_w"] > 20.0
 
 
-def test_without_lokomat_the_stand_in_is_used(monkeypatch) -> None:
+def test_without_lokomat_the_stand_in_is_used(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(vo2_presets, "LOKOMAT_MODULES", ("sim_devices.lokomat.no_such_module", "x.y"))
     assert vo2_presets.lokomat_classes() is None
     st = vo2_presets.make_vo2_station("vo2_sa", 5, {})
