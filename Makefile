@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed-stamp
 VENDOR := frontend_static/vendor/uplot/uPlot.iife.min.js
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: run test setup migrate bench bench-quick chromium rt-tests clean test-fast
+.PHONY: run test setup migrate bench bench-quick chromium rt-tests clean test-fast check
 
 setup: $(STAMP) $(VENDOR)
 
@@ -44,8 +44,14 @@ migrate: setup
 run: setup
 	$(BIN)/rehabloop serve
 
-# every test, with a throwaway PostgreSQL on loopback for the portability tests (stopped afterwards, pass or fail)
-test: setup chromium
+# static checks: ruff's lint rules and mypy on the domain, the services and the simulators (pyproject.toml)
+check: setup
+	$(BIN)/ruff check .
+	$(BIN)/mypy
+
+# the static checks, then every test, with a throwaway PostgreSQL on loopback for the portability tests (stopped
+# afterwards, pass or fail)
+test: setup chromium check
 	@url=$$(tests/postgres_server.sh start) || url=""; \
 	REHABLOOP_TEST_POSTGRES_URL=$$url $(BIN)/python -m pytest; rc=$$?; \
 	tests/postgres_server.sh stop; exit $$rc
