@@ -394,7 +394,12 @@ export async function render(main, params) {
       h("iframe", { class: "scene-frame", id: "scene-frame", src: url, title: "3D view of the patient (viser)", loading: "lazy" }));
   });
 
-  const onEstop = () => refreshSession();
+  // the e-stop acts first and records its session events just after its answer (the server's e-stop journal):
+  // read the events again once they have landed, so the alarm list shows who pressed it
+  const onEstop = () => {
+    refreshSession();
+    for (const ms of [300, 1000, 3000]) setTimeout(refreshEvents, ms);
+  };
   window.addEventListener("rehabloop:estop", onEstop);
 
   // ---------------------------------------------------------------- go
