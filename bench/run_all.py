@@ -21,7 +21,7 @@ BENCHES: list[tuple[str, list[str]]] = [
     ("bench.bench_fuzz", ["--examples", "100", "--scenarios", "100", "--steps", "10"]),
 ]
 OPTIONAL = ["bench_priority", "bench_tick_work", "bench_offload", "bench_design", "bench_controllers", "bench_work_rate", "bench_aba_session", "bench_vo2_visit",
-            "bench_set_session", "bench_browser_latency"]
+            "bench_set_session", "bench_browser_latency", "bench_tick_phase_changes"]
 
 
 def main() -> int:
