@@ -9,6 +9,7 @@ through the protocols' parameters where they allow it.
 
 from __future__ import annotations
 
+from concurrent.futures import Future
 from typing import Any, Iterator
 
 import pytest
@@ -105,3 +106,80 @@ def test_vo2_identification_then_control() -> None:
                                                    "active_s": 200,
                                                    "square_period_s": 200}, VO2_PATIENT)
     assert_clean(r, docs)
+
+
+class _SlowJob(Future):  # type: ignore[type-arg]
+    """An offloaded job that finishes only after ``polls`` calls of ``done()`` (a worker taking some ticks),
+    so that the waiting is exercised under SimClock; ``fail`` makes it raise instead."""
+
+    def __init__(self, fn: Any, args: tuple[Any, ...], polls: int, fail: bool) -> None:
+        super().__init__()
+        self.fn, self.args, self.polls, self.fail = fn, args, polls, fail
+
+    def _finish(self) -> None:
+        if super().done():
+            return
+        if self.fail:
+            self.set_exception(RuntimeError("no design today"))
+            return
+        with loop_guard.offloaded():
+            self.set_result(self.fn(*self.args))
+
+    def done(self) -> bool:
+        self.polls -= 1
+        if self.polls <= 0:
+            self._finish()
+        return super().done()
+
+    def result(self, timeout: float | None = None) -> Any:
+        self._finish()
+        return super().result(timeout)
+
+
+def _slow_offload(r: SessionRunner, polls: int, fail: Any = lambda fn: False) -> list[str]:
+    jobs: list[str] = []
+
+    def offload(fn: Any, *args: Any) -> Future:  # type: ignore[type-arg]
+        jobs.append(getattr(fn, "__name__", str(fn)))
+        return _SlowJob(fn, args, polls, fail(fn))
+
+    r.offload = offload  # type: ignore[method-assign]
+    return jobs
+
+
+def _aba_runner(params: dict[str, Any]) -> tuple[SessionRunner, list[Any]]:
+    pr = presets.get("ndt_patient_1")
+    patient = {**pr.patient, "code": "ndt_patient_1"}
+    d = REGISTRY.get("aba_gait")
+    docs: list[Any] = []
+    r = SessionRunner(session_id=1, definition=d, params=d.parse_params({**ABA_SHORT, **params}),
+                      station=pr.make_station(1, patient), clock=SimClock(), patient=patient,
+                      subscribers=[docs.append], live_fps=0)
+    return r, docs
+
+
+def test_b_waits_for_a_design_that_takes_some_ticks() -> None:
+    """As under RealClock: the design is still running when A is due to end; A is held until it is done, B
+    then starts with it, and the session completes (the block analysis, also slow, is collected by the
+    results)."""
+    r, docs = _aba_runner({"guide": "trainer"})
+    jobs = _slow_offload(r, polls=5)
+    r.run_blocking()
+    assert loop_guard.violations == []
+    assert r.state.value == "completed", r.reason
+    assert "_prepare_trainer" in jobs and "_block_analysis" in jobs
+    ended = {e.data["phase"]: e.t_s for e in docs if isinstance(e, EventDoc) and e.kind == "phase"
+             and "ended" in e.message}
+    a1_due = ABA_SHORT["tare_s"] + ABA_SHORT["a1_s"]
+    assert ended["A1"] > a1_due + 2 * r.period_s  # held some ticks for the design
+    res = r.results_data
+    assert res is not None and res["force_loop"] is not None and res["force_tracking_samples"]["left"] > 0
+    assert res["phases"] and res["analysis_errors"] == []
+
+
+def test_a_failed_design_faults_instead_of_starting_b() -> None:
+    r, _ = _aba_runner({"guide": "trainer"})
+    _slow_offload(r, polls=3, fail=lambda fn: getattr(fn, "__name__", "") == "_prepare_trainer")
+    r.run_blocking()
+    assert r.state.value == "faulted" and "force loop could not be designed" in (r.reason or "")
+    assert r.phase is None and r.results_data is not None and r.results_data["force_loop"] is None
