@@ -50,7 +50,7 @@ class ServerProcess:
                "REHABLOOP_VISER_ENABLED": "false", "REHABLOOP_LOGIN_MAX_FAILURES": "100",
                "REHABLOOP_SECRET_KEY": "load-test", "REHABLOOP_PORT": str(self.port), "REHABLOOP_HOST": "127.0.0.1"}
         env.update({f"REHABLOOP_{k.upper()}": str(v) for k, v in settings.items()})
-        self.log = open(Path(self.tmp.name) / "server.log", "w")  # noqa: SIM115 - closed in close()
+        self.log = open(Path(self.tmp.name) / "server.log", "w")  # closed in close()
         self.proc = subprocess.Popen([sys.executable, "-m", "bench._loadgen", "serve"], cwd=ROOT, env=env,
                                      stdout=self.log, stderr=subprocess.STDOUT)
         self.root = f"http://127.0.0.1:{self.port}"

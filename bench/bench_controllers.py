@@ -13,14 +13,14 @@ from typing import Callable
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from backend.domain.control.base import Controller  # noqa: E402
-from backend.domain.control.fractional import FractionalIPDController, FractionalPIController  # noqa: E402
-from backend.domain.control.pid import PIDController  # noqa: E402
-from backend.domain.control.rst import RSTController  # noqa: E402
-from backend.domain.control.statespace import StateSpaceController  # noqa: E402
-from backend.domain.design.fractional import design_ipd  # noqa: E402
-from backend.domain.design.loopshaping import design_loopshaping, phase_lead  # noqa: E402
-from backend.domain.design.rst_design import design_rst  # noqa: E402
+from backend.domain.control.base import Controller
+from backend.domain.control.fractional import FractionalIPDController, FractionalPIController
+from backend.domain.control.pid import PIDController
+from backend.domain.control.rst import RSTController
+from backend.domain.control.statespace import StateSpaceController
+from backend.domain.design.fractional import design_ipd
+from backend.domain.design.loopshaping import design_loopshaping, phase_lead
+from backend.domain.design.rst_design import design_rst
 
 N = 20000
 

@@ -13,16 +13,16 @@ from typing import Callable
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np  # noqa: E402
-from scipy.signal import lfilter  # noqa: E402
+import numpy as np
+from scipy.signal import lfilter
 
-from backend.domain.design.arx import identify_arx  # noqa: E402
-from backend.domain.design.fractional import design_fopi, design_ipd, oustaloup_error  # noqa: E402
-from backend.domain.design.loopshaping import design_loopshaping, stability_margin_b  # noqa: E402
-from backend.domain.design.nugap import nominal_of_family, nu_gap, perturbed_family  # noqa: E402
-from backend.domain.design.prbs import prbs  # noqa: E402
-from backend.domain.design.rst_design import design_rst  # noqa: E402
-from backend.domain.design.subspace import n4sid  # noqa: E402
+from backend.domain.design.arx import identify_arx
+from backend.domain.design.fractional import design_fopi, design_ipd, oustaloup_error
+from backend.domain.design.loopshaping import design_loopshaping, stability_margin_b
+from backend.domain.design.nugap import nominal_of_family, nu_gap, perturbed_family
+from backend.domain.design.prbs import prbs
+from backend.domain.design.rst_design import design_rst
+from backend.domain.design.subspace import n4sid
 
 G0 = {"num": [-21.39, 339.4], "den": [1, 39.09, 64.89]}
 W = {"num": [4, 0.8], "den": [0.1225, 0.7, 1]}

@@ -112,7 +112,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         anyio.to_thread.current_default_thread_limiter().total_tokens = settings.api_threads
         try:
             journal.replay()
-        except Exception:  # noqa: BLE001 - the records stay in the journal file for the next start
+        except Exception:  # the records stay in the journal file for the next start
             log.exception("e-stop journal could not be replayed")
         n = manager.mark_interrupted()
         if n:
@@ -125,7 +125,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 live_scene = LiveScene(settings.viser_host, settings.viser_port)
                 hub.listeners.append(live_scene.on_frame)
                 app.state.scene = live_scene
-            except Exception:  # noqa: BLE001 - the 3D view is optional; the service runs without it
+            except Exception:  # the 3D view is optional; the service runs without it
                 log.exception("3D view (viser) could not start")
         yield
         manager.close()

@@ -215,7 +215,7 @@ class AuthCache:
                 db.info[_FLUSH_KEY] = True  # this bulk update is ours: the ORM hook must not empty the cache
                 with db.begin():
                     db.execute(update(AuthSession), [{"id": k, "last_seen_at": v} for k, v in batch.items()])
-        except Exception:  # noqa: BLE001 - a busy or unreachable database: keep the values, retry next round
+        except Exception:  # a busy or unreachable database: keep the values, retry next round
             log.warning("could not write %d idle-clock refresh(es); retrying", len(batch), exc_info=True)
             with self._lock:
                 for k, v in batch.items():
@@ -256,7 +256,7 @@ class _Flusher:
                     last[id(cache)] = now
                     try:
                         cache.flush()
-                    except Exception:  # noqa: BLE001 - never let the thread die
+                    except Exception:  # never let the thread die
                         log.exception("idle-clock flush failed")
 
 
@@ -344,7 +344,7 @@ for _attr in (User.active, User.role, User.username, User.password_hash):
 
 
 @event.listens_for(Session, "do_orm_execute")
-def _on_bulk(state: Any) -> None:  # noqa: ANN401
+def _on_bulk(state: Any) -> None:
     """Bulk ``update``/``delete`` of the watched tables: forget everything (rare, and never on a request
     path)."""
     if not (state.is_update or state.is_delete):
@@ -358,7 +358,7 @@ def _on_bulk(state: Any) -> None:  # noqa: ANN401
 
 
 @event.listens_for(Session, "after_flush")
-def _on_flush(session: Session, _ctx: Any) -> None:  # noqa: ANN401
+def _on_flush(session: Session, _ctx: Any) -> None:
     for obj in session.deleted:
         if isinstance(obj, AuthSession):
             _on_auth_change(obj)

@@ -147,7 +147,7 @@ class EstopJournal:
                     try:
                         self._write(record)
                         break
-                    except Exception:  # noqa: BLE001 - busy or unreachable database: the record waits, never dropped
+                    except Exception:  # busy or unreachable database: the record waits, never dropped
                         self.retries += 1
                         if self._closing:
                             log.error("e-stop record %s not written before shutdown; kept in %s for the next start",

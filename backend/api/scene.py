@@ -359,7 +359,7 @@ def make_guard(secret: str, origins: Callable[[], set[str]]) -> Callable[[Any, A
     not a browser)."""
     prefix = f"/{secret}"
 
-    def guard(inner: Any, connection: Any, request: Any) -> Any:  # noqa: ANN401
+    def guard(inner: Any, connection: Any, request: Any) -> Any:
         path, sep, query = request.path.partition("?")
         head, rest = path[: len(prefix)], path[len(prefix):]
         if not hmac.compare_digest(head.encode(), prefix.encode()) or (rest and not rest.startswith("/")):
@@ -385,7 +385,7 @@ def _guarded_serve(guard: Callable[[Any, Any, Any], Any]) -> Iterator[None]:
     with _serve_patch_lock:
         real = ws_server.serve
 
-        def serve(*args: Any, process_request: Any = None, **kwargs: Any) -> Any:  # noqa: ANN401
+        def serve(*args: Any, process_request: Any = None, **kwargs: Any) -> Any:
             return real(*args, process_request=lambda c, r: guard(process_request, c, r), **kwargs)
 
         ws_server.serve = serve  # type: ignore[assignment, misc]
@@ -483,7 +483,7 @@ class LiveScene:
         self._thread.join(timeout=2.0)
         try:
             self.server.stop()
-        except Exception:  # noqa: BLE001 - shutting down anyway
+        except Exception:  # shutting down anyway
             log.exception("viser did not stop cleanly")
 
     # -- the scene thread -----------------------------------------------------------------------------------
@@ -504,7 +504,7 @@ class LiveScene:
             last = time.monotonic()
             try:
                 self._apply(*latest)
-            except Exception:  # noqa: BLE001 - the 3D view must never take the service down
+            except Exception:  # the 3D view must never take the service down
                 log.exception("3D view update failed")
 
     def _apply(self, session_id: int, frame: Mapping[str, Any]) -> None:

@@ -35,7 +35,7 @@ _DOCS_CSP = ("default-src 'self'; script-src 'self' 'unsafe-inline' https://cdn.
 _DOCS_PATHS = ("/docs", "/redoc")
 
 
-def _frame_src(app: Any, settings: Settings, host_header: str) -> str:  # noqa: ANN401
+def _frame_src(app: Any, settings: Settings, host_header: str) -> str:
     """Where the dashboard may load frames from: the 3D view's port on the loopback names and this host."""
     scene = getattr(app.state, "scene", None) if app is not None else None
     port = getattr(scene, "port", None) or settings.viser_port
@@ -47,7 +47,7 @@ def _frame_src(app: Any, settings: Settings, host_header: str) -> str:  # noqa: 
     return " ".join(f"{h}:{port}" for h in hosts)
 
 
-def csp_for(path: str, app: Any, settings: Settings, host_header: str) -> tuple[str, str]:  # noqa: ANN401
+def csp_for(path: str, app: Any, settings: Settings, host_header: str) -> tuple[str, str]:
     """(Content-Security-Policy, X-Frame-Options) for a path."""
     if path.startswith(_DOCS_PATHS):
         return _DOCS_CSP, "DENY"
@@ -59,11 +59,11 @@ def csp_for(path: str, app: Any, settings: Settings, host_header: str) -> tuple[
 class SecurityHeaders:
     """Pure ASGI middleware (WebSockets pass through untouched)."""
 
-    def __init__(self, app: Any, settings: Settings) -> None:  # noqa: ANN401
+    def __init__(self, app: Any, settings: Settings) -> None:
         self.app = app
         self.settings = settings
 
-    async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:  # noqa: ANN401
+    async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return

@@ -289,7 +289,7 @@ class ProcessRunner:
         for sub in self.subscribers:
             try:
                 sub(doc)
-            except Exception:  # noqa: BLE001
+            except Exception:
                 log.exception("subscriber failed")
 
     def _receive(self, conn) -> None:  # noqa: ANN001
@@ -300,7 +300,7 @@ class ProcessRunner:
                     kind, payload = conn.recv()
                 except (EOFError, OSError):
                     break
-                except Exception:  # noqa: BLE001 - a message torn by the child's death
+                except Exception:  # a message torn by the child's death
                     log.exception("session %s: unreadable message from its process", self.session_id)
                     break
                 messages = [pickle.loads(b) for b in payload] if kind == "batch" else [(kind, payload)]

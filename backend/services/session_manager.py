@@ -293,7 +293,7 @@ class SessionManager:
                 for hook in self.on_end:
                     try:
                         hook(session_id, doc)
-                    except Exception:  # noqa: BLE001
+                    except Exception:
                         log.exception("on_end hook failed")
 
         return on_doc

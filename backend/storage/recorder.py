@@ -109,7 +109,7 @@ class Recorder:
                 if chunks:
                     db.execute(insert(SampleChunk), chunks)
                     self.rows_written += len(chunks)
-        except Exception as exc:  # noqa: BLE001 - never kill the writer; report and go on
+        except Exception as exc:  # never kill the writer; report and go on
             log.exception("recorder failed to write %d documents", len(batch))
             if self.on_error:
                 self.on_error(exc)

@@ -155,8 +155,8 @@ def test_ws_ticket_is_single_use_and_ends_with_its_login(client, app, patient_id
         assert _closed_with(ws).code == 4401
     h, _ = _login(client, "clinician")
     unused = client.post("/api/v1/ws-ticket", headers=h).json()["ticket"]
-    app.state.live_hub.tickets._tickets = {k: type(t)(t.user_id, t.auth_session_id, 0.0)  # noqa: SLF001
-                                           for k, t in app.state.live_hub.tickets._tickets.items()}  # noqa: SLF001
+    app.state.live_hub.tickets._tickets = {k: type(t)(t.user_id, t.auth_session_id, 0.0)
+                                           for k, t in app.state.live_hub.tickets._tickets.items()}
     with client.websocket_connect(f"/api/v1/ws/sessions/{s['id']}?ticket={unused}") as ws:  # expired
         assert _closed_with(ws).code == 4401
     with client.websocket_connect(f"/api/v1/ws/sessions/{s['id']}?ticket=forged") as ws:

@@ -86,7 +86,7 @@ def test_limiter_forgets_keys_nobody_tries_again(monkeypatch) -> None:  # noqa: 
     for i in range(150):
         lim.reserve([(("user", f"u{i}"), 5)], 10, now=float(i) / 100)
     lim.reserve([(("user", "late"), 5)], 10, now=100.0)  # all the others left the window long ago
-    assert len(lim._failures) == 1  # noqa: SLF001
+    assert len(lim._failures) == 1
 
 
 def test_audit_client_ignores_forwarded_for_unless_the_peer_is_a_trusted_proxy(settings, app) -> None:  # noqa: ANN001

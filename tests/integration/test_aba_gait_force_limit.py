@@ -33,7 +33,7 @@ class Recorder:
         self.v: list[np.ndarray] = []
         self.events: list[EventDoc] = []
 
-    def __call__(self, doc: Any) -> None:  # noqa: ANN401
+    def __call__(self, doc: Any) -> None:
         if isinstance(doc, Chunk) and doc.stream == "force_ref":
             self.t.append(np.array(doc.t_s))
             self.v.append(np.array(doc.values).reshape(-1, doc.n_channels))
@@ -55,7 +55,7 @@ class Presser:
     """Presses "next phase" from inside the loop (the station's read, at exact session times): first at
     ``first_s``, then every 0.25 s until it is accepted; keeps every refusal."""
 
-    def __init__(self, station: Any, first_s: float) -> None:  # noqa: ANN401
+    def __init__(self, station: Any, first_s: float) -> None:
         self.station, self.next_s = station, first_s
         self.info = station.info
         self.runner: SessionRunner | None = None
@@ -75,7 +75,7 @@ class Presser:
                 self.next_s = t_s + 0.25
         return self.station.read(t_s, period_s)
 
-    def __getattr__(self, name: str) -> Any:  # noqa: ANN401 - start, write, safe, stop, therapist, truth...
+    def __getattr__(self, name: str) -> Any:  # start, write, safe, stop, therapist, truth...
         return getattr(self.station, name)
 
 
@@ -187,7 +187,7 @@ def test_a_is_held_while_calibration_fails_then_the_session_faults(monkeypatch: 
     """A's duration ends before the gait detector could calibrate (here it never can): A is held on with an
     alarm, the ropes stay idle, and after B_HOLD_MAX_S the session faults instead of starting B blind."""
 
-    def no_axes(*args: Any) -> Any:  # noqa: ANN401
+    def no_axes(*args: Any) -> Any:
         raise ValueError("no strides found")
 
     monkeypatch.setattr(aba_gait, "_fit_live_axes", no_axes)

@@ -54,7 +54,7 @@ class DbProbe:
             return "unavailable"
 
 
-def probe_of(app: Any) -> DbProbe:  # noqa: ANN401
+def probe_of(app: Any) -> DbProbe:
     probe = getattr(app.state, "db_probe", None)
     if probe is None:
         probe = app.state.db_probe = DbProbe(app.state.engine)

@@ -122,7 +122,7 @@ class Grant:
         return self.display_token_id is not None
 
 
-def _auth_grant(auth: Any) -> Grant:  # noqa: ANN401 - an AuthSession row or the auth cache's AuthInfo
+def _auth_grant(auth: Any) -> Grant:  # an AuthSession row or the auth cache's AuthInfo
     return Grant(user_id=auth.user_id, auth_session_id=auth.id, expires_at=_aware(auth.expires_at).timestamp())
 
 
@@ -190,7 +190,7 @@ def authorize(websocket: WebSocket, session_id: int) -> tuple[Grant | None, bool
     return grant, exists
 
 
-def still_valid(app: Any, conns: list[LiveConnection]) -> list[tuple[LiveConnection, str]]:  # noqa: ANN401
+def still_valid(app: Any, conns: list[LiveConnection]) -> list[tuple[LiveConnection, str]]:
     """Blocking (the hub's watcher runs it in a thread): the open sockets whose credential has ended, and why."""
     settings: Settings = app.state.settings
     auth_ids = {c.auth_session_id for c in conns if c.auth_session_id is not None}

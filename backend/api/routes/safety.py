@@ -82,7 +82,7 @@ async def estop_fast_path(request: Request) -> JSONResponse:
     return JSONResponse(await _estop(principal, request))
 
 
-def install_fast_path(app: Any, prefix: str) -> None:  # noqa: ANN401
+def install_fast_path(app: Any, prefix: str) -> None:
     """Serve ``POST {prefix}/estop`` with :func:`estop_fast_path` (the FastAPI route stays for the OpenAPI schema)."""
     app.router.routes.insert(0, Route(f"{prefix}/estop", estop_fast_path, methods=["POST"], name="estop_fast_path"))
 

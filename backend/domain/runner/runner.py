@@ -296,7 +296,7 @@ class SessionRunner:
         self._estop.set()
         try:
             self.station.safe()
-        except Exception:  # noqa: BLE001 - the loop will retry safe() at its next tick
+        except Exception:  # the loop will retry safe() at its next tick
             log.exception("station.safe() failed during e-stop")
         if self.state == SessionState.CREATED:
             with self._state_lock:
@@ -384,7 +384,7 @@ class SessionRunner:
         try:
             with loop_thread():  # no design or fit on this thread but through offload (loop_guard.py)
                 self._loop()
-        except Exception as exc:  # noqa: BLE001 - a bug must still leave the actuators safe and the session ended
+        except Exception as exc:  # a bug must still leave the actuators safe and the session ended
             log.exception("session %s runner crashed", self.session_id)
             self._safe_quietly()
             self._finish(SessionState.FAULTED, f"internal error: {exc}")
@@ -480,7 +480,7 @@ class SessionRunner:
                     for every, task in self._tasks:
                         if k % every == 0:
                             task.run(t, self)
-                except Exception as exc:  # noqa: BLE001
+                except Exception as exc:
                     log.exception("protocol step failed")
                     self._safe_quietly()
                     sup.trip(Fault("protocol", f"protocol error: {exc}", None, t))
@@ -670,7 +670,7 @@ class SessionRunner:
         if self._on_loop_end is not None:
             try:
                 self._on_loop_end()
-            except Exception:  # noqa: BLE001
+            except Exception:
                 log.exception("on_loop_end failed")
         loop_ended()  # results and on_stop come after the last tick
         self._set_state(state, reason, user_id)
@@ -678,13 +678,13 @@ class SessionRunner:
             self.event("end", f"session {state.value}: {reason}", {"state": state.value}, user_id=user_id)
         try:
             self.run.on_stop(self, state.value)
-        except Exception:  # noqa: BLE001
+        except Exception:
             log.exception("protocol on_stop failed")
         try:
             results = self.run.results(self)
             if state != SessionState.COMPLETED:
                 results = {**results, "partial": True}
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             log.exception("protocol results failed")
             results = {"error": f"results could not be computed: {exc}", "partial": True}
         if self.clock.realtime and self.lateness_s:
@@ -696,14 +696,14 @@ class SessionRunner:
         self._publish_live()
         try:
             self.station.stop()
-        except Exception:  # noqa: BLE001
+        except Exception:
             log.exception("station.stop() failed")
         self._emit(RunStop(self.session_id, state.value, self.reason, self.t_s, results))
 
     def _safe_quietly(self) -> None:
         try:
             self.station.safe()
-        except Exception:  # noqa: BLE001
+        except Exception:
             log.exception("station.safe() failed")
 
     # -- output ------------------------------------------------------------------------------------------
@@ -711,7 +711,7 @@ class SessionRunner:
         for sub in self.subscribers:
             try:
                 sub(doc)
-            except Exception:  # noqa: BLE001 - a subscriber must never stop the loop
+            except Exception:  # a subscriber must never stop the loop
                 log.exception("subscriber failed on %s", type(doc).__name__)
 
     def _flush(self) -> None:

@@ -189,7 +189,7 @@ def viser_scene():  # noqa: ANN201 - one viser server for the module: starting a
 
 @pytest.fixture
 def live_scene(viser_scene: sc.LiveScene) -> sc.LiveScene:
-    viser_scene.session_id, viser_scene.ended, viser_scene._latest = None, False, None  # noqa: SLF001
+    viser_scene.session_id, viser_scene.ended, viser_scene._latest = None, False, None
     for sid in (1, 2, 3):  # what the hub hands every listener when a run starts: the bench's descriptors
         viser_scene.on_frame(sid, channels_message(sid, describe_streams(device_check_bench_streams())))
     return viser_scene
@@ -223,7 +223,7 @@ def test_on_frame_is_constant_time_and_follows_one_session(live_scene: sc.LiveSc
     assert per_call_us < 20, per_call_us  # a dictionary update, nothing more, on the event loop
     live_scene.on_frame(2, bench_frame(x_mm=900.0))  # another session while session 1 streams: ignored
     assert live_scene.session_id == 1
-    live_scene._apply(1, bench_frame("aborted"))  # noqa: SLF001 - what the scene thread does with the last frame
+    live_scene._apply(1, bench_frame("aborted"))  # what the scene thread does with the last frame
     assert live_scene.ended and live_scene.model.label.endswith("view stopped")
     live_scene.on_frame(1, bench_frame())  # frames of the ended session do not restart the view
     assert live_scene.ended
@@ -232,14 +232,14 @@ def test_on_frame_is_constant_time_and_follows_one_session(live_scene: sc.LiveSc
 
 
 def test_apply_builds_the_nodes_and_updates_them_in_place(live_scene: sc.LiveScene) -> None:
-    live_scene._apply(3, bench_frame(x_mm=100.0))  # noqa: SLF001
-    pts = live_scene._handles["points"]  # noqa: SLF001
+    live_scene._apply(3, bench_frame(x_mm=100.0))
+    pts = live_scene._handles["points"]
     assert pts.points.shape == (4, 3) and pts.visible
-    assert live_scene._handles["arrows"].points.shape == (2, 2, 3)  # noqa: SLF001
+    assert live_scene._handles["arrows"].points.shape == (2, 2, 3)
     first = pts
     for _ in range(30):  # the walker moved 0.3 m in the lab: the smoothed body frame follows it
-        live_scene._apply(3, bench_frame(x_mm=400.0))  # noqa: SLF001 - same markers: the same node, new positions
-    assert live_scene._handles["points"] is first  # noqa: SLF001
+        live_scene._apply(3, bench_frame(x_mm=400.0))  # same markers: the same node, new positions
+    assert live_scene._handles["points"] is first
     lab = sc.markers_from_values(bench_frame(x_mm=400.0)["values"], BENCH)
     expected = sc.to_body(lab, sc.body_frame(lab))
     for p, n in zip(live_scene.model.points, sorted(lab)):
@@ -280,5 +280,5 @@ def test_smoothed_frame_stays_orthonormal() -> None:
     f = sc.smooth_frame(a, b, alpha=0.5)
     _, fx, fy, fz = f
     for u in (fx, fy, fz):
-        assert sc._dot(u, u) == pytest.approx(1.0)  # noqa: SLF001
-    assert sc._dot(fx, fy) == pytest.approx(0.0, abs=1e-12) and sc._dot(fy, fz) == pytest.approx(0.0, abs=1e-12)  # noqa: SLF001
+        assert sc._dot(u, u) == pytest.approx(1.0)
+    assert sc._dot(fx, fy) == pytest.approx(0.0, abs=1e-12) and sc._dot(fy, fz) == pytest.approx(0.0, abs=1e-12)
