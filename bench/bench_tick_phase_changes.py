@@ -67,6 +67,8 @@ def main() -> None:
     ap.add_argument("--a-s", type=float, default=30.0, help="A1, B and A2 durations (s, at least 20)")
     ap.add_argument("--around", type=int, default=25, help="ticks counted after each phase change")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--no-freeze", action="store_true",
+                    help="skip gc.freeze() before the loop (the session process freezes what it built)")
     a = ap.parse_args()
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(99))
@@ -116,6 +118,9 @@ def main() -> None:
     r = SessionRunner(session_id=1, definition=d, params=d.parse_params(params),
                       station=pr.make_station(a.seed, patient), clock=clock, patient=patient,
                       subscribers=[subscriber])
+    if not a.no_freeze:  # as backend/services/process_runner.py does before its loop
+        gc.collect()
+        gc.freeze()
     r.run_blocking()
     gc.callbacks.remove(on_gc)
     out.put(None)

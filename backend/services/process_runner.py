@@ -15,6 +15,7 @@ and by the loop at its next tick.  If the child dies, the parent ends the sessio
 
 from __future__ import annotations
 
+import gc
 import logging
 import multiprocessing as mp
 import os
@@ -145,6 +146,11 @@ def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN
     # real-time priority only now: building the station and the protocol run (lazy imports of the simulators,
     # controller design) is CPU-bound and would otherwise starve every ordinary process on its core, the web
     # server included (measured: a 0.9 s stall of a lower-priority probe while a FIFO child started)
+    # everything built so far (imports, station, run, designed controllers) lives as long as the session: moved to
+    # the permanent generation, a later full collection no longer walks it on the loop thread (measured: one
+    # 53-92 ms gen-2 pause per aba_gait session before, bench/bench_tick_phase_changes.py)
+    gc.collect()  # before the real-time priority: ~50 ms of CPU
+    gc.freeze()
     realtime = _try_realtime_priority(priority)
     th_send = threading.Thread(target=sender, daemon=True)
     th_send.start()
