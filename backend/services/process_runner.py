@@ -22,6 +22,7 @@ import os
 import pickle
 import threading
 from array import array
+from multiprocessing.connection import Connection
 from typing import Any, Mapping, Sequence
 
 from backend.domain.runner.documents import Document, LiveDoc, RunStop, StateDoc, Subscriber
@@ -40,7 +41,7 @@ LOOP_PRIORITY = 99
 BATCH_MAX_BYTES = 256 * 1024
 
 
-def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN001
+def _child_main(spec: dict[str, Any], docs_conn: Connection, cmd_conn: Connection) -> None:
     """Entry point of the session process."""
     import queue
     import time
@@ -51,7 +52,6 @@ def _child_main(spec: dict[str, Any], docs_conn, cmd_conn) -> None:  # noqa: ANN
     from backend.domain.runner.runner import SessionRunner
     from sim_devices import presets as sim_presets
 
-    import gc
     import sys
 
     priority = int(spec.get("priority", LOOP_PRIORITY))
@@ -298,7 +298,7 @@ class ProcessRunner:
             except Exception:
                 log.exception("subscriber failed")
 
-    def _receive(self, conn) -> None:  # noqa: ANN001
+    def _receive(self, conn: Connection) -> None:
         stopped = False
         try:
             while True:

@@ -12,6 +12,7 @@ import logging
 import queue
 import sys
 import threading
+from array import array
 from datetime import datetime, timezone
 from typing import Callable
 
@@ -35,7 +36,7 @@ log = logging.getLogger(__name__)
 _LITTLE = sys.byteorder == "little"
 
 
-def pack(a) -> bytes:  # noqa: ANN001 - array('d')
+def pack(a: array[float]) -> bytes:
     """Little-endian float64 bytes of an ``array('d')`` (portable between machines)."""
     if not _LITTLE:
         a = a.__copy__()

@@ -62,7 +62,7 @@ Choices the thesis leaves open (all parameters, stated):
 from __future__ import annotations
 
 import math
-from typing import Any, Literal, Mapping, Sequence
+from typing import Any, Callable, Literal, Mapping, Sequence
 
 import numpy as np
 from pydantic import ConfigDict, Field, field_validator, model_validator
@@ -341,7 +341,7 @@ class Vo2Run(WorkRateRun):
         self._period_truth: dict[int, list[float]] = {}
         self.grid_t0 = 0.0
         self.inner = TrackingStats()
-        self._vo2_probe = None
+        self._vo2_probe: Callable[[], Mapping[str, Any]] | None = None
 
     # -- set-up -------------------------------------------------------------------------------------------
     def derived_streams(self) -> Sequence[StreamSpec]:
@@ -571,7 +571,7 @@ class Vo2Run(WorkRateRun):
         return {k: (rounded(t[k], 4) if isinstance(t.get(k), float) else t.get(k)) for k in keys if k in t}
 
 
-def _gas_truth_probe(station: Any):  # noqa: ANN202
+def _gas_truth_probe(station: Any) -> Callable[[], Mapping[str, Any]] | None:
     parts = getattr(station, "parts", None) or [station]
     for p in parts:
         fn = getattr(p, "truth", None)
