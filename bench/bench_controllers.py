@@ -45,9 +45,11 @@ def main() -> None:
     k_paper = {"num": [3.746, 171.8, 1131], "den": [1, 84.06, 5588]}
     ipd = design_ipd(3.58, 0.01, 100.0, 40.0)
     cases: list[tuple[str, Callable[[], Controller]]] = [
-        ("PID (back-calculation, filtered D)", lambda: PIDController(1.0, 0.5, 0.05, 0.01, output_low=-5, output_high=5)),
+        ("PID (back-calculation, filtered D)",
+         lambda: PIDController(1.0, 0.5, 0.05, 0.01, output_low=-5, output_high=5)),
         ("RST cadence (anti-windup 2.41)", lambda: RSTController.from_design(cad, output_low=0, output_high=5)),
-        ("RST cadence + pre-filter", lambda: RSTController.from_design(cad, output_low=0, output_high=5, use_prefilter=True)),
+        ("RST cadence + pre-filter",
+         lambda: RSTController.from_design(cad, output_low=0, output_high=5, use_prefilter=True)),
         ("state space: paper K_inf (2 states, Hanus)", lambda: StateSpaceController.from_continuous(
             k_paper, 0.01, output_low=-50, output_high=50)),
         ("state space: W K central (6 states)", lambda: StateSpaceController.from_continuous(

@@ -116,7 +116,8 @@ def main() -> None:
         fl = (f"{max(c['max_ms'] for c in cpus):6.2f}  {'/'.join(str(c['stalls']) for c in cpus):>9s}  "
               f"{f['steal_ms']:8.0f}" if cpus else "   n/a")
         print(f"{r['rate_hz']:7.0f}  {str(r['cpu_load_thread']):10s}  {s['p50']:6.3f}  {s['p99']:6.3f}  "
-              f"{s['max']:6.2f}  {r['missed_deadlines']:6d}  {r['stalls']:6d}  {r['stall_attribution']['own']:3d} | {fl}")
+              f"{s['max']:6.2f}  {r['missed_deadlines']:6d}  {r['stalls']:6d}  "
+              f"{r['stall_attribution']['own']:3d} | {fl}")
 
 
 if __name__ == "__main__":

@@ -64,7 +64,8 @@ def measure(seed: int, out: Any) -> None:
     rest = list(r.lateness_s[warmup_ticks:])
     i_due = int(due / period)
     out.put({"t0_perf_s": r.clock.t0_perf_s, "period_s": period, "fit_window_first_tick": i_due,
-             "fit_window_late_s": window, "state": r.state.value, "fifo": fifo, "passive_samples": len(r.run.collector.samples),
+             "fit_window_late_s": window, "state": r.state.value, "fifo": fifo,
+             "passive_samples": len(r.run.collector.samples),
              "fit_wait_s": wait_s, "ticks_during_fit": len(window),
              "max_late_during_fit_ms": round(max(window) * 1e3, 2),
              "max_late_whole_session_ms": round(max(rest) * 1e3, 2),
@@ -103,7 +104,8 @@ def main() -> None:
     print("\n'own' = stalls during the fit that no probe loop (bare Python, FIFO 98, one per CPU) shared")
     print("burners  passive_samples  fit_s  ticks_during  max_late_ms  own  session_max_ms  missed  fit_in_loop_s")
     for r in rows:
-        print(f"{r['cpu_burners']:7d}  {r['passive_samples']:15d}  {r['fit_wait_s']:5.2f}  {r['ticks_during_fit']:12d}  "
+        print(f"{r['cpu_burners']:7d}  {r['passive_samples']:15d}  {r['fit_wait_s']:5.2f}  "
+              f"{r['ticks_during_fit']:12d}  "
               f"{r['max_late_during_fit_ms']:11.2f}  {r['fit_window_stalls']['own']:3d}  "
               f"{r['max_late_whole_session_ms']:14.2f}  {r['missed_whole_session']:6d}  "
               f"{r['same_fit_in_loop_thread_s']:13.3f}")

@@ -54,7 +54,8 @@ def main() -> None:
         res = Cyclictest(rate, args.seconds).result()
         print(json.dumps(res.summary()), flush=True)
         for cpu, c in res.per_cpu.items():
-            rows.append((f"cyclictest cpu{cpu}", rate, c["p99_ms"], c["max_ms"], c["missed"], c["stalls"], res.steal_ms))
+            rows.append((f"cyclictest cpu{cpu}", rate, c["p99_ms"], c["max_ms"], c["missed"], c["stalls"],
+                         res.steal_ms))
         py = python_loop(rate, args.seconds)
         print(json.dumps(py), flush=True)
         rows.append((py["tool"], rate, py["p99_ms"], py["max_ms"], py["missed"], py["stalls"], py["steal_ms"]))

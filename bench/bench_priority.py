@@ -105,7 +105,8 @@ def main() -> None:
         print(json.dumps(r), flush=True)
     print("\nlongest stall (ms) in the same run, by loop priority:")
     for r in rows:
-        print(f"  loop at {r['loop_priority']:2d}: " + ", ".join(f"{k} {v}" for k, v in sorted(r["longest_ms"].items())))
+        longest = ", ".join(f"{k} {v}" for k, v in sorted(r["longest_ms"].items()))
+        print(f"  loop at {r['loop_priority']:2d}: {longest}")
 
 
 if __name__ == "__main__":

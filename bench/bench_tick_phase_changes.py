@@ -5,7 +5,8 @@ A short trainer A-B-A (tare, A1, B, A2) on the simulated NDT station in RealCloc
 a session process (SCHED_FIFO 99 when allowed, GIL switch interval 0.5 ms, a thread pickling every document as
 the session process's sender does).  Work per tick is the time from the tick's wake-up to its next sleep; it
 is reported over the whole session and over the ticks at the phase changes (the tick a phase starts at and the
-``--around`` ticks before and after it: a phase held for an offloaded job ends some ticks after it was due): there the gait detector's calibration, the force loop's design (A1 -> B), the
+``--around`` ticks before and after it: a phase held for an offloaded job ends some ticks after it was due):
+there the gait detector's calibration, the force loop's design (A1 -> B), the
 therapist's profile and the block analyses used to run in the loop.  For comparison, the force-loop design
 (``design_force_loop`` and the two ropes' discrete loops) is also timed on its own: what the B start's tick
 cost when it ran there.

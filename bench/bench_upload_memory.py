@@ -133,7 +133,8 @@ def main() -> None:
     from backend.storage.models import User
 
     first, again = startup_cost()
-    print(f"sandbox worker start-up (spawn + imports, first job answered): {first:.2f} s; next job {again * 1e3:.2f} ms")
+    print(f"sandbox worker start-up (spawn + imports, first job answered): {first:.2f} s; "
+          f"next job {again * 1e3:.2f} ms")
 
     content = big_csv(args.bytes)
     with tempfile.TemporaryDirectory() as tmp:

@@ -50,7 +50,8 @@ def bench_estimator(preset: str, seed: int) -> None:
         maps = {}
         for c in cal.model.maps:
             side = c.split("_")[0]
-            (res,) = evaluate_candidates(v[f"{side}_hip_angle_rad"], v[f"{side}_knee_angle_rad"], v[c], [Candidate(kind, order)])
+            (res,) = evaluate_candidates(v[f"{side}_hip_angle_rad"], v[f"{side}_knee_angle_rad"], v[c],
+                                         [Candidate(kind, order)])
             maps[c] = res.model
         est = WorkRateEstimator(maps, cal.offset_w, segment_noise_w=cal.segment_mean_abs_w)
         rows = [(s.t_s, dict(s.values)) for s in samples]
@@ -133,7 +134,8 @@ def bench_set(preset: str, seed: int, rate_hz: float, fraction: float = 0.4) -> 
     print(f"SET {preset} seed {seed} at {rate_hz:g} Hz: {t:.0f} s simulated in {wall:.2f} s wall "
           f"({t / wall:.0f}x real time), {steps} station steps, calibration {t_cal * 1e3:.0f} ms, "
           f"estimator total {t_est * 1e3:.0f} ms")
-    print(f"  passive model {cal.summary()['type']} {cal.summary()['order']}, fit {cal.fit_pct:.1f} %, offset {cal.offset_w:.2f} W")
+    print(f"  passive model {cal.summary()['type']} {cal.summary()['order']}, fit {cal.fit_pct:.1f} %, "
+          f"offset {cal.offset_w:.2f} W")
     e, c, tr = r[act, 2], r[act, 3], r[act, 4]
     print(f"  active (target {target:.1f} W, estimate shown): estimate {e.mean():.2f} W, corrected {c.mean():.2f} W, "
           f"true {tr.mean():.2f} W; tracking RMSE {np.sqrt(np.mean((e - target) ** 2)):.2f} W, "

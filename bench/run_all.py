@@ -20,8 +20,9 @@ BENCHES: list[tuple[str, list[str]]] = [
     # Schemathesis over the whole OpenAPI: ~3800 stateless cases and 100 stateful scenarios, about 5 min
     ("bench.bench_fuzz", ["--examples", "100", "--scenarios", "100", "--steps", "10"]),
 ]
-OPTIONAL = ["bench_priority", "bench_tick_work", "bench_offload", "bench_design", "bench_controllers", "bench_work_rate", "bench_aba_session", "bench_vo2_visit",
-            "bench_set_session", "bench_browser_latency", "bench_tick_phase_changes"]
+OPTIONAL = ["bench_priority", "bench_tick_work", "bench_offload", "bench_design", "bench_controllers",
+            "bench_work_rate", "bench_aba_session", "bench_vo2_visit", "bench_set_session", "bench_browser_latency",
+            "bench_tick_phase_changes"]
 
 
 def main() -> int:

@@ -7,7 +7,8 @@ is comes from the session's channel descriptors (the hub's first ``channels`` me
 * **Motion capture (gait trials).**  Helen Hayes markers (NDT paper section II: "four on the waist, two on the thighs,
   two on the knees, two on the shanks, two on the ankles, two on the toes, and two on the heels") from the channels
   of role ``marker`` (``part``: the marker, ``axis``: x/y/z, unit mm or m), and the leg segments between
-  them (pelvis ASIS-ASIS-SACR/PSIS, thigh ASIS-KNE, shank KNE-ANK, foot ANK-HEE-TOE).  Millimetres become metres.  A tracker has its own axes (the
+  them (pelvis ASIS-ASIS-SACR/PSIS, thigh ASIS-KNE, shank KNE-ANK, foot ANK-HEE-TOE).  Millimetres become
+  metres.  A tracker has its own axes (the
   NDT simulator's: y up, a random heading), so the scene does not assume them: it draws the walker in a *body
   frame* found from the markers themselves (:func:`body_frame`: up from the feet to the pelvis, left from RASI to
   LASI, forward = left x up, origin on the floor under the pelvis), smoothed over time by :class:`LiveScene`, so

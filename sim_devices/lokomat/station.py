@@ -412,7 +412,9 @@ class LokomatStation:
         self._t = t_new
         self.subject.step(t_new, h, self._truth_filt, self._vol_filt)
 
-    def _drive_forces(self, leg: int, t_s: float, phase: float, f_hz: float) -> tuple[float, float, float, float, float]:
+    def _drive_forces(
+        self, leg: int, t_s: float, phase: float, f_hz: float
+    ) -> tuple[float, float, float, float, float]:
         """True ``(theta_h, theta_k, F1, F2, machine power)`` of one leg at ``t_s``."""
         sp = self.segments[leg]
         lf = self.fitting.legs[leg]

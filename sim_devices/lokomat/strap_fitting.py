@@ -39,7 +39,9 @@ class LegFitting:
     hip_force_offset_n: float
     knee_force_offset_n: float
 
-    def passive_joint_torques(self, theta_h: float, theta_k: float, dtheta_h: float, dtheta_k: float) -> tuple[float, float]:
+    def passive_joint_torques(
+        self, theta_h: float, theta_k: float, dtheta_h: float, dtheta_k: float
+    ) -> tuple[float, float]:
         """Elastic, cuff and friction joint torques ``(tau_h, tau_k)`` (N m, flexion positive) on the leg.
 
         Elastic part from the potential ``k_h e_h^2/2 + k_k e_k^2/2 + k_bi (s^2/2 + 3 s^4/4)`` with

@@ -126,7 +126,8 @@ class VirtualSubject:
         self._display: deque[tuple[float, float, float, bool]] = deque([(-1e9, 0.0, 0.0, False)])
         self.seen_target_w = 0.0
         self.seen_estimate_w: float | None = None
-        self.scripted_effort: Callable[[float], float] | None = None  # callable t_s -> u, overrides the controller (tests, benches)
+        # callable t_s -> u, overrides the controller (tests, benches)
+        self.scripted_effort: Callable[[float], float] | None = None
 
     # ------------------------------------------------------------------------------------ display
     def see(self, t_s: float, target_w: float, estimate_w: float, visible: bool) -> None:

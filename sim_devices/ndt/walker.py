@@ -201,7 +201,8 @@ def foot_pose(step: FootStep, t: np.ndarray, v: float) -> tuple[np.ndarray, np.n
         x1 = step.cx_land_next + float(rx1)
         z1 = float(rz1)
         # smoothstep transfer (bell-shaped velocity that rises and falls briskly at the ends, as a real swing
-        # foot's does; a minimum-jerk profile would linger near its end points), plus two short tails: the foot leaves the belt still moving back at belt speed
+        # foot's does; a minimum-jerk profile would linger near its end points), plus two short tails: the
+        # foot leaves the belt still moving back at belt speed
         # (decaying in ~25 ms), and lands moving back at ``retraction`` x belt speed (terminal-swing retraction:
         # the heel's most anterior point comes 20-40 ms before contact, as in real gait)
         u0 = (tw - step.t_to) / _TAIL_TO_S

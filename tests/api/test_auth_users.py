@@ -90,7 +90,8 @@ def test_idle_and_absolute_timeouts(client, app, login) -> None:  # noqa: ANN001
         auth.last_seen_at = datetime.now(timezone.utc) - timedelta(hours=1)
         db.commit()
     assert client.get("/api/v1/users/me", headers=h).status_code == 401  # idle
-    h2 = {"Authorization": f"Bearer {client.post('/api/v1/auth/login', json={'username': 'admin', 'password': PASSWORDS['admin']}).json()['access_token']}"}
+    login2 = client.post("/api/v1/auth/login", json={"username": "admin", "password": PASSWORDS["admin"]})
+    h2 = {"Authorization": f"Bearer {login2.json()['access_token']}"}
     client.cookies.clear()
     with app.state.session_factory() as db:
         auth = db.scalars(select(AuthSession).order_by(AuthSession.id)).all()[-1]

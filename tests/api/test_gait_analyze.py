@@ -1,4 +1,5 @@
-"""POST /gait/analyze: a recorded trial (CSV, C3D) -> events, cycles, summary; unreadable trials -> 422 with a reason."""
+"""POST /gait/analyze: a recorded trial (CSV, C3D) -> events, cycles, summary; unreadable trials -> 422 with a
+reason."""
 
 from __future__ import annotations
 

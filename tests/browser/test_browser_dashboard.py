@@ -236,7 +236,8 @@ def test_live_device_check_pause_resume_estop_results_csv_report_rearm(
     # the tared channels were not computed while paused: the plot breaks their lines there (null), never bridges
     plotted = page.evaluate("""() => { const u = window.__rehabloop.resultsPlot;
         return {labels: u.series.slice(1).map((s) => s.label), x: u.data[0],
-                nulls: u.data.slice(1).map((y) => y.map((v, i) => v === null ? u.data[0][i] : -1).filter((t) => t >= 0))}; }""")
+                nulls: u.data.slice(1).map(
+                  (y) => y.map((v, i) => v === null ? u.data[0][i] : -1).filter((t) => t >= 0))}; }""")
     assert all("tared" in lab for lab in plotted["labels"])
     assert all(len(n) >= 1 for n in plotted["nulls"]), plotted["nulls"]
     page.locator("#channel-picker input[value='load_cells.left_force_lb']").check()

@@ -93,7 +93,8 @@ def test_display_follows_the_phases_target_then_relax(page: Page, context: Brows
     fill = disp.evaluate("() => parseFloat(document.getElementById('d-fill').style.height)")
     line = disp.evaluate("() => parseFloat(document.getElementById('d-target-line').style.bottom)")
     scale = disp.evaluate("() => window.__rehabloop.display.scaleMax")
-    assert abs(fill - 100 * d["display"]["estimate"] / scale) < 3 and abs(line - 100 * d["display"]["target"] / scale) < 3
+    assert abs(fill - 100 * d["display"]["estimate"] / scale) < 3
+    assert abs(line - 100 * d["display"]["target"] / scale) < 3
     trace = disp.evaluate("() => window.__rehabloop.display.trace.length")
     assert trace > 20
     audit(disp, "23_display_target")
@@ -113,7 +114,9 @@ def test_display_follows_the_phases_target_then_relax(page: Page, context: Brows
     assert not errors, errors
 
 
-def test_display_refuses_expired_foreign_and_unknown_tokens(page: Page, dserver: LiveServer, dapi: httpx.Client) -> None:
+def test_display_refuses_expired_foreign_and_unknown_tokens(
+    page: Page, dserver: LiveServer, dapi: httpx.Client
+) -> None:
     a = new_session(dapi)
     b = new_session(dapi)
     tok_a = dapi.post(f"/sessions/{a}/display-token").json()["token"]

@@ -48,8 +48,8 @@ def test_0002_keeps_channels_recorded_before_it(tmp_path) -> None:  # noqa: ANN0
     engine = make_engine(url)
     with engine.begin() as conn:
         conn.execute(text("INSERT INTO patients (id, code, paretic_side, body_mass_kg, body_weight_support_pct, "
-                          "rope_force_limit_lb, notes, models, created_at, updated_at) VALUES (1, 'P1', 'left', 70, 0, 15, "
-                          "'', '{}', CURRENT_TIMESTAMP, CURRENT_TIMESTAMP)"))
+                          "rope_force_limit_lb, notes, models, created_at, updated_at) "
+                          "VALUES (1, 'P1', 'left', 70, 0, 15, '', '{}', CURRENT_TIMESTAMP, CURRENT_TIMESTAMP)"))
         conn.execute(text("INSERT INTO sessions (id, patient_id, protocol, params, clock, seed, state, created_at, "
                           "elapsed_s) VALUES (1, 1, 'device_check', '{}', 'simulated', 1, 'completed', "
                           "CURRENT_TIMESTAMP, 0)"))

@@ -30,8 +30,10 @@ def test_make_test_runs_the_static_checks_before_pytest() -> None:
 def test_ruff_selects_the_families_the_noqa_comments_name() -> None:
     lint = _pyproject()["tool"]["ruff"]["lint"]
     assert {"E", "W", "F", "B", "N", "ANN", "BLE", "SLF", "RUF100"} <= set(lint["select"])
-    # the ignore list holds only the documented exceptions
-    assert set(lint["ignore"]) <= {"N803", "N806", "N818", "ANN401", "B905", "E501"}
+    # the ignore list holds only the documented exceptions; long lines are checked (at 120 until the older
+    # 111-120 character lines are rewrapped, see pyproject.toml)
+    assert set(lint["ignore"]) <= {"N803", "N806", "N818", "ANN401", "B905"}
+    assert lint["pycodestyle"]["max-line-length"] <= 120
 
 
 def test_ruff_with_the_project_config_reports_a_missing_annotation_and_a_stale_noqa(tmp_path: Path) -> None:

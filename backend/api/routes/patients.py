@@ -34,8 +34,10 @@ def get_patient_or_404(db: SessionDep, patient_id: int) -> Patient:
 
 
 @router.get("", response_model=list[PatientOut])
-def list_patients(principal: Operator, request: Request, db: SessionDep,
-                  q: str | None = Query(None, max_length=32, description="search in the patient code")) -> list[PatientOut]:
+def list_patients(
+    principal: Operator, request: Request, db: SessionDep,
+    q: str | None = Query(None, max_length=32, description="search in the patient code"),
+) -> list[PatientOut]:
     stmt = select(Patient).order_by(Patient.code)
     if q:
         stmt = stmt.where(Patient.code.ilike(f"%{like_literal(q)}%", escape="\\"))

@@ -24,7 +24,8 @@ yields exactly these formulas:
 With l1 = 0.28 m, l2 = 0.13 m, beta = 20 deg + 15 deg the hip moment arm is 0.119-0.130 m over the gait's
 hip range (-0.24 to 0.44 rad), and with d1 = 0.22 m, d2 = 0.07 m, gamma = 6 deg + 26 deg the knee moment arm
 is 0.049-0.070 m over the knee range (0.05 to 1.12 rad); neither changes sign, so forces map to torques
-without a singularity.  Strokes over the gait are about 87 mm (hip) and 68 mm (knee).  The simulator (``sim_devices.lokomat``) builds the drives from these
+without a singularity.  Strokes over the gait are about 87 mm (hip) and 68 mm (knee).  The simulator
+(``sim_devices.lokomat``) builds the drives from these
 attachment points as plane vectors, independently of the closed forms here; the unit tests check one
 against the other by finite differences.
 
@@ -101,7 +102,9 @@ LOKOMAT_GEOMETRY = LokomatGeometry()
 
 
 def segment_angles(theta_h_rad: float, theta_k_rad: float) -> tuple[float, float]:
-    """Joint angles to segment angles, eqs. 4.15-4.16: ``theta_1 = 3pi/2 + theta_h``, ``theta_2 = theta_1 - theta_k``."""
+    """Joint angles to segment angles, eqs. 4.15-4.16.
+
+    ``theta_1 = 3pi/2 + theta_h``, ``theta_2 = theta_1 - theta_k``."""
     t1 = THREE_HALVES_PI + theta_h_rad
     return t1, t1 - theta_k_rad
 

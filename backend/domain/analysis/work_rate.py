@@ -345,7 +345,8 @@ class WorkRateEstimator:
     ``passive_maps`` maps each force channel (:data:`FORCE_CHANNELS`) to a passive force model
     ``F^P(theta_h_rad, theta_k_rad)`` in N (a fitted static map).  ``offset_w`` is eq. 4.41's passive
     offset.  ``segment_noise_w`` (optional, the four segments' mean ``|W|`` in passive walking, whose sum
-    is the offset) enables the rectification-corrected output ``corrected_w``.  A sample lacking a channel or holding a non-finite value returns ``None`` and breaks the
+    is the offset) enables the rectification-corrected output ``corrected_w``.  A sample lacking a channel or
+    holding a non-finite value returns ``None`` and breaks the
     interval chain (no work is computed across the gap); so does a gap longer than ``max_gap_s``.  The
     filter holds its value through gaps.
     """

@@ -236,7 +236,8 @@ def choose_model(models: Sequence[ArxModel], penalty_pct_per_parameter: float = 
     The thesis chose arx112 from Table 3.1 ("a compromise between the fit achieved and model order")
     and arx111 from Table 5.2 ("the increase in fit from higher orders was small").  A penalty of
     4 percentage points per parameter reproduces both choices (any value above 10/3 does: arx411
-    beats arx111 in Table 5.2 below that; see tests/unit/design/test_design_arx.py); it is a stated rule of thumb, not a statistical criterion.
+    beats arx111 in Table 5.2 below that; see tests/unit/design/test_design_arx.py); it is a stated rule of
+    thumb, not a statistical criterion.
     """
     scored = [(m, fit) for m in models if (fit := m.fit_pct) is not None and np.isfinite(fit)]
     if not scored:

@@ -130,7 +130,9 @@ def fopi_gain(lam: float, kip: float, gain: float, time_constant: float, crossov
     return w * math.sqrt(1 + (w * T) ** 2) / (gain * math.sqrt(re * re + im * im))
 
 
-def loop_response(w: np.ndarray | float, kp: float, ki: float, lam: float, gain: float, time_constant: float) -> np.ndarray:
+def loop_response(
+    w: np.ndarray | float, kp: float, ki: float, lam: float, gain: float, time_constant: float
+) -> np.ndarray:
     """``C(jw) P(jw)`` with ``C = Kp + Ki (jw)^-lambda`` (principal branch) and eq. 4's plant."""
     s = 1j * np.asarray(w, dtype=float)
     return (kp + ki * s ** (-lam)) * gain / (s * (time_constant * s + 1.0))
@@ -260,7 +262,9 @@ def design_fopi(
                 f"lambda in (0, 1] of smallest phase slope, lambda = {lam_v:.4f}")
     kip = fopi_kip_phase(lam_v, T, wc, pm)
     if not kip > 0:
-        raise ValueError(f"no positive Ki meets the phase margin with lambda = {lam_v:g} (eq. 14 gives Ki/Kp = {kip:g})")
+        raise ValueError(
+            f"no positive Ki meets the phase margin with lambda = {lam_v:g} (eq. 14 gives Ki/Kp = {kip:g})"
+        )
     kp = fopi_gain(lam_v, kip, gain, T, wc)
     ki = kip * kp
     ach = achieved_specs(kp, ki, lam_v, gain, T)

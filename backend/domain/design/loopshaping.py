@@ -28,7 +28,8 @@ then ``gamma_min = sqrt(1 + rho(X Z))`` and ``b_opt = 1/gamma_min``.  The centra
     K = [ A + B F + gamma^2 (L')^-1 Z C' (C + D F) | gamma^2 (L')^-1 Z C' ;  B' X | -D' ]
 
 and it guarantees ``b(Ps, K) >= 1/gamma``.  Optional order reduction by balanced truncation
-(``control.balred``, or of the controller's normalised coprime factors; the best by b is kept).  The controller applied to the real plant G is ``W1 K W2`` (SISO: ``W K``).
+(``control.balred``, or of the controller's normalised coprime factors; the best by b is kept).  The
+controller applied to the real plant G is ``W1 K W2`` (SISO: ``W K``).
 """
 
 from __future__ import annotations
@@ -89,7 +90,9 @@ def ncf_synthesis(shaped_plant: TFLike | control.StateSpace, gamma_factor: float
         X = scipy.linalg.solve_continuous_are(Ar, B, C.T @ np.linalg.solve(Rm, C), Sm)
         Z = scipy.linalg.solve_continuous_are(Ar.T, C.T, B @ np.linalg.solve(Sm, B.T), Rm)
     except (np.linalg.LinAlgError, ValueError) as exc:
-        raise ValueError(f"Riccati equations have no stabilising solution (plant not stabilisable/detectable): {exc}") from exc
+        raise ValueError(
+            f"Riccati equations have no stabilising solution (plant not stabilisable/detectable): {exc}"
+        ) from exc
     rho = float(np.max(np.real(np.linalg.eigvals(X @ Z))))
     gamma_min = float(np.sqrt(1.0 + rho))
     gamma = gamma_factor * gamma_min
@@ -235,7 +238,9 @@ class LoopShapingDesign:
 
 
 @off_loop
-def design_loopshaping(plant: TFLike, weight: TFLike, gamma_factor: float = 1.1, order: int | None = None) -> LoopShapingDesign:
+def design_loopshaping(
+    plant: TFLike, weight: TFLike, gamma_factor: float = 1.1, order: int | None = None
+) -> LoopShapingDesign:
     """Shaped plant ``W G`` -> NCF synthesis -> optional reduction -> ``(b_opt, b_achieved, K, W K)``.
 
     Matches the ``/design/loopshaping`` shapes of API_CONTRACT.md (``plant``, ``weight``,

@@ -78,7 +78,9 @@ def chordal_distance(g1: TFLike, g2: TFLike, omega_rad_s: np.ndarray | float) ->
     s = 1j * w[fin]
     n1, d1 = _homogeneous(t1, s)
     n2, d2 = _homogeneous(t2, s)
-    out[fin] = np.abs(n1 * d2 - n2 * d1) / np.sqrt((np.abs(n1) ** 2 + np.abs(d1) ** 2) * (np.abs(n2) ** 2 + np.abs(d2) ** 2))
+    out[fin] = np.abs(n1 * d2 - n2 * d1) / np.sqrt(
+        (np.abs(n1) ** 2 + np.abs(d1) ** 2) * (np.abs(n2) ** 2 + np.abs(d2) ** 2)
+    )
     if (~fin).any():
         a1, b1 = _at_infinity(t1)
         a2, b2 = _at_infinity(t2)
@@ -188,7 +190,8 @@ def _perturb(t0: TF, direction: np.ndarray, scale: float) -> TF:
     """Multiply every free coefficient c by exp(scale * d_c) (signs and structure kept)."""
     num = np.array(t0.num, dtype=float)
     den = np.array(t0.den, dtype=float)
-    free = [("n", i) for i in range(num.size) if num[i] != 0.0] + [("d", i) for i in range(1, den.size) if den[i] != 0.0]
+    free = [("n", i) for i in range(num.size) if num[i] != 0.0]
+    free += [("d", i) for i in range(1, den.size) if den[i] != 0.0]
     for (kind, i), d in zip(free, direction):
         if kind == "n":
             num[i] *= np.exp(scale * d)

@@ -43,7 +43,8 @@ class ChannelSpec:
 
     ``name`` carries its unit as a suffix (``left_force_lb``, ``LHEE_z_mm``) for people reading a CSV;
     ``unit`` is the unit for programs.  ``low``/``high`` is the physically valid range (values outside are a
-    device fault), ``noise_sd_max`` the largest standard deviation ``device_check`` accepts at rest (``None``: not checked),
+    device fault), ``noise_sd_max`` the largest standard deviation ``device_check`` accepts at rest
+    (``None``: not checked),
     ``offset_max`` the largest absolute mean at rest after tare (``None``: not checked), and ``tareable``
     whether the channel's zero is set by taring at rest.
 

@@ -167,7 +167,8 @@ class RunContext(Protocol):
         """Run a long computation (a model fit) without stalling the control loop.
 
         RealClock: in a worker thread that hands the GIL to the loop whenever it wakes, so no tick waits for it;
-        SimClock: at once, so a simulated run stays deterministic.  Poll ``future.done()`` from ``step`` or ``phase_may_end``."""
+        SimClock: at once, so a simulated run stays deterministic.  Poll ``future.done()`` from ``step`` or
+        ``phase_may_end``."""
         ...
 
 

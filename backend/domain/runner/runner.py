@@ -12,7 +12,8 @@ at session time ``t = k / control_rate_hz``:
    most ``live_fps`` times per wall second.
 
 A phase due to end (duration, the protocol's ``end_phase``, or a person's advance) ends at the first tick at which
-the protocol's ``phase_may_end`` agrees; long computations (model fits) go to ``offload``, a worker thread under RealClock
+the protocol's ``phase_may_end`` agrees; long computations (model fits) go to ``offload``, a worker thread
+under RealClock
 (at the loop's own real-time priority, see ``_worker_priority``), so no tick waits for them.
 
 Patient limits: the protocol may declare them (``patient_limits()`` on its run, asked at the start and at

@@ -138,8 +138,9 @@ def test_helen_hayes_segments_connect_the_markers_present() -> None:
     segs = {(a[0], b[0], side) for a, b, side in sc.marker_segments(markers, sides)}
     idx = {n: float(i) for i, n in enumerate(names)}
     expected = {(idx["LASI"], idx["RASI"], None), (idx["LASI"], idx["SACR"], None), (idx["RASI"], idx["SACR"], None),
-                (idx["LASI"], idx["LKNE"], "left"), (idx["LKNE"], idx["LANK"], "left"), (idx["LANK"], idx["LHEE"], "left"),
-                (idx["LHEE"], idx["LTOE"], "left"), (idx["LANK"], idx["LTOE"], "left"), (idx["RASI"], idx["RKNE"], "right")}
+                (idx["LASI"], idx["LKNE"], "left"), (idx["LKNE"], idx["LANK"], "left"),
+                (idx["LANK"], idx["LHEE"], "left"), (idx["LHEE"], idx["LTOE"], "left"),
+                (idx["LANK"], idx["LTOE"], "left"), (idx["RASI"], idx["RKNE"], "right")}
     assert segs == expected
 
 
@@ -248,7 +249,8 @@ def test_apply_builds_the_nodes_and_updates_them_in_place(live_scene: sc.LiveSce
 
 STANDING = {"LASI": (0.05, 0.12, 0.95), "RASI": (0.05, -0.12, 0.95), "LPSI": (-0.1, 0.05, 1.0),
             "RPSI": (-0.1, -0.05, 1.0), "LKNE": (0.06, 0.1, 0.5), "RKNE": (0.06, -0.1, 0.5),
-            "LHEE": (-0.05, 0.1, 0.05), "RHEE": (-0.05, -0.1, 0.05), "LTOE": (0.15, 0.1, 0.0), "RTOE": (0.15, -0.1, 0.0)}
+            "LHEE": (-0.05, 0.1, 0.05), "RHEE": (-0.05, -0.1, 0.05),
+            "LTOE": (0.15, 0.1, 0.0), "RTOE": (0.15, -0.1, 0.0)}
 
 
 def _tracker(p: tuple[float, float, float], heading_rad: float) -> tuple[float, float, float]:

@@ -58,7 +58,8 @@ def test_oustaloup_cascade_matches_continuous_frequency_response() -> None:
         h *= (b0 + b1 / z + b2 / z ** 2) / (1 + a1 / z + a2 / z ** 2)
     cont = np.asarray(control.ss(oustaloup(0.32, 0.1, 1000.0, 4))(1j * w)).ravel()
     np.testing.assert_allclose(h, cont, rtol=0.03)
-    assert od.filter.dc_gain() == pytest.approx(abs(complex(control.ss(oustaloup(0.32, 0.1, 1000.0, 4))(0.0))), rel=1e-6)
+    dc = abs(complex(control.ss(oustaloup(0.32, 0.1, 1000.0, 4))(0.0)))
+    assert od.filter.dc_gain() == pytest.approx(dc, rel=1e-6)
 
 
 def test_gl_derivative_of_order_one_is_backward_difference() -> None:

@@ -85,7 +85,11 @@ def test_flat_phase_infeasible_for_every_lambda() -> None:
 def test_phase_slope_matches_finite_difference() -> None:
     kp, ki, lam = 37.46, 90.0, 0.68
     h = 1e-4
-    ph = lambda w: float(np.unwrap([np.angle(complex((kp + ki * (1j * w) ** -lam) * G / (1j * w * (TAU * 1j * w + 1))))])[0])  # noqa: E731
+
+    def ph(w: float) -> float:
+        loop = (kp + ki * (1j * w) ** -lam) * G / (1j * w * (TAU * 1j * w + 1))
+        return float(np.unwrap([np.angle(complex(loop))])[0])
+
     fd = (ph(100 + h) - ph(100 - h)) / (2 * h)
     assert fopi_phase_slope(100.0, kp, ki, lam, TAU) == pytest.approx(fd, rel=1e-5)
 

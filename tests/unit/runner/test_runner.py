@@ -259,7 +259,8 @@ def test_command_limits_clamp_and_rate_limit() -> None:
     for _ in range(20):
         out = sup.limit({"voltage_v": 100.0}, 0.001)
     assert out == {"voltage_v": 12.0}  # then the range
-    assert sup.limit({"voltage_v": float("nan")}, 0.001)["voltage_v"] == pytest.approx(11.0)  # NaN -> safe, rate-limited
+    # NaN -> safe, rate-limited
+    assert sup.limit({"voltage_v": float("nan")}, 0.001)["voltage_v"] == pytest.approx(11.0)
     with pytest.raises(ValueError):
         sup.limit({"nonexistent": 1.0}, 0.001)
 
