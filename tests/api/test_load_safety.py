@@ -23,6 +23,7 @@ from backend.core.security import token_hash
 from backend.core.settings import Settings
 from backend.storage.models import AuditEntry, AuthSession, SessionEvent
 from tests.conftest import PASSWORDS
+from tests.async_helpers import run_async
 
 
 def _checkouts(app) -> list[int]:  # noqa: ANN001
@@ -218,7 +219,7 @@ def test_admission_queue_bounded_and_timed_out_with_503() -> None:
         assert (await a)[0]["status"] == 200 and (await b)[0]["status"] == 200
         assert lim.active == 0 and lim.stats.rejected_full == 1 and lim.stats.rejected_timeout == 1
 
-    asyncio.run(scenario())
+    run_async(scenario)
 
 
 def test_session_creation_rate_limited_per_client_with_429(settings, patient_id) -> None:  # noqa: ANN001

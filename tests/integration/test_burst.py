@@ -5,7 +5,6 @@ answered 40-80 of its requests with 500, and the e-stop came after 59 s."""
 
 from __future__ import annotations
 
-import asyncio
 import threading
 import time
 from typing import Any
@@ -14,6 +13,7 @@ import httpx
 import pytest
 
 from bench._loadgen import ServerProcess, async_client, burst, request_mix
+from tests.async_helpers import run_async
 
 pytestmark = pytest.mark.slow
 
@@ -43,7 +43,7 @@ def test_burst_gets_real_answers_and_the_estop_acts_meanwhile() -> None:
 
         button = threading.Thread(target=press)
         button.start()
-        answers = asyncio.run(fire())
+        answers = run_async(fire)
         button.join(60)
 
         statuses = sorted({a.status for a in answers})

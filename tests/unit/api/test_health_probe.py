@@ -9,6 +9,7 @@ import pytest
 from sqlalchemy import create_engine
 
 from backend.api.routes import health
+from tests.async_helpers import run_async
 
 
 def _probe(monkeypatch: pytest.MonkeyPatch) -> tuple[health.DbProbe, list[str], threading.Event]:
@@ -46,7 +47,7 @@ def test_fresh_ping_is_the_answer_and_a_failure_shows_within_the_stale_window(mo
         return out
 
     try:
-        states = asyncio.run(scenario())
+        states = run_async(scenario)
     finally:
         probe.close()
     assert states[:5] == ["ok", "ok", "ok", "unavailable", "unavailable"]
