@@ -58,11 +58,7 @@ def _load_builtin() -> None:
     import importlib
 
     for mod in BUILTIN_MODULES:
-        try:
-            importlib.import_module(mod)
-        except ModuleNotFoundError as exc:  # a package not written yet must not break the others
-            if exc.name is None or not mod.startswith(exc.name):
-                raise
+        importlib.import_module(mod)  # a misspelt or broken simulator module fails loudly
 
 
 #: simulator modules that register presets on import

@@ -22,7 +22,9 @@ from backend.api.estop_journal import EstopJournal
 from backend.api.live import LiveHub
 from backend.api.load_control import AdmissionLimit, RateLimit, rate_rules
 from backend.api import security_headers
-from backend.api.routes import audit, auth, catalog, health, live, patients, safety, scene, sessions, users
+from backend.api.routes import (
+    audit, auth, catalog, design, gait, health, live, patients, safety, scene, sessions, users,
+)
 from backend.core.database import make_engine, make_session_factory
 from backend.core.settings import PROJECT_ROOT, Settings, get_settings
 from backend.domain.devices.registry import StationRegistry
@@ -149,9 +151,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.live_hub = hub
     app.state.scene = None
     errors.install(app)
-    for r in (health, auth, users, patients, catalog, sessions, safety, live, scene, audit):
+    for r in (health, auth, users, patients, catalog, sessions, safety, live, scene, audit, design, gait):
         app.include_router(r.router, prefix=API_PREFIX)
-    _include_optional(app)
     safety.install_fast_path(app, API_PREFIX)  # the e-stop ahead of every FastAPI dependency
     openapi.install(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
@@ -190,17 +191,3 @@ def _unqueued(path: str) -> bool:
 
 _UNQUEUED = frozenset({f"{API_PREFIX}/estop", f"{API_PREFIX}/health", "/health"})
 _COMPUTE = (f"{API_PREFIX}/design/", f"{API_PREFIX}/gait/analyze")
-
-
-def _include_optional(app: FastAPI) -> None:
-    """Routers of parts that may not be built yet (design, gait)."""
-    import importlib
-
-    for module in ("backend.api.routes.design", "backend.api.routes.gait"):
-        try:
-            mod = importlib.import_module(module)
-        except ModuleNotFoundError as exc:
-            if exc.name is not None and module.startswith(exc.name):
-                continue
-            raise
-        app.include_router(mod.router, prefix=API_PREFIX)

@@ -6,7 +6,7 @@ import importlib
 
 from backend.domain.protocols.base import ProtocolDefinition, ProtocolRegistry
 
-#: (module, class) of every protocol; a module that is not written yet is skipped
+#: (module, class) of every protocol; every one must import (a misspelt or broken module fails loudly)
 BUILTIN: tuple[tuple[str, str], ...] = (
     ("backend.domain.protocols.device_check", "DeviceCheck"),
     ("backend.domain.protocols.aba_gait", "AbaGait"),
@@ -18,15 +18,16 @@ BUILTIN: tuple[tuple[str, str], ...] = (
 )
 
 
-def default_registry() -> ProtocolRegistry:
+def default_registry(builtin: tuple[tuple[str, str], ...] = BUILTIN) -> ProtocolRegistry:
+    """Every built-in protocol.  A module that does not import, or lacks its class, raises: before, a module
+    not found was skipped, so a misspelt name silently removed a protocol from the product."""
     reg = ProtocolRegistry()
-    for module, cls in BUILTIN:
+    for module, cls in builtin:
+        mod = importlib.import_module(module)
         try:
-            mod = importlib.import_module(module)
-        except ModuleNotFoundError as exc:
-            if exc.name is not None and module.startswith(exc.name):
-                continue
-            raise
-        definition: ProtocolDefinition = getattr(mod, cls)()
+            factory = getattr(mod, cls)
+        except AttributeError:
+            raise ImportError(f"protocol module {module} has no class {cls}") from None
+        definition: ProtocolDefinition = factory()
         reg.register(definition)
     return reg
