@@ -214,11 +214,18 @@ class ProcessRunner:
         self._pending_events: list[tuple] = []
         #: the protocol's reason not to advance now, from the child's latest live frame (``advance_blocked``)
         self._advance_blocked: str | None = None
+        #: the phase that reason was computed in (a state document of the next phase can arrive before the next
+        #: live frame: the reason is then the previous phase's)
+        self._advance_blocked_phase: str | None = None
 
     # -- interface used by the session manager ---------------------------------------------------------
     def command(self, name: str, user_id: int | None = None, **data: Any) -> None:
         with self._lock:
             check(name, self.state)
+            if (name == "advance" and self._advance_blocked_phase is not None
+                    and self._advance_blocked_phase != self._phase):
+                # refuse rather than guess: within one live frame (<= 1/live_fps s) the child says whether it may
+                raise CommandRefused(name, self.state, f"phase {self._phase} has just started; try again in a moment")
             if name == "advance" and self._advance_blocked:
                 # the child's loop refuses it too (an event): this answers the caller with the reason (409)
                 raise CommandRefused(name, self.state, self._advance_blocked)
@@ -287,6 +294,7 @@ class ProcessRunner:
             self._phase_elapsed = doc.phase_elapsed_s
             self._phase_duration = doc.phase_duration_s
             self._advance_blocked = doc.live.advance_blocked
+            self._advance_blocked_phase = doc.phase
         elif isinstance(doc, RunStop):
             self.state = SessionState(doc.state)
             self.reason = doc.reason

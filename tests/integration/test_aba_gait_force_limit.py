@@ -173,7 +173,8 @@ def test_advance_into_b_is_409_with_the_reason_over_the_api(client, login) -> No
         phase = client.get(f"/api/v1/sessions/{sid}", headers=h).json()["phase"]
         if phase in ("tare", "A1") and phase not in seen:
             r = client.post(f"/api/v1/sessions/{sid}/advance", headers=h)
-            if r.status_code == 409:
+            # "has just started": the parent saw the new phase before the child's first live frame of it
+            if r.status_code == 409 and "has just started" not in r.json()["detail"]:
                 seen[phase] = r.json()["detail"]
         time.sleep(0.05)
     assert seen["A1"].startswith("phase B needs the gait detector's calibration: ")
