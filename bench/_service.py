@@ -27,16 +27,22 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def migrated_database(url: str, username: str = "bench", password: str = PASSWORD,
+                      role: str = "clinician") -> None:
+    """Migrate a fresh database at ``url`` and create one user in it (the benches' and live tests' start)."""
+    upgrade_to_head(url)
+    engine = make_engine(url)
+    with make_session_factory(engine)() as db:
+        db.add(User(username=username, password_hash=hash_password(password), role=role))
+        db.commit()
+    engine.dispose()
+
+
 class Service:
     def __init__(self, **settings: object) -> None:
         self.tmp = tempfile.TemporaryDirectory()
         url = f"sqlite:///{Path(self.tmp.name) / 'bench.db'}"
-        upgrade_to_head(url)
-        engine = make_engine(url)
-        with make_session_factory(engine)() as db:
-            db.add(User(username="bench", password_hash=hash_password(PASSWORD), role="clinician"))
-            db.commit()
-        engine.dispose()
+        migrated_database(url)
         self.port = free_port()
         self.settings = Settings(database_url=url, var_dir=Path(self.tmp.name), viser_enabled=False,
                                  login_max_failures=100, **settings)

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -29,6 +28,8 @@ import time
 from pathlib import Path
 
 import httpx
+
+from bench._service import free_port, migrated_database
 
 ROOT = Path(__file__).resolve().parents[1]
 TRIAL = ROOT / "tests" / "unit" / "analysis" / "data" / "gaitkit_parkinson_markers.csv"
@@ -127,10 +128,6 @@ def main() -> None:
     ap.add_argument("--parallel", type=int, default=4)
     args = ap.parse_args()
 
-    from backend.core.database import make_engine, make_session_factory
-    from backend.core.security import hash_password
-    from backend.storage.migrate import upgrade_to_head
-    from backend.storage.models import User
 
     first, again = startup_cost()
     print(f"sandbox worker start-up (spawn + imports, first job answered): {first:.2f} s; "
@@ -139,15 +136,8 @@ def main() -> None:
     content = big_csv(args.bytes)
     with tempfile.TemporaryDirectory() as tmp:
         url = f"sqlite:///{Path(tmp) / 'bench.db'}"
-        upgrade_to_head(url)
-        engine = make_engine(url)
-        with make_session_factory(engine)() as db:
-            db.add(User(username="bench", password_hash=hash_password(PASSWORD), role="clinician"))
-            db.commit()
-        engine.dispose()
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
+        migrated_database(url, "bench", PASSWORD)
+        port = free_port()
         proc = subprocess.Popen([sys.executable, "-c", SERVE, url, str(Path(tmp) / "var"), str(port)], cwd=ROOT)
         base = f"http://127.0.0.1:{port}/api/v1"
         try:

@@ -7,7 +7,6 @@ session ended ``interrupted`` at the next start) and the second never got an ans
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 import time
@@ -18,10 +17,8 @@ import httpx
 import numpy as np
 import pytest
 
-from backend.core.database import make_engine, make_session_factory
-from backend.core.security import hash_password
-from backend.storage.migrate import upgrade_to_head
-from backend.storage.models import User
+from bench._service import free_port, migrated_database
+
 
 ROOT = Path(__file__).resolve().parents[2]
 PASSWORD = "live-password-1"
@@ -35,12 +32,6 @@ uvicorn.run(create_app(s), host="127.0.0.1", port=int(sys.argv[3]), log_level="w
 #: (offset, byte) mutations of the C3D written by ``_c3d`` that made ezc3d 1.7.2 segfault (found by mutating
 #: every byte of the parameter section in a subprocess); the test checks that the one it uses still does
 CANDIDATES = [(525, 0xFF), (534, 0xFF), (550, 0x00), (587, 0x00), (617, 0x00), (1276, 0x80), (1299, 0xFF)]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Live:
@@ -62,13 +53,8 @@ class Live:
 def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
     tmp = tmp_path_factory.mktemp("live")
     url = f"sqlite:///{tmp / 'live.db'}"
-    upgrade_to_head(url)
-    engine = make_engine(url)
-    with make_session_factory(engine)() as db:
-        db.add(User(username="clin", password_hash=hash_password(PASSWORD), role="clinician"))
-        db.commit()
-    engine.dispose()
-    port = _free_port()
+    migrated_database(url, "clin", PASSWORD)
+    port = free_port()
     proc = subprocess.Popen([sys.executable, "-c", SERVE, url, str(tmp / "var"), str(port)], cwd=ROOT)
     svc = Live(proc, f"http://127.0.0.1:{port}/api/v1")
     try:
