@@ -4,6 +4,12 @@ Modelled on pymeasure's Procedure: a protocol declares its parameters (a pydanti
 units in field names) and its phases, and provides a :class:`ProtocolRun` whose hooks the runner calls.  The
 protocol never touches threads, clocks, files or the database: it sees samples and a :class:`RunContext`, and
 returns actuator commands.  ``on_stop`` is always called, whatever the reason the session ends.
+
+Results are a pure function of what was recorded: ``ProtocolDefinition.compute(record)`` (a
+:class:`~backend.domain.runner.record.RunRecord`) returns the protocol's :class:`ProtocolResults` model; the
+same function serves live completion and re-analysis of a stored session (``docs/adding_a_protocol.md``).
+Simulator-only hooks (a virtual therapist, a simulated person's true work rate) are reached through
+``RunContext.sim``, typed, and ``None`` on a real station.
 """
 
 from __future__ import annotations
@@ -13,11 +19,15 @@ import typing
 from abc import ABC, abstractmethod
 from concurrent.futures import Future
 from dataclasses import dataclass, field
-from typing import Any, Callable, ClassVar, Mapping, Protocol, Sequence, TypeVar
+from typing import TYPE_CHECKING, Any, Callable, ClassVar, Generic, Mapping, Protocol, Sequence, TypeVar
 
 from pydantic import BaseModel, ConfigDict, ValidationInfo, field_validator
 
-from backend.domain.devices.base import Sample, StationInfo, StreamSpec
+from backend.domain.devices.base import PatientLimit, Sample, StationInfo, StreamSpec
+from backend.domain.devices.sim_hooks import SimHooks
+
+if TYPE_CHECKING:
+    from backend.domain.runner.record import RunRecord
 
 T = TypeVar("T")
 
@@ -103,12 +113,33 @@ class ProtocolParams(FiniteModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
 
+P = TypeVar("P", bound=ProtocolParams)
+
+
+class ProtocolResults(BaseModel):
+    """Base of every protocol's results model (what ``ProtocolDefinition.compute`` returns).
+
+    Stored as its JSON (``model_dump(mode="json")``); NaN and infinities are not JSON, so a value that cannot be
+    computed is ``None``.  ``sim_truth`` is the clearly labelled block computed from what a simulated station
+    exposed (``None`` on a real station); ``partial`` marks a session that did not complete."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    partial: bool = False
+    sim_truth: dict[str, Any] | None = None
+
+
 @dataclass(frozen=True, slots=True)
 class Phase:
     """One phase.  ``duration_s = None`` means it ends only by a manual advance (or the protocol ending it).
 
     ``patient_view`` tells the patient display what to show: ``"target"`` (target and estimate),
     ``"phase"`` (phase name and guidance only), ``"relax"`` (hidden: the patient must not see feedback).
+    ``kind`` is what the phase does (``"tare"``, ``"rest"``, ``"walk"``, ``"passive"``, ``"active"``,
+    ``"prbs"``, ``"control"``, ...), ``role`` its place in the design (``"A1"``, ``"B"``, ``"A2"`` of an A-B-A
+    trial; ``None`` when it has none) and ``guide`` who or what guides it (``"therapist"``, ``"trainer"``,
+    ``"none"``; ``None``: not applicable).  They are stored with the start document, so that results read the
+    phases that ran from the record rather than from today's code.
     """
 
     name: str
@@ -116,6 +147,9 @@ class Phase:
     duration_s: float | None
     patient_view: str = "phase"
     manual_advance: bool = True
+    kind: str = "work"
+    role: str | None = None
+    guide: str | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,7 +169,11 @@ class RunContext(Protocol):
     phase_elapsed_s: float
     patient: Mapping[str, Any]
     seed: int
-    station: Any  # the station object: sim-specific hooks (e.g. show_target) are looked up with getattr
+    #: TODO(issue 12): removed once every protocol reaches the simulator through ``sim`` (no getattr on it)
+    station: Any
+    #: the simulated station's hooks (a virtual therapist, the simulated person's truth), typed; ``None`` on a
+    #: real station, so a protocol says plainly what it does without them
+    sim: SimHooks | None
 
     def record(self, stream: str, t_s: float, values: Mapping[str, float]) -> None: ...
 
@@ -173,7 +211,10 @@ class RunContext(Protocol):
 
 
 class ProtocolRun:
-    """One run of a protocol.  Override what you need; the defaults do nothing."""
+    """One run of a protocol.  Override what you need; the defaults do nothing.
+
+    ``results`` is the old way to give results (from the run's in-memory copies); a protocol that implements
+    ``ProtocolDefinition.compute`` does not override it."""
 
     #: the base (fastest) control rate; streams are read and commands written at this rate
     control_rate_hz: float = 100.0
@@ -188,6 +229,15 @@ class ProtocolRun:
     def on_start(self, ctx: RunContext) -> None: ...
 
     def on_phase_start(self, phase: Phase, ctx: RunContext) -> None: ...
+
+    def patient_limits(self) -> Sequence[PatientLimit]:
+        """What the actuators may exert on this patient (the supervisor's force governor applies them to every
+        command); asked at the start and at every phase start.  Default: none beyond the devices' ceilings."""
+        return ()
+
+    def advance_refusal(self, phase: Phase, next_phase: Phase | None, ctx: RunContext) -> str | None:
+        """Why a person's "next phase" must be refused now (the API answers 409 with it), or None."""
+        return None
 
     def phase_may_end(self, phase: Phase, ctx: RunContext) -> bool:
         """Asked every tick once the phase is due to end (duration reached, ``end_phase``, or advanced by a
@@ -210,15 +260,20 @@ class ProtocolRun:
         return {}
 
 
-class ProtocolDefinition(ABC):
-    """A protocol kind.  Subclasses set the class attributes and implement ``phases`` and ``create_run``."""
+class ProtocolDefinition(ABC, Generic[P]):
+    """A protocol kind, generic over its params model ``P``.  Subclasses set the class attributes and implement
+    ``phases``, ``create_run`` and (new protocols) ``compute``."""
 
     id: ClassVar[str]
     title: ClassVar[str]
     description: ClassVar[str] = ""
     #: station kinds this protocol can run on (``None``: any)
     stations: ClassVar[tuple[str, ...] | None] = None
-    Params: ClassVar[type[ProtocolParams]]
+    Params: type[P]
+    #: the results model ``compute`` returns (``None``: the protocol still gives results from its run)
+    Results: ClassVar[type[ProtocolResults] | None] = None
+    #: version of the analysis; a re-analysis stores it with the new results version
+    analysis_version: ClassVar[int] = 1
 
     @property
     def clinician_only_params(self) -> tuple[str, ...]:
@@ -228,19 +283,25 @@ class ProtocolDefinition(ABC):
         return safety_fields(self.Params)
 
     @abstractmethod
-    def phases(self, params: ProtocolParams) -> list[Phase]:
+    def phases(self, params: P) -> list[Phase]:
         """The phases of a run with these parameters, in order."""
 
     @abstractmethod
-    def create_run(self, params: ProtocolParams, station: StationInfo, patient: Mapping[str, Any]) -> ProtocolRun:
+    def create_run(self, params: P, station: StationInfo, patient: Mapping[str, Any]) -> ProtocolRun:
         """A fresh run object for one session."""
 
-    def check_patient(self, params: ProtocolParams, patient: Mapping[str, Any]) -> None:  # noqa: B027 - optional
+    def compute(self, record: "RunRecord") -> ProtocolResults | None:
+        """The results of a recorded run: a pure function of ``record`` (same record, same results, bit for
+        bit), used at live completion and by re-analysis.  ``None``: this protocol still gives its results from
+        its run (``ProtocolRun.results``) and cannot be re-analysed."""
+        return None
+
+    def check_patient(self, params: P, patient: Mapping[str, Any]) -> None:
         """Raise ValueError when the patient record lacks what this protocol needs (checked at creation).
 
         An optional hook, not abstract: by default every patient record is accepted."""
 
-    def parse_params(self, raw: Mapping[str, Any] | None) -> ProtocolParams:
+    def parse_params(self, raw: Mapping[str, Any] | None) -> P:
         return self.Params.model_validate(dict(raw or {}))
 
     def params_schema(self) -> dict[str, Any]:
@@ -254,19 +315,19 @@ class ProtocolDefinition(ABC):
 
 @dataclass
 class ProtocolRegistry:
-    protocols: dict[str, ProtocolDefinition] = field(default_factory=dict)
+    protocols: dict[str, ProtocolDefinition[Any]] = field(default_factory=dict)
 
-    def register(self, definition: ProtocolDefinition) -> ProtocolDefinition:
+    def register(self, definition: ProtocolDefinition[Any]) -> ProtocolDefinition[Any]:
         if definition.id in self.protocols:
             raise ValueError(f"protocol {definition.id!r} registered twice")
         self.protocols[definition.id] = definition
         return definition
 
-    def get(self, protocol_id: str) -> ProtocolDefinition:
+    def get(self, protocol_id: str) -> ProtocolDefinition[Any]:
         try:
             return self.protocols[protocol_id]
         except KeyError:
             raise KeyError(f"unknown protocol {protocol_id!r}") from None
 
-    def all(self) -> list[ProtocolDefinition]:
+    def all(self) -> list[ProtocolDefinition[Any]]:
         return [self.protocols[k] for k in sorted(self.protocols)]

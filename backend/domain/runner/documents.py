@@ -63,11 +63,24 @@ def channels_message(session_id: int, channels: Iterable[ChannelInfo]) -> dict[s
 
 @dataclass(frozen=True, slots=True)
 class RunStart:
+    """The start document: what the run is, as stored with the session (``sessions.start_doc``) and read back
+    by re-analysis: the planned phases, every channel's descriptor, the control rate, the validated parameters,
+    the patient record as it was at the start, the station and the seed."""
+
     session_id: int
     protocol: str
     phases: list[dict[str, Any]]
     channels: list[ChannelInfo]
     control_rate_hz: float
+    params: dict[str, Any] = field(default_factory=dict)
+    patient: dict[str, Any] = field(default_factory=dict)
+    station: str = ""
+    seed: int = 0
+
+    def stored(self) -> dict[str, Any]:
+        """The JSON kept with the session (channels are stored in their own table)."""
+        return {"protocol": self.protocol, "phases": self.phases, "control_rate_hz": self.control_rate_hz,
+                "params": self.params, "patient": self.patient, "station": self.station, "seed": self.seed}
 
 
 @dataclass(frozen=True, slots=True)
@@ -186,11 +199,15 @@ class LiveDoc:
 
 @dataclass(frozen=True, slots=True)
 class RunStop:
+    """The stop document: the final state and the results (``sim_truth``: what a simulated station exposed
+    about itself at the end, stored with the session so that re-analysis sees it too)."""
+
     session_id: int
     state: str
     reason: str | None
     t_s: float
     results: dict[str, Any]
+    sim_truth: dict[str, Any] | None = None
 
 
 Document = Union[RunStart, Chunk, EventDoc, StateDoc, LiveDoc, RunStop]

@@ -42,6 +42,7 @@ from dataclasses import asdict
 from typing import Any, Callable, Mapping, Sequence, TypeVar
 
 from backend.domain.devices.base import DeviceError, Station, StreamSpec
+from backend.domain.devices.sim_hooks import SimHooks, station_sim
 from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolParams, ProtocolRun, Task
 from backend.domain.runner.clocks import Clock
 from backend.domain.runner.documents import (
@@ -59,6 +60,7 @@ from backend.domain.runner.documents import (
 from backend.domain.runner.force_governor import admitted_channels
 from backend.domain.runner.lifecycle import LifecycleError, SessionState, check
 from backend.domain.runner.loop_guard import loop_ended, loop_thread, offloaded
+from backend.domain.runner.record import RecordBuilder, RunRecord, json_roundtrip
 from backend.domain.runner.supervisor import Fault, SafetySupervisor
 from backend.domain.runner.timing import loop_timing
 
@@ -153,7 +155,7 @@ class SessionRunner:
         self,
         *,
         session_id: int,
-        definition: ProtocolDefinition,
+        definition: ProtocolDefinition[Any],
         params: ProtocolParams,
         station: Station,
         clock: Clock,
@@ -176,7 +178,14 @@ class SessionRunner:
         self.clock = clock
         self.patient: Mapping[str, Any] = dict(patient or {})
         self.seed = seed
-        self.subscribers = list(subscribers)
+        #: the simulated station's hooks (RunContext.sim); None on a real station
+        self.sim: SimHooks | None = station_sim(station)
+        #: the run's record as it is being made (what ``definition.compute`` reads at the end)
+        self.recording = RecordBuilder(session_id, params.model_dump(mode="json"), dict(self.patient),
+                                       station.info.name, seed)
+        #: the finished run's record (set when the session ends)
+        self.record_data: RunRecord | None = None
+        self.subscribers: list[Subscriber] = [self.recording, *subscribers]
         self.phases: list[Phase] = definition.phases(params)
         if not self.phases:
             raise ValueError("a protocol needs at least one phase")
@@ -409,6 +418,10 @@ class SessionRunner:
                 [asdict(p) for p in self.phases],
                 channels,
                 self.control_rate_hz,
+                params=json_roundtrip(self.params.model_dump(mode="json")),
+                patient=json_roundtrip(dict(self.patient)),
+                station=self.station.info.name,
+                seed=self.seed,
             )
         )
         self.clock.start()
@@ -565,9 +578,7 @@ class SessionRunner:
     def _declare_patient_limits(self) -> None:
         """Hand the protocol's patient limits to the supervisor's force governor (an event when they
         change)."""
-        declared = getattr(self.run, "patient_limits", None)
-        if callable(declared):
-            self.supervisor.declare_patient_limits(declared())
+        self.supervisor.declare_patient_limits(list(self.run.patient_limits()))
         gov = self.supervisor.governor
         if not gov.governed:
             return
@@ -580,11 +591,10 @@ class SessionRunner:
 
     def _advance_refusal(self) -> str | None:
         """The protocol's reason not to advance now (``advance_refusal`` on its run), or None."""
-        hook = getattr(self.run, "advance_refusal", None)
-        if not callable(hook) or self.phase_index >= len(self.phases):
+        if self.phase_index >= len(self.phases):
             return None
         nxt = self.phases[self.phase_index + 1] if self.phase_index + 1 < len(self.phases) else None
-        return hook(self.phases[self.phase_index], nxt, self)
+        return self.run.advance_refusal(self.phases[self.phase_index], nxt, self)
 
     def _governor_tick(self, t: float, buf: _StreamBuffer) -> None:
         """Record what the governor let through this tick; open and close its engagements (events, alarm)."""
@@ -651,7 +661,7 @@ class SessionRunner:
         phase = self.phases[self.phase_index]
         self.run.on_phase_end(phase, self)
         self.event("phase", f"phase {phase.name} ended: {reason}",
-                   {"phase": phase.name, "elapsed_s": self.phase_elapsed_s}, user_id=user_id)
+                   {"phase": phase.name, "elapsed_s": self.phase_elapsed_s, "reason": reason}, user_id=user_id)
         if self.phase_index + 1 >= len(self.phases):
             self._safe_quietly()
             self._finish(SessionState.COMPLETED, None)
@@ -681,8 +691,11 @@ class SessionRunner:
             self.run.on_stop(self, state.value)
         except Exception:
             log.exception("protocol on_stop failed")
+        self._flush()  # every sample into the record before it is built
+        sim_truth: dict[str, Any] | None = None
         try:
-            results = self.run.results(self)
+            sim_truth = self.sim.truth() if self.sim is not None else None
+            results = self._results(state, sim_truth)
             if state != SessionState.COMPLETED:
                 results = {**results, "partial": True}
         except Exception as exc:
@@ -699,7 +712,17 @@ class SessionRunner:
             self.station.stop()
         except Exception:
             log.exception("station.stop() failed")
-        self._emit(RunStop(self.session_id, state.value, self.reason, self.t_s, results))
+        self._emit(RunStop(self.session_id, state.value, self.reason, self.t_s, results,
+                           json_roundtrip(sim_truth) if sim_truth is not None else None))
+
+    def _results(self, state: SessionState, sim_truth: dict[str, Any] | None) -> dict[str, Any]:
+        """``definition.compute(record)`` of the run's record (the same function re-analysis calls on the stored
+        record), or, for a protocol that has none yet, its run's ``results``."""
+        self.record_data = self.recording.build(state.value, self.reason, self.t_s, sim_truth)
+        computed = self.definition.compute(self.record_data)
+        if computed is None:
+            return self.run.results(self)
+        return computed.model_dump(mode="json")
 
     def _safe_quietly(self) -> None:
         try:
