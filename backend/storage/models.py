@@ -123,6 +123,12 @@ class TrainingSession(Base):
     ended_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     #: simulated/session time reached (s since start) as last recorded
     elapsed_s: Mapped[float] = mapped_column(Float, default=0.0)
+    #: the start document as the run emitted it (``RunStart.stored()``: planned phases, control rate, validated
+    #: parameters, patient record at the start, station, seed): the phases that ran are read from here, not
+    #: recomputed from today's code, and re-analysis rebuilds the record from it; NULL before revision 0003
+    start_doc: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    #: what a simulated station exposed about itself at the end (``RunStop.sim_truth``); NULL on a real station
+    sim_truth: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
 
     patient: Mapped[Patient] = relationship()
 
@@ -143,10 +149,31 @@ class SessionEvent(Base):
 
 
 class SessionResult(Base):
+    """The session's current results (the newest of :class:`SessionResultVersion`; ``version`` says which)."""
+
     __tablename__ = "session_results"
 
     session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"), primary_key=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    data: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    version: Mapped[int] = mapped_column(Integer, default=1, server_default="1")
+
+
+class SessionResultVersion(Base):
+    """Every results version of a session: 1 is what the run gave at its end, each re-analysis adds the next
+    (the old ones are kept).  ``analysis_version`` is the protocol's analysis version and ``record_format`` the
+    record layout the results were computed from (NULL: results of a protocol's run, not of ``compute``)."""
+
+    __tablename__ = "session_result_versions"
+
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"), primary_key=True)
+    version: Mapped[int] = mapped_column(Integer, primary_key=True)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    #: who asked for it (NULL: the run itself)
+    created_by: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"), nullable=True)
+    analysis_version: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    record_format: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    reason: Mapped[str] = mapped_column(Text, default="")
     data: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
 
 
