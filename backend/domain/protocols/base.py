@@ -27,6 +27,7 @@ from backend.domain.devices.base import PatientLimit, Sample, StationInfo, Strea
 from backend.domain.devices.sim_hooks import SimHooks
 
 if TYPE_CHECKING:
+    from backend.domain.runner.components import Components, ControlLaw
     from backend.domain.runner.record import RunRecord
 
 T = TypeVar("T")
@@ -201,6 +202,25 @@ class RunContext(Protocol):
 
     def set_live(self, key: str, value: Any) -> None: ...
 
+    def engage(self, controller: str, law: "ControlLaw") -> None:
+        """Engage ``law`` in the controller slot ``controller`` (declared in ``components()``): the runner steps
+        it from the next tick on, writes its claimed actuators and records its terms."""
+        ...
+
+    def disengage(self, controller: str) -> None:
+        """Take the law out of its slot: its actuators get their safe value from the next tick on."""
+        ...
+
+    def estimate(self, name: str) -> Mapping[str, float]:
+        """The newest output of the estimator ``name`` (empty before its first)."""
+        ...
+
+    def design(self, name: str, fn: Callable[..., T], *args: Any, needed_by: str | None = None) -> "Future[T]":
+        """A design or fit step: ``fn(*args)`` off the loop thread (as :meth:`offload`), recorded as a ``design``
+        event with its duration.  ``needed_by``: the phase that needs the result; the phase before it does not
+        end until the step is done (a step that takes too long faults the session)."""
+        ...
+
     def offload(self, fn: Callable[..., T], *args: Any) -> "Future[T]":
         """Run a long computation (a model fit) without stalling the control loop.
 
@@ -222,6 +242,13 @@ class ProtocolRun:
     def derived_streams(self) -> Sequence[StreamSpec]:
         """Channels the protocol records itself (estimates, references, controller terms)."""
         return ()
+
+    def components(self) -> "Components":
+        """The controllers (with the actuators they claim), estimators and suspenders the runner owns for this
+        run (``backend.domain.runner.components``).  Default: none."""
+        from backend.domain.runner.components import Components
+
+        return Components()
 
     def tasks(self) -> Sequence[Task]:
         return ()

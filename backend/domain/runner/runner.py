@@ -41,10 +41,11 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict
 from typing import Any, Callable, Mapping, Sequence, TypeVar
 
-from backend.domain.devices.base import DeviceError, Station, StreamSpec
+from backend.domain.devices.base import DeviceError, Sample, Station, StreamSpec
 from backend.domain.devices.sim_hooks import SimHooks, station_sim
 from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolParams, ProtocolRun, Task
 from backend.domain.runner.clocks import Clock
+from backend.domain.runner.components import ControlLaw, ControllerSlot, EstimatorSlot, Suspender, check_claims
 from backend.domain.runner.documents import (
     ChannelInfo,
     Chunk,
@@ -83,6 +84,8 @@ GOVERNOR_ENGAGED = 0.999
 GOVERNOR_RELEASE_S = 1.0
 #: a new engagement raises an alarm if the last alarm for that actuator is older than this (else an event)
 GOVERNOR_ALARM_EVERY_S = 30.0
+#: a design step (``ctx.design``) that holds its phase longer than this (session time) faults the session
+DESIGN_TIMEOUT_S = 60.0
 
 
 class StationLatched(Exception):
@@ -222,7 +225,26 @@ class SessionRunner:
         self._alarms: list[dict[str, Any]] = []
         self._tasks: list[tuple[int, Task]] = self._schedule(self.run.tasks())
 
-        streams = list(station.info.streams) + list(self.run.derived_streams())
+        # runner-owned components (components.py): claims checked here, i.e. when the session is created
+        self.components = self.run.components()
+        check_claims(self.components, station.info)
+        self._slots: list[tuple[int, ControllerSlot]] = [
+            (self._every(f"controller {c.name}", c.rate_hz or self.control_rate_hz), c)
+            for c in self.components.controllers]
+        self._claimed: dict[str, str] = {a: c.name for c in self.components.controllers for a in c.actuators}
+        self._laws: dict[str, ControlLaw] = {}
+        self._law_out: dict[str, dict[str, float]] = {}
+        self._estimators: tuple[EstimatorSlot, ...] = self.components.estimators
+        self._estimates: dict[str, Mapping[str, float]] = {}
+        self._suspenders: tuple[Suspender, ...] = self.components.suspenders
+        self._suspender_channels = {s.name: s.signal.split(".", 1) for s in self._suspenders}
+        #: who paused the session: "person" (a command) or "suspender" (auto-resume allowed); None: not paused
+        self._paused_by: str | None = None
+        #: design steps: phase name -> [(step name, future, session time it started)]
+        self._designs: dict[str, list[tuple[str, Future[Any], float]]] = {}
+
+        streams = (list(station.info.streams) + list(self.run.derived_streams())
+                   + self.components.streams(self.control_rate_hz))
         if station.info.actuators:
             from backend.domain.devices.base import ChannelSpec
 
@@ -251,16 +273,15 @@ class SessionRunner:
 
     # -- scheduling ------------------------------------------------------------------------------------
     def _schedule(self, tasks: Sequence[Task]) -> list[tuple[int, Task]]:
-        out = []
-        for task in tasks:
-            ratio = self.control_rate_hz / task.rate_hz
-            every = round(ratio)
-            if every < 1 or abs(ratio - every) > 1e-9 * ratio:
-                raise ValueError(
-                    f"task {task.name} at {task.rate_hz} Hz does not divide the control rate {self.control_rate_hz} Hz"
-                )
-            out.append((every, task))
-        return out
+        return [(self._every(f"task {task.name}", task.rate_hz), task) for task in tasks]
+
+    def _every(self, what: str, rate_hz: float) -> int:
+        """Ticks between two runs of something at ``rate_hz`` (which must divide the control rate)."""
+        ratio = self.control_rate_hz / rate_hz
+        every = round(ratio)
+        if every < 1 or abs(ratio - every) > 1e-9 * ratio:
+            raise ValueError(f"{what} at {rate_hz} Hz does not divide the control rate {self.control_rate_hz} Hz")
+        return every
 
     # -- properties ------------------------------------------------------------------------------------
     @property
@@ -351,6 +372,40 @@ class SessionRunner:
 
     def set_live(self, key: str, value: Any) -> None:
         self._live[key] = value
+
+    def engage(self, controller: str, law: ControlLaw) -> None:
+        if controller not in {c.name for _, c in self._slots}:
+            raise KeyError(f"no controller slot {controller!r} (declared: {[c.name for _, c in self._slots]})")
+        self._laws[controller] = law
+        self._law_out.pop(controller, None)
+        self.event("controller", f"controller {controller} engaged", {"controller": controller})
+
+    def disengage(self, controller: str) -> None:
+        if self._laws.pop(controller, None) is not None:
+            self._law_out.pop(controller, None)
+            self.event("controller", f"controller {controller} disengaged", {"controller": controller})
+
+    def estimate(self, name: str) -> Mapping[str, float]:
+        return self._estimates.get(name, {})
+
+    def design(self, name: str, fn: Callable[..., T], *args: Any, needed_by: str | None = None) -> "Future[T]":
+        """See ``RunContext.design``: offloaded; the phase before ``needed_by`` waits for it."""
+        if needed_by is not None and needed_by not in {p.name for p in self.phases}:
+            raise KeyError(f"design {name}: no phase {needed_by!r}")
+        t0_wall = time.monotonic()
+        fut = self.offload(fn, *args)
+        t0 = self.t_s
+
+        def done(f: "Future[T]") -> None:
+            ok = f.exception() is None
+            self._commands.put(("_design_done", None, {"name": name, "ok": ok, "t0_s": t0,
+                                                       "wall_s": time.monotonic() - t0_wall,
+                                                       "error": None if ok else str(f.exception())}))
+
+        fut.add_done_callback(done)
+        if needed_by is not None:
+            self._designs.setdefault(needed_by, []).append((name, fut, t0))
+        return fut
 
     def offload(self, fn: Callable[..., T], *args: Any) -> "Future[T]":
         """RealClock: run ``fn`` in this session's worker thread (see :func:`_worker_priority`);
@@ -479,6 +534,8 @@ class SessionRunner:
                 if buf is not None:
                     buf.add(smp.t_s, smp.values)
             sup.observe(samples, t)
+            if self._suspenders:
+                self._watch_suspenders(t, samples)
             fault = sup.fault
             if fault is not None:
                 self._safe_quietly()
@@ -490,7 +547,14 @@ class SessionRunner:
                 break
             if self.state == SessionState.RUNNING:
                 try:
+                    for est in self._estimators:
+                        out = est.estimator.update(t, samples)
+                        if out:
+                            self._estimates[est.name] = out
+                            self._buffers[est.stream.name].add(t, out)
                     commands = run.step(t, samples, self)
+                    if self._slots:
+                        commands = self._step_controllers(k, t, commands)
                     for every, task in self._tasks:
                         if k % every == 0:
                             task.run(t, self)
@@ -529,6 +593,68 @@ class SessionRunner:
                     buf.take_live()
         self._flush()
 
+    def _step_controllers(self, k: int, t: float, commands: Mapping[str, float]) -> dict[str, float]:
+        """The protocol's commands for unclaimed actuators plus each slot's (its law's, held between its steps;
+        the safe value while none is engaged)."""
+        taken = [a for a in commands if a in self._claimed]
+        if taken:
+            raise RuntimeError(f"the protocol wrote {taken}, claimed by controller(s) "
+                               f"{sorted({self._claimed[a] for a in taken})}")
+        out = dict(commands)
+        for every, slot in self._slots:
+            law = self._laws.get(slot.name)
+            if law is None:
+                for a in slot.actuators:
+                    out[a] = self.station.info.actuator(a).safe_value
+                continue
+            if k % every == 0 or slot.name not in self._law_out:
+                res = law.step(t)
+                extra = [a for a in res.commands if a not in slot.actuators]
+                if extra:
+                    raise RuntimeError(f"controller {slot.name} wrote {extra}, which it did not claim")
+                self._law_out[slot.name] = dict(res.commands)
+                if slot.terms:
+                    self._buffers[slot.stream].add(t, res.terms)
+            out.update(self._law_out[slot.name])
+        return out
+
+    def _watch_suspenders(self, t: float, samples: Sequence[Sample]) -> None:
+        """Feed each suspender its signal; pause when one trips, resume when the last clears (auto_resume)."""
+        for smp in samples:
+            for sus in self._suspenders:
+                stream, channel = self._suspender_channels[sus.name]
+                if smp.stream != stream or channel not in smp.values:
+                    continue
+                what = sus.observe(smp.t_s, smp.values[channel])
+                if what == "trip":
+                    msg = sus.message or f"suspended: {sus.signal} = {sus.value:g} {sus.unit}"
+                    self.event("suspender", msg, {"suspender": sus.name, "value": sus.value, "tripped": True})
+                    if self.state == SessionState.RUNNING:
+                        self.alarm("high", "suspended", msg)
+                        self._commands.put(("pause", None, {"reason": msg, "suspender": sus.name}))
+                elif what == "clear":
+                    self.event("suspender", f"{sus.name} cleared: {sus.signal} = {sus.value:g} {sus.unit}",
+                               {"suspender": sus.name, "value": sus.value, "tripped": False})
+                    if sus.auto_resume and not any(s.tripped for s in self._suspenders) \
+                            and self.state == SessionState.PAUSED and self._paused_by == "suspender":
+                        self._commands.put(("resume", None, {"reason": f"{sus.name} cleared",
+                                                             "suspender": sus.name}))
+
+    def _designs_pending(self) -> str | None:
+        """Why the current phase may not end yet: a design step the next phase needs is not done (None: none)."""
+        if self.phase_index + 1 >= len(self.phases):
+            return None
+        waiting = self._designs.get(self.phases[self.phase_index + 1].name, [])
+        for name, fut, t0 in waiting:
+            if not fut.done():
+                if self.t_s - t0 > DESIGN_TIMEOUT_S:
+                    self.fault(f"design {name} not done after {DESIGN_TIMEOUT_S:g} s")
+                return name
+            if fut.exception() is not None:
+                self.fault(f"design {name} failed: {fut.exception()}")
+                return name
+        return None
+
     def _handle_commands(self) -> bool:
         """Apply queued commands; True when the session has ended."""
         if self._estop.is_set():
@@ -540,6 +666,12 @@ class SessionRunner:
                 name, user, data = self._commands.get_nowait()
             except queue.Empty:
                 return False
+            if name == "_design_done":  # a design step finished (its future's callback, any thread)
+                took = f" in {data['wall_s']:.3f} s" if self.clock.realtime else ""
+                msg = f"design {data['name']} done{took}" if data["ok"] else \
+                    f"design {data['name']} failed: {data['error']}"
+                self.event("design", msg, {k: v for k, v in data.items() if k != "wall_s" or self.clock.realtime})
+                continue
             try:
                 check(name, self.state)
             except LifecycleError:
@@ -547,9 +679,13 @@ class SessionRunner:
             self.event("command", name, data, user_id=user)
             if name == "pause":
                 self._safe_quietly()
+                self._paused_by = "suspender" if data.get("suspender") else "person"
                 self._set_state(SessionState.PAUSED, None, user)
                 self.run.on_pause(self)
             elif name == "resume":
+                if data.get("suspender") and self._paused_by != "suspender":
+                    continue  # a person paused meanwhile: a person resumes
+                self._paused_by = None
                 self._set_state(SessionState.RUNNING, None, user)
                 self.run.on_resume(self)
             elif name == "advance":
@@ -650,7 +786,7 @@ class SessionRunner:
         """End the pending phase if the protocol lets it; False when that ended the session."""
         assert self._pending_end is not None
         phase = self.phases[self.phase_index]
-        if not self.run.phase_may_end(phase, self):
+        if self._designs_pending() is not None or not self.run.phase_may_end(phase, self):
             return True
         reason, user = self._pending_end
         self._pending_end = None
