@@ -11,6 +11,9 @@ parts is an error, so that every sample and command has one owner), and dispatch
 - ``safe`` and ``stop`` reach every part even if one raises (the first error is re-raised afterwards);
 - ``inject_fault(stream, kind)`` and ``clear_fault(stream)`` go to the part owning the stream;
 - ``truth()`` is ``{part name: part.truth()}`` for the parts that have one;
+- ``sim`` (the typed hooks a protocol reaches as ``RunContext.sim``, ``backend.domain.devices.sim_hooks``) merges
+  the parts' own ``sim``: ``truth()`` and ``truth_now()`` are keyed by part name, the therapist and ``rest`` are
+  the one part's that has them (``None`` when no part is simulated: a composite of real devices);
 - any other attribute (``show_target``, ``set_walking``, ...) is looked up on the parts: if exactly one part
   has it, that part's attribute is returned; if several do, an ``AttributeError`` names them (use
   ``part(name)``).
@@ -22,6 +25,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from backend.domain.devices.base import Sample, Station, StationInfo
+from backend.domain.devices.sim_hooks import SimHooks, station_sim
 
 
 class CompositeStation:
@@ -48,6 +52,7 @@ class CompositeStation:
                 self._actuator_owner[a.name] = p
                 actuators.append(a)
         self.info = StationInfo(name=name, title=title, streams=tuple(streams), actuators=tuple(actuators))
+        self.sim: SimHooks | None = _merged_sim(self.parts)
 
     def part(self, name: str) -> Station:
         for p in self.parts:
@@ -117,3 +122,24 @@ class CompositeStation:
         raise AttributeError(
             f"{name!r} is offered by several parts ({[p.info.name for p in owners]}): use .part(name).{name}"
         )
+
+
+def _merged_sim(parts: Sequence[Station]) -> SimHooks | None:
+    """The parts' :class:`SimHooks` merged (see the module docstring); None when no part has any."""
+    sims = {p.info.name: sim for p in parts if (sim := station_sim(p)) is not None}
+    if not sims:
+        return None
+    therapists = [s.therapist for s in sims.values() if s.therapist is not None]
+    rests = [s.rest for s in sims.values() if s.rest is not None]
+    nows = {name: s.truth_now for name, s in sims.items() if s.truth_now is not None}
+    if len(therapists) > 1 or len(rests) > 1:
+        raise ValueError("two parts of a composite station simulate a therapist or a rest")
+
+    def truth() -> dict[str, Any]:
+        return {name: s.truth() for name, s in sims.items()}
+
+    def truth_now() -> dict[str, Any]:
+        return {name: fn() for name, fn in nows.items()}
+
+    return SimHooks(truth=truth, truth_now=truth_now if nows else None,
+                    therapist=therapists[0] if therapists else None, rest=rests[0] if rests else None)

@@ -28,6 +28,7 @@ from backend.domain.devices.registry import StationRegistry, StationUnavailable
 from backend.domain.protocols.base import ProtocolRegistry
 from backend.domain.runner.clocks import RealClock, SimClock
 from backend.domain.runner.documents import Document, RunStop, Subscriber
+from backend.domain.runner.components import check_claims
 from backend.domain.runner.lifecycle import LifecycleError, SessionState
 from backend.domain.runner.runner import SessionRunner
 from backend.services.process_runner import ProcessRunner
@@ -168,7 +169,8 @@ class SessionManager:
 
         station = sim_presets.get(preset_id).make_station(seed, dict(patient))
         try:
-            definition.create_run(params, station.info, patient)
+            run = definition.create_run(params, station.info, patient)
+            check_claims(run.components(), station.info)  # two claims on one actuator: refused at creation
         except ValidationError:
             raise
         except ValueError as exc:
