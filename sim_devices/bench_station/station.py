@@ -16,6 +16,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from backend.domain.devices.base import AXES, ChannelSpec, Sample, StationInfo, StreamSpec, marker_side
+from backend.domain.devices.sim_hooks import SimHooks
 from sim_devices.stream_timing import StreamTiming
 
 LOAD_CELL_FULL_SCALE_LB = 50.0
@@ -77,6 +78,8 @@ class BenchStation:
         self._stuck: dict[str, Mapping[str, float]] = {}
         self._lock = threading.Lock()
         self.safe_calls = 0
+        #: what the simulator exposes about itself (RunContext.sim): its true tare offsets, noise and dropouts
+        self.sim = SimHooks(truth=self.truth)
 
     # -- Station -------------------------------------------------------------------------------------
     def start(self, t_s: float) -> None:
