@@ -3,22 +3,27 @@
 Phases: ``tare`` (mean of every tareable channel at rest becomes its zero), ``stream`` (N seconds).  Per channel the
 results give the achieved rate, dropouts (expected minus received samples, and gaps inside received samples),
 noise (SD), offset (mean after tare for tareable channels, mean otherwise) and pass/fail with the reasons.
-Statistics are accumulated sample by sample with Welford's algorithm (no buffering of the signal).
+
+The results are a pure function of the record (:meth:`DeviceCheck.compute`), so a stored check can be re-analysed:
+the run tares live (the ``tared`` stream) and records the specification it is judged against (a ``setting`` event
+as the tare starts); ``compute`` reads the samples each stream delivered in each phase while the session ran.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import asdict
 from typing import Any, Mapping, Sequence
 
-from pydantic import Field
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
 
 from backend.domain.devices.base import ChannelSpec, Sample, StationInfo, StreamSpec
-from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolParams, ProtocolRun, RunContext
+from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolParams, ProtocolResults, ProtocolRun, \
+    RunContext
+from backend.domain.runner.record import RunRecord
 
-#: a stream passes the rate check when its achieved rate is within its ``StreamSpec.rate_tolerance_fraction``
-#: of nominal (this default for clocked sensors; breath-by-breath streams set a wider band)
-RATE_TOLERANCE = 0.02
+SPEC_MESSAGE = "device specification"
 
 
 class DeviceCheckParams(ProtocolParams):
@@ -28,149 +33,120 @@ class DeviceCheckParams(ProtocolParams):
                                    description="loop rate (Hz); the sensors keep their own rates")
 
 
-class _Welford:
-    __slots__ = ("n", "mean", "m2", "gaps")
+class _Out(BaseModel):
+    model_config = ConfigDict(extra="forbid", serialize_by_alias=True, validate_by_name=True)
 
-    def __init__(self) -> None:
-        self.n = 0
-        self.mean = 0.0
-        self.m2 = 0.0
-        self.gaps = 0
 
-    def add(self, x: float) -> None:
-        if math.isnan(x):
-            self.gaps += 1
-            return
-        self.n += 1
-        d = x - self.mean
-        self.mean += d / self.n
-        self.m2 += d * (x - self.mean)
+class StreamCheck(_Out):
+    stream: str
+    nominal_rate_hz: float
+    achieved_rate_hz: float
+    expected_samples: int
+    received_samples: int
+    dropouts: int
+    rate_ok: bool
 
-    @property
-    def sd(self) -> float:
-        return math.sqrt(self.m2 / (self.n - 1)) if self.n > 1 else math.nan
+
+class ChannelCheck(_Out):
+    stream: str
+    channel: str
+    unit: str
+    achieved_rate_hz: float
+    samples: int
+    gaps: int
+    dropouts: int
+    dropout_fraction: float
+    allowed_dropouts: int
+    noise_sd: float | None
+    offset: float | None
+    tare_offset: float | None
+    noise_sd_max: float | None
+    offset_max: float | None
+    passed: bool = Field(alias="pass")
+    reasons: list[str]
+
+
+class DeviceCheckResults(ProtocolResults):
+    model_config = ConfigDict(extra="forbid", serialize_by_alias=True, validate_by_name=True)
+
+    station: str
+    duration_s: float
+    passed: bool = Field(alias="pass")
+    streams: list[StreamCheck]
+    channels: list[ChannelCheck]
 
 
 class DeviceCheckRun(ProtocolRun):
     def __init__(self, params: DeviceCheckParams, station: StationInfo) -> None:
-        self.params = params
         self.control_rate_hz = params.control_rate_hz
         self.info = station
         self._phase = "tare"
-        self._tare = {(s.name, c.name): _Welford() for s in station.streams for c in s.channels if c.tareable}
+        self._sums = {(s.name, c.name): [0, 0.0] for s in station.streams for c in s.channels if c.tareable}
         self.offsets: dict[tuple[str, str], float] = {}
-        self._stats = {(s.name, c.name): _Welford() for s in station.streams for c in s.channels}
-        self._counts = {s.name: 0 for s in station.streams}
-        self._stream_t0: float | None = None
-        self._stream_t1: float | None = None
-        self._active_s: float | None = None
 
     def derived_streams(self) -> Sequence[StreamSpec]:
-        tared = tuple(
-            ChannelSpec(f"{c.name}_tared", c.unit, c.low - 100, c.high + 100, side=c.side, role="tared_force",
-                        part=c.part)
-            for s in self.info.streams
-            for c in s.channels
-            if c.tareable
-        )
+        tared = tuple(ChannelSpec(f"{c.name}_tared", c.unit, c.low - 100, c.high + 100, side=c.side,
+                                  role="tared_force", part=c.part)
+                      for s in self.info.streams for c in s.channels if c.tareable)
         return (StreamSpec("tared", 60.0, tared),) if tared else ()
 
     def on_phase_start(self, phase: Phase, ctx: RunContext) -> None:
         self._phase = phase.name
-        if phase.name == "stream":
-            self.offsets = {k: (w.mean if w.n else 0.0) for k, w in self._tare.items()}
+        if phase.name == "tare":
+            ctx.event("setting", SPEC_MESSAGE, {"streams": [asdict(s) for s in self.info.streams]})
+        elif phase.name == "stream":
+            self.offsets = {k: (s / n if n else 0.0) for k, (n, s) in self._sums.items()}
             ctx.event("setting", "load cells tared",
                       {"offsets": {f"{s}.{c}": round(v, 4) for (s, c), v in self.offsets.items()}})
-            self._stream_t0 = ctx.t_s
-
-    def on_phase_end(self, phase: Phase, ctx: RunContext) -> None:
-        if phase.name == "stream":
-            self._stream_t1 = ctx.t_s
-            self._active_s = ctx.phase_elapsed_s  # paused time does not count: nothing is tallied while paused
 
     def step(self, t_s: float, samples: Sequence[Sample], ctx: RunContext) -> Mapping[str, float]:
-        if self._phase == "tare":
-            for smp in samples:
-                for name, v in smp.values.items():
-                    w = self._tare.get((smp.stream, name))
-                    if w is not None:
-                        w.add(v)
-            return {}
-        tared_row: dict[str, float] = {}
+        """Tare: sum the tareable channels.  Stream: record them tared (what the live page shows)."""
         for smp in samples:
-            self._counts[smp.stream] += 1
+            row = {}
             for name, v in smp.values.items():
                 key = (smp.stream, name)
-                off = self.offsets.get(key)
-                if off is not None:
-                    v = v - off
-                    tared_row[f"{name}_tared"] = v
-                w = self._stats.get(key)
-                if w is not None:
-                    w.add(v)
-            if tared_row:
-                ctx.record("tared", smp.t_s, tared_row)
-                tared_row = {}
+                if self._phase == "tare" and key in self._sums and not math.isnan(v):
+                    self._sums[key][0] += 1
+                    self._sums[key][1] += v
+                elif self._phase == "stream" and key in self.offsets:
+                    row[f"{name}_tared"] = v - self.offsets[key]
+            if row:
+                ctx.record("tared", smp.t_s, row)
         return {}
 
-    def results(self, ctx: RunContext) -> dict[str, Any]:
-        if self._active_s is not None:
-            duration = max(self._active_s, 1e-9)
-        elif self._stream_t0 is not None and self._phase == "stream":
-            duration = max(ctx.phase_elapsed_s, 1e-9)  # ended during streaming (abort, e-stop)
-        else:
-            duration = 1e-9
-        channels = []
-        streams = []
-        all_pass = True
-        for s in self.info.streams:
-            expected = s.rate_hz * duration
-            received = self._counts[s.name]
-            rate = received / duration
-            missing = max(0.0, expected - received)
-            rate_ok = abs(rate - s.rate_hz) <= s.rate_tolerance_fraction * s.rate_hz + 1.0 / duration
-            stream_pass = rate_ok
-            streams.append({
-                "stream": s.name, "nominal_rate_hz": s.rate_hz, "achieved_rate_hz": round(rate, 3),
-                "expected_samples": round(expected), "received_samples": received,
-                "dropouts": round(missing), "rate_ok": rate_ok,
-            })
-            for c in s.channels:
-                w = self._stats[(s.name, c.name)]
-                reasons = []
-                gaps = w.gaps + missing
-                dropout_fraction = gaps / expected if expected else 1.0
-                # the specification's fraction, as a whole number of samples in this window: at least one dropout
-                # is tolerated however short the window (a 1 Hz stream over 10 s cannot show "3 %"), more only as
-                # the window allows
-                allowed = allowed_dropouts(s.max_dropout_fraction, expected)
-                if not rate_ok:
-                    reasons.append(f"rate {rate:.2f} Hz, nominal {s.rate_hz:g} Hz")
-                if gaps > allowed + 1e-9:
-                    reasons.append(f"dropouts {gaps:.0f} ({100 * dropout_fraction:.2f} %) > {allowed} allowed "
-                                   f"({100 * s.max_dropout_fraction:g} % of {expected:.0f} samples, at least 1)")
-                if w.n < 2:
-                    reasons.append("no data")
-                sd = w.sd
-                if c.noise_sd_max is not None and not (sd <= c.noise_sd_max):
-                    reasons.append(f"noise SD {sd:.4g} {c.unit} > {c.noise_sd_max:g} {c.unit}")
-                if c.offset_max is not None and not (abs(w.mean) <= c.offset_max):
-                    reasons.append(f"offset {w.mean:.4g} {c.unit} beyond +-{c.offset_max:g} {c.unit}")
-                ok = not reasons
-                stream_pass = stream_pass and ok
-                channels.append({
-                    "stream": s.name, "channel": c.name, "unit": c.unit,
-                    "achieved_rate_hz": round(rate, 3), "samples": w.n, "gaps": int(w.gaps),
-                    "dropouts": round(missing), "dropout_fraction": round(dropout_fraction, 5),
-                    "allowed_dropouts": allowed,
-                    "noise_sd": _r(sd), "offset": _r(w.mean),
-                    "tare_offset": _r(self.offsets.get((s.name, c.name))),
-                    "noise_sd_max": c.noise_sd_max, "offset_max": c.offset_max,
-                    "pass": ok, "reasons": reasons,
-                })
-            all_pass = all_pass and stream_pass
-        return {"station": self.info.name, "duration_s": round(duration, 4), "pass": all_pass,
-                "streams": streams, "channels": channels}
+
+def running(record: RunRecord, phase: str) -> tuple[list[tuple[float, float]], float]:
+    """The tick intervals ``[a, b)`` in which the (last) run of ``phase`` ran, pauses cut out, and how long it ran
+    (s): the runner's own count (the phase's end event) when it ended, else the intervals' length."""
+    p = record.phase(phase)
+    if p is None:
+        return [], 0.0
+    t_end = p.t_end_s if p.t_end_s is not None else record.end_t_s
+    out: list[tuple[float, float]] = []
+    a: float | None = p.t_start_s
+    for e in record.events_of("command"):  # pause and resume take effect at the start of their tick
+        if e.message == "pause" and a is not None and e.t_s < t_end:
+            out.append((a, max(a, e.t_s)))
+            a = None
+        elif e.message == "resume" and a is None:
+            a = max(e.t_s, p.t_start_s)
+    if a is not None and a < t_end:
+        out.append((a, t_end))
+    ended = [e for e in record.events_of("phase") if e.data.get("phase") == phase and "elapsed_s" in e.data]
+    ran_s = float(ended[-1].data["elapsed_s"]) if p.t_end_s is not None and ended else sum(b - a for a, b in out)
+    return out, ran_s
+
+
+def delivered(record: RunRecord, stream: str, intervals: list[tuple[float, float]]) -> np.ndarray:
+    """Which samples of ``stream`` the protocol was given in ``intervals`` (a boolean mask): the tick at
+    ``k / control_rate_hz`` delivers the samples timed after the previous tick and up to itself (a sample whose
+    jittered time stamp falls before the tick boundary its nominal time follows is counted one tick early)."""
+    t = record.stream(stream).t_s
+    tick = np.ceil(t * record.control_rate_hz - 1e-6) / record.control_rate_hz
+    mask = np.zeros(len(t), dtype=bool)
+    for a, b in intervals:
+        mask |= (tick >= a - 1e-9) & (tick < b - 1e-9)
+    return mask
 
 
 def allowed_dropouts(max_fraction: float, expected_samples: float) -> int:
@@ -182,24 +158,71 @@ def allowed_dropouts(max_fraction: float, expected_samples: float) -> int:
 
 
 def _r(x: float | None) -> float | None:
-    if x is None or math.isnan(x):
-        return None
-    return round(x, 6)
+    return None if x is None or math.isnan(x) else round(x, 6)
 
 
-class DeviceCheck(ProtocolDefinition):
+class DeviceCheck(ProtocolDefinition[DeviceCheckParams]):
     id = "device_check"
     title = "Device check"
     description = "Tare the load cells, stream every channel, report rate, dropouts, noise and offset per channel."
     Params = DeviceCheckParams
+    Results = DeviceCheckResults
 
-    def phases(self, params: ProtocolParams) -> list[Phase]:
-        assert isinstance(params, DeviceCheckParams)
-        return [
-            Phase("tare", "Tare (keep the ropes slack)", params.tare_s, "relax", manual_advance=False),
-            Phase("stream", "Streaming", params.duration_s, "relax"),
-        ]
+    def phases(self, params: DeviceCheckParams) -> list[Phase]:
+        return [Phase("tare", "Tare (keep the ropes slack)", params.tare_s, "relax", manual_advance=False,
+                      kind="tare"),
+                Phase("stream", "Streaming", params.duration_s, "relax", kind="stream")]
 
-    def create_run(self, params: ProtocolParams, station: StationInfo, patient: Mapping[str, Any]) -> ProtocolRun:
-        assert isinstance(params, DeviceCheckParams)
+    def create_run(self, params: DeviceCheckParams, station: StationInfo, patient: Mapping[str, Any]) -> ProtocolRun:
         return DeviceCheckRun(params, station)
+
+    def compute(self, record: RunRecord) -> DeviceCheckResults:
+        spec = next(e.data for e in record.events_of("setting") if e.message == SPEC_MESSAGE)
+        tare_ticks, _ = running(record, "tare")
+        stream_ticks, ran_s = running(record, "stream")
+        duration = max(ran_s, 1e-9)
+        streams, channels = [], []
+        for s in spec["streams"]:
+            tare, active = delivered(record, s["name"], tare_ticks), delivered(record, s["name"], stream_ticks)
+            nominal = s["rate_hz"]
+            expected = nominal * duration
+            received = int(active.sum())
+            rate = received / duration
+            missing = max(0.0, expected - received)
+            rate_ok = abs(rate - nominal) <= s["rate_tolerance_fraction"] * nominal + 1.0 / duration
+            streams.append(StreamCheck(stream=s["name"], nominal_rate_hz=nominal, achieved_rate_hz=round(rate, 3),
+                                       expected_samples=round(expected), received_samples=received,
+                                       dropouts=round(missing), rate_ok=rate_ok))
+            rec = record.stream(s["name"])
+            for c in s["channels"]:
+                x, x0 = rec.column(c["name"])[active], rec.column(c["name"])[tare]
+                x0 = x0[~np.isnan(x0)]
+                off = (float(x0.mean()) if len(x0) else 0.0) if c["tareable"] and record.phase("stream") else None
+                good = x[~np.isnan(x)] - (off or 0.0)
+                gaps = len(x) - len(good) + missing
+                mean = float(good.mean()) if len(good) else 0.0  # (0 without data, as the run's running mean)
+                sd = float(good.std(ddof=1)) if len(good) > 1 else math.nan
+                allowed = allowed_dropouts(s["max_dropout_fraction"], expected)
+                reasons = []
+                if not rate_ok:
+                    reasons.append(f"rate {rate:.2f} Hz, nominal {nominal:g} Hz")
+                if gaps > allowed + 1e-9:
+                    reasons.append(f"dropouts {gaps:.0f} ({100 * gaps / expected:.2f} %) > {allowed} allowed "
+                                   f"({100 * s['max_dropout_fraction']:g} % of {expected:.0f} samples, at least 1)")
+                if len(good) < 2:
+                    reasons.append("no data")
+                if c["noise_sd_max"] is not None and not (sd <= c["noise_sd_max"]):
+                    reasons.append(f"noise SD {sd:.4g} {c['unit']} > {c['noise_sd_max']:g} {c['unit']}")
+                if c["offset_max"] is not None and not (abs(mean) <= c["offset_max"]):
+                    reasons.append(f"offset {mean:.4g} {c['unit']} beyond +-{c['offset_max']:g} {c['unit']}")
+                channels.append(ChannelCheck(
+                    stream=s["name"], channel=c["name"], unit=c["unit"], achieved_rate_hz=round(rate, 3),
+                    samples=len(good), gaps=len(x) - len(good), dropouts=round(missing),
+                    dropout_fraction=round(gaps / expected if expected else 1.0, 5), allowed_dropouts=allowed,
+                    noise_sd=_r(sd), offset=_r(mean), tare_offset=_r(off), noise_sd_max=c["noise_sd_max"],
+                    offset_max=c["offset_max"], passed=not reasons, reasons=reasons))
+        passed = all(st.rate_ok for st in streams) and all(ch.passed for ch in channels)
+        return DeviceCheckResults(station=record.station, duration_s=round(duration, 4),
+                                  passed=passed, streams=streams, channels=channels,
+                                  partial=not record.completed, sim_truth=record.sim_truth)
+
