@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 from contextlib import asynccontextmanager
 from typing import AsyncIterator
@@ -129,6 +130,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 app.state.scene = live_scene
             except Exception:  # the 3D view is optional; the service runs without it
                 log.exception("3D view (viser) could not start")
+        freeze_startup_heap()
         yield
         manager.close()
         journal.close()
@@ -180,6 +182,28 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return await health.health(request)
 
     return app
+
+
+_heap_frozen = False
+
+
+def freeze_startup_heap() -> bool:
+    """Once per process, when the app has started: collect, then move every object alive (the imported modules,
+    classes, the app, engine and registries: about 200 000 objects) to the collector's permanent generation, so
+    that a full collection no longer traverses them.  Why: under a 200-request burst with 500 WebSockets open, a
+    full collection of the whole heap held the GIL for 100-490 ms (``bench/bench_load.py``, gc callbacks), and
+    /health, the e-stop and every request stood still for as long.  Frozen objects are still freed by their
+    reference counts; only reference cycles among them are no longer collected, which for what exists at start
+    (modules, the app) is moot.  Once per process: a test process builds hundreds of apps, and freezing each
+    would keep the cycles of the ended ones.  The session process does the same (``process_runner``).  True
+    when this call froze."""
+    global _heap_frozen
+    if _heap_frozen:
+        return False
+    _heap_frozen = True
+    gc.collect()
+    gc.freeze()
+    return True
 
 
 def _unqueued(path: str) -> bool:

@@ -428,3 +428,52 @@ def test_health_probe_thread_ends_with_the_app(settings) -> None:  # noqa: ANN00
     while any(t in threading.enumerate() for t in probe.executor._threads) and time.monotonic() < deadline:
         time.sleep(0.01)
     assert not any(t in threading.enumerate() for t in probe.executor._threads)
+
+
+def test_startup_freezes_the_heap_once_per_process(settings) -> None:  # noqa: ANN001
+    """A full collection must not traverse the ~200 000 objects alive at start (bench_load: 100-490 ms GIL
+    pauses under a burst with 500 WebSockets): the first app start freezes them; a later one does not again.
+    In a fresh interpreter, so that no earlier test's app did it first."""
+    import subprocess
+    import sys
+
+    code = (
+        "import gc, sys\n"
+        "from fastapi.testclient import TestClient\n"
+        "from backend.api.app import create_app, freeze_startup_heap\n"
+        "from backend.core.settings import Settings\n"
+        "s = Settings(database_url=sys.argv[1], var_dir=sys.argv[2], secret_key='x', viser_enabled=False)\n"
+        "before = gc.get_freeze_count()\n"
+        "with TestClient(create_app(s)):\n"
+        "    during = gc.get_freeze_count()\n"
+        "print(before, during, freeze_startup_heap())\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code, settings.resolved_database_url(), str(settings.var_dir)],
+                         capture_output=True, text=True, timeout=120, cwd=Path(__file__).resolve().parents[2])
+    assert out.returncode == 0, out.stderr[-2000:]
+    before, during, again = out.stdout.split()
+    assert int(before) == 0
+    assert int(during) > 10_000  # the imported modules and the app at least
+    assert again == "False"  # once per process
+
+
+def test_protocol_catalog_is_built_once(client, login, monkeypatch) -> None:  # noqa: ANN001
+    """``GET /protocols`` built pydantic's JSON Schema of every protocol on every call (16 ms of CPU, a third of
+    the service's CPU under a burst); now once per app, the same answer each time."""
+    from backend.domain.protocols.base import ProtocolDefinition
+
+    calls = [0]
+    original = ProtocolDefinition.params_schema
+
+    def counting(self: Any) -> dict[str, Any]:
+        calls[0] += 1
+        return original(self)
+
+    monkeypatch.setattr(ProtocolDefinition, "params_schema", counting)
+    h = login("researcher")
+    first = client.get("/api/v1/protocols", headers=h)
+    n = calls[0]
+    second = client.get("/api/v1/protocols", headers=h)
+    assert first.status_code == second.status_code == 200
+    assert first.json() == second.json() and n == len(first.json()) > 0
+    assert calls[0] == n  # not built again
