@@ -613,7 +613,7 @@ class SessionRunner:
                 if extra:
                     raise RuntimeError(f"controller {slot.name} wrote {extra}, which it did not claim")
                 self._law_out[slot.name] = dict(res.commands)
-                if slot.terms:
+                if slot.terms and res.terms:  # an open-loop law has no terms: no row of NaN
                     self._buffers[slot.stream].add(t, res.terms)
             out.update(self._law_out[slot.name])
         return out
