@@ -4,6 +4,11 @@ The control thread only appends documents to a queue (``__call__`` never blocks)
 queue and writes everything that arrived together in one transaction: sample chunks as packed float64 blobs through
 a Core ``executemany`` insert (never an ORM object per sample), events, state changes, channel lists and results.
 The runner emits a chunk at least every batch window (0.5 s by default), so a ``kill -9`` loses at most that much.
+
+The start document is kept with the session (``sessions.start_doc``) and the stop document's simulator truth too
+(``sessions.sim_truth``): with the chunks and events they are the session's record, which
+``backend.storage.record_store.load_record`` reads back for re-analysis.  The run's results are its results
+version 1 (``session_result_versions``) and the current results (``session_results``).
 """
 
 from __future__ import annotations
@@ -14,11 +19,12 @@ import sys
 import threading
 from array import array
 from datetime import datetime, timezone
-from typing import Callable
+from typing import Any, Callable
 
-from sqlalchemy import insert, update
+from sqlalchemy import insert, select, update
 from sqlalchemy.orm import Session, sessionmaker
 
+from backend.domain.protocols.base import ProtocolDefinition, ProtocolRegistry
 from backend.domain.runner.documents import Chunk, Document, EventDoc, LiveDoc, RunStart, RunStop, StateDoc
 from backend.storage.models import (
     Patient,
@@ -26,8 +32,10 @@ from backend.storage.models import (
     SessionChannel,
     SessionEvent,
     SessionResult,
+    SessionResultVersion,
     TrainingSession,
 )
+from backend.storage.record_store import analysis_of
 
 #: patient fields a completed protocol may set through ``results['patient_updates']``
 PATIENT_UPDATABLE = ("max_work_rate_w", "vo2_peak_ml_min")
@@ -45,8 +53,14 @@ def pack(a: array[float]) -> bytes:
 
 
 class Recorder:
-    def __init__(self, factory: sessionmaker[Session], on_error: Callable[[Exception], None] | None = None) -> None:
+    #: the reason stored with the results version a run gave at its end
+    RUN_RESULTS_REASON = "the run's results"
+
+    def __init__(self, factory: sessionmaker[Session], on_error: Callable[[Exception], None] | None = None,
+                 protocols: ProtocolRegistry | None = None) -> None:
         self.factory = factory
+        #: the protocols whose ``analysis_version`` is stored with the run's results (default: the built-ins)
+        self._protocols = protocols
         self._q: "queue.Queue[Document | None]" = queue.Queue()
         self._thread = threading.Thread(target=self._work, name="recorder", daemon=True)
         self._idle = threading.Condition()
@@ -128,7 +142,8 @@ class Recorder:
                  "axis": c.axis}
                 for c in doc.channels
             ])
-            db.execute(update(TrainingSession).where(TrainingSession.id == doc.session_id).values(started_at=now))
+            db.execute(update(TrainingSession).where(TrainingSession.id == doc.session_id).values(
+                started_at=now, start_doc=doc.stored()))
         elif isinstance(doc, EventDoc):
             db.execute(insert(SessionEvent).values(
                 session_id=doc.session_id, at=now, t_s=doc.t_s, kind=doc.kind, message=doc.message,
@@ -140,13 +155,26 @@ class Recorder:
                 **({"reason": doc.reason} if doc.reason is not None else {}),
             ))
         elif isinstance(doc, RunStop):
-            db.merge(SessionResult(session_id=doc.session_id, created_at=now, data=doc.results))
+            protocol = db.scalar(select(TrainingSession.protocol).where(TrainingSession.id == doc.session_id))
+            analysis_version, record_format = analysis_of(self._definition(protocol))
+            db.merge(SessionResult(session_id=doc.session_id, created_at=now, data=doc.results, version=1))
+            db.merge(SessionResultVersion(session_id=doc.session_id, version=1, created_at=now, created_by=None,
+                                          analysis_version=analysis_version, record_format=record_format,
+                                          reason=self.RUN_RESULTS_REASON, data=doc.results))
             db.execute(update(TrainingSession).where(TrainingSession.id == doc.session_id).values(
-                state=doc.state, reason=doc.reason, ended_at=now, elapsed_s=doc.t_s,
+                state=doc.state, reason=doc.reason, ended_at=now, elapsed_s=doc.t_s, sim_truth=doc.sim_truth,
             ))
             updates = doc.results.get("patient_updates") if isinstance(doc.results, dict) else None
             if doc.state == "completed" and updates:
                 self._update_patient(db, doc.session_id, updates, now)
+
+    def _definition(self, protocol: str | None) -> ProtocolDefinition[Any] | None:
+        """The protocol of a session (None when unknown: its results version then has no analysis version)."""
+        if self._protocols is None:
+            from backend.domain.protocols.registry import default_registry
+
+            self._protocols = default_registry()
+        return self._protocols.protocols.get(protocol) if protocol else None
 
     def _update_patient(self, db: Session, session_id: int, updates: dict, now: datetime) -> None:
         """Apply what a completed protocol learnt about its patient (maximal work rate, force profile, VO2 model):

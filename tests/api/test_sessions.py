@@ -197,3 +197,37 @@ def test_alarm_acknowledgement_is_recorded(client, login, patient_id) -> None:  
     assert bad.status_code == 422 and {tuple(e["loc"]) for e in bad.json()["detail"]} == {("body", "code"),
                                                                                         ("body", "t_s")}
     assert client.post("/api/v1/sessions/999/alarms/ack", json={"code": "x"}, headers=h).status_code == 404
+
+
+def test_a_started_session_lists_the_phases_it_stored(client, login, patient_id, monkeypatch) -> None:  # noqa: ANN001
+    """Issue 12, item 6: once started, a session's phases are the ones its start document stored
+    (``sessions.start_doc``), not what today's protocol code would plan; before its start, today's plan."""
+    from backend.domain.protocols.base import Phase
+    from backend.domain.protocols.device_check import DeviceCheck
+
+    h = login("researcher")
+    s = create(client, h, patient_id, params={"tare_s": 1, "duration_s": 2})
+    assert client.post(f"/api/v1/sessions/{s['id']}/start", headers=h).status_code == 200
+    wait_state(client, h, s["id"], {"completed"})
+    monkeypatch.setattr(DeviceCheck, "phases", lambda self, params: [Phase("changed", "Changed since", 1.0)])
+    phases = client.get(f"/api/v1/sessions/{s['id']}", headers=h).json()["phases"]
+    assert [(p["name"], p["duration_s"], p["kind"]) for p in phases] == [("tare", 1.0, "tare"),
+                                                                          ("stream", 2.0, "stream")]
+    fresh = create(client, h, patient_id)
+    assert [p["name"] for p in fresh["phases"]] == ["changed"]
+
+
+def test_results_versions_in_the_openapi_document(client) -> None:  # noqa: ANN001
+    doc = client.get("/api/v1/openapi.json").json()
+    paths, schemas = doc["paths"], doc["components"]["schemas"]
+    ok = paths["/api/v1/sessions/{session_id}/reanalyze"]["post"]["responses"]
+    assert ok["201"]["content"]["application/json"]["schema"] == {"$ref": "#/components/schemas/ReanalysisOut"}
+    assert {"403", "404", "409", "503"} <= set(ok)
+    listed = paths["/api/v1/sessions/{session_id}/results/versions"]["get"]["responses"]["200"]
+    assert listed["content"]["application/json"]["schema"]["items"] == {
+        "$ref": "#/components/schemas/ResultVersionOut"}
+    one = paths["/api/v1/sessions/{session_id}/results/versions/{version}"]["get"]["responses"]
+    assert one["200"]["content"]["application/json"]["schema"] == {
+        "$ref": "#/components/schemas/ResultVersionDetailOut"}
+    assert {"version", "analysis_version", "results"} <= set(schemas["ReanalysisOut"]["properties"])
+    assert schemas["ResultVersionOut"]["properties"]["created_at"]["format"] == "date-time"

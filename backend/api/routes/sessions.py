@@ -20,18 +20,40 @@ from typing import Any
 from fastapi import APIRouter, HTTPException, Query, Request, status
 from pydantic import Field
 from fastapi.responses import StreamingResponse
-from sqlalchemy import select
+from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
 
 from backend.api.deps import Operator, SessionDep, SettingsDep, ManagerDep, audit
 from backend.api.routes.audit import audit_read
+from backend.api.routes.gait import raise_for, sandbox_of
 from backend.api.schemas.common import Strict
 from backend.api.schemas.common import DB_ID_MAX, DbId
-from backend.api.schemas.sessions import AbortIn, DisplayTokenOut, EventOut, SessionIn, SessionOut
+from backend.api.schemas.sessions import (
+    AbortIn,
+    DisplayTokenOut,
+    EventOut,
+    ReanalysisOut,
+    ReanalyzeIn,
+    ResultVersionDetailOut,
+    ResultVersionOut,
+    SessionIn,
+    SessionOut,
+)
 from backend.domain.protocols.base import safety_overrides
 from backend.core.security import new_token, token_hash
 from backend.domain.runner.lifecycle import SessionState
+from backend.services.reanalysis import reanalyze
+from backend.services.sandbox import SandboxError
 from backend.storage import timeseries
-from backend.storage.models import DisplayToken, SessionEvent, SessionResult, TrainingSession, User
+from backend.storage.models import (
+    DisplayToken,
+    SessionEvent,
+    SessionResult,
+    SessionResultVersion,
+    TrainingSession,
+    User,
+)
+from backend.storage.record_store import RecordUnavailable, analysis_of, load_record
 
 router = APIRouter(prefix="/sessions", tags=["sessions"])
 
@@ -47,7 +69,9 @@ def session_out(s: TrainingSession, manager: ManagerDep) -> SessionOut:
     live = manager.status(s.id)
     definition = manager.protocols.protocols.get(s.protocol)
     phases: list[dict[str, Any]] = []
-    if definition is not None:
+    if s.start_doc is not None:  # the phases the run planned, as its start document stored them (0003)
+        phases = list(s.start_doc.get("phases") or [])
+    elif definition is not None:  # not started yet (or recorded before 0003): from today's protocol code
         try:
             phases = [asdict(p) for p in definition.phases(definition.parse_params(s.params))]
         except Exception:  # noqa: BLE001 - stored params of an older protocol version
@@ -220,3 +244,95 @@ def acknowledge_session_alarm(session_id: DbId, body: AlarmAckIn, principal: Ope
                         user_id=principal.id, data={"code": body.code, "t_s": body.t_s}))
     db.commit()
     return {"session_id": session_id, "code": body.code, "t_s": body.t_s, "acknowledged": True}
+
+
+#: wall-clock time one re-analysis may take in its sandbox worker (a long aba_gait session's gait analysis)
+REANALYSIS_TIMEOUT_S = 120.0
+
+
+@router.post("/{session_id}/reanalyze", status_code=201, response_model=ReanalysisOut)
+def reanalyze_session(session_id: DbId, principal: Operator, request: Request, db: SessionDep,
+                      manager: ManagerDep, body: ReanalyzeIn | None = None) -> ReanalysisOut:
+    """Compute the results of an ended session again from what it recorded (its protocol's ``compute`` on the
+    stored record, in a sandbox worker), store them as a new results version (the previous ones are kept) and
+    make them the current results.  409 while the session has not ended, for a session recorded before
+    revision 0003, and for a protocol whose results cannot be computed from the record yet.  Who may: as for
+    the lifecycle commands (a researcher only for the sessions they created)."""
+    s = _get(db, session_id)
+    if principal.role not in ("clinician", "admin") and s.created_by != principal.id:
+        raise HTTPException(status.HTTP_403_FORBIDDEN,
+                            f"a researcher may re-analyse only the sessions they created (session {session_id} "
+                            f"was created by someone else)")
+    live = manager.status(session_id)
+    state = SessionState(live["state"] if live else s.state)
+    if not state.ended:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"a session is re-analysed when it has ended (it is "
+                                                      f"{state.value})")
+    definition = manager.protocols.protocols.get(s.protocol)
+    analysis_version, _ = analysis_of(definition)
+    if definition is None or analysis_version is None:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"protocol {s.protocol} cannot be re-analysed yet: its "
+                                                      f"results are given by its run, not computed from the record")
+    manager.wait(session_id, 10)  # the stop document written
+    db.expire_all()
+    try:
+        record = load_record(db, session_id)
+    except RecordUnavailable as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
+    current = db.get(SessionResult, session_id)
+    try:
+        results = sandbox_of(request).run(reanalyze, record, dict(current.data) if current else None,
+                                          definition, timeout_s=REANALYSIS_TIMEOUT_S)
+    except SandboxError as exc:
+        raise_for(exc, ["path", "session_id"])
+    version = (db.scalar(select(func.max(SessionResultVersion.version))
+                         .where(SessionResultVersion.session_id == session_id)) or 0) + 1
+    now = datetime.now(timezone.utc)
+    reason = (body.reason if body and body.reason else None) or "re-analysis"
+    db.add(SessionResultVersion(session_id=session_id, version=version, created_at=now, created_by=principal.id,
+                                analysis_version=analysis_version, record_format=record.format, reason=reason,
+                                data=results))
+    db.merge(SessionResult(session_id=session_id, created_at=now, data=results, version=version))
+    db.add(SessionEvent(session_id=session_id, at=now, t_s=None, kind="command", message="reanalysed",
+                        user_id=principal.id, data={"version": version, "analysis_version": analysis_version,
+                                                    "reason": reason}))
+    audit(db, request, principal.id, "session_reanalysed", "session", session_id, patient_id=s.patient_id,
+          version=version)
+    try:
+        db.commit()
+    except IntegrityError:  # another re-analysis of this session stored the same version number first
+        db.rollback()
+        raise HTTPException(status.HTTP_409_CONFLICT, "another re-analysis of this session finished at the same "
+                                                      "time; try again") from None
+    return ReanalysisOut(version=version, analysis_version=analysis_version, results=results)
+
+
+def _version_out(v: SessionResultVersion, current: int | None) -> ResultVersionOut:
+    return ResultVersionOut(version=v.version, created_at=v.created_at, created_by=v.created_by,
+                            analysis_version=v.analysis_version, record_format=v.record_format, reason=v.reason,
+                            current=v.version == current)
+
+
+@router.get("/{session_id}/results/versions", response_model=list[ResultVersionOut])
+def result_versions(session_id: DbId, principal: Operator, db: SessionDep) -> list[ResultVersionOut]:
+    """Every results version of the session, oldest first (1: what the run gave at its end)."""
+    _get(db, session_id)
+    current = db.scalar(select(SessionResult.version).where(SessionResult.session_id == session_id))
+    rows = db.scalars(select(SessionResultVersion).where(SessionResultVersion.session_id == session_id)
+                      .order_by(SessionResultVersion.version))
+    return [_version_out(v, current) for v in rows]
+
+
+@router.get("/{session_id}/results/versions/{version}", response_model=ResultVersionDetailOut)
+def result_version(session_id: DbId, version: DbId, principal: Operator, request: Request,
+                   db: SessionDep) -> ResultVersionDetailOut:
+    """One results version with its results (audited as a results read)."""
+    s = _get(db, session_id)
+    v = db.get(SessionResultVersion, (session_id, version))
+    if v is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"session {session_id} has no results version {version}")
+    current = db.scalar(select(SessionResult.version).where(SessionResult.session_id == session_id))
+    audit(db, request, principal.id, "results_read", "session", session_id, patient_id=s.patient_id,
+          version=version)
+    db.commit()
+    return ResultVersionDetailOut(**_version_out(v, current).model_dump(), results=dict(v.data))

@@ -56,3 +56,35 @@ class DisplayTokenOut(BaseModel):
     token: str
     url: str
     expires_at: UtcDateTime
+
+
+class ReanalyzeIn(Strict):
+    reason: str | None = Field(None, max_length=255, description="why the session is re-analysed (kept with the "
+                                                                 "new results version)")
+
+
+class ReanalysisOut(BaseModel):
+    """A new results version: the protocol's analysis of the stored record (``POST .../reanalyze``)."""
+
+    version: int
+    analysis_version: int | None
+    results: dict[str, Any]
+
+
+class ResultVersionOut(BaseModel):
+    """One results version of a session (1: what the run gave at its end; each re-analysis adds one)."""
+
+    version: int
+    created_at: UtcDateTime
+    #: who asked for it (None: the run itself)
+    created_by: int | None
+    #: the protocol's analysis version (None: results given by the protocol's run, not computed from the record)
+    analysis_version: int | None
+    record_format: int | None
+    reason: str
+    #: whether this version is the session's current results (``GET .../results``)
+    current: bool
+
+
+class ResultVersionDetailOut(ResultVersionOut):
+    results: dict[str, Any]

@@ -1,0 +1,195 @@
+"""Results as a pure function of the record (issue 12): the record read back from the database is the record
+``compute`` had when the session ended, and re-analysing a stored session reproduces its results exactly.
+
+- ``load_record`` against the runner's own record of a simulated ``device_check`` stored by the real recorder:
+  every field, samples bit for bit (missing samples, NaN, where they were);
+- every protocol whose ``compute`` is implemented: a short simulated session through the API, then
+  ``POST /sessions/{id}/reanalyze``: version 2's results equal version 1's (JSON equality), version 1 is kept.
+  Protocols that still give their results from their run are skipped, saying so.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Iterator
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import select, update
+
+from backend.core.database import make_engine, make_session_factory
+from backend.core.settings import Settings
+from backend.domain.devices.registry import StationRegistry
+from backend.domain.protocols.base import ProtocolDefinition
+from backend.domain.protocols.device_check import DeviceCheck
+from backend.domain.protocols.registry import default_registry
+from backend.domain.runner.record import RunRecord
+from backend.services.reanalysis import reanalyze
+from backend.services.sandbox import Sandbox, SandboxLimits
+from backend.services.session_manager import SessionManager
+from backend.storage.models import Patient, SessionResult, TrainingSession, User
+from backend.storage.record_store import RecordUnavailable, computes_results, load_record
+from sim_devices import presets as sim_presets
+
+REGISTRY = default_registry()
+
+#: short sessions (fast simulated clock) of every protocol: each phase near its shortest
+SHORT: dict[str, dict[str, Any]] = {
+    "device_check": {"tare_s": 1, "duration_s": 3},
+    "aba_gait": {"tare_s": 1, "a1_s": 30, "b_s": 40, "a2_s": 30, "rest_s": 0, "rest_phase_s": 5},
+    "max_effort": {"rest_s": 5, "passive_s": 30, "settle_s": 0, "bouts": 1, "bout_s": 6, "recovery_s": 10},
+    "set": {"rest_s": 5, "passive_s": 30, "settle_s": 0, "active_s": 30, "final_passive_s": 10,
+            "tracking_settle_s": 0},
+    "iet": {"rest_s": 5, "passive_s": 30, "settle_s": 0, "ramp_to_max_s": 60, "max_active_s": 30,
+            "final_passive_s": 10, "tracking_settle_s": 0},
+    "vo2_identification": {"rest_s": 5, "passive_s": 30, "settle_s": 0, "prbs_s": 600},
+    "vo2_control": {"rest_s": 5, "passive_s": 30, "settle_s": 0, "active_s": 60},
+}
+
+
+def assert_same_record(stored: RunRecord, live: RunRecord) -> None:
+    """Field by field; samples with ``np.array_equal`` (NaN where it was), the streams in the same order."""
+    for name in ("session_id", "protocol", "params", "patient", "station", "seed", "control_rate_hz", "plan",
+                 "state", "reason", "end_t_s", "sim_truth", "format"):
+        assert getattr(stored, name) == getattr(live, name), name
+    assert list(stored.streams) == list(live.streams)
+    for name, s in live.streams.items():
+        t = stored.streams[name]
+        assert t.name == s.name and t.channels == s.channels, name
+        assert t.t_s.dtype == s.t_s.dtype == np.float64 and t.values.dtype == s.values.dtype == np.float64
+        assert t.values.shape == s.values.shape, name
+        assert np.array_equal(t.t_s, s.t_s) and np.array_equal(t.values, s.values, equal_nan=True), name
+    assert stored.events == live.events
+
+
+def test_load_record_is_the_record_compute_had_at_the_end(settings: Settings) -> None:
+    engine = make_engine(settings.database_url)
+    factory = make_session_factory(engine)
+    manager = SessionManager(factory, REGISTRY, StationRegistry({}), batch_s=0.5)
+    try:
+        with factory() as db:
+            user_id = db.scalar(select(User.id).where(User.username == "researcher"))
+            patient = Patient(code="P-REC", paretic_side="left")
+            db.add(patient)
+            db.flush()
+            s = manager.create(db, patient_id=patient.id, protocol="device_check", params=SHORT["device_check"],
+                               clock="fast", preset="bench", seed=3, user_id=user_id)
+            db.commit()
+            sid = s.id
+        manager.start(sid, user_id)
+        assert manager.wait(sid, 60)
+        runner = manager.runners[sid]
+        live = runner.record_data
+        assert live is not None and runner.state.value == "completed"
+        with factory() as db:
+            stored = load_record(db, sid)
+            current = db.get(SessionResult, sid)
+            assert current is not None
+            results = dict(current.data)
+    finally:
+        manager.close()
+        engine.dispose()
+    assert_same_record(stored, live)
+    # what makes the comparison worth something: gaps, a derived stream, a person's command, the simulator truth
+    assert np.isnan(stored.stream("mocap").values).any() and len(stored.stream("tared")) > 100
+    assert any(e.user_id == user_id for e in stored.events) and stored.sim_truth
+    assert [p.name for p in stored.phases] == ["tare", "stream"]
+    # and the same function of it gives the stored results
+    assert reanalyze(stored, results) == results == reanalyze(live, results)
+
+
+def test_a_session_recorded_before_0003_has_no_record(settings: Settings) -> None:
+    engine = make_engine(settings.database_url)
+    with make_session_factory(engine)() as db:
+        db.add(Patient(id=1, code="P-OLD"))
+        db.add(TrainingSession(id=5, patient_id=1, protocol="device_check", clock="fast", seed=1, state="completed"))
+        db.commit()
+        with pytest.raises(RecordUnavailable, match="before revision 0003"):
+            load_record(db, 5)
+        with pytest.raises(RecordUnavailable, match="no session 6"):
+            load_record(db, 6)
+    engine.dispose()
+
+
+@pytest.fixture
+def small_sandbox(app) -> Iterator[Sandbox]:  # noqa: ANN001
+    """One worker that has imported every protocol before its first job."""
+    sb = Sandbox(SandboxLimits(workers=1, max_queued=1, preload=("numpy", "backend.services.reanalysis")))
+    app.state.sandbox = sb
+    yield sb
+    sb.close()
+
+
+def _wait_ended(client: TestClient, h: dict[str, str], sid: int, timeout: float = 120.0) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        body = client.get(f"/api/v1/sessions/{sid}", headers=h).json()
+        if body["state"] in ("completed", "aborted", "faulted", "interrupted"):
+            return body
+        time.sleep(0.05)
+    raise AssertionError(f"session {sid} did not end: {body}")
+
+
+@pytest.mark.parametrize("protocol", [d.id for d in REGISTRY.all()])
+def test_reanalysis_reproduces_the_stored_results_exactly(protocol: str, client: TestClient, login,  # noqa: ANN001
+                                                          small_sandbox: Sandbox) -> None:
+    definition = REGISTRY.get(protocol)
+    if not computes_results(definition):
+        pytest.skip(f"{protocol}: compute(record) is not implemented yet (its results still come from its run)")
+    h = login("clinician")
+    preset = next(p for p in sim_presets.all_presets() if protocol in p.protocols)
+    r = client.post("/api/v1/patients", json={"code": f"RE-{protocol}", **preset.patient}, headers=h)
+    assert r.status_code == 201, r.text
+    r = client.post("/api/v1/sessions", json={"patient_id": r.json()["id"], "protocol": protocol, "clock": "fast",
+                                              "preset": preset.id, "seed": 3, "params": SHORT.get(protocol, {})},
+                    headers=h)
+    assert r.status_code == 201, r.text
+    sid = r.json()["id"]
+    assert client.post(f"/api/v1/sessions/{sid}/start", headers=h).status_code == 200
+    assert _wait_ended(client, h, sid)["state"] == "completed"
+    v1 = client.get(f"/api/v1/sessions/{sid}/results/versions/1", headers=h)
+    assert v1.status_code == 200, v1.text
+    assert v1.json()["analysis_version"] == definition.analysis_version and v1.json()["created_by"] is None
+
+    r = client.post(f"/api/v1/sessions/{sid}/reanalyze", json={"reason": "exactness test"}, headers=h)
+    assert r.status_code == 201, r.text
+    out = r.json()
+    assert out["version"] == 2 and out["analysis_version"] == definition.analysis_version
+    assert out["results"] == v1.json()["results"]  # exactly: JSON equality, every number to the last bit
+    v2 = client.get(f"/api/v1/sessions/{sid}/results/versions/2", headers=h).json()
+    assert v2["results"] == v1.json()["results"] and v2["reason"] == "exactness test" and v2["current"]
+    versions = client.get(f"/api/v1/sessions/{sid}/results/versions", headers=h).json()
+    assert [(v["version"], v["current"]) for v in versions] == [(1, False), (2, True)]
+    assert client.get(f"/api/v1/sessions/{sid}/results/versions/1", headers=h).json() == {**v1.json(),
+                                                                                        "current": False}
+    current = client.get(f"/api/v1/sessions/{sid}/results", headers=h).json()
+    assert {k: v for k, v in current.items() if k not in ("session_id", "protocol", "state")} == out["results"]
+    events = client.get(f"/api/v1/sessions/{sid}/events", headers=h).json()
+    (audit,) = [e for e in events if e["message"] == "reanalysed"]
+    assert audit["t_s"] is None and audit["data"]["version"] == 2 and audit["username"] == "clinician"
+
+
+def test_reanalysis_refusals(client: TestClient, login, patient_id: int, small_sandbox: Sandbox,  # noqa: ANN001
+                             app, monkeypatch: pytest.MonkeyPatch) -> None:  # noqa: ANN001
+    """409 before the end, for a session recorded before 0003 and for a protocol without ``compute``; 403 for a
+    researcher on someone else's session; 404 for a version that does not exist."""
+    h = login("clinician")
+    body = {"patient_id": patient_id, "protocol": "device_check", "clock": "fast", "params": SHORT["device_check"]}
+    sid = client.post("/api/v1/sessions", json=body, headers=h).json()["id"]
+    r = client.post(f"/api/v1/sessions/{sid}/reanalyze", headers=h)
+    assert r.status_code == 409 and "has ended" in r.json()["detail"]
+    assert client.post(f"/api/v1/sessions/{sid}/start", headers=h).status_code == 200
+    _wait_ended(client, h, sid)
+    assert client.post(f"/api/v1/sessions/{sid}/reanalyze", headers=login("researcher")).status_code == 403
+    assert client.get(f"/api/v1/sessions/{sid}/results/versions/3", headers=h).status_code == 404
+    with monkeypatch.context() as m:  # a protocol that still gives its results from its run
+        m.setattr(DeviceCheck, "compute", ProtocolDefinition.compute)
+        r = client.post(f"/api/v1/sessions/{sid}/reanalyze", headers=h)
+        assert r.status_code == 409 and "cannot be re-analysed yet" in r.json()["detail"]
+    with app.state.session_factory() as db:  # as if recorded before revision 0003
+        db.execute(update(TrainingSession).where(TrainingSession.id == sid).values(start_doc=None))
+        db.commit()
+    r = client.post(f"/api/v1/sessions/{sid}/reanalyze", headers=h)
+    assert r.status_code == 409 and "before revision 0003" in r.json()["detail"]
+    assert [v["version"] for v in client.get(f"/api/v1/sessions/{sid}/results/versions", headers=h).json()] == [1]
