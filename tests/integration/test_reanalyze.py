@@ -10,13 +10,14 @@
 
 from __future__ import annotations
 
+import os
 import time
 from typing import Any, Iterator
 
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import select, update
+from sqlalchemy import select, text, update
 
 from backend.core.database import make_engine, make_session_factory
 from backend.core.settings import Settings
@@ -28,11 +29,13 @@ from backend.domain.runner.record import RunRecord
 from backend.services.reanalysis import reanalyze
 from backend.services.sandbox import Sandbox, SandboxLimits
 from backend.services.session_manager import SessionManager
+from backend.storage.migrate import upgrade_to_head
 from backend.storage.models import Patient, SessionResult, TrainingSession, User
 from backend.storage.record_store import RecordUnavailable, computes_results, load_record
 from sim_devices import presets as sim_presets
 
 REGISTRY = default_registry()
+PG_URL = os.environ.get("REHABLOOP_TEST_POSTGRES_URL")
 
 #: short sessions (fast simulated clock) of every protocol: each phase near its shortest
 SHORT: dict[str, dict[str, Any]] = {
@@ -64,7 +67,30 @@ def assert_same_record(stored: RunRecord, live: RunRecord) -> None:
 
 
 def test_load_record_is_the_record_compute_had_at_the_end(settings: Settings) -> None:
-    engine = make_engine(settings.database_url)
+    _check_record_round_trip(settings.database_url)
+
+
+@pytest.mark.skipif(not PG_URL, reason="no PostgreSQL server: run through `make test`, which starts one")
+def test_load_record_is_the_record_compute_had_at_the_end_on_postgres() -> None:
+    """The same on PostgreSQL (JSON columns, float columns and blobs of another database)."""
+    assert PG_URL
+    engine = make_engine(PG_URL)
+    with engine.begin() as conn:  # a clean schema, as tests/integration/test_postgres.py does
+        conn.execute(text("DROP SCHEMA public CASCADE"))
+        conn.execute(text("CREATE SCHEMA public"))
+    engine.dispose()
+    upgrade_to_head(PG_URL)
+    engine = make_engine(PG_URL)
+    with make_session_factory(engine)() as db:
+        db.add(User(username="researcher", password_hash="-", role="researcher"))
+        db.commit()
+    engine.dispose()
+    _check_record_round_trip(PG_URL)
+
+
+def _check_record_round_trip(url: str) -> None:
+    """A simulated device_check through the real recorder: ``load_record`` equals the runner's own record."""
+    engine = make_engine(url)
     factory = make_session_factory(engine)
     manager = SessionManager(factory, REGISTRY, StationRegistry({}), batch_s=0.5)
     try:
