@@ -3,6 +3,11 @@
 The runner publishes at most ``live_fps`` frames per second from its own thread; :meth:`LiveHub.publish` hands the
 frame to the event loop with ``call_soon_threadsafe`` and returns at once.  Each client has its own bounded queue
 that keeps only the newest frames (ARCHITECTURE.md: a slow viewer must never stall the loop or other viewers).
+Every viewer of a session gets the same frame object, and its JSON text is encoded once (:class:`EncodedCache`)
+and the same text sent to each: with 20 viewers at 30 frames/s, encoding per viewer was 600 encodings a second
+on the event loop that also answers /health and the e-stop (``bench/bench_load.py``).  A viewer's wait for its
+next frame has its timeout in :meth:`ClientQueue.get` itself (a timer, no task per frame as ``wait_for`` makes
+in Python 3.11).
 
 Channel descriptors: the runner's start document carries the descriptor of every channel (unit, side, role,
 part, axis, rate); the session manager publishes them once as a ``{"type": "channels", ...}`` message.  The hub
@@ -24,10 +29,11 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
+import json
 import secrets
 import threading
 import time
-from collections import deque
+from collections import OrderedDict, deque
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable
 
@@ -83,16 +89,70 @@ class ClientQueue:
             self.closed = (code, reason)
         self.event.set()
 
-    async def get(self) -> dict[str, Any]:
-        while (not self.frames and self.channels is None) or self.closed is not None:
-            if self.closed is not None:
-                raise LiveClosed(*self.closed)
-            self.event.clear()
-            await self.event.wait()
+    async def get(self, timeout: float | None = None) -> dict[str, Any] | None:
+        """The next message: the descriptors first, then the oldest frame kept.  ``None`` once ``timeout`` s
+        passed with nothing to deliver (the caller sends a heartbeat); :class:`LiveClosed` once closed.  The
+        timeout is a timer that sets the event, not a task around the wait: cheap per frame, and a frame is
+        never taken from the queue and then lost to a cancellation."""
+        expired = False
+        timer: asyncio.TimerHandle | None = None
+        if timeout is not None:
+            def expire() -> None:
+                nonlocal expired
+                expired = True
+                self.event.set()
+
+            timer = asyncio.get_running_loop().call_later(timeout, expire)
+        try:
+            while (not self.frames and self.channels is None) or self.closed is not None:
+                if self.closed is not None:
+                    raise LiveClosed(*self.closed)
+                if expired:
+                    return None
+                self.event.clear()
+                await self.event.wait()
+        finally:
+            if timer is not None:
+                timer.cancel()
         if self.channels is not None:
             message, self.channels = self.channels, None
             return message
         return self.frames.popleft()
+
+
+def encode_json(message: Any) -> str:
+    """The text Starlette's ``send_json`` sends (compact separators, UTF-8 as is): clients see the same
+    bytes."""
+    return json.dumps(message, separators=(",", ":"), ensure_ascii=False)
+
+
+class EncodedCache:
+    """The JSON text of the newest messages, each encoded once per variant and sent as is to every viewer
+    (event loop only).  Keyed by the message object itself (the hub hands the same dict to every viewer of a
+    session) and the variant (``"full"``, ``"display"``), holding a reference so that the key stays valid;
+    the ``keep`` newest are kept: a few per session (a viewer's queue holds at most
+    :data:`CLIENT_QUEUE_FRAMES`)."""
+
+    def __init__(self, keep: int = 64) -> None:
+        self.keep = keep
+        self._items: OrderedDict[tuple[int, str], tuple[Any, str]] = OrderedDict()
+        self.encoded = 0  # how many encodings were made (a hit costs none)
+
+    def text(self, message: dict[str, Any], variant: str = "full",
+             transform: Callable[[dict[str, Any]], Any] | None = None) -> str:
+        """``message`` (or ``transform(message)`` for a variant) as JSON text, encoded at most once."""
+        key = (id(message), variant)
+        hit = self._items.get(key)
+        if hit is not None and hit[0] is message:
+            self._items.move_to_end(key)
+            return hit[1]
+        text = encode_json(transform(message) if transform is not None else message)
+        self.encoded += 1
+        self._items[key] = (message, text)
+        self._items.move_to_end(key)
+        while len(self._items) > self.keep:
+            self._items.popitem(last=False)
+        return text
 
 
 @dataclass(eq=False)
@@ -180,6 +240,8 @@ class LiveHub:
         self.listeners: list = []  # callables(session_id, frame) run on the event loop (e.g. the viser scene)
         self.connections: set[LiveConnection] = set()  # event loop only
         self.tickets = TicketStore()
+        #: each message's JSON text, encoded once for all its viewers (event loop only)
+        self.encoded = EncodedCache()
         self.recheck_s = RECHECK_S
         self._validator: Validator | None = None
         self._watcher: asyncio.Task | None = None

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import json
+import time
 
 import pytest
 from starlette.websockets import WebSocketDisconnect
@@ -161,3 +163,52 @@ def test_hub_hands_the_descriptors_to_a_new_subscriber_before_the_newest_frame()
     hub = LiveHub()
     hub.publish(5, {"type": "channels", "session_id": 5, "channels": []})
     assert 5 not in hub.latest and hub.channels[5]["type"] == "channels"  # a frame is not replaced by it
+
+
+def test_client_queue_get_times_out_without_a_task_and_loses_no_frame() -> None:
+    """The heartbeat's timeout is a timer inside ``get`` (``wait_for`` in Python 3.11 made a task per frame)."""
+    async def main() -> tuple[object, int, dict | None, int]:
+        q = ClientQueue(maxlen=2)
+        nothing = await q.get(timeout=0.02)
+        waiter = asyncio.ensure_future(q.get(timeout=5.0))
+        await asyncio.sleep(0.01)
+        tasks_while_waiting = len(asyncio.all_tasks())  # main and the waiter: no task around the wait
+        q.put({"i": 1})
+        got = await waiter
+        return nothing, tasks_while_waiting, got, len(q.frames)
+
+    nothing, tasks, got, left = run_async(main)
+    assert nothing is None and tasks == 2 and got == {"i": 1} and left == 0
+
+
+def test_encoded_cache_encodes_each_message_once_per_variant() -> None:
+    from backend.api.live import EncodedCache, encode_json
+
+    cache = EncodedCache(keep=2)
+    a, b, c = {"type": "frame", "i": 1, "s": "é"}, {"type": "frame", "i": 2}, {"type": "frame", "i": 3}
+    assert cache.text(a) == encode_json(a) == '{"type":"frame","i":1,"s":"é"}'  # what send_json sends
+    assert cache.text(a) is cache.text(a) and cache.encoded == 1
+    assert cache.text(a, "display", lambda m: {"i": m["i"]}) == '{"i":1}' and cache.encoded == 2
+    cache.text(b), cache.text(c)  # a is pushed out (keep=2)
+    assert cache.text(a) == encode_json(a) and cache.encoded == 5
+    assert cache.text(dict(a)) == cache.text(a) and cache.encoded == 6  # an equal copy is another message
+
+
+def test_viewers_of_a_session_get_one_encoding_of_each_frame(client, login, patient_id) -> None:  # noqa: ANN001
+    """Three sockets on one session: each frame is encoded once and the same text reaches all three."""
+    h = login("clinician")
+    token = h["Authorization"].split()[1]
+    s = create(client, h, patient_id)
+    hub = client.app.state.live_hub  # type: ignore[attr-defined]
+    url = f"/api/v1/ws/sessions/{s['id']}?token={token}"
+    with client.websocket_connect(url) as w1, client.websocket_connect(url) as w2, \
+            client.websocket_connect(url) as w3:
+        deadline = time.monotonic() + 5
+        while len(hub.clients.get(s["id"], ())) < 3 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        before = hub.encoded.encoded
+        frame = {"type": "frame", "session_id": s["id"], "t_s": 1.5, "values": {"x": 1.0}}
+        hub.publish(s["id"], frame)
+        texts = [w.receive_text() for w in (w1, w2, w3)]
+    assert texts[0] == texts[1] == texts[2] == json.dumps(frame, separators=(",", ":"))
+    assert hub.encoded.encoded - before == 1

@@ -20,7 +20,6 @@ then ``{"type": "frame", ...}`` and ``{"type": "heartbeat"}`` (docs/frontend.md,
 
 from __future__ import annotations
 
-import asyncio
 from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
 from typing import Any
@@ -48,6 +47,9 @@ from backend.core.settings import Settings
 from backend.storage.models import AuthSession, DisplayToken, TrainingSession
 
 router = APIRouter(tags=["live"])
+
+#: a viewer with no message for this long gets a heartbeat (s)
+HEARTBEAT_S = 5.0
 
 #: what a patient display may see of a frame (no patient identity, no raw device data beyond what it shows)
 DISPLAY_KEYS = ("type", "session_id", "t_s", "wall_time_s", "sample_wall_time_s", "state", "phase",
@@ -230,14 +232,17 @@ async def live_ws(websocket: WebSocket, session_id: DbId) -> None:
     hub.expire()  # a credential that ends while the handshake ran
     try:
         while True:
-            try:
-                frame = await asyncio.wait_for(q.get(), timeout=5.0)
-            except asyncio.TimeoutError:
+            frame = await q.get(timeout=HEARTBEAT_S)
+            if frame is None:
                 await websocket.send_json({"type": "heartbeat", "session_id": session_id})
                 continue
-            # the channel descriptors (first message) carry no patient identity: a display gets them as they are
-            await websocket.send_json(display_frame(frame) if grant.display_only and not is_channels(frame)
-                                      else frame)
+            # the channel descriptors (first message) carry no patient identity: a display gets them as they are;
+            # the text is encoded once per message for every viewer (hub.encoded), not once per viewer
+            if grant.display_only and not is_channels(frame):
+                text = hub.encoded.text(frame, "display", display_frame)
+            else:
+                text = hub.encoded.text(frame)
+            await websocket.send_text(text)
     except LiveClosed as closed:
         try:
             await websocket.close(code=closed.code, reason=closed.reason)
