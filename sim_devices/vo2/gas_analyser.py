@@ -18,6 +18,9 @@ Both are called once per ``read`` and held over that read's interval.
 Fault injection (``inject_fault(stream, kind)``, kind in ``"silent"``, ``"stuck"``, ``"out_of_range"``, or
 ``None`` to clear) and ground truth (``truth()``: the kinetics' true VO2, its components, hyperventilation
 state, the subject's drawn parameters) are for tests and honest comparison; truth is never a measured channel.
+Protocols reach the truth through the typed hooks ``self.sim`` (``SimHooks``: ``truth`` at the end of a run,
+``truth_now`` the instantaneous true VO2, heart rate and the work rate the subject metabolises), never by
+looking attributes up.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from backend.domain.devices.base import ChannelSpec, Sample, StationInfo, StreamSpec
+from backend.domain.devices.sim_hooks import SimHooks
 from sim_devices.stream_timing import FAULT_KINDS, StreamTiming
 from sim_devices.vo2.breathing import Breath, BreathingPattern
 from sim_devices.vo2.kinetics import Vo2Kinetics
@@ -96,6 +100,8 @@ class GasAnalyserStation:
         self._stopped = False
         self._breaths: list[Breath] = []
         self.keep_breaths = True
+        #: the typed simulator hooks (RunContext.sim); a real analyser has none
+        self.sim = SimHooks(truth=self.truth, truth_now=self.truth_now)
 
     # -- wiring ------------------------------------------------------------------------------------------
     def connect(
@@ -218,6 +224,12 @@ class GasAnalyserStation:
     def breaths(self) -> list[Breath]:
         """Every breath generated so far (reported or dropped), with its truth, for tests."""
         return self._breaths
+
+    def truth_now(self) -> dict[str, Any]:
+        """The instantaneous truth a protocol may record as a labelled ``sim_truth`` stream: the true VO2 and
+        heart rate, and the active work rate the subject metabolises now (the orthosis subject's truth)."""
+        kin = self.kinetics
+        return {"vo2_ml_min": kin.vo2_ml_min, "hr_bpm": kin.hr_bpm, "active_work_rate_w": kin.work_rate_w}
 
     def truth(self) -> dict[str, Any]:
         k = self.subject.kinetics

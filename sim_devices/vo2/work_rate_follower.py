@@ -15,6 +15,7 @@ standing in the harness, the rest phase), ``target_work_rate_w`` (0 = walk passi
 estimate_w=None)``, so a protocol drives either station the same way; ``set_walking(bool)`` is a shortcut
 for the speed.  ``truth()`` gives ``active_work_rate_w`` (the actual active work rate, W), ``walking``,
 ``gait_speed_m_s`` and the target.  The one stream differs: an estimate here, forces and angles there.
+Protocols reach the truth through ``self.sim`` (``SimHooks``; ``truth_now``: ``active_work_rate_w``).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from backend.domain.devices.base import ActuatorSpec, ChannelSpec, Sample, StationInfo, StreamSpec
+from backend.domain.devices.sim_hooks import SimHooks
 from sim_devices.stream_timing import FAULT_KINDS, StreamTiming
 
 WORK_RATE_STREAM = "work_rate"
@@ -79,6 +81,8 @@ class WorkRateFollowerStation:
         self._fault: str | None = None
         self._last = 0.0
         self.reset()
+        #: the typed simulator hooks (RunContext.sim)
+        self.sim = SimHooks(truth=self.truth, truth_now=self.truth_now)
 
     def reset(self) -> None:
         self._t = 0.0
@@ -192,6 +196,10 @@ class WorkRateFollowerStation:
     def actual_work_rate_w(self, t_s: float | None = None) -> float:
         """The subject's actual active work rate now (W): what the gas analyser's subject metabolises."""
         return self._actual
+
+    def truth_now(self) -> dict[str, Any]:
+        """The subject's true active work rate now (W)."""
+        return {"active_work_rate_w": self._actual}
 
     def truth(self) -> dict[str, Any]:
         return {

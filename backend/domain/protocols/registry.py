@@ -13,8 +13,8 @@ BUILTIN: tuple[tuple[str, str], ...] = (
     ("backend.domain.protocols.work_rate_tests", "MaxEffort"),
     ("backend.domain.protocols.work_rate_tests", "SetTest"),
     ("backend.domain.protocols.work_rate_tests", "IetTest"),
-    ("backend.domain.protocols.vo2", "Vo2Identification"),
-    ("backend.domain.protocols.vo2", "Vo2Control"),
+    ("backend.domain.protocols.vo2_identification", "Vo2Identification"),
+    ("backend.domain.protocols.vo2_control", "Vo2Control"),
 )
 
 

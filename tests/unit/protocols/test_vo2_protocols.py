@@ -19,6 +19,7 @@ the designed 200 s.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections.abc import Sequence
@@ -29,7 +30,9 @@ from pydantic import ValidationError
 
 from backend.domain.analysis.vo2_averaging import average_breaths
 from backend.domain.devices.base import Sample, Station
+from backend.domain.runner.runner import SessionRunner
 from backend.domain.protocols.vo2 import TABLE_5_2_ORDERS, Vo2Control
+from backend.domain.protocols.vo2_control_results import cross_models
 from backend.domain.protocols.vo2_design import THESIS_EQ_5_2, cross_subject_check, design_controller
 from backend.domain.protocols.vo2_reference_models import REFERENCE_MODELS
 from sim_devices import presets
@@ -44,6 +47,14 @@ SHORT_CONTROL = {"rest_s": 60, "passive_s": 300, "armed_s": 60, "active_s": 800,
 
 def follower(seed: int, preset: str = "vo2_sa", patient=PATIENT):  # noqa: ANN001, ANN201
     return make_vo2_station(preset, seed, patient, use_lokomat=False)
+
+
+def assert_recomputes(protocol: str, r: SessionRunner) -> None:
+    """The stored results are ``compute`` of the run's record, exactly (what re-analysis will give), and JSON."""
+    assert r.record_data is not None and r.results_data is not None
+    again = REGISTRY.get(protocol).compute(r.record_data)
+    assert again is not None and again.model_dump(mode="json") == r.results_data
+    assert json.loads(json.dumps(r.results_data, allow_nan=False)) == r.results_data
 
 
 def test_phases_and_parameters() -> None:
@@ -69,6 +80,7 @@ def test_identification_on_a_known_subject() -> None:
     r, cap = run("vo2_identification", follower(seed), {}, PATIENT, seed)
     assert r.state.value == "completed" and r.t_s == pytest.approx(2600.0)
     res = r.results_data
+    assert_recomputes("vo2_identification", r)
     # contract
     assert {(m["na"], m["nb1"], m["k"]) for m in res["models"]} == set(TABLE_5_2_ORDERS)
     assert all(set(m) >= {"na", "nb1", "k", "fit_pct"} for m in res["models"])
@@ -84,7 +96,7 @@ def test_identification_on_a_known_subject() -> None:
     sel = res["selected"]
     assert sel["name"] == "arx111" and sel["stable"]
     # close to the simulated truth: the reference -> VO2 gain is the kinetics gain times the inner loop's
-    truth = res["simulator_truth"]
+    truth = res["sim_truth"]
     assert truth["vo2_gain_ml_min_per_w"] == pytest.approx(5.80, rel=0.1)
     assert 0.8 < truth["inner_loop_gain_true_w_per_reference_w"] < 1.2
     expected = truth["expected_model_static_gain_ml_min_per_w"]
@@ -110,6 +122,7 @@ def test_closed_loop_follows_the_reference_with_the_designed_rise_time() -> None
     r, cap = run("vo2_control", follower(seed), {**SHORT_CONTROL, "active_s": 1600}, PATIENT, seed)
     assert r.state.value == "completed"
     res = r.results_data
+    assert_recomputes("vo2_control", r)
     assert set(res["controller"]) >= {"R", "S", "T"} and set(res["tracking"]) >= {
         "rmse_ml_min",
         "rmse_vs_ideal_ml_min",
@@ -228,7 +241,8 @@ def test_control_designs_from_the_identified_model_on_record() -> None:
 def test_cross_subject_check_thesis_5_4_3() -> None:
     d: Vo2Control = REGISTRY.get("vo2_control")
     run_ = d.create_run(d.parse_params({"design_model": "reference:vo2_sa"}), follower(1).info, PATIENT)
-    rows = {row["model"]: row for row in cross_subject_check(run_.design, run_.cross_models())}
+    models = cross_models(run_.model, PATIENT, d.parse_params({"design_model": "reference:vo2_sa"}))
+    rows = {row["model"]: row for row in cross_subject_check(run_.design, models)}
     for p in ("vo2_sc", "vo2_se"):  # the subjects of Fig. 5.7
         row = rows[f"{p} (reference identification)"]
         assert row["stable"] and row["vector_margin"] > 0.5
@@ -274,8 +288,9 @@ def test_suspender_pauses_on_heart_rate_and_a_person_resumes() -> None:
     assert r.wait(10.0)
     res = r.results_data
     p = res["suspender"]["pauses"]
-    assert p[0]["signal"] == "hr" and p[0]["resumed_t_s"] is not None
+    assert p[0]["signal"] == "hr" and p[0]["resumed_t_s"] is not None and p[0]["resumed_by"] == "person"
     assert res["partial"] is True
+    assert_recomputes("vo2_control", r)
 
 
 def test_suspender_vo2_ceiling() -> None:
@@ -354,7 +369,7 @@ def test_identification_and_control_on_the_lokomat_composite() -> None:
     patient = {**pr.patient, "models": {}}
     r, _ = run("vo2_identification", pr.make_station(8, dict(patient)), {}, patient, 8)
     ident = r.results_data
-    truth = ident["simulator_truth"]
+    truth = ident["sim_truth"]
     assert ident["passive_model"]["fit_pct"] > 70.0
     assert (
         0.9 < truth["inner_loop_gain_true_w_per_reference_w"] < 1.3
@@ -388,8 +403,8 @@ def test_identified_s_a_model_near_the_truth_over_seeds() -> None:
         m = next(x for x in res["models"] if x["name"] == "arx111")
         gains.append(m["B"][0] / (1.0 + m["A"][1]))
         poles.append(-m["A"][1])
-        exp_g.append(res["simulator_truth"]["expected_model_static_gain_ml_min_per_w"])
-        exp_p.append(math.exp(-20.0 / res["simulator_truth"]["tau2_s"]))
+        exp_g.append(res["sim_truth"]["expected_model_static_gain_ml_min_per_w"])
+        exp_p.append(math.exp(-20.0 / res["sim_truth"]["tau2_s"]))
     g, eg = float(np.median(gains)), float(np.median(exp_g))
     assert 0.70 * eg < g < 0.95 * eg
     assert np.median(exp_p) - 0.08 < np.median(poles) < np.median(exp_p)

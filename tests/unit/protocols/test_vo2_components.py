@@ -1,0 +1,137 @@
+"""The VO2 protocols on the runner-owned components (issue 12): the heart-rate suspender with hysteresis and
+automatic resume, the RST controller in its slot, the simulator's truth only on a simulated station."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from backend.domain.devices.base import Sample, Station
+from backend.domain.protocols.vo2_params import Vo2ControlParams
+from backend.domain.protocols.vo2_suspenders import HeldCeiling
+from sim_devices.vo2.presets import make_vo2_station
+from tests.unit.protocols.helpers import REGISTRY, make_runner, run
+
+PATIENT = {"max_work_rate_w": 98.0, "body_mass_kg": 72.0, "vo2_peak_ml_min": 3456.0}
+SHORT = {"rest_s": 60, "passive_s": 120, "armed_s": 60, "active_s": 200, "square_period_s": 200}
+
+
+class ScriptedHeartRate:
+    """A station whose heart rate is ``hr(t)`` (the rest delegated); ``real=True`` hides the simulator's hooks,
+    as on a real station."""
+
+    def __init__(self, inner: Station, hr: Callable[[float], float], real: bool = False) -> None:
+        self.inner, self.info, self.hr = inner, inner.info, hr
+        if real:
+            self.sim = None
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
+
+    def read(self, t_s: float, period_s: float) -> Sequence[Sample]:
+        return [Sample(s.stream, s.t_s, {**s.values, "hr_bpm": self.hr(s.t_s)}) if s.stream == "heart_rate" else s
+                for s in self.inner.read(t_s, period_s)]
+
+
+def spike(t0: float, t1: float, high: float = 180.0, low: float = 100.0) -> Callable[[float], float]:
+    return lambda t: high if t0 <= t < t1 else low
+
+
+def test_held_ceiling_holds_then_lets_go_with_hysteresis() -> None:
+    s = HeldCeiling("hr", "heart_rate.hr_bpm", "ceil", suspend_at=170.0, resume_at=160.0, resume_after_s=30.0,
+                    hold_s=5.0)
+    assert [s.observe(t, 175.0) for t in (0.0, 2.0, 4.0)] == [None, None, None]  # not yet held 5 s
+    assert s.observe(4.5, 150.0) is None and s.observe(6.0, 175.0) is None  # a dip restarts the hold
+    assert s.observe(11.0, 175.0) == "trip"
+    assert s.observe(12.0, 165.0) is None  # below the ceiling but above the resume level: still held
+    assert [s.observe(t, 159.0) for t in (20.0, 40.0)] == [None, None]
+    assert s.observe(50.0, 159.0) == "clear"  # 30 s at or below 160
+    with pytest.raises(ValueError, match="hysteresis"):
+        HeldCeiling("hr", "heart_rate.hr_bpm", "ceil", suspend_at=170.0, resume_at=175.0)
+
+
+def test_resume_level_params() -> None:
+    p = Vo2ControlParams()
+    assert p.hr_resume_level_bpm == p.hr_ceiling_bpm - 10.0
+    assert Vo2ControlParams(hr_resume_bpm=150.0).hr_resume_level_bpm == 150.0
+    with pytest.raises(ValidationError, match="below hr_ceiling_bpm"):
+        Vo2ControlParams(hr_ceiling_bpm=120.0, hr_resume_bpm=125.0)
+    assert {"hr_ceiling_bpm", "hr_resume_bpm", "hr_resume_after_s", "hr_auto_resume"} <= set(
+        REGISTRY.get("vo2_control").clinician_only_params)
+
+
+def test_heart_rate_suspender_pauses_and_resumes_by_itself() -> None:
+    """Before the port the suspender was the run's and a person had to resume (the session stayed paused)."""
+    st = ScriptedHeartRate(make_vo2_station("vo2_sa", 1, PATIENT, use_lokomat=False), spike(100.0, 130.0))
+    r, cap = make_runner("vo2_control", st, SHORT, PATIENT, 1, live_fps=0)
+    r.command("start")
+    assert r.wait(60.0), r.status()
+    assert r.state.value == "completed", r.reason
+    sus = [e for e in cap.events("suspender")]
+    assert [e.data["tripped"] for e in sus] == [True, False]
+    assert 105.0 <= sus[0].t_s < 106.5  # held 5 s above the ceiling
+    resumed = [e for e in cap.events("command") if e.message == "resume"]
+    assert len(resumed) == 1 and resumed[0].data["suspender"] == "hr"
+    assert 160.0 <= resumed[0].t_s < 162.0  # 30 s at or below the resume level after the spike
+    p = r.results_data["suspender"]["pauses"]
+    assert [(x["signal"], x["resumed_by"]) for x in p] == [("hr", "suspender")]
+    assert REGISTRY.get("vo2_control").compute(r.record_data).model_dump(mode="json") == r.results_data
+
+
+def test_no_auto_resume_when_a_person_must_resume() -> None:
+    st = ScriptedHeartRate(make_vo2_station("vo2_sa", 1, PATIENT, use_lokomat=False), spike(100.0, 130.0))
+    r, _ = make_runner("vo2_control", st, {**SHORT, "hr_auto_resume": False}, PATIENT, 1, live_fps=0)
+    r.command("start")
+    deadline = time.monotonic() + 20.0
+    while not (r.state.value == "paused" and r.t_s > 200.0):
+        assert time.monotonic() < deadline and r.state.value in ("running", "paused"), r.status()
+        time.sleep(0.01)
+    r.command("abort")
+    assert r.wait(10.0) and r.results_data["suspender"]["pauses"][0]["resumed_t_s"] is None
+
+
+def test_rst_controller_in_its_slot() -> None:
+    r, cap = run("vo2_control", make_vo2_station("vo2_sa", 1, PATIENT, use_lokomat=False), SHORT, PATIENT, 1)
+    assert r.state.value == "completed", r.reason
+    slot = r.components.controllers[0]
+    assert (slot.name, slot.actuators) == ("rst", ("target_work_rate_w",))
+    rec = r.record_data
+    assert rec is not None
+    armed = rec.phase("armed")
+    assert armed is not None
+    # designed off the loop before the armed phase needed it, and engaged when it started
+    design = next(e for e in rec.events_of("design") if e.data["name"] == "rst")
+    assert design.data["ok"] and design.t_s < armed.t_start_s
+    engaged = next(e for e in rec.events_of("controller") if "engaged" in e.message)
+    assert engaged.t_s == armed.t_start_s
+    ctrl = rec.stream("ctrl_rst")
+    assert ctrl.t_s[0] == armed.t_start_s and len(ctrl) > 100
+    # the runner writes the slot's output: the safe 0 W before, the law's output after
+    cmd = rec.stream("commands")
+    target = cmd.column("target_work_rate_w")
+    assert np.all(target[cmd.t_s < armed.t_start_s] == 0.0)
+    after = cmd.t_s >= armed.t_start_s
+    np.testing.assert_array_equal(target[after], np.maximum(0.0, ctrl.column("u_w")))
+    assert target.max() > 10.0
+    d = next(e for e in rec.events_of("controller_design"))
+    assert d.data["design"]["R"] == r.results_data["controller"]["R"]
+
+
+def test_sim_truth_only_on_a_simulated_station() -> None:
+    real = ScriptedHeartRate(make_vo2_station("vo2_sa", 1, PATIENT, use_lokomat=False), lambda t: 90.0, real=True)
+    r, _ = run("vo2_control", real, SHORT, PATIENT, 1)
+    assert r.state.value == "completed" and r.sim is None
+    assert r.results_data["sim_truth"] is None and r.record_data is not None
+    assert len(r.record_data.stream("sim_truth_vo2_loop")) == 0
+    sim = ScriptedHeartRate(make_vo2_station("vo2_sa", 1, PATIENT, use_lokomat=False), lambda t: 90.0)
+    r2, _ = run("vo2_control", sim, SHORT, PATIENT, 1)
+    truth = r2.results_data["sim_truth"]
+    assert truth["subject_id"] == "vo2_sa" and truth["nominal_plant"]["stable"]
+    # the truth is a separate block: every measured result is the same with or without it
+    same = {k: v for k, v in r.results_data.items() if k != "sim_truth"}
+    assert same == {k: v for k, v in r2.results_data.items() if k != "sim_truth"}
