@@ -67,4 +67,5 @@ BUILTIN_MODULES: tuple[str, ...] = (
     "sim_devices.ndt.presets",
     "sim_devices.lokomat.presets",
     "sim_devices.vo2.presets",
+    "sim_devices.fes_trike.presets",
 )

@@ -1,0 +1,195 @@
+"""FES-cycling stimulation: muscle windows by crank angle, ramps, advance, and the safety rules (thesis 3.2.2).
+
+The thesis applies stimulation "sequentially to different muscle groups - the quadriceps, hamstrings and
+gluteals ... based on the angle measured at the crank ... realised by a muscle selection algorithm" (Fig. 3.5),
+the intensity set by the clinician's throttle.  This module is that algorithm as a runner control law
+(:class:`StimulationLaw`, a pure step object) plus the limits every command path shares.
+
+Crank angle convention (the station's, ``sim_devices/fes_trike``): 0 deg is the *left* crank at top dead
+centre, increasing in the pedalling direction; the right leg's windows are the left's shifted by 180 deg
+(mirrored legs, :func:`window_for`).
+
+Rules, each with a test in ``tests/unit/control/test_fes_stimulation.py``:
+
+1. **Windows.** A channel is stimulated only while the (advanced) crank angle is inside its muscle's window;
+   outside, current and pulse width are exactly 0.  Inside, the current ramps linearly over ``ramp_deg`` at each
+   edge (a trapezoid: no step of charge at the window edges).
+2. **Advance.** The window is shifted earlier by ``cadence * advance_s`` (the electromechanical delay: muscle
+   force follows stimulation by ~0.1 s, so at higher cadence stimulation must start earlier; the
+   cadence-dependent shift of Schauer's and Hunt's FES-cycling controllers).
+3. **Per-channel limits, clamped centrally.** The law clamps to its configured maxima, but the rule that holds
+   is the runner's: every stimulator actuator declares its device range on its ``ActuatorSpec`` (the
+   supervisor clamps every command path to it) and names its delivered-current / delivered-pulse-width channel
+   as its patient channel with ``gain_per_unit = 1``, so the protocol's :func:`stim_patient_limits` (a
+   :class:`PatientLimit` per channel) hard-caps whatever any law writes (a known FES-cycling code base stores
+   per-channel values unclamped on one path; here no path reaches the station unclamped).
+4. **Stale crank angle.** When the newest valid crank angle is older than ``stale_after_s`` (default 60 ms),
+   every channel is 0 (the law); a *silent* encoder stream is also the supervisor's watchdog fault (all
+   actuators safe).  With a 50 Hz control loop both act within 100 ms.
+5. **Pause, fault, e-stop.** The stimulator actuators' safe value is 0: the runner writes safe values while
+   paused or faulted and calls ``station.safe()`` at once on pause and e-stop.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Mapping, Sequence
+
+from backend.domain.devices.base import PatientLimit
+from backend.domain.runner.components import ControlOutput
+
+MUSCLES: tuple[str, ...] = ("quadriceps", "hamstrings", "gluteals")
+LEG_SIDES: tuple[str, ...] = ("left", "right")
+#: the stimulator's device ranges (RehaStim-class: 0-127 mA, 0-500 us; we keep 0-120 mA)
+DEVICE_MAX_CURRENT_MA = 120.0
+DEVICE_MAX_PULSE_WIDTH_US = 500.0
+#: stimulation frequency the simulated stimulator uses (not a command)
+STIM_FREQUENCY_HZ = 30.0
+#: the governor's margin bands of :func:`stim_patient_limits`; the law stays below ``limit - band`` so that the
+#: governor (a second line) never engages on a correct pattern
+CURRENT_BAND_MA = 1.0
+PULSE_WIDTH_BAND_US = 5.0
+
+
+def current_actuator(muscle: str, side: str) -> str:
+    return f"stim_{muscle}_{side}_ma"
+
+
+def pulse_width_actuator(muscle: str, side: str) -> str:
+    return f"stim_{muscle}_{side}_us"
+
+
+def channels() -> list[tuple[str, str]]:
+    """Every (muscle, side) stimulation channel, in a fixed order."""
+    return [(m, s) for s in LEG_SIDES for m in MUSCLES]
+
+
+def stim_actuators() -> list[str]:
+    """Every stimulator actuator name (current and pulse width per channel)."""
+    out = []
+    for m, s in channels():
+        out += [current_actuator(m, s), pulse_width_actuator(m, s)]
+    return out
+
+
+#: left-leg windows (start, end) in crank degrees, for the nominal child and trike of ``sim_devices/fes_trike``:
+#: where the muscle's moment, mapped to the crank through the leg's kinematics, is positive (checked against the
+#: rider model in the tests).  Quadriceps while the knee extends, hamstrings while it flexes, gluteals while the
+#: hip extends (the thigh drives the pedal away from the seat).
+DEFAULT_WINDOWS_DEG: dict[str, tuple[float, float]] = {
+    "quadriceps": (290.0, 60.0),
+    "hamstrings": (110.0, 220.0),
+    "gluteals": (320.0, 70.0),
+}
+
+
+def _wrap(deg: float) -> float:
+    return deg % 360.0
+
+
+def window_for(muscle: str, side: str, windows: Mapping[str, tuple[float, float]] = DEFAULT_WINDOWS_DEG
+               ) -> tuple[float, float]:
+    """The window of ``muscle`` on ``side``: the right leg's is the left's shifted by 180 deg (mirrored)."""
+    a, b = windows[muscle]
+    shift = 0.0 if side == "left" else 180.0
+    return _wrap(a + shift), _wrap(b + shift)
+
+
+def window_gain(angle_deg: float, start_deg: float, end_deg: float, ramp_deg: float) -> float:
+    """The trapezoid of rule 1: 0 outside ``[start, end]`` (which may wrap through 0), rising linearly over
+    ``ramp_deg`` from the start, falling over ``ramp_deg`` to the end, 1 in between."""
+    width = _wrap(end_deg - start_deg)
+    pos = _wrap(angle_deg - start_deg)
+    if width <= 0.0 or pos >= width:
+        return 0.0
+    ramp = min(max(ramp_deg, 0.0), width / 2.0)
+    if ramp <= 0.0:
+        return 1.0
+    return min(1.0, pos / ramp, (width - pos) / ramp)
+
+
+@dataclass(frozen=True)
+class StimulationSettings:
+    """What the clinician sets (the thesis's second throttle) and the pattern's constants."""
+
+    current_ma: Mapping[str, float]          # per muscle, both legs
+    pulse_width_us: Mapping[str, float]      # per muscle, both legs
+    max_current_ma: float
+    max_pulse_width_us: float
+    windows_deg: Mapping[str, tuple[float, float]] = field(default_factory=lambda: dict(DEFAULT_WINDOWS_DEG))
+    ramp_deg: float = 15.0
+    advance_s: float = 0.1
+    stale_after_s: float = 0.06
+
+
+@dataclass(frozen=True)
+class CrankReading:
+    """The newest valid crank angle, when it was measured, and the cadence then."""
+
+    angle_deg: float
+    cadence_rpm: float
+    t_s: float
+
+
+def stimulation_commands(angle_deg: float, cadence_rpm: float, s: StimulationSettings,
+                         intensity: float = 1.0) -> dict[str, float]:
+    """Every stimulator actuator's command at this crank angle (rules 1-3, the law's own clamp)."""
+    advance = cadence_rpm * 6.0 * s.advance_s  # deg/s times s
+    a = _wrap(angle_deg + max(advance, 0.0))
+    k = min(max(intensity, 0.0), 1.0)
+    out: dict[str, float] = {}
+    for m, side in channels():
+        start, end = window_for(m, side, s.windows_deg)
+        g = window_gain(a, start, end, s.ramp_deg) * k
+        cur = min(max(s.current_ma.get(m, 0.0), 0.0), max(s.max_current_ma - CURRENT_BAND_MA, 0.0)) * g
+        pw_max = max(s.max_pulse_width_us - PULSE_WIDTH_BAND_US, 0.0)
+        pw = min(max(s.pulse_width_us.get(m, 0.0), 0.0), pw_max) if g > 0.0 else 0.0
+        out[current_actuator(m, side)] = cur if g > 0.0 else 0.0
+        out[pulse_width_actuator(m, side)] = pw
+    return out
+
+
+def zero_commands() -> dict[str, float]:
+    return {a: 0.0 for a in stim_actuators()}
+
+
+class StimulationLaw:
+    """The muscle-selection law (thesis Fig. 3.5) for a controller slot claiming :func:`stim_actuators`.
+
+    ``crank()`` gives the newest valid crank reading (``None`` before the first); ``intensity()`` the
+    clinician's throttle in [0, 1] (a fraction of the set currents).  The law clamps each channel to its
+    maximum less the governor's band (rule 3: the governor is the central line, the law the first).  Terms:
+    the crank angle, whether it was stale, and the total current."""
+
+    def __init__(self, settings: StimulationSettings, crank: Callable[[], CrankReading | None],
+                 intensity: Callable[[], float] = lambda: 1.0) -> None:
+        self.s = settings
+        self.crank = crank
+        self.intensity = intensity
+
+    def step(self, t_s: float) -> ControlOutput:
+        c = self.crank()
+        stale = c is None or not math.isfinite(c.angle_deg) or t_s - c.t_s > self.s.stale_after_s
+        if stale or c is None:
+            cmds = zero_commands()
+            angle = math.nan
+        else:
+            cmds = stimulation_commands(c.angle_deg, c.cadence_rpm, self.s, self.intensity())
+            angle = c.angle_deg
+        total = sum(v for k, v in cmds.items() if k.endswith("_ma"))
+        return ControlOutput(cmds, {"crank_angle_deg": angle, "stale": 1.0 if stale else 0.0,
+                                    "total_current_ma": total})
+
+
+def stim_patient_limits(max_current_ma: float, max_pulse_width_us: float) -> Sequence[PatientLimit]:
+    """Rule 3's central clamp: a :class:`PatientLimit` per stimulator actuator (delivered current and pulse
+    width), with a narrow band (:data:`CURRENT_BAND_MA`, :data:`PULSE_WIDTH_BAND_US`): the governor hard-caps
+    any command at the limit (``gain_per_unit = 1``) and shrinks it inside the band."""
+    out: list[PatientLimit] = []
+    for m, side in channels():
+        out.append(PatientLimit(current_actuator(m, side), max_current_ma,
+                                band=min(CURRENT_BAND_MA, max_current_ma)))
+        out.append(PatientLimit(pulse_width_actuator(m, side), max_pulse_width_us,
+                                band=min(PULSE_WIDTH_BAND_US, max_pulse_width_us)))
+    return out

@@ -1,0 +1,63 @@
+"""Virtual riders of the paediatric FES trike (thesis chapter 3): the empty trike and children with SCI.
+
+* ``fes_trike_empty``: no rider, the set-up of the thesis's identification and first control tests (3.3.1:
+  "the initial control tests were undertaken with no subject in the apparatus").
+* ``fes_child_sci_a``: a child of about 10 years with a complete thoracic SCI, moderate spasticity, the nominal
+  child of ``sim_devices/fes_trike/rider.py`` drawn from the seed.
+* ``fes_child_sci_b``: a smaller, weaker child (strength x0.7) with marked spasticity (x3 spasm rates).
+
+The model sources are in ``rider.py``'s docstring (Riener & Fuhr 1998; Riener & Quintern 1997; Riener & Edrich
+1999; Gfoehler & Lugner 2000; Idsoe, Johansen & Hunt 2004).  The patient records carry the stimulation limits a
+clinic would have entered (``fes_max_current_ma``, ``fes_max_pulse_width_us``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from sim_devices.fes_trike.rider import RiderParams, draw_rider
+from sim_devices.fes_trike.station import STATION_KIND, FesTrikeStation
+from sim_devices.presets import Preset, register
+
+PROTOCOLS = ("fes_identification", "fes_cadence", "device_check")
+
+
+def _child(seed: int, strength: float, spasticity: float, mass_kg: float) -> RiderParams:
+    base = RiderParams()
+    base = dataclasses.replace(base, body_mass_kg=mass_kg,
+                               max_moment_nm={m: (v[0] * strength, v[1] * strength)
+                                              for m, v in base.max_moment_nm.items()})
+    return draw_rider(np.random.default_rng(seed + 101), base, spasticity=spasticity)
+
+
+def _station(rider: str | None) -> Any:
+    def make(seed: int, patient: dict[str, Any]) -> FesTrikeStation:
+        if rider is None:
+            return FesTrikeStation(seed)
+        if rider == "a":
+            return FesTrikeStation(seed, rider=_child(seed, 1.0, 1.0, float(patient.get("body_mass_kg", 30.0))))
+        return FesTrikeStation(seed, rider=_child(seed, 0.7, 3.0, float(patient.get("body_mass_kg", 24.0))))
+    return make
+
+
+register(Preset(
+    id="fes_trike_empty", title="FES trike, no rider (identification set-up)", protocols=PROTOCOLS,
+    station=STATION_KIND, make_station=_station(None),
+    description="The empty paediatric trike with its magnetic trainer at level 1 and the hub motor.",
+    patient={"fes_max_current_ma": 60.0, "fes_max_pulse_width_us": 300.0},
+))
+register(Preset(
+    id="fes_child_sci_a", title="Child with SCI on the FES trike (moderate spasticity)", protocols=PROTOCOLS,
+    station=STATION_KIND, make_station=_station("a"),
+    description="About 10 years, 30 kg, complete thoracic SCI; FES of quadriceps, hamstrings, gluteals.",
+    patient={"body_mass_kg": 30.0, "fes_max_current_ma": 60.0, "fes_max_pulse_width_us": 300.0},
+))
+register(Preset(
+    id="fes_child_sci_b", title="Child with SCI on the FES trike (weaker, marked spasticity)", protocols=PROTOCOLS,
+    station=STATION_KIND, make_station=_station("b"),
+    description="About 8 years, 24 kg; muscles 30 % weaker, spasms three times as frequent.",
+    patient={"body_mass_kg": 24.0, "fes_max_current_ma": 50.0, "fes_max_pulse_width_us": 300.0},
+))

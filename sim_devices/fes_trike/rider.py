@@ -1,0 +1,274 @@
+"""A virtual child with a spinal cord injury on the FES trike: leg mechanics, FES muscle torque, fatigue, spasms.
+
+A model, never a recording: every rider is drawn from a seed around the nominal child below, and the muscle
+torque it gives depends on the stimulation it receives, its crank angle, angular velocity, fatigue and chance.
+
+**Legs (planar, recumbent trike).**  Hip at the origin, crank centre ahead of it; thigh ``l1`` and shank-to-pedal
+``l2`` close a four-bar with the crank (``r``), so the knee and hip angles are functions of the crank angle
+(two-link inverse kinematics; the knee is above the hip-pedal line).  Joint moments ``M`` map to the crank by
+virtual work, ``tau_crank = sum_j M_j dphi_j/dtheta`` (the crank-Jacobian formulation of FES-cycling models:
+Gfoehler & Lugner 2000, thesis ref. [38]; Idsoe, Johansen & Hunt 2004, Med. Biol. Eng. Comput. 42; Schauer et
+al. 2004).  The legs add an angle-dependent inertia ``J(theta) = sum m |dp_cm/dtheta|^2 + I_seg
+(dphi_seg/dtheta)^2`` (with the ``-1/2 J'(theta) omega^2`` term) and a gravity torque ``-dV/dtheta``.  Each
+quantity is tabulated over the crank angle at build time (720 points) and interpolated in the loop.
+
+**Passive joint moments.**  The double-exponential elastic form of Riener & Edrich 1999 (J. Biomech. 32,
+539-544), one term at each end of the joint's range, plus viscous damping; magnitudes scaled down for a child
+(our choice: the adult values of that paper times ~0.5).
+
+**FES muscle torque** (after Riener & Quintern 1997, Bioelectrochem. Bioenerg. 43; Riener & Fuhr 1998, IEEE
+Trans. Rehabil. Eng. 6(2), 113-124, the muscle-activation model they use):
+recruitment from the pulse charge ``Q = I * PW`` (a smooth ramp between a threshold and a saturation charge,
+Durfee & MacLean 1989); first-order activation dynamics (time constants 0.1 s rising, 0.15 s falling, a
+0.03 s transport delay); a force-length factor (Gaussian in the joint angle around the muscle's optimum) and a
+Hill force-velocity factor ``(1 - v/vmax)/(1 + v/(0.25 vmax))`` on the joint's shortening velocity; the
+quadriceps extend the knee, the hamstrings flex the knee and extend the hip, the gluteals extend the hip.
+
+**Fatigue and recovery** (Riener, Quintern & Schmidt 1996, J. Biomech. 29; Riener & Fuhr 1998): a fitness
+``f`` per muscle, ``df/dt = (f_min - f) a / T_fat + (1 - f)(1 - a) / T_rec``, multiplying its force.  Paralysed
+muscle fatigues fast: ``T_fat`` drawn around 90 s of full activation, ``T_rec`` around 400 s, ``f_min`` 0.2.
+
+**Spasticity.**  Bursts of involuntary extensor or flexor moment at the knee (0.5-2 s, 1-4 N m), triggered
+as a Poisson process whose rate rises with the knee's stretch velocity (a velocity-dependent stretch reflex,
+the clinical definition of spasticity, Lance 1980).
+
+Noise and variation: segment lengths and masses, muscle strengths (left/right asymmetry), thresholds and
+time constants are drawn per seed; the torque sensor adds noise.  All parameter values are ours, chosen in the
+ranges of the cited papers scaled to a child of about 10 years (body mass ~30 kg).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from backend.domain.control.fes_stimulation import LEG_SIDES, MUSCLES
+
+G = 9.81
+N_TABLE = 720
+
+
+@dataclass(frozen=True)
+class RiderParams:
+    """One child (defaults: the nominal child; :func:`draw_rider` varies them)."""
+
+    name: str = "child"
+    body_mass_kg: float = 30.0
+    thigh_m: float = 0.33
+    shank_m: float = 0.36          # knee to pedal spindle
+    hip_to_crank_x_m: float = 0.55
+    hip_to_crank_y_m: float = -0.05
+    crank_m: float = 0.10
+    thigh_mass_kg: float = 3.0
+    shank_mass_kg: float = 2.0     # shank and foot
+    #: peak isometric joint moment per muscle (N m), left then right
+    max_moment_nm: dict[str, tuple[float, float]] = field(default_factory=lambda: {
+        "quadriceps": (14.0, 12.0), "hamstrings": (8.0, 7.0), "gluteals": (10.0, 9.0)})
+    #: recruitment: threshold and saturation pulse charge (nC = mA * us)
+    charge_threshold_nc: float = 4000.0
+    charge_saturation_nc: float = 18000.0
+    tau_act_s: float = 0.10
+    tau_deact_s: float = 0.15
+    act_delay_s: float = 0.03
+    fatigue_s: float = 90.0
+    recovery_s: float = 400.0
+    fitness_min: float = 0.2
+    #: passive joint damping (N m s/rad) and elastic scale (our child scaling of Riener & Edrich 1999)
+    joint_damping_nms: float = 0.3
+    passive_scale: float = 0.5
+    #: spasm rate at rest (1/s) and its rise per rad/s of knee stretch velocity
+    spasm_rate_hz: float = 1.0 / 120.0
+    spasm_rate_per_rad_s: float = 1.0 / 60.0
+    spasm_max_nm: float = 4.0
+
+
+def draw_rider(rng: np.random.Generator, base: RiderParams | None = None, spasticity: float = 1.0) -> RiderParams:
+    """A rider drawn around ``base``: lengths +-4 %, masses +-10 %, strengths +-20 % per muscle and side,
+    thresholds +-15 %, fatigue and recovery times +-25 %; ``spasticity`` scales the spasm rates."""
+    b = base or RiderParams()
+
+    def u(lo: float, hi: float) -> float:
+        return float(rng.uniform(lo, hi))
+
+    strengths = {m: (v[0] * u(0.8, 1.2), v[1] * u(0.8, 1.2)) for m, v in b.max_moment_nm.items()}
+    return RiderParams(
+        name=b.name, body_mass_kg=b.body_mass_kg,
+        thigh_m=b.thigh_m * u(0.96, 1.04), shank_m=b.shank_m * u(0.96, 1.04),
+        hip_to_crank_x_m=b.hip_to_crank_x_m, hip_to_crank_y_m=b.hip_to_crank_y_m, crank_m=b.crank_m,
+        thigh_mass_kg=b.thigh_mass_kg * u(0.9, 1.1), shank_mass_kg=b.shank_mass_kg * u(0.9, 1.1),
+        max_moment_nm=strengths,
+        charge_threshold_nc=b.charge_threshold_nc * u(0.85, 1.15),
+        charge_saturation_nc=b.charge_saturation_nc * u(0.85, 1.15),
+        tau_act_s=b.tau_act_s * u(0.8, 1.2), tau_deact_s=b.tau_deact_s * u(0.8, 1.2), act_delay_s=b.act_delay_s,
+        fatigue_s=b.fatigue_s * u(0.75, 1.25), recovery_s=b.recovery_s * u(0.75, 1.25),
+        fitness_min=b.fitness_min, joint_damping_nms=b.joint_damping_nms * u(0.8, 1.2),
+        passive_scale=b.passive_scale * u(0.8, 1.2),
+        spasm_rate_hz=b.spasm_rate_hz * spasticity, spasm_rate_per_rad_s=b.spasm_rate_per_rad_s * spasticity,
+        spasm_max_nm=b.spasm_max_nm,
+    )
+
+
+@dataclass(frozen=True)
+class LegTables:
+    """Per-leg functions of the crank angle, tabulated on ``N_TABLE`` points over one revolution."""
+
+    knee: np.ndarray      # knee flexion (rad, 0 = straight)
+    hip: np.ndarray       # hip flexion (rad, thigh angle from the forward horizontal, positive up)
+    dknee: np.ndarray     # d knee / d theta
+    dhip: np.ndarray
+    inertia: np.ndarray   # J(theta) of this leg at the crank (kg m^2)
+    dinertia: np.ndarray  # dJ/dtheta
+    gravity: np.ndarray   # -dV/dtheta (N m)
+
+
+def leg_tables(p: RiderParams, phase_rad: float) -> LegTables:
+    """Kinematics of one leg whose crank is at ``theta + phase_rad`` (0 for the left, pi for the right)."""
+    th = np.linspace(0.0, 2 * math.pi, N_TABLE, endpoint=False) + phase_rad
+    cx, cy, r, l1, l2 = p.hip_to_crank_x_m, p.hip_to_crank_y_m, p.crank_m, p.thigh_m, p.shank_m
+    # 0 = crank up (top dead centre), pedalling direction: forward at the top (clockwise seen from the right)
+    px, py = cx + r * np.sin(th), cy + r * np.cos(th)
+    d = np.hypot(px, py)
+    cos_knee_inner = np.clip((l1 ** 2 + l2 ** 2 - d ** 2) / (2 * l1 * l2), -1.0, 1.0)
+    knee = math.pi - np.arccos(cos_knee_inner)                  # flexion
+    alpha = np.arctan2(py, px)                                  # hip-pedal line
+    cos_beta = np.clip((l1 ** 2 + d ** 2 - l2 ** 2) / (2 * l1 * d), -1.0, 1.0)
+    hip = alpha + np.arccos(cos_beta)                           # thigh above the hip-pedal line
+    kx, ky = l1 * np.cos(hip), l1 * np.sin(hip)
+    step = 2 * math.pi / N_TABLE
+
+    def deriv(x: np.ndarray) -> np.ndarray:
+        return (np.roll(x, -1) - np.roll(x, 1)) / (2 * step)
+
+    # centres of mass: mid-thigh, 0.45 of the shank from the knee; segment inertias as rods
+    t_cx, t_cy = 0.5 * kx, 0.5 * ky
+    s_cx, s_cy = kx + 0.45 * (px - kx), ky + 0.45 * (py - ky)
+    shank_angle = np.unwrap(np.arctan2(py - ky, px - kx))
+    i_thigh = p.thigh_mass_kg * l1 ** 2 / 12.0
+    i_shank = p.shank_mass_kg * l2 ** 2 / 12.0
+    J = (p.thigh_mass_kg * (deriv(t_cx) ** 2 + deriv(t_cy) ** 2) + i_thigh * deriv(np.unwrap(hip)) ** 2
+         + p.shank_mass_kg * (deriv(s_cx) ** 2 + deriv(s_cy) ** 2) + i_shank * deriv(shank_angle) ** 2)
+    V = G * (p.thigh_mass_kg * t_cy + p.shank_mass_kg * s_cy)
+    return LegTables(knee, hip, deriv(knee), deriv(np.unwrap(hip)), J, deriv(J), -deriv(V))
+
+
+def _passive(phi: float, lo: float, hi: float, scale: float) -> float:
+    """Double-exponential elastic moment (Riener & Edrich 1999 form): pushes back near both range ends."""
+    return scale * (2.0 * math.exp(-6.0 * (phi - lo)) - 2.0 * math.exp(6.0 * (phi - hi)))
+
+
+#: joint range ends for the elastic terms (rad): knee flexion 0.1-2.3, hip flexion -0.2-1.9
+KNEE_RANGE = (0.1, 2.3)
+HIP_RANGE = (-0.2, 1.9)
+#: optimal joint angles (rad) and widths of the force-length Gaussians; maximal shortening velocities (rad/s)
+OPTIMUM = {"quadriceps": (1.1, 0.9), "hamstrings": (0.8, 0.9), "gluteals": (1.2, 1.0)}
+V_MAX = {"quadriceps": 12.0, "hamstrings": 12.0, "gluteals": 10.0}
+
+
+def force_velocity(v_short: float, v_max: float) -> float:
+    """Hill's hyperbola for shortening (``v_short > 0``), a 1.3 plateau when lengthening fast."""
+    if v_short >= 0.0:
+        return max(0.0, (1.0 - v_short / v_max) / (1.0 + v_short / (0.25 * v_max)))
+    return min(1.3, 1.0 - 0.3 * v_short / (0.1 * v_max))
+
+
+class Rider:
+    """The child's state (activations, fitness, spasm) and the torques it applies at the crank."""
+
+    def __init__(self, p: RiderParams, rng: np.random.Generator) -> None:
+        self.p = p
+        self.rng = rng
+        self.legs = (leg_tables(p, 0.0), leg_tables(p, math.pi))
+        self.keys = [(m, s) for s in LEG_SIDES for m in MUSCLES]
+        self.act = {k: 0.0 for k in self.keys}
+        self.fitness = {k: 1.0 for k in self.keys}
+        self.dose_nc_s = {k: 0.0 for k in self.keys}  # integral of delivered charge rate (nC * pulses / s * s)
+        self._queue: list[tuple[float, dict[tuple[str, str], float]]] = []
+        self._recruit = {k: 0.0 for k in self.keys}
+        self.spasm_until = -1.0
+        self.spasm_nm = 0.0
+        self.spasm_side = 0
+        self.spasms = 0
+        self.muscle_torque_nm = 0.0
+        self.passive_torque_nm = 0.0
+
+    def recruitment(self, current_ma: float, pulse_width_us: float) -> float:
+        q = max(current_ma, 0.0) * max(pulse_width_us, 0.0)
+        lo, hi = self.p.charge_threshold_nc, self.p.charge_saturation_nc
+        x = min(max((q - lo) / (hi - lo), 0.0), 1.0)
+        return x * x * (3.0 - 2.0 * x)  # smooth ramp (the sigmoid recruitment curve)
+
+    def stimulate(self, t_s: float, delivered: dict[tuple[str, str], tuple[float, float]]) -> None:
+        """The stimulator's delivered (current, pulse width) per channel from ``t_s`` on."""
+        self._queue.append((t_s + self.p.act_delay_s,
+                            {k: self.recruitment(*delivered.get(k, (0.0, 0.0))) for k in self.keys}))
+
+    def inertia(self, idx: int) -> tuple[float, float]:
+        return (self.legs[0].inertia[idx] + self.legs[1].inertia[idx],
+                self.legs[0].dinertia[idx] + self.legs[1].dinertia[idx])
+
+    def step(self, t_s: float, dt: float, idx: int, omega: float, stim_charge: dict[tuple[str, str], float]
+             ) -> float:
+        """Advance activations, fitness and spasms by ``dt``; the rider's torque at the crank (N m)."""
+        p = self.p
+        while self._queue and self._queue[0][0] <= t_s:
+            self._recruit = self._queue.pop(0)[1]
+        muscle = 0.0
+        passive = 0.0
+        for leg_i, leg in enumerate(self.legs):
+            side = LEG_SIDES[leg_i]
+            knee, hip = float(leg.knee[idx]), float(leg.hip[idx])
+            dk, dh = float(leg.dknee[idx]), float(leg.dhip[idx])
+            knee_v, hip_v = dk * omega, dh * omega
+            m_knee = _passive(knee, *KNEE_RANGE, p.passive_scale) - p.joint_damping_nms * knee_v
+            m_hip = _passive(hip, *HIP_RANGE, p.passive_scale) - p.joint_damping_nms * hip_v
+            passive += m_knee * dk + m_hip * dh + float(leg.gravity[idx])
+            mk = mh = 0.0
+            for m in MUSCLES:
+                key = (m, side)
+                r = self._recruit[key]
+                a = self.act[key]
+                a += dt * (r - a) / (p.tau_act_s if r > a else p.tau_deact_s)
+                self.act[key] = a
+                f = self.fitness[key]
+                f += dt * ((p.fitness_min - f) * a / p.fatigue_s + (1.0 - f) * (1.0 - a) / p.recovery_s)
+                self.fitness[key] = f
+                self.dose_nc_s[key] += dt * stim_charge.get(key, 0.0)
+                if a < 1e-6:
+                    continue
+                mmax = p.max_moment_nm[m][leg_i] * a * f
+                opt, width = OPTIMUM[m]
+                if m == "quadriceps":   # knee extension: shortens when the knee extends (knee_v < 0)
+                    mk -= mmax * math.exp(-((knee - opt) / width) ** 2) * force_velocity(-knee_v, V_MAX[m])
+                elif m == "hamstrings":  # knee flexion and hip extension
+                    fl = math.exp(-((knee - opt) / width) ** 2)
+                    mk += mmax * fl * force_velocity(knee_v, V_MAX[m])
+                    mh -= 0.5 * mmax * fl * force_velocity(-hip_v, V_MAX[m])
+                else:                    # gluteals: hip extension
+                    mh -= mmax * math.exp(-((hip - opt) / width) ** 2) * force_velocity(-hip_v, V_MAX[m])
+            muscle += mk * dk + mh * dh
+        # spasms: a knee-extensor or -flexor burst; rate rises with the knee's stretch velocity
+        spasm = 0.0
+        if t_s < self.spasm_until:
+            leg = self.legs[self.spasm_side]
+            spasm = self.spasm_nm * float(leg.dknee[idx])
+        else:
+            stretch = abs(float(self.legs[0].dknee[idx]) * omega)
+            rate = p.spasm_rate_hz + p.spasm_rate_per_rad_s * stretch
+            if self.rng.random() < rate * dt:
+                self.spasms += 1
+                self.spasm_until = t_s + float(self.rng.uniform(0.5, 2.0))
+                self.spasm_side = int(self.rng.integers(0, 2))
+                sign = -1.0 if self.rng.random() < 0.6 else 1.0  # extensor spasms more often
+                self.spasm_nm = sign * float(self.rng.uniform(1.0, p.spasm_max_nm))
+        self.muscle_torque_nm = muscle
+        self.passive_torque_nm = passive + spasm
+        return muscle + passive + spasm
+
+    def truth(self) -> dict[str, object]:
+        return {
+            "fitness": {f"{m}_{s}": round(self.fitness[(m, s)], 4) for m, s in self.keys},
+            "spasms": self.spasms,
+            "dose_uc": {f"{m}_{s}": round(self.dose_nc_s[(m, s)] * 1e-3, 3) for m, s in self.keys},
+        }
