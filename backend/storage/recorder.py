@@ -136,12 +136,13 @@ class Recorder:
     def _write_doc(self, db: Session, doc: Document) -> None:
         now = datetime.now(timezone.utc)
         if isinstance(doc, RunStart):
-            db.execute(insert(SessionChannel), [
-                {"session_id": doc.session_id, "stream": c.stream, "name": c.name, "unit": c.unit,
-                 "rate_hz": c.rate_hz, "column": c.column, "side": c.side, "role": c.role, "part": c.part,
-                 "axis": c.axis}
-                for c in doc.channels
-            ])
+            if doc.channels:  # (an empty executemany would insert one row of defaults)
+                db.execute(insert(SessionChannel), [
+                    {"session_id": doc.session_id, "stream": c.stream, "name": c.name, "unit": c.unit,
+                     "rate_hz": c.rate_hz, "column": c.column, "side": c.side, "role": c.role, "part": c.part,
+                     "axis": c.axis}
+                    for c in doc.channels
+                ])
             db.execute(update(TrainingSession).where(TrainingSession.id == doc.session_id).values(
                 started_at=now, start_doc=doc.stored()))
         elif isinstance(doc, EventDoc):
@@ -169,11 +170,18 @@ class Recorder:
                 self._update_patient(db, doc.session_id, updates, now)
 
     def _definition(self, protocol: str | None) -> ProtocolDefinition[Any] | None:
-        """The protocol of a session (None when unknown: its results version then has no analysis version)."""
+        """The protocol of a session (None when unknown: its results version then has no analysis version).
+
+        A registry that does not build is logged, not raised: the stop document (the results) must be written
+        whatever the version columns get."""
         if self._protocols is None:
             from backend.domain.protocols.registry import default_registry
 
-            self._protocols = default_registry()
+            try:
+                self._protocols = default_registry()
+            except Exception:
+                log.exception("the protocol registry did not build: results stored without an analysis version")
+                return None
         return self._protocols.protocols.get(protocol) if protocol else None
 
     def _update_patient(self, db: Session, session_id: int, updates: dict, now: datetime) -> None:

@@ -219,3 +219,42 @@ def test_reanalysis_refusals(client: TestClient, login, patient_id: int, small_s
     r = client.post(f"/api/v1/sessions/{sid}/reanalyze", headers=h)
     assert r.status_code == 409 and "before revision 0003" in r.json()["detail"]
     assert [v["version"] for v in client.get(f"/api/v1/sessions/{sid}/results/versions", headers=h).json()] == [1]
+
+
+@pytest.mark.parametrize("registry_builds", [True, False])
+def test_the_recorder_keeps_the_start_document_the_truth_and_version_1(settings: Settings, registry_builds: bool,
+                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    """``start_doc`` is the start document's ``stored()``, ``sim_truth`` the stop document's, and the results are
+    version 1 with the protocol's analysis version; a registry that does not build costs the version columns,
+    never the results."""
+    from backend.domain.protocols import registry as registry_module
+    from backend.domain.runner.documents import RunStart, RunStop
+    from backend.storage.models import SessionResultVersion
+    from backend.storage.recorder import Recorder
+
+    if not registry_builds:
+        def broken() -> None:
+            raise ImportError("a protocol module that does not import")
+
+        monkeypatch.setattr(registry_module, "default_registry", broken)
+    engine = make_engine(settings.database_url)
+    factory = make_session_factory(engine)
+    with factory() as db:
+        db.add(Patient(id=1, code="P-RS"))
+        db.add(TrainingSession(id=3, patient_id=1, protocol="device_check", clock="fast", seed=1, state="created"))
+        db.commit()
+    start = RunStart(3, "device_check", [{"name": "tare", "duration_s": 1.0}], [], 200.0, params={"tare_s": 1.0},
+                     patient={"paretic_side": None}, station="bench", seed=1)
+    recorder = Recorder(factory)
+    recorder(start)
+    recorder(RunStop(3, "completed", None, 1.5, {"pass": True}, {"tare_offset_lb": {"left": 0.25}}))
+    recorder.close()
+    with factory() as db:
+        s = db.get(TrainingSession, 3)
+        v = db.get(SessionResultVersion, (3, 1))
+        current = db.get(SessionResult, 3)
+        assert s is not None and v is not None and current is not None
+        assert s.start_doc == start.stored() and s.sim_truth == {"tare_offset_lb": {"left": 0.25}}
+        assert v.data == current.data == {"pass": True} and current.version == 1 and v.created_by is None
+        assert (v.analysis_version, v.record_format) == ((1, 1) if registry_builds else (None, None))
+    engine.dispose()
