@@ -50,6 +50,7 @@ from backend.domain.devices.base import (
     StreamSpec,
     marker_side,
 )
+from backend.domain.devices.sim_hooks import SimHooks
 from sim_devices.ndt.rope_drive import (
     FAMILY_SD,
     FAMILY_TRUNCATE_SD,
@@ -225,6 +226,8 @@ class NdtStation:
         self.clipped_samples = {s: 0 for s in SIDES}
         self.safe_calls = 0
         self.commands: dict[str, float] = {a.name: a.safe_value for a in ACTUATORS}
+        #: what a protocol reaches as ``ctx.sim``: the truth at the end, the virtual therapist, the patient's rest
+        self.sim = SimHooks(truth=self.truth, therapist=self.therapist, rest=self.rest)
 
     # -- Station protocol --------------------------------------------------------------------------------
     def start(self, t_s: float) -> None:

@@ -160,14 +160,13 @@ def _aba_runner(params: dict[str, Any]) -> tuple[SessionRunner, list[Any]]:
 
 def test_b_waits_for_a_design_that_takes_some_ticks() -> None:
     """As under RealClock: the design is still running when A is due to end; A is held until it is done, B
-    then starts with it, and the session completes (the block analysis, also slow, is collected by the
-    results)."""
+    then starts with it, and the session completes (the block analyses are the results', from the record)."""
     r, docs = _aba_runner({"guide": "trainer"})
     jobs = _slow_offload(r, polls=5)
     r.run_blocking()
     assert loop_guard.violations == []
     assert r.state.value == "completed", r.reason
-    assert "_prepare_trainer" in jobs and "_block_analysis" in jobs
+    assert "_prepare_trainer" in jobs  # the force loop's design step (ctx.design, needed by B)
     ended = {e.data["phase"]: e.t_s for e in docs if isinstance(e, EventDoc) and e.kind == "phase"
              and "ended" in e.message}
     a1_due = ABA_SHORT["tare_s"] + ABA_SHORT["a1_s"]
@@ -181,5 +180,5 @@ def test_a_failed_design_faults_instead_of_starting_b() -> None:
     r, _ = _aba_runner({"guide": "trainer"})
     _slow_offload(r, polls=3, fail=lambda fn: getattr(fn, "__name__", "") == "_prepare_trainer")
     r.run_blocking()
-    assert r.state.value == "faulted" and "force loop could not be designed" in (r.reason or "")
+    assert r.state.value == "faulted" and "design force_loop failed" in (r.reason or "")
     assert r.phase is None and r.results_data is not None and r.results_data["force_loop"] is None

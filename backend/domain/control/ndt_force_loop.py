@@ -19,19 +19,27 @@ Loop rate: 250 Hz by default.  The fastest dynamics in the loop are the controll
 and the plant's at 37 rad/s; at 250 Hz the Nyquist frequency (785 rad/s) is ten times the fastest pole and the
 Tustin discretisation (prewarped at the 10.5 rad/s crossover) changes the phase margin by less than 2 degrees.
 The load cells give a new value at 60 Hz; between samples the controller sees the last one (zero-order hold).
+
+In a session the two ropes' loops are one runner-owned control law (:class:`RopeForceLaw`, a pure step object:
+``backend.domain.runner.components``): the trainer's profile reference with its ramp, capped at the patient's rope
+force limit, through each rope's :class:`RopeForceLoop`; the runner steps it at the control rate, writes the two
+motor rates and records its terms (reference, measured force, command per rope).  Its design
+(:func:`design_force_loop`, 9-32 ms) runs off the loop (``ctx.design``) before the trainer's B starts.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Callable, Literal, Mapping, Protocol
 
 import control
 
 from backend.domain.control.statespace import DiscreteFilter, StateSpaceController
 from backend.domain.design.loopshaping import design_loopshaping, precompensator_for, stability_margin_b
 from backend.domain.design.transfer_functions import TF, from_control, parse_tf, to_control
+from backend.domain.devices.base import ChannelSpec, Side
+from backend.domain.runner.components import ControlOutput
 
 G0 = {"num": [-21.39, 339.4], "den": [1.0, 39.09, 64.89]}
 W = {"num": [4.0, 0.8], "den": [0.1225, 0.7, 1.0]}
@@ -120,3 +128,70 @@ class RopeForceLoop:
         else:
             self.r_f = self.pre.step(reference_lb)
         return self.ctrl.step(self.r_f, measured_lb)
+
+
+class ForceReference(Protocol):
+    """A rope's force profile (``backend.domain.analysis.force_profile``: ``SinusoidProfile``,
+    ``PhaseLockedProfile``): the reference at ``t_s`` and the bounds whose midpoint is its mean."""
+
+    f_min_lb: float
+    f_max_lb: float
+
+    def __call__(self, t_s: float) -> float: ...
+
+
+#: the terms :class:`RopeForceLaw` records per rope (stream ``ctrl_<slot>``): the reference, the tared force the
+#: loop saw (held between the 60 Hz load-cell samples) and the motor command before the supervisor's limits
+ROPE_LAW_TERMS: tuple[ChannelSpec, ...] = tuple(
+    spec for s in ("left", "right") for spec in (
+        ChannelSpec(f"{s}_ref_lb", "lb", -100.0, 100.0, side=s, role="reference", part="rope"),
+        ChannelSpec(f"{s}_measured_lb", "lb", -100.0, 100.0, side=s, role="measured", part="rope"),
+        ChannelSpec(f"{s}_command_khz", "kHz", -100.0, 100.0, side=s, role="command", part="rope"),
+    )
+)
+
+
+class RopeForceLaw:
+    """Both ropes' force control in the trainer's B: per rope ``r = min(k(t) F(t), limit)`` with the ramp
+    ``k(t)`` (0 -> 1 over ``ramp_s`` after ``window[0]``, 1 -> 0 over ``ramp_s`` before ``window[1]``), its mean
+    ``min(k(t) (F_min + F_max) / 2, limit)`` for the two-dof path, and ``u = RopeForceLoop.step(r, mean, y)``
+    with ``y`` the rope's newest tared force from ``measured`` (a mapping the protocol updates from each
+    load-cell sample before the runner steps this law).  ``actuator(side)`` names each rope's motor."""
+
+    def __init__(self, loops: Mapping[str, RopeForceLoop], profiles: Mapping[str, ForceReference],
+                 window: tuple[float, float], ramp_s: float, limit_lb: float, measured: Mapping[str, float],
+                 actuator: Callable[[Side], str] = lambda side: f"{side}_motor_rate_khz") -> None:
+        self.loops = dict(loops)
+        self.profiles = profiles
+        self.window = window
+        self.ramp_s = ramp_s
+        self.limit_lb = limit_lb
+        self.measured = measured
+        self.sides: tuple[Side, ...] = ("left", "right")
+        self._actuators = {s: actuator(s) for s in self.sides}
+
+    def ramp(self, t_s: float) -> float:
+        a, b = self.window
+        if self.ramp_s <= 0:
+            return 1.0 if a <= t_s < b else 0.0
+        return max(0.0, min(1.0, (t_s - a) / self.ramp_s, (b - t_s) / self.ramp_s))
+
+    def reference(self, side: str, t_s: float) -> tuple[float, float]:
+        """``(reference, mean)`` of a rope at ``t_s`` (lb)."""
+        prof = self.profiles[side]
+        k = self.ramp(t_s)
+        mean = 0.5 * (prof.f_min_lb + prof.f_max_lb)
+        return min(k * prof(t_s), self.limit_lb), min(k * mean, self.limit_lb)
+
+    def step(self, t_s: float) -> ControlOutput:
+        commands: dict[str, float] = {}
+        terms: dict[str, float] = {}
+        for s in self.sides:
+            ref, mean = self.reference(s, t_s)
+            y = self.measured[s]
+            u = self.loops[s].step(ref, mean, y)
+            commands[self._actuators[s]] = u
+            terms[f"{s}_ref_lb"] = ref
+            terms[f"{s}_measured_lb"] = y
+            terms[f"{s}_command_khz"] = u
+        return ControlOutput(commands, terms)
