@@ -332,6 +332,10 @@ def probe_main(root: str, token: str) -> None:
             out = {"status": r.status_code, "answer_ms": (time.perf_counter() - t0) * 1000,
                    "body": r.json() if r.status_code == 200 else r.text}
         elif cmd == "health":
+            # the bench asks this right before each burst: the button's keep-alive connection is used now, so
+            # that it is not idle past the server's keep-alive timeout (5 s) when the e-stop is pressed (a
+            # round's set-up on a busy machine takes longer; the server then closes it as the press reuses it)
+            button.get(f"{root}/api/v1/users/me", headers=h)
             with lock:
                 out = {"ms": list(samples), "bad": list(bad)}
                 samples.clear()

@@ -32,9 +32,10 @@ are what the motion needs (two-link inverse dynamics, :mod:`.leg_mechanics`) min
 tissues and straps, the foot-belt contact (only the machine's share of it) and the subject's muscles
 provide, mapped to the two drives through the drive geometry.  Sensors add noise and tare offsets.
 
-``truth()`` returns the simulator's ground truth (never a measured channel): the true active work rate in
-the thesis's measure (eq. 4.32 on the subject's true segment powers, filtered like the estimate), its
-volitional part, the joint-level sum (what eq. 4.40's distortion is measured against), the machine's
+``sim`` (``RunContext.sim``, :class:`~backend.domain.devices.sim_hooks.SimHooks`): ``truth_now()`` the subject's
+true work rates at this moment, ``truth()`` the whole ground truth (never a measured channel): the true active
+work rate in the thesis's measure (eq. 4.32 on the subject's true segment powers, filtered like the estimate),
+its volitional part, the joint-level sum (what eq. 4.40's distortion is measured against), the machine's
 passive power, effort, fatigue, spasms, and this session's strap fitting.
 
 Fault injection (tests): ``inject_fault("orthosis", kind)`` with kind ``"silent"`` (no samples),
@@ -52,6 +53,7 @@ import numpy as np
 from backend.domain.analysis.lokomat_geometry import LOKOMAT_GEOMETRY, THREE_HALVES_PI, LokomatGeometry
 from backend.domain.analysis.work_rate import FILTER_BANDWIDTH_RAD_S, LEGS, ORTHOSIS_STREAM
 from backend.domain.devices.base import ActuatorSpec, ChannelSpec, Sample, Side, StationInfo, StreamSpec
+from backend.domain.devices.sim_hooks import SimHooks
 from sim_devices.lokomat.leg_mechanics import (
     G_M_S2,
     DrivePoints,
@@ -171,6 +173,8 @@ class LokomatStation:
         self._lock = threading.Lock()
         self._torque_scale = self._calibrate_torque_scale()
         self._reset_state()
+        #: the simulator's hooks (RunContext.sim): the whole truth at the end, the subject's work rate now
+        self.sim = SimHooks(truth=self.truth, truth_now=self.truth_now)
 
     # ---------------------------------------------------------------------------------- set-up
     def _calibrate_torque_scale(self) -> float:
@@ -332,6 +336,17 @@ class LokomatStation:
             "machine_power_w": self._machine_power_filt,
             "display": {"target_w": tgt, "estimate_w": est, "estimate_visible": vis},
             "fitting": self.fitting.to_dict(),
+        }
+
+    def truth_now(self) -> dict[str, Any]:
+        """The simulated subject's work rates now (what a protocol records as its labelled truth stream while it
+        runs; ``truth()`` is the whole state, stored once at the end)."""
+        return {
+            "t_s": self._t,
+            "active_work_rate_w": self._truth_filt,
+            "active_work_rate_raw_w": self._truth_raw,
+            "volitional_work_rate_w": self._vol_filt,
+            "effort": self.subject.effort,
         }
 
     # -------------------------------------------------------------------------------- physics

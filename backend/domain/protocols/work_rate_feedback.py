@@ -12,9 +12,12 @@ share:
   which
   estimate the display shows (``feedback_estimate``, below), and builds the display actuator commands the
   simulated subject (and a real screen) reacts to;
-* :class:`TrackingStats` accumulates the RMSE and the fraction of time within +-10 % of the target;
-* :func:`truth_probe` finds a simulated station's ground truth of the active work rate (never a measured
-  channel: results report it as *simulator truth*).
+* :func:`true_active_work_rate_w` reads the simulated subject's true active work rate from ``ctx.sim.truth_now()``
+  (never a measured channel: the runs record it as the labelled ``sim_truth_work_rate`` stream, results report
+  it in their ``sim_truth`` block; on a real station ``ctx.sim`` is ``None`` and there is none).
+
+The running statistics (``TrackingStats``, ``RunningMean``) and ``json_safe``/``rounded`` live in
+:mod:`backend.domain.protocols.util` (imported here too, for the modules that import them from here).
 
 Which estimate drives the biofeedback (``feedback_estimate``):
 
@@ -42,7 +45,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, Literal, Mapping, Sequence
+from typing import Any, Literal, Mapping, Sequence
 
 from backend.domain.analysis.passive_force_model import (
     PassiveCalibration,
@@ -52,6 +55,14 @@ from backend.domain.analysis.passive_force_model import (
 )
 from backend.domain.analysis.work_rate import ORTHOSIS_STREAM, WorkRateEstimator, display_bias_range_w
 from backend.domain.devices.base import ChannelSpec, Sample, StationInfo, StreamSpec
+from backend.domain.protocols.util import RunningMean, TrackingStats, json_safe, rounded
+
+__all__ = [  # RunningMean, TrackingStats, json_safe, rounded: re-exported for vo2.py (moved to util.py)
+    "DIRECT_STREAM", "MAXIMAL_EFFORT_TARGET_W", "SIM_TRUTH_STREAM", "WORK_RATE_RECORD", "FeedbackSample",
+    "PassiveCollector", "RunningMean", "TrackingStats", "WorkRateFeedback", "check_work_rate_station",
+    "display_commands", "display_frame", "json_safe", "rounded", "sample_rate_hz", "sim_truth_record_spec",
+    "true_active_work_rate_w", "true_value", "work_rate_record_spec",
+]
 
 FeedbackEstimate = Literal["corrected", "thesis"]
 #: stream of a station that delivers a work-rate estimate itself
@@ -63,9 +74,14 @@ DISPLAY_ACTUATORS = ("gait_speed_m_s", "target_work_rate_w", "estimate_work_rate
 MAXIMAL_EFFORT_TARGET_W = 500.0
 #: derived stream recorded by the protocols: one row per orthosis sample once the estimator runs
 WORK_RATE_RECORD = "work_rate_estimate"
+#: labelled simulator truth, recorded only on a simulated station (``ctx.sim``): one row per estimate row
+SIM_TRUTH_STREAM = "sim_truth_work_rate"
+SIM_TRUTH_CHANNEL = "active_work_rate_w"
 
 
 def work_rate_record_spec(rate_hz: float) -> StreamSpec:
+    """The estimates, the target and the session time of the tick that computed them (``tick_t_s``: the phase
+    a row belongs to, as the run saw it; a sample's own time can fall a jitter before its phase's first tick)."""
     return StreamSpec(
         WORK_RATE_RECORD,
         rate_hz,
@@ -75,7 +91,16 @@ def work_rate_record_spec(rate_hz: float) -> StreamSpec:
             ChannelSpec("corrected_w", "W", -200.0, 500.0, role="estimate"),
             ChannelSpec("displayed_w", "W", -200.0, 500.0, role="estimate"),
             ChannelSpec("raw_w", "W", 0.0, 2000.0, role="estimate"),
+            ChannelSpec("tick_t_s", "s", 0.0, 1e6, role="status"),
         ),
+    )
+
+
+def sim_truth_record_spec(rate_hz: float) -> StreamSpec:
+    """The simulated subject's true active work rate (``ctx.sim.truth_now()``), never a measurement: rows only on
+    a simulated station, at the times of the estimate rows (the truth of the tick that computed them)."""
+    return StreamSpec(
+        SIM_TRUTH_STREAM, rate_hz, (ChannelSpec(SIM_TRUTH_CHANNEL, "W", -500.0, 2000.0, role="status"),)
     )
 
 
@@ -256,116 +281,29 @@ def display_frame(
     }
 
 
-# ------------------------------------------------------------------------------------------ statistics
-
-
-class TrackingStats:
-    """RMSE and fraction within +-``band`` of the target, sample by sample (plain Python)."""
-
-    __slots__ = ("band", "n", "sse", "se", "inside", "sum_value", "sum_target")
-
-    def __init__(self, band: float = 0.1) -> None:
-        self.band = band
-        self.n = 0
-        self.sse = 0.0
-        self.se = 0.0
-        self.inside = 0
-        self.sum_value = 0.0
-        self.sum_target = 0.0
-
-    def add(self, target: float, value: float) -> None:
-        if not (math.isfinite(target) and math.isfinite(value)):
-            return
-        e = value - target
-        self.n += 1
-        self.sse += e * e
-        self.se += e
-        self.sum_value += value
-        self.sum_target += target
-        if abs(e) <= self.band * abs(target):
-            self.inside += 1
-
-    def to_dict(self, digits: int = 3) -> dict[str, float | int | None]:
-        if self.n == 0:
-            return {
-                "rmse_w": None,
-                "within_10pct_fraction": None,
-                "mean_error_w": None,
-                "mean_w": None,
-                "mean_target_w": None,
-                "n": 0,
-            }
-        return {
-            "rmse_w": round(math.sqrt(self.sse / self.n), digits),
-            "within_10pct_fraction": round(self.inside / self.n, digits),
-            "mean_error_w": round(self.se / self.n, digits),
-            "mean_w": round(self.sum_value / self.n, digits),
-            "mean_target_w": round(self.sum_target / self.n, digits),
-            "n": self.n,
-        }
-
-
-class RunningMean:
-    __slots__ = ("n", "total")
-
-    def __init__(self) -> None:
-        self.n = 0
-        self.total = 0.0
-
-    def add(self, x: float | None) -> None:
-        if x is not None and math.isfinite(x):
-            self.n += 1
-            self.total += x
-
-    @property
-    def mean(self) -> float | None:
-        return self.total / self.n if self.n else None
-
-
 # ------------------------------------------------------------------------------------------ sim truth
 
 
-def truth_probe(station: Any) -> Callable[[], Mapping[str, Any]] | None:
-    """A callable returning the simulated orthosis's ground truth (a dict with ``active_work_rate_w``), or
-    ``None`` for a station without one (a real device).  Looks into a composite station's parts."""
-    parts = getattr(station, "parts", None)
-    candidates = list(parts) if parts else [station]
-    for part in candidates:
-        fn = getattr(part, "truth", None)
-        if not callable(fn):
-            continue
-        try:
-            d = fn()
-        except Exception:  # noqa: BLE001 - a truth hook must never break a session
-            continue
-        if isinstance(d, Mapping) and "active_work_rate_w" in d:
-            return fn
-    return None
+def true_active_work_rate_w(truth_now: Mapping[str, Any]) -> float:
+    """The simulated subject's true active work rate in ``sim.truth_now()``: the Lokomat station's own dict, or
+    a composite station's dict keyed by part name (the part that has it); NaN when none has it."""
+    v = truth_now.get(SIM_TRUTH_CHANNEL)
+    if v is None:
+        for part in truth_now.values():
+            if isinstance(part, Mapping) and SIM_TRUTH_CHANNEL in part:
+                v = part[SIM_TRUTH_CHANNEL]
+                break
+    return math.nan if v is None else float(v)
 
 
-def json_safe(obj: Any) -> Any:
-    """Results are stored and served as JSON: non-finite floats become ``None``, numpy scalars and tuples
-    plain
-    Python (a NaN in a response would make the API fail)."""
-    if isinstance(obj, Mapping):
-        return {str(k): json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_safe(v) for v in obj]
-    if obj is None or isinstance(obj, (str, bool)):
-        return obj
-    kind = getattr(getattr(obj, "dtype", None), "kind", None)  # numpy scalars
-    if kind == "b":
-        return bool(obj)
-    if kind in ("i", "u") or (kind is None and isinstance(obj, int)):
-        return int(obj)
-    try:
-        f = float(obj)
-    except (TypeError, ValueError):
-        return str(obj)
-    return f if math.isfinite(f) else None
-
-
-def rounded(x: float | None, digits: int = 3) -> float | None:
-    if x is None or not math.isfinite(x):
+def true_value(truth: Mapping[str, Any] | None, key: str) -> Any:
+    """``key`` of a simulated station's ``truth()`` as the record stores it (``record.sim_truth``): its own
+    dict, or a composite station's parts (keyed by part name); ``None`` when absent or on a real station."""
+    if truth is None:
         return None
-    return round(float(x), digits)
+    if key in truth:
+        return truth[key]
+    for part in truth.values():
+        if isinstance(part, Mapping) and key in part:
+            return part[key]
+    return None
