@@ -23,7 +23,7 @@ Rules, each with a test in ``tests/unit/control/test_fes_stimulation.py``:
    as its patient channel with ``gain_per_unit = 1``, so the protocol's :func:`stim_patient_limits` (a
    :class:`PatientLimit` per channel) hard-caps whatever any law writes (a known FES-cycling code base stores
    per-channel values unclamped on one path; here no path reaches the station unclamped).
-4. **Stale crank angle.** When the newest valid crank angle is older than ``stale_after_s`` (default 60 ms),
+4. **Stale crank angle.** When the newest valid crank angle is older than ``stale_after_s`` (default 50 ms),
    every channel is 0 (the law); a *silent* encoder stream is also the supervisor's watchdog fault (all
    actuators safe).  With a 50 Hz control loop both act within 100 ms.
 5. **Pause, fault, e-stop.** The stimulator actuators' safe value is 0: the runner writes safe values while
@@ -36,7 +36,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Callable, Mapping, Sequence
 
-from backend.domain.devices.base import PatientLimit
+from backend.domain.devices.base import ChannelSpec, PatientLimit, Sample, StreamSpec
 from backend.domain.runner.components import ControlOutput
 
 MUSCLES: tuple[str, ...] = ("quadriceps", "hamstrings", "gluteals")
@@ -120,7 +120,7 @@ class StimulationSettings:
     windows_deg: Mapping[str, tuple[float, float]] = field(default_factory=lambda: dict(DEFAULT_WINDOWS_DEG))
     ramp_deg: float = 15.0
     advance_s: float = 0.1
-    stale_after_s: float = 0.06
+    stale_after_s: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -193,3 +193,37 @@ def stim_patient_limits(max_current_ma: float, max_pulse_width_us: float) -> Seq
         out.append(PatientLimit(pulse_width_actuator(m, side), max_pulse_width_us,
                                 band=min(PULSE_WIDTH_BAND_US, max_pulse_width_us)))
     return out
+
+
+#: the derived stream of :class:`CrankEstimator` (an ``EstimatorSlot``'s stream)
+CRANK_ESTIMATE = StreamSpec("crank_estimate", 50.0, (
+    ChannelSpec("crank_angle_deg", "deg", 0.0, 360.0, role="estimate"),
+    ChannelSpec("cadence_rpm", "rpm", -200.0, 200.0, role="estimate"),
+    ChannelSpec("angle_t_s", "s", 0.0, 1e7, role="status"),
+))
+
+
+class CrankEstimator:
+    """The newest *valid* crank angle of the station's ``crank`` stream, with the time it was measured.
+
+    A sample whose angle is missing or NaN does not update the estimate, so its ``angle_t_s`` ages and
+    :class:`StimulationLaw` stops stimulating (rule 4) even while the stream keeps delivering samples (which
+    the supervisor's watchdog would not notice)."""
+
+    def update(self, t_s: float, samples: Sequence[Sample]) -> Mapping[str, float] | None:
+        out: Mapping[str, float] | None = None
+        for smp in samples:
+            if smp.stream != "crank":
+                continue
+            a = smp.values.get("crank_angle_deg")
+            if a is None or not math.isfinite(a):
+                continue
+            out = {"crank_angle_deg": a, "cadence_rpm": smp.values.get("cadence_rpm", 0.0), "angle_t_s": smp.t_s}
+        return out
+
+
+def crank_reading(estimate: Mapping[str, float]) -> CrankReading | None:
+    """A :class:`CrankReading` from :class:`CrankEstimator`'s newest output (``None`` before the first)."""
+    if "angle_t_s" not in estimate:
+        return None
+    return CrankReading(estimate["crank_angle_deg"], estimate.get("cadence_rpm", 0.0), estimate["angle_t_s"])
