@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 import threading
+from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -60,7 +61,7 @@ from sim_devices.ndt.rope_drive import (
     sample_plant,
 )
 from sim_devices.ndt.therapist import TherapistParams, VirtualTherapist
-from sim_devices.ndt.walker import HELEN_HAYES_MARKERS, HemipareticWalker, WalkerParams
+from sim_devices.ndt.walker import HELEN_HAYES_MARKERS, HemipareticWalker, StridePlan, WalkerParams
 
 SIDES: tuple[Side, ...] = ("left", "right")
 LOAD_CELL_FULL_SCALE_LB = 50.0
@@ -170,6 +171,19 @@ class _FrameClock:
             out.append((i, min(nominal + jitter, t_s), deliver))
 
 
+@dataclass
+class _StrideDraws:
+    """A stride's random motion-capture parts, drawn a marker at a time ahead of the stride; the generator's
+    state and the occlusions carried over from before the first draw undo them if that stride does not come."""
+
+    frames: tuple[int, int]  # the stride's frame indices [i0, i1)
+    rng_state_before: Mapping[str, Any]
+    occluded_before: dict[str, int]
+    noise: np.ndarray  # (n, 16, 3), mm
+    occluded: np.ndarray  # (n, 16), bool
+    next_marker: int = 0
+
+
 def _lab_frame(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Rotation treadmill->tracker and tracker origin (mm): tracker y up, random heading, ~1 degree tilt."""
     heading = float(rng.uniform(0, 2 * np.pi))
@@ -219,8 +233,15 @@ class NdtStation:
         self._hand = {s: 0.0 for s in SIDES}
         self._force_true = {s: 0.0 for s in SIDES}
         self._stuck: dict[str, dict[str, float]] = {}
-        self._rows: dict[int, list[float]] = {}
-        self._asis_x: dict[int, tuple[float, float]] = {}
+        self._rows: dict[int, list[float]] = {}  # mocap frame index -> its 48 values, rendered, not yet emitted
+        self._asis_x: dict[int, tuple[float, float]] = {}  # mocap frame index -> left, right ASIS fore-aft (mm)
+        self._stride_frames = (0, 0)  # the current stride's frame indices [i0, i1)
+        self._next_frame = 0  # the current stride's next frame to render
+        self._noise = np.empty((0, len(HELEN_HAYES_MARKERS), 3))  # the current stride's noise (mm) ...
+        self._occlusions = np.empty((0, len(HELEN_HAYES_MARKERS)), dtype=bool)  # ... and gaps, per frame
+        self._draws_ahead: _StrideDraws | None = None  # the next stride's random parts, being drawn
+        self._R_rows = tuple(tuple(r) for r in self.R_lab.tolist())
+        self._origin = tuple(self.origin_mm.tolist())
         self._occluded: dict[str, int] = {}  # marker -> frames of occlusion left
         self._hs_queue: list[tuple[float, str]] = []  # (t, leg) true heel strikes not yet processed
         self.clipped_samples = {s: 0 for s in SIDES}
@@ -232,6 +253,9 @@ class NdtStation:
     # -- Station protocol --------------------------------------------------------------------------------
     def start(self, t_s: float) -> None:
         with self._lock:
+            # a second start: the stride under way is rendered to its end first (its frames stay, as they did
+            # when a stride was rendered whole at its start)
+            self._ensure_frame(self._stride_frames[1] - 1)
             self._t = t_s
             self.walker = HemipareticWalker(self.params.walker, self._walker_rng, t_s)
             self.therapist.walker = self.walker
@@ -245,6 +269,7 @@ class NdtStation:
             if not self._started:
                 self.start(t_s - period_s)
             out: list[Sample] = []
+            new_stride = False
             lc = self.clock["load_cells"].due(t_s)
             j = 0
             while True:
@@ -270,14 +295,18 @@ class NdtStation:
                     rope = "right" if leg == "left" else "left"
                     self.walker.opposite_heel_strike(rope, t_hs)
                 elif kind == "stride":
+                    self._ensure_frame(self._stride_frames[1] - 1)  # the ending stride's last frames, if not yet
                     self.walker.advance_stride()
                     self._render_current()
+                    new_stride = True
                 else:
                     break
             for i, ts, deliver in self.clock["mocap"].due(t_s):
-                row = self._rows.pop(i, None)
+                row = self._rows.pop(i, None) if self._ensure_frame(i) else None
                 if deliver and row is not None:
                     out.append(self._emit("mocap", ts, dict(zip(self._mocap_channels, row))))
+            if not new_stride:
+                self._draw_ahead()
             out.sort(key=lambda s: s.t_s)
             return out
 
@@ -356,10 +385,9 @@ class NdtStation:
         c = self.clock["mocap"]
         x = (t - c.t0) / c.period_s
         i = int(math.floor(x))
-        a = self._asis_x.get(i)
-        b = self._asis_x.get(i + 1)
-        if a is None or b is None:
+        if not (self._ensure_frame(i) and self._ensure_frame(i + 1)):
             return 0.0
+        a, b = self._asis_x[i], self._asis_x[i + 1]
         k = 0 if side == "left" else 1
         frac = x - i
         pos = a[k] + (b[k] - a[k]) * frac  # mm, fore-aft relative to the ASIS's mean
@@ -412,40 +440,109 @@ class NdtStation:
         return Sample(stream, ts, values)
 
     def _render_current(self) -> None:
-        """Render the current stride's mocap frames (noise, gaps, lab frame) and queue its true heel strikes."""
+        """Start the current stride's mocap frames and queue its true heel strikes.
+
+        The frames are rendered one at a time when the loop first needs them (:meth:`_ensure_frame`), as the
+        tracker delivers them; their random parts (each marker's noise, then its occlusions, over the stride)
+        were drawn ahead, a marker per ``read`` during the previous stride (:meth:`_draw_ahead`), in the order
+        the whole-stride renderer drew them, so a seed gives the same frames.
+        """
         pl = self.walker.stride()
-        c = self.clock["mocap"]
-        i0 = max(int(math.ceil((pl.t0 - c.t0) / c.period_s)), 0)
-        i1 = int(math.ceil((pl.t1 - c.t0) / c.period_s))
+        i0, i1 = self._frame_range(pl)
         leg_p, leg_n = self.walker.paretic, self.walker.non_paretic
         for t_ev, leg in ((pl.t_hs_n, leg_n), (pl.t1, leg_p)):
             if t_ev > self._t:
                 self._hs_queue.append((t_ev, leg))
         self._hs_queue.sort()
+        self._stride_frames = (i0, i1)
+        self._next_frame = i0
         if i1 <= i0:
             return
-        idx = np.arange(i0, i1)
-        t = c.t0 + idx * c.period_s
-        markers = self.walker.render(t)
-        # ASIS fore-aft (treadmill x, mm) for the rope disturbance, relative to a running mean
-        for n, i in enumerate(idx.tolist()):
-            self._asis_x[i] = (float(markers["LASI"][n, 0] * 1000.0 - 70.0),
-                               float(markers["RASI"][n, 0] * 1000.0 - 70.0))
+        draws = self._draws_ahead
+        self._draws_ahead = None
+        if draws is None or draws.frames != (i0, i1):
+            if draws is not None:  # drawn for a stride that did not come (a restart): as if never drawn
+                self._rng_mocap.bit_generator.state = draws.rng_state_before
+                self._occluded = draws.occluded_before
+            draws = self._begin_draws(i0, i1)
+        while draws.next_marker < len(HELEN_HAYES_MARKERS):
+            self._draw_marker(draws)
+        self._noise, self._occlusions = draws.noise, draws.occluded
         for old in [i for i in self._asis_x if i < i0 - 200]:
             del self._asis_x[old]
-        rng = self._rng_mocap
-        n = len(idx)
-        block = np.empty((n, 3 * len(HELEN_HAYES_MARKERS)))
-        sd = MOCAP_NOISE_RMS_MM / math.sqrt(3.0)
-        for j, m in enumerate(HELEN_HAYES_MARKERS):
-            lab = markers[m] * 1000.0 @ self.R_lab.T + self.origin_mm
-            lab = lab + rng.normal(0.0, sd, size=lab.shape)
-            lab = np.round(lab / MOCAP_RESOLUTION_MM) * MOCAP_RESOLUTION_MM
-            lab[self._occlusion_mask(m, n, rng)] = np.nan
-            block[:, 3 * j : 3 * j + 3] = lab
-        rows = block.tolist()
-        for i, row in zip(idx.tolist(), rows):
-            self._rows[i] = row
+
+    def _frame_range(self, pl: StridePlan) -> tuple[int, int]:
+        """The mocap frame indices ``[i0, i1)`` whose nominal instants fall in stride ``pl``."""
+        c = self.clock["mocap"]
+        return max(int(math.ceil((pl.t0 - c.t0) / c.period_s)), 0), int(math.ceil((pl.t1 - c.t0) / c.period_s))
+
+    def _begin_draws(self, i0: int, i1: int) -> _StrideDraws:
+        n = i1 - i0
+        return _StrideDraws((i0, i1), self._rng_mocap.bit_generator.state, dict(self._occluded),
+                            np.empty((n, len(HELEN_HAYES_MARKERS), 3)), np.empty((n, len(HELEN_HAYES_MARKERS)), bool))
+
+    def _draw_marker(self, draws: _StrideDraws) -> None:
+        """One marker's random parts over a stride: its noise (n x 3), then its occlusions."""
+        j = draws.next_marker
+        n = draws.noise.shape[0]
+        draws.noise[:, j, :] = self._rng_mocap.normal(0.0, MOCAP_NOISE_RMS_MM / math.sqrt(3.0), size=(n, 3))
+        draws.occluded[:, j] = self._occlusion_mask(HELEN_HAYES_MARKERS[j], n, self._rng_mocap)
+        draws.next_marker = j + 1
+
+    def _draw_ahead(self) -> None:
+        """A marker's random parts for the next stride (~15 us), so no tick draws a whole stride's (~0.3 ms)."""
+        draws = self._draws_ahead
+        if draws is None:
+            nxt = self.walker.plans.get(self.walker.current_index() + 1)
+            if nxt is None:
+                return
+            i0, i1 = self._frame_range(nxt)
+            if i1 <= i0:
+                return
+            draws = self._draws_ahead = self._begin_draws(i0, i1)
+        if draws.next_marker < len(HELEN_HAYES_MARKERS):
+            self._draw_marker(draws)
+
+    def _ensure_frame(self, i: int) -> bool:
+        """Render the current stride's frames up to ``i`` (in order) if not yet done; whether frame ``i`` exists
+        (a frame of a stride not begun yet does not: the rope disturbance reads 0 there, as it always did; after a
+        second ``start`` the previous run's frames with the same index are still found, as they always were)."""
+        if i < self._next_frame or i >= self._stride_frames[1]:
+            return i in self._asis_x
+        while self._next_frame <= i:
+            self._render_frame(self._next_frame)
+            self._next_frame += 1
+        return True
+
+    def _render_frame(self, i: int) -> None:
+        """Frame ``i`` of the current stride: the walker's markers, the ASIS fore-aft for the rope disturbance,
+        and the tracker's reading (lab frame, noise, resolution, gaps); plain Python, a few tens of us."""
+        c = self.clock["mocap"]
+        pos = self.walker.frame(c.t0 + i * c.period_s)  # treadmill frame, m
+        # ASIS fore-aft (treadmill x, mm) for the rope disturbance, relative to a running mean
+        self._asis_x[i] = (pos[0] * 1000.0 - 70.0, pos[3] * 1000.0 - 70.0)
+        local = i - self._stride_frames[0]
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._R_rows
+        o0, o1, o2 = self._origin
+        res = MOCAP_RESOLUTION_MM
+        nan = math.nan
+        xyz = iter(pos)
+        noise = iter(self._noise[local].ravel().tolist())
+        row: list[float] = []
+        put = row.append
+        for occluded, x, y, z, n0, n1, n2 in zip(self._occlusions[local].tolist(), xyz, xyz, xyz,
+                                                 noise, noise, noise):
+            if occluded:
+                put(nan)
+                put(nan)
+                put(nan)
+                continue
+            x, y, z = x * 1000.0, y * 1000.0, z * 1000.0
+            # R_lab @ p + origin, then the noise and the tracker's resolution
+            put(round((x * r00 + y * r01 + z * r02 + o0 + n0) / res) * res)
+            put(round((x * r10 + y * r11 + z * r12 + o1 + n1) / res) * res)
+            put(round((x * r20 + y * r21 + z * r22 + o2 + n2) / res) * res)
+        self._rows[i] = row
 
     def _occlusion_mask(self, marker: str, n: int, rng: np.random.Generator) -> np.ndarray:
         """Occlusions: a visible marker is lost with a small probability per frame for 2-12 frames (10 % of the
@@ -462,10 +559,11 @@ class NdtStation:
                 left -= take
                 i += take
                 continue
-            starts = np.flatnonzero(rng.random(n - i) < prob)
-            if len(starts) == 0:
+            hits = rng.random(n - i) < prob
+            first = int(hits.argmax())  # the first frame lost (argmax of booleans), if any is
+            if not hits[first]:
                 break
-            i += int(starts[0])
+            i += first
             long_gap = rng.random() < p.long_gap_fraction
             left = int(rng.integers(15, 41)) if long_gap else int(rng.integers(2, 13))
         self._occluded[marker] = left

@@ -148,14 +148,20 @@ class FootStep:
         return self.t_to - 0.35 * (self.t_to - self.t_hs)
 
 
-def _mj(s: np.ndarray) -> np.ndarray:
-    """Minimum-jerk blend 0 -> 1."""
-    s = np.clip(s, 0.0, 1.0)
+def _mj(s: float) -> float:
+    """Minimum-jerk blend 0 -> 1 (``s`` clipped to [0, 1])."""
+    s = min(max(s, 0.0), 1.0)
     return s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
 
 
-def _rot(px: float, pz: float, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    c, s = np.cos(phi), np.sin(phi)
+def _clamp(x: float, lo: float, hi: float) -> float:
+    """``np.clip`` of one number, without numpy's per-call overhead (the stride planner draws a few a stride)."""
+    return float(min(max(x, lo), hi))
+
+
+def _rot(px: float, pz: float, phi: float) -> tuple[float, float]:
+    """The foot-frame point ``(px, pz)`` rotated by the pitch ``phi`` (rad)."""
+    c, s = math.cos(phi), math.sin(phi)
     return c * px - s * pz, s * px + c * pz
 
 
@@ -163,65 +169,71 @@ _TAIL_TO_S = 0.025
 _TAIL_HS_S = 0.030
 
 
-def foot_pose(step: FootStep, t: np.ndarray, v: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Ankle x, ankle z, foot pitch (rad, + = toes up) and lateral offset (m) at times ``t`` within ``step``."""
-    t = np.asarray(t, dtype=float)
-    ax = np.empty_like(t)
-    az = np.empty_like(t)
-    phi = np.empty_like(t)
-    lat = np.zeros_like(t)
+def foot_pose_at(step: FootStep, t: float, v: float) -> tuple[float, float, float, float]:
+    """Ankle x, ankle z, foot pitch (rad, + = toes up) and lateral offset (m) at one time ``t`` within ``step``.
+
+    The foot lands on the heel with the toes up, rolls to foot flat about the heel contact point (the first 15 %
+    of stance), moves back with the belt, rolls about the forefoot contact point from heel off (the last 35 %)
+    to toe off, then swings to the next heel strike (see the module docstring).  Plain Python on one time: the
+    station renders each motion-capture frame when it is due (a few tens of microseconds) instead of a whole
+    stride at once, and ``math.cos``/``math.sin`` are numpy's float64 results bit for bit.
+    """
     hbx, hbz = _HEEL_BOTTOM
     tbx, tbz = _TOE_BOTTOM
-    stance = t < step.t_to
-    ts = t[stance]
-    cx = step.cx_land - v * (ts - step.t_hs)  # heel contact point on the belt
-    ph = np.where(
-        ts < step.t_ff,
-        step.phi_hs * (1.0 - _mj((ts - step.t_hs) / max(step.t_ff - step.t_hs, 1e-6))),
-        np.where(ts < step.t_ho, 0.0, -_mj((ts - step.t_ho) / max(step.t_to - step.t_ho, 1e-6)) * step.phi_to),
+    if t < step.t_to:  # stance
+        t_ff, t_ho = step.t_ff, step.t_ho
+        cx = step.cx_land - v * (t - step.t_hs)  # heel contact point on the belt
+        if t < t_ff:
+            ph = step.phi_hs * (1.0 - _mj((t - step.t_hs) / max(t_ff - step.t_hs, 1e-6)))
+        elif t < t_ho:
+            ph = 0.0
+        else:
+            ph = -_mj((t - t_ho) / max(step.t_to - t_ho, 1e-6)) * step.phi_to
+        c, s = math.cos(ph), math.sin(ph)
+        # before heel off the foot pivots about the heel contact point, after it about the forefoot contact point
+        if t < t_ho:
+            return cx + (c * -hbx - s * -hbz), s * -hbx + c * -hbz, ph, 0.0
+        return cx + _FOOT_CONTACT_LEN + (c * -tbx - s * -tbz), s * -tbx + c * -tbz, ph, 0.0
+    dur = max(step.t_hs_next - step.t_to, 1e-6)
+    s = min(max((t - step.t_to) / dur, 0.0), 1.0)
+    # start pose (toe off) and end pose (next heel strike)
+    phi0 = -step.phi_to
+    fx0, fz0 = _rot(-tbx, -tbz, phi0)
+    x0 = step.cx_land - v * (step.t_to - step.t_hs) + _FOOT_CONTACT_LEN + fx0
+    z0 = fz0
+    rx1, rz1 = _rot(-hbx, -hbz, step.phi_hs_next)
+    x1 = step.cx_land_next + rx1
+    z1 = rz1
+    # smoothstep transfer (bell-shaped velocity that rises and falls briskly at the ends, as a real swing
+    # foot's does; a minimum-jerk profile would linger near its end points), plus two short tails: the
+    # foot leaves the belt still moving back at belt speed
+    # (decaying in ~25 ms), and lands moving back at ``retraction`` x belt speed (terminal-swing retraction:
+    # the heel's most anterior point comes 20-40 ms before contact, as in real gait)
+    u0 = (t - step.t_to) / _TAIL_TO_S
+    w1 = (step.t_hs_next - t) / _TAIL_HS_S
+    ax = (
+        x0 + (x1 - x0) * s * s * (3.0 - 2.0 * s)
+        - v * _TAIL_TO_S * u0 * math.exp(-u0)
+        + step.retraction * v * _TAIL_HS_S * w1 * math.exp(-w1)
     )
-    # before heel off the foot pivots about the heel contact point, after it about the forefoot contact point
-    rx, rz = _rot(-hbx, -hbz, ph)  # ankle relative to the heel contact point
-    fx, fz = _rot(-tbx, -tbz, ph)  # ankle relative to the forefoot contact point
-    heel_phase = ts < step.t_ho
-    ax[stance] = np.where(heel_phase, cx + rx, cx + _FOOT_CONTACT_LEN + fx)
-    az[stance] = np.where(heel_phase, rz, fz)
-    phi[stance] = ph
-    sw = ~stance
-    if sw.any():
-        tw = t[sw]
-        dur = max(step.t_hs_next - step.t_to, 1e-6)
-        s = np.clip((tw - step.t_to) / dur, 0.0, 1.0)
-        # start pose (toe off) and end pose (next heel strike)
-        phi0 = -step.phi_to
-        fx0, fz0 = _rot(-tbx, -tbz, np.array(phi0))
-        x0 = step.cx_land - v * (step.t_to - step.t_hs) + _FOOT_CONTACT_LEN + float(fx0)
-        z0 = float(fz0)
-        rx1, rz1 = _rot(-hbx, -hbz, np.array(step.phi_hs_next))
-        x1 = step.cx_land_next + float(rx1)
-        z1 = float(rz1)
-        # smoothstep transfer (bell-shaped velocity that rises and falls briskly at the ends, as a real swing
-        # foot's does; a minimum-jerk profile would linger near its end points), plus two short tails: the
-        # foot leaves the belt still moving back at belt speed
-        # (decaying in ~25 ms), and lands moving back at ``retraction`` x belt speed (terminal-swing retraction:
-        # the heel's most anterior point comes 20-40 ms before contact, as in real gait)
-        u0 = (tw - step.t_to) / _TAIL_TO_S
-        w1 = (step.t_hs_next - tw) / _TAIL_HS_S
-        ax[sw] = (
-            x0 + (x1 - x0) * s * s * (3.0 - 2.0 * s)
-            - v * _TAIL_TO_S * u0 * np.exp(-u0)
-            + step.retraction * v * _TAIL_HS_S * w1 * np.exp(-w1)
-        )
-        az[sw] = z0 + (z1 - z0) * _mj(s) + step.clearance * 16.0 * s * s * (1.0 - s) * (1.0 - s)
-        phi[sw] = phi0 + (step.phi_hs_next - phi0) * _mj(s / 0.6)
-        lat[sw] = step.circumduction * np.sin(np.pi * s) ** 2
-    return ax, az, phi, lat
+    az = z0 + (z1 - z0) * _mj(s) + step.clearance * 16.0 * s * s * (1.0 - s) * (1.0 - s)
+    phi = phi0 + (step.phi_hs_next - phi0) * _mj(s / 0.6)
+    sn = math.sin(math.pi * s)
+    return ax, az, phi, step.circumduction * (sn * sn)
+
+
+def foot_pose(step: FootStep, t: np.ndarray, v: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`foot_pose_at` at each of the times ``t`` (any shape): ankle x, ankle z, foot pitch, lateral offset."""
+    t = np.asarray(t, dtype=float)
+    poses = np.array([foot_pose_at(step, ti, v) for ti in t.reshape(-1).tolist()]).reshape(-1, 4)
+    return (poses[:, 0].reshape(t.shape), poses[:, 1].reshape(t.shape), poses[:, 2].reshape(t.shape),
+            poses[:, 3].reshape(t.shape))
 
 
 def heel_marker_x(step: FootStep, t: float, v: float) -> float:
-    ax, az, phi, _ = foot_pose(step, np.array([t]), v)
-    hx, _ = _rot(_HEEL_MARKER[0], _HEEL_MARKER[1], phi)
-    return float(ax[0] + hx[0])
+    """The heel marker's x (m) at time ``t`` (the planner places each heel strike by it)."""
+    ax, _, phi, _ = foot_pose_at(step, t, v)
+    return ax + (math.cos(phi) * _HEEL_MARKER[0] - math.sin(phi) * _HEEL_MARKER[1])
 
 
 @dataclass
@@ -276,10 +288,10 @@ class HemipareticWalker:
 
     def _plan(self, k: int, t0: float, x_land_p: float) -> StridePlan:
         p, rng = self.p, self.rng
-        T = self.stride_s * (1.0 + p.stride_cv * float(np.clip(rng.normal(), -3, 3)))
+        T = self.stride_s * (1.0 + p.stride_cv * _clamp(rng.normal(), -3.0, 3.0))
         mean_sp, mean_sl = self.mean_asymmetry_pct()
-        a_sp = float(np.clip(rng.normal(mean_sp, p.asym_sp_sd_pct), -70.0, 70.0)) / 100.0
-        a_sl = float(np.clip(rng.normal(mean_sl, p.asym_sl_sd_pct), -80.0, 60.0)) / 100.0
+        a_sp = _clamp(rng.normal(mean_sp, p.asym_sp_sd_pct), -70.0, 70.0) / 100.0
+        a_sl = _clamp(rng.normal(mean_sl, p.asym_sl_sd_pct), -80.0, 60.0) / 100.0
         sp_n = p.swing_non_paretic_frac * T * (1.0 + 0.03 * float(rng.normal()))
         sp_p = sp_n / (1.0 - a_sp)
         min_ds = 0.12 * T
@@ -287,7 +299,7 @@ class HemipareticWalker:
             scale = (T - min_ds) / (sp_n + sp_p)
             sp_n, sp_p = sp_n * scale, sp_p * scale
         ds = T - sp_n - sp_p
-        d1 = ds * float(np.clip(0.5 + 0.05 * rng.normal(), 0.3, 0.7))
+        d1 = ds * _clamp(0.5 + 0.05 * rng.normal(), 0.3, 0.7)
         L = self.v * T + 0.3 * (self._x_ref - x_land_p)
         sl_p = L / (2.0 - a_sl)
         sl_n = L - sl_p
@@ -351,8 +363,8 @@ class HemipareticWalker:
 
     @staticmethod
     def _contact_for_heel_x(heel_x: float, phi: float) -> float:
-        hx, _ = _rot(_HEEL_MARKER[0] - _HEEL_BOTTOM[0], _HEEL_MARKER[1] - _HEEL_BOTTOM[1], np.array(phi))
-        return heel_x - float(hx)
+        hx, _ = _rot(_HEEL_MARKER[0] - _HEEL_BOTTOM[0], _HEEL_MARKER[1] - _HEEL_BOTTOM[1], phi)
+        return heel_x - hx
 
     def current_index(self) -> int:
         return max(self.p_steps) - 1
@@ -449,79 +461,83 @@ class HemipareticWalker:
         del N_prev
 
     # -- rendering -------------------------------------------------------------------------------------------
-    def _drift_x(self, t: np.ndarray) -> np.ndarray:
-        return sum(a * np.sin(2 * np.pi * f * t + ph) for a, f, ph in self._drift)  # type: ignore[return-value]
-
-    def pelvis(self, t: np.ndarray, pl: StridePlan) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Pelvis centre x, y, z and yaw (rad) over stride ``pl`` (treadmill frame)."""
+    def pelvis(self, t: float, pl: StridePlan) -> tuple[float, float, float, float]:
+        """Pelvis centre x, y, z and yaw (rad) at time ``t`` of stride ``pl`` (treadmill frame): vertical at step
+        frequency, lateral and transverse rotation at stride frequency, fore-aft drift on the belt."""
         p = self.p
         s = (t - pl.t0) / (pl.t1 - pl.t0)
         s_hs_n = (pl.t_hs_n - pl.t0) / (pl.t1 - pl.t0)
-        x = self._drift_x(t) + p.pelvis_fore_aft_m * np.sin(4 * np.pi * s)
+        drift = 0.0  # slow wandering on the belt
+        for a, f, ph in self._drift:
+            drift = drift + a * math.sin(2 * math.pi * f * t + ph)
+        x = drift + p.pelvis_fore_aft_m * math.sin(4 * math.pi * s)
         sgn = 1.0 if self.paretic == "left" else -1.0
-        y = sgn * 0.02 * np.cos(2 * np.pi * s)  # toward the stance (paretic) leg after its heel strike
-        z = p.hip_height_m + 0.075 + 0.015 * np.cos(4 * np.pi * (s - 0.15))
+        y = sgn * 0.02 * math.cos(2 * math.pi * s)  # toward the stance (paretic) leg after its heel strike
+        z = p.hip_height_m + 0.075 + 0.015 * math.cos(4 * math.pi * (s - 0.15))
         # the left ASIS is forward when the left leg is forward (left heel strike)
         s_left = 0.0 if self.paretic == "left" else s_hs_n
-        yaw = -math.radians(p.pelvis_yaw_deg) * np.cos(2 * np.pi * (s - s_left))
+        yaw = -math.radians(p.pelvis_yaw_deg) * math.cos(2 * math.pi * (s - s_left))
         return x, y, z, yaw
 
     def render(self, t: np.ndarray) -> dict[str, np.ndarray]:
         """Marker positions (treadmill frame, m) at times ``t`` inside the current stride: name -> ``(n, 3)``."""
+        times = np.asarray(t, dtype=float).reshape(-1).tolist()
+        block = np.array([self.frame(ti) for ti in times]).reshape(len(times), len(HELEN_HAYES_MARKERS), 3)
+        return {m: block[:, j, :] for j, m in enumerate(HELEN_HAYES_MARKERS)}
+
+    def frame(self, t: float) -> list[float]:
+        """The 16 markers' positions (treadmill frame, m) at one time ``t`` inside the current stride: x, y, z of
+        each marker in :data:`HELEN_HAYES_MARKERS` order (48 numbers).
+
+        Plain Python on one time (about 300 float operations): the station renders each motion-capture frame
+        when the 250 Hz loop first needs it, instead of a whole stride's ~170 frames with numpy in one tick
+        (1-3 ms a stride, most of it numpy's per-call overhead, in the tick that crossed the stride's end).
+        """
+        p = self.p
         k = self.current_index()
         pl = self.plans[k]
-        out: dict[str, np.ndarray] = {}
         px, py, pz, yaw = self.pelvis(t, pl)
-        cy, sy = np.cos(yaw), np.sin(yaw)
-
-        def pelvis_point(ox: float, oy: float, oz: float) -> np.ndarray:
-            return np.stack([px + cy * ox - sy * oy, py + sy * ox + cy * oy, pz + oz], axis=1)
-
-        hw = self.p.pelvis_width_m / 2.0
-        out["LASI"] = pelvis_point(0.07, hw, 0.03)
-        out["RASI"] = pelvis_point(0.07, -hw, 0.03)
-        out["LPSI"] = pelvis_point(-0.10, 0.045, 0.06)
-        out["RPSI"] = pelvis_point(-0.10, -0.045, 0.06)
-        hips = {"left": pelvis_point(0.0, 0.085, -0.075), "right": pelvis_point(0.0, -0.085, -0.075)}
-        for side in ("left", "right"):
-            is_p = side == self.paretic
-            steps = self.p_steps if is_p else self.n_steps
-            ax = np.empty_like(t)
-            az = np.empty_like(t)
-            phi = np.empty_like(t)
-            lat = np.empty_like(t)
-            if is_p:
-                segs = [(steps[k], t >= -np.inf)]
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        hw = p.pelvis_width_m / 2.0
+        out = [
+            px + cy * 0.07 - sy * hw, py + sy * 0.07 + cy * hw, pz + 0.03,  # LASI
+            px + cy * 0.07 - sy * -hw, py + sy * 0.07 + cy * -hw, pz + 0.03,  # RASI
+            px + cy * -0.10 - sy * 0.045, py + sy * -0.10 + cy * 0.045, pz + 0.06,  # LPSI
+            px + cy * -0.10 - sy * -0.045, py + sy * -0.10 + cy * -0.045, pz + 0.06,  # RPSI
+        ]
+        out.extend([0.0] * 36)
+        l1, l2 = p.thigh_m, p.shank_m
+        half_width = p.step_width_m / 2.0
+        hmx, hmz = _HEEL_MARKER
+        tmx, tmz = _TOE_MARKER
+        for side, sgn, hip_oy, col in (("left", 1.0, 0.085, 12), ("right", -1.0, -0.085, 15)):
+            if side == self.paretic:
+                step = self.p_steps[k]
             else:
-                segs = [(steps[k - 1], t < pl.t_hs_n), (steps[k], t >= pl.t_hs_n)]
-            for st, m in segs:
-                if m.any():
-                    a, b, c, d = foot_pose(st, t[m], self.v)
-                    ax[m], az[m], phi[m], lat[m] = a, b, c, d
-            sgn = 1.0 if side == "left" else -1.0
-            fy = sgn * (self.p.step_width_m / 2.0 + lat)
-            L = side[0].upper()
-            hx, hz = _rot(*_HEEL_MARKER, phi)
-            tx, tz = _rot(*_TOE_MARKER, phi)
-            out[f"{L}HEE"] = np.stack([ax + hx, fy, az + hz], axis=1)
-            out[f"{L}TOE"] = np.stack([ax + tx, fy + sgn * 0.005, az + tz], axis=1)
-            out[f"{L}ANK"] = np.stack([ax, fy + sgn * 0.035, az], axis=1)
-            hip = hips[side]
+                step = self.n_steps[k - 1] if t < pl.t_hs_n else self.n_steps[k]
+            ax, az, phi, lat = foot_pose_at(step, t, self.v)
+            hip_x = px + cy * 0.0 - sy * hip_oy  # hip joint centre
+            hip_y = py + sy * 0.0 + cy * hip_oy
+            hip_z = pz + -0.075
+            fy = sgn * (half_width + lat)
+            cp, sp = math.cos(phi), math.sin(phi)
             # two-link inverse kinematics in the leg's sagittal plane (knee flexes forward)
-            dx, dz = ax - hip[:, 0], az - hip[:, 2]
-            d = np.sqrt(dx * dx + dz * dz)
-            l1, l2 = self.p.thigh_m, self.p.shank_m
-            dc = np.minimum(d, l1 + l2 - 1e-6)
-            cos_a = np.clip((l1 * l1 + dc * dc - l2 * l2) / (2 * l1 * dc), -1.0, 1.0)
-            ang = np.arctan2(dz, dx) + np.arccos(cos_a)  # thigh direction, rotated forward of the hip-ankle line
-            kx, kz = hip[:, 0] + l1 * np.cos(ang), hip[:, 2] + l1 * np.sin(ang)
-            ky = hip[:, 1] + (fy - hip[:, 1]) * 0.5
-            out[f"{L}KNE"] = np.stack([kx, ky + sgn * 0.05, kz], axis=1)
-            out[f"{L}THI"] = np.stack(
-                [hip[:, 0] + 0.6 * (kx - hip[:, 0]) + 0.01, hip[:, 1] + 0.6 * (ky - hip[:, 1]) + sgn * 0.08,
-                 hip[:, 2] + 0.6 * (kz - hip[:, 2])], axis=1)
-            out[f"{L}TIB"] = np.stack(
-                [kx + 0.6 * (ax - kx) + 0.01, ky + 0.6 * (fy - ky) + sgn * 0.07, kz + 0.6 * (az - kz)], axis=1)
+            dx, dz = ax - hip_x, az - hip_z
+            d = math.sqrt(dx * dx + dz * dz)
+            dc = min(d, l1 + l2 - 1e-6)
+            cos_a = min(max((l1 * l1 + dc * dc - l2 * l2) / (2 * l1 * dc), -1.0), 1.0)
+            ang = math.atan2(dz, dx) + math.acos(cos_a)  # thigh direction, rotated forward of the hip-ankle line
+            kx, kz = hip_x + l1 * math.cos(ang), hip_z + l1 * math.sin(ang)
+            ky = hip_y + (fy - hip_y) * 0.5
+            # THI, KNE, TIB, ANK, TOE, HEE of this side: columns col + 6 * i (left and right alternate)
+            out[col : col + 3] = [hip_x + 0.6 * (kx - hip_x) + 0.01, hip_y + 0.6 * (ky - hip_y) + sgn * 0.08,
+                                  hip_z + 0.6 * (kz - hip_z)]
+            out[col + 6 : col + 9] = [kx, ky + sgn * 0.05, kz]
+            out[col + 12 : col + 15] = [kx + 0.6 * (ax - kx) + 0.01, ky + 0.6 * (fy - ky) + sgn * 0.07,
+                                        kz + 0.6 * (az - kz)]
+            out[col + 18 : col + 21] = [ax, fy + sgn * 0.035, az]
+            out[col + 24 : col + 27] = [ax + (cp * tmx - sp * tmz), fy + sgn * 0.005, az + (sp * tmx + cp * tmz)]
+            out[col + 30 : col + 33] = [ax + (cp * hmx - sp * hmz), fy, az + (sp * hmx + cp * hmz)]
         return out
 
     def truth(self) -> dict[str, object]:
