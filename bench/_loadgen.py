@@ -347,6 +347,43 @@ def probe_main(root: str, token: str) -> None:
         print(json.dumps(out), flush=True)
 
 
+#: a line the service writes to its log for every garbage collection longer than GC_LOG_MS (read by gc_pauses)
+GC_LOG_PREFIX = "bench-gc-pause"
+GC_LOG_MS = 10.0
+
+
+def log_gc_pauses() -> None:
+    """In the service's process: log each collection longer than :data:`GC_LOG_MS` (the generation, its
+    duration, and when it ended on the system's monotonic clock, which the bench shares).  A collection holds
+    the GIL for its whole length, so /health and every request wait it out: the bench names these pauses
+    next to its figures (before ``freeze_startup_heap``, full collections took 100-490 ms there)."""
+    import gc
+
+    started = [0.0]
+
+    def callback(phase: str, info: dict[str, Any]) -> None:
+        now = time.monotonic()
+        if phase == "start":
+            started[0] = now
+        elif (now - started[0]) * 1000 > GC_LOG_MS:
+            print(f"{GC_LOG_PREFIX} gen={info['generation']} ms={(now - started[0]) * 1000:.1f} end={now:.4f}",
+                  file=sys.stderr, flush=True)
+
+    gc.callbacks.append(callback)
+
+
+def gc_pauses(log: str, t0: float, t1: float) -> list[tuple[int, float]]:
+    """The service's logged collections (generation, ms) that ended between monotonic times ``t0`` and
+    ``t1``."""
+    out = []
+    for line in log.splitlines():
+        if line.startswith(GC_LOG_PREFIX):
+            fields = dict(kv.split("=", 1) for kv in line.split()[1:])
+            if t0 <= float(fields["end"]) <= t1:
+                out.append((int(fields["gen"]), float(fields["ms"])))
+    return out
+
+
 def serve() -> None:
     """Child entry point: the app with settings from the environment, on 127.0.0.1."""
     import uvicorn
@@ -354,6 +391,7 @@ def serve() -> None:
     from backend.api.app import create_app
     from backend.core.settings import Settings
 
+    log_gc_pauses()
     settings = Settings()
     uvicorn.run(create_app(settings), host="127.0.0.1", port=settings.port, log_level="warning",
                 ws_max_size=1 << 20, backlog=4096)

@@ -10,7 +10,8 @@ acted on (the running realtime session aborted) within 100 ms; nothing lost: eve
 Of the WebSockets, ``--ws-live`` watch the running session (30 frames/s each) and the others an idle one.
 The E-STOP and the /health sampler run in a probe process, the viewers in another: what they measure is the
 service, not the load generator's busy event loop.  Each round also prints the service's CPU time and how long
-its threads waited for a CPU (the machine's other load)"""
+its threads waited for a CPU (the machine's other load), and the service's garbage collections longer than
+10 ms (each holds the GIL: nothing in the service runs meanwhile)"""
 
 from __future__ import annotations
 
@@ -22,7 +23,9 @@ from typing import Any
 
 import httpx
 
-from bench._loadgen import BurstResult, Probe, ServerProcess, Viewers, async_client, burst, request_mix
+from bench._loadgen import (
+    GC_LOG_MS, BurstResult, Probe, ServerProcess, Viewers, async_client, burst, gc_pauses, request_mix,
+)
 from bench._service import percentiles
 
 OK_STATUSES = {200, 201, 204, 409, 422, 429, 503}
@@ -41,16 +44,22 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def runqueue_wait_s(pid: int) -> float:
-    """Seconds the process's threads were ready to run but waited for a CPU (Linux schedstat): how much of a
-    figure is the machine's other load rather than the service."""
-    total = 0
+def runqueue_wait_s(pid: int) -> dict[str, float]:
+    """Per thread, the seconds it was ready to run but waited for a CPU (Linux schedstat): how much of a
+    figure is the machine's other load rather than the service.  Per thread, so that a difference counts only
+    the threads alive at both ends (a thread that ended took its total with it: the sum went negative)."""
+    out: dict[str, float] = {}
     for task in os.listdir(f"/proc/{pid}/task"):
         try:
-            total += int(open(f"/proc/{pid}/task/{task}/schedstat").read().split()[1])
+            out[task] = int(open(f"/proc/{pid}/task/{task}/schedstat").read().split()[1]) / 1e9
         except (OSError, IndexError, ValueError):
             pass
-    return total / 1e9
+    return out
+
+
+def waited_between(before: dict[str, float], after: dict[str, float]) -> float:
+    """CPU wait (s) added between two :func:`runqueue_wait_s` snapshots, over the threads in both or new."""
+    return sum(w - before.get(t, 0.0) for t, w in after.items())
 
 
 async def run(args: argparse.Namespace) -> int:
@@ -91,13 +100,13 @@ async def run(args: argparse.Namespace) -> int:
                 current = round_sids[-1]
                 reqs = request_mix(svc.base, current, svc.patient_id, args.requests)
                 await asyncio.to_thread(probe.ask, "health")  # samples before the burst are not counted
-                t0 = time.perf_counter()
+                t0, mono0 = time.perf_counter(), time.monotonic()
                 cpu0, wait0, load0 = cpu_s(svc.pid), runqueue_wait_s(svc.pid), os.getloadavg()[0]
                 estop_task = asyncio.create_task(_press_later(probe, args.estop_delay))
                 async with async_client(args.requests) as client:
                     res = await burst(client, reqs, svc.h)
                 wall = time.perf_counter() - t0
-                cpu, waited = cpu_s(svc.pid) - cpu0, runqueue_wait_s(svc.pid) - wait0
+                cpu, waited = cpu_s(svc.pid) - cpu0, waited_between(wait0, runqueue_wait_s(svc.pid))
                 es = await estop_task
                 results.append(res)
                 lat = [a.seconds * 1000 for a in res.answers]
@@ -112,6 +121,10 @@ async def run(args: argparse.Namespace) -> int:
                 if busy:
                     print(f"  503 answers: {len(busy)}, all with Retry-After: {all(a.retry_after for a in busy)}")
                 print(f"  /health during the burst: {_fmt((h))} ms ({len(h)} samples)")
+                pauses = gc_pauses(svc.server_log(), mono0, time.monotonic())
+                print(f"  service GC pauses over {GC_LOG_MS:.0f} ms during the burst: {len(pauses)}"
+                      + (f", longest {max(ms for _, ms in pauses):.0f} ms (generations "
+                         f"{sorted({g for g, _ in pauses})})" if pauses else ""))
                 body = es["body"] if isinstance(es["body"], dict) else {}
                 state_after = (await asyncio.to_thread(svc.wait_state, current, {"aborted"}, 10))["state"]
                 print(f"  E-STOP: HTTP {es['status']} answered in {es['answer_ms']:.1f} ms; server acted_ms "
