@@ -7,8 +7,8 @@
 * ``fes_child_sci_b``: a smaller, weaker child (strength x0.7) with marked spasticity (x3 spasm rates).
 
 The model sources are in ``rider.py``'s docstring (Riener & Fuhr 1998; Riener & Quintern 1997; Riener & Edrich
-1999; Gfoehler & Lugner 2000; Idsoe, Johansen & Hunt 2004).  The patient records carry the stimulation limits a
-clinic would have entered (``fes_max_current_ma``, ``fes_max_pulse_width_us``).
+1999; Gfoehler & Lugner 2000; Idsoe, Johansen & Hunt 2004).  The stimulation limits are the protocols'
+safety parameters (the patient record has no field for them).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from sim_devices.fes_trike.rider import RiderParams, draw_rider
 from sim_devices.fes_trike.station import STATION_KIND, FesTrikeStation
 from sim_devices.presets import Preset, register
 
-PROTOCOLS = ("fes_identification", "fes_cadence", "device_check")
+PROTOCOLS = ("fes_identification",)
 
 
 def _child(seed: int, strength: float, spasticity: float, mass_kg: float) -> RiderParams:
@@ -47,17 +47,16 @@ register(Preset(
     id="fes_trike_empty", title="FES trike, no rider (identification set-up)", protocols=PROTOCOLS,
     station=STATION_KIND, make_station=_station(None),
     description="The empty paediatric trike with its magnetic trainer at level 1 and the hub motor.",
-    patient={"fes_max_current_ma": 60.0, "fes_max_pulse_width_us": 300.0},
 ))
 register(Preset(
     id="fes_child_sci_a", title="Child with SCI on the FES trike (moderate spasticity)", protocols=PROTOCOLS,
     station=STATION_KIND, make_station=_station("a"),
     description="About 10 years, 30 kg, complete thoracic SCI; FES of quadriceps, hamstrings, gluteals.",
-    patient={"body_mass_kg": 30.0, "fes_max_current_ma": 60.0, "fes_max_pulse_width_us": 300.0},
+    patient={"body_mass_kg": 30.0},
 ))
 register(Preset(
     id="fes_child_sci_b", title="Child with SCI on the FES trike (weaker, marked spasticity)", protocols=PROTOCOLS,
     station=STATION_KIND, make_station=_station("b"),
     description="About 8 years, 24 kg; muscles 30 % weaker, spasms three times as frequent.",
-    patient={"body_mass_kg": 24.0, "fes_max_current_ma": 50.0, "fes_max_pulse_width_us": 300.0},
+    patient={"body_mass_kg": 24.0},
 ))

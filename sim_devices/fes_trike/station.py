@@ -25,10 +25,10 @@ turn together; every inertia and torque below is reflected to the crank)::
 The nominal values were calibrated (``tests/unit/sim/test_fes_trike.py``) so that identifying the empty trike
 with a PRBS at 0.2 s gives eq. 3.1 and the shape of Table 3.1: the throttle's dead time and lag plus the
 encoder's 0.1 s speed window add about one sample of delay to the ZOH's one, so ``k = 2`` is the best delay of
-a first-order model, and a second pole captures the lag (arx211 beats arx212, as in the thesis).  Not reproduced: arx111 and arx113
-fit about 73 % and 66 % (thesis 81.0 and 78.0), and the delay-3 models of second and higher order fit far
-worse than the thesis's 63.7-70.8 % (below 30 %, some unstable): our trike's delay is a lag, not a dead time,
-and the thesis's recording is not available to say what else it held.  Each seed
+a first-order model, and a second pole captures the lag (arx211 beats arx212, as in the thesis).  Not
+reproduced: arx111 and arx113 fit about 73 % and 66 % (thesis 81.0 and 78.0), and the delay-3 models of second
+and higher order fit far worse than the thesis's 63.7-70.8 % (below 30 %, some unstable): our trike's delay is a
+lag, not a dead time, and the thesis's recording is not available to say what else it held.  Each seed
 draws the trike's parameters around those values (a different build, tyre pressure, chain tension).
 
 **Sensors and actuators.**  The crank encoder (4096 counts per revolution) streams the quantised crank angle

@@ -15,6 +15,7 @@ BUILTIN: tuple[tuple[str, str], ...] = (
     ("backend.domain.protocols.work_rate_tests", "IetTest"),
     ("backend.domain.protocols.vo2_identification", "Vo2Identification"),
     ("backend.domain.protocols.vo2_control", "Vo2Control"),
+    ("backend.domain.protocols.fes_identification", "FesIdentification"),
 )
 
 
