@@ -26,7 +26,7 @@ from typing import Any, Mapping, Sequence
 from backend.domain.analysis.vo2_averaging import IdealResponse
 from backend.domain.control.rst import RSTController
 from backend.domain.design.rst_design import RSTDesign
-from backend.domain.devices.base import ChannelSpec, StationInfo, StreamSpec
+from backend.domain.devices.base import ChannelSpec, Sample, StationInfo, StreamSpec
 from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolRun, RunContext
 from backend.domain.protocols.refusal import refuse
 from backend.domain.protocols.vo2_design import choose_design_model, design_controller, model_static_gain
@@ -146,6 +146,7 @@ class Vo2ControlRun(Vo2RunBase):
                          params.reference_high_fraction * max_work_rate_w)
         self.law: Vo2RstLaw | None = None
         self._design: Future[RSTDesign] | None = None
+        self._design_recorded = False
         self._arming: tuple[float, tuple[float, float]] | None = None
         #: every window's VO2 so far (this session's passive VO2 at arming)
         self._windows: list[dict[str, Any]] = []
@@ -208,20 +209,38 @@ class Vo2ControlRun(Vo2RunBase):
             if self.law is not None:
                 self.law.active_t0 = ctx.t_s
 
+    def _record_design(self, ctx: RunContext) -> RSTDesign | None:
+        """The controller the run designed (``ctx.design``), recorded as a ``controller_design`` event as soon as
+        it is done (so that a session ended before arming still reports the controller it would have used)."""
+        fut = self._design
+        if fut is None or not fut.done() or fut.exception() is not None:
+            return None
+        d = fut.result()
+        if not self._design_recorded:
+            self._design_recorded = True
+            ctx.event(DESIGN_EVENT, f"VO2 controller designed, vector margin {d.vector_margin:.3f}", {
+                "model": self.model, "notes": self.notes, "A": list(d.A), "B": list(d.B), "design": d.to_dict(),
+                "vector_margin": d.vector_margin, "min_vector_margin": self.cp.min_vector_margin,
+                "override_reason": self.cp.vector_margin_override_reason, "model_source": self.model["source"]})
+        return d
+
     def _engage(self, ctx: RunContext) -> None:
         """Arm: the controller the run designed (recorded), its law engaged in the runner's slot."""
         self.vo2.reanchor(ctx.t_s)
-        if self._design is None or self._arming is None:
+        d = self._record_design(ctx)
+        if d is None or self._arming is None:
             ctx.fault("the controller cannot be armed: no design or no reference at arming")
             return
-        d = self._design.result()
         y_base, levels = self._arming
-        ctx.event(DESIGN_EVENT, f"VO2 controller armed, vector margin {d.vector_margin:.3f}", {
-            "model": self.model, "notes": self.notes, "A": list(d.A), "B": list(d.B), "design": d.to_dict(),
-            "vector_margin": d.vector_margin, "min_vector_margin": self.cp.min_vector_margin,
-            "override_reason": self.cp.vector_margin_override_reason, "model_source": self.model["source"]})
         self.law = Vo2RstLaw(d, self.cp, self.u_max_w, y_base, levels)
         ctx.engage(RST_SLOT, self.law)
+        ctx.event("setting", f"VO2 controller armed, vector margin {d.vector_margin:.3f}",
+                  {"vector_margin": round(d.vector_margin, 4), "R": list(d.R), "S": list(d.S), "T": list(d.T)})
+
+    def step(self, t_s: float, samples: Sequence[Sample], ctx: RunContext) -> Mapping[str, float]:
+        if not self._design_recorded:
+            self._record_design(ctx)
+        return super().step(t_s, samples, ctx)
 
     def update_target(self, t_s: float) -> None:
         self.walk.target_w = self.law.u if self.law is not None else 0.0

@@ -1,14 +1,17 @@
 """Results models of the VO2 protocols and the analysis helpers they share (thesis 5.3.6, 5.4.4).
 
-The models keep the JSON of the results as the runs gave them before the port (issue 12): a block that cannot be
-computed is ``null`` (it used to be left out), and the simulator's truth is the ``sim_truth`` block (it used to be
-``simulator_truth``), present only on a simulated station.
+The models keep the JSON of the results as the runs gave them before the port (issue 12): a block that is not
+computed (no calibration on a station that estimates the work rate itself, no model when the identification
+failed, ...) is left out of the JSON as it was (``OMIT_IF_NONE``), and the simulator's truth is the ``sim_truth``
+block (it used to be ``simulator_truth``), ``null`` on a real station.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
+from typing import Any, ClassVar, Sequence
+
+from pydantic import SerializerFunctionWrapHandler, model_serializer
 
 from backend.domain.design.arx import ArxModel
 from backend.domain.protocols.base import ProtocolResults
@@ -37,6 +40,16 @@ class Vo2Results(ProtocolResults):
     suspender: dict[str, Any]
     patient_updates: dict[str, Any] | None = None
 
+    #: fields left out of the JSON when ``None`` (the results before the port had no such key then)
+    OMIT_IF_NONE: ClassVar[frozenset[str]] = frozenset({
+        "calibration_error", "passive_model", "passive_calibration", "cross_validation", "recalibration",
+        "stored_models_compared", "patient_updates"})
+
+    @model_serializer(mode="wrap")
+    def _omit_absent(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        out: dict[str, Any] = handler(self)
+        return {k: v for k, v in out.items() if not (v is None and k in self.OMIT_IF_NONE)}
+
 
 class Vo2IdentificationResults(Vo2Results):
     prbs: dict[str, Any] | None = None
@@ -48,6 +61,10 @@ class Vo2IdentificationResults(Vo2Results):
     choice_rule: str | None = None
     operating_point: dict[str, float] | None = None
     split_index: int | None = None
+
+    OMIT_IF_NONE: ClassVar[frozenset[str]] = Vo2Results.OMIT_IF_NONE | {
+        "identification_error", "models", "order_table", "selected", "choice_rule", "operating_point",
+        "split_index"}
 
 
 class Vo2ControlResults(Vo2Results):
@@ -63,6 +80,10 @@ class Vo2ControlResults(Vo2Results):
     rise_time_s: dict[str, Any] | None = None
     windows: dict[str, list[Any]] | None = None
     cross_subject_check: list[dict[str, Any]] | None = None
+
+    OMIT_IF_NONE: ClassVar[frozenset[str]] = Vo2Results.OMIT_IF_NONE | {
+        "controller", "vector_margin", "design", "design_model", "design_notes", "arming", "reference", "tracking",
+        "saturation", "rise_time_s", "windows", "cross_subject_check"}
 
 
 # ---------------------------------------------------------------------------------------------- identification

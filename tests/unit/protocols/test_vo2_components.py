@@ -14,6 +14,8 @@ from pydantic import ValidationError
 from backend.domain.devices.base import Sample, Station
 from backend.domain.protocols.vo2_params import Vo2ControlParams
 from backend.domain.protocols.vo2_suspenders import HeldCeiling
+from backend.domain.runner.clocks import SimClock
+from backend.domain.runner.runner import SessionRunner
 from sim_devices.vo2.presets import make_vo2_station
 from tests.unit.protocols.helpers import REGISTRY, make_runner, run
 
@@ -135,3 +137,19 @@ def test_sim_truth_only_on_a_simulated_station() -> None:
     # the truth is a separate block: every measured result is the same with or without it
     same = {k: v for k, v in r.results_data.items() if k != "sim_truth"}
     assert same == {k: v for k, v in r2.results_data.items() if k != "sim_truth"}
+
+
+def test_a_session_ended_before_arming_reports_its_controller() -> None:
+    """The controller is designed off the loop at the start and recorded at once: a session that ends in its
+    passive phase still reports the controller it would have armed (as before the port, when it was designed at
+    creation)."""
+    d = REGISTRY.get("vo2_control")
+    r = SessionRunner(session_id=3, definition=d, params=d.parse_params(SHORT),
+                      station=make_vo2_station("vo2_sa", 1, PATIENT, use_lokomat=False), clock=SimClock(),
+                      patient=dict(PATIENT), seed=1, live_fps=0, max_duration_s=100.0)
+    r.run_blocking()
+    res = r.results_data
+    assert r.state.value == "aborted" and res is not None and res["partial"] is True
+    assert res["controller"]["R"] and res["vector_margin"] == pytest.approx(0.802, abs=0.002)
+    assert res["arming"]["armed_at_s"] is None and res["tracking"]["n"] == 0 and res["windows"]["t_s"] == []
+    assert d.compute(r.record_data).model_dump(mode="json") == res

@@ -50,10 +50,12 @@ def follower(seed: int, preset: str = "vo2_sa", patient=PATIENT):  # noqa: ANN00
 
 
 def assert_recomputes(protocol: str, r: SessionRunner) -> None:
-    """The stored results are ``compute`` of the run's record, exactly (what re-analysis will give), and JSON."""
+    """The stored results are ``compute`` of the run's record, exactly (what re-analysis will give), and JSON;
+    the runner's own blocks (``force_governor``, ``loop_timing``) aside."""
     assert r.record_data is not None and r.results_data is not None
     again = REGISTRY.get(protocol).compute(r.record_data)
-    assert again is not None and again.model_dump(mode="json") == r.results_data
+    stored = {k: v for k, v in r.results_data.items() if k not in ("force_governor", "loop_timing")}
+    assert again is not None and again.model_dump(mode="json") == stored
     assert json.loads(json.dumps(r.results_data, allow_nan=False)) == r.results_data
 
 
@@ -369,6 +371,8 @@ def test_identification_and_control_on_the_lokomat_composite() -> None:
     patient = {**pr.patient, "models": {}}
     r, _ = run("vo2_identification", pr.make_station(8, dict(patient)), {}, patient, 8)
     ident = r.results_data
+    assert_recomputes("vo2_identification", r)  # the passive model and its cross-validation from the record too
+    assert ident["cross_validation"]["rows"] and ident["patient_updates"]["models"]["passive_force_model"]
     truth = ident["sim_truth"]
     assert ident["passive_model"]["fit_pct"] > 70.0
     assert (
@@ -378,6 +382,7 @@ def test_identification_and_control_on_the_lokomat_composite() -> None:
     patient = stored_like_recorder(patient, ident, 1)
     r, _ = run("vo2_control", pr.make_station(9, dict(patient)), {"active_s": 1600}, patient, 9)
     res = r.results_data
+    assert_recomputes("vo2_control", r)
     assert r.state.value == "completed" and res["design_model"]["source"].startswith("patient record")
     assert res["vector_margin"] > 0.5
     # the identified model's error moves the rise time away from the design (here arx212 with a static gain of
