@@ -307,6 +307,15 @@ def reanalyze_session(session_id: DbId, principal: Operator, request: Request, d
     return ReanalysisOut(version=version, analysis_version=analysis_version, results=results)
 
 
+def _stop_written(db: SessionDep, manager: ManagerDep, session_id: int) -> None:
+    """For a session that has just ended: wait until its stop document (its results) is written, as
+    ``GET .../results`` does."""
+    live = manager.status(session_id)
+    if live is not None and SessionState(live["state"]).ended:
+        manager.wait(session_id, 10)
+        db.expire_all()
+
+
 def _version_out(v: SessionResultVersion, current: int | None) -> ResultVersionOut:
     return ResultVersionOut(version=v.version, created_at=v.created_at, created_by=v.created_by,
                             analysis_version=v.analysis_version, record_format=v.record_format, reason=v.reason,
@@ -314,9 +323,11 @@ def _version_out(v: SessionResultVersion, current: int | None) -> ResultVersionO
 
 
 @router.get("/{session_id}/results/versions", response_model=list[ResultVersionOut])
-def result_versions(session_id: DbId, principal: Operator, db: SessionDep) -> list[ResultVersionOut]:
+def result_versions(session_id: DbId, principal: Operator, db: SessionDep,
+                    manager: ManagerDep) -> list[ResultVersionOut]:
     """Every results version of the session, oldest first (1: what the run gave at its end)."""
     _get(db, session_id)
+    _stop_written(db, manager, session_id)
     current = db.scalar(select(SessionResult.version).where(SessionResult.session_id == session_id))
     rows = db.scalars(select(SessionResultVersion).where(SessionResultVersion.session_id == session_id)
                       .order_by(SessionResultVersion.version))
@@ -325,9 +336,10 @@ def result_versions(session_id: DbId, principal: Operator, db: SessionDep) -> li
 
 @router.get("/{session_id}/results/versions/{version}", response_model=ResultVersionDetailOut)
 def result_version(session_id: DbId, version: DbId, principal: Operator, request: Request,
-                   db: SessionDep) -> ResultVersionDetailOut:
+                   db: SessionDep, manager: ManagerDep) -> ResultVersionDetailOut:
     """One results version with its results (audited as a results read)."""
     s = _get(db, session_id)
+    _stop_written(db, manager, session_id)
     v = db.get(SessionResultVersion, (session_id, version))
     if v is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"session {session_id} has no results version {version}")
