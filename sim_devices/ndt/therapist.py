@@ -14,7 +14,9 @@ each applied on the ASIS *opposite* to the heel that strikes, "at about the time
 - a holding tension ``hold_lb`` keeps the rope taut between pulls.
 
 The station applies the therapist's hands to the ropes while the therapist is *engaged* (the ropes are held by
-hand instead of the motors); :meth:`pull_lb` gives the intended forces for display and records.
+hand instead of the motors); :meth:`pull_lb` gives the intended forces for display and records.  Protocols reach
+it as ``ctx.sim.therapist`` (``backend.domain.devices.sim_hooks.SimTherapist``: the station's ``SimHooks``); on a
+real station there is none, the therapist is a person.
 """
 
 from __future__ import annotations

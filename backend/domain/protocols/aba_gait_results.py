@@ -174,7 +174,7 @@ def _learned(record: RunRecord, blocks: Mapping[str, Mapping[str, str]],
     """The therapist's profile from the therapist B that ran to its end (None: none did, or no profile)."""
     name = blocks.get("therapist", {}).get("B")
     span = _ran(record, name) if name is not None else None
-    if span is None or not record.has("force_ref"):
+    if span is None or not (record.has("force_ref") and record.has("mocap")):
         return None
     t_m, markers = _markers(record, *span)
     fr = record.stream("force_ref").window(*span)

@@ -162,3 +162,12 @@ def test_on_a_real_station_no_therapist_is_driven_and_there_is_no_truth_block() 
     assert len(fr) > 100 and np.isnan(fr.column("left_ref_lb")).all()
     guiding = next(e for e in rec.events if e.message == "therapist guiding")
     assert guiding.data == {"virtual_therapist": False}
+
+
+def test_a_record_without_motion_capture_gives_results_without_gait_analysis(visit: SessionRunner) -> None:
+    """E.g. a tracker that never delivered: no block analysis and no learnt profile, the rest as recorded."""
+    rec = visit.record_data
+    assert rec is not None
+    res = compute(replace(rec, streams={k: v for k, v in rec.streams.items() if k != "mocap"}))
+    assert res.by_guide == {} and res.table_ii is None and res.learned_profile is None
+    assert res.force_tracking_samples == compute(rec).force_tracking_samples
