@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 from datetime import datetime, timedelta, timezone
-from typing import Any
+from typing import Any, Iterator
 
 import httpx
 import pytest
@@ -24,6 +24,34 @@ from tests.browser.conftest import audit, login
 from tests.browser.live_server import LiveServer
 
 pytestmark = pytest.mark.browser
+
+
+ENDED = {"completed", "aborted", "faulted", "interrupted"}
+#: a display whose newest frame is older than this (session time) is frozen, whatever the machine's load
+FROZEN_S = 2.0
+
+
+@pytest.fixture(autouse=True)
+def abort_left_running(dserver: LiveServer) -> Iterator[None]:
+    """Abort every session this test created and left running or paused, and wait until it has ended.
+
+    A realtime session holds its station until it has ended (one per station), so a test that fails halfway would
+    otherwise make the next test's start a 409 instead of letting it pass or fail on its own merits."""
+    c = dserver.client("clinician")
+    try:
+        known = {s["id"] for s in c.get("/sessions", params={"limit": 1000}).json()}
+        yield
+        left = [s["id"] for s in c.get("/sessions", params={"limit": 1000}).json()
+                if s["id"] not in known and s["state"] in ("running", "paused")]
+        for sid in left:
+            c.post(f"/sessions/{sid}/abort")  # a 409 means it has ended meanwhile
+        deadline = time.monotonic() + 15.0
+        while left and time.monotonic() < deadline:
+            left = [sid for sid in left if c.get(f"/sessions/{sid}").json()["state"] not in ENDED]
+            time.sleep(0.05)
+        assert not left, f"sessions {left} did not end after their abort"
+    finally:
+        c.close()
 
 
 def new_session(api: httpx.Client, **params: float) -> int:
@@ -42,6 +70,62 @@ def displayed(page: Page) -> dict[str, Any]:
                 target: document.getElementById('d-target-value').textContent,
                 unit: document.getElementById('d-target-unit').textContent,
                 text: document.body.innerText}; }""")
+
+
+#: One consistent look at the display: the page's socket handler is held (its frames queued) while the render of the
+#: newest frame already received (if one is pending) runs, then the numbers on the screen are read with that frame,
+#: then the queued frames are delivered in order.  Without the hold, a frame arriving between the render and the
+#: read makes a correct display look wrong.  A render that does not come within 5 s is a frozen display: null.
+SNAPSHOT_JS = """async () => {
+    const v = window.__rehabloop.display; const s = window.__rehabloop.displaySocket;
+    const deliver = s.onFrame; const held = [];
+    s.onFrame = (f) => { held.push(f); };
+    try {
+        const deadline = performance.now() + 5000;
+        while (v.raf && performance.now() < deadline) {
+            await new Promise((r) => { requestAnimationFrame(() => r()); setTimeout(r, 50); });
+        }
+        if (v.raf) return null;
+        const f = v.frame || {};
+        return {mode: v.mode, view: f.patient_view, phase: f.phase, state: f.state, t_s: f.t_s,
+                phase_elapsed_s: f.phase_elapsed_s, display: f.display || null,
+                estimate: document.getElementById('d-estimate').textContent,
+                target: document.getElementById('d-target-value').textContent,
+                unit: document.getElementById('d-target-unit').textContent, scale: v.scaleMax,
+                fill: parseFloat(document.getElementById('d-fill').style.height),
+                line: parseFloat(document.getElementById('d-target-line').style.bottom)};
+    } finally {
+        s.onFrame = deliver;
+        for (const f of held) deliver(f);
+    }
+}"""
+
+
+def check_target_snapshot(disp: Page, api: httpx.Client, sid: int) -> dict[str, Any]:
+    """The display in its target view shows the newest frame it received, that frame is the protocol's value for
+    its own time stamp, and it is not older than FROZEN_S of session time.
+
+    Times are the runner's session time (the frame's ``t_s`` and the API's ``t_s``, one clock), read API first and
+    display second: a slow machine only makes the frame look newer, never staler, so no wall-clock race is left."""
+    api_t = api.get(f"/sessions/{sid}").json()["t_s"]
+    snap = disp.evaluate(SNAPSHOT_JS)
+    assert snap is not None, "the display did not render its newest frame within 5 s"
+    after = api.get(f"/sessions/{sid}").json()
+    assert (snap["mode"], snap["view"], snap["phase"]) == ("target", "target", "work"), snap
+    d = snap["display"]
+    # the numbers on the screen are those of the newest frame it received (rounded for reading at 4 m)
+    assert abs(float(snap["target"]) - d["target"]) <= 0.5 + 1e-9, snap
+    assert abs(float(snap["estimate"]) - d["estimate"]) <= 0.5 + 1e-9, snap
+    assert snap["unit"] == "W"
+    # the bar (the estimate) and the target line at their heights on the scale, in % of the bar's height
+    assert snap["fill"] == pytest.approx(100 * d["estimate"] / snap["scale"], abs=0.01), snap
+    assert snap["line"] == pytest.approx(100 * d["target"] / snap["scale"], abs=0.01), snap
+    # ...and that frame's values are display_demo's for the frame's time (target 20 W + 5 W/s, estimate +-5 %)
+    assert d["target"] == pytest.approx(20.0 + 5.0 * snap["phase_elapsed_s"], abs=0.1), snap
+    assert 0.95 * d["target"] - 1e-9 <= d["estimate"] <= 1.05 * d["target"] + 1e-9, snap
+    # ...and it is the session's present, not a frozen picture of its past
+    assert api_t - FROZEN_S <= snap["t_s"] <= after["t_s"] + 1e-6, (api_t, snap["t_s"], after["t_s"])
+    return snap
 
 
 def wait_mode(page: Page, mode: str, timeout_s: float = 10.0) -> dict[str, Any]:
@@ -81,20 +165,15 @@ def test_display_follows_the_phases_target_then_relax(page: Page, context: Brows
 
     d = wait_mode(disp, "target")
     assert (d["view"], d["phase"]) == ("target", "work")
-    disp.wait_for_timeout(1500)
-    d = displayed(disp)
-    shown_target = float(d["target"])
-    shown_est = float(d["estimate"])
-    # the numbers on the screen are those of the newest frame it received (rounded for reading at 4 m)
-    assert abs(shown_target - d["display"]["target"]) <= 0.5 and abs(shown_est - d["display"]["estimate"]) <= 0.5
-    assert 20.0 < shown_target < 41.0 and d["unit"] == "W"
+    # three looks, 0.5 s apart, in the 4 s work phase: each the newest frame's numbers, for its time, not stale
+    looks = []
+    for _ in range(3):
+        disp.wait_for_timeout(500)
+        looks.append(check_target_snapshot(disp, dapi, sid))
+    assert looks[0]["t_s"] < looks[1]["t_s"] < looks[2]["t_s"], [x["t_s"] for x in looks]
+    assert 20.0 < float(looks[-1]["target"]) < 41.0
     expect(disp.locator("#d-target-line")).to_be_visible()
     expect(disp.locator("#d-fill")).to_be_visible()
-    fill = disp.evaluate("() => parseFloat(document.getElementById('d-fill').style.height)")
-    line = disp.evaluate("() => parseFloat(document.getElementById('d-target-line').style.bottom)")
-    scale = disp.evaluate("() => window.__rehabloop.display.scaleMax")
-    assert abs(fill - 100 * d["display"]["estimate"] / scale) < 3
-    assert abs(line - 100 * d["display"]["target"] / scale) < 3
     trace = disp.evaluate("() => window.__rehabloop.display.trace.length")
     assert trace > 20
     audit(disp, "23_display_target")
@@ -156,18 +235,21 @@ def test_display_refuses_expired_foreign_and_unknown_tokens(
     tok = dapi.post(f"/sessions/{sid}/display-token").json()["token"]
     page.goto(f"{dserver.url}/display/{tok}")
     expect(page.locator("#d-info-text")).to_have_text("Get ready…")
+    # "Get ready…" shows before the socket has opened: wait until it is open (on a loaded machine it may not be yet)
+    page.wait_for_function("() => Boolean(window.__rehabloop.displaySocket?.connected)")
     with dserver.app.state.session_factory() as db:
         db.execute(update(DisplayToken).values(expires_at=datetime.now(timezone.utc) - timedelta(seconds=1))
                    .where(DisplayToken.session_id == sid))
         db.commit()
-    page.evaluate("() => window.__rehabloop.displaySocket.ws.close()")
+    # a drop (if the socket's own silence watchdog has dropped it meanwhile, its reconnection is under way already)
+    page.evaluate("() => { const s = window.__rehabloop.displaySocket; if (s.ws) s.ws.close(); }")
     expect(page.locator("#d-info-text")).to_contain_text("expired or is not valid")
 
 
 def test_display_reconnects_by_itself(page: Page, dserver: LiveServer, dapi: httpx.Client) -> None:
     sid = new_session(dapi, warmup_s=20)
     tok = dapi.post(f"/sessions/{sid}/display-token").json()["token"]
-    conns = {"n": 0, "routes": []}
+    conns: dict[str, Any] = {"n": 0, "routes": []}
 
     def handler(ws: Any) -> None:
         conns["n"] += 1
@@ -178,9 +260,15 @@ def test_display_reconnects_by_itself(page: Page, dserver: LiveServer, dapi: htt
     page.goto(f"{dserver.url}/display/{tok}")
     dapi.post(f"/sessions/{sid}/start").raise_for_status()
     assert wait_mode(page, "phase")["phase"] == "warmup"
+    # the "reconnecting…" notice shows for the retry delay only (~0.25 s), shorter than a poll from here takes on a
+    # loaded machine: the page itself records each change of its visibility
+    page.evaluate("""() => { const el = document.getElementById('d-conn'); window.__connShown = [];
+        new MutationObserver(() => window.__connShown.push(!el.hidden))
+            .observe(el, {attributes: true, attributeFilter: ['hidden']}); }""")
     conns["routes"][-1].close(code=1006, reason="network drop")
-    expect(page.locator("#d-conn")).to_be_visible()
-    expect(page.locator("#d-conn")).to_be_hidden(timeout=10_000)
+    page.wait_for_function("""() => { const log = window.__connShown; const i = log.indexOf(true);
+        return i >= 0 && log.slice(i).includes(false); }""", timeout=10_000)
+    expect(page.locator("#d-conn")).to_be_hidden()
     assert conns["n"] >= 2
     before = page.evaluate("() => window.__rehabloop.display.frame.t_s")
     page.wait_for_timeout(500)
