@@ -8,7 +8,9 @@ model that fits much worse recommends a new calibration before every active test
 The run records the calibration it used as the data of its ``setting`` event (``calibration``: the whole
 ``PassiveCalibration.to_dict()``; ``samples``: the first and last orthosis sample time it was fitted on and
 their number), so :func:`recorded_calibration` gives ``compute(record)`` the same model bit for bit (floats go
-through JSON exactly) and the same validation samples (the record's ``orthosis`` rows in that span).
+through JSON exactly) and the same validation samples (the record's ``orthosis`` rows in that span).  A fit
+that raised is in the runner's ``design`` event (its error), one that could not be used in a ``calibration``
+event.
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ from backend.domain.runner.record import RunRecord
 ORTHOSIS_CHANNELS = tuple(c for leg in LEGS for c in (leg.hip_angle, leg.knee_angle, leg.hip_force, leg.knee_force))
 
 ValidationData = Callable[[], Mapping[str, Any]]
+#: the ``ctx.design`` step of the fit (``WorkRateRun``)
+CALIBRATION_DESIGN = "passive_calibration"
 
 
 def calibration_results(
@@ -87,6 +91,9 @@ def recorded_calibration(record: RunRecord) -> RecordedCalibration:
             cal = PassiveCalibration.from_dict(e.data["calibration"])
             span = e.data.get("samples")
     errors = [str(e.data["error"]) for e in record.events_of("calibration") if "error" in e.data]
+    # a fit that raised: the runner faulted the session and its ``design`` event carries the error
+    errors += [str(e.data.get("error")) for e in record.events_of("design")
+               if e.data.get("name") == CALIBRATION_DESIGN and not e.data.get("ok", True)]
     if cal is not None and span is not None and record.has(ORTHOSIS_STREAM):
         validation = _validation_of(record, float(span["t_first_s"]), float(span["t_last_s"]), int(span["n"]))
     return RecordedCalibration(cal, errors[0] if errors else None, validation)

@@ -46,6 +46,7 @@ class MaxEffortRun(WorkRateRun):
     the bouts' running means only scale the patient display."""
 
     protocol_id = "max_effort"
+    calibration_needed_by = "bout_1"
 
     def __init__(self, params: MaxEffortParams, info: StationInfo, patient: Mapping[str, Any],
                  prior_max_w: float | None, max_source: str) -> None:

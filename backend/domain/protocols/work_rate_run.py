@@ -13,10 +13,9 @@ recorded as it happens:
   (``PassiveCalibration.to_dict``) and the span of orthosis samples it was fitted on (for Table 4.2's
   cross-validation on the validation half); a ``calibration`` event when it failed.
 
-Subclasses (``ExerciseTestRun``, ``MaxEffortRun``, and ``vo2.py``'s ``Vo2Run``) say what the target is
-(``update_target``, ``phase_started``) and what to do with each estimate (``on_estimate``).
-``common_results``/``patient_model_update`` give the in-memory results that ``vo2.py`` still uses (the
-work-rate tests compute theirs from the record).
+Subclasses (``ExerciseTestRun``, ``MaxEffortRun``) say what the target is (``update_target``, ``phase_started``)
+and what to do with each estimate live (``on_estimate``: the IET's end rule, the display's scale); the results are
+their definitions' ``compute(record)``, never the run's memory.
 """
 
 from __future__ import annotations
@@ -28,8 +27,7 @@ from typing import Any, Callable, Mapping, Sequence
 from backend.domain.analysis.passive_force_model import PassiveCalibration
 from backend.domain.devices.base import Sample, StationInfo, StreamSpec
 from backend.domain.protocols.base import Phase, ProtocolRun, RunContext
-from backend.domain.protocols.passive_model_history import PATIENT_MODEL_KEY, patient_record_update
-from backend.domain.protocols.work_rate_calibration import calibration_results
+from backend.domain.protocols.work_rate_calibration import CALIBRATION_DESIGN
 from backend.domain.protocols.work_rate_feedback import (
     SIM_TRUTH_CHANNEL,
     SIM_TRUTH_STREAM,
@@ -47,8 +45,6 @@ from backend.domain.protocols.work_rate_feedback import (
 from backend.domain.protocols.work_rate_params import WorkRateParams
 from backend.domain.protocols.util import rounded
 
-#: the passive phase is held on at most this long for its model fit (measured 0.7-2.6 s) before the session faults
-CALIBRATION_TIMEOUT_S = 60.0
 #: message of the event that carries the calibration (``compute`` finds it by its data key ``calibration``)
 CALIBRATION_EVENT = "setting"
 
@@ -57,23 +53,24 @@ PASSIVE_MESSAGE = "Let the machine walk you. Keep a good upright posture, do not
 RELAX_MESSAGE = "Relax. Let the machine walk you."
 
 
-def legacy_phase_kind(phase: Phase) -> str:
-    """``rest``, ``passive`` (primary, calibration), ``active``, ``bout``, ``recovery`` or ``final`` of a phase:
-    from its typed ``kind``/``role`` (the work-rate tests' phases), else from its name (phases planned without
-    them, ``kind == "work"``: ``vo2.py``'s, whose ``has_target`` compares these strings with phase names)."""
-    if phase.kind == "rest":
-        return "rest"
+def phase_kind(phase: Phase) -> str:
+    """What the run does in a phase, from its planned ``kind`` and ``role``: ``rest``; ``passive`` (the primary
+    passive phase: it calibrates), ``final`` (the secondary one), ``recovery`` (after a bout); ``active`` (follow
+    the target), ``bout`` (a maximal effort)."""
     if phase.kind == "passive":
         return {"secondary": "final", "recovery": "recovery"}.get(phase.role or "", "passive")
     if phase.kind == "active":
         return "bout" if phase.role == "bout" else "active"
-    return phase.name.split("_")[0] if phase.name.startswith(("bout_", "recovery_")) else phase.name
+    return phase.kind
 
 
 class WorkRateRun(ProtocolRun):
     """Shared machinery of the work-rate protocols (see the module docstring)."""
 
     protocol_id = "work_rate"
+    #: the phase that needs the passive model (the phase after the calibration): the runner holds the
+    #: calibration phase until the fit is done, and faults the session when it fails or takes too long
+    calibration_needed_by: str = "active"
 
     def __init__(
         self,
@@ -103,7 +100,7 @@ class WorkRateRun(ProtocolRun):
         self._calibration: Future[PassiveCalibration] | None = None
         self._calibration_asked_t_s = 0.0
         #: the simulated subject's truth now (``ctx.sim.truth_now``); None on a real station
-        self._probe: Callable[[], Mapping[str, Any]] | None = None
+        self._truth_now: Callable[[], Mapping[str, Any]] | None = None
         self._truth_w: float | None = None
 
     # ---------------------------------------------------------------------------------------- setup
@@ -115,14 +112,14 @@ class WorkRateRun(ProtocolRun):
     def on_start(self, ctx: RunContext) -> None:
         sim = ctx.sim
         # a real station (sim None), or a simulated one without the subject's instantaneous truth: no truth
-        self._probe = sim.truth_now if sim is not None else None
+        self._truth_now = sim.truth_now if sim is not None else None
         self._publish(ctx)
 
     def scale_max_w(self) -> float:
         return max(10.0, 1.2 * (self.max_work_rate_w or 40.0))
 
     def phase_kind(self, phase: Phase) -> str:
-        return legacy_phase_kind(phase)
+        return phase_kind(phase)
 
     # ---------------------------------------------------------------------------------------- phases
     def on_phase_start(self, phase: Phase, ctx: RunContext) -> None:
@@ -145,21 +142,18 @@ class WorkRateRun(ProtocolRun):
 
     def phase_may_end(self, phase: Phase, ctx: RunContext) -> bool:
         """The primary passive phase ends once its passive model is fitted.  The fit (0.7-2.6 s of computation
-        at 100 Hz) runs off the loop (``ctx.offload``); the subject walks on passively meanwhile, and the samples
-        of that extra time are not part of the fit."""
+        at 100 Hz) starts when the phase is due to end, off the loop (``ctx.design``): the runner holds the phase
+        until it is done and faults the session when it fails (its ``design`` event carries the error) or takes
+        longer than ``runner.DESIGN_TIMEOUT_S``.  The subject walks on passively meanwhile; the samples of that
+        extra time are not part of the fit."""
         if self.phase_kind(phase) != "passive" or self.feedback.direct:
             return True
         if self._calibration is None:
             self.collector.stop()
-            self._calibration = ctx.offload(self.collector.calibrate)
+            self._calibration = ctx.design(CALIBRATION_DESIGN, self.collector.calibrate,
+                                           needed_by=self.calibration_needed_by)
             self._calibration_asked_t_s = ctx.t_s
-        if self._calibration.done():
-            return True
-        if ctx.t_s - self._calibration_asked_t_s > CALIBRATION_TIMEOUT_S:
-            self._calibration.cancel()
-            self._calibration_failed(ctx, f"the fit took longer than {CALIBRATION_TIMEOUT_S:.0f} s")
-            return True
-        return False
+        return self._calibration.done()
 
     def _calibration_failed(self, ctx: RunContext, why: str) -> None:
         self.calibration_error = why
@@ -226,7 +220,7 @@ class WorkRateRun(ProtocolRun):
             self.update_target(t_s, elapsed, ctx)
         new = self.feedback.update(samples)
         if new:
-            probe = self._probe
+            probe = self._truth_now
             if probe is not None:
                 self._truth_w = true_active_work_rate_w(probe())
             for fs in new:
@@ -274,27 +268,3 @@ class WorkRateRun(ProtocolRun):
                 "thesis_estimate_bias_range_w": [round(b, 2) for b in bias] if bias else None,
             },
         )
-
-    # ------------------------------------------------------------------- in-memory results (vo2.py only)
-    def common_results(self, ctx: RunContext) -> dict[str, Any]:
-        """The calibration part of the results from this run's memory (``vo2.py``; the work-rate tests compute
-        the same from the record with :func:`~.work_rate_calibration.calibration_results`)."""
-        cal = self.feedback.calibration
-        out: dict[str, Any] = {
-            "max_work_rate_w": rounded(self.max_work_rate_w, 2),
-            "max_work_rate_source": self.max_source,
-            "feedback_estimate": self.params.feedback_estimate if not self.feedback.direct else "station",
-            "sample_rate_hz": self.rate_hz,
-        }
-        if self.calibration_error:
-            out["calibration_error"] = self.calibration_error
-        own_label = f"{self.protocol_id} #{ctx.session_id} (this session)"
-        validation = self.collector.validation_data if cal is not None else None
-        out.update(calibration_results(cal, self.feedback.direct, self.patient, own_label, validation))
-        return out
-
-    def patient_model_update(self, ctx: RunContext) -> dict[str, Any]:
-        cal = self.feedback.calibration
-        if cal is None:
-            return {}
-        return {PATIENT_MODEL_KEY: patient_record_update(self.patient, cal, self.protocol_id, ctx.session_id)}

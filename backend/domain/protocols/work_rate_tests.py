@@ -42,8 +42,7 @@ Where it lives (issue 12: a protocol is a small plan): parameters and the SET/IE
 strategies in :mod:`.work_rate_params`, the shared run in :mod:`.work_rate_run`, SET and IET (one run class,
 the strategy chosen by the params) in :mod:`.work_rate_exercise`, ``max_effort`` in
 :mod:`.work_rate_max_effort`, the results computed from the record in :mod:`.work_rate_results` and
-:mod:`.work_rate_calibration`.  This module keeps the names other modules import from it (``vo2.py``:
-``WorkRateRun``, ``WorkRateParams``, ``resolve_max_work_rate``, ``LOKOMAT_STATIONS``, ``truth_note``).
+:mod:`.work_rate_calibration`.  This module keeps the names the registry and other modules import from it.
 """
 
 from __future__ import annotations
@@ -74,10 +73,10 @@ from backend.domain.protocols.work_rate_params import (
     resolve_max_work_rate,
 )
 from backend.domain.protocols.work_rate_results import truth_note
-from backend.domain.protocols.work_rate_run import CALIBRATION_TIMEOUT_S, WorkRateRun
+from backend.domain.protocols.work_rate_run import CALIBRATION_DESIGN, WorkRateRun
 
 __all__ = [
-    "CALIBRATION_TIMEOUT_S", "LOKOMAT_STATIONS", "MAX_EFFORT_MODEL_KEY", "ExerciseResults", "ExerciseTest",
+    "CALIBRATION_DESIGN", "LOKOMAT_STATIONS", "MAX_EFFORT_MODEL_KEY", "ExerciseResults", "ExerciseTest",
     "ExerciseTestRun", "IetParams", "IetResults", "IetTest", "MaxEffort", "MaxEffortParams", "MaxEffortResults",
     "MaxEffortRun", "RampTarget", "SetParams", "SetResults", "SetTest", "StepTarget", "WorkRateParams",
     "WorkRateRun", "resolve_max_work_rate", "truth_note",

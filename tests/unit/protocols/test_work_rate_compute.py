@@ -20,7 +20,7 @@ from backend.domain.protocols.work_rate_feedback import (
     true_value,
 )
 from backend.domain.protocols.work_rate_params import RampTarget, StepTarget
-from backend.domain.runner.record import RunRecord
+from backend.domain.runner.record import EventRecord, RunRecord
 from sim_devices.lokomat.presets import make_lokomat_station
 from tests.unit.protocols.helpers import REGISTRY, run
 
@@ -146,3 +146,29 @@ def test_phases_are_typed() -> None:
     me = REGISTRY.get("max_effort")
     ph = me.phases(me.parse_params({"bouts": 2}))
     assert [(p.kind, p.role) for p in ph][2:] == [("active", "bout"), ("passive", "recovery")] * 2
+
+
+def test_a_failed_fit_faults_the_session_and_its_error_is_in_the_results(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The fit runs as a ``ctx.design`` step: when it raises, the session faults in the passive phase (the run
+    when it takes the result, or the runner while it holds the phase), and ``compute`` finds the error in the
+    record (the run's ``calibration`` event, the runner's ``design`` event)."""
+    from backend.domain.protocols.work_rate_feedback import PassiveCollector
+
+    def failing(self: PassiveCollector) -> PassiveCalibration:
+        raise ValueError("only 3 passive orthosis samples: the passive phase was too short")
+
+    monkeypatch.setattr(PassiveCollector, "calibrate", failing)
+    r, _ = run("set", make_lokomat_station("lokomat_s1", 1), SHORT["set"], {"max_work_rate_w": 30.0}, 1)
+    assert r.state.value == "faulted" and "calibration failed" in (r.reason or "")
+    rec = _record(r)
+    res = r.results_data
+    assert res["calibration_error"] == "only 3 passive orthosis samples: the passive phase was too short"
+    assert res["partial"] is True and "passive_model" not in res and "patient_updates" not in res
+    assert len(rec.stream(WORK_RATE_RECORD)) == 0  # no model, no estimate
+    # when the runner faults first (RealClock: it holds the phase while the fit runs), only its design event
+    # says why: compute reads it there
+    ev = tuple(e for e in rec.events if e.kind != "calibration") + (
+        EventRecord(rec.end_t_s, "design", "design passive_calibration failed: boom",
+                    {"name": "passive_calibration", "ok": False, "error": "boom"}),)
+    out = REGISTRY.get("set").compute(dataclasses.replace(rec, events=ev))
+    assert out is not None and out.model_dump(mode="json")["calibration_error"] == "boom"
