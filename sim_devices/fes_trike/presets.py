@@ -22,7 +22,7 @@ from sim_devices.fes_trike.rider import RiderParams, draw_rider
 from sim_devices.fes_trike.station import STATION_KIND, FesTrikeStation
 from sim_devices.presets import Preset, register
 
-PROTOCOLS = ("fes_identification",)
+PROTOCOLS = ("fes_identification", "fes_cadence")
 
 
 def _child(seed: int, strength: float, spasticity: float, mass_kg: float) -> RiderParams:

@@ -16,7 +16,8 @@ turn together; every inertia and torque below is reflected to the crank)::
 * ``tau_friction = c tanh(omega / 0.1) + b omega`` (Coulomb and viscous, bearings and chain), with a small
   crank-angle ripple;
 * the magnetic trainer: ``tau_trainer = level * k_tr omega / (1 + omega / omega_tr)`` (eddy-current braking,
-  linear at low speed, flattening at high speed); level 1 is the identification setting;
+  linear at low speed, flattening at high speed); ``level`` is the actuator ``trainer_level`` (1-10), level 1
+  (its lightest, and its safe value) the identification setting;
 * the hub motor (24 V / 200 W): the throttle voltage passes the controller's dead time and first-order lag,
   then ``tau_motor = max(0, k_u (u_lag - u_dead) - k_e omega)``: torque set by the throttle, falling with
   speed (back-EMF), and **never negative** (the motor can accelerate, not brake);
@@ -97,6 +98,8 @@ INFO = StationInfo(
         )),
     ),
     (ActuatorSpec("throttle_v", "V", 0.0, 5.0, safe_value=0.0, max_rate_per_s=50.0, one_sided=True),
+     # the magnetic trainer's resistance setting: level 1 is its lightest (the identification setting)
+     ActuatorSpec("trainer_level", "", 1.0, 10.0, safe_value=1.0, one_sided=True),
      *_stim_actuators()),
 )
 
@@ -166,6 +169,7 @@ class FesTrikeStation:
         self._stim_written_t = -1.0
         self._tau_motor = 0.0
         self._tau_rider = 0.0
+        self._trainer_level = self.trike.trainer_level
         self._lock = threading.Lock()
         #: a fault to inject into the crank stream ("silent": no samples; "nan_angle": the angle invalid), for
         #: the safety tests
@@ -174,7 +178,8 @@ class FesTrikeStation:
 
     # -- the simulator's own hooks (tests, presets) ---------------------------------------------------------
     def push(self, t0_s: float, duration_s: float, torque_nm: float) -> None:
-        """An accelerating torque applied by hand at the crank (thesis Fig. 3.11's disturbance test)."""
+        """An accelerating torque applied by hand at the crank (thesis Fig. 3.11's disturbance test); listed in
+        ``truth()['pushes']`` so that results can score the rejection."""
         with self._lock:
             self._push.append((t0_s, t0_s + duration_s, torque_nm))
 
@@ -218,7 +223,7 @@ class FesTrikeStation:
             tau_m = max(0.0, p.motor_nm_per_v * max(self._u_lag - p.motor_dead_v, 0.0) - p.back_emf_nms * w)
             fric = p.coulomb_nm * math.tanh(w / 0.1) + p.viscous_nms * w \
                 + p.ripple_nm * math.sin(2 * self._theta) * (1.0 if w > 0.05 else 0.0)
-            trainer = p.trainer_level * p.trainer_nms * w / (1.0 + abs(w) / p.trainer_omega_rad_s)
+            trainer = self._trainer_level * p.trainer_nms * w / (1.0 + abs(w) / p.trainer_omega_rad_s)
             self._noise = a_noise * self._noise + s_noise * float(self.rng.standard_normal())
             push = sum(tq for t0, t1, tq in self._push if t0 <= self._t < t1)
             j, coriolis, tau_r = j0, 0.0, 0.0
@@ -292,6 +297,8 @@ class FesTrikeStation:
                 if u != self._u_cmd:
                     self._u_cmd = u
                     self._u_hist.append((t_s, u))
+            if "trainer_level" in commands:
+                self._trainer_level = min(max(float(commands["trainer_level"]), 1.0), 10.0)
             wrote = False
             for m, s in channels():
                 c, w = current_actuator(m, s), pulse_width_actuator(m, s)
@@ -322,6 +329,7 @@ class FesTrikeStation:
             "trike": asdict(p),
             "linear_gain_mrad_s_per_v": round(1000.0 * p.motor_nm_per_v / b_lin, 2),
             "mechanical_time_constant_s": round(p.inertia_kg_m2 / b_lin, 4),
+            "pushes": [{"t_s": t0, "duration_s": round(t1 - t0, 6), "torque_nm": tq} for t0, t1, tq in self._push],
         }
         if self.rider is not None:
             out["rider"] = {"params": {k: v for k, v in asdict(self.rider.p).items()}, **self.rider.truth()}

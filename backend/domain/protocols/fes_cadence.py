@@ -1,0 +1,434 @@
+"""FES trike cadence control (thesis 3.3.3-3.4.4): RST pole placement on the cadence model, motor throttle with
+anti-windup, stimulation by crank angle, and the thesis's tests as results.
+
+Design (thesis 3.3.3): ``A_m`` from a 2 s rise time with damping 0.99, ``A_o`` from 0.5 s with damping 0.99,
+sample time 0.2 s, integral action with anti-windup (Fig. 2.10) and ``u`` constrained to 0-5 V
+(``design/rst_design.py``, ``control/rst.py``).  From eq. 3.1 with the printed A_m, A_o (eqs. 3.2-3.3,
+``printed_am_ao``) this gives eqs. 3.4-3.6 and a vector margin of 0.745, **not the published 1.00**; from the
+rise-time specs (10-90 %) A_m, A_o differ slightly and the margin is 0.737 (the README says so; the results
+say so beside the computed value).  The model is the patient's stored ``fes_cadence_model``
+(``fes_identification``), or eq. 3.1, or one given in the parameters.  Arming rule (the same as VO2 control): a design whose vector margin is below
+``min_vector_margin`` (0.5) is refused when the session is created.
+
+Plans: ``session = "tracking"`` (the empty-trike tests of Figs. 3.10-3.11: rest, one reference - constant,
+square, sine or ramp, the ramp into saturation - then coast); ``session = "clinical"`` (Fig. 3.12: rest,
+passive = motor only, "0 W" = stimulation sustains the motion at the trainer's lightest level, active =
+stimulation against the trainer's ``active_trainer_level``, cool-down = motor only).  Stimulation
+(``control/fes_stimulation.py``) runs in its own 50 Hz slot with the safety rules of that module; intensity is
+the clinician's setting (open loop, as in the thesis).  Not built: the clinician's live "throttle" reference
+(it needs a live-setpoint command the API does not have).
+
+Results (``compute``): tracking RMSE per reference segment; rise time and overshoot of each square-wave step;
+time in saturation and the recovery time after each saturation episode (no wind-up: the cadence returns to
+the reference within a few seconds); the rejection of each push the simulator applied (its peak deviation
+and recovery); the motor-voltage trend over the active phase (the fatigue indicator of Fig. 3.12: the voltage
+rises as the child's torque falls); the rider's torque per phase; the stimulation dose per channel.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal, Mapping, Sequence
+
+import numpy as np
+from pydantic import BaseModel, Field
+
+from backend.domain.control.fes_stimulation import (
+    CRANK_ESTIMATE,
+    STIM_FREQUENCY_HZ,
+    CrankEstimator,
+    StimulationLaw,
+    StimulationSettings,
+    channels,
+    crank_reading,
+    current_actuator,
+    pulse_width_actuator,
+    stim_actuators,
+    stim_patient_limits,
+)
+from backend.domain.control.rst import RSTController
+from backend.domain.design.rst_design import RSTDesign, RiseTimeSpec, design_rst
+from backend.domain.devices.base import ChannelSpec, PatientLimit, Sample, StationInfo
+from backend.domain.protocols.base import (
+    SAFETY,
+    Phase,
+    ProtocolDefinition,
+    ProtocolParams,
+    ProtocolResults,
+    ProtocolRun,
+    RunContext,
+)
+from backend.domain.protocols.fes_identification import MODEL_KEY, MRAD_S_PER_RPM, SAMPLE_TIME_S
+from backend.domain.protocols.refusal import refuse
+from backend.domain.runner.components import Components, ControllerSlot, ControlOutput, EstimatorSlot, Suspender
+from backend.domain.runner.record import RunRecord
+
+CONTROL_RATE_HZ = 50.0
+U_MAX_V = 5.0
+EQ_3_1_A, EQ_3_1_B, EQ_3_1_K = [1.0, -0.7456], [213.4], 2
+PUBLISHED_VECTOR_MARGIN = 1.00
+TERMS = (ChannelSpec("reference_rpm", "rpm", -200.0, 200.0, role="reference"),
+         ChannelSpec("cadence_rpm", "rpm", -200.0, 200.0, role="measured"),
+         ChannelSpec("throttle_v", "V", 0.0, 5.0, role="command"),
+         ChannelSpec("v_v", "V", -1e6, 1e6, role="status"),
+         ChannelSpec("saturated", "", 0.0, 1.0, role="flag"))
+CONTROLLED = ("track", "passive", "zero_watt", "active", "cooldown")
+STIMULATED = ("zero_watt", "active")
+
+
+class GivenModel(BaseModel):
+    A: list[float] = Field(default_factory=lambda: list(EQ_3_1_A))
+    B: list[float] = Field(default_factory=lambda: list(EQ_3_1_B))
+    k: int = Field(2, ge=1, le=10)
+
+
+class FesCadenceParams(ProtocolParams):
+    session: Literal["tracking", "clinical"] = "tracking"
+    model: Literal["stored", "eq_3_1", "given"] = Field("eq_3_1", description="the patient's fes_cadence_model, "
+                                                         "thesis eq. 3.1, or the one given below")
+    given_model: GivenModel | None = None
+    am_rise_time_s: float = Field(2.0, ge=0.4, le=20.0)
+    am_damping: float = Field(0.99, ge=0.3, le=1.5)
+    ao_rise_time_s: float = Field(0.5, ge=0.2, le=10.0)
+    ao_damping: float = Field(0.99, ge=0.3, le=1.5)
+    printed_am_ao: bool = Field(False, description="use the thesis's printed A_m, A_o (eqs. 3.2-3.3) instead of "
+                                "the rise-time specs (which give slightly different polynomials, see "
+                                "rst_design.py)")
+    anti_windup: bool = True
+    min_vector_margin: float = Field(0.5, ge=0.0, le=1.0, json_schema_extra=SAFETY)
+    reference: Literal["constant", "square", "sine", "ramp"] = "square"
+    level_rpm: float = Field(20.0, ge=0.0, le=80.0, description="constant level, or the centre of square/sine")
+    amplitude_rpm: float = Field(5.0, ge=0.0, le=40.0)
+    period_s: float = Field(20.0, ge=2.0, le=600.0)
+    ramp_rpm_s: float = Field(0.5, gt=0.0, le=10.0, description="ramp slope from level_rpm up to ramp_top_rpm "
+                              "(into saturation) and back down")
+    ramp_top_rpm: float = Field(45.0, ge=0.0, le=80.0)
+    rest_s: float = Field(5.0, ge=0.0, le=600.0)
+    track_s: float = Field(60.0, ge=5.0, le=3600.0)
+    passive_s: float = Field(120.0, ge=5.0, le=3600.0)
+    zero_watt_s: float = Field(120.0, ge=5.0, le=3600.0)
+    active_s: float = Field(600.0, ge=5.0, le=3600.0)
+    cooldown_s: float = Field(60.0, ge=0.0, le=3600.0)
+    active_trainer_level: float = Field(3.0, ge=1.0, le=10.0)
+    quadriceps_ma: float = Field(50.0, ge=0.0, le=120.0)
+    hamstrings_ma: float = Field(40.0, ge=0.0, le=120.0)
+    gluteals_ma: float = Field(45.0, ge=0.0, le=120.0)
+    pulse_width_us: float = Field(300.0, ge=0.0, le=500.0)
+    max_current_ma: float = Field(60.0, gt=1.0, le=120.0, json_schema_extra=SAFETY)
+    max_pulse_width_us: float = Field(350.0, gt=5.0, le=500.0, json_schema_extra=SAFETY)
+    max_cadence_rpm: float = Field(70.0, gt=5.0, le=120.0, json_schema_extra=SAFETY)
+
+
+def choose_model(p: FesCadenceParams, patient: Mapping[str, Any]) -> dict[str, Any]:
+    if p.model == "stored":
+        stored = (patient.get("models") or {}).get(MODEL_KEY)
+        if not isinstance(stored, Mapping):
+            raise ValueError(f"the patient has no stored {MODEL_KEY}: run fes_identification first")
+        return {"A": list(stored["A"]), "B": list(stored["B"]), "k": int(stored["k"]), "source": MODEL_KEY}
+    if p.model == "given":
+        g = p.given_model or GivenModel()
+        return {"A": g.A, "B": g.B, "k": g.k, "source": "given"}
+    return {"A": list(EQ_3_1_A), "B": list(EQ_3_1_B), "k": EQ_3_1_K, "source": "thesis eq. 3.1"}
+
+
+#: thesis eqs. 3.2-3.3
+AM_3_2 = (1.0, -1.4526, 0.5276)
+AO_3_3 = (1.0, -0.5559, 0.0775)
+
+
+def design_for(model: Mapping[str, Any], p: FesCadenceParams) -> RSTDesign:
+    """Pole placement with integral action (``design_rst``): A_m, A_o from the rise-time specs (10-90 %) or, with
+    ``printed_am_ao``, the thesis's printed eqs. 3.2-3.3 (from eq. 3.1 these give eqs. 3.4-3.6)."""
+    am: Any = list(AM_3_2) if p.printed_am_ao else RiseTimeSpec(p.am_rise_time_s, p.am_damping)
+    ao: Any = list(AO_3_3) if p.printed_am_ao else RiseTimeSpec(p.ao_rise_time_s, p.ao_damping)
+    return design_rst(model["A"], model["B"], int(model["k"]), am, ao, SAMPLE_TIME_S)
+
+
+def reference_rpm(p: FesCadenceParams, t_s: float) -> float:
+    """The reference at ``t_s`` seconds into the controlled phase (tracking) or the level (clinical)."""
+    if p.session == "clinical" or p.reference == "constant":
+        return p.level_rpm
+    if p.reference == "square":
+        return p.level_rpm + (p.amplitude_rpm if math.floor(2.0 * t_s / p.period_s + 1e-9) % 2 == 0
+                              else -p.amplitude_rpm)
+    if p.reference == "sine":
+        return p.level_rpm + p.amplitude_rpm * math.sin(2.0 * math.pi * t_s / p.period_s)
+    # up from level_rpm at ramp_rpm_s to ramp_top_rpm (into saturation when the top is out of the motor's reach),
+    # straight back down at the same rate, then level_rpm: the recovery after saturation shows any wind-up
+    up = max(p.ramp_top_rpm - p.level_rpm, 0.0) / p.ramp_rpm_s
+    if t_s <= up:
+        return p.level_rpm + p.ramp_rpm_s * t_s
+    return max(p.ramp_top_rpm - p.ramp_rpm_s * (t_s - up), p.level_rpm)
+
+
+class CadenceRST:
+    """The RST law in the ``cadence`` slot (5 Hz): ``R u = T r - S y`` with anti-windup, u in 0-5 V, y and r
+    in mrad/s (the model's units); terms in rpm and V for the record."""
+
+    def __init__(self, ctx: RunContext, design: RSTDesign, p: FesCadenceParams, t0_s: float, u0: float) -> None:
+        self.ctx, self.p, self.t0 = ctx, p, t0_s
+        self.rst = RSTController.from_design(design, output_low=0.0, output_high=U_MAX_V,
+                                             anti_windup=p.anti_windup)
+        self.rst.enable(u0)
+
+    def step(self, t_s: float) -> ControlOutput:
+        r = reference_rpm(self.p, t_s - self.t0)
+        y = self.ctx.estimate("crank").get("cadence_rpm", 0.0)
+        u = self.rst.step(r * MRAD_S_PER_RPM, y * MRAD_S_PER_RPM)
+        terms = self.rst.terms()
+        return ControlOutput({"throttle_v": u}, {"reference_rpm": r, "cadence_rpm": y, "throttle_v": u,
+                                                 "v_v": terms.get("v", u), "saturated": terms.get("saturated", 0.0)})
+
+
+class FesCadenceRun(ProtocolRun):
+    control_rate_hz = CONTROL_RATE_HZ
+
+    def __init__(self, p: FesCadenceParams, model: dict[str, Any]) -> None:
+        self.p, self.model = p, model
+        self.design: Any = None
+        self.last_u = 0.0
+
+    def components(self) -> Components:
+        return Components(
+            controllers=(ControllerSlot("cadence", ("throttle_v",), rate_hz=1.0 / SAMPLE_TIME_S, terms=TERMS,
+                                        description="RST cadence controller (thesis 3.3.3)"),
+                         ControllerSlot("stimulation", tuple(stim_actuators()),
+                                        description="muscle selection by crank angle (thesis Fig. 3.5)")),
+            estimators=(EstimatorSlot("crank", CRANK_ESTIMATE, CrankEstimator()),),
+            suspenders=(Suspender("overspeed", "crank.cadence_rpm", "ceil", self.p.max_cadence_rpm,
+                                  0.8 * self.p.max_cadence_rpm, resume_after_s=2.0, unit="rpm"),))
+
+    def patient_limits(self) -> Sequence[PatientLimit]:
+        return stim_patient_limits(self.p.max_current_ma, self.p.max_pulse_width_us)
+
+    def on_start(self, ctx: RunContext) -> None:
+        first = "track" if self.p.session == "tracking" else "passive"
+        self.design = ctx.design("rst", design_for, self.model, self.p, needed_by=first)
+
+    def settings(self) -> StimulationSettings:
+        p = self.p
+        return StimulationSettings({"quadriceps": p.quadriceps_ma, "hamstrings": p.hamstrings_ma,
+                                    "gluteals": p.gluteals_ma}, {m: p.pulse_width_us for m in
+                                                                 ("quadriceps", "hamstrings", "gluteals")},
+                                   p.max_current_ma, p.max_pulse_width_us)
+
+    def on_phase_start(self, phase: Phase, ctx: RunContext) -> None:
+        if phase.name in ("track", "passive"):
+            d: RSTDesign = self.design.result()
+            ctx.event("setting", f"RST engaged, vector margin {d.vector_margin:.3f}",
+                      {"design": {"R": list(d.R), "S": list(d.S), "T": list(d.T), "Am": list(d.Am),
+                                  "Ao": list(d.Ao), "vector_margin": d.vector_margin}})
+            ctx.engage("cadence", CadenceRST(ctx, d, self.p, ctx.t_s, 0.0))
+        elif phase.name not in CONTROLLED:
+            ctx.disengage("cadence")
+        if phase.name in STIMULATED:
+            ctx.engage("stimulation", StimulationLaw(self.settings(), lambda: crank_reading(ctx.estimate("crank"))))
+        else:
+            ctx.disengage("stimulation")
+
+    def step(self, t_s: float, samples: Sequence[Sample], ctx: RunContext) -> Mapping[str, float]:
+        ph = ctx.phase
+        return {"trainer_level": self.p.active_trainer_level if ph is not None and ph.name == "active" else 1.0}
+
+
+class Segment(BaseModel):
+    phase: str
+    t0_s: float
+    t1_s: float
+    reference_rpm: float | None
+    rmse_rpm: float | None
+
+
+class StepMetrics(BaseModel):
+    t_s: float
+    from_rpm: float
+    to_rpm: float
+    rise_time_s: float | None
+    overshoot_pct: float | None
+
+
+class FesCadenceResults(ProtocolResults):
+    model: dict[str, Any] | None = None
+    design: dict[str, Any] | None = None
+    published_vector_margin: float = PUBLISHED_VECTOR_MARGIN
+    vector_margin_note: str = ("thesis 3.4.2 prints a vector margin of 1.00 for eqs. 3.4-3.6; it does not "
+                               "reproduce (0.745 from eqs. 3.1-3.3, 0.737 from the rise-time specs)")
+    segments: list[Segment] = Field(default_factory=list)
+    steps: list[StepMetrics] = Field(default_factory=list)
+    saturation: dict[str, Any] | None = None
+    disturbances: list[dict[str, Any]] = Field(default_factory=list)
+    voltage_trend_active_v_per_min: float | None = None
+    rider_torque_nm_by_phase: dict[str, float | None] = Field(default_factory=dict)
+    stimulation_dose: dict[str, dict[str, float]] = Field(default_factory=dict)
+
+
+def _r(x: float | None, n: int = 4) -> float | None:
+    return None if x is None or not math.isfinite(x) else round(float(x), n)
+
+
+def _steps(t: np.ndarray, r: np.ndarray, y: np.ndarray) -> list[StepMetrics]:
+    out = []
+    edges = np.flatnonzero(np.abs(np.diff(r)) > 1e-6) + 1
+    bounds = list(edges) + [len(r)]
+    for i, e in enumerate(edges):
+        end = bounds[i + 1]
+        seg_t, seg_y = t[e:end] - t[e], y[e:end]
+        r0, r1 = float(r[e - 1]), float(r[e])
+        dy = r1 - r0
+        if abs(dy) < 1e-6 or len(seg_t) < 5:
+            continue
+        frac = (seg_y - float(y[e - 1])) / dy
+        i10, i90 = np.argmax(frac >= 0.1), np.argmax(frac >= 0.9)
+        rise = float(seg_t[i90] - seg_t[i10]) if frac.max() >= 0.9 else None
+        over = 100.0 * max(0.0, float(frac.max()) - 1.0)
+        out.append(StepMetrics(t_s=round(float(t[e]), 3), from_rpm=round(r0, 3), to_rpm=round(r1, 3),
+                               rise_time_s=_r(rise, 2), overshoot_pct=_r(over, 2)))
+    return out
+
+
+def _saturation(t: np.ndarray, u: np.ndarray, sat: np.ndarray, r: np.ndarray, y: np.ndarray) -> dict[str, Any]:
+    """Time at the 0 or 5 V limit while the controller asked beyond it, and after each episode the time until
+    the cadence is back within 1 rpm of the reference (no wind-up: short)."""
+    on = sat > 0.5
+    episodes = []
+    i, n = 0, len(on)
+    while i < n:
+        if not on[i]:
+            i += 1
+            continue
+        j = i
+        while j < n and on[j]:
+            j += 1
+        rec = None
+        back = np.flatnonzero(np.abs(r[j:] - y[j:]) <= 1.0)
+        if back.size and j < n:
+            rec = float(t[j + back[0]] - t[j - 1])
+        episodes.append({"t0_s": round(float(t[i]), 3), "t1_s": round(float(t[j - 1]), 3),
+                         "at_v": round(float(u[i]), 3), "recovery_s": _r(rec, 2)})
+        i = j
+    return {"time_s": round(float(on.sum()) * SAMPLE_TIME_S, 3), "fraction": _r(float(on.mean()) if n else None),
+            "episodes": episodes}
+
+
+class FesCadence(ProtocolDefinition[FesCadenceParams]):
+    id = "fes_cadence"
+    title = "FES trike: cadence control (RST, thesis 3.3.3)"
+    description = ("Motor-assisted cadence control with an RST controller (anti-windup, 0-5 V), tracking tests "
+                   "or a clinical session with crank-angle stimulation of quadriceps, hamstrings and gluteals.")
+    stations = ("fes_trike",)
+    Params = FesCadenceParams
+    Results = FesCadenceResults
+
+    def phases(self, params: FesCadenceParams) -> list[Phase]:
+        p = params
+        if p.session == "tracking":
+            return [Phase("rest", "Rest", p.rest_s, kind="rest"),
+                    Phase("track", f"Tracking ({p.reference})", p.track_s, kind="control", patient_view="target",
+                          role=p.reference),
+                    Phase("coast", "Coast", 5.0, kind="rest")]
+        return [Phase("rest", "Rest (baseline)", p.rest_s, kind="rest"),
+                Phase("passive", "Passive (motor only)", p.passive_s, kind="passive", patient_view="target"),
+                Phase("zero_watt", "0 W (stimulation sustains the motion)", p.zero_watt_s, kind="active",
+                      patient_view="target"),
+                Phase("active", "Active (against the trainer)", p.active_s, kind="active", patient_view="target"),
+                Phase("cooldown", "Cool-down (motor only)", p.cooldown_s, kind="passive", patient_view="target")]
+
+    def check_patient(self, params: FesCadenceParams, patient: Mapping[str, Any]) -> None:
+        """The arming rule at creation: a model must exist and its design's vector margin be >= the minimum."""
+        try:
+            model = choose_model(params, patient)
+            d = design_for(model, params)
+        except ValueError as exc:
+            refuse(self.id, "model", str(exc))
+        if d.vector_margin < params.min_vector_margin:
+            refuse(self.id, "min_vector_margin", f"vector margin {d.vector_margin:.3f} < "
+                   f"{params.min_vector_margin:g} (thesis 2.3.11): the controller from {model['source']} is not "
+                   "robust enough to arm")
+
+    def create_run(self, params: FesCadenceParams, station: StationInfo, patient: Mapping[str, Any]) -> ProtocolRun:
+        return FesCadenceRun(params, choose_model(params, patient))
+
+    def compute(self, record: RunRecord) -> FesCadenceResults:
+        p = FesCadenceParams.model_validate(record.params)
+        out = FesCadenceResults(partial=not record.completed, sim_truth=record.sim_truth)
+        try:
+            model = choose_model(p, record.patient)
+            d = design_for(model, p)
+        except ValueError:
+            return out
+        nyq = {k: [round(v, 6) for v in vals[::8]] for k, vals in d.nyquist.items()}
+        out = out.model_copy(update={"model": model, "design": {
+            "R": list(d.R), "S": list(d.S), "T": list(d.T), "Am": list(d.Am), "Ao": list(d.Ao),
+            "vector_margin": round(d.vector_margin, 4),
+            "vector_margin_omega_rad_s": round(d.vector_margin_omega_rad_s, 4),
+            "rise_time": d.rise_time_report, "nyquist": nyq}})
+        if not record.has("ctrl_cadence"):
+            return out
+        c = record.stream("ctrl_cadence")
+        t, r, y, u, sat = (c.t_s, c.column("reference_rpm"), c.column("cadence_rpm"), c.column("throttle_v"),
+                           c.column("saturated"))
+        segments, steps = [], []
+        for ph in record.phases:
+            if ph.name not in CONTROLLED:
+                continue
+            m = (t >= ph.t_start_s) & (t < (ph.t_end_s or record.end_t_s))
+            if m.sum() < 2:
+                continue
+            tt, rr, yy = t[m], r[m], y[m]
+            edges: list[int] = [0, *(int(i) for i in np.flatnonzero(np.abs(np.diff(rr)) > 1e-6) + 1), len(rr)]
+            if p.reference in ("sine", "ramp") and ph.name == "track":
+                edges = [0, len(rr)]
+            for a, b in zip(edges[:-1], edges[1:]):
+                if b - a < 2:
+                    continue
+                err = yy[a:b] - rr[a:b]
+                segments.append(Segment(phase=ph.name, t0_s=round(float(tt[a]), 3),
+                                        t1_s=round(float(tt[b - 1]), 3),
+                                        reference_rpm=_r(float(rr[a]), 3) if p.reference in ("constant", "square")
+                                        or ph.name != "track" else None,
+                                        rmse_rpm=_r(float(np.sqrt(np.mean(err ** 2))), 3)))
+            if ph.name == "track" and p.reference == "square":
+                steps = _steps(tt, rr, yy)
+        out = out.model_copy(update={"segments": segments, "steps": steps,
+                                     "saturation": _saturation(t, u, sat, r, y)})
+        # disturbances the simulator applied (its truth block): peak deviation and recovery within 1 rpm
+        pushes = (record.sim_truth or {}).get("pushes") or []
+        dist = []
+        for push in pushes:
+            t0 = float(push["t_s"])
+            m = (t >= t0) & (t < t0 + 15.0)
+            if m.sum() < 3:
+                continue
+            e = y[m] - r[m]
+            end = t0 + float(push["duration_s"])
+            after = np.flatnonzero((t[m] >= end) & (np.abs(e) <= 1.0))
+            dist.append({"t_s": t0, "torque_nm": push["torque_nm"], "peak_deviation_rpm": _r(float(e.max()), 3),
+                         "recovery_s": _r(float(t[m][after[0]] - end) if after.size else None, 2)})
+        # fatigue indicator: the motor voltage's trend over the active phase (V/min)
+        trend = None
+        act = record.phase("active")
+        if act is not None:
+            m = (t >= act.t_start_s) & (t < (act.t_end_s or record.end_t_s))
+            if m.sum() > 10:
+                trend = _r(float(np.polyfit(t[m] / 60.0, u[m], 1)[0]), 4)
+        torque: dict[str, float | None] = {}
+        if record.has("crank"):
+            cr = record.stream("crank")
+            for ph in record.phases:
+                w = cr.window(ph.t_start_s, ph.t_end_s or record.end_t_s)
+                col = w.column("rider_torque_nm")
+                torque[ph.name] = _r(float(np.nanmean(col)), 3) if len(w) else None
+        dose: dict[str, dict[str, float]] = {}
+        if record.has("commands"):
+            cm = record.stream("commands")
+            dt = 1.0 / record.control_rate_hz
+            for mus, side in channels():
+                cur, pw = cm.column(current_actuator(mus, side)), cm.column(pulse_width_actuator(mus, side))
+                q = np.nan_to_num(cur * pw)  # nC per pulse
+                on = q > 0
+                dose[f"{mus}_{side}"] = {"charge_uc": round(float(q.sum()) * dt * STIM_FREQUENCY_HZ * 1e-3, 3),
+                                         "on_time_s": round(float(on.sum()) * dt, 3),
+                                         "mean_current_ma_when_on":
+                                             round(float(cur[on].mean()) if on.any() else 0.0, 3)}
+        return out.model_copy(update={"disturbances": dist, "voltage_trend_active_v_per_min": trend,
+                                      "rider_torque_nm_by_phase": torque, "stimulation_dose": dose})
