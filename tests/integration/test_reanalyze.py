@@ -258,3 +258,21 @@ def test_the_recorder_keeps_the_start_document_the_truth_and_version_1(settings:
         assert v.data == current.data == {"pass": True} and current.version == 1 and v.created_by is None
         assert (v.analysis_version, v.record_format) == ((1, 1) if registry_builds else (None, None))
     engine.dispose()
+
+
+def test_device_check_without_its_specification_in_the_record_says_so() -> None:
+    """What device_check is judged against is part of its record; a record without it is refused by name (a
+    ValueError: 422 from the sandbox), not a StopIteration."""
+    import dataclasses
+
+    from backend.domain.protocols.device_check import SPEC_MESSAGE
+    from tests.unit.protocols.helpers import run
+
+    runner, _ = run("device_check", sim_presets.get("bench").make_station(2, {}), SHORT["device_check"], {},
+                    seed=2, live_fps=0)
+    record = runner.record_data
+    assert record is not None
+    assert DeviceCheck().compute(record).model_dump(mode="json") == {**runner.results_data}
+    stripped = dataclasses.replace(record, events=tuple(e for e in record.events if e.message != SPEC_MESSAGE))
+    with pytest.raises(ValueError, match="no 'device specification' event"):
+        DeviceCheck().compute(stripped)

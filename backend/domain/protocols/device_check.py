@@ -177,7 +177,9 @@ class DeviceCheck(ProtocolDefinition[DeviceCheckParams]):
         return DeviceCheckRun(params, station)
 
     def compute(self, record: RunRecord) -> DeviceCheckResults:
-        spec = next(e.data for e in record.events_of("setting") if e.message == SPEC_MESSAGE)
+        spec = next((e.data for e in record.events_of("setting") if e.message == SPEC_MESSAGE), None)
+        if spec is None:
+            raise ValueError(f"the record of session {record.session_id} has no {SPEC_MESSAGE!r} event")
         tare_ticks, _ = running(record, "tare")
         stream_ticks, ran_s = running(record, "stream")
         duration = max(ran_s, 1e-9)
