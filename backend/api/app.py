@@ -185,24 +185,31 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
 
 _heap_frozen = False
+#: the collector's thresholds while serving (CPython's default: 700, 10, 10)
+GC_THRESHOLDS = (20_000, 20, 20)
 
 
 def freeze_startup_heap() -> bool:
     """Once per process, when the app has started: collect, then move every object alive (the imported modules,
-    classes, the app, engine and registries: about 200 000 objects) to the collector's permanent generation, so
-    that a full collection no longer traverses them.  Why: under a 200-request burst with 500 WebSockets open, a
-    full collection of the whole heap held the GIL for 100-490 ms (``bench/bench_load.py``, gc callbacks), and
-    /health, the e-stop and every request stood still for as long.  Frozen objects are still freed by their
-    reference counts; only reference cycles among them are no longer collected, which for what exists at start
-    (modules, the app) is moot.  Once per process: a test process builds hundreds of apps, and freezing each
-    would keep the cycles of the ended ones.  The session process does the same (``process_runner``).  True
-    when this call froze."""
+    classes, the app, engine and registries: about 240 000 objects) to the collector's permanent generation, so
+    that a full collection no longer traverses them; and collect the young generation every 20 000 allocations
+    instead of 700 (:data:`GC_THRESHOLDS`).  Why: under a 200-request burst with 500 WebSockets open, a full
+    collection of the whole heap held the GIL for 100-490 ms (``bench/bench_load.py``, gc callbacks), and
+    /health, the e-stop and every request stood still for as long; with the default thresholds the objects of
+    the requests in flight at each young collection were promoted, and it was they that brought on a full
+    collection in the middle of a burst (measured: 2 full collections after the freeze per run with 700, none
+    with 20 000; collections over 10 ms 4-6 per burst against 0-1, at load average 15).  Frozen objects are still
+    freed by their reference counts; only reference cycles among them are no longer collected, which for what
+    exists at start (modules, the app) is moot.  Once per process: a test process builds hundreds of apps, and
+    freezing each would keep the cycles of the ended ones.  The session process freezes too
+    (``process_runner``).  True when this call froze."""
     global _heap_frozen
     if _heap_frozen:
         return False
     _heap_frozen = True
     gc.collect()
     gc.freeze()
+    gc.set_threshold(*GC_THRESHOLDS)
     return True
 
 

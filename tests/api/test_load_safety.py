@@ -469,11 +469,14 @@ def test_health_probe_thread_ends_with_the_app(settings) -> None:  # noqa: ANN00
 
 
 def test_startup_freezes_the_heap_once_per_process(settings) -> None:  # noqa: ANN001
-    """A full collection must not traverse the ~200 000 objects alive at start (bench_load: 100-490 ms GIL
-    pauses under a burst with 500 WebSockets): the first app start freezes them; a later one does not again.
+    """A full collection must not traverse the ~240 000 objects alive at start (bench_load: 100-490 ms GIL
+    pauses under a burst with 500 WebSockets): the first app start freezes them and raises the young
+    generation's threshold; a later one does not again.
     In a fresh interpreter, so that no earlier test's app did it first."""
     import subprocess
     import sys
+
+    from backend.api.app import GC_THRESHOLDS
 
     code = (
         "import gc, sys\n"
@@ -484,15 +487,16 @@ def test_startup_freezes_the_heap_once_per_process(settings) -> None:  # noqa: A
         "before = gc.get_freeze_count()\n"
         "with TestClient(create_app(s)):\n"
         "    during = gc.get_freeze_count()\n"
-        "print(before, during, freeze_startup_heap())\n"
+        "print(before, during, freeze_startup_heap(), gc.get_threshold()[0])\n"
     )
     out = subprocess.run([sys.executable, "-c", code, settings.resolved_database_url(), str(settings.var_dir)],
                          capture_output=True, text=True, timeout=120, cwd=Path(__file__).resolve().parents[2])
     assert out.returncode == 0, out.stderr[-2000:]
-    before, during, again = out.stdout.split()
+    before, during, again, young = out.stdout.split()
     assert int(before) == 0
     assert int(during) > 10_000  # the imported modules and the app at least
     assert again == "False"  # once per process
+    assert int(young) == GC_THRESHOLDS[0] > 700  # requests in flight are not promoted every 700 allocations
 
 
 def test_protocol_catalog_is_built_once(client, login, monkeypatch) -> None:  # noqa: ANN001
