@@ -79,6 +79,15 @@ def learn_expert_profiles(t_mocap: np.ndarray, markers: MarkerArrays, t_force: n
     return build_expert_profiles(t_force, left_lb, right_lb, ev.left_hs, ev.right_hs)
 
 
+def learn_from_buffers(mocap: SampleBuffer, forces: SampleBuffer, names: Sequence[str], t0: float,
+                       t1: float) -> dict[str, ForceProfile]:
+    """:func:`learn_expert_profiles` over the run's own copies of one B phase (``t0 <= t < t1``), windowed in the
+    worker thread (a 360 s B is 36 000 mocap frames: copying them on the loop would take several periods)."""
+    t_m, markers = mocap.markers(names, t0, t1)
+    t_f, cols = forces.window(t0, t1)
+    return learn_expert_profiles(t_m, markers, t_f, cols["left"], cols["right"])
+
+
 def block_analysis(t: np.ndarray, markers: MarkerArrays, paretic: Side, guide: str,
                    bounds: Mapping[str, tuple[float, float]]) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """Per-phase summaries and per-cycle rows of one A-B-A block from its markers (the whole block at once, so

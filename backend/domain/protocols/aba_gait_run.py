@@ -33,7 +33,7 @@ from backend.domain.protocols.aba_gait_analysis import (
     SampleBuffer,
     analysis_markers,
     fit_live_axes,
-    learn_expert_profiles,
+    learn_from_buffers,
 )
 from backend.domain.protocols.aba_gait_params import (
     B_HOLD_MAX_S,
@@ -73,7 +73,8 @@ class AbaGaitRun(ProtocolRun):
         self.forces = SampleBuffer(["left", "right"])
         self.tare = {s: [0.0, 0] for s in SIDES}
         self.offset = {s: 0.0 for s in SIDES}
-        self.force: dict[str, float] = {s: 0.0 for s in SIDES}  # latest tared reading (held between 60 Hz samples): the law's input
+        #: the newest tared reading per rope (held between 60 Hz samples): the control law's input
+        self.force: dict[str, float] = {s: 0.0 for s in SIDES}
         self.over_since: dict[str, float | None] = {s: None for s in SIDES}
         self.phase: Phase | None = None
         self.next_phase: Phase | None = phases[0] if phases else None
@@ -388,10 +389,8 @@ class AbaGaitRun(ProtocolRun):
     def _learn_profile(self, phase: Phase, ctx: RunContext) -> None:
         """Learn the therapist's profile from this B (NDT section III) off the loop; a following trainer B
         waits for it (``phase_may_end``).  The results learn it again from the record."""
-        t_m, markers = self.mocap.markers(self.markers, self.phase_t0, ctx.t_s)
-        t_f, cols = self.forces.window(self.phase_t0, ctx.t_s)
-        self._learn_job = ctx.design("expert_profile", learn_expert_profiles, t_m, markers, t_f, cols["left"],
-                                     cols["right"])
+        self._learn_job = ctx.design("expert_profile", learn_from_buffers, self.mocap, self.forces,
+                                     tuple(self.markers), self.phase_t0, ctx.t_s)
         self._collect_learnt(ctx)
 
     def _collect_learnt(self, ctx: RunContext) -> None:
