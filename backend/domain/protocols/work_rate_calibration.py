@@ -27,7 +27,9 @@ from backend.domain.protocols.util import rounded
 from backend.domain.runner.record import RunRecord
 
 #: the channels the passive model is fitted on (as ``samples_to_arrays`` collects them)
-ORTHOSIS_CHANNELS = tuple(c for leg in LEGS for c in (leg.hip_angle, leg.knee_angle, leg.hip_force, leg.knee_force))
+ORTHOSIS_CHANNELS = tuple(
+    c for leg in LEGS for c in (leg.hip_angle, leg.knee_angle, leg.hip_force, leg.knee_force)
+)
 
 ValidationData = Callable[[], Mapping[str, Any]]
 #: the ``ctx.design`` step of the fit (``WorkRateRun``)
@@ -92,8 +94,11 @@ def recorded_calibration(record: RunRecord) -> RecordedCalibration:
             span = e.data.get("samples")
     errors = [str(e.data["error"]) for e in record.events_of("calibration") if "error" in e.data]
     # a fit that raised: the runner faulted the session and its ``design`` event carries the error
-    errors += [str(e.data.get("error")) for e in record.events_of("design")
-               if e.data.get("name") == CALIBRATION_DESIGN and not e.data.get("ok", True)]
+    errors += [
+        str(e.data.get("error"))
+        for e in record.events_of("design")
+        if e.data.get("name") == CALIBRATION_DESIGN and not e.data.get("ok", True)
+    ]
     if cal is not None and span is not None and record.has(ORTHOSIS_STREAM):
         validation = _validation_of(record, float(span["t_first_s"]), float(span["t_last_s"]), int(span["n"]))
     return RecordedCalibration(cal, errors[0] if errors else None, validation)
@@ -105,11 +110,14 @@ def _validation_of(record: RunRecord, t_first: float, t_last: float, n: int) -> 
         i0 = int(np.searchsorted(s.t_s, t_first, side="left"))
         i1 = int(np.searchsorted(s.t_s, t_last, side="right"))
         if i1 - i0 != n:
-            raise ValueError(f"the record holds {i1 - i0} orthosis samples where the passive model was fitted "
-                             f"on {n}")
+            raise ValueError(
+                f"the record holds {i1 - i0} orthosis samples where the passive model was fitted on {n}"
+            )
         t = s.t_s[i0:i1]
         names = set(s.names)
-        values = {c: (s.column(c)[i0:i1] if c in names else np.full(len(t), np.nan)) for c in ORTHOSIS_CHANNELS}
+        values = {
+            c: (s.column(c)[i0:i1] if c in names else np.full(len(t), np.nan)) for c in ORTHOSIS_CHANNELS
+        }
         return validation_half(t, values)[1]
 
     return validation

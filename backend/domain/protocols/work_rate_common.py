@@ -27,6 +27,13 @@ def common_phases(p: WorkRateParams) -> list[Phase]:
     """Rest standing in the Lokomat, then passive walking that calibrates the passive model (thesis 4.3.11)."""
     return [
         Phase("rest", "Rest: stand in the Lokomat", p.rest_s, "phase", kind="rest"),
-        Phase("passive", "Passive walking (calibration)", p.passive_s, "phase", kind="passive", role="calibration",
-              guide="orthosis"),
+        Phase(
+            "passive",
+            "Passive walking (calibration)",
+            p.passive_s,
+            "phase",
+            kind="passive",
+            role="calibration",
+            guide="orthosis",
+        ),
     ]

@@ -46,15 +46,24 @@ EP = TypeVar("EP", SetParams, IetParams)
 
 #: the IET's peak work rate is the best mean of the displayed estimate over this long (s)
 PEAK_WINDOW_S = 30.0
-SECONDARY_NOTE = ("mean estimate in the secondary passive phase; the thesis (4.4.4) found it did not return to "
-                  "zero (residual effort, spasticity, resisting a visible reading)")
+SECONDARY_NOTE = (
+    "mean estimate in the secondary passive phase; the thesis (4.4.4) found it did not return to "
+    "zero (residual effort, spasticity, resisting a visible reading)"
+)
 
 
 class ExerciseTestRun(WorkRateRun):
     """SET and IET: rest, passive, active (the strategy's target), final passive (see the module docstring)."""
 
-    def __init__(self, params: ExerciseParams, info: StationInfo, patient: Mapping[str, Any],
-                 max_work_rate_w: float, max_source: str, protocol_id: str) -> None:
+    def __init__(
+        self,
+        params: ExerciseParams,
+        info: StationInfo,
+        patient: Mapping[str, Any],
+        max_work_rate_w: float,
+        max_source: str,
+        protocol_id: str,
+    ) -> None:
         super().__init__(params, info, patient, max_work_rate_w, max_source)
         self.protocol_id = protocol_id
         self.tp = params
@@ -88,8 +97,11 @@ class ExerciseTestRun(WorkRateRun):
             self.shortfall_since = fs.t_s
         elif fs.t_s - self.shortfall_since >= s.end_after_s:
             self.end_requested = s.end_reason()
-            ctx.event("phase", "incremental test ended: " + self.end_requested,
-                      {"target_w": round(self.target_w, 2), "estimate_w": round(fs.displayed_w, 2)})
+            ctx.event(
+                "phase",
+                "incremental test ended: " + self.end_requested,
+                {"target_w": round(self.target_w, 2), "estimate_w": round(fs.displayed_w, 2)},
+            )
             ctx.end_phase(self.end_requested)
 
 
@@ -129,8 +141,11 @@ class IetResults(ExerciseResults):
 
 def _active_end(record: RunRecord, params: ExerciseParams, max_w: float) -> dict[str, Any]:
     """Reason, length and last target of the active phase, from the runner's phase-ended event."""
-    ended = [e for e in record.events_of("phase")
-             if e.data.get("phase") == "active" and "reason" in e.data and "index" not in e.data]
+    ended = [
+        e
+        for e in record.events_of("phase")
+        if e.data.get("phase") == "active" and "reason" in e.data and "index" not in e.data
+    ]
     ph = record.phase("active")
     if not ended or ph is None or ph.t_end_s is None:
         return {"reason": None, "elapsed_s": None, "target_w": None}
@@ -187,22 +202,31 @@ def compute_exercise(record: RunRecord, params: ExerciseParams) -> dict[str, Any
                 vs_truth["corrected"].add(truth, r.corrected_w)
                 active_truth.add(truth)
     out = common_fields(record, params, max_w, source, rc)
-    out["tracking"] = {**tracking.to_dict(), "estimate": out["feedback_estimate"],
-                       "from_s_into_active": params.tracking_settle_s}
+    out["tracking"] = {
+        **tracking.to_dict(),
+        "estimate": out["feedback_estimate"],
+        "from_s_into_active": params.tracking_settle_s,
+    }
     out["tracking_by_estimate"] = {k: v.to_dict() for k, v in by.items()}
     out.update(strategy.results(m, peak, _active_end(record, params, m)))
     out["secondary_passive"] = SecondaryPassive(
-        estimate_visible=params.show_estimate_in_final_passive, offset_w=rounded(sec["displayed"].mean),
-        thesis_estimate_mean_w=rounded(sec["estimate"].mean), corrected_mean_w=rounded(sec["corrected"].mean),
-        n=sec["displayed"].n, note=SECONDARY_NOTE)
+        estimate_visible=params.show_estimate_in_final_passive,
+        offset_w=rounded(sec["displayed"].mean),
+        thesis_estimate_mean_w=rounded(sec["estimate"].mean),
+        corrected_mean_w=rounded(sec["corrected"].mean),
+        n=sec["displayed"].n,
+        note=SECONDARY_NOTE,
+    )
     out["thesis_estimate_bias_range_w"] = bias_range(rc, strategy.bias_level_w(m))
     if record.sim_truth is not None:  # a simulated station; on a real one there is no truth to compare with
         out["sim_truth"] = out["simulator_truth"] = {
             "note": truth_note(),
             "active_mean_true_w": rounded(active_truth.mean),
             "tracking_true_vs_target": truth_tracking.to_dict(),
-            "estimate_minus_truth": {k: {"mean_w": v.to_dict()["mean_error_w"], "rmse_w": v.to_dict()["rmse_w"]}
-                                     for k, v in vs_truth.items()},
+            "estimate_minus_truth": {
+                k: {"mean_w": v.to_dict()["mean_error_w"], "rmse_w": v.to_dict()["rmse_w"]}
+                for k, v in vs_truth.items()
+            },
             "secondary_passive_true_mean_w": rounded(sec["truth"].mean),
             "true_max_work_rate_w": rounded(true_value(record.sim_truth, "max_work_rate_w")),
         }
@@ -224,10 +248,24 @@ class ExerciseTest(LokomatProtocol[EP]):
     def phases(self, params: EP) -> list[Phase]:
         final_view = "target" if params.show_estimate_in_final_passive else "relax"
         return common_phases(params) + [
-            Phase("active", self.active_title, params.active_phase_s, "target", kind="active",
-                  role=params.target().name, guide="biofeedback"),
-            Phase("final", "Passive walking", params.final_passive_s, final_view, kind="passive", role="secondary",
-                  guide="orthosis"),
+            Phase(
+                "active",
+                self.active_title,
+                params.active_phase_s,
+                "target",
+                kind="active",
+                role=params.target().name,
+                guide="biofeedback",
+            ),
+            Phase(
+                "final",
+                "Passive walking",
+                params.final_passive_s,
+                final_view,
+                kind="passive",
+                role="secondary",
+                guide="orthosis",
+            ),
         ]
 
     def create_run(self, params: EP, station: StationInfo, patient: Mapping[str, Any]) -> ExerciseTestRun:

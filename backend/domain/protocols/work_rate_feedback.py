@@ -1,20 +1,19 @@
 """The inner loop shared by the Lokomat protocols: passive calibration, the work-rate estimate, the display.
 
 Thesis Fig. 4.11 (section 4.3.10): the subject sees a target work rate and the estimate of their own active
-work
-rate on a screen and adjusts their effort.  This module holds the parts that ``max_effort``, ``set``, ``iet``
+work rate on a screen and adjusts their effort.  This module holds the parts that ``max_effort``, ``set``, ``iet``
 (chapter 4) and ``vo2_identification``/``vo2_control`` (chapter 5, whose plant contains this loop, Fig. 5.3)
 share:
 
 * :class:`PassiveCollector` keeps the orthosis samples of the primary passive phase after a settling time and
   calibrates the passive force model at its end (thesis 4.3.5-4.3.8, ``calibrate_passive_model``);
 * :class:`WorkRateFeedback` feeds every orthosis sample to the runtime estimator (eqs. 4.9-4.41) and says
-  which
-  estimate the display shows (``feedback_estimate``, below), and builds the display actuator commands the
+  which estimate the display shows (``feedback_estimate``, below), and builds the display actuator commands the
   simulated subject (and a real screen) reacts to;
-* :func:`true_active_work_rate_w` reads the simulated subject's true active work rate from ``ctx.sim.truth_now()``
-  (never a measured channel: the runs record it as the labelled ``sim_truth_work_rate`` stream, results report
-  it in their ``sim_truth`` block; on a real station ``ctx.sim`` is ``None`` and there is none).
+* :func:`true_active_work_rate_w` reads the simulated subject's true active work rate from
+  ``ctx.sim.truth_now()`` (never a measured channel: the runs record it as the labelled ``sim_truth_work_rate``
+  stream, results report it in their ``sim_truth`` block; on a real station ``ctx.sim`` is ``None`` and there is
+  none).
 
 The running statistics (``TrackingStats``, ``RunningMean``) and ``json_safe``/``rounded`` live in
 :mod:`backend.domain.protocols.util` (imported here too, for the modules that import them from here).
@@ -27,8 +26,7 @@ Which estimate drives the biofeedback (``feedback_estimate``):
   work_rate.md: a subject truly at 14 W reads ~7-8 W).  That error is nearly *additive*, so a target set as a
   fraction of a maximum measured with the same estimate (thesis 4.3.11: 40 % in the SET) is not that fraction
   of the subject's true maximum; the corrected estimate's error is nearly *proportional* (-15..-20 % at 5 Hz,
-  a
-  few % at 100 Hz), so fractions of the maximum keep their meaning.  Measured in
+  a few % at 100 Hz), so fractions of the maximum keep their meaning.  Measured in
   docs/protocols_work_rate_vo2.md.
 * ``"thesis"``: the thesis's estimate exactly (eq. 4.41), to reproduce the thesis's scheme.
 

@@ -48,8 +48,14 @@ class MaxEffortRun(WorkRateRun):
     protocol_id = "max_effort"
     calibration_needed_by = "bout_1"
 
-    def __init__(self, params: MaxEffortParams, info: StationInfo, patient: Mapping[str, Any],
-                 prior_max_w: float | None, max_source: str) -> None:
+    def __init__(
+        self,
+        params: MaxEffortParams,
+        info: StationInfo,
+        patient: Mapping[str, Any],
+        prior_max_w: float | None,
+        max_source: str,
+    ) -> None:
         super().__init__(params, info, patient, prior_max_w, max_source)
         self.mp = params
         self._bout_means: list[RunningMean] = []  # the display's scale only
@@ -77,8 +83,10 @@ class MaxEffortRun(WorkRateRun):
         super()._publish(ctx)
         if self._in_bout():
             last = self.feedback.last
-            ctx.set_live("display", display_frame(None, last.displayed_w if last else None, self.scale_max_w(),
-                                                  self.message))
+            ctx.set_live(
+                "display",
+                display_frame(None, last.displayed_w if last else None, self.scale_max_w(), self.message),
+            )
 
     def update_target(self, t_s: float, elapsed_s: float, ctx: RunContext) -> None:
         self.target_w = MAXIMAL_EFFORT_TARGET_W
@@ -113,7 +121,9 @@ def compute_max_effort(record: RunRecord, params: MaxEffortParams) -> dict[str, 
     for r in estimate_rows(record):
         if r.role != "bout" or r.phase not in ended or r.elapsed_s < params.bout_settle_s:
             continue
-        b = bouts.setdefault(r.phase, {k: RunningMean() for k in ("displayed", "thesis", "corrected", "truth")})
+        b = bouts.setdefault(
+            r.phase, {k: RunningMean() for k in ("displayed", "thesis", "corrected", "truth")}
+        )
         b["displayed"].add(r.displayed_w)
         b["thesis"].add(r.estimate_w)
         b["corrected"].add(r.corrected_w)
@@ -121,19 +131,31 @@ def compute_max_effort(record: RunRecord, params: MaxEffortParams) -> dict[str, 
         if b.get("peak") is None or r.displayed_w > b["peak"]:
             b["peak"] = r.displayed_w
     order = [p.name for p in record.phases if p.name in ended and _is_bout(record, p.name)]
-    runs = [(name, bouts.get(name) or {k: RunningMean() for k in ("displayed", "thesis", "corrected", "truth")})
-            for name in order]
+    runs = [
+        (name, bouts.get(name) or {k: RunningMean() for k in ("displayed", "thesis", "corrected", "truth")})
+        for name in order
+    ]
     done = [(n, b) for n, b in runs if b["displayed"].mean is not None]
     best = max(done, key=lambda nb: nb[1]["displayed"].mean)[1] if done else None
     measured = best["displayed"].mean if best is not None else None
     out = common_fields(record, params, prior, source, rc)
     out["max_work_rate_w"] = rounded(measured, 2)
     out["previous_max_work_rate_w"] = rounded(prior, 2)
-    out["bouts"] = [{"phase": n, "mean_w": rounded(b["displayed"].mean, 2), "peak_w": rounded(b.get("peak"), 2),
-                     "thesis_estimate_mean_w": rounded(b["thesis"].mean, 2),
-                     "corrected_mean_w": rounded(b["corrected"].mean, 2), "n": b["displayed"].n} for n, b in runs]
-    out["bout_rule"] = (f"mean displayed estimate ({out['feedback_estimate']}) over each bout after "
-                        f"{params.bout_settle_s:g} s; the maximum is the best bout")
+    out["bouts"] = [
+        {
+            "phase": n,
+            "mean_w": rounded(b["displayed"].mean, 2),
+            "peak_w": rounded(b.get("peak"), 2),
+            "thesis_estimate_mean_w": rounded(b["thesis"].mean, 2),
+            "corrected_mean_w": rounded(b["corrected"].mean, 2),
+            "n": b["displayed"].n,
+        }
+        for n, b in runs
+    ]
+    out["bout_rule"] = (
+        f"mean displayed estimate ({out['feedback_estimate']}) over each bout after "
+        f"{params.bout_settle_s:g} s; the maximum is the best bout"
+    )
     if record.sim_truth is not None:  # a simulated station; on a real one there is no truth to compare with
         out["sim_truth"] = out["simulator_truth"] = {
             "note": truth_note(),
@@ -171,15 +193,37 @@ class MaxEffort(LokomatProtocol[MaxEffortParams]):
     def phases(self, params: MaxEffortParams) -> list[Phase]:
         out = common_phases(params)
         for i in range(1, params.bouts + 1):
-            out.append(Phase(f"bout_{i}", f"Maximal effort {i} of {params.bouts}", params.bout_s, "target",
-                             kind="active", role="bout", guide="biofeedback"))
-            out.append(Phase(f"recovery_{i}", "Relax: passive walking", params.recovery_s, "phase",
-                             kind="passive", role="recovery", guide="orthosis"))
+            out.append(
+                Phase(
+                    f"bout_{i}",
+                    f"Maximal effort {i} of {params.bouts}",
+                    params.bout_s,
+                    "target",
+                    kind="active",
+                    role="bout",
+                    guide="biofeedback",
+                )
+            )
+            out.append(
+                Phase(
+                    f"recovery_{i}",
+                    "Relax: passive walking",
+                    params.recovery_s,
+                    "phase",
+                    kind="passive",
+                    role="recovery",
+                    guide="orthosis",
+                )
+            )
         return out
 
-    def create_run(self, params: MaxEffortParams, station: StationInfo, patient: Mapping[str, Any]) -> MaxEffortRun:
+    def create_run(
+        self, params: MaxEffortParams, station: StationInfo, patient: Mapping[str, Any]
+    ) -> MaxEffortRun:
         m, src = resolve_max_work_rate(self.id, params, patient, required=False)
         return MaxEffortRun(params, station, patient, m, src)
 
     def compute(self, record: RunRecord) -> MaxEffortResults:
-        return MaxEffortResults.model_validate(compute_max_effort(record, self.Params.model_validate(record.params)))
+        return MaxEffortResults.model_validate(
+            compute_max_effort(record, self.Params.model_validate(record.params))
+        )

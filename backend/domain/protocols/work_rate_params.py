@@ -36,7 +36,8 @@ class WorkRateParams(ProtocolParams):
         "'thesis' (eq. 4.41 exactly)",
     )
     max_work_rate_w: float | None = Field(
-        None, json_schema_extra=SAFETY,
+        None,
+        json_schema_extra=SAFETY,
         ge=1.0,
         le=500.0,
         description="maximal work rate (W); default: the patient record's (max_effort)",
@@ -128,8 +129,11 @@ class RampTarget:
     def results(self, max_w: float, peak_w: float | None, active_end: dict[str, Any]) -> dict[str, Any]:
         """The IET's own results: the ramp, the peak (best 30 s mean of the displayed estimate), how it ended."""
         slope = 60.0 * max_w * (1.0 - self.start_fraction) / self.ramp_to_max_s
-        return {"ramp": {"slope_w_per_min": rounded(slope, 3), "ramp_to_max_s": self.ramp_to_max_s},
-                "peak_work_rate_w": rounded(peak_w, 2), "active_end": active_end}
+        return {
+            "ramp": {"slope_w_per_min": rounded(slope, 3), "ramp_to_max_s": self.ramp_to_max_s},
+            "peak_work_rate_w": rounded(peak_w, 2),
+            "active_end": active_end,
+        }
 
 
 TargetStrategy = StepTarget | RampTarget
@@ -191,8 +195,13 @@ class IetParams(WorkRateParams):
         return self.max_active_s
 
     def target(self) -> RampTarget:
-        return RampTarget(self.ramp_start_fraction, self.ramp_to_max_s, self.end_shortfall_fraction,
-                          self.end_after_s, self.end_min_target_fraction)
+        return RampTarget(
+            self.ramp_start_fraction,
+            self.ramp_to_max_s,
+            self.end_shortfall_fraction,
+            self.end_after_s,
+            self.end_min_target_fraction,
+        )
 
 
 class MaxEffortParams(WorkRateParams):

@@ -102,8 +102,9 @@ class WorkRateResults(ProtocolResults):
     simulator_truth: dict[str, Any] | None = omitted_if_none()
 
 
-def common_fields(record: RunRecord, params: WorkRateParams, max_w: float | None, source: str,
-                  rc: RecordedCalibration) -> dict[str, Any]:
+def common_fields(
+    record: RunRecord, params: WorkRateParams, max_w: float | None, source: str, rc: RecordedCalibration
+) -> dict[str, Any]:
     """The fields of :class:`WorkRateResults` but the truth and the patient updates."""
     direct = is_direct(record)
     out: dict[str, Any] = {
@@ -124,8 +125,11 @@ def passive_model_update(record: RunRecord, rc: RecordedCalibration) -> dict[str
     """``patient_updates["models"]``: this session's passive model on the patient record (thesis 4.5)."""
     if rc.calibration is None:
         return {}
-    return {PATIENT_MODEL_KEY: patient_record_update(record.patient, rc.calibration, record.protocol,
-                                                     record.session_id)}
+    return {
+        PATIENT_MODEL_KEY: patient_record_update(
+            record.patient, rc.calibration, record.protocol, record.session_id
+        )
+    }
 
 
 def bias_range(rc: RecordedCalibration, level_w: float) -> BiasRange | None:
@@ -133,8 +137,12 @@ def bias_range(rc: RecordedCalibration, level_w: float) -> BiasRange | None:
     if rc.calibration is None:
         return None
     lo, hi = display_bias_range_w(level_w, rc.calibration.segment_residual_sd_w)
-    return BiasRange(at_w=rounded(level_w, 2), power_spread_evenly=round(lo, 3), power_in_one_segment=round(hi, 3),
-                     note="expected noise-rectification bias of the thesis's estimate (eqs. 4.33-4.41)")
+    return BiasRange(
+        at_w=rounded(level_w, 2),
+        power_spread_evenly=round(lo, 3),
+        power_in_one_segment=round(hi, 3),
+        note="expected noise-rectification bias of the thesis's estimate (eqs. 4.33-4.41)",
+    )
 
 
 def is_direct(record: RunRecord) -> bool:
@@ -194,9 +202,18 @@ def estimate_rows(record: RunRecord) -> Iterator[EstimateRow]:
             continue  # not inside a phase that ran (cannot happen for rows the run recorded)
         ph = phases[j]
         p = plan.get(ph.name, {})
-        yield EstimateRow(t_list[i], cols[0][i], cols[1][i], cols[2][i], cols[3][i],
-                          truth[i] if truth is not None else None, ph.name, str(p.get("kind", "work")),
-                          p.get("role"), tk - ph.t_start_s)
+        yield EstimateRow(
+            t_list[i],
+            cols[0][i],
+            cols[1][i],
+            cols[2][i],
+            cols[3][i],
+            truth[i] if truth is not None else None,
+            ph.name,
+            str(p.get("kind", "work")),
+            p.get("role"),
+            tk - ph.t_start_s,
+        )
 
 
 def _ended_before(ph: PhaseRecord, tick_s: float) -> bool:

@@ -150,8 +150,9 @@ class WorkRateRun(ProtocolRun):
             return True
         if self._calibration is None:
             self.collector.stop()
-            self._calibration = ctx.design(CALIBRATION_DESIGN, self.collector.calibrate,
-                                           needed_by=self.calibration_needed_by)
+            self._calibration = ctx.design(
+                CALIBRATION_DESIGN, self.collector.calibrate, needed_by=self.calibration_needed_by
+            )
             self._calibration_asked_t_s = ctx.t_s
         return self._calibration.done()
 

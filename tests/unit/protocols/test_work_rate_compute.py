@@ -28,9 +28,22 @@ from tests.unit.protocols.helpers import REGISTRY, run
 RUNNER_KEYS = ("force_governor", "loop_timing")
 SHORT = {
     "set": {"rest_s": 10, "passive_s": 80, "active_s": 60, "final_passive_s": 30},
-    "iet": {"rest_s": 10, "passive_s": 80, "ramp_to_max_s": 200, "max_active_s": 400, "final_passive_s": 20,
-            "end_after_s": 15},
-    "max_effort": {"rest_s": 5, "passive_s": 80, "bouts": 2, "bout_s": 10, "bout_settle_s": 4, "recovery_s": 20},
+    "iet": {
+        "rest_s": 10,
+        "passive_s": 80,
+        "ramp_to_max_s": 200,
+        "max_active_s": 400,
+        "final_passive_s": 20,
+        "end_after_s": 15,
+    },
+    "max_effort": {
+        "rest_s": 5,
+        "passive_s": 80,
+        "bouts": 2,
+        "bout_s": 10,
+        "bout_settle_s": 4,
+        "recovery_s": 20,
+    },
 }
 PRESET = {"set": "lokomat_s1", "iet": "lokomat_s3", "max_effort": "lokomat_s2"}
 
@@ -72,7 +85,9 @@ def test_the_calibration_the_run_used_is_in_the_record() -> None:
     assert cal.summary() == res["passive_model"]
     # fitted on the orthosis samples of the passive phase after settle_s (first half fits, second validates)
     span = ev[0].data["samples"]
-    assert span["n"] == cal.n_train + cal.n_valid and span["t_first_s"] >= rec.phase("passive").t_start_s + 15.0
+    assert (
+        span["n"] == cal.n_train + cal.n_valid and span["t_first_s"] >= rec.phase("passive").t_start_s + 15.0
+    )
     assert "error" not in res["cross_validation"]
     # the estimator ran with this model: the estimates start after the passive phase
     est = rec.stream(WORK_RATE_RECORD)
@@ -112,7 +127,9 @@ def test_lokomat_station_exposes_typed_sim_hooks() -> None:
     assert now["active_work_rate_w"] == st.sim.truth()["active_work_rate_w"]
     assert true_active_work_rate_w(now) == now["active_work_rate_w"]
     # a composite station's hooks are keyed by part name (sim_devices/composite.py)
-    assert true_active_work_rate_w({"gas": {"vo2_ml_min": 900.0}, "lokomat": now}) == now["active_work_rate_w"]
+    assert (
+        true_active_work_rate_w({"gas": {"vo2_ml_min": 900.0}, "lokomat": now}) == now["active_work_rate_w"]
+    )
     assert math.isnan(true_active_work_rate_w({"gas": {"vo2_ml_min": 900.0}}))
     assert true_value({"lokomat": st.sim.truth()}, "max_work_rate_w") == 40.0
     assert true_value(None, "max_work_rate_w") is None
@@ -140,7 +157,9 @@ def test_phases_are_typed() -> None:
         d = REGISTRY.get(pid)
         ph = d.phases(d.parse_params({}))
         assert [(p.kind, p.role) for p in ph] == [
-            ("rest", None), ("passive", "calibration"), ("active", "step" if pid == "set" else "ramp"),
+            ("rest", None),
+            ("passive", "calibration"),
+            ("active", "step" if pid == "set" else "ramp"),
             ("passive", "secondary"),
         ]
     me = REGISTRY.get("max_effort")
@@ -148,7 +167,9 @@ def test_phases_are_typed() -> None:
     assert [(p.kind, p.role) for p in ph][2:] == [("active", "bout"), ("passive", "recovery")] * 2
 
 
-def test_a_failed_fit_faults_the_session_and_its_error_is_in_the_results(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_failed_fit_faults_the_session_and_its_error_is_in_the_results(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     """The fit runs as a ``ctx.design`` step: when it raises, the session faults in the passive phase (the run
     when it takes the result, or the runner while it holds the phase), and ``compute`` finds the error in the
     record (the run's ``calibration`` event, the runner's ``design`` event)."""
@@ -168,7 +189,12 @@ def test_a_failed_fit_faults_the_session_and_its_error_is_in_the_results(monkeyp
     # when the runner faults first (RealClock: it holds the phase while the fit runs), only its design event
     # says why: compute reads it there
     ev = tuple(e for e in rec.events if e.kind != "calibration") + (
-        EventRecord(rec.end_t_s, "design", "design passive_calibration failed: boom",
-                    {"name": "passive_calibration", "ok": False, "error": "boom"}),)
+        EventRecord(
+            rec.end_t_s,
+            "design",
+            "design passive_calibration failed: boom",
+            {"name": "passive_calibration", "ok": False, "error": "boom"},
+        ),
+    )
     out = REGISTRY.get("set").compute(dataclasses.replace(rec, events=ev))
     assert out is not None and out.model_dump(mode="json")["calibration_error"] == "boom"
