@@ -27,8 +27,11 @@ kind)`` / ``clear_fault(stream)``, ``truth()`` (ground truth: plants, true event
 learning state, clipping counts), ``marker_names``.
 
 Integration: ``read(t_s)`` advances everything to ``t_s`` in exact steps between breakpoints (load-cell samples,
-true heel strikes, stride ends): plain Python per step; marker trajectories are rendered one stride at a time
-with numpy (~0.3 ms per stride).
+true heel strikes, stride ends): plain Python per step.  Motion-capture frames are rendered one at a time when
+first needed (the rope disturbance reads the ASIS of the frames around ``t``; a frame is rendered at the latest
+when it is delivered), ~20 us each in plain Python, and the next stride's random parts (noise, occlusions) are
+drawn a marker per ``read`` during the stride before, so no 250 Hz tick renders a whole stride (that took 1-3 ms
+in the loop, issue 12).  A seed gives the same samples as the whole-stride renderer did.
 """
 
 from __future__ import annotations
