@@ -198,3 +198,63 @@ def test_a_failed_fit_faults_the_session_and_its_error_is_in_the_results(
     )
     out = REGISTRY.get("set").compute(dataclasses.replace(rec, events=ev))
     assert out is not None and out.model_dump(mode="json")["calibration_error"] == "boom"
+
+
+@pytest.mark.parametrize("protocol", ["set", "iet", "max_effort"])
+def test_a_session_ended_before_any_estimate_has_partial_results_from_its_record(protocol: str) -> None:
+    """Aborted in the passive phase (no model, no estimate): compute still gives the results, partial, with
+    empty statistics, and the same from the record as stored."""
+    from backend.domain.runner.clocks import SimClock
+    from backend.domain.runner.runner import SessionRunner
+
+    d = REGISTRY.get(protocol)
+    patient = {"max_work_rate_w": 30.0}
+    r = SessionRunner(
+        session_id=3,
+        definition=d,
+        params=d.parse_params(SHORT[protocol]),
+        station=make_lokomat_station(PRESET[protocol], 1),
+        clock=SimClock(),
+        patient=patient,
+        seed=1,
+        max_duration_s=40.0,
+        live_fps=0,
+    )
+    r.run_blocking()
+    assert r.state.value == "aborted"
+    res = r.results_data
+    assert res["partial"] is True and "passive_model" not in res and "patient_updates" not in res
+    again = d.compute(_record(r))
+    assert again is not None and again.model_dump(mode="json") == _protocol_results(res)
+    if protocol == "max_effort":
+        assert res["bouts"] == [] and res["max_work_rate_w"] is None
+    else:
+        assert res["tracking"]["n"] == 0 and res["secondary_passive"]["n"] == 0
+    if protocol == "iet":
+        assert res["active_end"] == {"reason": None, "elapsed_s": None, "target_w": None}
+
+
+def test_iet_ended_by_the_clinician() -> None:
+    """A person's advance ends the ramp: ``active_end`` says so, with the phase's length and the last target."""
+    from backend.domain.runner.documents import EventDoc
+    from tests.unit.protocols.helpers import make_runner
+
+    params = {**SHORT["iet"], "end_after_s": 300}  # the end rule cannot fire
+    r, _ = make_runner("iet", make_lokomat_station("lokomat_s1", 1), params, {"max_work_rate_w": 30.0}, 1)
+    asked: list[float] = []
+
+    def advance_after_40_s(doc: object) -> None:
+        if isinstance(doc, EventDoc) and doc.kind == "phase" and doc.message == "phase active started":
+            asked.append(doc.t_s or 0.0)
+        elif asked and len(asked) == 1 and r.t_s >= asked[0] + 40.0:
+            asked.append(r.t_s)
+            r.command("advance", user_id=5)
+
+    r.subscribers.append(advance_after_40_s)
+    r.run_blocking()
+    res = r.results_data
+    end = res["active_end"]
+    assert r.state.value == "completed" and end["reason"] == "ended by the clinician"
+    assert 40.0 <= end["elapsed_s"] <= 42.0
+    assert end["target_w"] == pytest.approx(30.0 * end["elapsed_s"] / 200.0, abs=0.2)
+    assert REGISTRY.get("iet").compute(_record(r)).model_dump(mode="json") == _protocol_results(res)  # type: ignore[union-attr]
