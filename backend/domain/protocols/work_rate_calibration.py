@@ -1,4 +1,4 @@
-"""The passive calibration of a work-rate session in its results: from the run (``vo2.py``) or from the record.
+"""The passive calibration of a work-rate session in its results, read from the record.
 
 Thesis 4.3.5-4.3.8: the primary passive phase fits the passive force model (first half fits, second validates;
 Table 4.3's structures), which the estimator of eqs. 4.9-4.41 subtracts.  Table 4.2: models of earlier sessions

@@ -33,7 +33,10 @@ from backend.domain.runner.record import PhaseRecord, RunRecord
 
 
 def truth_note() -> str:
-    return "ground truth of the simulated subject (station.truth()), not a measurement: for honest comparison only"
+    return (
+        "ground truth of the simulated subject (the station's sim hooks), not a measurement: for honest "
+        "comparison only"
+    )
 
 
 class _Block(BaseModel):
