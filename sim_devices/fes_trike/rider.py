@@ -40,6 +40,7 @@ ranges of the cited papers scaled to a child of about 10 years (body mass ~30 kg
 from __future__ import annotations
 
 import math
+import random
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -192,6 +193,8 @@ class Rider:
         self.spasms = 0
         self.muscle_torque_nm = 0.0
         self.passive_torque_nm = 0.0
+        self._fast_rng = random.Random(int(rng.integers(0, 2 ** 31)))  # the per-step spasm draw (numpy is slow)
+        self._tabulate()
 
     def recruitment(self, current_ma: float, pulse_width_us: float) -> float:
         q = max(current_ma, 0.0) * max(pulse_width_us, 0.0)
@@ -208,55 +211,81 @@ class Rider:
         return (self.legs[0].inertia[idx] + self.legs[1].inertia[idx],
                 self.legs[0].dinertia[idx] + self.legs[1].dinertia[idx])
 
-    def step(self, t_s: float, dt: float, idx: int, omega: float, stim_charge: dict[tuple[str, str], float]
-             ) -> float:
-        """Advance activations, fitness and spasms by ``dt``; the rider's torque at the crank (N m)."""
+    def advance_muscles(self, t_s: float, dt: float, stim_charge: dict[tuple[str, str], float]) -> None:
+        """Advance activations, fitness and dose by ``dt`` from ``t_s`` (explicit Euler; the station calls it
+        once per read interval, 10-20 ms, well below the 0.1 s activation time constant)."""
         p = self.p
         while self._queue and self._queue[0][0] <= t_s:
             self._recruit = self._queue.pop(0)[1]
-        muscle = 0.0
-        passive = 0.0
-        for leg_i, leg in enumerate(self.legs):
-            side = LEG_SIDES[leg_i]
-            knee, hip = float(leg.knee[idx]), float(leg.hip[idx])
-            dk, dh = float(leg.dknee[idx]), float(leg.dhip[idx])
-            knee_v, hip_v = dk * omega, dh * omega
-            m_knee = _passive(knee, *KNEE_RANGE, p.passive_scale) - p.joint_damping_nms * knee_v
-            m_hip = _passive(hip, *HIP_RANGE, p.passive_scale) - p.joint_damping_nms * hip_v
-            passive += m_knee * dk + m_hip * dh + float(leg.gravity[idx])
-            mk = mh = 0.0
+        if dt <= 0.0:
+            return
+        for key in self.keys:
+            r = self._recruit[key]
+            a = self.act[key]
+            a += min(dt / (p.tau_act_s if r > a else p.tau_deact_s), 1.0) * (r - a)
+            self.act[key] = a
+            f = self.fitness[key]
+            f += dt * ((p.fitness_min - f) * a / p.fatigue_s + (1.0 - f) * (1.0 - a) / p.recovery_s)
+            self.fitness[key] = f
+            self.dose_nc_s[key] += dt * stim_charge.get(key, 0.0)
+
+    def _tabulate(self) -> None:
+        """Per crank-table index: the elastic and gravity torque, the damping factor, and per leg the joint
+        Jacobians and force-length factors (plain lists: the loop indexes them every 2 ms)."""
+        p = self.p
+        el = np.zeros(N_TABLE)
+        d2 = np.zeros(N_TABLE)
+        for leg in self.legs:
+            knee_el = np.array([_passive(float(k), *KNEE_RANGE, p.passive_scale) for k in leg.knee])
+            hip_el = np.array([_passive(float(h), *HIP_RANGE, p.passive_scale) for h in leg.hip])
+            el += knee_el * leg.dknee + hip_el * leg.dhip + leg.gravity
+            d2 += leg.dknee ** 2 + leg.dhip ** 2
+        self._el, self._d2 = el.tolist(), d2.tolist()
+        self._dk = [leg.dknee.tolist() for leg in self.legs]
+        self._dh = [leg.dhip.tolist() for leg in self.legs]
+        self._fl: list[dict[str, list[float]]] = []
+        for leg in self.legs:
+            fl = {}
             for m in MUSCLES:
-                key = (m, side)
-                r = self._recruit[key]
-                a = self.act[key]
-                a += dt * (r - a) / (p.tau_act_s if r > a else p.tau_deact_s)
-                self.act[key] = a
-                f = self.fitness[key]
-                f += dt * ((p.fitness_min - f) * a / p.fatigue_s + (1.0 - f) * (1.0 - a) / p.recovery_s)
-                self.fitness[key] = f
-                self.dose_nc_s[key] += dt * stim_charge.get(key, 0.0)
-                if a < 1e-6:
-                    continue
-                mmax = p.max_moment_nm[m][leg_i] * a * f
                 opt, width = OPTIMUM[m]
-                if m == "quadriceps":   # knee extension: shortens when the knee extends (knee_v < 0)
-                    mk -= mmax * math.exp(-((knee - opt) / width) ** 2) * force_velocity(-knee_v, V_MAX[m])
-                elif m == "hamstrings":  # knee flexion and hip extension
-                    fl = math.exp(-((knee - opt) / width) ** 2)
-                    mk += mmax * fl * force_velocity(knee_v, V_MAX[m])
-                    mh -= 0.5 * mmax * fl * force_velocity(-hip_v, V_MAX[m])
-                else:                    # gluteals: hip extension
-                    mh -= mmax * math.exp(-((hip - opt) / width) ** 2) * force_velocity(-hip_v, V_MAX[m])
-            muscle += mk * dk + mh * dh
+                joint = leg.hip if m == "gluteals" else leg.knee
+                fl[m] = np.exp(-((joint - opt) / width) ** 2).tolist()
+            self._fl.append(fl)
+
+    def step(self, t_s: float, dt: float, idx: int, omega: float) -> float:
+        """The rider's torque at the crank (N m) at crank table index ``idx`` and speed ``omega``; spasms are
+        drawn over ``dt``.  Joint moments map to the crank through ``dphi/dtheta`` (module docstring):
+        quadriceps ``-M dknee``, hamstrings ``M dknee - M/2 dhip``, gluteals ``-M dhip``."""
+        p = self.p
+        passive = self._el[idx] - p.joint_damping_nms * self._d2[idx] * omega
+        muscle = 0.0
+        for leg_i in (0, 1):
+            side = LEG_SIDES[leg_i]
+            dk, dh = self._dk[leg_i][idx], self._dh[leg_i][idx]
+            knee_v, hip_v = dk * omega, dh * omega
+            fl = self._fl[leg_i]
+            a = self.act[("quadriceps", side)]
+            if a > 1e-6:  # knee extension: shortens when the knee extends (knee_v < 0)
+                mmax = p.max_moment_nm["quadriceps"][leg_i] * a * self.fitness[("quadriceps", side)]
+                muscle -= mmax * fl["quadriceps"][idx] * force_velocity(-knee_v, V_MAX["quadriceps"]) * dk
+            a = self.act[("hamstrings", side)]
+            if a > 1e-6:  # knee flexion and hip extension
+                mmax = p.max_moment_nm["hamstrings"][leg_i] * a * self.fitness[("hamstrings", side)]
+                f = fl["hamstrings"][idx]
+                muscle += mmax * f * (force_velocity(knee_v, V_MAX["hamstrings"]) * dk
+                                      - 0.5 * force_velocity(-hip_v, V_MAX["hamstrings"]) * dh)
+            a = self.act[("gluteals", side)]
+            if a > 1e-6:  # hip extension
+                mmax = p.max_moment_nm["gluteals"][leg_i] * a * self.fitness[("gluteals", side)]
+                muscle -= mmax * fl["gluteals"][idx] * force_velocity(-hip_v, V_MAX["gluteals"]) * dh
         # spasms: a knee-extensor or -flexor burst; rate rises with the knee's stretch velocity
         spasm = 0.0
         if t_s < self.spasm_until:
-            leg = self.legs[self.spasm_side]
-            spasm = self.spasm_nm * float(leg.dknee[idx])
+            spasm = self.spasm_nm * self._dk[self.spasm_side][idx]
         else:
-            stretch = abs(float(self.legs[0].dknee[idx]) * omega)
+            stretch = abs(self._dk[0][idx] * omega)
             rate = p.spasm_rate_hz + p.spasm_rate_per_rad_s * stretch
-            if self.rng.random() < rate * dt:
+            if self._fast_rng.random() < rate * dt:
                 self.spasms += 1
                 self.spasm_until = t_s + float(self.rng.uniform(0.5, 2.0))
                 self.spasm_side = int(self.rng.integers(0, 2))

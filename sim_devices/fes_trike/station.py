@@ -215,6 +215,7 @@ class FesTrikeStation:
         if rider is not None:
             rider.stimulate(self._t, delivered)
             charge = {k: c * w * STIM_FREQUENCY_HZ for k, (c, w) in delivered.items()}
+            rider.advance_muscles(self._t, t_s - self._t, charge)
         while self._t < t_s - 1e-12:
             dt = min(DT_S, t_s - self._t)
             u_d = self._throttle_at(self._t)
@@ -232,7 +233,7 @@ class FesTrikeStation:
                 jl, djl = rider.inertia(idx)
                 j += jl
                 coriolis = 0.5 * djl * w * w
-                tau_r = rider.step(self._t, dt, idx, w, charge)
+                tau_r = rider.step(self._t, dt, idx, w)
             self._tau_motor, self._tau_rider = tau_m, tau_r
             self._omega = w + dt * (tau_m + tau_r - fric - trainer - coriolis + self._noise + push) / j
             self._theta = (self._theta + dt * self._omega) % two_pi
