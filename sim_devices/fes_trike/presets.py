@@ -7,7 +7,7 @@
 * ``fes_child_sci_b``: a smaller, weaker child (strength x0.7) with marked spasticity (x3 spasm rates).
 
 The model sources are in ``rider.py``'s docstring (Riener & Fuhr 1998; Riener & Quintern 1997; Riener & Edrich
-1999; Gfoehler & Lugner 2000; Idsoe, Johansen & Hunt 2004).  The stimulation limits are the protocols'
+1999; Gfoehler & Lugner 2000; Bellman et al. 2016).  The stimulation limits are the protocols'
 safety parameters (the patient record has no field for them).
 """
 

@@ -7,10 +7,13 @@ torque it gives depends on the stimulation it receives, its crank angle, angular
 ``l2`` close a four-bar with the crank (``r``), so the knee and hip angles are functions of the crank angle
 (two-link inverse kinematics; the knee is above the hip-pedal line).  Joint moments ``M`` map to the crank by
 virtual work, ``tau_crank = sum_j M_j dphi_j/dtheta`` (the crank-Jacobian formulation of FES-cycling models:
-Gfoehler & Lugner 2000, thesis ref. [38]; Idsoe, Johansen & Hunt 2004, Med. Biol. Eng. Comput. 42; Schauer et
-al. 2004).  The legs add an angle-dependent inertia ``J(theta) = sum m |dp_cm/dtheta|^2 + I_seg
-(dphi_seg/dtheta)^2`` (with the ``-1/2 J'(theta) omega^2`` term) and a gravity torque ``-dV/dtheta``.  Each
-quantity is tabulated over the crank angle at build time (720 points) and interpolated in the loop.
+Gfoehler & Lugner 2000, IEEE Trans. Rehabil. Eng. 8(2), thesis ref. [38]; the "kinematic effectiveness" of
+hip and knee of Bellman, Cheng, Downey, Hass & Dixon 2016, IEEE Trans. Neural Syst. Rehabil. Eng. 24(12),
+1373-1383, which also defines the stimulation windows as where that effectiveness is positive).  The legs add
+an angle-dependent inertia ``J(theta) = sum m |dp_cm/dtheta|^2 + I_seg (dphi_seg/dtheta)^2`` (with the
+``-1/2 J'(theta) omega^2`` term) and a gravity torque ``-dV/dtheta``.  Each quantity, and the passive and
+force-length terms below, is tabulated over the crank angle at build time (720 points, nearest point in the
+loop).
 
 **Passive joint moments.**  The double-exponential elastic form of Riener & Edrich 1999 (J. Biomech. 32,
 539-544), one term at each end of the joint's range, plus viscous damping; magnitudes scaled down for a child

@@ -74,9 +74,10 @@ def stim_actuators() -> list[str]:
 
 
 #: left-leg windows (start, end) in crank degrees, for the nominal child and trike of ``sim_devices/fes_trike``:
-#: where the muscle's moment, mapped to the crank through the leg's kinematics, is positive (checked against the
-#: rider model in the tests).  Quadriceps while the knee extends, hamstrings while it flexes, gluteals while the
-#: hip extends (the thigh drives the pedal away from the seat).
+#: where the muscle's moment, mapped to the crank through the leg's kinematics, is positive (the "kinematic
+#: effectiveness" rule of Bellman et al. 2016, IEEE TNSRE 24(12); checked against the rider model in the
+#: tests).  Quadriceps while the knee extends, hamstrings while it flexes, gluteals while the hip extends (the
+#: thigh drives the pedal away from the seat).
 DEFAULT_WINDOWS_DEG: dict[str, tuple[float, float]] = {
     "quadriceps": (290.0, 60.0),
     "hamstrings": (110.0, 220.0),
