@@ -26,7 +26,7 @@ from typing import Any, Mapping, Sequence
 from backend.domain.analysis.vo2_averaging import IdealResponse
 from backend.domain.control.rst import RSTController
 from backend.domain.design.rst_design import RSTDesign
-from backend.domain.devices.base import ChannelSpec, Sample, StationInfo, StreamSpec
+from backend.domain.devices.base import ChannelSpec, Sample, StationInfo
 from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolRun, RunContext
 from backend.domain.protocols.refusal import refuse
 from backend.domain.protocols.vo2_design import choose_design_model, design_controller, model_static_gain
@@ -158,9 +158,6 @@ class Vo2ControlRun(Vo2RunBase):
             ChannelSpec("reference_ml_min", "ml/min", 0.0, 8000.0, role="reference"),
             ChannelSpec("ideal_ml_min", "ml/min", 0.0, 8000.0, role="reference"),
         ), description="RST VO2 controller (thesis 5.3.5): target work rate from the 20 s VO2"),)
-
-    def derived_streams(self) -> Sequence[StreamSpec]:
-        return self.base_streams()
 
     def on_start(self, ctx: RunContext) -> None:
         super().on_start(ctx)

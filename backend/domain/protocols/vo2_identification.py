@@ -20,7 +20,7 @@ import numpy as np
 
 from backend.domain.design.arx import identify_arx
 from backend.domain.design.prbs import hold_lengths, prbs
-from backend.domain.devices.base import StationInfo, StreamSpec
+from backend.domain.devices.base import StationInfo
 from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolRun, RunContext
 from backend.domain.protocols.vo2_design import VO2_MODEL_KEY, model_static_gain, model_time_constant_s
 from backend.domain.protocols.vo2_loop import gas_truth, recorded_windows, vo2_common_results
@@ -49,9 +49,6 @@ class Vo2IdentificationRun(Vo2RunBase):
         self.low_w = params.low_fraction * max_work_rate_w
         self.high_w = params.high_fraction * max_work_rate_w
         self.u: list[float] = []
-
-    def derived_streams(self) -> Sequence[StreamSpec]:
-        return self.base_streams()
 
     def on_start(self, ctx: RunContext) -> None:
         super().on_start(ctx)

@@ -39,9 +39,10 @@ _ROW_CHANNELS = (("reference_w", "reference_w"), ("reference_ml_min", "reference
                  ("mean_estimate_w", "mean_estimate_w"))
 
 
-def vo2_record_specs(period_s: float, simulated: bool) -> tuple[StreamSpec, ...]:
+def vo2_record_specs(period_s: float) -> tuple[StreamSpec, ...]:
+    """``vo2_loop`` and its simulator-truth companion (rows only on a simulated station)."""
     rate = 1.0 / period_s
-    specs = [StreamSpec(VO2_RECORD, rate, (
+    return (StreamSpec(VO2_RECORD, rate, (
         ChannelSpec("vo2_avg_ml_min", "ml/min", 0.0, 8000.0, role="estimate"),
         ChannelSpec("n_breaths", "1", 0.0, 100.0, role="status"),
         ChannelSpec("reference_w", "W", 0.0, 500.0, role="reference"),
@@ -52,11 +53,7 @@ def vo2_record_specs(period_s: float, simulated: bool) -> tuple[StreamSpec, ...]
         ChannelSpec("mean_estimate_w", "W", -200.0, 500.0, role="estimate"),
         ChannelSpec("k", "1", -1.0, 1e6, role="status"),
         ChannelSpec("phase_index", "1", 0.0, 1000.0, role="status"),
-    ))]
-    if simulated:
-        specs.append(StreamSpec(SIM_TRUTH_RECORD, rate, (
-            ChannelSpec("mean_true_w", "W", -200.0, 500.0, role="status"),)))
-    return tuple(specs)
+    )), StreamSpec(SIM_TRUTH_RECORD, rate, (ChannelSpec("mean_true_w", "W", -200.0, 500.0, role="status"),)))
 
 
 class Vo2Averaging:

@@ -63,11 +63,10 @@ class Vo2RunBase(ProtocolRun):
         self.controlled = bool(self.controllers())
 
     # -- what the runner owns and records ------------------------------------------------------------------
-    def base_streams(self) -> tuple[StreamSpec, ...]:
-        return (work_rate_record_spec(sample_rate_hz(self.info)), *vo2_record_specs(self.vo2.T, simulated=True))
-
     def derived_streams(self) -> Sequence[StreamSpec]:
-        return self.base_streams()
+        """The estimates, the 20 s windows and the simulator's truth per window (declared on every station: the
+        runner asks before the run sees ``ctx.sim``; rows only on a simulated one)."""
+        return (work_rate_record_spec(sample_rate_hz(self.info)), *vo2_record_specs(self.vo2.T))
 
     def controllers(self) -> tuple[ControllerSlot, ...]:
         return ()
