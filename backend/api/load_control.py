@@ -166,7 +166,8 @@ class RateRule:
 
 
 def rate_rules(prefix: str, expensive: str, session_create: str) -> list[RateRule]:
-    """The expensive routes of the API: control design, gait analysis, sample exports, session creation."""
+    """The expensive routes of the API: control design, gait analysis, sample exports, session creation,
+    re-analysis of a stored session."""
     p = re.escape(prefix)
     exp = parse(expensive)
     return [
@@ -175,6 +176,7 @@ def rate_rules(prefix: str, expensive: str, session_create: str) -> list[RateRul
         RateRule("export", frozenset({"GET"}),
                  re.compile(rf"^{p}/sessions/\d+/(samples\.csv|report\.pdf|export/[^/]+)$"), exp),
         RateRule("session_create", frozenset({"POST"}), re.compile(rf"^{p}/sessions$"), parse(session_create)),
+        RateRule("reanalyze", frozenset({"POST"}), re.compile(rf"^{p}/sessions/\d+/reanalyze$"), exp),
     ]
 
 

@@ -30,7 +30,7 @@ UNSAFE = {"POST", "PUT", "PATCH", "DELETE"}
 MEDIA_BY_SUFFIX = {".csv": "text/csv", ".pdf": "application/pdf", ".zip": "application/zip"}
 #: path fragments of the rate-limited routes (settings: rate_limit_expensive, rate_limit_session_create,
 #: login)
-RATE_LIMITED = ("/auth/login", "/design/", "/gait/", "/samples.csv", "/export/", "/report.pdf")
+RATE_LIMITED = ("/auth/login", "/design/", "/gait/", "/samples.csv", "/export/", "/report.pdf", "/reanalyze")
 DESCRIPTIONS = {
     400: "The body could not be decoded",
     401: "Not authenticated, or the session expired or was revoked",
@@ -136,6 +136,7 @@ def build_openapi(app: FastAPI) -> dict[str, Any]:
     doc = get_openapi(title=app.title, version=app.version, routes=app.routes, description=app.description)
     components = doc.setdefault("components", {})
     components.setdefault("schemas", {}).update({"Error": ERROR_SCHEMA, "ErrorItem": ERROR_ITEM_SCHEMA})
+    components["schemas"].update(results_schemas())
     components["securitySchemes"] = {
         BEARER: {"type": "http", "scheme": "bearer",
                  "description": "access_token from POST /api/v1/auth/login"},
@@ -164,6 +165,24 @@ def build_openapi(app: FastAPI) -> dict[str, Any]:
                 responses["200"]["content"] = {MEDIA_BY_SUFFIX[suffix]: {"schema": {"type": "string"}}}
     app.openapi_schema = doc
     return doc
+
+
+def results_schemas() -> dict[str, Any]:
+    """Each protocol's results model (``ProtocolDefinition.Results``) as a component schema, with the models it
+    uses: what ``GET /sessions/{id}/results`` carries beside ``session_id``, ``protocol``, ``state`` and
+    ``version`` (documentation: the answer itself is ``SessionResultsOut``, whose extra keys are these)."""
+    from backend.domain.protocols.registry import default_registry
+
+    out: dict[str, Any] = {}
+    for definition in default_registry().all():
+        model = definition.Results
+        if model is None:
+            continue
+        schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
+        out.update(schema.pop("$defs", {}))
+        schema["description"] = f"results of protocol {definition.id}: " + schema.get("description", "")
+        out[model.__name__] = schema
+    return out
 
 
 def install(app: FastAPI) -> None:

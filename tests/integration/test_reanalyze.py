@@ -190,7 +190,13 @@ def test_reanalysis_reproduces_the_stored_results_exactly(protocol: str, client:
     assert client.get(f"/api/v1/sessions/{sid}/results/versions/1", headers=h).json() == {**v1.json(),
                                                                                         "current": False}
     current = client.get(f"/api/v1/sessions/{sid}/results", headers=h).json()
-    assert {k: v for k, v in current.items() if k not in ("session_id", "protocol", "state")} == out["results"]
+    assert current["version"] == 2
+    assert {k: v for k, v in current.items() if k not in ("session_id", "protocol", "state", "version")} \
+        == out["results"]
+    # the contract's form of a version: GET .../results?version=N
+    first = client.get(f"/api/v1/sessions/{sid}/results", params={"version": 1}, headers=h).json()
+    meta = ("session_id", "protocol", "state", "version")
+    assert first["version"] == 1 and {k: v for k, v in first.items() if k not in meta} == v1.json()["results"]
     events = client.get(f"/api/v1/sessions/{sid}/events", headers=h).json()
     (audit,) = [e for e in events if e["message"] == "reanalysed"]
     assert audit["t_s"] is None and audit["data"]["version"] == 2 and audit["username"] == "clinician"
@@ -209,6 +215,8 @@ def test_reanalysis_refusals(client: TestClient, login, patient_id: int, small_s
     _wait_ended(client, h, sid)
     assert client.post(f"/api/v1/sessions/{sid}/reanalyze", headers=login("researcher")).status_code == 403
     assert client.get(f"/api/v1/sessions/{sid}/results/versions/3", headers=h).status_code == 404
+    assert client.get(f"/api/v1/sessions/{sid}/results", params={"version": 3}, headers=h).status_code == 404
+    assert client.get(f"/api/v1/sessions/{sid}/results", params={"version": 0}, headers=h).status_code == 422
     with monkeypatch.context() as m:  # a protocol that still gives its results from its run
         m.setattr(DeviceCheck, "compute", ProtocolDefinition.compute)
         r = client.post(f"/api/v1/sessions/{sid}/reanalyze", headers=h)
@@ -276,3 +284,12 @@ def test_device_check_without_its_specification_in_the_record_says_so() -> None:
     stripped = dataclasses.replace(record, events=tuple(e for e in record.events if e.message != SPEC_MESSAGE))
     with pytest.raises(ValueError, match="no 'device specification' event"):
         DeviceCheck().compute(stripped)
+
+
+def test_each_protocols_results_model_is_in_the_openapi_document(client: TestClient) -> None:
+    schemas = client.get("/api/v1/openapi.json").json()["components"]["schemas"]
+    for definition in REGISTRY.all():
+        if definition.Results is not None:
+            assert definition.Results.__name__ in schemas, definition.id
+            assert definition.id in schemas[definition.Results.__name__]["description"]
+    assert "version" in schemas["SessionResultsOut"]["properties"]

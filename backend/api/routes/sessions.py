@@ -29,6 +29,7 @@ from backend.api.routes.gait import raise_for, sandbox_of
 from backend.api.schemas.common import Strict
 from backend.api.schemas.common import DB_ID_MAX, DbId
 from backend.api.schemas.sessions import (
+    SessionResultsOut,
     AbortIn,
     DisplayTokenOut,
     EventOut,
@@ -162,9 +163,14 @@ def session_events(session_id: DbId, principal: Operator, request: Request, db: 
                      username=name, data=e.data) for e, name in rows]
 
 
-@router.get("/{session_id}/results")
+@router.get("/{session_id}/results", response_model=SessionResultsOut)
 def session_results(session_id: DbId, principal: Operator, request: Request, db: SessionDep,
-                    manager: ManagerDep) -> dict[str, Any]:
+                    manager: ManagerDep,
+                    version: int | None = Query(None, ge=1, le=DB_ID_MAX,
+                                                description="a results version (default: the current one)"),
+                    ) -> dict[str, Any]:
+    """The session's results: the current version, or ``version`` (each re-analysis adds one; 404 for a version
+    the session does not have)."""
     s = _get(db, session_id)
     live = manager.status(session_id)
     state = SessionState(live["state"] if live else s.state)
@@ -174,10 +180,18 @@ def session_results(session_id: DbId, principal: Operator, request: Request, db:
     manager.wait(session_id, 10)
     db.expire_all()
     res = db.get(SessionResult, session_id)
-    audit(db, request, principal.id, "results_read", "session", session_id, patient_id=s.patient_id)
+    current = res.version if res else None
+    if version is not None and version != current:
+        v = db.get(SessionResultVersion, (session_id, version))
+        if v is None:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"session {session_id} has no results version {version}")
+        data, current = dict(v.data), version
+    else:
+        data = dict(res.data) if res else {}
+    audit(db, request, principal.id, "results_read", "session", session_id, patient_id=s.patient_id,
+          **({"version": current} if current is not None else {}))
     db.commit()
-    data = dict(res.data) if res else {}
-    return {"session_id": session_id, "protocol": s.protocol, "state": state.value, **data}
+    return {"session_id": session_id, "protocol": s.protocol, "state": state.value, "version": current, **data}
 
 
 @router.get("/{session_id}/channels")

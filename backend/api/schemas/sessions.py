@@ -2,7 +2,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 
 from backend.api.schemas.common import DB_ID_MAX, Strict, UtcDateTime
 
@@ -61,6 +61,20 @@ class DisplayTokenOut(BaseModel):
 class ReanalyzeIn(Strict):
     reason: str | None = Field(None, max_length=255, description="why the session is re-analysed (kept with the "
                                                                  "new results version)")
+
+
+class SessionResultsOut(BaseModel):
+    """A session's results (``GET /sessions/{id}/results``): which session, protocol, state and results version,
+    then the protocol's results keys at the top level (``../shared/API_CONTRACT.md``, "Results"; each protocol's
+    results model is in the OpenAPI components as ``<Protocol>Results``)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    session_id: int
+    protocol: str
+    state: str
+    #: the results version returned (None: a session recorded before results were versioned)
+    version: int | None = None
 
 
 class ReanalysisOut(BaseModel):
