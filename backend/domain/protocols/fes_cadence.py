@@ -7,15 +7,16 @@ sample time 0.2 s, integral action with anti-windup (Fig. 2.10) and ``u`` constr
 ``printed_am_ao``) this gives eqs. 3.4-3.6 and a vector margin of 0.745, **not the published 1.00**; from the
 rise-time specs (10-90 %) A_m, A_o differ slightly and the margin is 0.737 (the README says so; the results
 say so beside the computed value).  The model is the patient's stored ``fes_cadence_model``
-(``fes_identification``), or eq. 3.1, or one given in the parameters.  Arming rule (the same as VO2 control): a design whose vector margin is below
-``min_vector_margin`` (0.5) is refused when the session is created.
+(``fes_identification``), or eq. 3.1, or one given in the parameters.  Arming rule (the same as VO2 control):
+a design whose vector margin is below ``min_vector_margin`` (0.5) is refused when the session is created.
 
 Plans: ``session = "tracking"`` (the empty-trike tests of Figs. 3.10-3.11: rest, one reference - constant,
 square, sine or ramp, the ramp into saturation - then coast); ``session = "clinical"`` (Fig. 3.12: rest,
 passive = motor only, "0 W" = stimulation sustains the motion at the trainer's lightest level, active =
 stimulation against the trainer's ``active_trainer_level``, cool-down = motor only).  Stimulation
 (``control/fes_stimulation.py``) runs in its own 50 Hz slot with the safety rules of that module; intensity is
-the clinician's setting (open loop, as in the thesis).  Not built: the clinician's live "throttle" reference
+the clinician's setting (open loop, as in the thesis).  The patient display (live ``display``) shows the
+cadence against its target in rpm.  Not built: the clinician's live "throttle" reference
 (it needs a live-setpoint command the API does not have).
 
 Results (``compute``): tracking RMSE per reference segment; rise time and overshoot of each square-wave step;
@@ -186,7 +187,8 @@ class FesCadenceRun(ProtocolRun):
     def __init__(self, p: FesCadenceParams, model: dict[str, Any]) -> None:
         self.p, self.model = p, model
         self.design: Any = None
-        self.last_u = 0.0
+        #: when the controlled phases began (the reference's time origin), for the patient display
+        self.t0_s: float | None = None
 
     def components(self) -> Components:
         return Components(
@@ -219,8 +221,10 @@ class FesCadenceRun(ProtocolRun):
                       {"design": {"R": list(d.R), "S": list(d.S), "T": list(d.T), "Am": list(d.Am),
                                   "Ao": list(d.Ao), "vector_margin": d.vector_margin}})
             ctx.engage("cadence", CadenceRST(ctx, d, self.p, ctx.t_s, 0.0))
+            self.t0_s = ctx.t_s
         elif phase.name not in CONTROLLED:
             ctx.disengage("cadence")
+            self.t0_s = None
         if phase.name in STIMULATED:
             ctx.engage("stimulation", StimulationLaw(self.settings(), lambda: crank_reading(ctx.estimate("crank"))))
         else:
@@ -228,6 +232,13 @@ class FesCadenceRun(ProtocolRun):
 
     def step(self, t_s: float, samples: Sequence[Sample], ctx: RunContext) -> Mapping[str, float]:
         ph = ctx.phase
+        if self.t0_s is not None:  # the patient display: cadence against its target, +-2 rpm band
+            r = reference_rpm(self.p, t_s - self.t0_s)
+            y = ctx.estimate("crank").get("cadence_rpm")
+            ctx.set_live("display", {"unit": "rpm", "target": round(r, 1),
+                                     "estimate": None if y is None else round(y, 1), "band": [r - 2.0, r + 2.0],
+                                     "scale_max": max(60.0, self.p.level_rpm + 2 * self.p.amplitude_rpm),
+                                     "message": ""})
         return {"trainer_level": self.p.active_trainer_level if ph is not None and ph.name == "active" else 1.0}
 
 

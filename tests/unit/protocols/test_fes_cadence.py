@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
+import numpy as np
 import pytest
 from pydantic import ValidationError
 
@@ -119,3 +120,22 @@ def test_clinical_results_are_a_pure_function_of_the_record(clinical: SessionRun
     stored = dict(clinical.results_data or {})
     stored.pop("force_governor", None)
     assert json.dumps(again, sort_keys=True) == json.dumps(stored, sort_keys=True)
+
+
+def test_sine_tracking_and_the_patient_display() -> None:
+    runner = run(FesTrikeStation(4), reference="sine", level_rpm=20.0, amplitude_rpm=4.0, period_s=20.0,
+                 track_s=45.0)
+    res = runner.results_data
+    assert res is not None
+    (seg,) = res["segments"]
+    assert seg["reference_rpm"] is None and seg["rmse_rpm"] < 4.0   # whole sine, the start from rest included
+    rec = runner.record_data
+    assert rec is not None
+    c = rec.stream("ctrl_cadence")
+    late = c.t_s > c.t_s[0] + 10.0                                  # after the start from rest
+    y, r = c.column("cadence_rpm")[late], c.column("reference_rpm")[late]
+    rmse = float(np.sqrt(np.mean((y - r) ** 2)))
+    # it follows the sine (a cadence held at the mean would give an RMSE of 4 / sqrt 2 = 2.8 rpm)
+    assert rmse < 2.0 and float(np.corrcoef(y, r)[0, 1]) > 0.8, rmse   # measured: 1.22 rpm, 0.90
+    display = runner._live["display"]   # what the patient display shows: cadence against its target, in rpm
+    assert display["unit"] == "rpm" and 15.0 <= display["target"] <= 25.0 and display["estimate"] > 10.0
