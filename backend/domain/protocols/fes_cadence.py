@@ -189,6 +189,7 @@ class FesCadenceRun(ProtocolRun):
         self.design: Any = None
         #: when the controlled phases began (the reference's time origin), for the patient display
         self.t0_s: float | None = None
+        self.law: CadenceRST | None = None
 
     def components(self) -> Components:
         return Components(
@@ -220,7 +221,8 @@ class FesCadenceRun(ProtocolRun):
             ctx.event("setting", f"RST engaged, vector margin {d.vector_margin:.3f}",
                       {"design": {"R": list(d.R), "S": list(d.S), "T": list(d.T), "Am": list(d.Am),
                                   "Ao": list(d.Ao), "vector_margin": d.vector_margin}})
-            ctx.engage("cadence", CadenceRST(ctx, d, self.p, ctx.t_s, 0.0))
+            self.law = CadenceRST(ctx, d, self.p, ctx.t_s, 0.0)
+            ctx.engage("cadence", self.law)
             self.t0_s = ctx.t_s
         elif phase.name not in CONTROLLED:
             ctx.disengage("cadence")
@@ -229,6 +231,12 @@ class FesCadenceRun(ProtocolRun):
             ctx.engage("stimulation", StimulationLaw(self.settings(), lambda: crank_reading(ctx.estimate("crank"))))
         else:
             ctx.disengage("stimulation")
+
+    def on_resume(self, ctx: RunContext) -> None:
+        """The throttle was 0 V while paused (the runner's safe value): the RST restarts bumplessly from there,
+        its past ``u`` set to what the motor actually got (no jump back to the pre-pause voltage)."""
+        if self.law is not None and self.t0_s is not None:
+            self.law.rst.enable(0.0)
 
     def step(self, t_s: float, samples: Sequence[Sample], ctx: RunContext) -> Mapping[str, float]:
         ph = ctx.phase

@@ -139,3 +139,37 @@ def test_sine_tracking_and_the_patient_display() -> None:
     assert rmse < 2.0 and float(np.corrcoef(y, r)[0, 1]) > 0.8, rmse   # measured: 1.22 rpm, 0.90
     display = runner._live["display"]   # what the patient display shows: cadence against its target, in rpm
     assert display["unit"] == "rpm" and 15.0 <= display["target"] <= 25.0 and display["estimate"] > 10.0
+
+
+def test_after_a_pause_the_controller_restarts_from_the_motor_at_rest() -> None:
+    """Paused at 20 s (throttle 0 V, the trike coasts), resumed 3 s later: the RST starts again from 0 V, not
+    from the voltage it held before the pause, and brings the cadence back without overshooting."""
+    holder: dict[str, SessionRunner] = {}
+    state = {"paused": False, "resumed": False}
+
+    def drive(doc: object) -> None:
+        r = holder.get("r")
+        if r is None:
+            return
+        if not state["paused"] and r.t_s >= 20.0 and r.state.value == "running":
+            state["paused"] = True
+            r.command("pause")
+        elif state["paused"] and not state["resumed"] and r.t_s >= 23.0 and r.state.value == "paused":
+            state["resumed"] = True
+            r.command("resume")
+
+    p = FesCadenceParams(reference="constant", level_rpm=20.0, track_s=50.0)
+    runner = SessionRunner(session_id=1, definition=FesCadence(), params=p, station=FesTrikeStation(5),
+                           clock=SimClock(), subscribers=[drive], live_fps=0, seed=5, batch_s=0.0)
+    holder["r"] = runner
+    runner.run_blocking()
+    assert state["resumed"] and runner.state.value == "completed"
+    rec = runner.record_data
+    assert rec is not None
+    resumed = [e.t_s for e in rec.events_of("command") if e.message == "resume"][0]
+    c = rec.stream("ctrl_cadence")
+    before = c.column("throttle_v")[c.t_s < 20.0][-1]
+    after = c.window(resumed, resumed + 30.0)
+    u, y = after.column("throttle_v"), after.column("cadence_rpm")
+    assert before > 1.5 and u[0] < 0.5 * before        # from the motor at rest, not the old voltage
+    assert y.max() < 20.0 + 2.5 and abs(y[-10:].mean() - 20.0) < 1.0
