@@ -2,6 +2,7 @@
 
 * ``fes_trike_empty``: no rider, the set-up of the thesis's identification and first control tests (3.3.1:
   "the initial control tests were undertaken with no subject in the apparatus").
+* ``fes_trike_pushes``: the empty trike pushed by hand at 20 s and 40 s (the disturbance test of Fig. 3.11).
 * ``fes_child_sci_a``: a child of about 10 years with a complete thoracic SCI, moderate spasticity, the nominal
   child of ``sim_devices/fes_trike/rider.py`` drawn from the seed.
 * ``fes_child_sci_b``: a smaller, weaker child (strength x0.7) with marked spasticity (x3 spasm rates).
@@ -43,10 +44,23 @@ def _station(rider: str | None) -> Any:
     return make
 
 
+def _pushed(seed: int, patient: dict[str, Any]) -> FesTrikeStation:
+    st = FesTrikeStation(seed)
+    for t0 in (20.0, 40.0):
+        st.push(t0, 0.5, 4.0)
+    return st
+
+
 register(Preset(
     id="fes_trike_empty", title="FES trike, no rider (identification set-up)", protocols=PROTOCOLS,
     station=STATION_KIND, make_station=_station(None),
     description="The empty paediatric trike with its magnetic trainer at level 1 and the hub motor.",
+))
+register(Preset(
+    id="fes_trike_pushes", title="FES trike, no rider, pushed by hand at 20 s and 40 s (Fig. 3.11)",
+    protocols=("fes_cadence",), station=STATION_KIND, make_station=_pushed,
+    description="The empty trike; an accelerating torque of 4 N m for 0.5 s is applied at the crank at 20 s and "
+                "40 s of the session (thesis 3.4.3's disturbance test).",
 ))
 register(Preset(
     id="fes_child_sci_a", title="Child with SCI on the FES trike (moderate spasticity)", protocols=PROTOCOLS,

@@ -305,9 +305,22 @@ def _steps(t: np.ndarray, r: np.ndarray, y: np.ndarray) -> list[StepMetrics]:
     return out
 
 
+def _settled(t: np.ndarray, e: np.ndarray, from_index: int, band: float = 1.0, hold_s: float = 1.0) -> float | None:
+    """The first time at or after ``t[from_index]`` from which ``|e|`` stays within ``band`` for ``hold_s``
+    (None: never in the data)."""
+    n_hold = max(1, int(round(hold_s / SAMPLE_TIME_S)))
+    inside = np.abs(e) <= band
+    for i in range(from_index, len(e) - n_hold + 1):
+        if inside[i:i + n_hold].all():
+            return float(t[i])
+    return None
+
+
 def _saturation(t: np.ndarray, u: np.ndarray, sat: np.ndarray, r: np.ndarray, y: np.ndarray) -> dict[str, Any]:
     """Time at the 0 or 5 V limit while the controller asked beyond it, and after each episode the time until
-    the cadence is back within 1 rpm of the reference (no wind-up: short)."""
+    the cadence first comes back within 1 rpm of the reference (a wound-up integrator keeps the motor at its
+    limit and the cadence away long after the reference is back in reach: long).  First return, not settling:
+    a ramp reference is tracked with a steady lag, so the error may stay above 1 rpm while the ramp runs."""
     on = sat > 0.5
     episodes = []
     i, n = 0, len(on)
@@ -318,10 +331,8 @@ def _saturation(t: np.ndarray, u: np.ndarray, sat: np.ndarray, r: np.ndarray, y:
         j = i
         while j < n and on[j]:
             j += 1
-        rec = None
-        back = np.flatnonzero(np.abs(r[j:] - y[j:]) <= 1.0)
-        if back.size and j < n:
-            rec = float(t[j + back[0]] - t[j - 1])
+        back = _settled(t, y - r, j, hold_s=SAMPLE_TIME_S) if j < n else None
+        rec = None if back is None else back - float(t[j - 1])
         episodes.append({"t0_s": round(float(t[i]), 3), "t1_s": round(float(t[j - 1]), 3),
                          "at_v": round(float(u[i]), 3), "recovery_s": _r(rec, 2)})
         i = j
@@ -410,7 +421,8 @@ class FesCadence(ProtocolDefinition[FesCadenceParams]):
                 steps = _steps(tt, rr, yy)
         out = out.model_copy(update={"segments": segments, "steps": steps,
                                      "saturation": _saturation(t, u, sat, r, y)})
-        # disturbances the simulator applied (its truth block): peak deviation and recovery within 1 rpm
+        # disturbances the simulator applied (its truth block): peak deviation, and the time from the push's end
+        # until the cadence stays within 1 rpm of the reference for 1 s
         pushes = (record.sim_truth or {}).get("pushes") or []
         dist = []
         for push in pushes:
@@ -418,11 +430,11 @@ class FesCadence(ProtocolDefinition[FesCadenceParams]):
             m = (t >= t0) & (t < t0 + 15.0)
             if m.sum() < 3:
                 continue
-            e = y[m] - r[m]
+            tm, e = t[m], y[m] - r[m]
             end = t0 + float(push["duration_s"])
-            after = np.flatnonzero((t[m] >= end) & (np.abs(e) <= 1.0))
+            back = _settled(tm, e, int(np.searchsorted(tm, end)))
             dist.append({"t_s": t0, "torque_nm": push["torque_nm"], "peak_deviation_rpm": _r(float(e.max()), 3),
-                         "recovery_s": _r(float(t[m][after[0]] - end) if after.size else None, 2)})
+                         "recovery_s": _r(None if back is None else back - end, 2)})
         # fatigue indicator: the motor voltage's trend over the active phase (V/min)
         trend = None
         act = record.phase("active")

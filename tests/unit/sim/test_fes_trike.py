@@ -202,3 +202,5 @@ def test_presets_are_registered() -> None:
     st = a.make_station(1, dict(a.patient))
     assert isinstance(st, FesTrikeStation) and st.rider is not None and st.sim is not None
     assert presets.get("fes_trike_empty").make_station(1, {}).rider is None  # type: ignore[attr-defined]
+    pushed = presets.get("fes_trike_pushes").make_station(1, {})
+    assert [p["t_s"] for p in pushed.truth()["pushes"]] == [20.0, 40.0]  # type: ignore[attr-defined]
