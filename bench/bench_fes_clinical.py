@@ -50,7 +50,7 @@ def main() -> None:
     print(f"  time in saturation: {sat.get('time_s')} s ({len(sat.get('episodes', []))} episodes)")
     dose = res.get("stimulation_dose") or {}
     print("  stimulation charge (mC): " + ", ".join(f"{k} {v['charge_uc'] / 1000:.1f}" for k, v in dose.items()))
-    truth = (res.get("sim_truth") or {}).get("rider") or {}
+    truth = (res.get("simulator_truth") or {}).get("rider") or {}
     print(f"  (simulator truth) fitness at the end: {truth.get('fitness')}, spasms: {truth.get('spasms')}")
 
 

@@ -51,7 +51,7 @@ def identification_summary(res: dict[str, Any]) -> None:
         print("  identification failed:", res.get("identification_error"))
         return
     sel = res["selected"]
-    st = res.get("sim_truth") or {}
+    st = res.get("simulator_truth") or {}
     print(f"  order table (fit %): {res['order_table']}")
     print(
         f"  selected {sel['name']}: A = {sel['A']}, B = {sel['B']}, fit {sel['fit_pct']} %, static gain "

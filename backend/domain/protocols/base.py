@@ -21,7 +21,7 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Callable, ClassVar, Generic, Mapping, Protocol, Sequence, TypeVar
 
-from pydantic import BaseModel, ConfigDict, ValidationInfo, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
 from backend.domain.devices.base import PatientLimit, Sample, StationInfo, StreamSpec
 from backend.domain.devices.sim_hooks import SimHooks
@@ -31,6 +31,9 @@ if TYPE_CHECKING:
     from backend.domain.runner.record import RunRecord
 
 T = TypeVar("T")
+
+#: the results key of the simulator's truth block (API_CONTRACT.md: "every protocol on a simulated station")
+SIM_TRUTH_KEY = "simulator_truth"
 
 #: ``json_schema_extra`` of a safety-relevant parameter (a force limit, a margin, an override, a work-rate
 #: cap, a suspender's ceiling): only a clinician or an admin may set it to anything but its default.  The
@@ -122,12 +125,15 @@ class ProtocolResults(BaseModel):
 
     Stored as its JSON (``model_dump(mode="json")``); NaN and infinities are not JSON, so a value that cannot be
     computed is ``None``.  ``sim_truth`` is the clearly labelled block computed from what a simulated station
-    exposed (``None`` on a real station); ``partial`` marks a session that did not complete."""
+    exposed (``None`` on a real station), in the JSON under the name the API contract gives it,
+    ``simulator_truth`` (``../shared/API_CONTRACT.md``, "Results"); ``partial`` marks a session that did not
+    complete."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", serialize_by_alias=True, validate_by_name=True,
+                              validate_by_alias=True)
 
     partial: bool = False
-    sim_truth: dict[str, Any] | None = None
+    sim_truth: dict[str, Any] | None = Field(None, alias=SIM_TRUTH_KEY)
 
 
 @dataclass(frozen=True, slots=True)

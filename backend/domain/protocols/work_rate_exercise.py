@@ -219,7 +219,7 @@ def compute_exercise(record: RunRecord, params: ExerciseParams) -> dict[str, Any
     )
     out["thesis_estimate_bias_range_w"] = bias_range(rc, strategy.bias_level_w(m))
     if record.sim_truth is not None:  # a simulated station; on a real one there is no truth to compare with
-        out["sim_truth"] = out["simulator_truth"] = {
+        out["sim_truth"] = {
             "note": truth_note(),
             "active_mean_true_w": rounded(active_truth.mean),
             "tracking_true_vs_target": truth_tracking.to_dict(),

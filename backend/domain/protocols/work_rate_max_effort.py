@@ -157,7 +157,7 @@ def compute_max_effort(record: RunRecord, params: MaxEffortParams) -> dict[str, 
         f"{params.bout_settle_s:g} s; the maximum is the best bout"
     )
     if record.sim_truth is not None:  # a simulated station; on a real one there is no truth to compare with
-        out["sim_truth"] = out["simulator_truth"] = {
+        out["sim_truth"] = {
             "note": truth_note(),
             "true_max_work_rate_w": rounded(true_value(record.sim_truth, "max_work_rate_w")),
             "bouts_true_mean_w": [rounded(b["truth"].mean, 2) for _, b in runs],

@@ -7,7 +7,7 @@ event, the phases that ran (with their planned ``kind``/``role``), the params an
 time into it, so the running statistics (:mod:`.util`) add the same floats in the same order as they would
 have live.  Keys and values are those of the results before they were computed from the record
 (``docs/protocols_work_rate_vo2.md``, ``API_CONTRACT.md``); the comparison with the simulator's truth is the
-``sim_truth`` block (also under the contract's name ``simulator_truth``), absent on a real station.
+``sim_truth`` block (in the JSON under the contract's name ``simulator_truth``), absent on a real station.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from typing import Any, Iterator
 from pydantic import BaseModel, ConfigDict
 
 from backend.domain.analysis.work_rate import ORTHOSIS_STREAM, display_bias_range_w
-from backend.domain.protocols.base import ProtocolResults
+from backend.domain.protocols.base import SIM_TRUTH_KEY, ProtocolResults
 from backend.domain.protocols.passive_model_history import PATIENT_MODEL_KEY, patient_record_update
 from backend.domain.protocols.util import omitted_if_none, rounded
 from backend.domain.protocols.work_rate_calibration import RecordedCalibration, calibration_results
@@ -100,9 +100,7 @@ class WorkRateResults(ProtocolResults):
     stored_models_compared: list[str] | None = omitted_if_none()
     patient_updates: dict[str, Any] | None = omitted_if_none()
     #: the comparison with the simulator's truth (simulated station only; absent on a real one)
-    sim_truth: dict[str, Any] | None = omitted_if_none()
-    #: the same block under the name API_CONTRACT.md gives it
-    simulator_truth: dict[str, Any] | None = omitted_if_none()
+    sim_truth: dict[str, Any] | None = omitted_if_none(alias=SIM_TRUTH_KEY)
 
 
 def common_fields(

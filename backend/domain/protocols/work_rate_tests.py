@@ -34,9 +34,8 @@ Results per API_CONTRACT.md (``max_work_rate_w``, ``passive_model {type, order, 
 cross-validation against the passive models of earlier sessions stored on the patient
 (:mod:`.passive_model_history`), a recalibration recommendation, the expected bias of the thesis's estimate
 (eqs. 4.33-4.41) and, for a simulated station, the estimates against the simulator's ground truth (the
-``sim_truth`` block, also named ``simulator_truth`` as in API_CONTRACT.md; never a measurement, and absent on
-a real station). ``patient_updates`` stores this session's passive model (and, for ``max_effort``, the maximal
-work rate).
+``simulator_truth`` block, named as in API_CONTRACT.md; never a measurement, and absent on a real station).
+``patient_updates`` stores this session's passive model (and, for ``max_effort``, the maximal work rate).
 
 Where it lives (issue 12: a protocol is a small plan): parameters and the SET/IET target
 strategies in :mod:`.work_rate_params`, the shared run in :mod:`.work_rate_run`, SET and IET (one run class,

@@ -154,7 +154,7 @@ def test_on_a_real_station_no_therapist_is_driven_and_there_is_no_truth_block() 
     rec = r.record_data
     assert rec is not None and rec.sim_truth is None
     res = r.results_data
-    assert res is not None and res["sim_truth"] is None and res["by_guide"]
+    assert res is not None and res["simulator_truth"] is None and res["by_guide"]
     # no intended pull is known of a real therapist: B's force_ref has no reference
     ph = rec.phase("B")
     assert ph is not None and ph.t_end_s is not None

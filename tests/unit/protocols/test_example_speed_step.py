@@ -34,7 +34,7 @@ def test_identifies_the_rig_and_holds_the_step(seed: int) -> None:
     res = runner.results_data
     assert runner.state.value == "completed" and res is not None and not res["partial"]
     assert res["force_governor"]["current_a"]["engagements"] == 0  # linear: comparable with the ideal loop
-    truth = res["sim_truth"]
+    truth = res["simulator_truth"]
     model = res["model"]
     # the bump identifies the rig: a linear model cannot tell Coulomb friction from gain, so the gain it finds is
     # the effective one at the bump's current, (k_t i - tau_c) / (b i); the time constant J / b

@@ -128,15 +128,15 @@ def test_sim_truth_only_on_a_simulated_station() -> None:
     real = ScriptedHeartRate(make_vo2_station("vo2_sa", 1, PATIENT, use_lokomat=False), lambda t: 90.0, real=True)
     r, _ = run("vo2_control", real, SHORT, PATIENT, 1)
     assert r.state.value == "completed" and r.sim is None
-    assert r.results_data["sim_truth"] is None and r.record_data is not None
+    assert r.results_data["simulator_truth"] is None and r.record_data is not None
     assert len(r.record_data.stream("sim_truth_vo2_loop")) == 0
     sim = ScriptedHeartRate(make_vo2_station("vo2_sa", 1, PATIENT, use_lokomat=False), lambda t: 90.0)
     r2, _ = run("vo2_control", sim, SHORT, PATIENT, 1)
-    truth = r2.results_data["sim_truth"]
+    truth = r2.results_data["simulator_truth"]
     assert truth["subject_id"] == "vo2_sa" and truth["nominal_plant"]["stable"]
     # the truth is a separate block: every measured result is the same with or without it
-    same = {k: v for k, v in r.results_data.items() if k != "sim_truth"}
-    assert same == {k: v for k, v in r2.results_data.items() if k != "sim_truth"}
+    same = {k: v for k, v in r.results_data.items() if k != "simulator_truth"}
+    assert same == {k: v for k, v in r2.results_data.items() if k != "simulator_truth"}
 
 
 def test_a_session_ended_before_arming_reports_its_controller() -> None:

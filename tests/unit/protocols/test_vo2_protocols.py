@@ -98,7 +98,7 @@ def test_identification_on_a_known_subject() -> None:
     sel = res["selected"]
     assert sel["name"] == "arx111" and sel["stable"]
     # close to the simulated truth: the reference -> VO2 gain is the kinetics gain times the inner loop's
-    truth = res["sim_truth"]
+    truth = res["simulator_truth"]
     assert truth["vo2_gain_ml_min_per_w"] == pytest.approx(5.80, rel=0.1)
     assert 0.8 < truth["inner_loop_gain_true_w_per_reference_w"] < 1.2
     expected = truth["expected_model_static_gain_ml_min_per_w"]
@@ -373,7 +373,7 @@ def test_identification_and_control_on_the_lokomat_composite() -> None:
     ident = r.results_data
     assert_recomputes("vo2_identification", r)  # the passive model and its cross-validation from the record too
     assert ident["cross_validation"]["rows"] and ident["patient_updates"]["models"]["passive_force_model"]
-    truth = ident["sim_truth"]
+    truth = ident["simulator_truth"]
     assert ident["passive_model"]["fit_pct"] > 70.0
     assert (
         0.9 < truth["inner_loop_gain_true_w_per_reference_w"] < 1.3
@@ -408,8 +408,8 @@ def test_identified_s_a_model_near_the_truth_over_seeds() -> None:
         m = next(x for x in res["models"] if x["name"] == "arx111")
         gains.append(m["B"][0] / (1.0 + m["A"][1]))
         poles.append(-m["A"][1])
-        exp_g.append(res["sim_truth"]["expected_model_static_gain_ml_min_per_w"])
-        exp_p.append(math.exp(-20.0 / res["sim_truth"]["tau2_s"]))
+        exp_g.append(res["simulator_truth"]["expected_model_static_gain_ml_min_per_w"])
+        exp_p.append(math.exp(-20.0 / res["simulator_truth"]["tau2_s"]))
     g, eg = float(np.median(gains)), float(np.median(exp_g))
     assert 0.70 * eg < g < 0.95 * eg
     assert np.median(exp_p) - 0.08 < np.median(poles) < np.median(exp_p)

@@ -71,7 +71,7 @@ def test_compute_of_the_record_is_exactly_the_stored_results(protocol: str) -> N
     # bit-identical on a second call too (no state, no time, no randomness)
     assert d.compute(_record(r)).model_dump(mode="json") == again.model_dump(mode="json")  # type: ignore[union-attr]
     # the simulator's truth is the labelled block, under the contract's name too; never a measured channel
-    assert stored["sim_truth"] == stored["simulator_truth"] and "note" in stored["sim_truth"]
+    assert "sim_truth" not in stored and "note" in stored["simulator_truth"]  # the contract's key, once
     assert stored["partial"] is False
 
 
@@ -110,7 +110,7 @@ def test_truth_stream_only_on_a_simulated_station_and_no_truth_block_on_a_real_o
     assert len(rec_sim.stream(SIM_TRUTH_STREAM)) == len(rec_sim.stream(WORK_RATE_RECORD)) > 0
     assert rec_real.sim_truth is None and len(rec_real.stream(SIM_TRUTH_STREAM)) == 0
     res_sim, res_real = r_sim.results_data, r_real.results_data
-    assert "sim_truth" in res_sim and "sim_truth" not in res_real and "simulator_truth" not in res_real
+    assert "simulator_truth" in res_sim and "simulator_truth" not in res_real and "sim_truth" not in res_real
     # the same subject and seed: the measured results do not depend on whether the truth was looked at
     assert res_real["tracking"] == res_sim["tracking"]
     assert res_real["passive_model"] == res_sim["passive_model"]

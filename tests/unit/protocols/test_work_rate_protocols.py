@@ -82,7 +82,7 @@ def test_estimate_follows_a_known_subject_at_zero_and_known_power(seed: int) -> 
     r, _ = run("set", st, SHORT_SET, {"max_work_rate_w": 30.0}, seed)
     assert r.state.value == "completed"
     res = r.results_data
-    truth = res["sim_truth"]
+    truth = res["simulator_truth"]
     true_w = truth["active_mean_true_w"]
     assert true_w == pytest.approx(0.4 * 35.0, rel=0.03)  # the scripted effort in the thesis's measure (4.32)
     corr = truth["estimate_minus_truth"]["corrected"]
@@ -118,7 +118,7 @@ def test_short_set_with_the_volitional_subject() -> None:
     assert tr["estimate"] == "corrected"
     assert abs(tr["mean_w"] - 11.6) < 0.1 * 11.6 and tr["rmse_w"] < 4.0 and tr["within_10pct_fraction"] > 0.15
     # ... while truly producing more (the estimate reads low, see the scripted test)
-    assert res["sim_truth"]["active_mean_true_w"] > tr["mean_w"]
+    assert res["simulator_truth"]["active_mean_true_w"] > tr["mean_w"]
     # recorded estimates and commands: the estimate is shown in the active phase only
     est = cap.stream("work_rate_estimate")
     cmds = cap.stream("commands")
@@ -168,8 +168,8 @@ def test_thesis_estimate_as_feedback_makes_the_subject_work_harder() -> None:
     assert out["thesis"]["feedback_estimate"] == "thesis"
     for fb in out:
         assert abs(out[fb]["tracking"]["mean_w"] - 11.6) < 1.5  # each holds its displayed estimate on target
-    t_thesis = out["thesis"]["sim_truth"]["active_mean_true_w"]
-    t_corr = out["corrected"]["sim_truth"]["active_mean_true_w"]
+    t_thesis = out["thesis"]["simulator_truth"]["active_mean_true_w"]
+    t_corr = out["corrected"]["simulator_truth"]["active_mean_true_w"]
     assert t_thesis > t_corr + 3.0
     assert t_corr < 1.45 * 11.6 < t_thesis
 
@@ -204,7 +204,7 @@ def test_max_effort_measures_and_stores_the_maximum() -> None:
     r, cap = run("max_effort", make_lokomat_station("lokomat_s2", 1), params, {}, 1, live_fps=1e6)
     assert r.state.value == "completed"
     res = r.results_data
-    true_max = res["sim_truth"]["true_max_work_rate_w"]
+    true_max = res["simulator_truth"]["true_max_work_rate_w"]
     assert true_max == 40.0
     # the corrected estimate at 5 Hz reads 80-85 % of the truth; the thesis's reads lower still
     assert 0.7 * true_max < res["max_work_rate_w"] <= true_max
