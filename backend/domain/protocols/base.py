@@ -176,8 +176,6 @@ class RunContext(Protocol):
     phase_elapsed_s: float
     patient: Mapping[str, Any]
     seed: int
-    #: TODO(issue 12): removed once every protocol reaches the simulator through ``sim`` (no getattr on it)
-    station: Any
     #: the simulated station's hooks (a virtual therapist, the simulated person's truth), typed; ``None`` on a
     #: real station, so a protocol says plainly what it does without them
     sim: SimHooks | None
