@@ -74,6 +74,8 @@ TERMS = (ChannelSpec("reference_rpm", "rpm", -200.0, 200.0, role="reference"),
          ChannelSpec("v_v", "V", -1e6, 1e6, role="status"),
          ChannelSpec("saturated", "", 0.0, 1.0, role="flag"))
 CONTROLLED = ("track", "passive", "zero_watt", "active", "cooldown")
+#: the cadence loop lets the motor go (0 V) when the newest valid encoder reading is older than this
+STALE_CADENCE_S = 0.3
 STIMULATED = ("zero_watt", "active")
 
 
@@ -171,10 +173,21 @@ class CadenceRST:
         self.rst = RSTController.from_design(design, output_low=0.0, output_high=U_MAX_V,
                                              anti_windup=p.anti_windup)
         self.rst.enable(u0)
+        self.stale = False
 
     def step(self, t_s: float) -> ControlOutput:
         r = reference_rpm(self.p, t_s - self.t0)
-        y = self.ctx.estimate("crank").get("cadence_rpm", 0.0)
+        est = self.ctx.estimate("crank")
+        y = est.get("cadence_rpm", 0.0)
+        if t_s - est.get("angle_t_s", t_s) > STALE_CADENCE_S:
+            # no valid encoder reading: a frozen cadence would wind the loop up to 5 V, so the motor is let go
+            # (0 V) and the controller restarts bumplessly from 0 V once the encoder is back
+            self.stale = True
+            return ControlOutput({"throttle_v": 0.0}, {"reference_rpm": r, "cadence_rpm": math.nan,
+                                                       "throttle_v": 0.0, "v_v": 0.0, "saturated": 0.0})
+        if self.stale:
+            self.stale = False
+            self.rst.enable(0.0)
         u = self.rst.step(r * MRAD_S_PER_RPM, y * MRAD_S_PER_RPM)
         terms = self.rst.terms()
         return ControlOutput({"throttle_v": u}, {"reference_rpm": r, "cadence_rpm": y, "throttle_v": u,

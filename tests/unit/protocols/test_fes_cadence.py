@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from backend.domain.protocols.fes_cadence import FesCadence, FesCadenceParams, design_for
+from backend.domain.protocols.fes_cadence import STALE_CADENCE_S, FesCadence, FesCadenceParams, design_for
 from backend.domain.protocols.fes_identification import MODEL_KEY
 from backend.domain.runner.clocks import SimClock
 from backend.domain.runner.runner import SessionRunner
@@ -173,3 +173,28 @@ def test_after_a_pause_the_controller_restarts_from_the_motor_at_rest() -> None:
     u, y = after.column("throttle_v"), after.column("cadence_rpm")
     assert before > 1.5 and u[0] < 0.5 * before        # from the motor at rest, not the old voltage
     assert y.max() < 20.0 + 2.5 and abs(y[-10:].mean() - 20.0) < 1.0
+
+
+def test_a_stale_encoder_lets_the_motor_go_instead_of_winding_up() -> None:
+    """The encoder's angle turns invalid at 20 s (the stream goes on): the cadence estimate freezes, and a loop
+    fed a frozen cadence would integrate to 5 V; the law writes 0 V instead, within 0.3 s plus a period."""
+    station = FesTrikeStation(6)
+    holder: dict[str, SessionRunner] = {}
+
+    def fault(doc: object) -> None:
+        r = holder.get("r")
+        if r is not None and r.t_s >= 20.0 and station.crank_fault is None:
+            station.crank_fault = "nan_angle"
+
+    p = FesCadenceParams(reference="constant", level_rpm=20.0, track_s=30.0)
+    runner = SessionRunner(session_id=1, definition=FesCadence(), params=p, station=station, clock=SimClock(),
+                           subscribers=[fault], live_fps=0, seed=6, batch_s=0.0)
+    holder["r"] = runner
+    runner.run_blocking()
+    rec = runner.record_data
+    assert rec is not None
+    c = rec.stream("ctrl_cadence")
+    t_fault = float(rec.stream("crank").t_s[np.isnan(rec.stream("crank").column("crank_angle_deg"))][0])
+    u = c.column("throttle_v")
+    assert u[c.t_s < t_fault].max() > 1.5
+    assert np.all(u[c.t_s > t_fault + STALE_CADENCE_S + 0.2] == 0.0)
