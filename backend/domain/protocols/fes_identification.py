@@ -171,6 +171,8 @@ class CadenceModel(BaseModel):
 
 class FesIdentificationResults(ProtocolResults):
     n_samples: int = 0
+    #: interruptions of the PRBS (pauses); only the longest unbroken run is identified
+    gaps: int = 0
     prbs: dict[str, Any] | None = None
     order_table: list[OrderRow] = Field(default_factory=list)
     selected: CadenceModel | None = None
@@ -229,14 +231,20 @@ class FesIdentification(ProtocolDefinition[FesIdentificationParams]):
             return out.model_copy(update={"identification_error": "the PRBS phase did not run"})
         w = record.stream("ctrl_throttle").window(phase.t_start_s, phase.t_end_s or record.end_t_s)
         keep = w.column("prbs") == 1.0
-        u, y = w.column("throttle_v")[keep], w.column("cadence_mrad_s")[keep]
+        t, u, y = w.t_s[keep], w.column("throttle_v")[keep], w.column("cadence_mrad_s")[keep]
         ok = np.isfinite(u) & np.isfinite(y)
-        u, y = u[ok], y[ok]
+        t, u, y = t[ok], u[ok], y[ok]
+        # a pause (the overspeed suspender, a person) leaves a gap: ARX regressors must not span it, so the
+        # longest unbroken run of samples is identified
+        breaks = np.flatnonzero(np.diff(t) > 1.5 * SAMPLE_TIME_S) + 1
+        runs = np.split(np.arange(t.size), breaks) if t.size else []
+        longest = max(runs, key=len) if runs else np.arange(0)
+        u, y = u[longest], y[longest]
         holds = hold_lengths(u)
         prbs_info = {"low_v": p.prbs_low_v, "high_v": p.prbs_high_v, "samples": int(u.size),
                      "min_hold_s": _r(float(holds[1:-1].min()) * SAMPLE_TIME_S if holds.size > 2 else None, 2),
                      "max_hold_s": _r(float(holds[1:-1].max()) * SAMPLE_TIME_S if holds.size > 2 else None, 2)}
-        out = out.model_copy(update={"n_samples": int(u.size), "prbs": prbs_info})
+        out = out.model_copy(update={"n_samples": int(u.size), "prbs": prbs_info, "gaps": int(breaks.size)})
         try:
             ident = identify_arx(u, y, list(TABLE_3_1), split=p.split,
                                  penalty_pct_per_parameter=p.penalty_pct_per_parameter)

@@ -39,7 +39,7 @@ def test_a_simulated_session_reproduces_eq_3_1(session: SessionRunner) -> None:
     res = session.results_data
     assert session.state.value == "completed" and res is not None and not res["partial"]
     assert res["identification_error"] is None
-    assert res["n_samples"] == 600
+    assert res["n_samples"] == 600 and res["gaps"] == 0
     c = res["compared_with_eq_3_1"]
     assert c["a1"] == pytest.approx(-0.7456, abs=0.03), c
     assert c["b"] == pytest.approx(213.4, rel=0.08), c
@@ -103,6 +103,9 @@ def test_overspeed_pauses_the_session() -> None:
     runner.run_blocking()
     sus = [d for d in docs if getattr(d, "kind", None) == "suspender"]
     assert sus and sus[0].data["tripped"] is True
+    # the pauses cut the PRBS: only its longest unbroken run is identified, and the gaps are reported
+    res = runner.results_data
+    assert res is not None and res["gaps"] >= 1 and 0 < res["n_samples"] < 100
 
 
 def test_registered_with_safety_fields_and_a_preset() -> None:
