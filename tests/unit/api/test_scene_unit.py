@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 import urllib.request
 
 import pytest
@@ -214,14 +213,12 @@ def test_viser_serves_its_page_on_loopback_only(live_scene: sc.LiveScene) -> Non
         assert r.status == 200 and "<html" in body.lower()
 
 
-def test_on_frame_is_constant_time_and_follows_one_session(live_scene: sc.LiveScene) -> None:
-    frame = bench_frame()
-    n = 20000
-    t0 = time.perf_counter()
-    for _ in range(n):
-        live_scene.on_frame(1, frame)
-    per_call_us = (time.perf_counter() - t0) / n * 1e6
-    assert per_call_us < 20, per_call_us  # a dictionary update, nothing more, on the event loop
+def test_on_frame_only_hands_the_frame_over_and_follows_one_session(live_scene: sc.LiveScene) -> None:
+    frames = [bench_frame(x_mm=float(i)) for i in range(5)]
+    for f in frames:
+        live_scene.on_frame(1, f)
+    # on the event loop it only keeps the newest frame for the scene thread (_apply draws it); speed: bench/
+    assert live_scene._latest == (1, frames[-1])
     live_scene.on_frame(2, bench_frame(x_mm=900.0))  # another session while session 1 streams: ignored
     assert live_scene.session_id == 1
     live_scene._apply(1, bench_frame("aborted"))  # what the scene thread does with the last frame

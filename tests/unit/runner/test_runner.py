@@ -380,7 +380,9 @@ def test_offload_under_realclock_holds_the_phase_without_stalling_the_loop() -> 
     # the loop's thread makes one tick ~400 ms late; the bound leaves room for this VM's own pauses, up to tens of ms)
     during = r.lateness_s[int((hold_started + 0.3) * 200): int(after_started * 200)]
     assert len(during) >= int(fit_s * 200) - 2
-    assert max(during) < 0.1, f"a tick was {max(during) * 1e3:.1f} ms late while the fit ran"
+    # half the fit's time: a fit in the loop thread would make one tick the whole fit late; a loaded machine's own
+    # pauses (up to ~0.1 s at load average 15) stay below it
+    assert max(during) < 0.5 * fit_s, f"a tick was {max(during) * 1e3:.1f} ms late while the fit ran"
     # the results carry the loop's own account of its deadlines
     timing = r.results_data["loop_timing"]
     assert timing["ticks"] == len(r.lateness_s) and timing["period_ms"] == 5.0

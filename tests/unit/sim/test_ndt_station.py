@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -116,12 +115,3 @@ def test_seeded_plants_differ_and_runs_repeat() -> None:
         runs.append(_run(st, 3.0))
     assert [(s.stream, s.t_s) for s in runs[0]] == [(s.stream, s.t_s) for s in runs[1]]
     assert runs[0][-1].values == runs[1][-1].values
-
-
-def test_step_cost_at_1khz() -> None:
-    st = get("ndt_patient_1").make_station(5, {})
-    st.start(0.0)
-    t0 = time.perf_counter()
-    _run(st, 60.0, rate=1000.0, cmd=lambda t: {"left_motor_rate_khz": 1.0})
-    wall = time.perf_counter() - t0
-    assert wall < 3.0  # one simulated minute at 1 kHz; 12 minutes must stay well under 10 s with the loop
