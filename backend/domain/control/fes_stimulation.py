@@ -28,6 +28,9 @@ Rules, each with a test in ``tests/unit/control/test_fes_stimulation.py``:
    actuators safe).  With a 50 Hz control loop both act within 100 ms.
 5. **Pause, fault, e-stop.** The stimulator actuators' safe value is 0: the runner writes safe values while
    paused or faulted and calls ``station.safe()`` at once on pause and e-stop.
+6. **Stalled crank.** Below ``min_cadence_rpm`` (default 5 rpm) nothing is stimulated: a stopped crank would
+   otherwise hold the muscle whose window it stopped in under stimulation, isometrically, for as long as it
+   stays there.
 """
 
 from __future__ import annotations
@@ -122,6 +125,8 @@ class StimulationSettings:
     ramp_deg: float = 15.0
     advance_s: float = 0.1
     stale_after_s: float = 0.05
+    #: below this cadence the crank is taken as stalled and nothing is stimulated (rule 6)
+    min_cadence_rpm: float = 5.0
 
 
 @dataclass(frozen=True)
@@ -175,6 +180,9 @@ class StimulationLaw:
         if stale or c is None:
             cmds = zero_commands()
             angle = math.nan
+        elif not c.cadence_rpm >= self.s.min_cadence_rpm:  # stalled (or turning backwards): rule 6
+            cmds = zero_commands()
+            angle = c.angle_deg
         else:
             cmds = stimulation_commands(c.angle_deg, c.cadence_rpm, self.s, self.intensity())
             angle = c.angle_deg

@@ -19,6 +19,7 @@ from backend.domain.control.fes_stimulation import (
     DEFAULT_WINDOWS_DEG,
     DEVICE_MAX_CURRENT_MA,
     CrankEstimator,
+    CrankReading,
     StimulationLaw,
     StimulationSettings,
     channels,
@@ -94,6 +95,19 @@ def test_the_window_advances_with_cadence() -> None:
     assert stimulation_commands(before, 0.0, SETTINGS)[ch] == 0.0
     # 40 rpm = 240 deg/s; advance 0.1 s = 24 deg: 10 deg before the window is 14 deg inside it
     assert stimulation_commands(before, 40.0, SETTINGS)[ch] > 0.0
+
+
+def _constant(reading: CrankReading) -> Callable[[], CrankReading]:
+    return lambda: reading
+
+
+def test_nothing_is_stimulated_while_the_crank_is_stalled() -> None:
+    """Rule 6: mid-window, fresh angle, but a stalled crank: no stimulation; turning: stimulation."""
+    angle = DEFAULT_WINDOWS_DEG["hamstrings"][0] + 50.0
+    for rpm, expected in ((0.0, 0.0), (3.0, 0.0), (-10.0, 0.0), (20.0, 40.0)):
+        law = StimulationLaw(SETTINGS, _constant(CrankReading(angle, rpm, 1.0)))
+        out = law.step(1.01)
+        assert out.commands[current_actuator("hamstrings", "left")] == expected, rpm
 
 
 # -- sessions on the simulated trike ------------------------------------------------------------------------------
