@@ -5,12 +5,9 @@ Why: a burst of requests used to queue without bound for worker threads and pool
 request (the e-stop's included) waited behind it and many ended as 500s after SQLAlchemy's 30 s pool timeout.
 Now at most ``max_concurrent`` HTTP requests run at once, at most ``max_queued`` wait for a slot, none waits
 longer than ``queue_timeout_s``, and the others are answered at once with 503 and ``Retry-After``: a client
-always gets a real answer quickly.  A request that would have to wait longer than ``queue_timeout_s`` (its
-place in the queue times the recent service time per slot, once :data:`MIN_SAMPLES` requests have finished) is
-answered 503 at once instead of after waiting ``queue_timeout_s`` for nothing (issue 11: no answer later than
-2 s, and a refusal waited its 1 s plus the busy machine's delays).  The e-stop and the health checks bypass the
-queue (they take no worker thread of the admitted ones: the e-stop runs on the event loop, the health check
-uses the thread reserve above ``max_concurrent``). WebSockets are not HTTP requests and are not counted here.
+always gets a real answer quickly.  The e-stop and the health checks bypass the queue (they take no worker
+thread of the admitted ones: the e-stop runs on the event loop, the health check uses the thread reserve above
+``max_concurrent``). WebSockets are not HTTP requests and are not counted here.
 
 Expensive routes (control design, gait analysis, sample exports, session creation) are rate limited per client
 address (``client_of``, which knows the trusted proxies) with the ``limits`` library's moving window: 429 with
@@ -43,20 +40,12 @@ def _busy(retry_after_s: int, detail: str) -> JSONResponse:
     return JSONResponse({"detail": detail}, status_code=503, headers={"Retry-After": str(retry_after_s)})
 
 
-#: finished requests before the service-time estimate is used to refuse at once
-MIN_SAMPLES = 8
-#: weight of the newest service time in the estimate (an exponentially weighted mean)
-SERVICE_EWMA_ALPHA = 0.2
-
-
 @dataclass
 class AdmissionStats:
     admitted: int = 0
     queued: int = 0
     rejected_full: int = 0
     rejected_timeout: int = 0
-    #: refused at once: the predicted wait was longer than the queue timeout
-    rejected_predicted: int = 0
     max_waiting: int = 0
     max_wait_s: float = 0.0
 
@@ -75,10 +64,6 @@ class AdmissionLimit:
         self.active = 0
         self._waiters: deque[asyncio.Future[bool]] = deque()
         self.stats = AdmissionStats()
-        #: recent time from admission to the end of a request (s, weighted mean) and how many went into it
-        self.service_s = 0.0
-        self.service_n = 0
-        self.clock = time.monotonic  # (s) replaceable in tests
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or self.exempt(scope.get("path", "")):
@@ -88,24 +73,10 @@ class AdmissionLimit:
             retry = max(1, math.ceil(self.queue_timeout_s))
             await _busy(retry, "the service is busy; try again shortly")(scope, receive, send)
             return
-        t0 = self.clock()
         try:
             await self.app(scope, receive, send)
         finally:
             self._release()
-            self._observe(self.clock() - t0)
-
-    def _observe(self, seconds: float) -> None:
-        self.service_s = seconds if self.service_n == 0 else (
-            SERVICE_EWMA_ALPHA * seconds + (1 - SERVICE_EWMA_ALPHA) * self.service_s)
-        self.service_n += 1
-
-    def predicted_wait_s(self, position: int) -> float | None:
-        """How long the ``position``-th waiter (1 = first) would wait for a slot: ``max_concurrent`` slots
-        each free up every ``service_s`` on average (Little's law).  None before :data:`MIN_SAMPLES`."""
-        if self.service_n < MIN_SAMPLES:
-            return None
-        return position * self.service_s / self.max_concurrent
 
     async def _acquire(self) -> bool:
         if self.active < self.max_concurrent and not self._waiters:
@@ -114,10 +85,6 @@ class AdmissionLimit:
             return True
         if len(self._waiters) >= self.max_queued:
             self.stats.rejected_full += 1
-            return False
-        predicted = self.predicted_wait_s(len(self._waiters) + 1)
-        if predicted is not None and predicted > self.queue_timeout_s:
-            self.stats.rejected_predicted += 1
             return False
         fut: asyncio.Future[bool] = asyncio.get_running_loop().create_future()
         self._waiters.append(fut)

@@ -223,43 +223,6 @@ def test_admission_queue_bounded_and_timed_out_with_503() -> None:
 
 
 
-def test_admission_refuses_at_once_what_would_wait_past_the_timeout() -> None:
-    """Once the service time per slot is known, a request whose place in the queue means a wait longer than
-    ``queue_timeout_s`` gets its 503 (with Retry-After) at once, not after waiting the timeout for nothing;
-    the places before it still wait and are served."""
-    async def scenario() -> None:
-        now = [0.0]
-        release = asyncio.Event()
-
-        async def app(scope, receive, send) -> None:  # noqa: ANN001
-            if scope["path"] == "/hold":
-                await release.wait()
-            now[0] += 0.1  # every request holds its slot 0.1 s (on the limiter's clock)
-            await send({"type": "http.response.start", "status": 200, "headers": []})
-            await send({"type": "http.response.body", "body": b"ok"})
-
-        lim = AdmissionLimit(app, max_concurrent=2, max_queued=100, queue_timeout_s=0.32, exempt=lambda p: False)
-        lim.clock = lambda: now[0]
-        for _ in range(8):  # MIN_SAMPLES finished requests: 0.1 s each
-            assert (await _asgi_call(lim, "/quick"))[0]["status"] == 200
-        assert lim.predicted_wait_s(1) == pytest.approx(0.05)
-        holders = [_asgi_call(lim, "/hold") for _ in range(2)]  # both slots taken
-        await asyncio.sleep(0.01)
-        waiting = [_asgi_call(lim, "/w") for _ in range(6)]  # places 1-6: 0.05-0.3 s, within the 0.32 s
-        await asyncio.sleep(0.01)
-        t0 = time.perf_counter()
-        refused = await _asgi_call(lim, "/late")  # place 7: 0.35 s > 0.32 s
-        assert time.perf_counter() - t0 < 0.1  # at once: not after the 0.32 s timeout
-        assert refused[0]["status"] == 503 and (b"retry-after", b"1") in refused[0]["headers"]
-        assert (lim.stats.rejected_predicted, len(lim._waiters)) == (1, 6)
-        release.set()
-        for call in holders + waiting:
-            assert (await call)[0]["status"] == 200
-        assert lim.active == 0 and lim.stats.rejected_timeout == 0
-
-    run_async(scenario)
-
-
 def test_session_creation_rate_limited_per_client_with_429(settings, patient_id) -> None:  # noqa: ANN001
     from backend.api.app import create_app
 
