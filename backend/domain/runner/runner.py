@@ -345,6 +345,8 @@ class SessionRunner:
     # -- RunContext --------------------------------------------------------------------------------------
     def record(self, stream: str, t_s: float, values: Mapping[str, float]) -> None:
         self._buffers[stream].add(t_s, values)
+        if self._suspenders:  # a suspender may watch a stream the protocol derives (recorded while it runs)
+            self._observe_suspenders(stream, t_s, values)
 
     def event(self, kind: str, message: str, data: Mapping[str, Any] | None = None, user_id: int | None = None) -> None:
         self._emit(EventDoc(self.session_id, self.t_s, kind, message, user_id, dict(data or {})))
@@ -545,13 +547,10 @@ class SessionRunner:
                     self.alarm("high", fault.code, fault.message)
                     self._finish(SessionState.FAULTED, f"{fault.code}: {fault.message}")
                 break
+            if self._estimators and not self._estimate(t, samples):
+                break
             if self.state == SessionState.RUNNING:
                 try:
-                    for est in self._estimators:
-                        out = est.estimator.update(t, samples)
-                        if out:
-                            self._estimates[est.name] = out
-                            self._buffers[est.stream.name].add(t, out)
                     commands = run.step(t, samples, self)
                     if self._slots:
                         commands = self._step_controllers(k, t, commands)
@@ -593,6 +592,26 @@ class SessionRunner:
                     buf.take_live()
         self._flush()
 
+    def _estimate(self, t: float, samples: Sequence[Sample]) -> bool:
+        """Run the estimators on this tick's samples, in every state (an estimate is a measurement: a suspender
+        watching one must see it come back while the session is paused); False when one failed (the session is
+        then faulted)."""
+        try:
+            for est in self._estimators:
+                out = est.estimator.update(t, samples)
+                if out:
+                    self._estimates[est.name] = out
+                    self._buffers[est.stream.name].add(t, out)
+                    if self._suspenders:
+                        self._observe_suspenders(est.stream.name, t, out)
+        except Exception as exc:
+            log.exception("estimator failed")
+            self._safe_quietly()
+            self.supervisor.trip(Fault("protocol", f"estimator error: {exc}", None, t))
+            self._finish(SessionState.FAULTED, f"estimator error: {exc}")
+            return False
+        return True
+
     def _step_controllers(self, k: int, t: float, commands: Mapping[str, float]) -> dict[str, float]:
         """The protocol's commands for unclaimed actuators plus each slot's (its law's, held between its steps;
         the safe value while none is engaged)."""
@@ -619,26 +638,30 @@ class SessionRunner:
         return out
 
     def _watch_suspenders(self, t: float, samples: Sequence[Sample]) -> None:
-        """Feed each suspender its signal; pause when one trips, resume when the last clears (auto_resume)."""
+        """Feed each suspender its signal from the station's samples (derived streams: :meth:`record`)."""
         for smp in samples:
-            for sus in self._suspenders:
-                stream, channel = self._suspender_channels[sus.name]
-                if smp.stream != stream or channel not in smp.values:
-                    continue
-                what = sus.observe(smp.t_s, smp.values[channel])
-                if what == "trip":
-                    msg = sus.message or f"suspended: {sus.signal} = {sus.value:g} {sus.unit}"
-                    self.event("suspender", msg, {"suspender": sus.name, "value": sus.value, "tripped": True})
-                    if self.state == SessionState.RUNNING:
-                        self.alarm("high", "suspended", msg)
-                        self._commands.put(("pause", None, {"reason": msg, "suspender": sus.name}))
-                elif what == "clear":
-                    self.event("suspender", f"{sus.name} cleared: {sus.signal} = {sus.value:g} {sus.unit}",
-                               {"suspender": sus.name, "value": sus.value, "tripped": False})
-                    if sus.auto_resume and not any(s.tripped for s in self._suspenders) \
-                            and self.state == SessionState.PAUSED and self._paused_by == "suspender":
-                        self._commands.put(("resume", None, {"reason": f"{sus.name} cleared",
-                                                             "suspender": sus.name}))
+            self._observe_suspenders(smp.stream, smp.t_s, smp.values)
+
+    def _observe_suspenders(self, stream_name: str, t_s: float, values: Mapping[str, float]) -> None:
+        """Pause when a suspender trips, resume when the last one clears (``auto_resume``)."""
+        for sus in self._suspenders:
+            stream, channel = self._suspender_channels[sus.name]
+            if stream_name != stream or channel not in values:
+                continue
+            what = sus.observe(t_s, values[channel])
+            if what == "trip":
+                msg = sus.message or f"suspended: {sus.signal} = {sus.value:g} {sus.unit}"
+                self.event("suspender", msg, {"suspender": sus.name, "value": sus.value, "tripped": True})
+                if self.state == SessionState.RUNNING:
+                    self.alarm("high", "suspended", msg)
+                    self._commands.put(("pause", None, {"reason": msg, "suspender": sus.name}))
+            elif what == "clear":
+                self.event("suspender", f"{sus.name} cleared: {sus.signal} = {sus.value:g} {sus.unit}",
+                           {"suspender": sus.name, "value": sus.value, "tripped": False})
+                if sus.auto_resume and not any(s.tripped for s in self._suspenders) \
+                        and self.state == SessionState.PAUSED and self._paused_by == "suspender":
+                    self._commands.put(("resume", None, {"reason": f"{sus.name} cleared",
+                                                         "suspender": sus.name}))
 
     def _designs_pending(self) -> str | None:
         """Why the current phase may not end yet: a design step the next phase needs is not done (None: none)."""

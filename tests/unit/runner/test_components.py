@@ -192,3 +192,43 @@ def test_design_step_runs_off_the_loop_and_is_recorded() -> None:
     designs = [d for d in docs if isinstance(d, EventDoc) and d.kind == "design"]
     assert [d.data["name"] for d in designs] == ["slow_design"] and designs[0].data["ok"] is True
     assert runner.state.value == "completed"
+
+
+
+class Level:
+    """An estimator whose level rises 0..6 and falls again, once a second (as VO2 averaged over 20 s)."""
+
+    def update(self, t_s: float, samples: Sequence[Sample]) -> Mapping[str, float] | None:
+        k = round(t_s * 100)
+        return {"level": float(min(k // 100, 12 - k // 100))} if k % 100 == 0 else None
+
+
+class EstimatedRun(ProtocolRun):
+    control_rate_hz = 100.0
+
+    def components(self) -> Components:
+        spec = StreamSpec("avg", 1.0, (ChannelSpec("level", "1", -1e3, 1e3, role="estimate"),))
+        return Components(estimators=(EstimatorSlot("avg", spec, Level()),),
+                          suspenders=(Suspender("level", "avg.level", "ceil", 5.0, 2.0, resume_after_s=0.0),))
+
+
+def test_a_suspender_watches_an_estimate_which_goes_on_while_paused() -> None:
+    class D(Proto):
+        def create_run(self, params: Params, station: StationInfo, patient: Mapping[str, Any]) -> ProtocolRun:
+            return EstimatedRun()
+
+        def phases(self, params: Params) -> list[Phase]:
+            return [Phase("only", "Only", 9.0)]
+
+    docs: list[Document] = []
+    runner = SessionRunner(session_id=1, definition=D(), params=Params(), station=MotorStation(), clock=SimClock(),
+                           subscribers=[docs.append], live_fps=0, max_duration_s=60.0)
+    runner.run_blocking()
+    sus = [(d.t_s, d.data["tripped"]) for d in docs if isinstance(d, EventDoc) and d.kind == "suspender"]
+    assert sus == [(pytest.approx(6.0), True), (pytest.approx(10.0), False)]  # 6 > 5 trips, 2 <= 2 clears
+    assert runner.state.value == "completed"
+    # the phase ran its 9 s of running time: 6 s, then 4 s paused, then 3 s more
+    assert runner.t_s == pytest.approx(13.0, abs=0.02)
+    rec = runner.record_data
+    assert rec is not None and rec.stream("avg").column("level").tolist()[:13] == [0, 1, 2, 3, 4, 5, 6, 5, 4, 3,
+                                                                                    2, 1, 0]
