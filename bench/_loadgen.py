@@ -199,8 +199,16 @@ async def burst(client: httpx.AsyncClient, reqs: list[tuple[str, str, str, dict[
     return BurstResult(list(answers))
 
 
+#: the load generator drops an idle keep-alive connection after this long, below the server's 5 s (uvicorn's
+#: ``timeout_keep_alive``): with both at 5 s, a request sent on a connection the server is closing at that moment
+#: meets a reset (``ReadError``), the HTTP/1.1 keep-alive race (RFC 9112 section 9.3.1: a client retries or avoids
+#: it); the soak counted 2 of those in 61 491 answers and called them lost
+KEEPALIVE_EXPIRY_S = 2.0
+
+
 def async_client(n: int) -> httpx.AsyncClient:
-    return httpx.AsyncClient(limits=httpx.Limits(max_connections=n + 50, max_keepalive_connections=n + 50))
+    return httpx.AsyncClient(limits=httpx.Limits(max_connections=n + 50, max_keepalive_connections=n + 50,
+                                                 keepalive_expiry=KEEPALIVE_EXPIRY_S))
 
 
 class Probe:

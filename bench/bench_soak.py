@@ -76,7 +76,7 @@ async def reads(svc: ServerProcess, sid_box: list[int], rate: float, until: floa
 
 
 async def logins(svc: ServerProcess, every_s: float, until: float, counts: dict[str, int]) -> None:
-    async with httpx.AsyncClient() as c:
+    async with async_client(2) as c:  # keep-alive below the server's (see KEEPALIVE_EXPIRY_S)
         while time.monotonic() < until:
             try:
                 r = await c.post(f"{svc.base}/auth/login", json={"username": "bench2",
