@@ -14,6 +14,7 @@ Simulator-only hooks (a virtual therapist, a simulated person's true work rate) 
 
 from __future__ import annotations
 
+import math
 import sys
 import typing
 from abc import ABC, abstractmethod
@@ -159,6 +160,53 @@ class Phase:
     guide: str | None = None
 
 
+class SetpointRejected(ValueError):
+    """A live set point the protocol does not accept: an unknown name, or a value outside its bounds (the API's
+    422, located at ``field``: ``"name"`` or ``"value"``)."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(message)
+        self.field = field
+        self.message = message
+
+
+@dataclass(frozen=True, slots=True)
+class SetPoint:
+    """A value a person may change while the protocol runs (a clinician's live "throttle": the FES trike's
+    cadence reference, thesis 3.3.3), with its unit, bounds and the value it starts at.
+
+    Declared by the definition for given parameters (``ProtocolDefinition.setpoints``), so the web process can
+    check a request without the run (a realtime session's run lives in its own process); the runner checks
+    again and hands an accepted value to the run's ``on_setpoint`` at its next tick."""
+
+    name: str
+    title: str
+    unit: str
+    low: float
+    high: float
+    initial: float
+
+    def describe(self, value: float | None = None) -> dict[str, Any]:
+        """The JSON of the declaration (live frames, ``GET /protocols``), with the current ``value``."""
+        return {"name": self.name, "title": self.title, "unit": self.unit, "low": self.low, "high": self.high,
+                "initial": self.initial, "value": self.initial if value is None else value}
+
+
+def check_setpoint(declared: Sequence[SetPoint], name: str, value: float) -> SetPoint:
+    """The declaration ``name`` refers to, when ``value`` is within its bounds; else :class:`SetpointRejected`
+    naming what is wrong (an unknown name lists the accepted ones)."""
+    by_name = {s.name: s for s in declared}
+    sp = by_name.get(name)
+    if sp is None:
+        accepted = ", ".join(sorted(by_name)) or "none with these parameters"
+        raise SetpointRejected("name", f"no live set point {name!r} (accepted: {accepted})")
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise SetpointRejected("value", f"{name} must be a finite number")
+    if not sp.low <= value <= sp.high:
+        raise SetpointRejected("value", f"{name} must be within {sp.low:g}-{sp.high:g} {sp.unit} (got {value:g})")
+    return sp
+
+
 @dataclass(frozen=True, slots=True)
 class Task:
     """A periodic job at a rate that divides the control rate (multi-rate scheduling)."""
@@ -234,8 +282,9 @@ class RunContext(Protocol):
         ...
 
 
-class ProtocolRun:
-    """One run of a protocol.  Override what you need; the defaults do nothing.
+class ProtocolRun(Generic[P]):
+    """One run of a protocol, generic over its params model (``class AbaGaitRun(ProtocolRun[AbaGaitParams])``).
+    Override what you need; the defaults do nothing.
 
     ``results`` is the old way to give results (from the run's in-memory copies); a protocol that implements
     ``ProtocolDefinition.compute`` does not override it."""
@@ -281,6 +330,12 @@ class ProtocolRun:
     def step(self, t_s: float, samples: Sequence[Sample], ctx: RunContext) -> Mapping[str, float]:
         return {}
 
+    def on_setpoint(self, name: str, value: float, ctx: RunContext) -> None:
+        """A person set the live set point ``name`` (declared by ``ProtocolDefinition.setpoints`` and checked
+        against its bounds) to ``value``; called by the runner at the first tick after the command, on the loop
+        thread, in the running or paused state.  Default: nothing (a protocol that declares none never gets
+        one)."""
+
     def on_pause(self, ctx: RunContext) -> None: ...
 
     def on_resume(self, ctx: RunContext) -> None: ...
@@ -318,7 +373,7 @@ class ProtocolDefinition(ABC, Generic[P]):
         """The phases of a run with these parameters, in order."""
 
     @abstractmethod
-    def create_run(self, params: P, station: StationInfo, patient: Mapping[str, Any]) -> ProtocolRun:
+    def create_run(self, params: P, station: StationInfo, patient: Mapping[str, Any]) -> ProtocolRun[P]:
         """A fresh run object for one session."""
 
     def compute(self, record: "RunRecord") -> ProtocolResults | None:
@@ -326,6 +381,12 @@ class ProtocolDefinition(ABC, Generic[P]):
         bit), used at live completion and by re-analysis.  ``None``: this protocol still gives its results from
         its run (``ProtocolRun.results``) and cannot be re-analysed."""
         return None
+
+    def setpoints(self, params: P) -> Sequence[SetPoint]:
+        """The live set points a run with these parameters accepts (``POST /sessions/{id}/setpoint``); a
+        function of the parameters alone, so it can be checked where the run is not (the web process of a
+        realtime session).  Default: none."""
+        return ()
 
     def check_patient(self, params: P, patient: Mapping[str, Any]) -> None:
         """Raise ValueError when the patient record lacks what this protocol needs (checked at creation).
