@@ -107,7 +107,7 @@ class ThrottleSchedule:
                              {"throttle_v": u, "cadence_mrad_s": y, "prbs": 1.0 if self.flag else 0.0})
 
 
-class FesIdentificationRun(ProtocolRun):
+class FesIdentificationRun(ProtocolRun[FesIdentificationParams]):
     control_rate_hz = CONTROL_RATE_HZ
 
     def __init__(self, params: FesIdentificationParams) -> None:
@@ -219,7 +219,7 @@ class FesIdentification(ProtocolDefinition[FesIdentificationParams]):
                 Phase("coast", "Coast (motor off)", params.coast_s, kind="rest")]
 
     def create_run(self, params: FesIdentificationParams, station: StationInfo,
-                   patient: Mapping[str, Any]) -> ProtocolRun:
+                   patient: Mapping[str, Any]) -> ProtocolRun[FesIdentificationParams]:
         return FesIdentificationRun(params)
 
     def compute(self, record: RunRecord) -> FesIdentificationResults:

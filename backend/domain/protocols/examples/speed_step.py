@@ -110,7 +110,7 @@ class NewestSpeed:
         return {"speed_rad_s": rows[-1]["speed_rad_s"]} if rows else None
 
 
-class SpeedStepRun(ProtocolRun):
+class SpeedStepRun(ProtocolRun[SpeedStepParams]):
     control_rate_hz = RATE_HZ
 
     def __init__(self, params: SpeedStepParams) -> None:
@@ -177,7 +177,8 @@ class SpeedStep(ProtocolDefinition[SpeedStepParams]):
                 Phase("step", "Speed step (PI)", params.step_s, kind="control", role="step"),
                 Phase("coast", "Coast", 2.0, kind="rest")]
 
-    def create_run(self, params: SpeedStepParams, station: StationInfo, patient: Mapping[str, Any]) -> ProtocolRun:
+    def create_run(self, params: SpeedStepParams, station: StationInfo,
+                   patient: Mapping[str, Any]) -> ProtocolRun[SpeedStepParams]:
         return SpeedStepRun(params)
 
     def compute(self, record: RunRecord) -> SpeedStepResults:
