@@ -139,6 +139,8 @@ def _child_main(spec: dict[str, Any], docs_conn: Connection, cmd_conn: Connectio
                     runner.command(name, user, **data)
                 except LifecycleError:
                     pass
+                except ValueError as exc:  # a set point the parent checked against the same declaration
+                    log.warning("session %s: %s refused in the session process: %s", spec["session_id"], name, exc)
             elif kind == "event":
                 _, ev_kind, message, data, user = msg
                 runner.event(ev_kind, message, data, user_id=user)

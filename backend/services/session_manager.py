@@ -25,7 +25,7 @@ from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend.domain.devices.registry import StationRegistry, StationUnavailable
-from backend.domain.protocols.base import ProtocolRegistry
+from backend.domain.protocols.base import ProtocolRegistry, SetpointRejected, check_setpoint
 from backend.domain.runner.clocks import RealClock, SimClock
 from backend.domain.runner.documents import Document, RunStop, Subscriber
 from backend.domain.runner.components import check_claims
@@ -320,6 +320,32 @@ class SessionManager:
             runner.command(name, user_id, **data)
         except LifecycleError as exc:
             raise Conflict(str(exc)) from None
+        except SetpointRejected as exc:  # the runner's own check (the same declaration as setpoint()'s)
+            raise Invalid(exc.field, exc.message) from None
+
+    def setpoint(self, session_id: int, name: str, value: float, user_id: int | None) -> None:
+        """A person changes a live set point of a running or paused session (``POST .../setpoint``).
+
+        Checked here against what the protocol declares for the session's parameters (:class:`Invalid`, 422, at
+        ``name`` or ``value``), then queued as the runner's ``setpoint`` command: a realtime session in its own
+        process gets it down the same pipe as pause and advance, and its loop applies it at its next tick
+        (recorded there as a ``command`` event with the user).  :class:`Conflict` when the session is not running
+        or paused."""
+        with self.factory() as db:
+            s = db.get(TrainingSession, session_id)
+            if s is None:
+                raise NotFound(f"no session {session_id}")
+            protocol, params_raw, state = s.protocol, s.params, s.state
+        runner = self.runners.get(session_id)
+        live_state = runner.status()["state"] if runner is not None else state
+        if live_state not in (SessionState.RUNNING.value, SessionState.PAUSED.value):
+            raise Conflict(f"cannot change a set point of a session that is {live_state}")
+        definition = self.protocols.get(protocol)
+        try:
+            check_setpoint(definition.setpoints(definition.parse_params(params_raw)), name, value)
+        except SetpointRejected as exc:
+            raise Invalid(exc.field, exc.message) from None
+        self.command(session_id, "setpoint", user_id, setpoint=name, value=float(value))
 
     def estop(self, user_id: int | None) -> list[int]:
         """Every actuator safe, every running session aborted with reason ``estop``, every station latched.

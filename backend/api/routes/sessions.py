@@ -39,6 +39,7 @@ from backend.api.schemas.sessions import (
     ResultVersionOut,
     SessionIn,
     SessionOut,
+    SetpointIn,
 )
 from backend.domain.protocols.base import safety_overrides
 from backend.core.security import new_token, token_hash
@@ -147,6 +148,24 @@ def _lifecycle(name: str):  # noqa: ANN202
 for _name in ("start", "pause", "resume", "advance", "abort"):
     router.add_api_route(f"/{{session_id}}/{_name}", _lifecycle(_name), methods=["POST"], response_model=SessionOut,
                          summary=f"{_name} a session (409 when its state does not allow it)")
+
+
+@router.post("/{session_id}/setpoint", response_model=SessionOut,
+             summary="change a live set point (422 outside its bounds or unknown, 409 unless running or paused)")
+def setpoint_session(session_id: DbId, body: SetpointIn, principal: Operator, db: SessionDep,
+                     manager: ManagerDep) -> SessionOut:
+    """A person changes one of the live set points the session's protocol declares (``fes_cadence``'s cadence
+    reference in its "throttle" mode), as with the lifecycle commands: a researcher only on the sessions they
+    created.  Queued to the runner, applied at its next tick and recorded there as a ``command`` event with the
+    user; the current values are in the live frames (``live.setpoints``)."""
+    s = _get(db, session_id)
+    if principal.role not in ("clinician", "admin") and s.created_by != principal.id:
+        raise HTTPException(status.HTTP_403_FORBIDDEN,
+                            f"a researcher may change set points only on the sessions they created (session "
+                            f"{session_id} was created by someone else)")
+    manager.setpoint(session_id, body.name, body.value, principal.id)
+    db.expire_all()
+    return session_out(_get(db, session_id), manager)
 
 
 @router.get("/{session_id}/events", response_model=list[EventOut])

@@ -20,6 +20,14 @@ class AbortIn(Strict):
     reason: str | None = Field(None, max_length=255)
 
 
+class SetpointIn(Strict):
+    """A live set point (``POST /sessions/{id}/setpoint``): one the session's protocol declares for its
+    parameters, within its bounds (422 naming ``name`` or ``value`` otherwise)."""
+
+    name: str = Field(min_length=1, max_length=64, description="the set point, as the protocol declares it")
+    value: float = Field(description="the new value, in the set point's unit (finite, within its bounds)")
+
+
 class SessionOut(BaseModel):
     id: int
     state: str

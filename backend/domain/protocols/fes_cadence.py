@@ -16,8 +16,11 @@ passive = motor only, "0 W" = stimulation sustains the motion at the trainer's l
 stimulation against the trainer's ``active_trainer_level``, cool-down = motor only).  Stimulation
 (``control/fes_stimulation.py``) runs in its own 50 Hz slot with the safety rules of that module; intensity is
 the clinician's setting (open loop, as in the thesis).  The patient display (live ``display``) shows the
-cadence against its target in rpm.  Not built: the clinician's live "throttle" reference
-(it needs a live-setpoint command the API does not have).
+cadence against its target in rpm.  Reference ``"throttle"``: the clinician's live throttle (thesis 3.3.3, the
+first of its two throttles): the cadence reference is the live set point ``reference_rpm``
+(``POST /sessions/{id}/setpoint``), from ``level_rpm`` at the start, within 0 rpm and 80 % of
+``max_cadence_rpm`` (where the overspeed suspender lets a paused session resume), in the tracking session's
+controlled phase or all through a clinical session; each change is a step of the results.
 
 Results (``compute``): tracking RMSE per reference segment; rise time and overshoot of each square-wave step;
 time in saturation and the recovery time after each saturation episode (no wind-up: the cadence returns to
@@ -29,7 +32,7 @@ rises as the child's torque falls); the rider's torque per phase; the stimulatio
 from __future__ import annotations
 
 import math
-from typing import Any, Literal, Mapping, Sequence
+from typing import Any, Callable, Literal, Mapping, Sequence
 
 import numpy as np
 from pydantic import BaseModel, Field
@@ -58,6 +61,7 @@ from backend.domain.protocols.base import (
     ProtocolResults,
     ProtocolRun,
     RunContext,
+    SetPoint,
 )
 from backend.domain.protocols.fes_identification import MODEL_KEY, MRAD_S_PER_RPM, SAMPLE_TIME_S
 from backend.domain.protocols.refusal import refuse
@@ -99,7 +103,8 @@ class FesCadenceParams(ProtocolParams):
                                 "rst_design.py)")
     anti_windup: bool = True
     min_vector_margin: float = Field(0.5, ge=0.0, le=1.0, json_schema_extra=SAFETY)
-    reference: Literal["constant", "square", "sine", "ramp"] = "square"
+    reference: Literal["constant", "square", "sine", "ramp", "throttle"] = Field(
+        "square", description="the cadence reference; throttle: the clinician's live set point reference_rpm")
     level_rpm: float = Field(20.0, ge=0.0, le=80.0, description="constant level, or the centre of square/sine")
     amplitude_rpm: float = Field(5.0, ge=0.0, le=40.0)
     period_s: float = Field(20.0, ge=2.0, le=600.0)
@@ -147,8 +152,22 @@ def design_for(model: Mapping[str, Any], p: FesCadenceParams) -> RSTDesign:
     return design_rst(model["A"], model["B"], int(model["k"]), am, ao, SAMPLE_TIME_S)
 
 
+#: the live set point of the "throttle" reference mode
+THROTTLE_SETPOINT = "reference_rpm"
+
+
+def throttle_setpoint(p: FesCadenceParams) -> SetPoint:
+    """The clinician's throttle: the cadence reference, 0 rpm to 80 % of the overspeed ceiling (the level at
+    which the overspeed suspender resumes: a reference above it would hold a tripped session paused)."""
+    high = round(0.8 * p.max_cadence_rpm, 1)
+    return SetPoint(THROTTLE_SETPOINT, "Cadence reference (throttle)", "rpm", 0.0, high, min(p.level_rpm, high))
+
+
 def reference_rpm(p: FesCadenceParams, t_s: float) -> float:
-    """The reference at ``t_s`` seconds into the controlled phase (tracking) or the level (clinical)."""
+    """The reference at ``t_s`` seconds into the controlled phase (tracking) or the level (clinical); the
+    throttle mode's reference is the run's live set point (``FesCadenceRun.reference``), its start here."""
+    if p.reference == "throttle":
+        return throttle_setpoint(p).initial
     if p.session == "clinical" or p.reference == "constant":
         return p.level_rpm
     if p.reference == "square":
@@ -168,15 +187,18 @@ class CadenceRST:
     """The RST law in the ``cadence`` slot (5 Hz): ``R u = T r - S y`` with anti-windup, u in 0-5 V, y and r
     in mrad/s (the model's units); terms in rpm and V for the record."""
 
-    def __init__(self, ctx: RunContext, design: RSTDesign, p: FesCadenceParams, t0_s: float, u0: float) -> None:
+    def __init__(self, ctx: RunContext, design: RSTDesign, p: FesCadenceParams, t0_s: float, u0: float,
+                 reference: Callable[[float], float] | None = None) -> None:
         self.ctx, self.p, self.t0 = ctx, p, t0_s
+        #: the reference at a time into the controlled phase (default: the parameters' plan)
+        self.reference = reference or (lambda t: reference_rpm(p, t))
         self.rst = RSTController.from_design(design, output_low=0.0, output_high=U_MAX_V,
                                              anti_windup=p.anti_windup)
         self.rst.enable(u0)
         self.stale = False
 
     def step(self, t_s: float) -> ControlOutput:
-        r = reference_rpm(self.p, t_s - self.t0)
+        r = self.reference(t_s - self.t0)
         est = self.ctx.estimate("crank")
         y = est.get("cadence_rpm", 0.0)
         if t_s - est.get("angle_t_s", t_s) > STALE_CADENCE_S:
@@ -203,6 +225,19 @@ class FesCadenceRun(ProtocolRun):
         #: when the controlled phases began (the reference's time origin), for the patient display
         self.t0_s: float | None = None
         self.law: CadenceRST | None = None
+        #: the clinician's throttle (reference "throttle"): the cadence reference now, in rpm
+        self.throttle_rpm = throttle_setpoint(p).initial
+
+    def reference(self, t_s: float) -> float:
+        """The cadence reference ``t_s`` seconds into the controlled phases: the live throttle in the throttle
+        mode, else the parameters' plan."""
+        return self.throttle_rpm if self.p.reference == "throttle" else reference_rpm(self.p, t_s)
+
+    def on_setpoint(self, name: str, value: float, ctx: RunContext) -> None:
+        """The clinician moved the throttle (checked by the runner against ``throttle_setpoint``): the RST
+        tracks the new reference from its next 5 Hz step."""
+        if name == THROTTLE_SETPOINT:
+            self.throttle_rpm = float(value)
 
     def components(self) -> Components:
         return Components(
@@ -234,7 +269,7 @@ class FesCadenceRun(ProtocolRun):
             ctx.event("setting", f"RST engaged, vector margin {d.vector_margin:.3f}",
                       {"design": {"R": list(d.R), "S": list(d.S), "T": list(d.T), "Am": list(d.Am),
                                   "Ao": list(d.Ao), "vector_margin": d.vector_margin}})
-            self.law = CadenceRST(ctx, d, self.p, ctx.t_s, 0.0)
+            self.law = CadenceRST(ctx, d, self.p, ctx.t_s, 0.0, self.reference)
             ctx.engage("cadence", self.law)
             self.t0_s = ctx.t_s
         elif phase.name not in CONTROLLED:
@@ -254,11 +289,13 @@ class FesCadenceRun(ProtocolRun):
     def step(self, t_s: float, samples: Sequence[Sample], ctx: RunContext) -> Mapping[str, float]:
         ph = ctx.phase
         if self.t0_s is not None:  # the patient display: cadence against its target, +-2 rpm band
-            r = reference_rpm(self.p, t_s - self.t0_s)
+            r = self.reference(t_s - self.t0_s)
             y = ctx.estimate("crank").get("cadence_rpm")
             ctx.set_live("display", {"unit": "rpm", "target": round(r, 1),
                                      "estimate": None if y is None else round(y, 1), "band": [r - 2.0, r + 2.0],
-                                     "scale_max": max(60.0, self.p.level_rpm + 2 * self.p.amplitude_rpm),
+                                     "scale_max": max(60.0, self.p.level_rpm + 2 * self.p.amplitude_rpm,
+                                                      throttle_setpoint(self.p).high
+                                                      if self.p.reference == "throttle" else 0.0),
                                      "message": ""})
         return {"trainer_level": self.p.active_trainer_level if ph is not None and ph.name == "active" else 1.0}
 
@@ -376,6 +413,10 @@ class FesCadence(ProtocolDefinition[FesCadenceParams]):
                 Phase("active", "Active (against the trainer)", p.active_s, kind="active", patient_view="target"),
                 Phase("cooldown", "Cool-down (motor only)", p.cooldown_s, kind="passive", patient_view="target")]
 
+    def setpoints(self, params: FesCadenceParams) -> Sequence[SetPoint]:
+        """The throttle mode's live cadence reference (none in the other modes)."""
+        return (throttle_setpoint(params),) if params.reference == "throttle" else ()
+
     def check_patient(self, params: FesCadenceParams, patient: Mapping[str, Any]) -> None:
         """The arming rule at creation: a model must exist and its design's vector margin be >= the minimum."""
         try:
@@ -427,10 +468,13 @@ class FesCadence(ProtocolDefinition[FesCadenceParams]):
                 err = yy[a:b] - rr[a:b]
                 segments.append(Segment(phase=ph.name, t0_s=round(float(tt[a]), 3),
                                         t1_s=round(float(tt[b - 1]), 3),
-                                        reference_rpm=_r(float(rr[a]), 3) if p.reference in ("constant", "square")
+                                        reference_rpm=_r(float(rr[a]), 3)
+                                        if p.reference in ("constant", "square", "throttle")
                                         or ph.name != "track" else None,
                                         rmse_rpm=_r(float(np.sqrt(np.mean(err ** 2))), 3)))
-            if ph.name == "track" and p.reference == "square":
+            if p.reference == "throttle":  # each move of the clinician's throttle is a step
+                steps += _steps(tt, rr, yy)
+            elif ph.name == "track" and p.reference == "square":
                 steps = _steps(tt, rr, yy)
         out = out.model_copy(update={"segments": segments, "steps": steps,
                                      "saturation": _saturation(t, u, sat, r, y)})

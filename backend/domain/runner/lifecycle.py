@@ -31,6 +31,8 @@ ALLOWED: dict[str, frozenset[SessionState]] = {
     "pause": frozenset({SessionState.RUNNING}),
     "resume": frozenset({SessionState.PAUSED}),
     "advance": frozenset({SessionState.RUNNING, SessionState.PAUSED}),
+    #: a live set point (``POST /sessions/{id}/setpoint``): while the run is there to take it
+    "setpoint": frozenset({SessionState.RUNNING, SessionState.PAUSED}),
     "abort": frozenset({SessionState.CREATED, SessionState.RUNNING, SessionState.PAUSED}),
 }
 

@@ -3,7 +3,7 @@
 One runner drives one session on one station, in its own thread (never the asyncio loop).  Each control tick
 at session time ``t = k / control_rate_hz``:
 
-1. apply queued user commands (pause, resume, advance, abort) and the e-stop flag;
+1. apply queued user commands (pause, resume, advance, abort, a live set point) and the e-stop flag;
 2. ``station.read`` -> new samples; the safety supervisor checks ranges and watchdogs;
 3. if running: the protocol's ``step`` (estimation and control) and its slower tasks (multi-rate, by integer
    decimation of the control rate); if paused or faulted: safe commands;
@@ -24,6 +24,12 @@ what it did is recorded per tick as the ``governor`` stream (fraction of each co
 returns the reason): the command then raises :class:`CommandRefused` (the API's 409) and the reason is shown
 live.
 
+Live set points: a person changes a value the protocol declares (``definition.setpoints(params)``: the FES
+trike's cadence reference in its "throttle" mode) with ``command("setpoint", user, setpoint=name, value=...)``; the
+value is checked against its bounds in the caller's thread (:class:`SetpointRejected`, the API's 422), queued,
+and handed to the run's ``on_setpoint`` at the next tick, on the loop thread, recorded as a ``command`` event
+with the user; the current values are in every live frame (``live.setpoints``).
+
 E-stop acts twice: the caller's thread calls ``station.safe()`` at once, and the loop, at its next tick (within one
 control period), writes safe commands and ends the session ``aborted`` with reason ``estop``.
 """
@@ -43,7 +49,15 @@ from typing import Any, Callable, Mapping, Sequence, TypeVar
 
 from backend.domain.devices.base import DeviceError, Sample, Station, StreamSpec
 from backend.domain.devices.sim_hooks import SimHooks, station_sim
-from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolParams, ProtocolRun, Task
+from backend.domain.protocols.base import (
+    Phase,
+    ProtocolDefinition,
+    ProtocolParams,
+    ProtocolRun,
+    SetPoint,
+    Task,
+    check_setpoint,
+)
 from backend.domain.runner.clocks import Clock
 from backend.domain.runner.components import ControlLaw, ControllerSlot, EstimatorSlot, Suspender, check_claims
 from backend.domain.runner.documents import (
@@ -224,6 +238,11 @@ class SessionRunner:
         self._live: dict[str, Any] = {}
         self._alarms: list[dict[str, Any]] = []
         self._tasks: list[tuple[int, Task]] = self._schedule(self.run.tasks())
+        #: the live set points this run accepts, and their current values (in every live frame)
+        self._setpoints: tuple[SetPoint, ...] = tuple(definition.setpoints(params))
+        self._setpoint_values: dict[str, float] = {sp.name: sp.initial for sp in self._setpoints}
+        if self._setpoints:
+            self._live["setpoints"] = self._setpoints_live()
 
         # runner-owned components (components.py): claims checked here, i.e. when the session is created
         self.components = self.run.components()
@@ -310,6 +329,8 @@ class SessionRunner:
                 why = self._advance_refusal()
                 if why is not None:
                     raise CommandRefused(name, self.state, why)
+            if name == "setpoint":  # SetpointRejected (a ValueError) for an unknown name or out of bounds
+                check_setpoint(self._setpoints, data.get("setpoint", ""), data.get("value", math.nan))
             if name == "start":
                 self._start_thread()
                 return
@@ -699,7 +720,11 @@ class SessionRunner:
                 check(name, self.state)
             except LifecycleError:
                 continue  # raced with a state change; the API already answered
-            self.event("command", name, data, user_id=user)
+            message = name
+            if name == "setpoint":
+                unit = next((sp.unit for sp in self._setpoints if sp.name == data["setpoint"]), "")
+                message = f"setpoint {data['setpoint']} = {float(data['value']):g} {unit}".rstrip()
+            self.event("command", message, data, user_id=user)
             if name == "pause":
                 self._safe_quietly()
                 self._paused_by = "suspender" if data.get("suspender") else "person"
@@ -724,6 +749,18 @@ class SessionRunner:
                 self._safe_quietly()
                 self._finish(SessionState.ABORTED, data.get("reason") or "aborted by user", user)
                 return True
+            elif name == "setpoint":
+                self._apply_setpoint(data["setpoint"], float(data["value"]))
+
+    def _apply_setpoint(self, name: str, value: float) -> None:
+        """A checked set point (the ``command`` event with the user is already recorded): to the run, and into
+        the live frames."""
+        self._setpoint_values[name] = value
+        self._live["setpoints"] = self._setpoints_live()
+        self.run.on_setpoint(name, value, self)
+
+    def _setpoints_live(self) -> list[dict[str, Any]]:
+        return [sp.describe(self._setpoint_values.get(sp.name)) for sp in self._setpoints]
 
     def _phase_started(self) -> None:
         phase = self.phases[self.phase_index]
