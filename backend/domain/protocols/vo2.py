@@ -1,9 +1,9 @@
 """VO2 protocols of thesis chapter 5: ``vo2_identification`` and ``vo2_control`` (the package's overview).
 
-The code is in ``vo2_params`` (parameters), ``vo2_walk`` (the inner loop, composed), ``vo2_loop`` (the 20 s VO2),
-``vo2_suspenders`` (the runner-owned heart-rate ceiling), ``vo2_run`` (what both runs share),
-``vo2_identification``, ``vo2_control`` with ``vo2_control_results``, and ``vo2_results`` (the results models);
-this module re-exports their public names.
+The code is in ``vo2_params`` (parameters), ``work_rate_walk`` (the inner loop, shared with the work-rate tests),
+``vo2_loop`` (the 20 s VO2), ``vo2_suspenders`` (the runner-owned heart-rate and VO2 ceilings), ``vo2_run`` (what
+both runs share), ``vo2_identification``, ``vo2_control`` with ``vo2_control_results``, and ``vo2_results`` (the
+results models); this module re-exports their public names.
 
 The plant (thesis Fig. 5.3) is the subject following a reference work rate by biofeedback (the inner loop of
 chapter 4, :mod:`.work_rate_feedback`) and their oxygen uptake responding to the work done; VO2 is measured

@@ -21,8 +21,9 @@ from backend.domain.protocols.vo2_loop import gas_truth, recorded_windows, vo2_c
 from backend.domain.protocols.vo2_params import Vo2ControlParams, resolve_max_work_rate
 from backend.domain.protocols.vo2_reference_models import REFERENCE_MODELS
 from backend.domain.protocols.vo2_results import rise_times
-from backend.domain.protocols.vo2_walk import TRUTH_NOTE, walking_results
+from backend.domain.protocols.work_rate_calibration import recorded_calibration
 from backend.domain.protocols.work_rate_feedback import rounded
+from backend.domain.protocols.work_rate_results import common_fields, truth_note
 from backend.domain.runner.record import RunRecord
 
 _MODEL_KEYS = ("A", "B", "k", "source", "fit_pct", "name", "session_id", "units", "work_rate_range_w")
@@ -64,8 +65,9 @@ def cross_models(model: Mapping[str, Any], patient: Mapping[str, Any],
 def control_results(record: RunRecord) -> dict[str, Any]:
     p = Vo2ControlParams.model_validate(record.params)
     m, src = resolve_max_work_rate(Vo2Control.id, p, record.patient)
-    walk, _ = walking_results(record, Vo2Control.id, m, src)  # (the control stores nothing on the patient)
-    out: dict[str, Any] = {**walk, **vo2_common_results(record, p), "partial": not record.completed}
+    # the calibration block as the work-rate tests report it (the control stores nothing on the patient)
+    out: dict[str, Any] = {**common_fields(record, p, m, src, recorded_calibration(record)),
+                           **vo2_common_results(record, p)}
     ev = record.events_of(DESIGN_EVENT)
     if not ev:
         return out  # the session ended before the controller was armed
@@ -123,7 +125,7 @@ def control_truth(sim_truth: Mapping[str, Any], d: RSTDesign, T: float) -> dict[
     """The simulated subject's nominal plant (first order with its gain and tau2 at Ts, no phase I, no delay):
     a check of stability on the truth, next to the identified models."""
     truth = gas_truth(sim_truth)
-    st: dict[str, Any] = {"note": TRUTH_NOTE, **truth}
+    st: dict[str, Any] = {"note": truth_note(), **truth}
     if "vo2_gain_ml_min_per_w" in truth and "tau2_s" in truth:
         a = math.exp(-T / float(truth["tau2_s"]))
         b = round(float(truth["vo2_gain_ml_min_per_w"]) * (1 - a), 5)

@@ -32,8 +32,9 @@ from backend.domain.protocols.vo2_params import (
 )
 from backend.domain.protocols.vo2_results import Vo2IdentificationResults, fill_gaps, model_row, selected_row
 from backend.domain.protocols.vo2_run import Vo2RunBase, check_vo2_station, vo2_phases
-from backend.domain.protocols.vo2_walk import TRUTH_NOTE, walking_results
+from backend.domain.protocols.work_rate_calibration import recorded_calibration
 from backend.domain.protocols.work_rate_feedback import json_safe, rounded
+from backend.domain.protocols.work_rate_results import common_fields, passive_model_update, truth_note
 from backend.domain.runner.record import RunRecord
 
 PRBS_EVENT = "prbs"
@@ -137,8 +138,9 @@ def identification_results(record: RunRecord) -> dict[str, Any]:
     p = Vo2IdentificationParams.model_validate(record.params)
     m, src = resolve_max_work_rate(Vo2Identification.id, p, record.patient)
     T = p.averaging_period_s
-    walk, passive_update = walking_results(record, Vo2Identification.id, m, src)
-    out: dict[str, Any] = {**walk, **vo2_common_results(record, p), "partial": not record.completed}
+    rc = recorded_calibration(record)  # the calibration block as the work-rate tests report it
+    out: dict[str, Any] = {**common_fields(record, p, m, src, rc), **vo2_common_results(record, p)}
+    passive_update = passive_model_update(record, rc)
     ev = record.events_of(PRBS_EVENT)
     u: list[float] = [float(x) for x in ev[0].data["u_w"]] if ev else []
     out["prbs"] = ev[0].data["prbs"] if ev else None
@@ -184,7 +186,7 @@ def identification_truth(sim_truth: Mapping[str, Any], us: Sequence[float], true
     """The simulator's truth next to the identified model: the inner loop's true gain and the expected static
     gain of the model, and arx111 identified with the true work rate as input (the ARX step on its own)."""
     truth = gas_truth(sim_truth)
-    st: dict[str, Any] = {"note": TRUTH_NOTE, **truth}
+    st: dict[str, Any] = {"note": truth_note(), **truth}
     pairs = [(u, t) for u, t in zip(us, trues) if t is not None]
     if len(pairs) <= 10:
         return st

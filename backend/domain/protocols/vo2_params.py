@@ -1,10 +1,10 @@
 """Parameters of the VO2 protocols (thesis chapter 5) and the names they share.
 
 The walking part of the parameters (rest, passive calibration, gait speed, the estimate shown, the maximal work
-rate, the loop rate) has the same names, bounds and defaults as ``work_rate_tests.WorkRateParams``: VO2's plant
-contains chapter 4's inner loop (Fig. 5.3).  They are declared here, not inherited, so that the VO2 protocols do
-not depend on the work-rate tests' module (issue 12: composition, not inheritance); ``TODO(issue 12)``: merge
-both into one shared ``LokomatWalkParams`` once the work-rate port has landed.
+rate, the loop rate) is ``work_rate_params.LokomatWalkParams``, shared with the work-rate tests (VO2's plant
+contains chapter 4's inner loop, Fig. 5.3); the VO2 protocols rest and calibrate longer by default (300 s each).
+The stations and the maximal work rate's rule are the work-rate tests' too (``LOKOMAT_STATIONS``,
+``resolve_max_work_rate``).
 
 The heart-rate suspender (``hr_*``) is a runner-owned suspender (``vo2_suspenders.py``): the session pauses when
 the heart rate stays above ``hr_ceiling_bpm`` for ``hr_ceiling_hold_s`` and resumes by itself once it has stayed
@@ -18,12 +18,15 @@ from typing import Any, Literal, Mapping
 
 from pydantic import ConfigDict, Field, field_validator, model_validator
 
-from backend.domain.protocols.base import SAFETY, FiniteModel, ProtocolParams
-from backend.domain.protocols.refusal import refuse
+from backend.domain.protocols.base import SAFETY, FiniteModel
 from backend.domain.protocols.vo2_reference_models import REFERENCE_MODELS
+from backend.domain.protocols.work_rate_params import LOKOMAT_STATIONS, LokomatWalkParams, resolve_max_work_rate
 
-#: stations the VO2 protocols run on (as the work-rate tests: ``work_rate_tests.LOKOMAT_STATIONS``)
-LOKOMAT_STATIONS = ("lokomat", "lokomat_vo2")
+__all__ = [
+    "BREATH_STREAM", "DESIGN_MODEL_SOURCES", "HR_CHANNEL", "HR_STREAM", "LOKOMAT_STATIONS", "SIM_TRUTH_RECORD",
+    "TABLE_5_2_ORDERS", "VO2_CHANNEL", "VO2_RECORD", "ModelIn", "Vo2ControlParams", "Vo2IdentificationParams",
+    "Vo2Params", "resolve_max_work_rate", "vo2_peak",
+]
 BREATH_STREAM = "breath"
 HR_STREAM = "heart_rate"
 VO2_CHANNEL = "vo2_ml_min"
@@ -43,26 +46,12 @@ TABLE_5_2_ORDERS: tuple[tuple[int, int, int], ...] = tuple(
 )
 
 
-class Vo2Params(ProtocolParams):
+class Vo2Params(LokomatWalkParams):
     """Shared by both VO2 protocols (see the module docstring)."""
 
-    # -- the walking part (same fields as work_rate_tests.WorkRateParams) --------------------------------
+    # -- the walking part (LokomatWalkParams), longer by default ----------------------------------------
     rest_s: float = Field(300.0, ge=5.0, le=1800.0, description="rest phase: baseline VO2 (s)")
     passive_s: float = Field(300.0, ge=30.0, le=1800.0, description="passive walking: calibration, passive VO2 (s)")
-    settle_s: float = Field(
-        15.0, ge=0.0, le=120.0, description="start of the passive phase left out of the calibration (s)"
-    )
-    gait_speed_m_s: float = Field(0.5, ge=0.1, le=0.9, description="treadmill and reference-gait speed (m/s)")
-    feedback_estimate: Literal["corrected", "thesis"] = Field(
-        "corrected",
-        description="estimate shown to the subject: 'corrected' (rectification-corrected, default) or "
-        "'thesis' (eq. 4.41 exactly)",
-    )
-    max_work_rate_w: float | None = Field(
-        None, json_schema_extra=SAFETY, ge=1.0, le=500.0,
-        description="maximal work rate (W); default: the patient record's (max_effort)",
-    )
-    control_rate_hz: float = Field(10.0, ge=5.0, le=100.0, description="loop rate (Hz)")
     # -- VO2 --------------------------------------------------------------------------------------------
     averaging_period_s: float = Field(
         20.0, ge=5.0, le=60.0, description="VO2 averaging period = sample time (thesis: 20 s)"
@@ -106,9 +95,7 @@ class Vo2Params(ProtocolParams):
     )
 
     @model_validator(mode="after")
-    def _walk_checks(self) -> "Vo2Params":
-        if self.settle_s > 0.5 * self.passive_s:
-            raise ValueError("settle_s must be at most half of passive_s (the rest calibrates the passive model)")
+    def _hr_checks(self) -> "Vo2Params":
         if self.hr_resume_bpm is not None and self.hr_resume_bpm >= self.hr_ceiling_bpm:
             raise ValueError("hr_resume_bpm must be below hr_ceiling_bpm (hysteresis)")
         return self
@@ -230,19 +217,6 @@ class Vo2ControlParams(Vo2Params):
         if self.design_model == "custom" and self.custom_model is None:
             raise ValueError("design_model 'custom' needs custom_model")
         return self
-
-
-def resolve_max_work_rate(protocol_id: str, params: Vo2Params, patient: Mapping[str, Any]) -> tuple[float, str]:
-    """The maximal work rate the targets are fractions of: the parameter, else the patient record (a refusal,
-    422, when neither has one).  The same rule as ``work_rate_tests.resolve_max_work_rate`` (required)."""
-    if params.max_work_rate_w is not None:
-        return float(params.max_work_rate_w), "parameter"
-    v = patient.get("max_work_rate_w")
-    if v is not None and float(v) > 0.0:
-        return float(v), "patient record"
-    refuse(protocol_id, "max_work_rate_w",
-           "the patient has no maximal work rate on record: run max_effort first (thesis 4.3.11) or set "
-           "max_work_rate_w")
 
 
 def vo2_peak(params: Vo2Params, patient: Mapping[str, Any]) -> float | None:

@@ -1,11 +1,11 @@
 """What both VO2 runs share: the walking loop and the VO2 averaging they hold, the phases rest and passive.
 
 Thesis Fig. 5.3: the plant is the subject following a reference work rate by biofeedback (the inner loop,
-``vo2_walk.WalkingLoop``) and their oxygen uptake responding to the work done, measured breath by breath and
-averaged over 20 s periods (``vo2_loop.Vo2Averaging``).  :class:`Vo2RunBase` wires those two objects to the
-runner's hooks; the identification and control runs add their target (a PRBS, or the RST controller's output
-through its runner-owned slot) with four small methods.  It derives from ``ProtocolRun`` only: the work-rate tests'
-run is not a base class of the VO2 runs any more (issue 12).
+``work_rate_walk.WalkingLoop``, which the work-rate tests hold too) and their oxygen uptake responding to the work
+done, measured breath by breath and averaged over 20 s periods (``vo2_loop.Vo2Averaging``).  :class:`Vo2RunBase`
+wires those two objects to the runner's hooks; the identification and control runs add their target (a PRBS, or the
+RST controller's output through its runner-owned slot) with four small methods.  It derives from ``ProtocolRun``
+only: the work-rate tests' run is not a base class of the VO2 runs any more (issue 12).
 
 The heart-rate ceiling is a runner-owned suspender (``vo2_suspenders.py``): the runner pauses the session (the
 station safe: the orthosis stops) and resumes it by itself once the heart rate is back below the resume level.
@@ -20,13 +20,13 @@ from backend.domain.protocols.base import Phase, ProtocolRun, RunContext
 from backend.domain.protocols.vo2_loop import Vo2Averaging, vo2_record_specs
 from backend.domain.protocols.vo2_params import BREATH_STREAM, Vo2Params
 from backend.domain.protocols.vo2_suspenders import hr_suspender
-from backend.domain.protocols.vo2_walk import WalkingLoop
 from backend.domain.protocols.work_rate_feedback import (
     check_work_rate_station,
     rounded,
     sample_rate_hz,
     work_rate_record_spec,
 )
+from backend.domain.protocols.work_rate_walk import WalkingLoop
 from backend.domain.runner.components import Components, ControllerSlot
 
 
@@ -94,21 +94,22 @@ class Vo2RunBase(ProtocolRun):
             "hr_ceiling_bpm": p.hr_ceiling_bpm, "hr_ceiling_hold_s": p.hr_ceiling_hold_s,
             "hr_resume_bpm": p.hr_resume_level_bpm, "hr_resume_after_s": p.hr_resume_after_s,
             "hr_auto_resume": p.hr_auto_resume, "vo2_ceiling_ml_min": rounded(self.vo2.vo2_ceiling_ml_min, 1)})
+        self.walk.start(ctx)
         self._publish(ctx)
 
     def on_phase_start(self, phase: Phase, ctx: RunContext) -> None:
         self.phase = phase
         self.phase_index += 1
-        self.walk.phase_started(phase, ctx)
+        self.walk.phase_started(phase.kind, ctx)
         if phase.name in self.target_phases:
             self.target_phase_started(phase, ctx)
         self._publish(ctx)
 
     def phase_may_end(self, phase: Phase, ctx: RunContext) -> bool:
-        return self.walk.phase_may_end(phase, ctx)
+        return self.walk.phase_may_end(phase.kind, ctx)
 
     def on_phase_end(self, phase: Phase, ctx: RunContext) -> None:
-        self.walk.phase_ended(phase, ctx)
+        self.walk.phase_ended(phase.kind, ctx)
 
     def on_resume(self, ctx: RunContext) -> None:
         self.vo2.resumed()

@@ -32,7 +32,7 @@ ORTHOSIS_CHANNELS = tuple(
 )
 
 ValidationData = Callable[[], Mapping[str, Any]]
-#: the ``ctx.design`` step of the fit (``WorkRateRun``)
+#: the ``ctx.design`` step of the fit (``work_rate_walk.WalkingLoop``)
 CALIBRATION_DESIGN = "passive_calibration"
 
 

@@ -76,14 +76,14 @@ class ExerciseTestRun(WorkRateRun):
 
     def phase_started(self, phase: Phase, ctx: RunContext) -> None:
         if phase.kind == "active":
-            self.visible = True
-            self.target_w = self.strategy.target_w(0.0, self.max_work_rate_w or 0.0)
-            self.message = ""
+            self.walk.visible = True
+            self.walk.target_w = self.strategy.target_w(0.0, self.max_work_rate_w or 0.0)
+            self.walk.message = ""
         elif phase.role == "secondary":
-            self.visible = bool(self.tp.show_estimate_in_final_passive)
+            self.walk.visible = bool(self.tp.show_estimate_in_final_passive)
 
     def update_target(self, t_s: float, elapsed_s: float, ctx: RunContext) -> None:
-        self.target_w = self.strategy.target_w(elapsed_s, self.max_work_rate_w or 0.0)
+        self.walk.target_w = self.strategy.target_w(elapsed_s, self.max_work_rate_w or 0.0)
 
     def on_estimate(self, fs: FeedbackSample, elapsed_s: float, ctx: RunContext) -> None:
         """The strategy's end rule (the ramp's "can no longer follow"; the step has none): the displayed
@@ -91,7 +91,7 @@ class ExerciseTestRun(WorkRateRun):
         if self.phase is None or self.phase.kind != "active" or self.end_requested is not None:
             return
         s = self.strategy
-        if not s.cannot_follow(self.target_w, fs.displayed_w, self.max_work_rate_w or 0.0):
+        if not s.cannot_follow(self.walk.target_w, fs.displayed_w, self.max_work_rate_w or 0.0):
             self.shortfall_since = None
         elif self.shortfall_since is None:
             self.shortfall_since = fs.t_s
@@ -100,7 +100,7 @@ class ExerciseTestRun(WorkRateRun):
             ctx.event(
                 "phase",
                 "incremental test ended: " + self.end_requested,
-                {"target_w": round(self.target_w, 2), "estimate_w": round(fs.displayed_w, 2)},
+                {"target_w": round(self.walk.target_w, 2), "estimate_w": round(fs.displayed_w, 2)},
             )
             ctx.end_phase(self.end_requested)
 

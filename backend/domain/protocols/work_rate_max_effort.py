@@ -70,26 +70,26 @@ class MaxEffortRun(WorkRateRun):
     def phase_started(self, phase: Phase, ctx: RunContext) -> None:
         self.view_target = None
         if phase.role == "bout":
-            self.visible = True
-            self.target_w = MAXIMAL_EFFORT_TARGET_W
-            self.message = BOUT_MESSAGE
+            self.walk.visible = True
+            self.walk.target_w = MAXIMAL_EFFORT_TARGET_W
+            self.walk.message = BOUT_MESSAGE
             self._bout_means.append(RunningMean())
 
     def phase_ended(self, phase: Phase, ctx: RunContext) -> None:
         if phase.role == "bout":
-            self.target_w = 0.0
+            self.walk.target_w = 0.0
 
     def _publish(self, ctx: RunContext) -> None:
         super()._publish(ctx)
         if self._in_bout():
-            last = self.feedback.last
+            last = self.walk.feedback.last
             ctx.set_live(
                 "display",
-                display_frame(None, last.displayed_w if last else None, self.scale_max_w(), self.message),
+                display_frame(None, last.displayed_w if last else None, self.scale_max_w(), self.walk.message),
             )
 
     def update_target(self, t_s: float, elapsed_s: float, ctx: RunContext) -> None:
-        self.target_w = MAXIMAL_EFFORT_TARGET_W
+        self.walk.target_w = MAXIMAL_EFFORT_TARGET_W
 
     def on_estimate(self, fs: FeedbackSample, elapsed_s: float, ctx: RunContext) -> None:
         if self._in_bout() and self._bout_means and elapsed_s >= self.mp.bout_settle_s:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, ClassVar, Literal, Mapping
+from typing import Any, ClassVar, Literal, Mapping, overload
 
 from pydantic import Field, model_validator
 
@@ -21,7 +21,11 @@ from backend.domain.protocols.util import rounded
 LOKOMAT_STATIONS = ("lokomat", "lokomat_vo2")
 
 
-class WorkRateParams(ProtocolParams):
+class LokomatWalkParams(ProtocolParams):
+    """The walking part shared by every Lokomat protocol that runs chapter 4's inner loop (thesis Fig. 4.11):
+    the work-rate tests and the VO2 protocols, whose plant contains that loop (Fig. 5.3).  A protocol's params
+    derive from it and may change a default (the VO2 protocols rest and calibrate longer)."""
+
     rest_s: float = Field(120.0, ge=5.0, le=1800.0, description="rest phase, standing in the Lokomat (s)")
     passive_s: float = Field(
         240.0, ge=30.0, le=1800.0, description="primary passive walking phase: passive model calibration (s)"
@@ -45,12 +49,16 @@ class WorkRateParams(ProtocolParams):
     control_rate_hz: float = Field(10.0, ge=5.0, le=100.0, description="loop rate (Hz)")
 
     @model_validator(mode="after")
-    def _settle_inside_passive(self) -> "WorkRateParams":
+    def _settle_inside_passive(self) -> "LokomatWalkParams":
         if self.settle_s > 0.5 * self.passive_s:
             raise ValueError(
                 "settle_s must be at most half of passive_s (the rest calibrates the passive model)"
             )
         return self
+
+
+class WorkRateParams(LokomatWalkParams):
+    """The work-rate tests' parameters (thesis chapter 4): the walking part as it is."""
 
 
 # ------------------------------------------------------------------------------------------ target strategies
@@ -225,11 +233,24 @@ class MaxEffortParams(WorkRateParams):
 ExerciseParams = SetParams | IetParams
 
 
+@overload
 def resolve_max_work_rate(
-    protocol_id: str, params: WorkRateParams, patient: Mapping[str, Any], required: bool = True
+    protocol_id: str, params: LokomatWalkParams, patient: Mapping[str, Any], required: Literal[True] = True
+) -> tuple[float, str]: ...
+
+
+@overload
+def resolve_max_work_rate(
+    protocol_id: str, params: LokomatWalkParams, patient: Mapping[str, Any], required: bool
+) -> tuple[float | None, str]: ...
+
+
+def resolve_max_work_rate(
+    protocol_id: str, params: LokomatWalkParams, patient: Mapping[str, Any], required: bool = True
 ) -> tuple[float | None, str]:
-    """The maximal work rate the targets are fractions of: the parameter, else the patient record.  A pure
-    function of the params and the patient record, so ``compute(record)`` finds the same one."""
+    """The maximal work rate the targets are fractions of: the parameter, else the patient record; when
+    ``required`` (every protocol but ``max_effort``, which measures it), a refusal (422) when neither has one.
+    A pure function of the params and the patient record, so ``compute(record)`` finds the same one."""
     if params.max_work_rate_w is not None:
         return float(params.max_work_rate_w), "parameter"
     v = patient.get("max_work_rate_w")

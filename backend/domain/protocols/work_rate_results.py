@@ -28,7 +28,7 @@ from backend.domain.protocols.work_rate_feedback import (
     SIM_TRUTH_STREAM,
     WORK_RATE_RECORD,
 )
-from backend.domain.protocols.work_rate_params import WorkRateParams
+from backend.domain.protocols.work_rate_params import LokomatWalkParams
 from backend.domain.runner.record import PhaseRecord, RunRecord
 
 
@@ -104,9 +104,10 @@ class WorkRateResults(ProtocolResults):
 
 
 def common_fields(
-    record: RunRecord, params: WorkRateParams, max_w: float | None, source: str, rc: RecordedCalibration
+    record: RunRecord, params: LokomatWalkParams, max_w: float | None, source: str, rc: RecordedCalibration
 ) -> dict[str, Any]:
-    """The fields of :class:`WorkRateResults` but the truth and the patient updates."""
+    """The fields of :class:`WorkRateResults` but the truth and the patient updates (the VO2 protocols'
+    calibration block too: their plant contains this inner loop)."""
     direct = is_direct(record)
     out: dict[str, Any] = {
         "max_work_rate_w": rounded(max_w, 2),

@@ -153,3 +153,36 @@ def test_a_session_ended_before_arming_reports_its_controller() -> None:
     assert res["controller"]["R"] and res["vector_margin"] == pytest.approx(0.802, abs=0.002)
     assert res["arming"]["armed_at_s"] is None and res["tracking"]["n"] == 0 and res["windows"]["t_s"] == []
     assert d.compute(r.record_data).model_dump(mode="json") == res
+
+
+def test_vo2_and_work_rate_runs_hold_one_walking_loop_and_record_one_calibration_layout() -> None:
+    """Composition (issue 12): both runs hold the same ``WalkingLoop`` and neither derives from the other; the
+    calibration is recorded in one layout (a ``setting`` event with the model and the span of samples it was
+    fitted on), which ``recorded_calibration`` reads back for both."""
+    from backend.domain.protocols.vo2_run import Vo2RunBase
+    from backend.domain.protocols.work_rate_calibration import recorded_calibration
+    from backend.domain.protocols.work_rate_run import WorkRateRun
+    from backend.domain.protocols.work_rate_walk import CALIBRATION_EVENT, WalkingLoop
+    from sim_devices import presets
+    from sim_devices.lokomat.presets import make_lokomat_station
+
+    assert not issubclass(Vo2RunBase, WorkRateRun) and not issubclass(WorkRateRun, Vo2RunBase)
+    pr = presets.get("vo2_sa")
+    patient = {**pr.patient, "models": {}}
+    short = {"rest_s": 20, "passive_s": 100, "prbs_s": 400, "discard_s": 0}
+    vo2, _ = run("vo2_identification", pr.make_station(3, dict(patient)), short, patient, 3)
+    wr, _ = run("set", make_lokomat_station("lokomat_s1", 3), {"rest_s": 10, "passive_s": 80, "active_s": 30,
+                                                               "final_passive_s": 10}, {"max_work_rate_w": 30.0}, 3)
+    layouts = []
+    for r in (vo2, wr):
+        assert isinstance(r.run.walk, WalkingLoop)
+        rec = r.record_data
+        assert rec is not None
+        ev = [e for e in rec.events_of(CALIBRATION_EVENT) if "calibration" in e.data]
+        assert len(ev) == 1 and not rec.events_of("calibration")
+        layouts.append(sorted(ev[0].data))
+        rc = recorded_calibration(rec)
+        assert rc.calibration is not None and rc.validation is not None and rc.error is None
+        assert rc.calibration.to_dict() == r.run.walk.feedback.calibration.to_dict()
+    assert layouts[0] == layouts[1]
+    assert vo2.results_data["cross_validation"]["rows"]
