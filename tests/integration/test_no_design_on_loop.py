@@ -182,3 +182,21 @@ def test_a_failed_design_faults_instead_of_starting_b() -> None:
     r.run_blocking()
     assert r.state.value == "faulted" and "design force_loop failed" in (r.reason or "")
     assert r.phase is None and r.results_data is not None and r.results_data["force_loop"] is None
+
+
+@pytest.mark.parametrize("protocol", ["fes_identification", "fes_cadence"])
+def test_fes_cycling(protocol: str) -> None:
+    params: dict[str, Any] = ({"rest_s": 2, "spin_up_s": 4, "prbs_s": 40, "coast_s": 2}
+                              if protocol == "fes_identification" else {"rest_s": 2, "track_s": 20})
+    r, docs = run_session(protocol, "fes_child_sci_a", params)
+    assert_clean(r, docs)
+
+
+#: the protocols this module runs (a new protocol must be added here: the test below says so)
+COVERED = {"aba_gait", "device_check", "max_effort", "set", "iet", "vo2_identification", "vo2_control",
+           "fes_identification", "fes_cadence"}
+
+
+def test_every_registered_protocol_is_run_under_the_guard() -> None:
+    missing = {d.id for d in REGISTRY.all()} - COVERED
+    assert not missing, f"add a session of {sorted(missing)} to tests/integration/test_no_design_on_loop.py"
