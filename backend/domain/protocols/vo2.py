@@ -32,9 +32,11 @@ to 0-50 % of the maximum with the anti-windup of eq. 2.41.  The ideal response i
 Both have two suspenders.  Heart rate above ``hr_ceiling_bpm`` for ``hr_ceiling_hold_s`` pauses the session (a
 runner-owned suspender, ``vo2_suspenders.py``), which resumes by itself once the heart rate has stayed at or below
 ``hr_resume_bpm`` for ``hr_resume_after_s`` (hysteresis; ``hr_auto_resume = false``: a person resumes).  A 20 s VO2
-average above ``vo2_ceiling_fraction`` of the patient's VO2 peak pauses it too (the run asks, ``ctx.request_pause``);
-a person resumes it.  While paused the station is safe (the orthosis stops); on resume the 20 s grid restarts and
-the controller is re-enabled bumplessly from its last output.
+average above ``vo2_ceiling_fraction`` of the patient's VO2 peak pauses it too (runner-owned as well, on the 20 s
+averaging, a runner estimator slot that goes on while paused), and it resumes by itself once the averages have
+stayed at or below ``vo2_resume_fraction`` for ``vo2_resume_after_s``.  While paused the station is safe (the
+orthosis stops); on resume the control's 20 s grid restarts and the controller is re-enabled bumplessly from its
+last output.
 
 Sample convention (docs/vo2.md): ``u(k)`` is the reference work rate held over ``[t0 + kT, t0 + (k+1)T)``,
 ``y(k)``

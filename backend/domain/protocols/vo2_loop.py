@@ -1,10 +1,16 @@
 """The VO2 measurement of both VO2 runs: breath-by-breath VO2 averaged over 20 s periods (thesis 5.3.3, Fig. 5.2).
 
-:class:`Vo2Averaging` is the object a VO2 run holds: the breath averager on a grid anchored at a phase start
-(``reanchor``), the work-rate estimates (and, on a simulator, the true work rate) averaged over each period, the
-VO2 ceiling (a 20 s average above ``vo2_ceiling_fraction`` of the VO2 peak pauses the session: the run asks for it,
-a person resumes; the heart-rate ceiling is the runner's, ``vo2_suspenders.py``), and the ``vo2_loop`` stream,
-one row per closed window with its period index ``k`` and the index of the phase it closed in.
+:class:`Vo2WindowEstimator` is the averaging itself, a runner ``EstimatorSlot`` (:func:`vo2_estimator_slot`): the
+runner feeds it every tick's samples in every state, also while the session is paused, and records its newest
+window in the ``vo2_avg`` stream, on which the runner-owned VO2 ceiling watches (``vo2_suspenders.py``: a 20 s
+average above ``vo2_ceiling_fraction`` of the VO2 peak pauses the session, and it resumes by itself once the
+averages are back at or below the resume level, which they can only be seen to be if the averaging goes on while
+paused).  The grid is anchored at a phase start (``reanchor``, the run's call).
+
+:class:`Vo2Averaging` is what a VO2 run holds on top of it: the work-rate estimates (and, on a simulator, the true
+work rate) averaged over each period, and the ``vo2_loop`` stream, the control loop's samples: one row per window
+closed in the session's running time or while paused on a grid the run kept (with the period index ``k``, the index
+of the phase it closed in and the run's reference, target and controller columns).
 
 The compute side reads that stream back (:func:`recorded_windows`) and gives the results both protocols share
 (:func:`vo2_common_results`).  Sample convention (docs/vo2.md): ``y(k)`` is the average over
@@ -29,7 +35,8 @@ from backend.domain.protocols.vo2_params import (
     Vo2Params,
     vo2_peak,
 )
-from backend.domain.protocols.vo2_suspenders import HR_SUSPENDER, VO2_SUSPENDER
+from backend.domain.protocols.vo2_suspenders import HR_SUSPENDER, VO2_ESTIMATE, VO2_SUSPENDER
+from backend.domain.runner.components import EstimatorSlot
 from backend.domain.protocols.work_rate_feedback import WORK_RATE_RECORD, FeedbackSample, TrackingStats, rounded
 from backend.domain.runner.record import RunRecord
 
@@ -56,47 +63,36 @@ def vo2_record_specs(period_s: float) -> tuple[StreamSpec, ...]:
     )), StreamSpec(SIM_TRUTH_RECORD, rate, (ChannelSpec("mean_true_w", "W", -200.0, 500.0, role="status"),)))
 
 
-class Vo2Averaging:
-    """See the module docstring.  ``phase_index`` is the index of the phase running now (the run keeps it)."""
+class Vo2WindowEstimator:
+    """Breath-by-breath VO2 averaged over ``averaging_period_s`` (``BreathAverager``, thesis Fig. 5.2), as a runner
+    estimator (``runner.components.Estimate``): ``update`` feeds a tick's breaths and returns the newest window it
+    closed (``vo2_ml_min`` NaN when the window had no breath to average; ``k`` its period index on the grid;
+    ``window_t_s`` its end), ``None`` when none closed.  Every closed window also waits in :meth:`take` for the run
+    (a tick closes at most one window on a 20 s grid, but a silent analyser's gap may close several at once)."""
 
-    def __init__(self, params: Vo2Params, patient: Mapping[str, Any]) -> None:
-        self.params = params
+    def __init__(self, params: Vo2Params) -> None:
         self.T = params.averaging_period_s
-        self.averager = BreathAverager(self.T, 0.0, max_hold_s=params.breath_max_hold_s)
+        self.max_hold_s = params.breath_max_hold_s
+        self.averager = BreathAverager(self.T, 0.0, max_hold_s=self.max_hold_s)
+        self.grid_t0 = 0.0
         self.last_breath: tuple[float, float] | None = None
         self.last_hr: float | None = None
-        self.last_window: dict[str, Any] | None = None
-        peak = vo2_peak(params, patient)
-        self.vo2_ceiling_ml_min = params.vo2_ceiling_fraction * peak if peak else None
-        self.grid_t0 = 0.0
-        self._period_est: dict[int, list[float]] = {}
-        self._period_truth: dict[int, list[float]] = {}
-        self._ceiling_asked = False
+        self._closed: list[AveragedSample] = []
 
     def reanchor(self, t_s: float) -> None:
-        """Restart the 20 s grid at ``t_s``, holding the latest breath value across (Fig. 5.2's hold)."""
-        self.averager = BreathAverager(self.T, t_s, max_hold_s=self.params.breath_max_hold_s)
+        """Restart the grid at ``t_s``, holding the latest breath value across (Fig. 5.2's hold); the windows
+        closed on the old grid and not taken yet are dropped."""
+        self.averager = BreathAverager(self.T, t_s, max_hold_s=self.max_hold_s)
         lb = self.last_breath
-        if lb is not None and t_s - lb[0] < self.params.breath_max_hold_s:
+        if lb is not None and t_s - lb[0] < self.max_hold_s:
             self.averager.add_breath(t_s, lb[1])
         self.grid_t0 = t_s
-        self._period_est = {}
-        self._period_truth = {}
+        self._closed = []
 
     def period_index(self, t_s: float) -> int:
         return int(math.floor((t_s - self.grid_t0) / self.T + 1e-9))
 
-    def add_estimates(self, new: Sequence[FeedbackSample], truth_w: float | None) -> None:
-        """The estimates of a target phase, for each period's mean (and the true work rate's, on a simulator)."""
-        for fs in new:
-            k = self.period_index(fs.t_s)
-            self._period_est.setdefault(k, []).append(fs.displayed_w)
-            if truth_w is not None and math.isfinite(truth_w):
-                self._period_truth.setdefault(k, []).append(truth_w)
-
-    def update(self, t_s: float, samples: Sequence[Sample]) -> list[dict[str, Any]]:
-        """Feed breaths and heart rate; the windows closed by ``t_s`` as rows (``t_s``, ``k``, ``vo2_ml_min``,
-        ``n_breaths``, ``mean_estimate_w``, ``mean_true_w``)."""
+    def update(self, t_s: float, samples: Sequence[Sample]) -> dict[str, float] | None:
         closed: list[AveragedSample] = []
         for s in samples:
             if s.stream == BREATH_STREAM:
@@ -109,8 +105,65 @@ class Vo2Averaging:
                 if hr is not None and math.isfinite(hr):
                     self.last_hr = hr
         closed += self.averager.update(t_s)
+        if not closed:
+            return None
+        self._closed += closed
+        w = closed[-1]
+        return {"vo2_ml_min": math.nan if w.value is None else w.value, "n_breaths": float(w.n_breaths),
+                "k": float(self.period_index(w.t_s)), "window_t_s": w.t_s}
+
+    def take(self) -> list[AveragedSample]:
+        """The windows closed since the last call, oldest first."""
+        out, self._closed = self._closed, []
+        return out
+
+
+def vo2_estimator_slot(estimator: Vo2WindowEstimator) -> EstimatorSlot:
+    """The runner's slot of the averaging: stream ``vo2_avg`` (one row per tick that closed a window)."""
+    return EstimatorSlot(VO2_ESTIMATE, StreamSpec(VO2_ESTIMATE, 1.0 / estimator.T, (
+        ChannelSpec("vo2_ml_min", "ml/min", 0.0, 8000.0, role="estimate"),
+        ChannelSpec("n_breaths", "1", 0.0, 100.0, role="status"),
+        ChannelSpec("k", "1", -1.0, 1e6, role="status"),
+        ChannelSpec("window_t_s", "s", 0.0, 1e6, role="status"),
+    )), estimator)
+
+
+class Vo2Averaging:
+    """See the module docstring.  ``phase_index`` is the index of the phase running now (the run keeps it)."""
+
+    def __init__(self, params: Vo2Params, patient: Mapping[str, Any]) -> None:
+        self.params = params
+        self.T = params.averaging_period_s
+        self.estimator = Vo2WindowEstimator(params)
+        self.last_window: dict[str, Any] | None = None
+        peak = vo2_peak(params, patient)
+        self.vo2_ceiling_ml_min = params.vo2_ceiling_fraction * peak if peak else None
+        self.vo2_resume_ml_min = params.vo2_resume_level_fraction * peak if peak else None
+        self._period_est: dict[int, list[float]] = {}
+        self._period_truth: dict[int, list[float]] = {}
+
+    def reanchor(self, t_s: float) -> None:
+        """Restart the 20 s grid at ``t_s`` (see :meth:`Vo2WindowEstimator.reanchor`)."""
+        self.estimator.reanchor(t_s)
+        self._period_est = {}
+        self._period_truth = {}
+
+    def period_index(self, t_s: float) -> int:
+        return self.estimator.period_index(t_s)
+
+    def add_estimates(self, new: Sequence[FeedbackSample], truth_w: float | None) -> None:
+        """The estimates of a target phase, for each period's mean (and the true work rate's, on a simulator)."""
+        for fs in new:
+            k = self.period_index(fs.t_s)
+            self._period_est.setdefault(k, []).append(fs.displayed_w)
+            if truth_w is not None and math.isfinite(truth_w):
+                self._period_truth.setdefault(k, []).append(truth_w)
+
+    def windows(self) -> list[dict[str, Any]]:
+        """The windows the estimator closed since the last call (this tick's, in a running session) as rows
+        (``t_s``, ``k``, ``vo2_ml_min``, ``n_breaths``, ``mean_estimate_w``, ``mean_true_w``)."""
         rows = []
-        for w in closed:
+        for w in self.estimator.take():
             k = self.period_index(w.t_s)
             est = self._period_est.pop(k - 1, None)
             tru = self._period_truth.pop(k - 1, None)
@@ -120,7 +173,7 @@ class Vo2Averaging:
         return rows
 
     def record(self, row: dict[str, Any], phase_index: int, ctx: RunContext) -> None:
-        """Record a closed window (with the columns the run added) and check the VO2 ceiling."""
+        """Record a closed window with the columns the run added (the VO2 ceiling is the runner's suspender)."""
         self.last_window = row
         rec = {"vo2_avg_ml_min": row["vo2_ml_min"] if row["vo2_ml_min"] is not None else math.nan,
                "n_breaths": float(row["n_breaths"])}
@@ -134,19 +187,9 @@ class Vo2Averaging:
         if ctx.sim is not None:
             mt = row.get("mean_true_w")
             ctx.record(SIM_TRUTH_RECORD, row["t_s"], {"mean_true_w": math.nan if mt is None else mt})
-        y, ceiling = row["vo2_ml_min"], self.vo2_ceiling_ml_min
-        if y is not None and ceiling is not None and y > ceiling and not self._ceiling_asked:
-            self._ceiling_asked = True  # until the session resumes (``resumed``)
-            msg = (f"VO2 {y:.0f} ml/min above the ceiling {ceiling:.0f} ml/min "
-                   f"({100 * self.params.vo2_ceiling_fraction:.0f} % of the VO2 peak)")
-            ctx.event("suspender", msg, {"suspender": VO2_SUSPENDER, "value": y, "tripped": True})
-            ctx.request_pause(msg)
-
-    def resumed(self) -> None:
-        self._ceiling_asked = False
 
     def publish(self, ctx: RunContext, target_w: float, estimate_w: float | None, extra: Mapping[str, Any]) -> None:
-        last, lb = self.last_window, self.last_breath
+        last, lb = self.last_window, self.estimator.last_breath
         ctx.set_live("vo2", {
             "breath_ml_min": rounded(lb[1], 1) if lb else None,
             "breath_t_s": rounded(lb[0], 2) if lb else None,
@@ -157,7 +200,7 @@ class Vo2Averaging:
             "reference_w": rounded(last.get("reference_w"), 2) if last else None,
             "target_w": rounded(target_w, 2),
             "estimate_w": rounded(estimate_w, 2),
-            "hr_bpm": rounded(self.last_hr, 1),
+            "hr_bpm": rounded(self.estimator.last_hr, 1),
             "hr_ceiling_bpm": self.params.hr_ceiling_bpm,
             "vo2_ceiling_ml_min": rounded(self.vo2_ceiling_ml_min, 1),
             **extra,
@@ -218,8 +261,8 @@ def inner_loop_tracking(record: RunRecord) -> dict[str, Any]:
 
 
 def pauses(record: RunRecord) -> list[dict[str, Any]]:
-    """The suspenders' pauses: when each tripped (heart rate: the runner's; VO2: the run's), why, and when the
-    session resumed (a person, or the runner once the signal was back below the resume level)."""
+    """The suspenders' pauses (both the runner's: heart rate, VO2): when each tripped, why, and when the session
+    resumed (a person, or the runner once the signal was back at or below the resume level)."""
     out: list[dict[str, Any]] = []
     for e in record.events:
         if e.kind == "suspender" and e.data.get("tripped") and e.data.get("suspender") in (HR_SUSPENDER,
@@ -240,6 +283,7 @@ def vo2_common_results(record: RunRecord, params: Vo2Params) -> dict[str, Any]:
     rows = recorded_windows(record)
     peak = vo2_peak(params, record.patient)
     ceiling = params.vo2_ceiling_fraction * peak if peak else None
+    resume = params.vo2_resume_level_fraction * peak if peak else None
     n_breaths = 0
     if BREATH_STREAM in record.streams:
         v = record.stream(BREATH_STREAM).column(VO2_CHANNEL).tolist()
@@ -257,6 +301,9 @@ def vo2_common_results(record: RunRecord, params: Vo2Params) -> dict[str, Any]:
             "hr_resume_after_s": params.hr_resume_after_s,
             "hr_auto_resume": params.hr_auto_resume,
             "vo2_ceiling_ml_min": rounded(ceiling, 1),
+            "vo2_resume_ml_min": rounded(resume, 1),
+            "vo2_resume_after_s": params.vo2_resume_after_s,
+            "vo2_auto_resume": params.vo2_auto_resume,
             "vo2_peak_ml_min": rounded(peak, 1),
             "pauses": pauses(record),
         },

@@ -9,7 +9,10 @@ The stations and the maximal work rate's rule are the work-rate tests' too (``LO
 The heart-rate suspender (``hr_*``) is a runner-owned suspender (``vo2_suspenders.py``): the session pauses when
 the heart rate stays above ``hr_ceiling_bpm`` for ``hr_ceiling_hold_s`` and resumes by itself once it has stayed
 at or below ``hr_resume_bpm`` (default 10/min below the ceiling: hysteresis) for ``hr_resume_after_s``
-(``hr_auto_resume = false``: a person resumes).  All of them are safety fields (clinician only).
+(``hr_auto_resume = false``: a person resumes).  The VO2 suspender (``vo2_*``) is one too, on the 20 s averages:
+above ``vo2_ceiling_fraction`` of the VO2 peak it pauses, at or below ``vo2_resume_fraction`` (default 0.1 of the
+peak below the ceiling) for ``vo2_resume_after_s`` it resumes (``vo2_auto_resume``).  All of them are safety
+fields (clinician only).
 """
 
 from __future__ import annotations
@@ -39,6 +42,8 @@ SIM_TRUTH_RECORD = "sim_truth_vo2_loop"
 DESIGN_MODEL_SOURCES = ("auto", "patient", "thesis_eq_5_2", "custom")
 #: default distance of the heart-rate resume level below the ceiling (1/min)
 HR_RESUME_BELOW_BPM = 10.0
+#: default distance of the VO2 resume level below the ceiling (fraction of the VO2 peak)
+VO2_RESUME_BELOW_FRACTION = 0.1
 
 #: thesis Table 5.2's orders (na, nb1, k)
 TABLE_5_2_ORDERS: tuple[tuple[int, int, int], ...] = tuple(
@@ -89,6 +94,18 @@ class Vo2Params(LokomatWalkParams):
         0.8, json_schema_extra=SAFETY, ge=0.05, le=1.0,
         description="suspender: 20 s VO2 above this fraction of the VO2 peak",
     )
+    vo2_resume_fraction: float | None = Field(
+        None, json_schema_extra=SAFETY, ge=0.0, le=0.99,
+        description="suspender: resume once the 20 s VO2 is at or below this fraction of the VO2 peak (below the "
+        f"ceiling: hysteresis); default {VO2_RESUME_BELOW_FRACTION:g} below the ceiling (at least half of it)",
+    )
+    vo2_resume_after_s: float = Field(
+        20.0, json_schema_extra=SAFETY, ge=0.0, le=600.0,
+        description="... for this long before the session resumes by itself (s; 20: two 20 s averages in a row)",
+    )
+    vo2_auto_resume: bool = Field(
+        True, json_schema_extra=SAFETY, description="VO2 ceiling: resume by itself (false: a person resumes)"
+    )
     vo2_peak_ml_min: float | None = Field(
         None, json_schema_extra=SAFETY, ge=100.0, le=8000.0,
         description="VO2 peak (ml/min); default: the patient record's",
@@ -98,6 +115,8 @@ class Vo2Params(LokomatWalkParams):
     def _hr_checks(self) -> "Vo2Params":
         if self.hr_resume_bpm is not None and self.hr_resume_bpm >= self.hr_ceiling_bpm:
             raise ValueError("hr_resume_bpm must be below hr_ceiling_bpm (hysteresis)")
+        if self.vo2_resume_fraction is not None and self.vo2_resume_fraction >= self.vo2_ceiling_fraction:
+            raise ValueError("vo2_resume_fraction must be below vo2_ceiling_fraction (hysteresis)")
         return self
 
     @property
@@ -106,6 +125,14 @@ class Vo2Params(LokomatWalkParams):
         if self.hr_resume_bpm is not None:
             return self.hr_resume_bpm
         return self.hr_ceiling_bpm - HR_RESUME_BELOW_BPM
+
+    @property
+    def vo2_resume_level_fraction(self) -> float:
+        """The fraction of the VO2 peak at or below which the VO2 suspender lets go."""
+        if self.vo2_resume_fraction is not None:
+            return self.vo2_resume_fraction
+        c = self.vo2_ceiling_fraction
+        return max(c - VO2_RESUME_BELOW_FRACTION, 0.5 * c)
 
 
 class Vo2IdentificationParams(Vo2Params):

@@ -7,8 +7,10 @@ wires those two objects to the runner's hooks; the identification and control ru
 RST controller's output through its runner-owned slot) with four small methods.  It derives from ``ProtocolRun``
 only: the work-rate tests' run is not a base class of the VO2 runs any more (issue 12).
 
-The heart-rate ceiling is a runner-owned suspender (``vo2_suspenders.py``): the runner pauses the session (the
-station safe: the orthosis stops) and resumes it by itself once the heart rate is back below the resume level.
+The 20 s VO2 averaging is a runner-owned estimator slot (``vo2_loop.vo2_estimator_slot``: it goes on while the
+session is paused), the heart-rate and VO2 ceilings runner-owned suspenders (``vo2_suspenders.py``): the runner
+pauses the session (the station safe: the orthosis stops) and resumes it by itself once the heart rate, or the VO2
+average, is back at or below its resume level.
 """
 
 from __future__ import annotations
@@ -17,9 +19,9 @@ from typing import Any, Mapping, Sequence
 
 from backend.domain.devices.base import Sample, StationInfo, StreamSpec
 from backend.domain.protocols.base import Phase, ProtocolRun, RunContext
-from backend.domain.protocols.vo2_loop import Vo2Averaging, vo2_record_specs
+from backend.domain.protocols.vo2_loop import Vo2Averaging, vo2_estimator_slot, vo2_record_specs
 from backend.domain.protocols.vo2_params import BREATH_STREAM, Vo2Params
-from backend.domain.protocols.vo2_suspenders import hr_suspender
+from backend.domain.protocols.vo2_suspenders import hr_suspender, vo2_suspender
 from backend.domain.protocols.work_rate_feedback import (
     check_work_rate_station,
     rounded,
@@ -27,7 +29,7 @@ from backend.domain.protocols.work_rate_feedback import (
     work_rate_record_spec,
 )
 from backend.domain.protocols.work_rate_walk import WalkingLoop
-from backend.domain.runner.components import Components, ControllerSlot
+from backend.domain.runner.components import Components, ControllerSlot, Suspender
 
 
 def vo2_phases(p: Vo2Params) -> list[Phase]:
@@ -72,7 +74,13 @@ class Vo2RunBase(ProtocolRun):
         return ()
 
     def components(self) -> Components:
-        return Components(controllers=self.controllers(), suspenders=(hr_suspender(self.params),))
+        """The RST slot (control), the 20 s VO2 averaging, the heart-rate and (with a VO2 peak) VO2 ceilings."""
+        suspenders: list[Suspender] = [hr_suspender(self.params)]
+        ceiling, resume = self.vo2.vo2_ceiling_ml_min, self.vo2.vo2_resume_ml_min
+        if ceiling is not None and resume is not None:
+            suspenders.append(vo2_suspender(self.params, ceiling, resume))
+        return Components(controllers=self.controllers(), estimators=(vo2_estimator_slot(self.vo2.estimator),),
+                          suspenders=tuple(suspenders))
 
     # -- hooks of the two runs ------------------------------------------------------------------------------
     def target_phase_started(self, phase: Phase, ctx: RunContext) -> None: ...
@@ -93,7 +101,9 @@ class Vo2RunBase(ProtocolRun):
         ctx.event("setting", "suspender armed", {
             "hr_ceiling_bpm": p.hr_ceiling_bpm, "hr_ceiling_hold_s": p.hr_ceiling_hold_s,
             "hr_resume_bpm": p.hr_resume_level_bpm, "hr_resume_after_s": p.hr_resume_after_s,
-            "hr_auto_resume": p.hr_auto_resume, "vo2_ceiling_ml_min": rounded(self.vo2.vo2_ceiling_ml_min, 1)})
+            "hr_auto_resume": p.hr_auto_resume, "vo2_ceiling_ml_min": rounded(self.vo2.vo2_ceiling_ml_min, 1),
+            "vo2_resume_ml_min": rounded(self.vo2.vo2_resume_ml_min, 1), "vo2_resume_after_s": p.vo2_resume_after_s,
+            "vo2_auto_resume": p.vo2_auto_resume})
         self.walk.start(ctx)
         self._publish(ctx)
 
@@ -111,9 +121,6 @@ class Vo2RunBase(ProtocolRun):
     def on_phase_end(self, phase: Phase, ctx: RunContext) -> None:
         self.walk.phase_ended(phase.kind, ctx)
 
-    def on_resume(self, ctx: RunContext) -> None:
-        self.vo2.resumed()
-
     def step(self, t_s: float, samples: Sequence[Sample], ctx: RunContext) -> Mapping[str, float]:
         phase = self.phase
         if phase is None:
@@ -126,7 +133,7 @@ class Vo2RunBase(ProtocolRun):
             if in_target:
                 self.vo2.add_estimates(new, self.walk.truth_w)
             self._publish(ctx)
-        for row in self.vo2.update(t_s, samples):
+        for row in self.vo2.windows():
             row["phase"] = phase.name
             self.on_window(row, ctx)
             self.vo2.record(row, self.phase_index, ctx)

@@ -1,13 +1,17 @@
-"""The VO2 protocols' heart-rate suspender, runner-owned (``backend.domain.runner.components.Suspender``).
+"""The VO2 protocols' suspenders, both runner-owned (``backend.domain.runner.components.Suspender``).
 
-Thesis 5.3.6 stops a test when the subject's heart rate or VO2 become too high.  The heart rate (the chest belt's
-``heart_rate.hr_bpm``) is watched by the runner: :class:`HeldCeiling` is Bluesky's ``SuspendCeil`` with a hold
-time, i.e. it trips only once the heart rate has stayed above the ceiling for ``hold_s`` (one noisy beat of the
-belt, 1-3/min of sinus arrhythmia, does not stop a session), and lets go once it has stayed at or below the resume
-level for ``resume_after_s`` (hysteresis, then the runner resumes by itself when ``auto_resume``).
+Thesis 5.3.6 stops a test when the subject's heart rate or VO2 become too high.
 
-The VO2 ceiling watches the run's own 20 s averages (``vo2_loop``), which are not a station stream the runner
-could watch: the run asks for the pause itself (``ctx.request_pause``) and a person resumes (``vo2_loop.py``).
+* The heart rate (the chest belt's ``heart_rate.hr_bpm``): :class:`HeldCeiling` is Bluesky's ``SuspendCeil``
+  with a hold time, i.e. it trips only once the heart rate has stayed above the ceiling for ``hold_s`` (one noisy
+  beat of the belt, 1-3/min of sinus arrhythmia, does not stop a session), and lets go once it has stayed at or
+  below the resume level for ``resume_after_s`` (hysteresis, then the runner resumes by itself when
+  ``auto_resume``).
+* The VO2 (:func:`vo2_suspender`): a plain ``SuspendCeil`` on the 20 s averages, the ``vo2_avg`` stream of the
+  runner's estimator slot (``vo2_loop.Vo2WindowEstimator``; the average already smooths breath-to-breath noise, so
+  no hold).  The runner runs that estimator while the session is paused too, so it sees the averages come back at
+  or below the resume level (standing still in the paused Lokomat, VO2 falls towards its resting value) and
+  resumes by itself after ``vo2_resume_after_s``.
 """
 
 from __future__ import annotations
@@ -21,8 +25,10 @@ from backend.domain.runner.components import Suspender
 
 #: the heart-rate suspender's name (results ``suspender.pauses[].signal``)
 HR_SUSPENDER = "hr"
-#: the VO2 ceiling's name in its ``suspender`` events (the run's own, see the module docstring)
+#: the VO2 suspender's name (results ``suspender.pauses[].signal``)
 VO2_SUSPENDER = "vo2"
+#: the estimator slot (and its stream) of the 20 s VO2 averages the VO2 suspender watches
+VO2_ESTIMATE = "vo2_avg"
 
 
 @dataclass
@@ -56,4 +62,16 @@ def hr_suspender(params: Vo2Params) -> HeldCeiling:
         resume_at=params.hr_resume_level_bpm, resume_after_s=params.hr_resume_after_s,
         auto_resume=params.hr_auto_resume, unit="1/min", hold_s=params.hr_ceiling_hold_s,
         message=f"heart rate above the ceiling {params.hr_ceiling_bpm:.0f} /min for {params.hr_ceiling_hold_s:g} s",
+    )
+
+
+def vo2_suspender(params: Vo2Params, ceiling_ml_min: float, resume_ml_min: float) -> Suspender:
+    """The VO2 suspender: ``vo2_avg.vo2_ml_min`` above ``ceiling_ml_min`` pauses, at or below ``resume_ml_min``
+    for ``vo2_resume_after_s`` resumes (``vo2_auto_resume``)."""
+    return Suspender(
+        name=VO2_SUSPENDER, signal=f"{VO2_ESTIMATE}.vo2_ml_min", kind="ceil", suspend_at=ceiling_ml_min,
+        resume_at=resume_ml_min, resume_after_s=params.vo2_resume_after_s, auto_resume=params.vo2_auto_resume,
+        unit="ml/min",
+        message=f"20 s VO2 above the ceiling {ceiling_ml_min:.0f} ml/min "
+        f"({100 * params.vo2_ceiling_fraction:.0f} % of the VO2 peak)",
     )

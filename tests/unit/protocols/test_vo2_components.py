@@ -186,3 +186,49 @@ def test_vo2_and_work_rate_runs_hold_one_walking_loop_and_record_one_calibration
         assert rc.calibration.to_dict() == r.run.walk.feedback.calibration.to_dict()
     assert layouts[0] == layouts[1]
     assert vo2.results_data["cross_validation"]["rows"]
+
+
+def test_vo2_ceiling_is_a_runner_suspender_on_the_averaging_slot_which_pauses_and_resumes_by_itself() -> None:
+    """A VO2 peak of 500 ml/min puts the 80 % ceiling (400 ml/min) below S_A's walking VO2: the runner pauses on a
+    20 s average above it; the averaging (a runner estimator slot) goes on while paused, VO2 falls while the
+    subject stands, and after two averages at or below the resume level (375 ml/min) the runner resumes by
+    itself, with no person."""
+    patient = {**PATIENT, "vo2_peak_ml_min": 500.0}
+    params = {"rest_s": 60, "passive_s": 120, "prbs_s": 400, "discard_s": 0, "vo2_resume_fraction": 0.75}
+    r, cap = run("vo2_identification", make_vo2_station("vo2_sa", 2, patient, use_lokomat=False), params, patient, 2)
+    comps = r.run.components()
+    assert [e.name for e in comps.estimators] == ["vo2_avg"]
+    assert {s.name: s.signal for s in comps.suspenders}["vo2"] == "vo2_avg.vo2_ml_min"
+    vo2 = [e for e in cap.events("suspender") if e.data["suspender"] == "vo2"]
+    trip = next(e for e in vo2 if e.data["tripped"])
+    clear = next(e for e in vo2 if not e.data["tripped"] and e.t_s > trip.t_s)
+    assert trip.data["value"] > 400.0 and clear.data["value"] <= 375.0
+    resumes = [e for e in cap.events("command") if e.message == "resume"]
+    assert resumes and all(e.data.get("suspender") and e.user_id is None for e in resumes)  # nobody resumed
+    assert resumes[0].t_s == pytest.approx(clear.t_s + 0.1, abs=0.11)
+    # the averages went on while paused (the ones the suspender saw come back), >= 20 s at or below 375
+    rec = r.record_data
+    assert rec is not None
+    avg = rec.stream("vo2_avg")
+    paused = [(t, v) for t, v in zip(avg.t_s.tolist(), avg.column("vo2_ml_min").tolist()) if trip.t_s < t <= clear.t_s]
+    assert len(paused) >= 2 and paused[-1][1] <= 375.0 and paused[-2][1] <= 375.0
+    assert r.state.value == "completed"
+    p = r.results_data["suspender"]["pauses"]
+    vo2_pauses = [x for x in p if x["signal"] == "vo2"]
+    assert vo2_pauses and all(x["resumed_by"] == "suspender" for x in vo2_pauses)
+    assert "400 ml/min" in vo2_pauses[0]["reason"]
+
+
+def test_vo2_ceiling_without_auto_resume_waits_for_a_person() -> None:
+    patient = {**PATIENT, "vo2_peak_ml_min": 500.0}
+    params = {**SHORT, "vo2_auto_resume": False, "hr_ceiling_bpm": 230.0}
+    r, cap = make_runner("vo2_control", make_vo2_station("vo2_sa", 2, patient, use_lokomat=False), params, patient, 2)
+    r.command("start")
+    deadline = time.monotonic() + 20.0
+    while not [e for e in cap.events("suspender") if e.data["suspender"] == "vo2" and not e.data["tripped"]]:
+        assert time.monotonic() < deadline, r.status()
+        time.sleep(0.005)
+    assert r.state.value == "paused"  # the VO2 is back, but nobody resumed
+    r.command("abort")
+    assert r.wait(10.0)
+    assert not [e for e in cap.events("command") if e.message == "resume"]
