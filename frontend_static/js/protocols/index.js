@@ -3,6 +3,7 @@ import "./device_check.js";
 import "./work_rate.js";
 import "./gait.js";
 import "./vo2.js";
+import "./fes.js";
 
 export { protocolHooks, registerProtocol } from "./registry.js";
 export { recordTable, renderTree, keyLabel, valueText } from "./generic.js";
