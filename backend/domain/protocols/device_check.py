@@ -6,7 +6,8 @@ noise (SD), offset (mean after tare for tareable channels, mean otherwise) and p
 
 The results are a pure function of the record (:meth:`DeviceCheck.compute`), so a stored check can be re-analysed:
 the run tares live (the ``tared`` stream) and records the specification it is judged against (a ``setting`` event
-as the tare starts); ``compute`` reads the samples each stream delivered in each phase while the session ran.
+as the tare starts); ``compute`` reads the samples each stream delivered in each phase while the session ran
+(``RunRecord.running`` and ``RunRecord.delivered``: pauses cut out).
 """
 
 from __future__ import annotations
@@ -115,40 +116,6 @@ class DeviceCheckRun(ProtocolRun):
         return {}
 
 
-def running(record: RunRecord, phase: str) -> tuple[list[tuple[float, float]], float]:
-    """The tick intervals ``[a, b)`` in which the (last) run of ``phase`` ran, pauses cut out, and how long it ran
-    (s): the runner's own count (the phase's end event) when it ended, else the intervals' length."""
-    p = record.phase(phase)
-    if p is None:
-        return [], 0.0
-    t_end = p.t_end_s if p.t_end_s is not None else record.end_t_s
-    out: list[tuple[float, float]] = []
-    a: float | None = p.t_start_s
-    for e in record.events_of("command"):  # pause and resume take effect at the start of their tick
-        if e.message == "pause" and a is not None and e.t_s < t_end:
-            out.append((a, max(a, e.t_s)))
-            a = None
-        elif e.message == "resume" and a is None:
-            a = max(e.t_s, p.t_start_s)
-    if a is not None and a < t_end:
-        out.append((a, t_end))
-    ended = [e for e in record.events_of("phase") if e.data.get("phase") == phase and "elapsed_s" in e.data]
-    ran_s = float(ended[-1].data["elapsed_s"]) if p.t_end_s is not None and ended else sum(b - a for a, b in out)
-    return out, ran_s
-
-
-def delivered(record: RunRecord, stream: str, intervals: list[tuple[float, float]]) -> np.ndarray:
-    """Which samples of ``stream`` the protocol was given in ``intervals`` (a boolean mask): the tick at
-    ``k / control_rate_hz`` delivers the samples timed after the previous tick and up to itself (a sample whose
-    jittered time stamp falls before the tick boundary its nominal time follows is counted one tick early)."""
-    t = record.stream(stream).t_s
-    tick = np.ceil(t * record.control_rate_hz - 1e-6) / record.control_rate_hz
-    mask = np.zeros(len(t), dtype=bool)
-    for a, b in intervals:
-        mask |= (tick >= a - 1e-9) & (tick < b - 1e-9)
-    return mask
-
-
 def allowed_dropouts(max_fraction: float, expected_samples: float) -> int:
     """Dropouts a window of ``expected_samples`` may have under a stream's ``max_dropout_fraction``: the fraction
     rounded up to whole samples, at least one (none when the specification allows none)."""
@@ -180,12 +147,12 @@ class DeviceCheck(ProtocolDefinition[DeviceCheckParams]):
         spec = next((e.data for e in record.events_of("setting") if e.message == SPEC_MESSAGE), None)
         if spec is None:
             raise ValueError(f"the record of session {record.session_id} has no {SPEC_MESSAGE!r} event")
-        tare_ticks, _ = running(record, "tare")
-        stream_ticks, ran_s = running(record, "stream")
+        tare_ticks, _ = record.running("tare")
+        stream_ticks, ran_s = record.running("stream")
         duration = max(ran_s, 1e-9)
         streams, channels = [], []
         for s in spec["streams"]:
-            tare, active = delivered(record, s["name"], tare_ticks), delivered(record, s["name"], stream_ticks)
+            tare, active = record.delivered(s["name"], tare_ticks), record.delivered(s["name"], stream_ticks)
             nominal = s["rate_hz"]
             expected = nominal * duration
             received = int(active.sum())

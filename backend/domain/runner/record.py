@@ -151,6 +151,51 @@ class RunRecord:
     def completed(self) -> bool:
         return self.state == "completed"
 
+    # -- what the protocol was given while it ran ---------------------------------------------------------
+    def running(self, phase: str) -> tuple[list[tuple[float, float]], float]:
+        """The tick intervals ``[a, b)`` in which the (last) run of ``phase`` ran, pauses cut out, and how long it
+        ran (s): the runner's own count (the ``elapsed_s`` of the phase's end event) when it ended, else the
+        intervals' length.  ``([], 0.0)`` when the phase did not run.
+
+        Pause and resume take effect at the start of their tick (the runner's ``command`` events), and the session
+        end closes a phase the session ended inside.  With :meth:`delivered` this gives the samples a protocol's
+        ``step`` was handed in a phase (e.g. ``device_check``'s per-phase rates and dropouts)."""
+        p = self.phase(phase)
+        if p is None:
+            return [], 0.0
+        t_end = p.t_end_s if p.t_end_s is not None else self.end_t_s
+        out: list[tuple[float, float]] = []
+        a: float | None = p.t_start_s
+        for e in self.events_of("command"):
+            if e.t_s < p.t_start_s:
+                continue  # a pause and resume before the phase started
+            if e.message == "pause" and a is not None and e.t_s < t_end:
+                out.append((a, max(a, e.t_s)))
+                a = None
+            elif e.message == "resume" and a is None:
+                a = e.t_s
+        if a is not None and a < t_end:
+            out.append((a, t_end))
+        ended = [e for e in self.events_of("phase") if e.data.get("phase") == phase and "elapsed_s" in e.data]
+        ran_s = float(ended[-1].data["elapsed_s"]) if p.t_end_s is not None and ended else sum(b - a for a, b in out)
+        return out, ran_s
+
+    def delivered(self, stream: str, intervals: Sequence[tuple[float, float]]) -> np.ndarray:
+        """Which samples of ``stream`` the protocol was given in ``intervals`` (a boolean mask over the stream's
+        rows), as the runner hands them over: the tick at ``k / control_rate_hz`` delivers the samples timed after
+        the previous tick and up to itself (a sample whose jittered time stamp falls before the tick boundary its
+        nominal time follows is counted one tick early)."""
+        t = self.stream(stream).t_s
+        tick = np.ceil(t * self.control_rate_hz - 1e-6) / self.control_rate_hz
+        mask = np.zeros(len(t), dtype=bool)
+        for a, b in intervals:
+            mask |= (tick >= a - 1e-9) & (tick < b - 1e-9)
+        return mask
+
+    def delivered_in(self, stream: str, phase: str) -> np.ndarray:
+        """The samples of ``stream`` delivered while ``phase`` ran, pauses cut out (:meth:`running`)."""
+        return self.delivered(stream, self.running(phase)[0])
+
 
 def json_roundtrip(data: Mapping[str, Any]) -> dict[str, Any]:
     """``data`` as it comes back from the database's JSON column (tuples become lists, numpy scalars numbers)."""
