@@ -68,4 +68,5 @@ BUILTIN_MODULES: tuple[str, ...] = (
     "sim_devices.lokomat.presets",
     "sim_devices.vo2.presets",
     "sim_devices.fes_trike.presets",
+    "sim_devices.sckafo.presets",
 )

@@ -143,7 +143,7 @@ class SckafoStation:
             if t >= t0:
                 self.legs[li].fault[k] = kind
         weight = self.walker_params.body_mass_kg * 9.81
-        n_loaded = sum(sum(c) for c in contacts) or 1
+        feet_down = sum(1 for c in contacts if any(c)) or 1
         for li, leg in enumerate(self.legs):
             # lock actuation (delayed)
             want = leg.lock_cmd > 0.5
@@ -182,12 +182,13 @@ class SckafoStation:
             # foot sensors
             target = np.asarray(contacts[li], dtype=float)
             rising = (target > 0.5) & (leg.contact < 0.5)
-            for k in np.flatnonzero(rising):
+            for kk in np.flatnonzero(rising):
                 if self.rng.random() < 0.3:
-                    leg.bounce_until[k] = t + float(self.rng.uniform(0.005, 0.02))
+                    leg.bounce_until[kk] = t + float(self.rng.uniform(0.005, 0.02))
             leg.contact = target
             eff = np.where(t < leg.bounce_until, 0.0, target)
-            load = leg.preload + eff * leg.gain * weight / n_loaded * 2.0
+            n_leg = max(1.0, float(target.sum()))   # the leg's share of the weight over its loaded sensors
+            load = leg.preload + eff * leg.gain * weight / feet_down / n_leg
             leg.sensor += (DT / 0.008) * (load - leg.sensor)
 
     def _advance(self, t_s: float) -> None:

@@ -85,7 +85,7 @@ class Walker:
         self.stop_requested = False
         self.t_cycle0 = 0.0      # start of the right leg's current cycle (p = 0)
         self.cycle_s = params.cycle_s
-        self.bounds = BOUNDS_PCT
+        self.bounds: tuple[float, ...] = BOUNDS_PCT
         self.p_now = 0.0
         self.shift_t0 = 0.0
         self._skew = rng.normal(0.0, params.sensor_skew_s, size=(2, 4))

@@ -59,4 +59,4 @@ def test_dead_sensor_reads_zero() -> None:
     st.start(0.0)
     st.inject_sensor_fault(0.5, "right", 1, "dead")
     rows = [s for k in range(1, 1000) for s in st.read(k * 1e-3, 1e-3) if s.stream == "feet"]
-    assert rows[10].values["ps1_right_n"] > 50.0 and rows[-1].values["ps1_right_n"] == 0.0
+    assert rows[10].values["ps1_right_n"] > 30.0 and rows[-1].values["ps1_right_n"] == 0.0
