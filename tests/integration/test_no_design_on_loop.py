@@ -192,9 +192,16 @@ def test_fes_cycling(protocol: str) -> None:
     assert_clean(r, docs)
 
 
+def test_sckafo_walk() -> None:
+    r, docs = run_session("sckafo_walk", "sckafo_asia_d", {"walk_s": 10, "rest_s": 3, "include_pid": False})
+    assert_clean(r, docs)
+    assert {e.data["name"] for e in docs if isinstance(e, EventDoc) and e.kind == "design"} == {"controllers",
+                                                                                           "thresholds"}
+
+
 #: the protocols this module runs (a new protocol must be added here: the test below says so)
 COVERED = {"aba_gait", "device_check", "max_effort", "set", "iet", "vo2_identification", "vo2_control",
-           "fes_identification", "fes_cadence"}
+           "fes_identification", "fes_cadence", "sckafo_walk"}
 
 
 def test_every_registered_protocol_is_run_under_the_guard() -> None:

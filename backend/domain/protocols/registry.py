@@ -17,6 +17,7 @@ BUILTIN: tuple[tuple[str, str], ...] = (
     ("backend.domain.protocols.vo2_control", "Vo2Control"),
     ("backend.domain.protocols.fes_identification", "FesIdentification"),
     ("backend.domain.protocols.fes_cadence", "FesCadence"),
+    ("backend.domain.protocols.sckafo_walk", "SckafoWalk"),
 )
 
 

@@ -12,7 +12,7 @@ def test_every_builtin_protocol_is_registered() -> None:
     reg = default_registry()
     assert sorted(reg.protocols) == sorted(
         {"device_check", "aba_gait", "max_effort", "set", "iet", "vo2_identification", "vo2_control",
-         "fes_identification", "fes_cadence"})
+         "fes_identification", "fes_cadence", "sckafo_walk"})
     assert len(reg.protocols) == len(BUILTIN)
 
 
