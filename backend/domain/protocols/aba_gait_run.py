@@ -2,8 +2,9 @@
 runner-owned components.  Results are not made here: ``aba_gait_results.compute`` reads the record.
 
 In the loop (250 Hz by default): each load-cell sample is tared (the tare phase measures the zero) and checked
-against the over-limit fault; each motion-capture frame feeds the live gait-event detector (per-cycle Asym_SP and
-Asym_SL for the live view and the patient display; the opposite heel strikes re-time a phase-locked profile).
+against the over-limit fault; each motion-capture frame feeds the live gait-event detector (``aba_gait_live``:
+per-cycle Asym_SP and Asym_SL for the live view and the patient display; the opposite heel strikes re-time a
+phase-locked profile).
 The ropes are the controller slot ``ropes`` (:data:`ROPES`): in a trainer B the run engages a
 :class:`~backend.domain.control.ndt_force_loop.RopeForceLaw`, which the runner steps at the control rate; outside
 it the runner holds both motors at their safe value (idle).
@@ -25,20 +26,12 @@ from concurrent.futures import Future
 from typing import Any, Mapping, Sequence
 
 from backend.domain.analysis.force_profile import ForceProfile, PhaseLockedProfile
-from backend.domain.analysis.live_gait import LiveAxes, LiveGaitEvents
-from backend.domain.analysis.gait_events import GaitEvents
 from backend.domain.control.ndt_force_loop import ROPE_LAW_TERMS, ForceReference, RopeForceLaw
 from backend.domain.devices.base import ChannelSpec, PatientLimit, Sample, Side, StationInfo, StreamSpec
-from backend.domain.protocols.aba_gait_analysis import (
-    SampleBuffer,
-    analysis_markers,
-    fit_live_axes,
-    learn_from_buffers,
-)
+from backend.domain.protocols.aba_gait_analysis import SampleBuffer, analysis_markers, learn_from_buffers
+from backend.domain.protocols.aba_gait_live import LiveGait
 from backend.domain.protocols.aba_gait_params import (
     B_HOLD_MAX_S,
-    CALIBRATION_S,
-    MIN_STRIDES_FOR_B,
     OPPOSITE,
     PROFILE_WAIT_MAX_S,
     SIDES,
@@ -79,11 +72,8 @@ class AbaGaitRun(ProtocolRun):
         self.phase: Phase | None = None
         self.next_phase: Phase | None = phases[0] if phases else None
         self.phase_t0 = 0.0
-        self.live: LiveGaitEvents | None = None
-        self._gait_fit: Future[tuple[GaitEvents, LiveAxes]] | None = None
-        self.recent_asym: list[float] = []
-        self.n_cycles = 0
-        self.walk_t0: float | None = None
+        #: the live gait detection (from the first A's start)
+        self.gait = LiveGait(self.markers, self.paretic, self.mocap)
         self.law: RopeForceLaw | None = None
         self.profiles: dict[str, ForceReference] = {}
         self.learned: dict[str, ForceProfile] | None = None
@@ -133,21 +123,7 @@ class AbaGaitRun(ProtocolRun):
 
     def b_not_ready(self) -> str | None:
         """Why a trainer B cannot start yet (the live gait detector's calibration), or None when it can."""
-        if self.live is None:
-            walked = 0.0
-            if self.walk_t0 is not None and len(self.mocap.t):
-                walked = self.mocap.t[-1] - self.walk_t0
-            if self._gait_fit is not None:
-                return "phase B needs the gait detector's calibration: calibrating"
-            return (f"phase B needs the gait detector's calibration: {min(walked, CALIBRATION_S):.0f} of "
-                    f"{CALIBRATION_S:.0f} s of walking recorded")
-        n = 0
-        for s in SIDES:
-            hs = self.live.hs[s][-(MIN_STRIDES_FOR_B + 1):]
-            n += sum(1 for a, b in zip(hs, hs[1:]) if 0.5 < b - a < 4.0)
-        if n < MIN_STRIDES_FOR_B:
-            return f"phase B needs the gait detector's calibration: {n} of {MIN_STRIDES_FOR_B} strides seen"
-        return None
+        return self.gait.not_ready()
 
     def advance_refusal(self, phase: Phase, next_phase: Phase | None, ctx: RunContext) -> str | None:
         """The runner asks before a person's "next phase": the tare cannot be skipped (the load cells' zero,
@@ -188,8 +164,8 @@ class AbaGaitRun(ProtocolRun):
                           "was due to end")
             return False
         if self._loop_job is None:
-            hs = self._heel_strikes(11)
-            stride = self.live.axes.stride_period_s if self.live is not None else None
+            hs = self.gait.heel_strikes(11)
+            stride = self.gait.stride_period_s
             self._loop_job = ctx.design("force_loop", self._prepare_trainer, stride, hs, needed_by=nxt.name)
         return self._loop_job.done() and self._loop_job.exception() is None
 
@@ -199,11 +175,6 @@ class AbaGaitRun(ProtocolRun):
         stored profile) and a snapshot of the newest heel strikes taken on the loop."""
         return plan_trainer(self.p, self.limit_lb, self.control_rate_hz, dict(self.u_limit), self.learned,
                             self.stored_profile, calibrated_stride_s, heel_strikes)
-
-    def _heel_strikes(self, last: int) -> dict[str, list[float]]:
-        if self.live is None:
-            return {s: [] for s in SIDES}
-        return {s: list(self.live.hs[s][-last:]) for s in SIDES}
 
     def _show_blocked(self, ctx: RunContext) -> None:
         """Live field ``advance_blocked``: why the Next-phase button cannot advance now (None: it can)."""
@@ -220,8 +191,8 @@ class AbaGaitRun(ProtocolRun):
         self.next_phase = self.phases[i + 1] if 0 <= i < len(self.phases) - 1 else None
         self.hold_since = None
         self._show_blocked(ctx)
-        if phase.role == "A1" and self.walk_t0 is None:
-            self.walk_t0 = ctx.t_s
+        if phase.role == "A1":
+            self.gait.start_walking(ctx.t_s)
         if phase.kind == "rest":
             if ctx.sim is not None and ctx.sim.rest is not None:
                 ctx.sim.rest(self.p.rest_s)  # the simulated patient recovers as after the paper's 30 min
@@ -264,7 +235,7 @@ class AbaGaitRun(ProtocolRun):
             return
         plan = job.result()
         window = (ctx.t_s, ctx.t_s + (phase.duration_s or 0.0))
-        self.profiles = references(self.p.profile, plan.profiles, self.limit_lb, self._heel_strikes(1))
+        self.profiles = references(self.p.profile, plan.profiles, self.limit_lb, self.gait.heel_strikes(1))
         self.law = RopeForceLaw(plan.loops, self.profiles, window, self.p.ramp_s, self.limit_lb, self.force)
         ctx.engage(ROPES.name, self.law)
         used = {s: plan.profiles[s].model_dump() for s in SIDES}
@@ -325,65 +296,17 @@ class AbaGaitRun(ProtocolRun):
 
     def _on_mocap(self, smp: Sample, ctx: RunContext) -> None:
         self.mocap.add(smp.t_s, smp.values)
-        if self.walk_t0 is None:
+        if not self.gait.walking:
             return
         if self.blocked_shown is not None:
             self._show_blocked(ctx)
-        if self.live is None:
-            if self._gait_fit is None and smp.t_s - self.walk_t0 >= CALIBRATION_S:
-                t_m, markers = self.mocap.markers(self.markers, self.walk_t0, smp.t_s + 1e-9)
-                # off the loop (ctx.offload: 14 ms, 3-4 periods of the 250 Hz force loop)
-                self._gait_fit = ctx.offload(fit_live_axes, t_m, markers, tuple(self.markers))
-            if self._gait_fit is not None and self._gait_fit.done():
-                self._live_calibrated(smp.t_s, ctx)
-            return
-        events = self.live.feed(smp.t_s, smp.values)
-        if not events:
-            return
-        if self.law is not None and self.p.profile == "phase_locked":
+        events = self.gait.feed(smp, self.phase.name if self.phase else None, ctx)
+        if events and self.law is not None and self.p.profile == "phase_locked":
             for kind, side, t in events:
                 if kind == "hs":
                     prof = self.profiles.get(OPPOSITE[side])
                     if isinstance(prof, PhaseLockedProfile):
                         prof.heel_strike(t)
-        cycle = self.live.latest_cycle()
-        if cycle is not None:
-            self._on_live_cycle(cycle, ctx)
-
-    def _live_calibrated(self, t_s: float, ctx: RunContext) -> None:
-        fut, self._gait_fit = self._gait_fit, None
-        assert fut is not None
-        try:
-            ev, axes = fut.result()
-        except ValueError as exc:
-            self.walk_t0 = t_s  # try again on the next window
-            ctx.alarm("medium", "gait_calibration", f"gait detection not calibrated yet: {exc}")
-            return
-        self.live = LiveGaitEvents(axes, self.paretic)
-        ctx.event("setting", "gait detection calibrated",
-                  {"stride_period_s": round(ev.stride_period_s, 3), "mode": ev.axes.mode,
-                   "pelvis": ev.axes.pelvis_reference})
-
-    def _on_live_cycle(self, cycle: Any, ctx: RunContext) -> None:
-        phase = self.phase.name if self.phase else None
-        entry = {"t_end_s": cycle.t_end_s, "phase": phase, "asym_sp_pct": cycle.asym_sp_pct,
-                 "asym_sl_pct": cycle.asym_sl_pct}
-        self.n_cycles += 1
-        ctx.record("gait_cycles", cycle.t_end_s, {
-            "asym_sp_pct": cycle.asym_sp_pct, "asym_sl_pct": cycle.asym_sl_pct,
-            "swing_paretic_s": cycle.swing_paretic_s, "swing_non_paretic_s": cycle.swing_non_paretic_s,
-            "step_paretic_m": cycle.step_length_paretic_m, "step_non_paretic_m": cycle.step_length_non_paretic_m})
-        self.recent_asym = (self.recent_asym + [cycle.asym_sp_pct])[-5:]  # the last five cycles' indices
-        recent = [x for x in self.recent_asym if math.isfinite(x)]
-        ctx.set_live("cycles", self.n_cycles)
-        ctx.set_live("last_cycle", {k: (v if not isinstance(v, float) or math.isfinite(v) else None)
-                                    for k, v in entry.items()})
-        ctx.set_live("display", {
-            "asymmetry_pct": sum(recent) / len(recent) if recent else None,
-            "asymmetry_band_pct": [-10.0, 10.0],
-            "message": "Even steps" if recent and abs(sum(recent) / len(recent)) <= 10 else "Take longer steps "
-            f"with your {self.paretic} leg",
-        })
 
     # -- the therapist's profile (off the loop) --------------------------------------------------------------
     def _learn_profile(self, phase: Phase, ctx: RunContext) -> None:
