@@ -176,8 +176,10 @@ def _leave_realtime() -> None:
 
 
 def _try_realtime_priority(priority: int = LOOP_PRIORITY) -> bool:
+    """SCHED_FIFO for the session's loop, with SCHED_RESET_ON_FORK: a process it starts (the session's design
+    process, ``SessionRunner._design_process``) begins at ordinary priority, never holding a core the loop needs."""
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
         return True
     except (AttributeError, PermissionError, OSError):
         try:

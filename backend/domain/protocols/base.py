@@ -267,10 +267,13 @@ class RunContext(Protocol):
         """The newest output of the estimator ``name`` (empty before its first)."""
         ...
 
-    def design(self, name: str, fn: Callable[..., T], *args: Any, needed_by: str | None = None) -> "Future[T]":
+    def design(self, name: str, fn: Callable[..., T], *args: Any, needed_by: str | None = None,
+               isolate: bool = False) -> "Future[T]":
         """A design or fit step: ``fn(*args)`` off the loop thread (as :meth:`offload`), recorded as a ``design``
         event with its duration.  ``needed_by``: the phase that needs the result; the phase before it does not
-        end until the step is done (a step that takes too long faults the session)."""
+        end until the step is done (a step that takes too long faults the session).  ``isolate``: under
+        RealClock in the session's design process instead of a thread (no GIL shared with the loop; ``fn``
+        module-level, ``args`` small and picklable; set ``design_process = True`` on the run)."""
         ...
 
     def offload(self, fn: Callable[..., T], *args: Any) -> "Future[T]":
@@ -291,6 +294,9 @@ class ProtocolRun(Generic[P]):
 
     #: the base (fastest) control rate; streams are read and commands written at this rate
     control_rate_hz: float = 100.0
+    #: True: the run's isolated design steps (``ctx.design(..., isolate=True)``) need a design process; the runner
+    #: starts it with a RealClock session, so that its imports are done before the first design
+    design_process: bool = False
 
     def derived_streams(self) -> Sequence[StreamSpec]:
         """Channels the protocol records itself (estimates, references, controller terms)."""

@@ -43,7 +43,8 @@ import queue
 import threading
 import time
 from array import array
-from concurrent.futures import Future, ThreadPoolExecutor
+import multiprocessing
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import asdict
 from typing import Any, Callable, Mapping, Sequence, TypeVar
 
@@ -232,6 +233,7 @@ class SessionRunner:
         #: a phase end waiting for the protocol's ``phase_may_end``: (reason, user id)
         self._pending_end: tuple[str, int | None] | None = None
         self._worker: ThreadPoolExecutor | None = None
+        self._designer: ProcessPoolExecutor | None = None
         self._thread: threading.Thread | None = None
         self._done = threading.Event()
         self._state_lock = threading.Lock()
@@ -411,12 +413,22 @@ class SessionRunner:
     def estimate(self, name: str) -> Mapping[str, float]:
         return self._estimates.get(name, {})
 
-    def design(self, name: str, fn: Callable[..., T], *args: Any, needed_by: str | None = None) -> "Future[T]":
-        """See ``RunContext.design``: offloaded; the phase before ``needed_by`` waits for it."""
+    def design(self, name: str, fn: Callable[..., T], *args: Any, needed_by: str | None = None,
+               isolate: bool = False) -> "Future[T]":
+        """See ``RunContext.design``: offloaded; the phase before ``needed_by`` waits for it.
+
+        ``isolate`` (RealClock): run it in this session's design *process* (:meth:`_design_process`), not its
+        worker thread, so that the loop never waits for the GIL while the design's C code holds it (slycot's
+        Riccati solvers: the loop stalled 5-85 ms before phase B with the design in a thread, at load average
+        1.5-6.6); ``fn`` must be a module-level function and ``args`` small and picklable (they are pickled on
+        the way)."""
         if needed_by is not None and needed_by not in {p.name for p in self.phases}:
             raise KeyError(f"design {name}: no phase {needed_by!r}")
         t0_wall = time.monotonic()
-        fut = self.offload(fn, *args)
+        if isolate and self.clock.realtime:
+            fut: Future[T] = self._design_process().submit(fn, *args)
+        else:
+            fut = self.offload(fn, *args)
         t0 = self.t_s
 
         def done(f: "Future[T]") -> None:
@@ -429,6 +441,15 @@ class SessionRunner:
         if needed_by is not None:
             self._designs.setdefault(needed_by, []).append((name, fut, t0))
         return fut
+
+    def _design_process(self) -> ProcessPoolExecutor:
+        """This session's design process (spawned; one worker, ordinary priority, reused), started with the
+        session under RealClock (:meth:`_loop`) so that its imports are done before the first design."""
+        if self._designer is None:
+            self._designer = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                                 initializer=_design_process_init,
+                                                 initargs=(type(self.definition).__module__,))
+        return self._designer
 
     def offload(self, fn: Callable[..., T], *args: Any) -> "Future[T]":
         """RealClock: run ``fn`` in this session's worker thread (see :func:`_worker_priority`);
@@ -479,6 +500,8 @@ class SessionRunner:
         finally:
             if self._worker is not None:
                 self._worker.shutdown(wait=False, cancel_futures=True)
+            if self._designer is not None:
+                self._designer.shutdown(wait=False, cancel_futures=True)
             self._done.set()
 
     def _loop(self) -> None:
@@ -502,6 +525,8 @@ class SessionRunner:
                 seed=self.seed,
             )
         )
+        if self.clock.realtime and self.run.design_process:
+            self._design_process().submit(os.getpid)  # spawned now: its imports are done before the first design
         self.clock.start()
         self._wall_t0 = time.time()
         station.start(0.0)
@@ -1008,9 +1033,22 @@ def _worker_priority() -> None:
     try:
         if os.sched_getscheduler(0) == os.SCHED_FIFO:
             loop_priority = os.sched_getparam(0).sched_priority
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(loop_priority))
+            os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(loop_priority))
     except (AttributeError, OSError):
         pass
+
+
+def _design_process_init(protocol_module: str) -> None:
+    """A design process starts by importing its protocol's module (and with it the design code), and drops any
+    real-time priority it inherited: it must never hold a core the loop needs."""
+    import importlib
+
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+    importlib.import_module(protocol_module)
 
 
 def _json_float(x: float) -> float | None:

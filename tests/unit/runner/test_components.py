@@ -3,13 +3,14 @@ suspenders with hysteresis and automatic resume, design steps that hold the phas
 
 from __future__ import annotations
 
+import os
 from typing import Any, Mapping, Sequence
 
 import pytest
 
 from backend.domain.devices.base import ChannelSpec, Sample, StationInfo, StreamSpec
 from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolParams, ProtocolRun, RunContext
-from backend.domain.runner.clocks import SimClock
+from backend.domain.runner.clocks import RealClock, SimClock
 from backend.domain.runner.components import (
     Components,
     ControllerSlot,
@@ -232,3 +233,42 @@ def test_a_suspender_watches_an_estimate_which_goes_on_while_paused() -> None:
     rec = runner.record_data
     assert rec is not None and rec.stream("avg").column("level").tolist()[:13] == [0, 1, 2, 3, 4, 5, 6, 5, 4, 3,
                                                                                     2, 1, 0]
+
+
+class IsolatedRun(ProtocolRun):
+    """Under RealClock, its design step runs in the session's design process: another pid."""
+
+    control_rate_hz = 100.0
+    design_process = True
+
+    def __init__(self) -> None:
+        self.fut: Any = None
+
+    def on_phase_start(self, phase: Phase, ctx: RunContext) -> None:
+        if phase.name == "prepare":
+            self.fut = ctx.design("pid", os.getpid, needed_by="control", isolate=True)
+
+
+def test_an_isolated_design_runs_in_the_sessions_design_process_under_realclock() -> None:
+    class D(Proto):
+        def create_run(self, params: Params, station: StationInfo, patient: Mapping[str, Any]) -> ProtocolRun:
+            self.run_obj = IsolatedRun()
+            return self.run_obj
+
+        def phases(self, params: Params) -> list[Phase]:
+            return [Phase("prepare", "Prepare", 0.05), Phase("control", "Control", 0.05)]
+
+    d = D()
+    docs: list[Document] = []
+    runner = SessionRunner(session_id=1, definition=d, params=Params(), station=MotorStation(), clock=RealClock(),
+                           subscribers=[docs.append], live_fps=0)
+    runner.command("start")
+    assert runner.wait(60)
+    assert runner.state.value == "completed", runner.reason
+    assert d.run_obj.fut.result() != os.getpid()  # not this process: no GIL shared with the loop
+    designs = [e for e in docs if isinstance(e, EventDoc) and e.kind == "design"]
+    assert [e.data["name"] for e in designs] == ["pid"] and designs[0].data["ok"]
+    # the phase before `needed_by` waited for the design (a spawned process takes longer than 0.05 s to start)
+    control_start = next(e.t_s for e in docs if isinstance(e, EventDoc) and e.kind == "phase"
+                         and e.data.get("phase") == "control" and "index" in e.data)
+    assert control_start >= 0.05
