@@ -62,6 +62,10 @@ function boundsHint(s, unit) {
 export function schemaForm(host, schema, { prefix = "params", idPrefix = "param", initial = {} } = {}) {
   const fields = {};
   const getters = [];
+  // optional nested objects (`x: Model | None = None`, e.g. vo2_control's custom_model): their fields are pre-filled
+  // with the inner defaults, so sending them untouched would turn "no model" into a half-filled model and the server
+  // would ask for its required fields.  Such a group is sent only once one of its fields was changed.
+  const optionalGroups = [];
 
   function build(container, objSchema, path, init) {
     const props = objSchema.properties || {};
@@ -74,9 +78,13 @@ export function schemaForm(host, schema, { prefix = "params", idPrefix = "param"
       const id = `${idPrefix}-${key.join("-")}`;
       const start = init?.[name] !== undefined ? init[name] : s.default;
       if (s.type === "object" && s.properties) {
-        const fs = h("fieldset", { class: "group" }, h("legend", {}, labelFrom(name, s)));
+        const optional = (nullable || !required.has(name)) && (start === undefined || start === null);
+        const fs = h("fieldset", { class: "group", dataset: optional ? { optional: "true" } : {} },
+          h("legend", {}, labelFrom(name, s), optional ? h("span", { class: "muted" }, " (optional: sent only if you change it)") : null));
         container.appendChild(fs);
+        const first = getters.length;
         build(fs, s, key, start || {});
+        if (optional) optionalGroups.push({ first, last: getters.length });
         continue;
       }
       const unit = unitFrom(name, s);
@@ -121,15 +129,23 @@ export function schemaForm(host, schema, { prefix = "params", idPrefix = "param"
   }
 
   build(host, deref(schema, schema), [], initial);
+  const initialValues = getters.map(([, read]) => JSON.stringify(read()));
   if (!Object.keys(fields).length) host.appendChild(h("p", { class: "muted" }, "This protocol has no settings."));
 
   return {
     fields,
     values() {
       const out = {};
-      for (const [key, read] of getters) {
-        const v = read();
-        if (v === undefined) continue;
+      const now = getters.map(([, read]) => read());
+      const skip = new Set();
+      for (const g of optionalGroups) {
+        let touched = false;
+        for (let i = g.first; i < g.last; i += 1) touched = touched || JSON.stringify(now[i]) !== initialValues[i];
+        if (!touched) for (let i = g.first; i < g.last; i += 1) skip.add(i);
+      }
+      for (const [i, [key]] of getters.entries()) {
+        const v = now[i];
+        if (v === undefined || skip.has(i)) continue;
         let o = out;
         for (const k of key.slice(0, -1)) o = o[k] || (o[k] = {});
         o[key[key.length - 1]] = v;

@@ -94,6 +94,11 @@ registerProtocol("aba_gait", {
     }
     return out;
   },
+  // live: the asymmetry of each detected cycle first, with a +-10 % band around symmetry (0 %), then the rope
+  // forces against their reference; the motor commands after them
+  livePriority: (d) => (d.stream === "gait_cycles" && d.unit === "%" ? -2 : d.stream === "force_ref" ? -1 : null),
+  liveBand: (d) => (d.stream === "gait_cycles" && d.unit === "%" ? { lo: -10, hi: 10 } : null),
+  liveWindowS: (d) => (d.stream === "gait_cycles" ? 600 : null),
   defaultChannels(channels) {
     // live: force reference vs measured per side, and the asymmetry of each detected cycle
     return channels.filter((c) => (c.stream === "force_ref") || (c.stream === "gait_cycles" && /^asym_/.test(c.name)))

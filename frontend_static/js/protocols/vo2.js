@@ -1,6 +1,7 @@
 // VO2 identification and control (thesis ch. 5): ARX model fits, the selected model, the RST controller and its
 // vector margin, and tracking RMSE.  Results per API_CONTRACT.md.
 
+import { staticChart } from "../charts.js";
 import { fmtNum, h } from "../dom.js";
 import { registerProtocol } from "./registry.js";
 import { recordTable } from "./generic.js";
@@ -9,9 +10,65 @@ function poly(p) {
   return Array.isArray(p) ? `[${p.map((x) => fmtNum(x, 4)).join(", ")}]` : "–";
 }
 
+const VO2_STREAMS = new Set(["vo2_loop", "breath"]);
+const key = (c) => `${c.stream}.${c.name}`;
+
+/** Live: the 20 s VO2 average against its reference and ideal response first, over the whole session. */
+const liveHints = {
+  livePriority: (d) => (d.stream === "vo2_loop" && d.unit === "ml/min" ? -2 : d.stream === "breath" && d.unit === "ml/min" ? -1 : null),
+  liveWindowS: (d) => (VO2_STREAMS.has(d.stream) ? Infinity : null),
+};
+
+/** Recorded VO2 (20 s average) with its reference and ideal response (thesis Fig. 5.10), when recorded. */
+function vo2VsReference(channels) {
+  const loop = channels.filter((c) => c.stream === "vo2_loop" && c.unit === "ml/min");
+  const out = [...loop.filter((c) => c.role === "estimate"), ...loop.filter((c) => c.role === "reference")];
+  return (out.length ? out : channels.filter((c) => c.unit === "ml/min")).map(key);
+}
+
+/**
+ * The selected ARX model's simulated output against the measured 20 s VO2 (thesis eq. 2.8 with y-hat fed back,
+ * as backend/domain/design/arx.py simulate_arx): deviations from the operating point (eqs. 2.1-2.2), zero initial
+ * state, over the whole record; the validation part starts at `split_index`.
+ */
+export function arxSimulate(A, B, k, du) {
+  const b = [...new Array(k).fill(0), ...B];
+  const y = [];
+  for (let t = 0; t < du.length; t += 1) {
+    let v = 0;
+    for (let j = 0; j < b.length; j += 1) if (t - j >= 0) v += b[j] * du[t - j];
+    for (let i = 1; i < A.length; i += 1) if (t - i >= 0) v -= A[i] * y[t - i];
+    y.push(v / A[0]);
+  }
+  return y;
+}
+
+function modelFitPlot(host, r) {
+  const d = r.data;
+  const m = r.selected;
+  if (!d || !m || !Array.isArray(d.u_w) || !Array.isArray(d.y_ml_min) || !Array.isArray(m.A) || !Array.isArray(m.B)) return;
+  const op = r.operating_point || {};
+  const u0 = typeof op.u0_w === "number" ? op.u0_w : d.u_w.reduce((a, b) => a + b, 0) / d.u_w.length;
+  const y0 = typeof op.y0_ml_min === "number" ? op.y0_ml_min : d.y_ml_min.reduce((a, b) => a + b, 0) / d.y_ml_min.length;
+  const yHat = arxSimulate(m.A, m.B, m.k, d.u_w.map((u) => u - u0)).map((v) => v + y0);
+  const ts = d.sample_time_s || r.averaging_period_s || 20;
+  const x = d.y_ml_min.map((_, i) => (d.t0_s || 0) + i * ts);
+  const wrap = h("div", { class: "chart-host", id: "vo2-model-fit", role: "img",
+    "aria-label": "Measured VO2 and the selected ARX model's simulated VO2 over the identification record" });
+  host.append(h("h3", {}, `Model against measurement: ${m.name || "selected model"}, validation fit ${fmtNum(m.fit_pct, 1)} %`), wrap,
+    h("p", { class: "muted" }, `20 s averages; the model is simulated from the work rate alone (eq. 2.8)`
+      + `${typeof r.split_index === "number" ? `; samples from ${fmtNum(x[r.split_index] ?? 0, 0)} s were not used to estimate it` : ""}.`));
+  window.__rehabloop.vo2ModelPlot = staticChart(wrap, { x, xLabel: "session time (s)", yLabel: "ml/min", points: true, columns: [
+    { label: "measured VO2 (ml/min)", values: d.y_ml_min },
+    { label: "model VO2 (ml/min)", values: yHat, style: { stroke: "#b84e00", dash: [8, 4] } }] });
+}
+
 registerProtocol("vo2_identification", {
+  ...liveHints,
+  defaultChannels: vo2VsReference,
   results(host, r) {
     if (!r.models) return false;
+    modelFitPlot(host, r);
     host.append(h("h3", {}, "ARX models (fit %)"), recordTable(r.models.map((m) => ({ na: m.na, nb1: m.nb1, k: m.k, fit_pct: m.fit_pct }))));
     if (r.selected) host.append(h("p", {}, "Selected: A = ", h("code", {}, poly(r.selected.A)), ", B = ", h("code", {}, poly(r.selected.B)), `, k = ${r.selected.k}`));
     return false;
@@ -23,6 +80,8 @@ registerProtocol("vo2_identification", {
 });
 
 registerProtocol("vo2_control", {
+  ...liveHints,
+  defaultChannels: vo2VsReference,
   results(host, r) {
     if (!r.controller) return false;
     host.append(h("table", { class: "data kv" }, h("tbody", {},

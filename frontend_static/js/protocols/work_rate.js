@@ -47,7 +47,44 @@ function live(host) {
   };
 }
 
+const key = (c) => `${c.stream}.${c.name}`;
+
+/** The stream with a work-rate reference (W) among the recorded channels: the work-rate estimator's. */
+function estimateStream(channels) {
+  const ref = channels.find((c) => c.role === "reference" && c.unit === "W");
+  return ref ? ref.stream : null;
+}
+
+/**
+ * SET/IET: the target against the estimate the tracking is scored on (results.tracking.estimate: "corrected"),
+ * thesis Figs. 4.7-4.9.
+ */
+function targetVsEstimate(channels) {
+  const stream = estimateStream(channels);
+  if (!stream) return [];
+  const mine = channels.filter((c) => c.stream === stream && c.unit === "W");
+  const est = mine.find((c) => c.role === "estimate" && c.name === "corrected_w") || mine.find((c) => c.role === "estimate");
+  return [...mine.filter((c) => c.role === "reference"), est].filter(Boolean).map(key);
+}
+
+/**
+ * Max effort: the work-rate estimate of the bouts only.  Its "target" is the 500 W ceiling of an all-out bout (no
+ * set point), which flattened the estimate to the bottom of the plot.
+ */
+function effortOnly(channels) {
+  const stream = estimateStream(channels);
+  const mine = channels.filter((c) => c.stream === stream && c.unit === "W" && c.role === "estimate");
+  const est = mine.find((c) => c.name === "corrected_w") || mine[0];
+  return est ? [key(est)] : [];
+}
+
+/** Live: the estimator's stream (target and estimate) before the station's raw streams. */
+function livePriority(desc) {
+  return desc.stream === "work_rate_estimate" && desc.unit === "W" ? -1 : null;
+}
+
 for (const id of ["max_effort", "set", "iet"]) {
-  registerProtocol(id, { results: summary, trend, live });
+  registerProtocol(id, { results: summary, trend, live, livePriority,
+    defaultChannels: id === "max_effort" ? effortOnly : targetVsEstimate });
 }
 

@@ -7,7 +7,7 @@ import { get, post } from "../api.js";
 import { AlarmPanel } from "../alarms.js";
 import { auth } from "../auth.js";
 import { ChannelBook, channelTitle, labelOf } from "../descriptors.js";
-import { LiveCharts } from "../charts.js";
+import { LiveCharts, unitText } from "../charts.js";
 import { $, fmtClock, fmtDateTime, fmtNum, h, replace, toast } from "../dom.js";
 import { LiveSocket } from "../live_socket.js";
 import { wallNowMs } from "../metrics.js";
@@ -30,6 +30,22 @@ export function sceneUrl(info, loc = location) {
   const path = typeof info.path === "string" && info.path.startsWith("/") ? info.path : "/";
   return `${loc.protocol}//${host}:${info.port}${path}`;
 }
+/**
+ * The events list without the runner's bookkeeping flood: every "timing" event (the control loop woke late) folds
+ * into one line with their count and the latest, so the clinician's own actions and the protocol's events stay
+ * readable.  The results page keeps the full log.
+ */
+export function foldEvents(evs) {
+  const timing = evs.filter((e) => e.kind === "timing");
+  if (timing.length <= 1) return evs;
+  const last = timing[timing.length - 1];
+  const folded = { ...last, message: `${timing.length} control-loop timing events, latest: ${last.message}` };
+  const out = evs.filter((e) => e.kind !== "timing");
+  const at = out.findIndex((e) => (e.id ?? 0) > (last.id ?? 0));
+  out.splice(at < 0 ? out.length : at, 0, folded);
+  return out;
+}
+
 const ENDED = new Set(["completed", "aborted", "faulted", "interrupted"]);
 const ALLOWED = {
   start: ["created"], pause: ["running"], resume: ["paused"], advance: ["running", "paused"],
@@ -71,8 +87,22 @@ export async function render(main, params) {
   const sceneBtn = h("button", { type: "button", class: "btn", id: "btn-scene", "aria-expanded": "false", "aria-controls": "scene-card" }, "Show 3D view");
   const resultsLink = h("a", { class: "btn btn-primary btn-big", id: "results-link", href: `#/sessions/${id}/results`, hidden: true }, "View results");
   const chartsHost = h("div", { id: "charts" });
+  // markers and bookkeeping values: streamed and charted, but folded away (the key variables come first)
+  const rawHost = h("div", { id: "charts-raw" });
+  const rawCount = h("span", { class: "muted", id: "charts-raw-count" });
+  const rawSection = h("details", { class: "card raw-streams", id: "raw-streams", hidden: true },
+    h("summary", {}, "Raw streams: markers and status values ", rawCount), rawHost);
   const extraHost = h("div", { id: "protocol-live" });
   const valuesBody = h("tbody");
+  // marker coordinates (tens of rows) are folded: a button shows them
+  const markerBody = h("tbody", { id: "values-markers", hidden: true });
+  const markerToggle = h("button", { type: "button", class: "btn btn-small", id: "values-markers-toggle", hidden: true,
+    "aria-expanded": "false", "aria-controls": "values-markers" }, "Show marker values");
+  markerToggle.addEventListener("click", () => {
+    markerBody.hidden = !markerBody.hidden;
+    markerToggle.setAttribute("aria-expanded", String(!markerBody.hidden));
+    markerToggle.textContent = `${markerBody.hidden ? "Show" : "Hide"} ${markerBody.children.length} marker values`;
+  });
   const alarmsHost = h("div");
   const eventsList = h("ul", { class: "events-list", id: "events" });
   const sceneCard = h("section", { class: "card", id: "scene-card", hidden: true, "aria-label": "3D view" });
@@ -95,7 +125,7 @@ export async function render(main, params) {
       h("span", { class: "spacer" }), conn),
     sceneCard,
     h("div", { class: "cols" },
-      h("div", {}, extraHost, chartsNote, chartsHost),
+      h("div", {}, extraHost, chartsNote, chartsHost, rawSection),
       h("div", {},
         h("section", { class: "card", "aria-labelledby": "alarms-h" },
           h("div", { class: "row" }, h("h2", { id: "alarms-h", style: { margin: 0 } }, "Alarms"), h("span", { class: "spacer" }),
@@ -104,12 +134,17 @@ export async function render(main, params) {
         h("section", { class: "card", "aria-labelledby": "values-h" }, h("h2", { id: "values-h" }, "Latest values"),
           h("div", { class: "table-wrap" }, h("table", { class: "data values-table", id: "values" },
             h("thead", {}, h("tr", {}, h("th", { scope: "col" }, "Channel"), h("th", { scope: "col", class: "num" }, "Value"), h("th", { scope: "col" }, "Unit"))),
-            valuesBody))),
+            valuesBody, markerBody)), markerToggle),
         h("section", { class: "card", "aria-labelledby": "events-h" }, h("h2", { id: "events-h" }, "Events"), eventsList))));
 
   // what each channel is (unit, side, role): the live socket's first message; the values table and charts use it
   const channels = new ChannelBook();
-  const charts = new LiveCharts(chartsHost, { windowS: 10, channels });
+  // windows per chart from each stream's rate (a 20 s VO2 average keeps 20 min), or the protocol's hints
+  const charts = new LiveCharts(chartsHost, { windowS: 10, channels, rawHost, hints: hooks });
+  charts.onRaw = (n) => {
+    rawSection.hidden = false;
+    rawCount.textContent = `(${n} chart${n === 1 ? "" : "s"})`;
+  };
   window.__rehabloop.charts = charts;
   const alarms = new AlarmPanel(alarmsHost, id);
   alarms.addEvents(events);
@@ -191,9 +226,14 @@ export async function render(main, params) {
         const desc = channels.get(key);
         cell = h("td", { class: "num" });
         valueCells.set(key, cell);
-        valuesBody.appendChild(h("tr", { dataset: { key, role: desc.role } },
+        const marker = desc.role === "marker";
+        (marker ? markerBody : valuesBody).appendChild(h("tr", { dataset: { key, role: desc.role } },
           h("th", { scope: "row", class: desc.side ? `side-${desc.side}` : "", title: channelTitle(desc) }, `${desc.stream} · ${labelOf(desc)}`),
-          cell, h("td", {}, desc.unit)));
+          cell, h("td", {}, unitText(desc.unit))));
+        if (marker) {
+          markerToggle.hidden = false;
+          markerToggle.textContent = `${markerBody.hidden ? "Show" : "Hide"} ${markerBody.children.length} marker values`;
+        }
       }
       cell.textContent = v === null || v === undefined ? "–" : fmtNum(v, Math.abs(v) >= 100 ? 1 : 3);
     }
@@ -203,7 +243,7 @@ export async function render(main, params) {
     try {
       const evs = await get(`/sessions/${id}/events`);
       alarms.addEvents(evs);
-      replace(eventsList, evs.slice(-40).reverse().map((e) => h("li", {},
+      replace(eventsList, foldEvents(evs).slice(-40).reverse().map((e) => h("li", { dataset: { kind: e.kind } },
         h("strong", {}, e.kind), ` ${e.message}`, h("span", { class: "muted" },
           ` · ${e.t_s === null ? fmtDateTime(e.at) : `t = ${fmtClock(e.t_s)}`}${e.username ? ` · ${e.username}` : ""}`))));
     } catch { /* shown by the next attempt */ }
@@ -239,6 +279,7 @@ export async function render(main, params) {
     live.channels = list;
     valueCells.clear(); // rows are rebuilt with the descriptors' units and sides
     valuesBody.replaceChildren();
+    markerBody.replaceChildren();
     live.valuesDirty = true;
   }
 
