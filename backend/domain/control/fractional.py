@@ -15,7 +15,12 @@ it further into the limit (conditional integration).
 
 * ``method="oustaloup"``: Oustaloup's recursive filter on ``[w_b, w_h]`` (order n, see
   ``backend.domain.design.fractional``), each pole-zero pair discretised with Tustin (prewarped at
-  ``prewarp_rad_s`` when given) and run as a cascade of biquads (direct form II transposed); or
+  ``prewarp_rad_s`` when given) and run as a cascade of biquads (direct form II transposed); with
+  ``analog_band=True`` the band is the analog prototype's and may reach past Nyquist (Tustin maps all of
+  it below Nyquist): at 1 kHz a band of (0.01, 3e4) rad/s keeps the digital controller within 0.4 dB and
+  0.5 deg of its ideal fractional response from 1 to 1000 rad/s, where a band ending below Nyquist
+  (3000 rad/s) leaves a phase error growing to 8 deg at 1000 rad/s
+  (``tests/unit/control/test_sckafo_frequency_response.py``); or
 * ``method="gl"``: the Grunwald-Letnikov sum over the last ``memory`` samples (short memory).
 
 The integrator is trapezoidal (Tustin), matching the discretisation of the filter.
@@ -74,9 +79,9 @@ class OustaloupDerivative:
     """``D^beta`` by a Tustin-discretised Oustaloup filter (``-1 < beta < 1``)."""
 
     def __init__(self, beta: float, sample_time_s: float, w_b: float, w_h: float, order: int = 4,
-                 prewarp_rad_s: float | None = None) -> None:
+                 prewarp_rad_s: float | None = None, analog_band: bool = False) -> None:
         nyquist = math.pi / sample_time_s
-        if w_h >= nyquist:
+        if w_h >= nyquist and not analog_band:
             raise ValueError(f"w_h = {w_h:g} rad/s must be below the Nyquist frequency {nyquist:g} rad/s")
         zeros, poles, gain = oustaloup_zpk(beta, w_b, w_h, order)
         if prewarp_rad_s is None:
@@ -154,13 +159,14 @@ class _FractionalCore(ControllerBase):
 
     def __init__(self, beta: float, c0: float, c1: float, c2: float, sample_time_s: float, *,
                  method: Literal["oustaloup", "gl"], band_rad_s: tuple[float, float] | None, order: int,
-                 memory: int, prewarp_rad_s: float | None, output_low: float, output_high: float) -> None:
+                 memory: int, prewarp_rad_s: float | None, output_low: float, output_high: float,
+                 analog_band: bool = False) -> None:
         super().__init__(sample_time_s, output_low, output_high)
         if method == "oustaloup":
             if band_rad_s is None:
                 raise ValueError("the Oustaloup method needs band_rad_s = (w_b, w_h)")
             self.derivative: OustaloupDerivative | GLDerivative = OustaloupDerivative(
-                beta, sample_time_s, band_rad_s[0], band_rad_s[1], order, prewarp_rad_s)
+                beta, sample_time_s, band_rad_s[0], band_rad_s[1], order, prewarp_rad_s, analog_band)
         elif method == "gl":
             self.derivative = GLDerivative(beta, sample_time_s, memory)
         else:
@@ -217,13 +223,13 @@ class FractionalPIController(_FractionalCore):
     def __init__(self, kp: float, ki: float, lam: float, sample_time_s: float, *,
                  method: Literal["oustaloup", "gl"] = "oustaloup", band_rad_s: tuple[float, float] | None = None,
                  order: int = 4, memory: int = 100, prewarp_rad_s: float | None = None,
-                 output_low: float = -math.inf, output_high: float = math.inf) -> None:
+                 output_low: float = -math.inf, output_high: float = math.inf, analog_band: bool = False) -> None:
         if not 0 < lam <= 1:
             raise ValueError("lambda must be in (0, 1]")
         self.kp, self.ki, self.lam = float(kp), float(ki), float(lam)
         super().__init__(1.0 - lam, kp, 0.0, ki, sample_time_s, method=method, band_rad_s=band_rad_s,
                          order=order, memory=memory, prewarp_rad_s=prewarp_rad_s,
-                         output_low=output_low, output_high=output_high)
+                         output_low=output_low, output_high=output_high, analog_band=analog_band)
 
     def terms(self) -> dict[str, float]:
         t = super().terms()
@@ -239,13 +245,13 @@ class FractionalIPDController(_FractionalCore):
     def __init__(self, kp: float, kd: float, alpha: float, sample_time_s: float, *,
                  method: Literal["oustaloup", "gl"] = "oustaloup", band_rad_s: tuple[float, float] | None = None,
                  order: int = 4, memory: int = 100, prewarp_rad_s: float | None = None,
-                 output_low: float = -math.inf, output_high: float = math.inf) -> None:
+                 output_low: float = -math.inf, output_high: float = math.inf, analog_band: bool = False) -> None:
         if not 0 < alpha < 1:
             raise ValueError("alpha must be in (0, 1)")
         self.kp, self.kd, self.alpha = float(kp), float(kd), float(alpha)
         super().__init__(1.0 - alpha, 0.0, kd, kp, sample_time_s, method=method, band_rad_s=band_rad_s,
                          order=order, memory=memory, prewarp_rad_s=prewarp_rad_s,
-                         output_low=output_low, output_high=output_high)
+                         output_low=output_low, output_high=output_high, analog_band=analog_band)
 
     def terms(self) -> dict[str, float]:
         t = super().terms()

@@ -41,8 +41,10 @@ from backend.domain.runner.loop_guard import off_loop
 ControllerKind = Literal["i_alpha_pd", "pi_lambda", "pid"]
 KIND_CODE = {"i_alpha_pd": 1.0, "pi_lambda": 2.0, "pid": 3.0}
 SAMPLE_TIME_S = 0.001
-OUSTALOUP_BAND = (0.1, 1500.0)
-OUSTALOUP_ORDER = 5
+#: the analog band of Oustaloup's filter (Tustin maps it below Nyquist; ``control/fractional.py``): within 1 dB
+#: and 2 deg of the ideal controllers from 1 to 1000 rad/s at 1 kHz
+OUSTALOUP_BAND = (0.01, 3.0e4)
+OUSTALOUP_ORDER = 6
 
 
 @off_loop
@@ -68,11 +70,11 @@ def make_controller(kind: ControllerKind, design: Mapping[str, float], v_max: fl
     if kind == "i_alpha_pd":
         return FractionalIPDController(design["kp"], design["kd"], design["alpha"], SAMPLE_TIME_S, method=method,
                                        band_rad_s=band, order=OUSTALOUP_ORDER, memory=300,
-                                       output_low=-v_max, output_high=v_max)
+                                       output_low=-v_max, output_high=v_max, analog_band=True)
     if kind == "pi_lambda":
         return FractionalPIController(design["kp"], design["ki"], design["lam"], SAMPLE_TIME_S, method=method,
                                       band_rad_s=band, order=OUSTALOUP_ORDER, memory=300,
-                                      output_low=-v_max, output_high=v_max)
+                                      output_low=-v_max, output_high=v_max, analog_band=True)
     return PIDController(design["kp"], design["ki"], design["kd"], SAMPLE_TIME_S, output_low=-v_max,
                          output_high=v_max, derivative_filter_n=10.0)
 
