@@ -35,7 +35,7 @@ from backend.domain.protocols.vo2_params import LOKOMAT_STATIONS, Vo2ControlPara
 from backend.domain.protocols.vo2_reference_models import REFERENCE_MODELS
 from backend.domain.protocols.vo2_results import Vo2ControlResults
 from backend.domain.protocols.vo2_run import Vo2RunBase, check_vo2_station, vo2_phases
-from backend.domain.protocols.work_rate_feedback import json_safe, rounded
+from backend.domain.protocols.util import json_safe, rounded
 from backend.domain.runner.components import ControllerSlot, ControlOutput
 from backend.domain.runner.record import RunRecord
 

@@ -22,7 +22,7 @@ from backend.domain.protocols.vo2_params import Vo2ControlParams, resolve_max_wo
 from backend.domain.protocols.vo2_reference_models import REFERENCE_MODELS
 from backend.domain.protocols.vo2_results import rise_times
 from backend.domain.protocols.work_rate_calibration import recorded_calibration
-from backend.domain.protocols.work_rate_feedback import rounded
+from backend.domain.protocols.util import rounded
 from backend.domain.protocols.work_rate_results import common_fields, truth_note
 from backend.domain.runner.record import RunRecord
 

@@ -33,7 +33,7 @@ from backend.domain.protocols.vo2_params import (
 from backend.domain.protocols.vo2_results import Vo2IdentificationResults, fill_gaps, model_row, selected_row
 from backend.domain.protocols.vo2_run import Vo2RunBase, check_vo2_station, vo2_phases
 from backend.domain.protocols.work_rate_calibration import recorded_calibration
-from backend.domain.protocols.work_rate_feedback import json_safe, rounded
+from backend.domain.protocols.util import json_safe, rounded
 from backend.domain.protocols.work_rate_results import common_fields, passive_model_update, truth_note
 from backend.domain.runner.record import RunRecord
 

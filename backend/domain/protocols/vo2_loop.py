@@ -37,7 +37,8 @@ from backend.domain.protocols.vo2_params import (
 )
 from backend.domain.protocols.vo2_suspenders import HR_SUSPENDER, VO2_ESTIMATE, VO2_SUSPENDER
 from backend.domain.runner.components import EstimatorSlot
-from backend.domain.protocols.work_rate_feedback import WORK_RATE_RECORD, FeedbackSample, TrackingStats, rounded
+from backend.domain.protocols.util import TrackingStats, rounded
+from backend.domain.protocols.work_rate_feedback import WORK_RATE_RECORD, FeedbackSample
 from backend.domain.runner.record import RunRecord
 
 #: vo2_loop channels filled from a window row's keys (row key -> channel)

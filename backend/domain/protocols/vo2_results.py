@@ -16,7 +16,7 @@ from pydantic import SerializerFunctionWrapHandler, model_serializer
 from backend.domain.design.arx import ArxModel
 from backend.domain.protocols.base import ProtocolResults
 from backend.domain.protocols.vo2_design import model_is_stable, model_static_gain, model_time_constant_s
-from backend.domain.protocols.work_rate_feedback import rounded
+from backend.domain.protocols.util import rounded
 
 
 class Vo2Results(ProtocolResults):

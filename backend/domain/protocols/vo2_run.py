@@ -24,10 +24,10 @@ from backend.domain.protocols.vo2_params import BREATH_STREAM, Vo2Params
 from backend.domain.protocols.vo2_suspenders import hr_suspender, vo2_suspender
 from backend.domain.protocols.work_rate_feedback import (
     check_work_rate_station,
-    rounded,
     sample_rate_hz,
     work_rate_record_spec,
 )
+from backend.domain.protocols.util import rounded
 from backend.domain.protocols.work_rate_walk import WalkingLoop
 from backend.domain.runner.components import Components, ControllerSlot, Suspender
 

@@ -16,7 +16,7 @@ share:
   none).
 
 The running statistics (``TrackingStats``, ``RunningMean``) and ``json_safe``/``rounded`` live in
-:mod:`backend.domain.protocols.util` (imported here too, for the modules that import them from here).
+:mod:`backend.domain.protocols.util`; the walking loop that holds these parts is :mod:`.work_rate_walk`.
 
 Which estimate drives the biofeedback (``feedback_estimate``):
 
@@ -53,13 +53,11 @@ from backend.domain.analysis.passive_force_model import (
 )
 from backend.domain.analysis.work_rate import ORTHOSIS_STREAM, WorkRateEstimator, display_bias_range_w
 from backend.domain.devices.base import ChannelSpec, Sample, StationInfo, StreamSpec
-from backend.domain.protocols.util import RunningMean, TrackingStats, json_safe, rounded
 
-__all__ = [  # RunningMean, TrackingStats, json_safe, rounded: re-exported for vo2.py (moved to util.py)
+__all__ = [
     "DIRECT_STREAM", "MAXIMAL_EFFORT_TARGET_W", "SIM_TRUTH_STREAM", "WORK_RATE_RECORD", "FeedbackSample",
-    "PassiveCollector", "RunningMean", "TrackingStats", "WorkRateFeedback", "check_work_rate_station",
-    "display_commands", "display_frame", "json_safe", "rounded", "sample_rate_hz", "sim_truth_record_spec",
-    "true_active_work_rate_w", "true_value", "work_rate_record_spec",
+    "PassiveCollector", "WorkRateFeedback", "check_work_rate_station", "display_commands", "display_frame",
+    "sample_rate_hz", "sim_truth_record_spec", "true_active_work_rate_w", "true_value", "work_rate_record_spec",
 ]
 
 FeedbackEstimate = Literal["corrected", "thesis"]

@@ -22,7 +22,8 @@ from backend.domain.protocols.passive_model_history import (
     patient_record_update,
     stored_entries,
 )
-from backend.domain.protocols.work_rate_feedback import PassiveCollector, TrackingStats
+from backend.domain.protocols.util import TrackingStats
+from backend.domain.protocols.work_rate_feedback import PassiveCollector
 from sim_devices.lokomat.presets import make_lokomat_station, subject_params
 from sim_devices.lokomat.station import LokomatStation
 from tests.unit.protocols.helpers import REGISTRY, run, stored_like_recorder
