@@ -171,3 +171,34 @@ class DecisionKneeLaw:
             terms.update({f"ref_{name}_deg": st.ref, f"knee_{name}_deg": knee, f"v_{name}": v,
                           f"tracking_{name}": 1.0 if st.tracking else 0.0, f"own_part_{name}": float(own)})
         return ControlOutput(cmd, terms)
+
+
+#: eq. 1 over the whole cycle (Figs. 4-5: the parts' bounds at the Table 2 boundaries, deg), the reference of the
+#: paper's simulations (Figs. 13-14: "the controllers are applied for both stance and swing phases")
+CYCLE_PCT = (0.0, 10.0, 23.0, 35.0, 50.0, 60.0, 73.0, 85.0, 100.0)
+CYCLE_DEG = (5.0, 15.0, 15.0, 10.0, 5.0, 35.0, 60.0, 35.0, 5.0)
+
+
+def paper_simulation(kind: ControllerKind, design: Mapping[str, float], gain: float = 3.58,
+                     time_constant: float = 0.01, cycle_s: float = 1.9, cycles: int = 3) -> dict[str, float]:
+    """The paper's Figs. 13-14 set-up: the reduced plant of eq. 4 (exact ZOH at 1 kHz) under one controller
+    tracking eq. 1 over the whole cycle, no lock; the MSE of the knee angle in rad^2 (the paper: PI^lambda
+    0.0025, I^alpha(PD) 0.0031, unit not stated) and the RMSE in deg, over the cycles after the first."""
+    import numpy as np
+
+    c = make_controller(kind, design, 18.0)
+    a = math.exp(-SAMPLE_TIME_S / time_constant)
+    th, w = math.radians(CYCLE_DEG[0]), 0.0
+    c.enable(0.0)
+    n = int(cycles * cycle_s / SAMPLE_TIME_S)
+    err = np.empty(n)
+    for k in range(n):
+        ref = math.radians(float(np.interp(100.0 * ((k * SAMPLE_TIME_S / cycle_s) % 1.0), CYCLE_PCT, CYCLE_DEG)))
+        v = c.step(ref, th)
+        # eq. 4, omega' = (G v - omega) / T, theta' = omega; exact for v held over the sample
+        w_new = a * w + (1 - a) * gain * v
+        th += time_constant * (w - w_new) + gain * v * SAMPLE_TIME_S
+        w = w_new
+        err[k] = ref - th
+    tail = err[int(cycle_s / SAMPLE_TIME_S):]
+    return {"mse_rad2": float(np.mean(tail ** 2)), "rmse_deg": math.degrees(float(np.sqrt(np.mean(tail ** 2))))}

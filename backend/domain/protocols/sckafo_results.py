@@ -9,6 +9,10 @@
   the median delay of the lock's engagement after the true heel strike and of its release after the true toe off.
 * ``gait``: steps and cadence (steps/min) per walk, stride times (mean, sd) from the detector's step counters.
 * ``comparison``: the controllers ordered by their RMSE.
+* ``paper_simulation``: the paper's Figs. 13-14 set-up for each recorded design (``sckafo_knee.paper_simulation``:
+  eq. 4 under the controller, eq. 1 over the whole cycle, no lock), beside the paper's MSE (PI^lambda 0.0025,
+  I^alpha(PD) 0.0031, unit not stated).  It does not reproduce: 2.2e-5 and 5.4e-5 rad^2 (RMSE 0.27 and 0.42
+  deg), and I^alpha(PD) tracks better than PI^lambda here, the other way round from the paper.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel
 
+from backend.domain.control.sckafo_knee import paper_simulation
 from backend.domain.protocols.base import ProtocolResults
 from backend.domain.runner.record import RunRecord
 
@@ -48,6 +53,7 @@ class SckafoWalkResults(ProtocolResults):
     designs: dict[str, Any] | None = None
     thresholds: dict[str, Any] | None = None
     alarms: list[str] = []
+    paper_simulation: dict[str, Any] = {}
 
 
 def _r(x: float | None, n: int = 3) -> float | None:
@@ -66,6 +72,12 @@ def compute_results(record: RunRecord) -> SckafoWalkResults:
     out = SckafoWalkResults(partial=not record.completed, sim_truth=record.sim_truth,
                             designs=designs[-1] if designs else None, thresholds=ths[-1] if ths else None,
                             alarms=[str(e.data.get("code")) for e in record.events_of("alarm")])
+    if designs:
+        paper: dict[str, Any] = {"paper_mse": {"pi_lambda": 0.0025, "i_alpha_pd": 0.0031}}
+        for kind, d in designs[-1].items():
+            sim = paper_simulation(kind, d)
+            paper[kind] = {"mse_rad2": _r(sim["mse_rad2"], 8), "rmse_deg": _r(sim["rmse_deg"], 4)}
+        out = out.model_copy(update={"paper_simulation": paper})
     walks = [(ph, WALKS[ph.name]) for ph in record.phases if ph.name in WALKS]
     if not walks or not record.has("ctrl_knee"):
         return out

@@ -110,3 +110,14 @@ def test_detection_accuracy_and_latency_against_the_truth() -> None:
 def test_a_dead_sensor_is_a_fault() -> None:
     *_, det = _walk(5, fault=True)
     assert det.fault and "Table 1" in det.fault_reason
+
+
+def test_paper_simulation_tracks_the_whole_cycle_closely() -> None:
+    from backend.domain.control.sckafo_knee import paper_simulation
+    from backend.domain.protocols.sckafo_walk import design_controllers
+
+    d = design_controllers(3.58, 0.01, 100.0, 40.0, 0.68)
+    res = {k: paper_simulation(k, d[k]) for k in d}  # type: ignore[arg-type]
+    # within half a degree on the reduced plant; the paper's MSE (0.0025 / 0.0031) does not reproduce in rad^2
+    assert all(0.05 < r["rmse_deg"] < 0.5 for r in res.values())
+    assert res["i_alpha_pd"]["rmse_deg"] < res["pi_lambda"]["rmse_deg"]
