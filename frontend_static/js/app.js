@@ -3,6 +3,7 @@
 import { onApi, post } from "./api.js";
 import { auth, can, forget, logout, onAuthChange, startIdleWatch, stayLoggedIn, whoAmI } from "./auth.js";
 import { $, clear, fmtClock, h, toast } from "./dom.js";
+import { runningSessions } from "./running.js";
 import { banner, unbanner } from "./ui.js";
 
 const ROUTES = [
@@ -30,6 +31,37 @@ const NAV = [
 
 let cleanup = null;
 let renderSeq = 0;
+let lastPath = null;
+
+const LIVE_PATH = /^\/sessions\/(\d+)\/live$/;
+
+/**
+ * The header's running-sessions indicator, and the warning after leaving a live page while its session runs (the
+ * session goes on on the server; the E-STOP stays in the header).  Read on every navigation and when a live page
+ * sees a state change, not on a timer (a background poll would keep an idle login alive).
+ */
+async function refreshRunning(path = lastPath, leftLive = null) {
+  const ind = $("#running-indicator");
+  if (!auth.user || !ind) return;
+  let running;
+  try { running = await runningSessions(); } catch { return; }
+  if (!auth.user) return;
+  const n = running.length;
+  ind.hidden = n === 0;
+  ind.textContent = n ? `${n} session${n === 1 ? "" : "s"} running` : "";
+  ind.href = n === 1 ? `#/sessions/${running[0].id}/live` : "#/sessions";
+  ind.title = running.map((r) => `#${r.id} ${r.protocol} (${r.state}${r.station ? `, station ${r.station}` : ""})`).join("; ");
+  const onLive = (path || "").match(LIVE_PATH);
+  const left = leftLive !== null ? running.find((r) => r.id === leftLive) : null;
+  if (left && !(onLive && Number(onLive[1]) === left.id)) {
+    banner("left-live", "info", `You left the live page of session #${left.id} (${left.protocol}): it is still ${left.state} `
+      + `on the server${left.station ? ` on station ${left.station}` : ""}. Pause or abort it from its live page; E-STOP stops everything.`,
+    { label: `Back to session #${left.id}`, onclick: () => { location.hash = `#/sessions/${left.id}/live`; } });
+  } else if (onLive || !running.some((r) => r.id === Number(sessionStorage.getItem("rehabloop.leftLive")))) {
+    unbanner("left-live");
+  }
+  if (left) sessionStorage.setItem("rehabloop.leftLive", String(left.id));
+}
 
 function match(path) {
   for (const [pattern, load] of ROUTES) {
@@ -52,11 +84,15 @@ async function route() {
     return;
   }
   const m = match(path) || match("/patients");
+  const wasLive = (lastPath || "").match(LIVE_PATH);
+  const leftLive = wasLive && !(path.match(LIVE_PATH) && path === lastPath) ? Number(wasLive[1]) : null;
+  lastPath = path;
   if (cleanup) {
     try { cleanup(); } catch (err) { console.error(err); }
     cleanup = null;
   }
   drawNav(path);
+  refreshRunning(path, leftLive);
   const main = $("#main");
   const mod = await m.load();
   if (seq !== renderSeq) return;
@@ -83,6 +119,7 @@ function drawNav(path) {
     const current = path === item.href.slice(1) || path.startsWith(`${item.href.slice(1)}/`);
     nav.appendChild(h("a", { href: item.href, "aria-current": current ? "page" : false }, item.label));
   }
+  box.appendChild(h("a", { id: "running-indicator", class: "running-indicator", href: "#/sessions", hidden: true }));
   box.appendChild(h("span", {}, h("strong", { id: "whoami" }, auth.user.username), ` (${auth.user.role})`));
   box.appendChild(h("button", { type: "button", class: "btn btn-small", id: "logout",
     onclick: () => logout("You logged out.") }, "Log out"));
@@ -162,6 +199,7 @@ async function main() {
     } else if (!user) route();
   });
   window.addEventListener("hashchange", route);
+  window.addEventListener("rehabloop:sessions-changed", () => refreshRunning());
   setupIdle();
   try {
     await whoAmI();

@@ -261,3 +261,45 @@ def test_live_markers_are_folded_away(page: Page, server: LiveServer, api: httpx
     finally:
         _abort(api, sid)
         rearm_all(server)
+
+
+# ------------------------------------------------------------------------------------------------------ defect 2
+def test_station_in_use_running_indicator_and_leaving_a_live_page(page: Page, server: LiveServer,
+                                                                  api: httpx.Client, patient: dict[str, Any],
+                                                                  rearmed: None) -> None:
+    r = api.post("/sessions", json={"patient_id": patient["id"], "protocol": "device_check", "clock": "realtime",
+                                    "preset": "bench", "params": {"tare_s": 1, "duration_s": 60}})
+    assert r.status_code == 201, r.text
+    sid = int(r.json()["id"])
+    api.post(f"/sessions/{sid}/start").raise_for_status()
+    try:
+        login(page, server, hash_="#/stations")
+        row = page.locator("[data-station=bench]")
+        expect(row).to_contain_text("in use")
+        expect(page.locator("#station-session-bench")).to_have_text(f"in use by #{sid} (clinician)")
+        indicator = page.locator("#running-indicator")
+        expect(indicator).to_be_visible()
+        expect(indicator).to_contain_text("running")
+        audit(page, "47_stations_in_use")
+        # the indicator leads to the live page; leaving it while the session runs says so, with the way back
+        page.locator("#station-session-bench a").click()
+        expect(page.locator("#session-state")).to_have_text("running")
+        expect(page.locator("[data-banner=left-live]")).to_have_count(0)
+        page.locator("#nav a", has_text="Patients").click()
+        warning = page.locator("[data-banner=left-live]")
+        expect(warning).to_contain_text(f"session #{sid}")
+        expect(warning).to_contain_text("still running")
+        audit(page, "48_left_a_running_live_page")
+        warning.locator("button").click()
+        expect(page.locator("#session-state")).to_have_text("running")
+        expect(warning).to_have_count(0)
+        # ended: the station is free again, the indicator goes
+        page.locator("#btn-abort").click()
+        page.locator("#confirm-ok").click()
+        expect(page.locator("#session-state")).to_have_text("aborted")
+        expect(indicator).to_be_hidden()
+        page.locator("#nav a", has_text="Stations").click()
+        expect(page.locator("[data-station=bench]")).to_contain_text("ready")
+        expect(page.locator("#station-session-bench")).to_have_text("–")
+    finally:
+        _abort(api, sid)

@@ -167,6 +167,7 @@ export async function render(main, params) {
     }));
   }
 
+  let shownState = null;
   function drawState() {
     replace(badge, stateBadge(live.state, true));
     const phase = session.phases.find((p) => p.name === live.phase);
@@ -185,6 +186,10 @@ export async function render(main, params) {
         || (name === "pause" && live.state === "paused");
     }
     resultsLink.hidden = !ENDED.has(live.state);
+    if (live.state !== shownState) {
+      shownState = live.state;
+      window.dispatchEvent(new CustomEvent("rehabloop:sessions-changed")); // the header's running indicator
+    }
     auth.keepAlive = live.state === "running" || live.state === "paused";
     if (ENDED.has(live.state)) {
       unbanner("stale");
