@@ -8,9 +8,11 @@ For each leg, every 1 ms, from the gait estimator (``sckafo_gait.GaitPhaseDetect
   (t_hi_i - t_lo_i)``; the part's duration ``t_hi - t_lo`` is its Table 2 share of the median recent stride
   (the detector's ``part_expected_s``), and the reference holds ``theta_hi`` when the part runs longer.
 * **Bumpless transfer.**  At the release the controller is enabled from the 0 V it had (``enable(0)``), and the
-  reference starts at the measured knee angle; at each later switch of part the reference continues from where
-  it was: the difference between the old and the new reference decays with 30 ms (so a part that ends early
-  does not step the set point).
+  reference starts at the measured knee angle and reaches the part's ``theta_hi`` at its expected end (the
+  difference to eq. 1 shrinks linearly over the part: the lock has held the knee through pre-swing, so the knee
+  is near extension where eq. 1's initial swing starts at the toe-off angle); at each later switch of part the
+  reference continues from where it was: the difference between the old and the new reference decays with
+  30 ms (so a part that ends early does not step the set point).
 * **Safety rules** (each has a test in ``tests/unit/control/test_sckafo_knee.py`` that fails without it):
   1. never locked in swing: the lock is released in a detected swing (unless rule 4);
   2. never unlocked under load: the lock is released only when none of the leg's foot sensors is loaded; a
@@ -103,6 +105,12 @@ def reference_deg(bounds: ReferenceBounds, own: int, elapsed_s: float, expected_
     return lo + (hi - lo) * min(1.0, max(0.0, elapsed_s / expected_s))
 
 
+def _left(g: Mapping[str, float]) -> float:
+    """The fraction of the detected part still to run (by its expected duration)."""
+    exp_s = g.get("part_expected_s", 0.0)
+    return 1.0 - min(1.0, g.get("part_elapsed_s", 0.0) / exp_s) if exp_s > 0 else 0.0
+
+
 class _LegState:
     def __init__(self, controller: FractionalIPDController | FractionalPIController | PIDController) -> None:
         self.c = controller
@@ -110,6 +118,8 @@ class _LegState:
         self.own = 0
         self.offset = 0.0       # bumpless: old reference minus new, decaying
         self.offset_t = 0.0
+        self.over_part = False  # the release's offset shrinks over the part (else it decays with tau_b)
+        self.left0 = 0.0        # the fraction of the part left at the release
         self.v = 0.0
         self.ref = 0.0
 
@@ -147,7 +157,7 @@ class DecisionKneeLaw:
                 st.tracking, st.own = True, own
                 st.c.enable(0.0)
                 base = reference_deg(self.bounds, own, g.get("part_elapsed_s", 0.0), g.get("part_expected_s", 0.0))
-                st.offset, st.offset_t = knee - base, t_s
+                st.offset, st.offset_t, st.over_part, st.left0 = knee - base, t_s, True, _left(g)
             elif not unlock and st.tracking:
                 st.tracking = False
                 st.c.disable(0.0)
@@ -156,8 +166,12 @@ class DecisionKneeLaw:
                 base = reference_deg(self.bounds, own, g.get("part_elapsed_s", 0.0), g.get("part_expected_s", 0.0))
                 if own != st.own:                      # a switch of part: continue from the old reference
                     st.offset = st.ref - base
-                    st.offset_t, st.own = t_s, own
-                ref = base + st.offset * math.exp(-(t_s - st.offset_t) / self.tau_b)
+                    st.offset_t, st.own, st.over_part = t_s, own, False
+                if st.over_part:
+                    left = _left(g)
+                    ref = base + st.offset * (left / st.left0 if st.left0 > 0 else 0.0)
+                else:
+                    ref = base + st.offset * math.exp(-(t_s - st.offset_t) / self.tau_b)
                 st.ref = ref
                 v = st.c.step(math.radians(ref), math.radians(knee))
                 v = max(-self.v_max, min(self.v_max, v))                      # rule 3: magnitude

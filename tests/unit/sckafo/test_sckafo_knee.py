@@ -39,9 +39,11 @@ def test_rule2_never_released_under_load() -> None:
 
 
 def test_rule3_voltage_and_rate_limited() -> None:
-    est = _g(knee_right_deg=-40.0)                # 75 deg below the reference: the law asks for far more
+    est = _g()
     law = _law(est, v_max=6.0, rate_v_per_s=1000.0)
-    vs = [law.step(k * 1e-3).commands["knee_right_v"] for k in range(50)]
+    law.step(0.0)                                 # released at 10 deg, the reference starts there
+    est["knee_right_deg"] = -40.0                 # then 50 deg below it: the law asks for far more
+    vs = [law.step(k * 1e-3).commands["knee_right_v"] for k in range(1, 50)]
     assert max(abs(v) for v in vs) == pytest.approx(6.0)
     assert max(abs(b - a) for a, b in zip([0.0] + vs, vs)) <= 1.0 + 1e-9
 
