@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from backend.domain.protocols import aba_gait, aba_gait_run
+from backend.domain.protocols import aba_gait, aba_gait_live
 from backend.domain.protocols.registry import default_registry
 from backend.domain.runner.clocks import SimClock
 from backend.domain.runner.documents import Chunk, EventDoc
@@ -191,7 +191,7 @@ def test_a_is_held_while_calibration_fails_then_the_session_faults(monkeypatch: 
     def no_axes(*args: Any) -> Any:
         raise ValueError("no strides found")
 
-    monkeypatch.setattr(aba_gait_run, "fit_live_axes", no_axes)
+    monkeypatch.setattr(aba_gait_live, "fit_live_axes", no_axes)
     d = default_registry().get("aba_gait")
     patient = {"paretic_side": "left", "code": "ndt_patient_1"}
     rec = Recorder()

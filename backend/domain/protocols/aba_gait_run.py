@@ -47,7 +47,10 @@ ROPES = ControllerSlot("ropes", ("left_motor_rate_khz", "right_motor_rate_khz"),
                        description="NDT rope force loops (H-infinity loop shaping, NDT section IV) in a trainer B")
 
 
-class AbaGaitRun(ProtocolRun):
+class AbaGaitRun(ProtocolRun[AbaGaitParams]):
+    #: the force loop's design runs in the session's design process under RealClock (ctx.design isolate)
+    design_process = True
+
     def __init__(self, params: AbaGaitParams, station: StationInfo, patient: Mapping[str, Any],
                  phases: list[Phase]) -> None:
         self.p = params
@@ -166,15 +169,11 @@ class AbaGaitRun(ProtocolRun):
         if self._loop_job is None:
             hs = self.gait.heel_strikes(11)
             stride = self.gait.stride_period_s
-            self._loop_job = ctx.design("force_loop", self._prepare_trainer, stride, hs, needed_by=nxt.name)
+            # in the session's design process under RealClock: slycot's solvers hold the GIL (design_process)
+            self._loop_job = ctx.design("force_loop", plan_trainer, self.p, self.limit_lb, self.control_rate_hz,
+                                        dict(self.u_limit), self.learned, self.stored_profile, stride, hs,
+                                        needed_by=nxt.name, isolate=True)
         return self._loop_job.done() and self._loop_job.exception() is None
-
-    def _prepare_trainer(self, calibrated_stride_s: float | None,
-                         heel_strikes: Mapping[str, Sequence[float]]) -> TrainerPlan:
-        """The trainer's plan (the design step, off the loop): what the loop no longer changes (the learnt or
-        stored profile) and a snapshot of the newest heel strikes taken on the loop."""
-        return plan_trainer(self.p, self.limit_lb, self.control_rate_hz, dict(self.u_limit), self.learned,
-                            self.stored_profile, calibrated_stride_s, heel_strikes)
 
     def _show_blocked(self, ctx: RunContext) -> None:
         """Live field ``advance_blocked``: why the Next-phase button cannot advance now (None: it can)."""

@@ -43,8 +43,7 @@ import queue
 import threading
 import time
 from array import array
-import multiprocessing
-from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict
 from typing import Any, Callable, Mapping, Sequence, TypeVar
 
@@ -60,6 +59,7 @@ from backend.domain.protocols.base import (
     check_setpoint,
 )
 from backend.domain.runner.clocks import Clock
+from backend.domain.runner.design_worker import DesignProcess
 from backend.domain.runner.components import ControlLaw, ControllerSlot, EstimatorSlot, Suspender, check_claims
 from backend.domain.runner.documents import (
     ChannelInfo,
@@ -233,7 +233,7 @@ class SessionRunner:
         #: a phase end waiting for the protocol's ``phase_may_end``: (reason, user id)
         self._pending_end: tuple[str, int | None] | None = None
         self._worker: ThreadPoolExecutor | None = None
-        self._designer: ProcessPoolExecutor | None = None
+        self._designer: DesignProcess | None = None
         self._thread: threading.Thread | None = None
         self._done = threading.Event()
         self._state_lock = threading.Lock()
@@ -442,13 +442,11 @@ class SessionRunner:
             self._designs.setdefault(needed_by, []).append((name, fut, t0))
         return fut
 
-    def _design_process(self) -> ProcessPoolExecutor:
-        """This session's design process (spawned; one worker, ordinary priority, reused), started with the
+    def _design_process(self) -> DesignProcess:
+        """This session's design process (``design_worker.py``: ordinary priority, reused), started with the
         session under RealClock (:meth:`_loop`) so that its imports are done before the first design."""
         if self._designer is None:
-            self._designer = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                                                 initializer=_design_process_init,
-                                                 initargs=(type(self.definition).__module__,))
+            self._designer = DesignProcess(type(self.definition).__module__)
         return self._designer
 
     def offload(self, fn: Callable[..., T], *args: Any) -> "Future[T]":
@@ -501,7 +499,7 @@ class SessionRunner:
             if self._worker is not None:
                 self._worker.shutdown(wait=False, cancel_futures=True)
             if self._designer is not None:
-                self._designer.shutdown(wait=False, cancel_futures=True)
+                self._designer.close()
             self._done.set()
 
     def _loop(self) -> None:
@@ -1036,19 +1034,6 @@ def _worker_priority() -> None:
             os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(loop_priority))
     except (AttributeError, OSError):
         pass
-
-
-def _design_process_init(protocol_module: str) -> None:
-    """A design process starts by importing its protocol's module (and with it the design code), and drops any
-    real-time priority it inherited: it must never hold a core the loop needs."""
-    import importlib
-
-    try:
-        if os.sched_getscheduler(0) != os.SCHED_OTHER:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    except (AttributeError, OSError):
-        pass
-    importlib.import_module(protocol_module)
 
 
 def _json_float(x: float) -> float | None:
