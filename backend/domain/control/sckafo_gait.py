@@ -10,7 +10,8 @@ for 0.3 s is standing (part 0).
 **Plausibility.**  The part advances only in the gait's order (to the next part, or the one after when one was
 too short to see); a heel strike (entry into part 1, right, or part 5, left) counts as a step only if the
 stride since that leg's previous heel strike lies within [0.6, 1.6] of the median of its last five strides
-(within [0.7, 6] s before there are three): an earlier "heel strike" is a bounce or a misread and is ignored
+(within [0.7, 6] s before there are three; the parts' expected durations assume a 2 s cycle until two strides
+are known): an earlier "heel strike" is a bounce or a misread and is ignored
 (the part stays), a later one starts a new history (the gait had stopped).
 
 **Fault.**  A sensor reading outside its physical range, or, while walking, a pattern outside Table 1 held for
@@ -92,10 +93,12 @@ class GaitPhaseDetector:
     """The estimator (``EstimatorSlot``): each tick's foot and joint samples -> part, patterns, flags."""
 
     def __init__(self, thresholds: Thresholds | None = None, debounce_s: float = 0.015, fault_s: float = 0.25,
-                 range_n: tuple[float, float] = (-40.0, 1400.0)) -> None:
+                 range_n: tuple[float, float] = (-40.0, 1400.0), default_cycle_s: float = 2.0) -> None:
         self.th = thresholds or Thresholds()
         self.calibrated = thresholds is not None
         self.debounce_s, self.fault_s, self.range_n = debounce_s, fault_s, range_n
+        #: the cycle the parts' expected durations assume until two strides are known (a slow gait on crutches)
+        self.default_cycle_s = default_cycle_s
         self.raw = [1] * 8
         self.bits = [1] * 8
         self.raw_since = [0.0] * 8
@@ -198,10 +201,10 @@ class GaitPhaseDetector:
             elif s.stream == "joints":
                 self.knee = [s.values["knee_right_deg"], s.values["knee_left_deg"]]
                 self.current = [s.values["current_right_a"], s.values["current_left_a"]]
-        med = self.median_stride_s()
+        med = self.median_stride_s() or self.default_cycle_s
         out = {"part": float(self.part), "fault": float(self.fault), "calibrated": float(self.calibrated),
                "part_elapsed_s": max(0.0, t_s - self.part_t0),
-               "part_expected_s": (PART_PCT[self.part - 1] / 100.0 * med) if (med and self.part) else 0.0}
+               "part_expected_s": (PART_PCT[self.part - 1] / 100.0 * med) if self.part else 0.0}
         for i, leg in enumerate(LEGS):
             b = self.bits[4 * i:4 * i + 4]
             out[f"pattern_{leg}"] = float(b[0] * 8 + b[1] * 4 + b[2] * 2 + b[3])

@@ -103,9 +103,19 @@ class SckafoWalkRun(ProtocolRun):
                                                       description="decision-based knee control (Fig. 9)"),),
                           estimators=(EstimatorSlot("gait", GAIT_STREAM, self.detector),))
 
+    def current_limit_a(self) -> float:
+        """The motor current of the paper's assistance limit (0.18 N m/kg at the knee, ``N_GEAR Kt`` per A)."""
+        return self.p.assist_nm_per_kg * self.mass_kg / (N_GEAR * TABLE3.K_t_nm_a)
+
+    def voltage_limit_v(self) -> float:
+        """The controllers' output limit: the voltage that drives the current limit through the armature
+        (``R i``; Table 3's back-EMF constant is negligible), at most ``v_max_v``.  The governor would cap the
+        command there anyway; giving the controllers the same limit keeps their anti-windup consistent with what
+        the motor gets (with +-12 V the I^alpha(PD)'s integral wound up behind a 2.07 V cap)."""
+        return min(self.p.v_max_v, self.current_limit_a() * TABLE3.R_m_ohm)
+
     def patient_limits(self) -> Sequence[PatientLimit]:
-        amps = self.p.assist_nm_per_kg * self.mass_kg / (N_GEAR * TABLE3.K_t_nm_a)
-        return tuple(PatientLimit(f"knee_{leg}_v", amps) for leg in ("right", "left"))
+        return tuple(PatientLimit(f"knee_{leg}_v", self.current_limit_a()) for leg in ("right", "left"))
 
     def on_start(self, ctx: RunContext) -> None:
         self.designs = ctx.design("controllers", design_controllers, *EQ4_PUBLISHED, self.p.crossover_rad_s,
@@ -124,7 +134,7 @@ class SckafoWalkRun(ProtocolRun):
             kind = WALKS[phase.name]
             bounds = ReferenceBounds(self.p.toe_off_deg, self.p.peak_deg, self.p.extended_deg)
             ctx.engage("knee", DecisionKneeLaw(lambda: ctx.estimate("gait"), kind,  # type: ignore[arg-type]
-                                               self.designs.result()[kind], bounds, self.p.v_max_v,
+                                               self.designs.result()[kind], bounds, self.voltage_limit_v(),
                                                self.p.rate_v_per_s))
             self.cue = 2.0
         else:

@@ -30,7 +30,7 @@ def test_walk_results_follow_the_contract_and_the_record() -> None:
     assert runner.state.value == "completed" and res is not None
     for kind in ("i_alpha_pd", "pi_lambda"):
         c = res["controllers"][kind]
-        assert 0.0 < c["knee_rmse_deg"] < 20.0
+        assert 0.5 < c["knee_rmse_deg"] < 4.0   # measured 1.9 / 2.3 deg (seed 3, 15 s walks)
         assert [p["part"] for p in c["by_part"]] == ["initial_swing", "mid_swing", "terminal_swing"]
     assert res["phase_detection"]["accuracy"] > 0.8 and 10.0 < res["phase_detection"]["latency_ms"] < 60.0
     lock = res["lock"]
