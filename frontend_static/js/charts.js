@@ -172,10 +172,11 @@ export class LiveCharts {
     const rateHz = Math.max(0, ...known.map((d) => d.rate_hz || 0));
     const unit = unitText(meta.unit);
     const box = h("div", { class: "chart-host", dataset: { group: meta.id } });
-    const choices = WINDOW_CHOICES.some((w) => Math.abs(w - windowS) < 1e-6) ? WINDOW_CHOICES
+    const same = (w) => w === windowS || Math.abs(w - windowS) < 1e-6;
+    const choices = WINDOW_CHOICES.some(same) ? WINDOW_CHOICES
       : [...WINDOW_CHOICES, windowS].sort((x, y) => x - y);
     const sel = h("select", { class: "window-select", "aria-label": `Time window of the ${meta.title} chart` },
-      choices.map((w) => h("option", { value: String(w), selected: Math.abs(w - windowS) < 1e-6 }, windowText(w))));
+      choices.map((w) => h("option", { value: String(w), selected: same(w) }, windowText(w))));
     const card = h("section", { class: "card chart-card", dataset: { group: meta.id, rank: String(rank), window: String(windowS) },
       "aria-label": `Live chart ${meta.title} (${unit || "no unit"})` },
     h("div", { class: "chart-head" }, h("h3", {}, `${meta.title}`, h("span", { class: "muted" }, unit ? ` (${unit})` : "")),
@@ -241,7 +242,8 @@ export class LiveCharts {
   }
 
   _opts(g) {
-    const slow = g.rateHz > 0 && g.rateHz < 1; // a sample every second or less: show the points, not only a line
+    // a sample a second or fewer (a 20 s VO2 average, one per gait cycle): show the points, a lone one has no line
+    const slow = g.rateHz > 0 && g.rateHz <= 1;
     const stepped = g.flag && window.uPlot.paths && window.uPlot.paths.stepped ? window.uPlot.paths.stepped({ align: 1 }) : undefined;
     const band = g.band;
     return {

@@ -163,6 +163,7 @@ def test_live_vo2_chart_draws_the_20s_average_over_the_session(page: Page, serve
         # the VO2 chart is the first chart, and keeps the whole session (a 20 s average at a 10 s window: 1 point)
         expect(page.locator("#charts .chart-card").first).to_have_attribute("data-group", "vo2_loop|ml/min")
         expect(card).to_have_attribute("data-window", "Infinity")
+        expect(card.locator("select.window-select")).to_have_value("Infinity")
         deadline = time.monotonic() + 60
         drawn: dict[str, Any] = {}
         while time.monotonic() < deadline:
@@ -196,7 +197,7 @@ def test_live_page_is_ordered_by_role_with_markers_folded(page: Page, server: Li
         page.locator("#btn-start").click()
         expect(page.locator("#session-state")).to_have_text("running")
         cards = page.locator("#charts > .chart-card")
-        expect(page.locator("#charts .chart-card[data-group='force_ref|lb']")).to_have_count(1, timeout=20_000)
+        expect(page.locator("#charts .chart-card[data-group='force_ref|lb']")).to_have_count(1, timeout=40_000)
         expect(page.locator("#charts .chart-card[data-group='gait_cycles|%']")).to_have_count(1, timeout=40_000)
         groups = [c.get_attribute("data-group") or "" for c in cards.all()]
         # the protocol's key variables first: asymmetry per cycle, then the rope force against its reference
@@ -217,6 +218,13 @@ def test_live_page_is_ordered_by_role_with_markers_folded(page: Page, server: Li
         for f in flags:
             if f["range"] is not None:
                 assert -0.5 <= f["range"][0] and f["range"][1] <= 1.5, f
+        # the latest values in the same order: the key variables first, the motor commands after the forces
+        keys = page.locator("#values > tbody:not([hidden]) tr").evaluate_all("(rows) => rows.map((r) => r.dataset.key)")
+        assert keys[0].startswith("gait_cycles."), keys
+        first_command = next(i for i, k in enumerate(keys) if k.startswith("commands."))
+        assert first_command > max(i for i, k in enumerate(keys) if k.startswith("force_ref.")), keys
+        # one sample per gait cycle: the asymmetry chart shows its points (a lone sample has no line)
+        assert page.evaluate("() => window.__rehabloop.charts.groups.get('gait_cycles|%').rateHz") <= 1
         # bookkeeping values (the governor's admitted fraction) are charted in the collapsed raw section
         expect(page.locator("#raw-streams")).to_be_visible()
         expect(page.locator("#raw-streams")).not_to_have_attribute("open", "")

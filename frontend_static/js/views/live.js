@@ -7,7 +7,7 @@ import { get, post } from "../api.js";
 import { AlarmPanel } from "../alarms.js";
 import { auth } from "../auth.js";
 import { ChannelBook, channelTitle, labelOf } from "../descriptors.js";
-import { LiveCharts, unitText } from "../charts.js";
+import { LiveCharts, rankOf, unitText } from "../charts.js";
 import { $, fmtClock, fmtDateTime, fmtNum, h, replace, toast } from "../dom.js";
 import { LiveSocket } from "../live_socket.js";
 import { wallNowMs } from "../metrics.js";
@@ -232,9 +232,13 @@ export async function render(main, params) {
         cell = h("td", { class: "num" });
         valueCells.set(key, cell);
         const marker = desc.role === "marker";
-        (marker ? markerBody : valuesBody).appendChild(h("tr", { dataset: { key, role: desc.role } },
+        const rank = rankOf(desc, hooks);
+        const row = h("tr", { dataset: { key, role: desc.role, rank: String(rank) } },
           h("th", { scope: "row", class: desc.side ? `side-${desc.side}` : "", title: channelTitle(desc) }, `${desc.stream} · ${labelOf(desc)}`),
-          cell, h("td", {}, unitText(desc.unit))));
+          cell, h("td", {}, unitText(desc.unit)));
+        // the same order as the charts: the protocol's key variables first, commands and status values last
+        const body = marker ? markerBody : valuesBody;
+        body.insertBefore(row, Array.from(body.children).find((r) => Number(r.dataset.rank) > rank) || null);
         if (marker) {
           markerToggle.hidden = false;
           markerToggle.textContent = `${markerBody.hidden ? "Show" : "Hide"} ${markerBody.children.length} marker values`;
