@@ -42,6 +42,10 @@ const LIVE_PATH = /^\/sessions\/(\d+)\/live$/;
  */
 async function refreshRunning(path = lastPath, leftLive = null) {
   const ind = $("#running-indicator");
+  if (!auth.user) {
+    unbanner("left-live"); // logged out: the next user is told nothing about this one's pages
+    sessionStorage.removeItem("rehabloop.leftLive");
+  }
   if (!auth.user || !ind) return;
   let running;
   try { running = await runningSessions(); } catch { return; }
