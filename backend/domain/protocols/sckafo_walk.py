@@ -56,12 +56,18 @@ class SckafoWalkParams(ProtocolParams):
     walk_s: float = Field(30.0, ge=10.0, le=600.0, description="each walking phase (s)")
     rest_s: float = Field(5.0, ge=3.0, le=300.0, description="rest between walks (s)")
     include_pid: bool = Field(True, description="a third walk with the integer PID, for comparison")
-    crossover_rad_s: float = Field(100.0, ge=20.0, le=200.0, description="design crossover (paper: 100)")
-    phase_margin_deg: float = Field(40.0, ge=30.0, le=70.0, description="design phase margin (paper: 40)")
+    #: the controllers' design and the knee reference's bounds (eq. 1): a clinician's to change (SAFETY)
+    crossover_rad_s: float = Field(100.0, ge=20.0, le=200.0, description="design crossover (paper: 100)",
+                                   json_schema_extra=SAFETY)
+    phase_margin_deg: float = Field(40.0, ge=30.0, le=70.0, description="design phase margin (paper: 40)",
+                                    json_schema_extra=SAFETY)
     pi_lambda: float = Field(0.68, gt=0.3, le=1.0, description="order lambda of PI^lambda (paper: 0.68)")
-    toe_off_deg: float = Field(35.0, ge=20.0, le=45.0, description="eq. 1: initial swing's lower bound (deg)")
-    peak_deg: float = Field(60.0, ge=40.0, le=70.0, description="eq. 1: swing peak knee flexion (deg)")
-    extended_deg: float = Field(5.0, ge=0.0, le=15.0, description="eq. 1: terminal swing's end (deg)")
+    toe_off_deg: float = Field(35.0, ge=20.0, le=45.0, description="eq. 1: initial swing's lower bound (deg)",
+                               json_schema_extra=SAFETY)
+    peak_deg: float = Field(60.0, ge=40.0, le=70.0, description="eq. 1: swing peak knee flexion (deg)",
+                            json_schema_extra=SAFETY)
+    extended_deg: float = Field(5.0, ge=0.0, le=15.0, description="eq. 1: terminal swing's end (deg)",
+                                json_schema_extra=SAFETY)
     assist_nm_per_kg: float = Field(0.18, gt=0.0, le=0.25, description="knee assistance limit (paper 0.18 N m/kg)",
                                     json_schema_extra=SAFETY)
     v_max_v: float = Field(12.0, gt=0.0, le=18.0, description="motor voltage limit (V)", json_schema_extra=SAFETY)

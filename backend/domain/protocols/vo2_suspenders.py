@@ -55,12 +55,18 @@ class HeldCeiling(Suspender):
         return super().observe(t_s, x)
 
 
+#: the heart-rate and VO2 ceilings resume by themselves at most this often in one session; then a person resumes
+#: (a subject whose walking VO2 sits above the ceiling otherwise cycled through ~12 pauses in 1500 s)
+MAX_AUTO_RESUMES = 3
+
+
 def hr_suspender(params: Vo2Params) -> HeldCeiling:
     """The heart-rate suspender of these parameters."""
     return HeldCeiling(
         name=HR_SUSPENDER, signal=f"{HR_STREAM}.{HR_CHANNEL}", kind="ceil", suspend_at=params.hr_ceiling_bpm,
         resume_at=params.hr_resume_level_bpm, resume_after_s=params.hr_resume_after_s,
-        auto_resume=params.hr_auto_resume, unit="1/min", hold_s=params.hr_ceiling_hold_s,
+        auto_resume=params.hr_auto_resume, max_auto_resumes=MAX_AUTO_RESUMES, unit="1/min",
+        hold_s=params.hr_ceiling_hold_s,
         message=f"heart rate above the ceiling {params.hr_ceiling_bpm:.0f} /min for {params.hr_ceiling_hold_s:g} s",
     )
 
@@ -71,7 +77,7 @@ def vo2_suspender(params: Vo2Params, ceiling_ml_min: float, resume_ml_min: float
     return Suspender(
         name=VO2_SUSPENDER, signal=f"{VO2_ESTIMATE}.vo2_ml_min", kind="ceil", suspend_at=ceiling_ml_min,
         resume_at=resume_ml_min, resume_after_s=params.vo2_resume_after_s, auto_resume=params.vo2_auto_resume,
-        unit="ml/min",
+        max_auto_resumes=MAX_AUTO_RESUMES, unit="ml/min",
         message=f"20 s VO2 above the ceiling {ceiling_ml_min:.0f} ml/min "
         f"({100 * params.vo2_ceiling_fraction:.0f} % of the VO2 peak)",
     )

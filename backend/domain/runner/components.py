@@ -89,12 +89,17 @@ class Suspender:
     resume_at: float
     resume_after_s: float = 5.0
     auto_resume: bool = True
+    #: after this many automatic resumes in one session a person resumes (a physiological signal that keeps
+    #: crossing its ceiling is a patient to look at, not a pause to cycle through); None: no limit (a device
+    #: limit such as an overspeed, whose pauses a protocol may cut out of its data)
+    max_auto_resumes: int | None = None
     unit: str = ""
     message: str = ""
     #: runtime state (the runner's): tripped, when the signal came back, the newest value
     tripped: bool = False
     back_since_s: float | None = None
     value: float | None = None
+    auto_resumes: int = 0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.suspend_at) and math.isfinite(self.resume_at)):
@@ -105,6 +110,12 @@ class Suspender:
                              f"of the suspend level {self.suspend_at:g} (hysteresis)")
         if self.resume_after_s < 0:
             raise ValueError(f"suspender {self.name}: resume_after_s must be >= 0")
+        if self.max_auto_resumes is not None and self.max_auto_resumes < 0:
+            raise ValueError(f"suspender {self.name}: max_auto_resumes must be >= 0")
+
+    def may_auto_resume(self) -> bool:
+        """Whether this clearing may resume the session by itself (``auto_resume`` and the limit not reached)."""
+        return self.auto_resume and (self.max_auto_resumes is None or self.auto_resumes < self.max_auto_resumes)
 
     def beyond(self, x: float) -> bool:
         return x > self.suspend_at if self.kind == "ceil" else x < self.suspend_at

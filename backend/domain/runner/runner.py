@@ -101,6 +101,10 @@ GOVERNOR_RELEASE_S = 1.0
 GOVERNOR_ALARM_EVERY_S = 30.0
 #: a design step (``ctx.design``) that holds its phase longer than this (session time) faults the session
 DESIGN_TIMEOUT_S = 60.0
+#: a SimClock session without a maximal duration gets this many times its planned duration (+ 10 min), a phase
+#: that ends only by a person counting SIM_MANUAL_PHASE_S
+SIM_MAX_DURATION_FACTOR = 3.0
+SIM_MANUAL_PHASE_S = 600.0
 
 
 class StationLatched(Exception):
@@ -215,6 +219,11 @@ class SessionRunner:
         self.batch_s = batch_s
         #: live frames at most this often (wall time); live_fps <= 0: none (nobody watches, e.g. the CLI)
         self.live_period_s = 1.0 / live_fps if live_fps > 0 else math.inf
+        if max_duration_s is None and not clock.realtime:
+            # a simulated session runs as fast as it can, also while paused (the simulated person goes on): a
+            # pause nobody resumes (a suspender past its automatic resumes) must not run on for ever
+            max_duration_s = SIM_MAX_DURATION_FACTOR * sum(
+                p.duration_s if p.duration_s is not None else SIM_MANUAL_PHASE_S for p in self.phases) + 600.0
         self.max_duration_s = max_duration_s
 
         self.state = SessionState.CREATED
@@ -565,10 +574,10 @@ class SessionRunner:
             if self._pending_end is not None and self.state == SessionState.RUNNING:
                 if not self._end_phase_when_ready():
                     break
-            if self.state == SessionState.RUNNING:
-                if self.max_duration_s is not None and t >= self.max_duration_s:
-                    self._finish(SessionState.ABORTED, "maximal session duration reached")
-                    break
+            if self.max_duration_s is not None and t >= self.max_duration_s:  # paused too: see __init__
+                self._safe_quietly()
+                self._finish(SessionState.ABORTED, "maximal session duration reached")
+                break
             try:
                 samples = station.read(t, period)
             except DeviceError as exc:
@@ -700,10 +709,14 @@ class SessionRunner:
                     self.alarm("high", "suspended", msg)
                     self._commands.put(("pause", None, {"reason": msg, "suspender": sus.name}))
             elif what == "clear":
-                self.event("suspender", f"{sus.name} cleared: {sus.signal} = {sus.value:g} {sus.unit}",
+                resumes = (sus.may_auto_resume() and not any(s.tripped for s in self._suspenders)
+                           and self.state == SessionState.PAUSED and self._paused_by == "suspender")
+                why = "" if resumes or not sus.auto_resume or self.state != SessionState.PAUSED else \
+                    f"; a person resumes (after {sus.auto_resumes} automatic resumes)"
+                self.event("suspender", f"{sus.name} cleared: {sus.signal} = {sus.value:g} {sus.unit}{why}",
                            {"suspender": sus.name, "value": sus.value, "tripped": False})
-                if sus.auto_resume and not any(s.tripped for s in self._suspenders) \
-                        and self.state == SessionState.PAUSED and self._paused_by == "suspender":
+                if resumes:
+                    sus.auto_resumes += 1
                     self._commands.put(("resume", None, {"reason": f"{sus.name} cleared",
                                                          "suspender": sus.name}))
 

@@ -60,4 +60,6 @@ def test_a_dead_foot_sensor_locks_both_knees_and_raises_an_alarm() -> None:
 
 
 def test_safety_fields() -> None:
-    assert set(safety_fields(SckafoWalkParams)) == {"assist_nm_per_kg", "v_max_v", "rate_v_per_s"}
+    # the limits, the controllers' design and the knee reference's bounds: a clinician's to change (issue 17)
+    assert set(safety_fields(SckafoWalkParams)) == {"assist_nm_per_kg", "v_max_v", "rate_v_per_s", "crossover_rad_s",
+                                                    "phase_margin_deg", "toe_off_deg", "peak_deg", "extended_deg"}

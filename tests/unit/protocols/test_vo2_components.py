@@ -13,7 +13,7 @@ from pydantic import ValidationError
 
 from backend.domain.devices.base import Sample, Station
 from backend.domain.protocols.vo2_params import Vo2ControlParams
-from backend.domain.protocols.vo2_suspenders import HeldCeiling
+from backend.domain.protocols.vo2_suspenders import MAX_AUTO_RESUMES, HeldCeiling
 from backend.domain.runner.clocks import SimClock
 from backend.domain.runner.runner import SessionRunner
 from sim_devices.vo2.presets import make_vo2_station
@@ -212,10 +212,19 @@ def test_vo2_ceiling_is_a_runner_suspender_on_the_averaging_slot_which_pauses_an
     avg = rec.stream("vo2_avg")
     paused = [(t, v) for t, v in zip(avg.t_s.tolist(), avg.column("vo2_ml_min").tolist()) if trip.t_s < t <= clear.t_s]
     assert len(paused) >= 2 and paused[-1][1] <= 375.0 and paused[-2][1] <= 375.0
-    assert r.state.value == "completed"
+    # S_A walks above this ceiling: the runner resumes by itself MAX_AUTO_RESUMES times, then leaves it to a person
+    # (nobody here: the simulated session ends at its maximal duration)
+    trips = [e for e in vo2 if e.data["tripped"]]
+    assert len(resumes) == min(len(trips), MAX_AUTO_RESUMES)
+    if len(trips) > MAX_AUTO_RESUMES:
+        assert r.state.value == "aborted" and r.reason == "maximal session duration reached"
+        assert any("a person resumes (after 3 automatic resumes)" in e.message for e in vo2)
+    else:
+        assert r.state.value == "completed"
     p = r.results_data["suspender"]["pauses"]
     vo2_pauses = [x for x in p if x["signal"] == "vo2"]
-    assert vo2_pauses and all(x["resumed_by"] == "suspender" for x in vo2_pauses)
+    by = [x.get("resumed_by") for x in vo2_pauses]
+    assert by == ["suspender"] * len(resumes) + [None] * (len(vo2_pauses) - len(resumes))
     assert "400 ml/min" in vo2_pauses[0]["reason"]
 
 

@@ -272,3 +272,48 @@ def test_an_isolated_design_runs_in_the_sessions_design_process_under_realclock(
     control_start = next(e.t_s for e in docs if isinstance(e, EventDoc) and e.kind == "phase"
                          and e.data.get("phase") == "control" and "index" in e.data)
     assert control_start >= 0.05
+
+
+class Oscillating:
+    """A level that crosses a ceiling of 5 every 4 s: 0, 8, 0, 8, ... (held for 2 s each)."""
+
+    def update(self, t_s: float, samples: Sequence[Sample]) -> Mapping[str, float] | None:
+        k = round(t_s * 100)
+        return {"level": 8.0 if (k // 200) % 2 else 0.0} if k % 50 == 0 else None
+
+
+class OscillatingRun(ProtocolRun):
+    control_rate_hz = 100.0
+
+    def components(self) -> Components:
+        spec = StreamSpec("osc", 2.0, (ChannelSpec("level", "1", -1e3, 1e3, role="estimate"),))
+        return Components(estimators=(EstimatorSlot("osc", spec, Oscillating()),),
+                          suspenders=(Suspender("osc", "osc.level", "ceil", 5.0, 2.0, resume_after_s=0.5,
+                                                max_auto_resumes=2),))
+
+
+def test_after_its_automatic_resumes_a_suspender_leaves_the_resume_to_a_person() -> None:
+    class D(Proto):
+        def create_run(self, params: Params, station: StationInfo, patient: Mapping[str, Any]) -> ProtocolRun:
+            return OscillatingRun()
+
+        def phases(self, params: Params) -> list[Phase]:
+            return [Phase("only", "Only", 60.0)]
+
+    docs: list[Document] = []
+    runner = SessionRunner(session_id=1, definition=D(), params=Params(), station=MotorStation(), clock=SimClock(),
+                           subscribers=[docs.append], live_fps=0, max_duration_s=40.0)
+    runner.run_blocking()
+    resumes = [e for e in docs if isinstance(e, EventDoc) and e.kind == "command" and e.message == "resume"]
+    assert len(resumes) == 2  # the limit: then it stays paused
+    cleared = [e.message for e in docs if isinstance(e, EventDoc) and e.kind == "suspender"
+               and e.data["tripped"] is False]
+    assert "a person resumes (after 2 automatic resumes)" in cleared[2] and len(cleared) > 3
+    assert runner.state.value == "aborted" and runner.reason == "maximal session duration reached"
+    with pytest.raises(ValueError, match="max_auto_resumes"):
+        Suspender("bad", "a.b", "ceil", 5.0, 2.0, max_auto_resumes=-1)
+
+
+def test_a_simulated_session_has_a_maximal_duration_even_when_none_is_given() -> None:
+    runner, _, _ = make(Params())  # phases of 1 s and 2 s
+    assert runner.max_duration_s == pytest.approx(3.0 * 3.0 + 600.0)
