@@ -140,6 +140,13 @@ def test_display_socket_is_closed_when_its_link_expires(client, app, fast_rechec
             db.commit()
         closed = _closed_with(ws)
         assert closed.code == 4401 and closed.reason == "link expired"
+    # a display that (re)connects after its link expired is told so too, not "not authenticated"
+    with client.websocket_connect(f"/api/v1/ws/sessions/{s['id']}?token={tok2}") as ws:
+        closed = _closed_with(ws)
+        assert closed.code == 4401 and closed.reason == "link expired"
+    with client.websocket_connect(f"/api/v1/ws/sessions/{s['id'] + 1}?token={tok2}") as ws:  # not its session
+        closed = _closed_with(ws)
+        assert closed.code == 4401 and closed.reason == "not authenticated"
 
 
 def test_ws_ticket_is_single_use_and_ends_with_its_login(client, app, patient_id) -> None:  # noqa: ANN001

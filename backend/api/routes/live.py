@@ -60,6 +60,15 @@ def _aware(dt: datetime) -> datetime:
     return dt if dt.tzinfo else dt.replace(tzinfo=timezone.utc)
 
 
+def expired_display_link(app: Any, token: str, session_id: int) -> bool:
+    """Blocking: whether ``token`` is this session's display link that has expired (the display then says
+    "Link expired", as it does when the link expires while it is open, not "not authenticated")."""
+    with app.state.session_factory() as db:
+        row = db.scalar(select(DisplayToken).where(DisplayToken.token_hash == token_hash(token)))
+        return row is not None and row.session_id == session_id and \
+            _aware(row.expires_at) <= datetime.now(timezone.utc)
+
+
 def display_token_row(db: Session, token: str) -> DisplayToken | None:
     """The display token's row while it has not expired."""
     row = db.scalar(select(DisplayToken).where(DisplayToken.token_hash == token_hash(token)))
@@ -220,8 +229,11 @@ async def live_ws(websocket: WebSocket, session_id: DbId) -> None:
     # cannot tell from a network drop
     await websocket.accept()
     if grant is None or not exists:
-        await websocket.close(code=4401 if grant is None else 4404,
-                              reason="not authenticated" if grant is None else "no such session")
+        reason = "not authenticated" if grant is None else "no such session"
+        token = websocket.query_params.get("token")
+        if grant is None and token and await run_in_threadpool(expired_display_link, app, token, session_id):
+            reason = LINK_EXPIRED  # expired before the display connected (or reconnected)
+        await websocket.close(code=4401 if grant is None else 4404, reason=reason)
         return
     hub = app.state.live_hub
     q = hub.subscribe(session_id)
