@@ -166,7 +166,7 @@ def test_b_waits_for_a_design_that_takes_some_ticks() -> None:
     r.run_blocking()
     assert loop_guard.violations == []
     assert r.state.value == "completed", r.reason
-    assert "_prepare_trainer" in jobs  # the force loop's design step (ctx.design, needed by B)
+    assert "plan_trainer" in jobs  # the force loop's design step (ctx.design, needed by B)
     ended = {e.data["phase"]: e.t_s for e in docs if isinstance(e, EventDoc) and e.kind == "phase"
              and "ended" in e.message}
     a1_due = ABA_SHORT["tare_s"] + ABA_SHORT["a1_s"]
@@ -178,7 +178,7 @@ def test_b_waits_for_a_design_that_takes_some_ticks() -> None:
 
 def test_a_failed_design_faults_instead_of_starting_b() -> None:
     r, _ = _aba_runner({"guide": "trainer"})
-    _slow_offload(r, polls=3, fail=lambda fn: getattr(fn, "__name__", "") == "_prepare_trainer")
+    _slow_offload(r, polls=3, fail=lambda fn: getattr(fn, "__name__", "") == "plan_trainer")
     r.run_blocking()
     assert r.state.value == "faulted" and "design force_loop failed" in (r.reason or "")
     assert r.phase is None and r.results_data is not None and r.results_data["force_loop"] is None
