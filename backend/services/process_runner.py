@@ -335,8 +335,15 @@ class ProcessRunner:
                 reason = "session process died"
                 self._dispatch(RunStop(self.session_id, SessionState.FAULTED.value, reason, self.t_s,
                                        {"error": reason, "partial": True}))
+            # this session's descriptors go with it (pipes, the process's sentinel): the service runs session
+            # after session, and the soak counted ~3 descriptors more per realtime session before
+            conn.close()
+            if self._cmd_conn is not None:
+                self._cmd_conn.close()
             if self._proc is not None:
                 self._proc.join(5)
+                if self._proc.exitcode is not None:
+                    self._proc.close()
             self._done.set()
 
     def _handle(self, kind: str, payload: Any, stopped: bool) -> tuple[bool, bool]:

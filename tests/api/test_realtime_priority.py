@@ -45,10 +45,12 @@ def test_session_loop_runs_at_the_configured_priority(settings: Settings, login)
         if not runner.realtime_priority:
             pytest.skip("this machine does not allow SCHED_FIFO")
         child = runner._proc.pid  # the loop runs in the child's main thread
-        assert os.sched_getscheduler(child) == os.SCHED_FIFO
+        # FIFO, with SCHED_RESET_ON_FORK (a process the session starts begins at ordinary priority)
+        assert os.sched_getscheduler(child) == os.SCHED_FIFO | os.SCHED_RESET_ON_FORK
         assert os.sched_getparam(child).sched_priority == 61
         helpers = [int(t) for t in os.listdir(f"/proc/{child}/task") if int(t) != child]
-        prios = {os.sched_getparam(t).sched_priority for t in helpers if os.sched_getscheduler(t) == os.SCHED_FIFO}
+        fifo = [t for t in helpers if os.sched_getscheduler(t) & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO]
+        prios = {os.sched_getparam(t).sched_priority for t in fifo}
         assert 60 in prios  # the sender and listener, one below the loop
         client.post(f"/api/v1/sessions/{s['id']}/abort", headers=h)
         wait_state(client, h, s["id"], {"aborted"})

@@ -1042,7 +1042,7 @@ def _worker_priority() -> None:
     Ordinary processes wait for the fit on its core (a fraction of a second to a few seconds, once per calibration).
     Under an ordinary loop (no SCHED_FIFO to inherit) it stays as it is."""
     try:
-        if os.sched_getscheduler(0) == os.SCHED_FIFO:
+        if os.sched_getscheduler(0) & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO:  # the flag is ORed in
             loop_priority = os.sched_getparam(0).sched_priority
             os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(loop_priority))
     except (AttributeError, OSError):
