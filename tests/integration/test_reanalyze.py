@@ -161,8 +161,8 @@ def _wait_ended(client: TestClient, h: dict[str, str], sid: int, timeout: float 
 def test_reanalysis_reproduces_the_stored_results_exactly(protocol: str, client: TestClient, login,  # noqa: ANN001
                                                           small_sandbox: Sandbox) -> None:
     definition = REGISTRY.get(protocol)
-    if not computes_results(definition):
-        pytest.skip(f"{protocol}: compute(record) is not implemented yet (its results still come from its run)")
+    # every registered protocol gives its results from the record (a new one that does not fails here)
+    assert computes_results(definition), f"{protocol}: compute(record) returns None"
     h = login("clinician")
     preset = next(p for p in sim_presets.all_presets() if protocol in p.protocols)
     r = client.post("/api/v1/patients", json={"code": f"RE-{protocol}", **preset.patient}, headers=h)
