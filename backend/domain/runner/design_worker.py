@@ -22,7 +22,6 @@ import pickle
 import struct
 import subprocess
 import sys
-import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import IO, Any, Callable, TypeVar
 
@@ -53,8 +52,8 @@ class DesignProcess:
     def __init__(self, protocol_module: str) -> None:
         self.proc = subprocess.Popen([sys.executable, "-m", "backend.domain.runner.design_worker", protocol_module],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        #: one thread talks to the child: jobs go one at a time, in submission order
         self._pipe = ThreadPoolExecutor(max_workers=1, thread_name_prefix="design-process-pipe")
-        self._lock = threading.Lock()
 
     @property
     def pid(self) -> int:
@@ -65,9 +64,8 @@ class DesignProcess:
 
     def _call(self, fn: Callable[..., T], args: tuple[Any, ...]) -> T:
         assert self.proc.stdin is not None and self.proc.stdout is not None
-        with self._lock:
-            _send(self.proc.stdin, (fn, args))
-            status, value = _receive(self.proc.stdout)
+        _send(self.proc.stdin, (fn, args))
+        status, value = _receive(self.proc.stdout)
         if status == "error":
             raise value
         return value
