@@ -224,13 +224,10 @@ class RecordBuilder:
     """A subscriber that keeps, in memory, what the recorder stores: the run's record as it is being made.
 
     The runner feeds it every document it emits; :meth:`build` then gives the :class:`RunRecord` that
-    ``load_record`` would read back from the database."""
+    ``load_record`` would read back from the database (params, patient, station and seed as the start document
+    carries them, already through the JSON round trip)."""
 
     session_id: int
-    params: dict[str, Any]
-    patient: dict[str, Any]
-    station: str
-    seed: int
     _start: RunStart | None = None
     _t: dict[str, array] = field(default_factory=dict)
     _v: dict[str, array] = field(default_factory=dict)
@@ -261,8 +258,8 @@ class RecordBuilder:
             for name, chans in by_stream.items()
         }
         return RunRecord(
-            session_id=self.session_id, protocol=start.protocol, params=json_roundtrip(self.params),
-            patient=json_roundtrip(self.patient), station=self.station, seed=self.seed,
+            session_id=self.session_id, protocol=start.protocol, params=start.params, patient=start.patient,
+            station=start.station, seed=start.seed,
             control_rate_hz=start.control_rate_hz, plan=tuple(json_roundtrip({"p": start.phases})["p"]),
             state=state, reason=reason, end_t_s=end_t_s, streams=streams, events=tuple(self._events),
             sim_truth=json_roundtrip(sim_truth) if sim_truth is not None else None,

@@ -203,8 +203,7 @@ class SessionRunner:
         #: the simulated station's hooks (RunContext.sim); None on a real station
         self.sim: SimHooks | None = station_sim(station)
         #: the run's record as it is being made (what ``definition.compute`` reads at the end)
-        self.recording = RecordBuilder(session_id, params.model_dump(mode="json"), dict(self.patient),
-                                       station.info.name, seed)
+        self.recording = RecordBuilder(session_id)
         #: the finished run's record (set when the session ends)
         self.record_data: RunRecord | None = None
         self.subscribers: list[Subscriber] = [self.recording, *subscribers]
