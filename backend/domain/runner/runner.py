@@ -759,6 +759,8 @@ class SessionRunner:
             if name == "setpoint":
                 unit = next((sp.unit for sp in self._setpoints if sp.name == data["setpoint"]), "")
                 message = f"setpoint {data['setpoint']} = {float(data['value']):g} {unit}".rstrip()
+            if name == "resume" and data.get("suspender") and self._paused_by != "suspender":
+                continue  # a person paused meanwhile: a person resumes (and the record shows no resume)
             self.event("command", message, data, user_id=user)
             if name == "pause":
                 self._safe_quietly()
@@ -766,8 +768,6 @@ class SessionRunner:
                 self._set_state(SessionState.PAUSED, None, user)
                 self.run.on_pause(self)
             elif name == "resume":
-                if data.get("suspender") and self._paused_by != "suspender":
-                    continue  # a person paused meanwhile: a person resumes
                 self._paused_by = None
                 self._set_state(SessionState.RUNNING, None, user)
                 self.run.on_resume(self)

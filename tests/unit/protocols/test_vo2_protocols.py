@@ -268,8 +268,10 @@ def test_cross_subject_check_thesis_5_4_3() -> None:
 
 def test_suspender_pauses_on_heart_rate_and_a_person_resumes() -> None:
     # S_A's heart rate is ~66/min at rest and rises while walking: a 75/min ceiling is passed in the passive
-    # phase
-    r, cap = make_runner("vo2_control", follower(1), {**SHORT_CONTROL, "hr_ceiling_bpm": 75.0}, PATIENT, 1)
+    # phase.  hr_auto_resume off: otherwise the runner resumes by itself once the heart rate has been back down
+    # for 30 s, which a loaded machine's test thread can be slower than
+    r, cap = make_runner("vo2_control", follower(1),
+                         {**SHORT_CONTROL, "hr_ceiling_bpm": 75.0, "hr_auto_resume": False}, PATIENT, 1)
     r.command("start")
     deadline = time.monotonic() + 10.0
     while r.state.value != "paused":

@@ -317,3 +317,35 @@ def test_after_its_automatic_resumes_a_suspender_leaves_the_resume_to_a_person()
 def test_a_simulated_session_has_a_maximal_duration_even_when_none_is_given() -> None:
     runner, _, _ = make(Params())  # phases of 1 s and 2 s
     assert runner.max_duration_s == pytest.approx(3.0 * 3.0 + 600.0)
+
+
+def test_a_suspender_does_not_resume_a_session_a_person_paused_meanwhile() -> None:
+    """A person resumes and pauses again while the suspender's own resume is queued: the session stays paused
+    (a person paused it, a person resumes) and the record shows no resume the loop did not apply."""
+    class D(Proto):
+        def create_run(self, params: Params, station: StationInfo, patient: Mapping[str, Any]) -> ProtocolRun:
+            return OscillatingRun()
+
+        def phases(self, params: Params) -> list[Phase]:
+            return [Phase("only", "Only", 60.0)]
+
+    docs: list[Document] = []
+    runner: SessionRunner
+
+    def person_between(doc: Document) -> None:
+        docs.append(doc)
+        # the first clearing: queued ahead of the suspender's resume, which the loop puts right after this event
+        if isinstance(doc, EventDoc) and doc.kind == "suspender" and doc.data["tripped"] is False \
+                and sum(1 for d in docs if isinstance(d, EventDoc) and d.kind == "suspender"
+                        and d.data["tripped"] is False) == 1:
+            runner._commands.put(("resume", 7, {}))
+            runner._commands.put(("pause", 7, {}))
+
+    runner = SessionRunner(session_id=1, definition=D(), params=Params(), station=MotorStation(), clock=SimClock(),
+                           subscribers=[person_between], live_fps=0, max_duration_s=12.0)
+    runner.run_blocking()
+    commands = [(e.message, e.user_id, bool(e.data.get("suspender"))) for e in docs
+                if isinstance(e, EventDoc) and e.kind == "command"]
+    assert commands[:3] == [("pause", None, True), ("resume", 7, False), ("pause", 7, False)], commands
+    assert ("resume", None, True) not in commands  # the suspender's resume was dropped, and not recorded
+    assert runner.reason == "maximal session duration reached"
