@@ -1,6 +1,8 @@
 """Cost of each control-design call (issue 3): ``.venv/bin/python bench/bench_design.py``.
 
-Prints the median wall time of each call in microseconds (and milliseconds) over a few repeats.
+Prints the median wall time of each call in microseconds (and milliseconds) over a few repeats.  The service's
+BLAS threading applies (one thread per process, ``backend/__init__.py``); ``OPENBLAS_NUM_THREADS=2`` before the
+command measures the library default on this 2-core machine.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from typing import Callable
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import backend  # noqa: F401  (first: the service's BLAS threading, before numpy)
 import numpy as np
 from scipy.signal import lfilter
 

@@ -89,6 +89,33 @@ def inverse_zoh(model: DiscreteStateSpace) -> control.StateSpace:
     return control.ss(log[:n, :n], log[:n, n:], model.C, model.D)
 
 
+def _thin_nfoursid() -> type:
+    """nfoursid's ``NFourSID`` with the observability matrix decomposed by a *thin* SVD.
+
+    nfoursid decomposes the ``(num_block_rows x N)`` observability estimate with ``np.linalg.svd``'s default
+    ``full_matrices=True``, which builds an ``N x N`` right factor (2000 samples: 32 MB, ~90 % of the call)
+    only for the first ``order`` rows of it to be kept.  The thin SVD gives the same leading singular triplets,
+    so the identified model is the same; everything else is the library's.
+    """
+    from nfoursid.nfoursid import NFourSID
+    from nfoursid.utils import Decomposition, Utils
+
+    class ThinNFourSID(NFourSID):  # type: ignore[misc]
+        def _get_observability_matrix_decomposition(self) -> Decomposition:
+            u_hankel = Utils.block_hankel_matrix(self.u_array, self.num_block_rows)
+            y_hankel = Utils.block_hankel_matrix(self.y_array, self.num_block_rows)
+            u_and_y = np.concatenate([u_hankel, y_hankel])
+            observability = self.R32 @ np.linalg.pinv(self.R22) @ u_and_y
+            left, sv, right = np.linalg.svd(observability, full_matrices=False)
+            r = self.x_dim
+            return Decomposition(left[:, :r], np.diag(sv[:r]), right[:r, :])
+
+    return ThinNFourSID
+
+
+_ThinNFourSID: type = _thin_nfoursid()
+
+
 @off_loop
 def n4sid(
     u: Sequence[float],
@@ -106,7 +133,6 @@ def n4sid(
     transfer function is returned as well (the NDT paper states its models in s).
     """
     import pandas as pd  # nfoursid's data interface
-    from nfoursid.nfoursid import NFourSID
 
     uu = np.asarray(u, dtype=float).ravel()
     yy = np.asarray(y, dtype=float).ravel()
@@ -122,7 +148,7 @@ def n4sid(
         uu = uu - uu.mean()
         yy = yy - yy.mean()
     frame = pd.DataFrame({"u": uu, "y": yy})
-    ident = NFourSID(frame, output_columns=["y"], input_columns=["u"], num_block_rows=num_block_rows)
+    ident = _ThinNFourSID(frame, output_columns=["y"], input_columns=["u"], num_block_rows=num_block_rows)
     ident.subspace_identification()
     sv = np.diag(np.asarray(ident.R32_decomposition.eigenvalues, dtype=float)).copy()
     ss, _cov = ident.system_identification(rank=order)

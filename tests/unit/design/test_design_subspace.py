@@ -47,3 +47,23 @@ def test_invalid() -> None:
     bad = DiscreteStateSpace(np.array([[-0.5]]), np.array([[1.0]]), np.array([[1.0]]), np.array([[0.0]]), 1.0)
     with pytest.raises(ValueError):
         inverse_zoh(bad)
+
+
+def test_the_thin_svd_gives_the_library_s_own_model() -> None:
+    """The thin-SVD observability step (subspace.py) against nfoursid's own full-SVD one, on the same data: the
+    same model up to a change of state basis, so the same transfer function."""
+    import pandas as pd
+    from nfoursid.nfoursid import NFourSID
+
+    gd = control.c2d(G0, TS, "zoh")
+    u = prbs(1500, low=-1.0, high=1.0, min_hold=2, max_hold=40, seed=4).values
+    y = control.forced_response(gd, U=u).outputs + 0.05 * np.random.default_rng(1).standard_normal(u.size)
+    ours = n4sid(u - u.mean(), y - y.mean(), 2, num_block_rows=10, sample_time_s=TS, remove_mean=False).model
+    lib = NFourSID(pd.DataFrame({"u": u - u.mean(), "y": y - y.mean()}), output_columns=["y"], input_columns=["u"],
+                   num_block_rows=10)
+    lib.subspace_identification()
+    ss, _ = lib.system_identification(rank=2)
+    theirs = control.ss(ss.a, ss.b, ss.c, ss.d, TS)
+    w_rad_s = 2 * np.pi * np.linspace(0.05, 3.0, 12)
+    np.testing.assert_allclose(ours.frequency_response(w_rad_s), np.asarray(theirs(np.exp(1j * w_rad_s * TS))).ravel(),
+                               rtol=1e-8)
