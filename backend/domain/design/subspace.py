@@ -100,7 +100,7 @@ def _thin_nfoursid() -> type:
     from nfoursid.nfoursid import NFourSID
     from nfoursid.utils import Decomposition, Utils
 
-    class ThinNFourSID(NFourSID):  # type: ignore[misc]
+    class ThinNFourSID(NFourSID):
         def _get_observability_matrix_decomposition(self) -> Decomposition:
             u_hankel = Utils.block_hankel_matrix(self.u_array, self.num_block_rows)
             y_hankel = Utils.block_hankel_matrix(self.y_array, self.num_block_rows)
