@@ -129,8 +129,29 @@ class TrainingSession(Base):
     start_doc: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     #: what a simulated station exposed about itself at the end (``RunStop.sim_truth``); NULL on a real station
     sim_truth: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    #: the configured station (``stations.name``) the session was created on; NULL before revision 0004 (the
+    #: station was then its preset's kind). A plain name, no foreign key: a deleted station keeps its history.
+    station: Mapped[str | None] = mapped_column(String(64), nullable=True)
 
     patient: Mapped[Patient] = relationship()
+
+
+class StationRow(Base):
+    """A configured station instance (``backend.domain.devices.station_config.StationConfig``): the searchable
+    columns, and the bindings, limits, options, preset and source id as the JSON ``config`` (revision 0004)."""
+
+    __tablename__ = "stations"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(64), unique=True)
+    kind: Mapped[str] = mapped_column(String(32), index=True)
+    driver: Mapped[str] = mapped_column(String(32))
+    location: Mapped[str] = mapped_column(String(128), default="")
+    enabled: Mapped[bool] = mapped_column(Boolean, default=True)
+    config: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow, onupdate=utcnow)
+    updated_by: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"), nullable=True)
 
 
 class SessionEvent(Base):
