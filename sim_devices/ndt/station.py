@@ -383,18 +383,18 @@ class NdtStation:
             }
 
     # -- physics ---------------------------------------------------------------------------------------------
-    def _disturbance_lb(self, side: str, t: float) -> float:
-        """Rope tension change from the ASIS moving toward (slackening) or away from the motor."""
+    def _disturbance_lb(self, t: float) -> tuple[float, float]:
+        """Rope tension change (left, right) from each ASIS moving toward (slackening) or away from its motor."""
         c = self.clock["mocap"]
         x = (t - c.t0) / c.period_s
         i = int(math.floor(x))
         if not (self._ensure_frame(i) and self._ensure_frame(i + 1)):
-            return 0.0
+            return 0.0, 0.0
         a, b = self._asis_x[i], self._asis_x[i + 1]
-        k = 0 if side == "left" else 1
         frac = x - i
-        pos = a[k] + (b[k] - a[k]) * frac  # mm, fore-aft relative to the ASIS's mean
-        return -self.params.rope_stiffness_lb_per_mm * pos
+        k = self.params.rope_stiffness_lb_per_mm
+        # mm, fore-aft relative to the ASIS's mean, interpolated between the two frames
+        return -k * (a[0] + (b[0] - a[0]) * frac), -k * (a[1] + (b[1] - a[1]) * frac)
 
     def _integrate(self, t_next: float) -> None:
         h = t_next - self._t
@@ -404,8 +404,9 @@ class NdtStation:
         if engaged:
             pull = self.therapist.pull_lb(t_next)
             a = 1.0 - math.exp(-h / self.params.hand_time_constant_s)
+        disturbance = self._disturbance_lb(t_next)
         for k, side in enumerate(SIDES):
-            d = self._disturbance_lb(side, t_next)
+            d = disturbance[k]
             if engaged:
                 self._hand[side] += (pull[k] - self._hand[side]) * a
                 f = self._hand[side] + self.params.hand_disturbance_factor * d
