@@ -24,13 +24,14 @@ from backend.api.live import LiveHub
 from backend.api.load_control import AdmissionLimit, RateLimit, rate_rules
 from backend.api import security_headers
 from backend.api.routes import (
-    audit, auth, catalog, design, gait, health, live, patients, safety, scene, sessions, users,
+    audit, auth, catalog, design, gait, health, live, patients, safety, scene, sessions, stations, users,
 )
 from backend.core.database import make_engine, make_session_factory
 from backend.core.settings import PROJECT_ROOT, Settings, get_settings
 from backend.domain.devices.registry import StationRegistry
 from backend.domain.protocols.registry import default_registry
 from backend.storage.migrate import secure_sqlite_file, secure_var_dir
+from backend.services.process_runner import SPARES
 from backend.services.session_manager import SessionManager
 
 log = logging.getLogger(__name__)
@@ -117,6 +118,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             journal.replay()
         except Exception:  # the records stay in the journal file for the next start
             log.exception("e-stop journal could not be replayed")
+        manager.station_store.load()  # the configured stations (the simulated defaults into an empty table)
         n = manager.mark_interrupted()
         if n:
             log.warning("%d session(s) found unfinished at start-up marked interrupted", n)
@@ -130,6 +132,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 app.state.scene = live_scene
             except Exception:  # the 3D view is optional; the service runs without it
                 log.exception("3D view (viser) could not start")
+        if settings.realtime_runner == "process" and settings.spare_session_process:
+            SPARES.prewarm()  # the first realtime Start finds its process waiting, imports done
         freeze_startup_heap()
         yield
         manager.close()
@@ -153,7 +157,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.live_hub = hub
     app.state.scene = None
     errors.install(app)
-    for r in (health, auth, users, patients, catalog, sessions, safety, live, scene, audit, design, gait):
+    for r in (health, auth, users, patients, catalog, sessions, safety, stations, live, scene, audit, design, gait):
         app.include_router(r.router, prefix=API_PREFIX)
     safety.install_fast_path(app, API_PREFIX)  # the e-stop ahead of every FastAPI dependency
     openapi.install(app)

@@ -56,6 +56,9 @@ class Settings(BaseSettings):
     #: SCHED_FIFO priority of a session process's loop (its helper threads run one below); the top one by default,
     #: measured: docs/realtime_loop.md.  Lower it where other real-time processes must come first.
     realtime_priority: int = Field(default=99, ge=2, le=99)
+    #: keep one warm session process waiting (imports done), so that Start answers with data in well under a
+    #: second (``backend/services/process_runner.py`` SparePool; ``python -m bench.bench_session_start``)
+    spare_session_process: bool = True
 
     #: database pool: sized above the request concurrency (a request may hold two connections) plus the
     #: background writers; a checkout that waits longer than ``db_pool_timeout_s`` answers 503 with Retry-After

@@ -72,8 +72,17 @@ def _child_main(spec: dict[str, Any], docs_conn: Connection, cmd_conn: Connectio
         definition = default_registry().get(spec["protocol"])
         params = definition.parse_params(spec["params"])
         preset = sim_presets.get(spec["preset"]) if spec["preset"] else None
-        station = StationRegistry(spec["modes"]).build(spec["station"], preset=preset, seed=spec["seed"],
-                                                       patient=spec["patient"])
+        if spec.get("station_config") is not None:  # a configured station (backend/services/stations.py)
+            from backend.domain.devices.registry import build_configured
+            from backend.domain.devices.station_config import StationConfig
+            from backend.services.stations import kind_info
+
+            config = StationConfig.model_validate(spec["station_config"])
+            info = kind_info(config.kind) if config.driver != "sim" else None  # a twin built only for a driver
+            station = build_configured(config, info, preset=preset, seed=spec["seed"], patient=spec["patient"])
+        else:
+            station = StationRegistry(spec["modes"]).build(spec["station"], preset=preset, seed=spec["seed"],
+                                                           patient=spec["patient"])
         runner = SessionRunner(
             session_id=spec["session_id"], definition=definition, params=params, station=station,
             clock=clock, patient=spec["patient"], seed=spec["seed"],
@@ -165,6 +174,104 @@ def _child_main(spec: dict[str, Any], docs_conn: Connection, cmd_conn: Connectio
     th_send.join(10)
 
 
+def _preload() -> None:
+    """What every session process imports before its session can be built: done by a spare while it waits (the
+    protocols, the simulators, the libraries the controllers' designs use)."""
+    import control  # noqa: F401
+    import scipy.linalg
+    import scipy.signal  # noqa: F401
+
+    import backend.domain.runner.runner  # noqa: F401
+    from backend.domain.devices.registry import StationRegistry  # noqa: F401
+    from backend.domain.protocols.registry import default_registry
+    from sim_devices import presets as sim_presets
+
+    default_registry()
+    sim_presets.all_presets()
+
+
+def _spare_main(docs_conn: Connection, cmd_conn: Connection) -> None:
+    """A warm spare session process: the imports done, it waits for its session's spec, then runs it as
+    :func:`_child_main` (a fresh process spent ~1 s in imports before its first sample)."""
+    try:
+        _preload()
+    except Exception:  # a spare that cannot preload still runs its session (slower start)
+        log.exception("spare session process: preload failed")
+    try:
+        msg = cmd_conn.recv()
+    except (EOFError, OSError):
+        return  # the service stopped (or dropped this spare) before a session came
+    if msg[0] != "spec":
+        return
+    _child_main(msg[1], docs_conn, cmd_conn)
+
+
+class _Spare:
+    """One spawned, waiting session process and its two pipe ends."""
+
+    def __init__(self) -> None:
+        self.docs_parent, docs_child = _CTX.Pipe(duplex=False)
+        cmd_child, self.cmd_parent = _CTX.Pipe(duplex=False)
+        self.proc = _CTX.Process(target=_spare_main, args=(docs_child, cmd_child), name="session-spare", daemon=True)
+        self.proc.start()
+        docs_child.close()
+        cmd_child.close()
+
+    def close(self) -> None:
+        self.cmd_parent.close()
+        self.docs_parent.close()
+        self.proc.join(5)
+        if self.proc.exitcode is not None:
+            self.proc.close()
+
+
+class SparePool:
+    """At most one warm spare session process, refilled in the background when one is taken.
+
+    ``take()`` returns the spare (None when there is none yet, or it died): the caller then spawns a fresh
+    process, as before.  Nothing is kept until the service's start-up calls ``prewarm`` (settings
+    ``spare_session_process``); the spare outlives one app (it is the process's, and a daemon: it ends with it).
+    """
+
+    def __init__(self) -> None:
+        self.enabled = True
+        #: whether a spare is kept at all: set by the first ``prewarm`` (the service's start-up, when its settings
+        #: ask for one); until then ``take`` starts none, so a program that never asked (a test, a script) spawns
+        #: no extra process
+        self.started = False
+        self._lock = threading.Lock()
+        self._spare: _Spare | None = None
+
+    def prewarm(self) -> None:
+        """Start the spare now (the service calls it at start-up), if there is none."""
+        with self._lock:
+            self.started = True
+            if self.enabled and (self._spare is None or not self._spare.proc.is_alive()):
+                if self._spare is not None:
+                    self._spare.close()
+                self._spare = _Spare()
+
+    def take(self) -> _Spare | None:
+        with self._lock:
+            spare, self._spare = self._spare, None
+        if spare is not None and not spare.proc.is_alive():
+            spare.close()
+            spare = None
+        if self.enabled and self.started:
+            threading.Thread(target=self.prewarm, daemon=True, name="session-spare-refill").start()
+        return spare
+
+    def shutdown(self) -> None:
+        with self._lock:
+            spare, self._spare = self._spare, None
+        if spare is not None:
+            spare.close()
+
+
+#: the service's spare session process (one per web process)
+SPARES = SparePool()
+
+
 def _leave_realtime() -> None:
     """The loop thread back to ordinary scheduling once its loop has ended (results may take seconds of CPU, which at
     a real-time priority would starve every ordinary process on the core: measured 146 ms for cyclictest's own
@@ -207,6 +314,10 @@ class ProcessRunner:
         self.transport_stats: dict[str, Any] | None = None
         self.results_data: dict[str, Any] | None = None
         self.realtime_priority: bool | None = None
+        #: whether the session ran in the warm spare process (its imports done before Start)
+        self.warm_start = False
+        #: the session process's pid (from its "ready" message)
+        self.child_pid: int | None = None
         self._phase: str | None = None
         self._phase_elapsed = 0.0
         self._phase_duration: float | None = None
@@ -271,13 +382,24 @@ class ProcessRunner:
             log.warning("session %s process unreachable for %s", self.session_id, msg[0])
 
     def _spawn(self) -> None:
-        docs_parent, docs_child = _CTX.Pipe(duplex=False)
-        cmd_child, cmd_parent = _CTX.Pipe(duplex=False)
-        self._proc = _CTX.Process(target=_child_main, args=(self.spec, docs_child, cmd_child),
-                                  name=f"session-{self.session_id}", daemon=True)
-        self._proc.start()
-        docs_child.close()
-        cmd_child.close()
+        spare = SPARES.take()
+        if spare is not None:
+            try:
+                spare.cmd_parent.send(("spec", self.spec))
+            except (OSError, ValueError):
+                spare.close()
+                spare = None
+        if spare is not None:  # warm: its imports are done
+            self._proc, docs_parent, cmd_parent = spare.proc, spare.docs_parent, spare.cmd_parent
+            self.warm_start = True
+        else:
+            docs_parent, docs_child = _CTX.Pipe(duplex=False)
+            cmd_child, cmd_parent = _CTX.Pipe(duplex=False)
+            self._proc = _CTX.Process(target=_child_main, args=(self.spec, docs_child, cmd_child),
+                                      name=f"session-{self.session_id}", daemon=True)
+            self._proc.start()
+            docs_child.close()
+            cmd_child.close()
         self._cmd_conn = cmd_parent
         for msg in self._pending_events:
             self._send(msg)
@@ -353,6 +475,7 @@ class ProcessRunner:
             stopped = stopped or isinstance(payload, RunStop)
         elif kind == "ready":
             self.realtime_priority = payload["realtime_priority"]
+            self.child_pid = payload["pid"]
             self._ready.set()
         elif kind == "lateness":
             self.clock_t0_perf_s, self.lateness_s = payload
