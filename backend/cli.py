@@ -1,4 +1,4 @@
-"""The ``rehabloop`` command line: serve, migrate, create-user, simulate (API_CONTRACT.md)."""
+"""The ``rehabloop`` command line: serve, migrate, create-user, simulate (API_CONTRACT.md), device-emulator."""
 
 from __future__ import annotations
 
@@ -166,6 +166,20 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0 if result["state"] == "completed" else 1
 
 
+def cmd_device_emulator(args: argparse.Namespace) -> int:
+    """A simulated station behind LSL, as a device app (sim_devices/emulator.py, docs/device_apps.md)."""
+    from sim_devices.emulator import main as emulator_main
+    from sim_devices.emulator_faults import faults_from_args
+
+    try:
+        return emulator_main(args.kind, args.preset, args.seed, name=args.name, faults=faults_from_args(args),
+                             time_scale=args.time_scale, duration_s=args.duration, tick_ms=args.tick_ms,
+                             safe_after_ms=args.safe_after_ms)
+    except (ValueError, KeyError) as exc:
+        print(f"error: {exc.args[0] if exc.args else exc}", file=sys.stderr)
+        return 2
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rehabloop", description="RehabLoop rehabilitation session service")
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -192,6 +206,20 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--db", default=None)
     sim.add_argument("--json", action="store_true")
     sim.set_defaults(fn=cmd_simulate)
+    emu = sub.add_parser("device-emulator", help="a simulated station behind LSL outlets, as a device app")
+    emu.add_argument("kind")
+    emu.add_argument("--preset", required=True)
+    emu.add_argument("--seed", type=int, default=0)
+    emu.add_argument("--name", default=None, help="the source id of its streams (default emulator-KIND)")
+    emu.add_argument("--time-scale", type=float, default=1.0, help="session seconds per wall second (tests)")
+    emu.add_argument("--duration", type=float, default=None, help="exit after this many seconds")
+    emu.add_argument("--tick-ms", type=float, default=None)
+    emu.add_argument("--safe-after-ms", type=float, default=250.0,
+                     help="safe state when the host's heartbeat stops this long")
+    from sim_devices.emulator_faults import add_fault_arguments
+
+    add_fault_arguments(emu)
+    emu.set_defaults(fn=cmd_device_emulator)
     return p
 
 

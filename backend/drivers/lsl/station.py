@@ -1,0 +1,255 @@
+"""The LSL station: a configured station whose device app speaks Lab Streaming Layer (``driver: lsl``).
+
+Built by the driver factory (``factory(config, kind_info, patient)``, registered as ``lsl``) *before* the runner
+starts, so that resolving and connecting never hold up the loop:
+
+1. every kind stream and the device app's status stream are resolved by name, type and source id and checked
+   against the configuration (channel count, labels, units, format, declared rate): a missing or wrong stream is
+   refused with :class:`LslStreamError` naming it (``inlet.py``);
+2. the command outlets are created (``outlets.py``) and the first clock-offset estimates taken.
+
+Then, as a :class:`~backend.domain.devices.base.Station`:
+
+* ``read`` drains every inlet without blocking and returns only the new samples, stamped on the session clock
+  (``timebase.py``).  Each kind stream ``S`` has a side stream ``S_lsl`` with the same time stamps carrying the
+  device's own time stamp (``device_t_s``, LSL clock of the device's host) and the clock offset applied
+  (``clock_offset_s``): the record keeps both the device and the corrected time of every sample.
+* Silence: the runner's supervisor faults a stream silent for more than ``watchdog_periods`` of its periods plus
+  one control period.  This station's ``info`` is the kind's with ``transport_ms`` (LSL delivery on a loaded host)
+  added to every stream's watchdog.  A device app that dies is caught sooner, by its status stream (20 Hz):
+  silent for ``device_timeout_ms`` (250 ms) and ``read`` raises :class:`LslStreamError`, which the runner turns
+  into a ``device_error`` fault (actuators safe, session faulted, alarm) - within 1 s also for streams slower
+  than 2 Hz (a breath-by-breath gas stream has 6 of its ~4 s periods).  pylsl's ``LostError`` is not used (it
+  comes only after its timeout unless ``recover=False``: pylsl issue 88).
+* Wrong data at run time faults the session with a message naming the stream: a clock jump (a time stamp from
+  the future or one going back), a clocked stream whose measured rate leaves its nominal rate by more than
+  ``rate_fault_fraction`` over a full window.  Out-of-range values are the supervisor's (channel ranges).
+* ``write`` sends the commands on the outlets with a sequence number, at least every ``heartbeat_ms``; ``safe``
+  sends the safe state at once (any thread).
+* ``health()`` reports each stream's :class:`StreamHealth` (rates, dropouts, jitter, offset, drift, age).
+
+Streams reconnect between sessions: every session builds its station anew (the factory resolves again), so a
+device app restarted between two sessions is found by its source id.  ``probe`` is the connection check of a
+station that is not running (``register_probe``).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import replace
+from typing import Any, Mapping, Sequence
+
+from backend.domain.devices.base import ChannelSpec, Sample, StationInfo, StreamSpec
+from backend.domain.devices.station_config import StationConfig, StreamHealth, apply_limits
+from backend.drivers.lsl._pylsl import local_clock
+from backend.drivers.lsl.config import (
+    LslOptions,
+    StreamMap,
+    command_maps,
+    options_of,
+    status_map,
+    stream_maps,
+)
+from backend.drivers.lsl.inlet import LslStreamError, StreamReader, open_stream
+from backend.drivers.lsl.outlets import CommandOutlet
+
+SIDE_SUFFIX = "_lsl"
+SIDE_CHANNELS = ("device_t_s", "clock_offset_s")
+
+
+def side_stream(spec: StreamSpec) -> StreamSpec:
+    """``<stream>_lsl``: the device time stamp and the clock offset of every sample of ``spec``."""
+    return StreamSpec(spec.name + SIDE_SUFFIX, spec.rate_hz,
+                      tuple(ChannelSpec(c, "s", -1e15, 1e15, role="status") for c in SIDE_CHANNELS),
+                      max_dropout_fraction=spec.max_dropout_fraction, watchdog_periods=spec.watchdog_periods,
+                      rate_tolerance_fraction=spec.rate_tolerance_fraction)
+
+
+def lsl_info(kind_info: StationInfo, opts: LslOptions) -> StationInfo:
+    """The kind's streams with the transport allowance in their watchdogs, plus their side streams."""
+    streams = []
+    for s in kind_info.streams:
+        margin_periods = opts.transport_ms * 1e-3 * opts.time_scale * s.rate_hz
+        streams.append(replace(s, watchdog_periods=s.watchdog_periods + margin_periods))
+    return replace(kind_info, streams=tuple(streams) + tuple(side_stream(s) for s in streams))
+
+
+class LslStation:
+    """See the module docstring."""
+
+    def __init__(self, config: StationConfig, kind_info: StationInfo, patient: Mapping[str, Any] | None = None,
+                 *, strict: bool = True) -> None:
+        self.config = config
+        self.opts = options_of(config)
+        kind_info = apply_limits(kind_info, config.limits)
+        self.kind_info = kind_info
+        self.info = lsl_info(kind_info, self.opts)
+        self.problems: dict[str, str] = {}
+        self.readers: list[StreamReader] = []
+        self.status: StreamReader | None = None
+        self.outlets: list[CommandOutlet] = []
+        self._lock = threading.Lock()
+        self._closed = False
+        self._started = False
+        self._last_status_wall = 0.0
+        self.device_state: dict[str, float] = {}
+        try:
+            self._connect(strict)
+        except BaseException:
+            self.stop()
+            raise
+
+    # -- connecting -------------------------------------------------------------------------------------------
+    def _open(self, smap: StreamMap) -> StreamReader | None:
+        o = self.opts
+        try:
+            inlet, chans = open_stream(smap, o.resolve_timeout_s)
+        except LslStreamError as exc:
+            self.problems[smap.spec.name] = str(exc)
+            return None
+        return StreamReader(smap, inlet, chans, time_scale=o.time_scale, max_clock_error_s=o.max_clock_error_ms * 1e-3,
+                            window_s=o.rate_window_s * o.time_scale)
+
+    def _connect(self, strict: bool) -> None:
+        maps = stream_maps(self.config, self.kind_info)
+        for smap in maps:
+            r = self._open(smap)
+            if r is not None:
+                self.readers.append(r)
+            elif strict:
+                break
+        if self.opts.require_status and not (strict and self.problems):
+            self.status = self._open(status_map(self.config, self.kind_info))
+        if strict and self.problems:
+            raise LslStreamError("; ".join(self.problems.values()))
+        safe = {a.name: a.safe_value for a in self.kind_info.actuators}
+        for cmap in command_maps(self.config, self.kind_info):
+            self.outlets.append(CommandOutlet(cmap, safe, self.opts.heartbeat_ms * 1e-3))
+        now = local_clock()
+        for r in self.readers + ([self.status] if self.status else []):
+            r.update_offset(now, timeout=1.0)  # the first estimate (a few round trips on loopback)
+        self._last_status_wall = now
+
+    # -- Station ------------------------------------------------------------------------------------------------
+    def start(self, t_s: float) -> None:
+        now = local_clock()
+        t0 = now - t_s / self.opts.time_scale
+        for r in self.readers:
+            r.start(t0)
+        if self.status is not None:
+            self.status.start(t0)
+        self._last_status_wall = now
+        self._started = True
+        for o in self.outlets:
+            o.safe(now)  # the device learns the session's first sequence number in the safe state
+
+    def read(self, t_s: float, period_s: float) -> Sequence[Sample]:
+        now = local_clock()
+        out: list[Sample] = []
+        if self.status is not None:
+            got = self.status.pull(now)
+            if got:
+                self._last_status_wall = now
+                self.device_state = dict(got[-1][3])
+            silent = now - self._last_status_wall
+            if silent > self.opts.device_timeout_ms * 1e-3:
+                raise LslStreamError(f"device app {self.config.source_id or self.config.name!r}: status stream "
+                                     f"silent for {silent * 1e3:.0f} ms (limit {self.opts.device_timeout_ms:g} ms): "
+                                     "the device app stopped or lost its connection")
+        frac = self.opts.rate_fault_fraction
+        for r in self.readers:
+            name, side = r.name, r.name + SIDE_SUFFIX
+            for t, dev_t, off, values in r.pull(now):
+                out.append(Sample(name, t, values))
+                out.append(Sample(side, t, {"device_t_s": dev_t, "clock_offset_s": off}))
+            tr = r.tracker
+            if tr.clocked and tr.window_full():
+                rate = tr.measured_rate_hz()
+                if rate is not None and abs(rate - tr.nominal_rate_hz) > frac * tr.nominal_rate_hz:
+                    raise LslStreamError(f"stream {name!r} runs at {rate:.3g} Hz, its nominal rate is "
+                                         f"{tr.nominal_rate_hz:g} Hz (beyond {100 * frac:g} %)")
+        return out
+
+    def write(self, t_s: float, period_s: float, commands: Mapping[str, float]) -> None:
+        now = local_clock()
+        for o in self.outlets:
+            o.write(commands, now)
+
+    def safe(self) -> None:
+        now = local_clock()
+        with self._lock:
+            for o in self.outlets:
+                try:
+                    o.safe(now)
+                except Exception:  # noqa: BLE001 - outlet gone (stop): the device's own timeout takes over
+                    pass
+
+    def stop(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        self.safe()
+        for r in self.readers + ([self.status] if self.status else []):
+            r.close()
+        for o in self.outlets:
+            o.close()
+
+    # -- health -------------------------------------------------------------------------------------------------
+    def health(self) -> list[StreamHealth]:
+        """Every kind stream's health now (the connection check's and the live page's figures)."""
+        now = local_clock()
+        by_name = {r.name: r for r in self.readers}
+        out = []
+        for s in self.kind_info.streams:
+            r = by_name.get(s.name)
+            if r is None:
+                out.append(StreamHealth(name=s.name, expected_rate_hz=s.rate_hz, connected=False,
+                                        expected_channel_count=len(s.channels), problem=self.problems.get(s.name)))
+                continue
+            now_t = r.session_time(now) if r.t0_lsl is not None else None
+            out.append(r.tracker.report(
+                now_session_t=now_t, connected=not self._closed, offset_s=r.offset.offset(now) if r.offset.known
+                else None, drift_ppm=r.offset.drift_ppm, channel_count=len(r.channels),
+                units=tuple(c.unit for c in r.channels)).model_copy(
+                    update={"expected_channel_count": len(s.channels)}))
+        return out
+
+    def probe_read(self, seconds: float) -> None:
+        """Read for ``seconds`` (wall) outside a session: what :func:`probe` measures."""
+        self.start(0.0)
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                self.read(0.0, 0.0)
+            except LslStreamError as exc:
+                self.problems.setdefault("device", str(exc))
+                return
+            time.sleep(0.01)
+
+
+def make_lsl_station(config: StationConfig, kind_info: StationInfo, patient: Mapping[str, Any]) -> LslStation:
+    """The ``lsl`` driver factory (``register_driver``)."""
+    return LslStation(config, kind_info, patient)
+
+
+#: how long the connection check measures the streams (wall seconds)
+PROBE_S = 1.0
+
+
+def probe(config: StationConfig, kind_info: StationInfo) -> list[StreamHealth]:
+    """The connection check of a station that is not running: resolve, check and measure every stream for
+    :data:`PROBE_S` (each stream's problem named in its report; the device app's status problem on every
+    stream's)."""
+    st = LslStation(config, kind_info, {}, strict=False)
+    try:
+        if st.readers:
+            st.probe_read(PROBE_S)
+        reports = st.health()
+    finally:
+        st.stop()
+    device = st.problems.get("device") or st.problems.get("status")
+    if device:
+        reports = [h if h.problem else h.model_copy(update={"problem": device}) for h in reports]
+    return reports
