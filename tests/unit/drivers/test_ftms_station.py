@@ -143,7 +143,8 @@ def test_data_to_samples_silence_and_time_stamps() -> None:
     t.notify(0x2AD2, bytes.fromhex("44 00 c4 09 b4 00 c8 00"))  # arrives at clock 100.0
     c.t += 0.3
     out = s.read(5.0, 0.2)
-    assert out == [Sample("work_rate", pytest.approx(4.7), {"work_rate_w": 200.0})]
+    assert out == [Sample("work_rate", pytest.approx(4.7),  # type: ignore[arg-type]  # approx compares equal
+            {"work_rate_w": 200.0})]
 
 
 def test_split_record_is_merged() -> None:
@@ -186,7 +187,7 @@ def test_reported_target_is_a_device_channel() -> None:
     c = StationConfig(name="Ergo 1", kind="ergo", driver="ftms", options={"machine": "indoor_bike"},
                       streams=(StreamBinding(stream="work_rate", device_name="ftms", nominal_rate_hz=1.0,
                                              channels=({"channel": "work_rate_w", "device_channel": "target_power_w",
-                                                        "device_unit": "W"},)),))  # type: ignore[arg-type]
+                                                        "device_unit": "W"},)),))
     s = make_ftms_station(c, ERGO_KIND, {}, transport=t, clock=FakeClock())
     assert s.info.stream("work_rate").rate_hz == 1.0, "the binding's nominal rate"
     s.start(0.0)
@@ -200,7 +201,7 @@ def test_factory_needs_machine_and_binds_known_channels_only() -> None:
         make_ftms_station(StationConfig(name="E", kind="ergo", driver="ftms"), ERGO_KIND, {}, transport=FakeBle())
     bad = StationConfig(name="E", kind="ergo", driver="ftms", options={"machine": "indoor_bike"},
                         streams=(StreamBinding(stream="work_rate", device_name="ftms", channels=(
-                            {"channel": "work_rate_w", "device_channel": "watts", "device_unit": "W"},)),))  # type: ignore[arg-type]
+                            {"channel": "work_rate_w", "device_channel": "watts", "device_unit": "W"},)),))
     with pytest.raises(StationUnavailable, match="'watts'"):
         make_ftms_station(bad, ERGO_KIND, {}, transport=FakeBle())
 

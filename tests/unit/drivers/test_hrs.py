@@ -62,7 +62,8 @@ def test_belt_feeds_the_heart_rate_stream() -> None:
     assert s.read(1.0, 0.2) == [], "a silent belt gives no samples"
     t.notify(0x2A37, h("16 48 00 04"))  # contact detected, 72 bpm, RR 1.0 s
     c.t += 0.1
-    assert s.read(2.0, 0.2) == [Sample("heart_rate", pytest.approx(1.9), {"hr_bpm": 72.0})]
+    assert s.read(2.0, 0.2) == [Sample("heart_rate", pytest.approx(1.9),  # type: ignore[arg-type]  # approx compares equal
+            {"hr_bpm": 72.0})]
     t.notify(0x2A37, h("14 48 00 02"))  # contact lost: a gap, not a heart rate
     assert s.read(3.0, 0.2)[0].values == {}
     assert list(s.rr_intervals_s) == pytest.approx([1.0, 0.5])
