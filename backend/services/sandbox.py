@@ -58,6 +58,7 @@ DEFAULT_PRELOAD = (
     "scipy.signal",
     "ezc3d",
     "backend.domain.analysis.marker_io",
+    "backend.domain.analysis.gait_export",
     "backend.domain.design.arx",
     "backend.domain.design.fractional",
     "backend.domain.design.loopshaping",

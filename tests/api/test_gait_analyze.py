@@ -24,8 +24,10 @@ def test_real_trial_csv(researcher_client) -> None:  # noqa: ANN001
     for key, frames in truth["frames"].items():
         ref = np.array(frames) / rate
         got = np.array(body["events"][key])
-        # every annotated event found within 60 ms (the timing error is stated in docs/gait_analysis.md)
-        assert all(np.min(np.abs(got - t)) < 0.06 for t in ref), key
+        # every annotated event found: the reference is Visual3D's Zeni variant, whose heel strikes come ~40 ms
+        # before the force plates' (docs/gait_analysis.md), so heel strikes differ more than toe-offs here
+        tol = 0.1 if key.endswith("hs") else 0.06
+        assert all(np.min(np.abs(got - t)) < tol for t in ref), key
     assert body["summary"]["asym_sp_pct"]["n"] >= 1
     assert {"mean", "sd", "n"} <= set(body["summary"]["asym_sl_pct"])
 

@@ -94,12 +94,18 @@ def test_missing_heel_markers(trial) -> None:  # noqa: ANN001
         analyze_trial(text.encode(), "left", filename="x.csv")
 
 
-def test_fewer_than_two_cycles(trial) -> None:  # noqa: ANN001
+def test_fewer_than_two_cycles_gives_events_and_n(trial) -> None:  # noqa: ANN001
+    """Issue 14: a short trial is not refused; it gives its events, the indices it supports and their n."""
     t, markers, _, _, _ = trial
     n = 280  # 2.8 s: one and a bit strides
     text = _csv(t[:n], {k: v[:n] for k, v in markers.items()})
-    with pytest.raises(ValueError, match="fewer than two"):
-        analyze_trial(text.encode(), "left", filename="x.csv")
+    out = analyze_trial(text.encode(), "left", filename="x.csv")
+    assert out["summary"]["asym_sp_pct"]["n"] == len(out["cycles"]) < 2
+    assert out["events"]["left_hs"] and out["events"]["right_hs"]
+    assert any("gait cycle" in w for w in out["warnings"])
+    ti = out["trial_indices"]
+    assert ti["n"]["swings_paretic"] >= 1 and ti["n"]["swings_non_paretic"] >= 1
+    assert ti["asym_sp_pct"] is not None
 
 
 @pytest.mark.parametrize(

@@ -28,7 +28,7 @@ def test_missing_marker_list_is_bounded() -> None:
         analyze_trial(text.encode(), "left", filename="x.csv")
     msg = str(info.value)
     assert msg.startswith("missing heel marker(s): LHEE, RHEE (found: MARKER0000")
-    assert msg.endswith("and 980 more)") and len(msg) < 1200
+    assert "and 980 more)" in msg and "marker_map" in msg and len(msg) < 1200
 
 
 def test_a_path_with_an_unknown_extension_is_sniffed(tmp_path: Path) -> None:
