@@ -103,14 +103,14 @@ def test_session_completes_on_an_ergometer() -> None:
 def test_safety_key_faults_the_session() -> None:
     t = NotifyingBike(status_at=20)
     r = run(bike_station(t), {"target_work_rate_w": 100.0})
-    assert r.state == SessionState.FAULTED and "safety key" in r.reason
+    assert r.state == SessionState.FAULTED and "safety key" in (r.reason or "")
     assert bytes.fromhex("08 01") in t.cp_writes()
 
 
 def test_silent_ergometer_is_the_watchdog_fault() -> None:
     t = NotifyingBike(silent_after=20)
     r = run(bike_station(t), {"target_work_rate_w": 100.0})
-    assert r.state == SessionState.FAULTED and r.reason.startswith("watchdog"), r.reason
+    assert r.state == SessionState.FAULTED and (r.reason or "").startswith("watchdog"), r.reason
     assert bytes.fromhex("08 01") in t.cp_writes()
 
 
@@ -129,7 +129,7 @@ def test_stimulator_electrode_error_faults_the_session_and_zeroes_the_current() 
                                   transport=dev, clock=FakeClock(step=0.001), sleep=lambda _s: None)
     qa, qw = current_actuator("quadriceps", "left"), pulse_width_actuator("quadriceps", "left")
     r = run(st, {qa: 20.0, qw: 200.0})
-    assert r.state == SessionState.FAULTED and "electrode error" in r.reason, r.reason
+    assert r.state == SessionState.FAULTED and "electrode error" in (r.reason or ""), r.reason
     updates = [p for n, c, p in dev.received if c == 32]
     assert any(p[3] == 20 for p in updates), "stimulation was delivered before the fault"
     assert updates[-1] == [0, 0, 0, 0] * 6, "the last update zeroed every channel"
