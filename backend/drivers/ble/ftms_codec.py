@@ -1,8 +1,8 @@
 """Byte framing of the Bluetooth Fitness Machine Service (FTMS 1.0, GATT Specification Supplement field tables).
 
-Written here rather than taken from ``pyftms``: every ``pyftms`` release imports ``typing.override`` (Python
-3.12+; its 0.2.20 declares 3.11 but does not import on it) and this service runs on 3.11; it also checks frame
-lengths with ``assert``, which gives no clear error (and none at all under ``python -O``).
+Written here rather than taken from ``pyftms``: its releases 0.2.21-0.4.15 require Python 3.12, and 0.2.20, the
+last that declares 3.11, imports ``typing.override`` (3.12+) and so does not import on the 3.11 this service runs
+on; it also checks frame lengths with ``assert``, which gives no clear error (and none at all under ``python -O``).
 
 All multi-byte fields are little-endian.  A *data* characteristic starts with a 16-bit flags field; each flag
 bit says whether its field group is present, in the order of the table below, except bit 0 (*More Data*), which
