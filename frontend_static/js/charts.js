@@ -301,18 +301,20 @@ function drawBand(u, band) {
 
 /** A static line chart: x (seconds or, with time=true, Unix seconds) and named columns. */
 export function staticChart(host, { x, columns, xLabel = "t (s)", yLabel = "", time = false, heightPx = 260,
-  points = false }) {
+  points = false, xTicks = null, xPad = 0 }) {
   if (!uplotAvailable()) return missing(host);
   const opts = {
     width: widthOf(host), height: heightPx,
-    scales: { x: { time } },
+    // xPad: a fraction of the x span left free at both ends (a visit's date label is not cut at the edge)
+    scales: { x: xPad ? { time, range: (u, lo, hi) => [lo - xPad * (hi - lo || 1), hi + xPad * (hi - lo || 1)] } : { time } },
     cursor: { drag: { x: true, y: false } },
     series: [{ label: xLabel }, ...columns.map((c, i) => {
       const st = c.style || seriesStyle(c.channel || null, i); // c.channel: the column's descriptor, if a channel
       return { label: c.label, stroke: st.stroke, width: 2, dash: st.dash || undefined,
         points: { show: points, size: 8, fill: st.stroke } };
     })],
-    axes: [{ ...AXIS, label: xLabel }, { ...AXIS, label: yLabel, size: 64 }],
+    // xTicks {splits(u) -> x values, values(u, splits) -> labels}: e.g. the visits of a trend, labelled by date
+    axes: [{ ...AXIS, label: xLabel, ...(xTicks || {}) }, { ...AXIS, label: yLabel, size: 64 }],
   };
   const plot = new window.uPlot(opts, [x, ...columns.map((c) => c.values)], host);
   const ro = new ResizeObserver(() => plot.setSize({ width: widthOf(host), height: heightPx }));

@@ -29,7 +29,11 @@ def test_aba_gait_visit_results_page(page: Page, server: LiveServer, api: httpx.
         assert time.monotonic() < deadline
         time.sleep(0.3)
     login(page, server, "clinician", f"#/sessions/{sid}/results")
-    expect(page.locator("#asymmetry-table tbody tr")).to_have_count(3, timeout=15_000)
+    # both guides' blocks in the per-phase table (issue 18, found 15: it showed only the trainer's)
+    expect(page.locator("#asymmetry-table tbody tr")).to_have_count(6, timeout=15_000)
+    expect(page.locator("#asymmetry-table tbody tr[data-guide=therapist]")).to_have_count(3)
+    # Table II's Mean row says that it drops the sign
+    expect(page.locator("table.table-ii").first.locator("tfoot")).to_contain_text("sign dropped")
     expect(page.locator("table.table-ii")).to_have_count(2)
     # two guides x three phases per index, plus the subject column
     expect(page.locator("table.table-ii").first.locator("thead th")).to_have_count(7)

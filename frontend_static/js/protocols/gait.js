@@ -12,7 +12,7 @@ const INDEX_TITLES = { asym_sp_pct: "Asymmetry of the swing phases Asym_SP (%)",
 function tableII(t) {
   const blocks = [];
   for (const [index, block] of Object.entries(t)) {
-    const rows = [...block.rows, block.mean_row];
+    const rows = [...block.rows, { ...block.mean_row, subject: "Mean |·|" }];
     const guides = Object.keys(rows[0]).filter((k) => k !== "subject");
     const head = h("tr", {}, h("th", { scope: "col" }, "Subject"),
       ...guides.flatMap((g) => PHASES.map((p) => h("th", { scope: "col", class: "num" },
@@ -24,6 +24,9 @@ function tableII(t) {
     };
     blocks.push(h("div", { class: "table-wrap" }, h("table", { class: "data table-ii", dataset: { index } },
       h("caption", {}, `${INDEX_TITLES[index] || index}: mean (SD); bold = improved on the guide's A`),
+      h("tfoot", {}, h("tr", {}, h("td", { colspan: String(1 + 3 * guides.length), class: "muted table-note" },
+        "Mean |·|: the mean of the subjects' absolute means (the paper's Mean row, sign dropped: an asymmetry of "
+        + "either sign counts as distance from symmetry)."))),
       h("thead", {}, head),
       h("tbody", {}, rows.map((r) => h("tr", {}, h("th", { scope: "row" }, r.subject),
         ...guides.flatMap((g) => PHASES.map((p) => cell(r[g] && r[g][p])))))))));
@@ -60,30 +63,50 @@ function ms(x) {
   return `${fmtNum(x.mean, 2)} ± ${fmtNum(x.sd, 2)} (n = ${x.n})`;
 }
 
+/** The per-phase asymmetry (mean ± SD, n) of every guide of the visit (a two-guide visit has both blocks). */
+function phaseTable(r) {
+  const blocks = r.by_guide && Object.keys(r.by_guide).length ? Object.entries(r.by_guide).map(([g, b]) => [g, b.phases])
+    : [[r.guide, r.phases]];
+  const both = blocks.length > 1;
+  return h("div", { class: "table-wrap" }, h("table", { class: "data", id: "asymmetry-table" },
+    h("thead", {}, h("tr", {}, both ? h("th", { scope: "col" }, "Guide") : null, h("th", { scope: "col" }, "Phase"),
+      h("th", { scope: "col", class: "num" }, "Swing-time asymmetry SP (%)"),
+      h("th", { scope: "col", class: "num" }, "Step-length asymmetry SL (%)"))),
+    h("tbody", {}, blocks.flatMap(([g, phases]) => PHASES.filter((p) => phases && phases[p]).map((p) => h("tr", { dataset: { guide: g } },
+      both ? h("td", {}, g) : null,
+      h("th", { scope: "row" }, p), h("td", { class: "num" }, ms(phases[p].asym_sp_pct)),
+      h("td", { class: "num" }, ms(phases[p].asym_sl_pct))))))));
+}
+
+const GUIDE_TEXT = { therapist: "the therapist", trainer: "the NDT trainer", both: "the therapist, then the NDT trainer" };
+
 registerProtocol("aba_gait", {
-  results(host, r) {
+  /** Outcome: NDT Table II (mean (SD) per guide and phase, improved cells bold) and the rope force tracking. */
+  summary(host, r) {
     if (!r.phases) return false;
-    host.append(
-      h("p", {}, `Paretic side: `, h("strong", { class: `side-${r.paretic_side}` }, r.paretic_side || "–"),
-        ` · guided by the ${r.guide || "–"}`),
-      h("div", { class: "table-wrap" }, h("table", { class: "data", id: "asymmetry-table" },
-        h("thead", {}, h("tr", {}, h("th", { scope: "col" }, "Phase"),
-          h("th", { scope: "col", class: "num" }, "Swing-time asymmetry SP (%)"),
-          h("th", { scope: "col", class: "num" }, "Step-length asymmetry SL (%)"))),
-        h("tbody", {}, PHASES.filter((p) => r.phases[p]).map((p) => h("tr", {},
-          h("th", { scope: "row" }, p), h("td", { class: "num" }, ms(r.phases[p].asym_sp_pct)),
-          h("td", { class: "num" }, ms(r.phases[p].asym_sl_pct))))))),
-      r.force_tracking_rmse_lb ? h("p", {}, "Rope force tracking RMSE: ",
-        h("span", { class: "side-left" }, `left ${fmtNum(r.force_tracking_rmse_lb.left, 2)} lb`), " · ",
-        h("span", { class: "side-right" }, `right ${fmtNum(r.force_tracking_rmse_lb.right, 2)} lb`)) : null);
-    if (r.table_ii) host.append(tableII(r.table_ii));
-    if (Array.isArray(r.cycles) && r.cycles.length) fig8(host, r.cycles);
-    // the rest (profile, force loop design, per-guide detail) folded away; the per-cycle list is in the plot and CSV
-    const rest = Object.fromEntries(Object.entries(r).filter(([k]) => !["cycles", "table_ii", "phases"].includes(k)));
-    host.append(h("details", { id: "gait-details" }, h("summary", {}, "All other result values"),
-      h("pre", { class: "json" }, JSON.stringify(rest, null, 2))));
+    host.append(h("p", {}, `Paretic side: `, h("strong", { class: `side-${r.paretic_side}` }, r.paretic_side || "–"),
+      ` · B guided by ${GUIDE_TEXT[r.visit === "single" ? r.guide : "both"] || r.guide || "–"}`));
+    const any = PHASES.some((p) => r.phases[p] && (r.phases[p].asym_sp_pct?.n || r.phases[p].asym_sl_pct?.n));
+    if (!any) {
+      host.append(h("p", { class: "empty", id: "no-gait-cycles" }, r.partial
+        ? "No gait cycle was analysed: the session ended before a phase had complete strides."
+        : "No gait cycle was analysed."));
+    } else if (r.table_ii) host.append(tableII(r.table_ii));
+    if (r.force_tracking_rmse_lb) host.append(h("p", { id: "force-rmse" }, "Rope force tracking RMSE (trainer B): ",
+      h("span", { class: "side-left" }, `left ${fmtNum(r.force_tracking_rmse_lb.left, 2)} lb`), " · ",
+      h("span", { class: "side-right" }, `right ${fmtNum(r.force_tracking_rmse_lb.right, 2)} lb`)));
     return true;
   },
+  /** Key results: Fig. 8 (asymmetry per cycle) and the per-phase table with the number of cycles. */
+  results(host, r) {
+    if (!r.phases) return false;
+    if (Array.isArray(r.cycles) && r.cycles.length) fig8(host, r.cycles);
+    if (PHASES.some((p) => r.phases[p] && (r.phases[p].asym_sp_pct?.n || r.phases[p].asym_sl_pct?.n))) {
+      host.append(h("h3", {}, "Asymmetry per phase (mean ± SD, cycles)"), phaseTable(r));
+    }
+    return false;
+  },
+  mode: (s) => ((s.params?.visit || "single") === "single" ? s.params?.guide || "trainer" : "both"),
   trend(r) {
     const out = [];
     for (const p of PHASES) {

@@ -5,6 +5,7 @@ import { staticChart } from "../charts.js";
 import { fmtNum, h } from "../dom.js";
 import { registerProtocol } from "./registry.js";
 import { recordTable } from "./generic.js";
+import { outcomeRows } from "../report.js";
 
 function poly(p) {
   return Array.isArray(p) ? `[${p.map((x) => fmtNum(x, 4)).join(", ")}]` : "–";
@@ -66,6 +67,19 @@ function modelFitPlot(host, r) {
 registerProtocol("vo2_identification", {
   ...liveHints,
   defaultChannels: vo2VsReference,
+  cardiopulmonary: true,
+  /** Outcome: the selected ARX model (thesis eq. 2.8) and its validation fit. */
+  summary(host, r) {
+    if (!r.models) return false;
+    const m = r.selected || {};
+    host.append(outcomeRows([
+      ["Selected model", m.name || (m.A ? `ARX na=${m.A.length - 1}, nb=${m.B.length}, k=${m.k}` : "–"), "selected"],
+      ["Validation fit", `${fmtNum(m.fit_pct, 1)} %`, "fit_pct"],
+      ["Static gain", typeof m.static_gain_ml_min_per_w === "number" ? `${fmtNum(m.static_gain_ml_min_per_w, 2)} ml/min per W` : "–"],
+      ["Models compared", String(r.models.length)],
+    ], "vo2-ident-summary"));
+    return true;
+  },
   results(host, r) {
     if (!r.models) return false;
     modelFitPlot(host, r);
@@ -82,8 +96,26 @@ registerProtocol("vo2_identification", {
 registerProtocol("vo2_control", {
   ...liveHints,
   defaultChannels: vo2VsReference,
+  cardiopulmonary: true,
+  /** Outcome: VO2 tracking against the reference and the ideal response (thesis 5.3), the controller's margin. */
+  summary(host, r) {
+    if (!r.controller && !r.tracking) return false;
+    const t = r.tracking || {};
+    const rt = r.rise_time_s || {};
+    host.append(outcomeRows([
+      ["VO2 tracking RMSE", `${fmtNum(t.rmse_ml_min, 1)} ml/min (against the ideal response ${fmtNum(t.rmse_vs_ideal_ml_min, 1)} ml/min)`, "rmse_ml_min"],
+      ["Mean error", `${fmtNum(t.mean_error_ml_min, 1)} ml/min over ${t.n ?? "–"} 20 s averages`],
+      r.reference?.levels_ml_min ? ["Reference levels", `${r.reference.levels_ml_min.map((x) => fmtNum(x, 0)).join(" / ")} ml/min`
+        + (r.reference.levels_work_rate_w ? ` (about ${r.reference.levels_work_rate_w.map((x) => fmtNum(x, 0)).join(" / ")} W)` : "")] : null,
+      ["Rise time 10-90 %", `measured ${rt.measured === null || rt.measured === undefined ? "–" : `${fmtNum(rt.measured, 0)} s`}, designed ${rt.designed === undefined ? "–" : `${fmtNum(rt.designed, 0)} s`}`],
+      ["Vector margin", fmtNum(r.vector_margin, 2), "vector_margin"],
+      r.saturation ? ["Work rate at its limits", `${fmtNum(100 * (r.saturation.fraction_of_active_periods || 0), 0)} % of the active periods`] : null,
+    ], "vo2-control-summary"));
+    return true;
+  },
   results(host, r) {
     if (!r.controller) return false;
+    host.append(h("h3", {}, "RST controller"));
     host.append(h("table", { class: "data kv" }, h("tbody", {},
       h("tr", {}, h("th", { scope: "row" }, "R"), h("td", {}, h("code", {}, poly(r.controller.R)))),
       h("tr", {}, h("th", { scope: "row" }, "S"), h("td", {}, h("code", {}, poly(r.controller.S)))),

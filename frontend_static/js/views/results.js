@@ -1,14 +1,17 @@
-// Results of an ended session, laid out as the printable session report (css/print.css): patient code, date,
-// protocol, settings used, who ran it, the results (protocol view + every result value), recorded signals, the
-// event log; CSV export of chosen channels.
+// Results of an ended session, laid out as the printable session report (css/print.css).  Page 1 is what a
+// clinician reads: patient, date, protocol, who ran it, the outcome (the protocol's summary: the paper's or
+// thesis's table where there is one) with the comparison with the previous visit, the protocol's purpose-built
+// plots and its key recorded signals.  Page 2 onwards is the detail: settings used, loop timing, the event log;
+// every result value stays on screen in a collapsed section (not printed).  CSV export of chosen channels.
 
 import { API, get } from "../api.js";
 import { ChannelBook, labelOf } from "../descriptors.js";
 import { keyUnit } from "../units.js";
 import { staticChart } from "../charts.js";
-import { fmtClock, fmtDateTime, h, replace } from "../dom.js";
+import { fmtClock, fmtDateTime, fmtNum, h, replace } from "../dom.js";
 import { keyLabel, protocolHooks, renderTree, valueText } from "../protocols/index.js";
 import { stateBadge } from "../ui.js";
+import { cardiopulmonary, comparisonTable, outcomeRows, previousVisit } from "../report.js";
 
 const MAX_PLOT_POINTS = 20_000;
 
@@ -101,6 +104,7 @@ export async function render(main, params) {
     get(`/patients/${session.patient_id}`), get("/protocols"), get(`/sessions/${id}/events`), get(`/sessions/${id}/channels`)]);
   const protocol = protocols.find((p) => p.id === session.protocol) || { title: session.protocol, params_schema: {} };
   const hooks = protocolHooks(session.protocol);
+  const ctx = { session, protocol, patient, channels };
   const created = events.find((e) => e.kind === "command" && e.message === "created");
   const started = events.find((e) => e.kind === "command" && e.message === "start");
   const runBy = [...new Set([created?.username, started?.username].filter(Boolean))].join(", ") || "–";
@@ -113,7 +117,7 @@ export async function render(main, params) {
       h("td", { class: "mono" }, k), h("td", { class: "num" }, `${valueText(v)}${unit ? ` ${unit}` : ""}`));
   });
 
-  // ---------------------------------------------------------------- report header
+  // ---------------------------------------------------------------- page 1: who, when, what came out of it
   main.append(
     h("div", { class: "print-only" }, h("p", { class: "muted" }, `RehabLoop session report · printed ${new Date().toLocaleString()}`)),
     h("div", { class: "page-head" },
@@ -130,24 +134,54 @@ export async function render(main, params) {
       h("div", {}, h("span", { class: "lbl" }, "Duration"), h("strong", {}, fmtClock(session.t_s))),
       h("div", {}, h("span", { class: "lbl" }, "Clock"), h("strong", {}, session.clock === "fast" ? "fast simulation" : "real time")),
       h("div", {}, h("span", { class: "lbl" }, "Devices"), h("strong", {}, session.preset ? `simulated: ${session.preset}` : "real")),
-      h("div", {}, h("span", { class: "lbl" }, "Seed"), h("strong", {}, String(session.seed))))),
-    h("section", { class: "card", "aria-labelledby": "settings-h" }, h("h2", { id: "settings-h" }, "Settings used"),
-      settingsRows.length ? h("table", { class: "data kv", id: "settings-table" }, h("thead", {}, h("tr", {},
-        h("th", { scope: "col" }, "Setting"), h("th", { scope: "col" }, "Name"), h("th", { scope: "col", class: "num" }, "Value"))),
-      h("tbody", {}, settingsRows)) : h("p", { class: "empty" }, "No settings.")));
+      h("div", {}, h("span", { class: "lbl" }, "Seed"), h("strong", {}, String(session.seed))))));
 
-  // ---------------------------------------------------------------- results
-  const resultsHost = h("div", { id: "protocol-results" });
-  const treeHost = h("div", { class: "json-tree", id: "results-tree" });
-  main.append(h("section", { class: "card", "aria-labelledby": "results-h" }, h("h2", { id: "results-h" }, "Results"),
-    results.error ? h("p", { class: "form-error" }, results.error) : null, resultsHost, treeHost));
-  const replaced = hooks.results ? hooks.results(resultsHost, results, { session, protocol, patient, channels }) : false;
-  if (!replaced) {
-    if (hooks.results) treeHost.append(h("h3", {}, "All result values"));
-    treeHost.append(renderTree(results));
+  // the outcome: the protocol's summary (its paper's or thesis's table), else its tracked numbers
+  const outcomeHost = h("div", { id: "outcome-body" });
+  const compareHost = h("div", { id: "previous-visit" });
+  main.append(h("section", { class: "card summary-card", "aria-labelledby": "outcome-h", id: "outcome" },
+    h("h2", { id: "outcome-h" }, "Outcome"),
+    session.state !== "completed" ? h("p", { class: "hint", id: "outcome-partial" },
+      `The session did not complete (${session.state}${session.reason ? `: ${session.reason}` : ""}): these numbers cover only the part that ran.`) : null,
+    results.error ? h("p", { class: "form-error" }, results.error) : null,
+    outcomeHost, h("h3", {}, "Compared with the previous visit"), compareHost));
+  const metrics = hooks.trend ? hooks.trend(results, session) : [];
+  const summarised = hooks.summary ? hooks.summary(outcomeHost, results, ctx) : false;
+  if (!summarised) {
+    if (metrics.length) outcomeHost.append(outcomeRows(metrics.map((m) => [m.label, `${fmtNum(m.value, 2)}${m.unit ? ` ${m.unit}` : ""}`, m.metric])));
+    else outcomeHost.append(h("p", { class: "empty" }, "This protocol has no summary yet: see the result values below."));
+  }
+  if (hooks.cardiopulmonary) {
+    cardiopulmonary(id, channels).then((cp) => {
+      const host = h("div", { id: "cardiopulmonary" });
+      outcomeHost.append(host);
+      if (!cp) return host.append(h("p", { class: "muted" }, "No breath-by-breath data: no VO2 peak."));
+      host.append(h("h3", {}, "Cardiopulmonary"), outcomeRows([
+        ["VO2 peak (highest 20 s mean)", `${fmtNum(cp.vo2, 0)} ml/min${patient.body_mass_kg ? ` (${fmtNum(cp.vo2 / patient.body_mass_kg, 1)} ml/kg/min)` : ""}`, "vo2_peak"],
+        ["RER at the peak (VCO2/VO2)", cp.rer === null ? "–" : fmtNum(cp.rer, 2), "rer_peak"],
+        ["Ventilatory threshold", "not determined: needs an incremental test to exhaustion (V-slope)", "vt"],
+      ], "cardiopulmonary-table"));
+      return null;
+    }).catch(() => {});
+  }
+  if (!metrics.length) compareHost.append(h("p", { class: "muted" }, "No tracked outcomes to compare."));
+  else {
+    compareHost.append(h("p", { class: "muted" }, "Looking for the previous visit…"));
+    const done = previousVisit(session, hooks).then((prev) => {
+      compareHost.replaceChildren(prev
+        ? comparisonTable(metrics, hooks.trend(prev.results, prev.session), prev.session)
+        : h("p", { class: "empty", id: "no-previous-visit" }, "No earlier completed visit of this protocol to compare with."));
+    }).catch((e) => replace(compareHost, h("p", { class: "form-error" }, String(e.message || e))));
+    window.__rehabloop.previousVisit = done;
   }
 
-  if (results.loop_timing) main.append(loopTimingCard(results.loop_timing));
+  // key results: the protocol's purpose-built tables and plots, then the key signals
+  const resultsHost = h("div", { id: "protocol-results" });
+  const keySection = h("section", { class: "card", "aria-labelledby": "results-h", id: "key-results" },
+    h("h2", { id: "results-h" }, "Results"), resultsHost);
+  main.append(keySection);
+  if (hooks.results) hooks.results(resultsHost, results, ctx);
+  if (!resultsHost.childNodes.length) keySection.hidden = true;
 
   // ---------------------------------------------------------------- recorded signals + CSV
   const keys = channels.map((c) => `${c.stream}.${c.name}`);
@@ -196,16 +230,31 @@ export async function render(main, params) {
   }
   plotBtn.addEventListener("click", plot);
 
-  main.append(h("section", { class: "card", "aria-labelledby": "signals-h" }, h("h2", { id: "signals-h" }, "Recorded signals"),
-    channels.length ? [picker, h("div", { class: "row no-print" }, plotBtn, csvLink), plotHost]
+  main.append(h("section", { class: "card", "aria-labelledby": "signals-h", id: "recorded-signals" }, h("h2", { id: "signals-h" }, "Recorded signals"),
+    channels.length ? [plotHost, picker, h("div", { class: "row no-print" }, plotBtn, csvLink)]
       : h("p", { class: "empty" }, "Nothing was recorded.")));
-  if (channels.length && preferred.size) await plot();
+
+  // ---------------------------------------------------------------- page 2 onwards: the detail
+  const treeHost = h("div", { class: "json-tree", id: "results-tree" });
+  const detail = h("div", { class: "report-detail", id: "report-detail" },
+    h("section", { class: "card", "aria-labelledby": "settings-h" }, h("h2", { id: "settings-h" }, "Settings used"),
+      settingsRows.length ? h("div", { class: "table-wrap" }, h("table", { class: "data kv", id: "settings-table" }, h("thead", {}, h("tr", {},
+        h("th", { scope: "col" }, "Setting"), h("th", { scope: "col" }, "Name"), h("th", { scope: "col", class: "num" }, "Value"))),
+      h("tbody", {}, settingsRows))) : h("p", { class: "empty" }, "No settings.")),
+    results.loop_timing ? loopTimingCard(results.loop_timing) : null,
+    h("section", { class: "card no-print", "aria-labelledby": "raw-h" }, h("h2", { id: "raw-h" }, "All result values"),
+      h("details", { id: "results-raw" }, h("summary", {}, "Show every value the analysis computed (for researchers)"), treeHost)));
+  main.append(detail);
+  // the tree is built when it is opened: the full results of a session run to thousands of rows
+  const raw = detail.querySelector("#results-raw");
+  raw.addEventListener("toggle", () => { if (raw.open && !treeHost.childNodes.length) treeHost.append(renderTree(results)); });
 
   // ---------------------------------------------------------------- events (audit)
-  main.append(h("section", { class: "card", "aria-labelledby": "ev-h" }, h("h2", { id: "ev-h" }, "Event log"),
+  detail.append(h("section", { class: "card", "aria-labelledby": "ev-h" }, h("h2", { id: "ev-h" }, "Event log"),
     h("div", { class: "table-wrap" }, h("table", { class: "data", id: "events-table" },
       h("thead", {}, h("tr", {}, ["Time", "Session time", "Kind", "What", "Who"].map((t) => h("th", { scope: "col" }, t)))),
       h("tbody", {}, events.map((e) => h("tr", {},
         h("td", {}, fmtDateTime(e.at, { seconds: true })), h("td", {}, e.t_s === null ? "–" : fmtClock(e.t_s)),
         h("td", {}, e.kind), h("td", {}, e.message), h("td", {}, e.username || "system"))))))));
+  if (channels.length && preferred.size) await plot();
 }

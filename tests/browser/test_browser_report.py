@@ -1,0 +1,194 @@
+"""Issue 18, found defects 3, 4 and 8: the session report and the patient page as a clinician reads them.
+
+4. a results page opens with the outcome (IET peak work rate and end reason, max effort's bout table, A-B-A's
+   Table II), then the comparison with the previous completed visit; every result value is folded away; no page is
+   wider than the window (before: 13,500-23,000 px tall, wider than the window);
+3. the printed report's first page is the summary (session, outcome, key plot), the detail starts on page 2, the
+   charts fit the page width (before: cut at the right edge) and the raw values are not printed (before: 10 pages);
+8. trends compare like with like: completed sessions are plotted, others listed as "not completed"; one group per
+   A-B-A mode (therapist, trainer, both); one unit per chart; the x axis is labelled with the visits' dates.
+
+The sessions are short fast-clock runs made once for the module.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+import uuid
+from typing import Any, Iterator
+
+import httpx
+import pytest
+from playwright.sync_api import Page, expect
+
+from tests.browser.conftest import audit, login
+from tests.browser.live_server import LiveServer
+
+pytestmark = pytest.mark.browser
+
+ME_PARAMS = {"rest_s": 5, "passive_s": 60, "bouts": 2, "bout_s": 8, "bout_settle_s": 3, "recovery_s": 15}
+IET_PARAMS = {"rest_s": 5, "passive_s": 60, "ramp_to_max_s": 120, "max_active_s": 240, "final_passive_s": 10,
+              "tracking_settle_s": 10}
+#: A4 minus the print stylesheet's 14 mm side margins, in CSS px (96 per inch)
+PRINT_WIDTH_PX = round((210 - 28) / 25.4 * 96)
+
+
+def _start_and_wait(api: httpx.Client, sids: list[int]) -> None:
+    for sid in sids:
+        api.post(f"/sessions/{sid}/start").raise_for_status()
+        deadline = time.monotonic() + 120
+        while api.get(f"/sessions/{sid}").json()["state"] != "completed":
+            assert time.monotonic() < deadline, api.get(f"/sessions/{sid}").json()
+            time.sleep(0.2)
+
+
+def _create(api: httpx.Client, pid: int, protocol: str, preset: str, params: dict[str, Any], seed: int = 1) -> int:
+    r = api.post("/sessions", json={"patient_id": pid, "protocol": protocol, "clock": "fast", "preset": preset,
+                                    "seed": seed, "params": params})
+    assert r.status_code == 201, r.text
+    return int(r.json()["id"])
+
+
+@pytest.fixture(scope="module")
+def visits(server: LiveServer) -> Iterator[dict[str, Any]]:
+    """One Lokomat patient: two max-effort tests and two short IETs (fast clock, completed), a max effort and two
+    A-B-A visits (therapist, trainer) aborted before their start."""
+    api = server.client("clinician")
+    try:
+        r = api.post("/patients", json={"code": f"R{uuid.uuid4().hex[:6].upper()}", "paretic_side": "right",
+                                        "body_mass_kg": 102.0})
+        r.raise_for_status()
+        pid = int(r.json()["id"])
+        out: dict[str, Any] = {"patient": pid}
+        out["me1"] = _create(api, pid, "max_effort", "lokomat_s1", ME_PARAMS, seed=1)
+        _start_and_wait(api, [out["me1"]])
+        out["me2"] = _create(api, pid, "max_effort", "lokomat_s1", ME_PARAMS, seed=2)
+        _start_and_wait(api, [out["me2"]])
+        out["iet"] = _create(api, pid, "iet", "lokomat_s1", IET_PARAMS, seed=1)
+        _start_and_wait(api, [out["iet"]])
+        out["iet2"] = _create(api, pid, "iet", "lokomat_s1", IET_PARAMS, seed=2)
+        _start_and_wait(api, [out["iet2"]])
+        out["me_aborted"] = _create(api, pid, "max_effort", "lokomat_s1", ME_PARAMS)
+        api.post(f"/sessions/{out['me_aborted']}/abort", json={"reason": "patient unwell"}).raise_for_status()
+        for guide in ("therapist", "trainer"):
+            sid = _create(api, pid, "aba_gait", "ndt_patient_2", {"visit": "single", "guide": guide})
+            api.post(f"/sessions/{sid}/abort", json={"reason": "straps"}).raise_for_status()
+            out[f"aba_{guide}"] = sid
+        yield out
+    finally:
+        api.close()
+
+
+def _not_wider_than_the_window(page: Page) -> None:
+    sizes = page.evaluate("() => ({scroll: document.documentElement.scrollWidth, inner: window.innerWidth})")
+    assert sizes["scroll"] <= sizes["inner"], sizes
+
+
+# ------------------------------------------------------------------------------------------------------ defect 4
+def test_results_open_with_the_outcome_and_the_previous_visit(page: Page, server: LiveServer,
+                                                              visits: dict[str, Any], api: httpx.Client) -> None:
+    iet = api.get(f"/sessions/{visits['iet']}/results").json()
+    login(page, server, hash_=f"#/sessions/{visits['iet']}/results")
+    outcome = page.locator("#outcome")
+    expect(outcome.locator("[data-outcome=peak_work_rate_w] td")).to_have_text(f"{iet['peak_work_rate_w']:.1f} W")
+    expect(outcome.locator("[data-outcome=end_reason] td")).to_contain_text(iet["active_end"]["reason"])
+    # the outcome comes before every other section; the raw tree is folded and not even built until opened
+    order = page.locator("main section").evaluate_all("(els) => els.map((e) => e.id || e.getAttribute('aria-label'))")
+    assert order.index("outcome") == 1 and order.index("outcome") < order.index("recorded-signals"), order
+    raw = page.locator("#results-raw")
+    expect(raw).not_to_have_attribute("open", "")
+    expect(page.locator("#results-tree > *")).to_have_count(0)
+    expect(page.locator("#no-previous-visit")).to_be_visible()  # the first IET of this patient
+    page.wait_for_function("() => window.__rehabloop.resultsPlot && document.querySelector('#recorded-plot canvas')")
+    height = page.evaluate("() => document.documentElement.scrollHeight")
+    assert height < 5000, height
+    _not_wider_than_the_window(page)
+    audit(page, "50_iet_results_outcome")
+    raw.locator("summary").click()
+    expect(page.locator("#results-tree dl").first).to_be_visible()
+    _not_wider_than_the_window(page)  # opened: wide tables scroll inside their card
+
+    # max effort: the bout table, and the comparison with the previous completed max effort (not the aborted one)
+    me1, me2 = (api.get(f"/sessions/{visits[k]}/results").json() for k in ("me1", "me2"))
+    page.goto(f"{server.url}/#/sessions/{visits['me2']}/results")
+    expect(page.locator("#bout-table tbody tr")).to_have_count(len(me2["bouts"]))
+    expect(page.locator("#bout-table tbody tr.best")).to_have_count(1)
+    row = page.locator("#previous-visit-table tr[data-metric=max_work_rate_w]")
+    expect(row).to_be_visible()
+    expect(page.locator("#previous-visit-table thead")).to_contain_text(f"#{visits['me1']}")
+    cells = row.locator("td").all_inner_texts()
+    now, before, change = (float(c.removesuffix(" W").replace("−", "-").replace("±", "")) for c in cells)
+    d = me2["max_work_rate_w"] - me1["max_work_rate_w"]
+    assert (now, before, change) == pytest.approx((me2["max_work_rate_w"], me1["max_work_rate_w"], d), abs=0.051)
+    assert cells[2][0] == ("+" if d > 0 else "−" if d < 0 else "±"), cells
+    _not_wider_than_the_window(page)
+    audit(page, "51_max_effort_results_bouts_previous")
+
+
+# ------------------------------------------------------------------------------------------------------ defect 3
+def _pdf_pages(pdf: bytes) -> int:
+    return len(re.findall(rb"/Type\s*/Page(?![s\w])", pdf))
+
+
+def test_printed_report_is_one_summary_page_then_detail(page: Page, server: LiveServer,
+                                                        visits: dict[str, Any]) -> None:
+    login(page, server, hash_=f"#/sessions/{visits['iet']}/results")
+    page.wait_for_function("() => window.__rehabloop.resultsPlot && document.querySelector('#recorded-plot canvas')")
+    expect(page.locator("#outcome [data-outcome=peak_work_rate_w]")).to_be_visible()
+    screen_width = page.evaluate("() => document.querySelector('#recorded-plot canvas').getBoundingClientRect().width")
+    assert screen_width > PRINT_WIDTH_PX  # drawn for a 1400 px window: wider than the paper
+    # the page laid out at the paper's width: every chart inside it, the whole plot shown (scaled, not cut)
+    page.set_viewport_size({"width": PRINT_WIDTH_PX, "height": 1000})
+    page.emulate_media(media="print")
+    boxes = page.evaluate("""() => [...document.querySelectorAll('.uplot')].map((u) => {
+        const c = u.querySelector('canvas').getBoundingClientRect();
+        return {right: Math.max(u.getBoundingClientRect().right, c.right), width: c.width,
+                clip: u.querySelector('.u-wrap').scrollWidth - u.querySelector('.u-wrap').clientWidth}; })""")
+    assert boxes, "the report has its key plot"
+    for b in boxes:
+        assert b["right"] <= PRINT_WIDTH_PX + 1 and b["width"] > 0.9 * PRINT_WIDTH_PX - 40 and b["clip"] <= 0, b
+    expect(page.locator("#results-raw")).to_be_hidden()
+    audit(page, "52_iet_report_print", a11y=False)
+    pdf = page.pdf(format="A4", print_background=True)
+    total = _pdf_pages(pdf)
+    assert 2 <= total <= 4, total  # before: 10 pages, 7 of them raw coefficients
+    # page 1 is the summary: without the detail the report is exactly one page
+    page.evaluate("() => document.getElementById('report-detail').remove()")
+    assert _pdf_pages(page.pdf(format="A4", print_background=True)) == 1
+
+
+# ------------------------------------------------------------------------------------------------------ defect 8
+def test_trends_compare_like_with_like(page: Page, server: LiveServer, visits: dict[str, Any]) -> None:
+    login(page, server, hash_=f"#/patients/{visits['patient']}")
+    expect(page.locator("#trends .trend-group").first).to_be_visible(timeout=15_000)
+    # aborted visits are listed, marked, and not plotted
+    me = page.locator("#trends .trend-group[data-protocol=max_effort]")
+    expect(me.locator(f"tr[data-session='{visits['me_aborted']}']")).to_contain_text("not completed: aborted")
+    expect(me.locator("tr.not-completed")).to_have_count(1)
+    charts = page.evaluate("""() => window.__rehabloop.trendCharts.map((c) => ({protocol: c.protocol, mode: c.mode,
+        unit: c.unit, sessions: c.sessions, ticks: c.ticks,
+        drawn: c.plot.axes[0].values(c.plot, c.plot.data[0]).map(String),
+        series: c.plot.series.length - 1}))""")
+    me_charts = [c for c in charts if c["protocol"] == "max_effort"]
+    assert len(me_charts) == 1 and sorted(me_charts[0]["sessions"]) == sorted([visits["me1"], visits["me2"]])
+    # one unit per chart: the IETs' peak work rate and tracking RMSE (W), time within the band (%): two charts
+    iet_units = sorted(c["unit"] for c in charts if c["protocol"] == "iet")
+    assert iet_units == ["%", "W"], charts
+    assert len({(c["protocol"], c["unit"]) for c in charts}) == len(charts)
+    # dates on the axis (two visits on one day: with the time), never seconds
+    for c in charts:
+        assert c["drawn"] == c["ticks"], c
+        for t in c["ticks"]:
+            assert re.search(r"\b20\d\d\b", t) and not re.fullmatch(r"[\d.:]+", t), c
+    # A-B-A: one group per mode (therapist and trainer never share a line)
+    modes = page.locator("#trends .trend-group[data-protocol=aba_gait]").evaluate_all(
+        "(els) => els.map((e) => e.dataset.mode).sort()")
+    assert modes == ["therapist", "trainer"], modes
+    expect(page.locator("#trends .trend-group[data-mode=therapist] h3")).to_contain_text("therapist")
+    # the record's stored models are one line each, their coefficients folded
+    expect(page.locator("#model-list details").first).not_to_have_attribute("open", "")
+    height = page.evaluate("() => document.documentElement.scrollHeight")
+    assert height < 6000, height
+    _not_wider_than_the_window(page)
+    audit(page, "53_patient_trends_like_with_like")
