@@ -2,14 +2,16 @@
 
 It is the glue between the API (or the CLI) and the domain runner: sessions live in the database; a started
 session has a :class:`SessionRunner` in its own thread; storage and the live hub are subscribers of its documents.
-Station faults and e-stops latch per station kind until a person re-arms (``rearm``).
+Station faults, e-stops and station stops latch per configured station until a person re-arms (``rearm``).
 
-One running session per station: a realtime session holds its station (the station kind, until named station
-instances exist) from its start until it has ended, paused included; starting a second realtime session on the
-same station is a :class:`Conflict` (409) naming the session and the user that hold it.  The check and the
-claim are made under one lock, so parallel starts cannot both pass.  Fast-clock (SimClock) sessions build
-their own simulated station in memory and hold none: any number of them may run beside each other and beside a
-realtime session.  The lock is per process: one service process owns the stations.
+A session runs on a named, configured station (``backend/services/stations.py``; a session that names none gets
+the default station of its protocol's kind).  One running session per station: a realtime session holds its
+station from its start until it has ended, paused included; starting a second realtime session on the same
+station is a :class:`Conflict` (409) naming the session and the user that hold it, and two stations run their
+sessions at once.  The check and the claim are made under one lock, so parallel starts cannot both pass.
+Fast-clock (SimClock) sessions build their own simulated station in memory and hold none: any number of them may
+run beside each other and beside a realtime session.  The lock is per process: one service process owns the
+stations.  ``stop_station`` is a station's own stop: its actuators safe, its session ended, the station latched.
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ from typing import Any, Callable
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
-from backend.domain.devices.registry import StationRegistry, StationUnavailable
+from backend.domain.devices.registry import StationRegistry, StationUnavailable, build_configured
+from backend.domain.devices.station_config import StationConfig
 from backend.domain.protocols.base import ProtocolRegistry, SetpointRejected, check_setpoint
 from backend.domain.runner.clocks import RealClock, SimClock
 from backend.domain.runner.documents import Document, RunStop, Subscriber
@@ -32,6 +35,7 @@ from backend.domain.runner.components import check_claims
 from backend.domain.runner.lifecycle import LifecycleError, SessionState
 from backend.domain.runner.runner import SessionRunner
 from backend.services.process_runner import ProcessRunner
+from backend.services.stations import StationStore, kind_info, kind_protocols, preset_for
 from backend.storage.models import Patient, SessionEvent, TrainingSession, User
 from backend.storage.recorder import Recorder
 from sim_devices import presets as sim_presets
@@ -92,6 +96,7 @@ class SessionManager:
         live_publish: Callable[[int, dict[str, Any]], None] | None = None,
         realtime_in_process: bool = True,
         realtime_priority: int = 99,
+        station_store: StationStore | None = None,
     ) -> None:
         self.realtime_priority = realtime_priority
         #: realtime sessions run in their own process (see process_runner.py for the measurements)
@@ -99,6 +104,8 @@ class SessionManager:
         self.factory = factory
         self.protocols = protocols
         self.stations = stations
+        #: the configured stations (names, kinds, drivers); latches and holders are per station name
+        self.station_store = station_store if station_store is not None else StationStore(factory)
         self.batch_s = batch_s
         self.live_fps = live_fps
         self.live_publish = live_publish
@@ -106,7 +113,7 @@ class SessionManager:
         self.runners: dict[int, SessionRunner] = {}
         self.latches: dict[str, Latch] = {}
         self.session_station: dict[int, str] = {}
-        #: station kind -> the realtime session holding it (released when that session's runner is done)
+        #: station name -> the realtime session holding it (released when that session's runner is done)
         self.holders: dict[str, Holder] = {}
         self._lock = threading.RLock()
         #: hooks run with (session_id, stop document) after a session ended and its stop was written
@@ -128,7 +135,8 @@ class SessionManager:
 
     # -- creation --------------------------------------------------------------------------------------
     def create(self, db: Session, *, patient_id: int, protocol: str, params: dict[str, Any], clock: str,
-               preset: str | None, seed: int | None, user_id: int | None) -> TrainingSession:
+               preset: str | None, seed: int | None, user_id: int | None,
+               station: str | None = None) -> TrainingSession:
         patient = db.get(Patient, patient_id)
         if patient is None:
             raise Invalid("patient_id", f"no patient {patient_id}")
@@ -141,24 +149,55 @@ class SessionManager:
             definition.check_patient(parsed, patient_dict(patient))
         except ValueError as exc:
             raise Invalid("patient_id", str(exc)) from None
-        kind = self._station_kind(definition.id, preset)
-        if self.stations.mode(kind) == "sim" and preset is None:
-            preset = self.default_preset(definition.id)
-        if clock == "fast" and self.stations.mode(kind) == "real":
-            raise Invalid("clock", "a real station runs only in realtime")
+        config = self._station_for(definition.id, preset, station, clock)
+        if config.driver == "sim" and preset is None:
+            preset = self.default_preset(definition.id) if station is None else preset_for(config, definition.id)
+        if clock == "fast" and config.driver != "sim":
+            raise Invalid("clock", f"station {config.name} is a real station ({config.driver}): it runs only in "
+                          "realtime")
         seed = seed if seed is not None else secrets.randbelow(2**31)
-        if self.stations.mode(kind) == "sim" and preset is not None:
+        if config.driver == "sim" and preset is not None:
             self._dry_run(definition, parsed, preset, seed, patient_dict(patient))
         session = TrainingSession(
             patient_id=patient_id, protocol=definition.id, params=parsed.model_dump(mode="json"), clock=clock,
-            preset=preset, seed=seed, state="created", created_by=user_id,
+            preset=preset, seed=seed, state="created", created_by=user_id, station=config.name,
         )
         db.add(session)
         db.flush()
         db.add(SessionEvent(session_id=session.id, kind="command", message="created", user_id=user_id,
                             data={"protocol": definition.id, "params": session.params, "preset": preset,
-                                  "clock": clock, "seed": session.seed}))
+                                  "clock": clock, "seed": session.seed, "station": config.name}))
         return session
+
+    def _station_for(self, protocol: str, preset: str | None, name: str | None, clock: str) -> StationConfig:
+        """The configured station a new session runs on: the one named (422 at ``station`` when it does not exist,
+        is disabled or does not run the protocol; 422 at ``preset`` for a preset of another kind; 409 when it is
+        latched or, for a realtime session, in use), or the default station of the protocol's kind (the kind of
+        its preset, or of its first preset)."""
+        if name is None:
+            kind = self._station_kind(protocol, preset)
+            config = self.station_store.default_for_kind(kind)
+            if config is None:
+                raise Invalid("station", f"no enabled station of kind {kind}: an admin configures one on the "
+                              "Stations page")
+            return config
+        config = self.station_store.get(name)
+        if config is None:
+            raise Invalid("station", f"no station named {name!r}")
+        if not config.enabled:
+            raise Invalid("station", f"station {name} is disabled")
+        if protocol not in kind_protocols(config.kind):
+            raise Invalid("station", f"station {name} is a {config.kind} station: it does not run {protocol} "
+                          f"(it runs {', '.join(kind_protocols(config.kind))})")
+        if preset is not None and self._station_kind(protocol, preset) != config.kind:
+            raise Invalid("preset", f"preset {preset} is a virtual patient of a "
+                          f"{sim_presets.get(preset).station} station, not of station {name} ({config.kind})")
+        latch = self.latches.get(name)
+        if latch is not None:
+            raise Conflict(f"station {name} is latched ({latch.reason}); a person must re-arm it first")
+        if clock == "realtime":
+            self._check_free(name)
+        return config
 
     @staticmethod
     def _dry_run(definition: Any, params: Any, preset_id: str, seed: int, patient: dict[str, Any]) -> None:
@@ -210,32 +249,38 @@ class SessionManager:
                     raise Conflict(f"cannot start a session that is {s.state}")
                 patient = patient_dict(s.patient)
                 protocol, params_raw, clock, preset_id, seed = s.protocol, s.params, s.clock, s.preset, s.seed
-            kind = self._station_kind(protocol, preset_id)
-            latch = self.latches.get(kind)
+                station_name = s.station
+            config = self._station_of(protocol, preset_id, station_name)
+            name = config.name
+            latch = self.latches.get(name)
             if latch is not None:
-                raise Conflict(f"station {kind} is latched ({latch.reason}); a person must re-arm it first")
+                raise Conflict(f"station {name} is latched ({latch.reason}); a person must re-arm it first")
+            if not config.enabled:
+                raise Conflict(f"station {name} is disabled: an admin enables it on the Stations page")
             if clock == "realtime":
-                self._check_free(kind)
+                self._check_free(name)
+            if config.driver != "sim":
+                self._check_connected(config)
             definition = self.protocols.get(protocol)
             params = definition.parse_params(params_raw)
-            subscribers: list[Subscriber] = [self.recorder, self._subscriber(session_id, kind)]
+            subscribers: list[Subscriber] = [self.recorder, self._subscriber(session_id, name)]
             if clock == "realtime" and self.realtime_in_process:
-                if self.stations.mode(kind) == "real" and not self.stations.has_real_driver(kind):
-                    raise Conflict(f"station {kind!r} is configured 'real' but no real driver is installed")
                 spec = {"session_id": session_id, "protocol": protocol, "params": params.model_dump(mode="json"),
-                        "preset": preset_id, "seed": seed, "patient": patient, "station": kind,
+                        "preset": preset_id, "seed": seed, "patient": patient, "station": config.kind,
+                        "station_config": config.model_dump(mode="json"),
                         "modes": dict(self.stations.modes), "batch_s": self.batch_s, "live_fps": self.live_fps,
                         "priority": self.realtime_priority}
                 proc_runner = ProcessRunner(spec, subscribers)
-                proc_runner.event("command", "start", {}, user_id=user_id)
+                proc_runner.event("command", "start", {"station": name}, user_id=user_id)
                 self.runners[session_id] = proc_runner  # type: ignore[assignment]
-                self.session_station[session_id] = kind
-                self.holders[kind] = Holder(session_id, user_id)
+                self.session_station[session_id] = name
+                self.holders[name] = Holder(session_id, user_id)
                 proc_runner.command("start", user_id)
                 return proc_runner  # type: ignore[return-value]
             preset = sim_presets.get(preset_id) if preset_id else None
             try:
-                station = self.stations.build(kind, preset=preset, seed=seed, patient=patient)
+                station = build_configured(config, kind_info(config.kind) if config.driver != "sim" else None,
+                                           preset=preset, seed=seed, patient=patient)
             except StationUnavailable as exc:
                 raise Conflict(str(exc)) from None
             runner = SessionRunner(
@@ -244,42 +289,70 @@ class SessionManager:
                 subscribers=subscribers,
                 batch_s=self.batch_s, live_fps=self.live_fps if self.live_publish is not None else 0.0,
             )
-            runner.event("command", "start", {}, user_id=user_id)
+            runner.event("command", "start", {"station": name}, user_id=user_id)
             self.runners[session_id] = runner
-            self.session_station[session_id] = kind
+            self.session_station[session_id] = name
             if clock == "realtime":
-                self.holders[kind] = Holder(session_id, user_id)
+                self.holders[name] = Holder(session_id, user_id)
             runner.command("start", user_id)
             return runner
 
-    def holder(self, kind: str) -> Holder | None:
-        """The realtime session holding station ``kind``, or None when it is free (a holder whose runner is
+    def _station_of(self, protocol: str, preset: str | None, name: str | None) -> StationConfig:
+        """The configured station of a created session: its stored name; a session created before revision 0004
+        has none and runs on the default station of its preset's kind (409 when that is gone or disabled)."""
+        if name is not None:
+            config = self.station_store.get(name)
+            if config is None:
+                raise Conflict(f"station {name} is no longer configured")
+            return config
+        try:
+            kind = self._station_kind(protocol, preset)
+        except Invalid as exc:
+            raise Conflict(exc.message) from None
+        config = self.station_store.default_for_kind(kind)
+        if config is None:
+            raise Conflict(f"no enabled station of kind {kind}")
+        return config
+
+    def _check_connected(self, config: StationConfig) -> None:
+        """Conflict naming the stream when a real station's connection check finds a missing or wrong stream (a
+        driver that cannot report is not refused here: its own start and the runner's watchdogs judge it)."""
+        health = self.station_store.health(config)
+        if health.checked and not health.ready:
+            raise Conflict(f"station {config.name} is not ready: {'; '.join(health.problems)}")
+
+    def holder(self, name: str) -> Holder | None:
+        """The realtime session holding station ``name``, or None when it is free (a holder whose runner is
         done is released here)."""
         with self._lock:
-            h = self.holders.get(kind)
+            h = self.holders.get(name)
             if h is None:
                 return None
             runner = self.runners.get(h.session_id)
             if runner is None or runner.done or SessionState(runner.status()["state"]).ended:
                 # ended: its loop has stopped and its actuators are safe (a session process may still be
                 # computing its results, with the station no longer in use)
-                del self.holders[kind]
+                del self.holders[name]
                 return None
             return h
 
-    def _check_free(self, kind: str) -> None:
-        """Conflict when another realtime session holds station ``kind`` (called under the lock)."""
-        h = self.holder(kind)
+    def check_free(self, name: str) -> None:
+        """:class:`Conflict` naming the holding session and its user when a realtime session holds ``name``."""
+        self._check_free(name)
+
+    def _check_free(self, name: str) -> None:
+        """Conflict when another realtime session holds station ``name`` (called under the lock)."""
+        h = self.holder(name)
         if h is None:
             return
         username = None
         if h.user_id is not None:
             with self.factory() as db:
                 username = db.scalar(select(User.username).where(User.id == h.user_id))
-        raise Conflict(f"station {kind} is in use by session {h.session_id} (started by "
+        raise Conflict(f"station {name} is in use by session {h.session_id} (started by "
                        f"{username or 'nobody'}); one session runs on a station at a time")
 
-    def _subscriber(self, session_id: int, kind: str) -> Callable[[Document], None]:
+    def _subscriber(self, session_id: int, name: str) -> Callable[[Document], None]:
         from backend.domain.runner.documents import LiveDoc, RunStart, channels_message
 
         def on_doc(doc: Document) -> None:
@@ -290,7 +363,7 @@ class SessionManager:
                 self.live_publish(session_id, channels_message(session_id, doc.channels))
             elif isinstance(doc, RunStop):
                 if doc.state == SessionState.FAULTED.value or doc.reason == "estop":
-                    self.latches.setdefault(kind, Latch(doc.reason or doc.state, datetime.now(timezone.utc),
+                    self.latches.setdefault(name, Latch(doc.reason or doc.state, datetime.now(timezone.utc),
                                                         session_id))
                 for hook in self.on_end:
                     try:
@@ -356,8 +429,8 @@ class SessionManager:
         as it is) stops that one too.
         """
         now = datetime.now(timezone.utc)
-        for kind in set(self.stations.modes) | set(self.session_station.values()):
-            self.latches.setdefault(kind, Latch("estop", now, None))
+        for name in set(self.station_store.names()) | set(self.session_station.values()):
+            self.latches.setdefault(name, Latch("estop", now, None))
         stopped = self._estop_sweep(user_id, set())
         if self._lock.acquire(blocking=False):
             try:
@@ -382,9 +455,31 @@ class SessionManager:
                 stopped.append(sid)
         return stopped
 
-    def rearm(self, kind: str) -> Latch | None:
+    def stop_station(self, name: str, user_id: int | None) -> list[int]:
+        """One station's own stop: the station latched first (no new start passes), then every session running on
+        it stopped as by the e-stop (actuators safe at once, the session ended within a control period).  Other
+        stations and their sessions go on.  Returns the sessions stopped."""
+        self.latches.setdefault(name, Latch("station stop", datetime.now(timezone.utc), None))
+        stopped = [sid for sid, r in list(self.runners.items())
+                   if self.session_station.get(sid) == name and not r.done]
+        for sid in stopped:
+            self.runners[sid].estop(user_id)
+        with self._lock:  # a start past its latch check registers under the lock: stop it too
+            for sid, r in list(self.runners.items()):
+                if self.session_station.get(sid) == name and not r.done and sid not in stopped:
+                    r.estop(user_id)
+                    stopped.append(sid)
+        return stopped
+
+    def running_on(self, name: str) -> list[int]:
+        """The sessions whose runner on station ``name`` has not ended yet."""
+        return [sid for sid, r in list(self.runners.items())
+                if self.session_station.get(sid) == name and not r.done
+                and not SessionState(r.status()["state"]).ended]
+
+    def rearm(self, name: str) -> Latch | None:
         with self._lock:
-            return self.latches.pop(kind, None)
+            return self.latches.pop(name, None)
 
     def wait(self, session_id: int, timeout: float | None = None) -> bool:
         runner = self.runners.get(session_id)

@@ -1,4 +1,4 @@
-"""Emergency stop and re-arming of latched stations."""
+"""Emergency stop and alarms (a station's own stop and its re-arm: ``routes/stations.py``)."""
 
 from __future__ import annotations
 
@@ -11,12 +11,12 @@ from fastapi.responses import JSONResponse
 from sqlalchemy import select
 from starlette.routing import Route
 
-from backend.api.deps import (AnyUser, Clinical, ManagerDep, Principal, SessionDep, _token_from, audit, client_of,
+from backend.api.deps import (AnyUser, Principal, SessionDep, _token_from, client_of,
                               principal_from)
 from backend.api.estop_journal import EstopRecord
 from backend.api.schemas.common import DbId, as_utc
 from backend.core.security import token_hash
-from backend.storage.models import SessionEvent, TrainingSession
+from backend.storage.models import SessionEvent
 
 router = APIRouter(tags=["safety"])
 
@@ -90,33 +90,6 @@ def install_fast_path(app: Any, prefix: str) -> None:
 def _state(manager: Any, sid: int) -> str | None:
     status_ = manager.status(sid)
     return status_["state"] if status_ else None
-
-
-@router.get("/stations")
-def stations(principal: AnyUser, manager: ManagerDep) -> list[dict[str, Any]]:
-    kinds = sorted(set(manager.stations.modes) | set(manager.latches))
-    return [{"name": k, "mode": manager.stations.mode(k),
-             "latched": k in manager.latches,
-             "latch_reason": manager.latches[k].reason if k in manager.latches else None} for k in kinds]
-
-
-@router.post("/stations/{name}/rearm")
-def rearm(name: str, principal: Clinical, request: Request, db: SessionDep, manager: ManagerDep) -> dict[str, Any]:
-    """A person confirms the station is safe again after a fault or an e-stop."""
-    # running = not yet ended (an e-stopped session whose process still finishes its results is not running)
-    running = [sid for sid, r in list(manager.runners.items())
-               if not r.done and manager.session_station.get(sid) == name and _state(manager, sid) not in _ENDED]
-    if running:
-        raise HTTPException(status.HTTP_409_CONFLICT, f"sessions {running} still running on {name}")
-    latch = manager.rearm(name)
-    if latch is None:
-        raise HTTPException(status.HTTP_409_CONFLICT, f"station {name} is not latched")
-    audit(db, request, principal.id, "station_rearm", "station", None, station=name, reason=latch.reason)
-    if latch.session_id is not None and db.get(TrainingSession, latch.session_id) is not None:
-        db.add(SessionEvent(session_id=latch.session_id, kind="command", message=f"station {name} re-armed",
-                            user_id=principal.id, data={"latch_reason": latch.reason}))
-    db.commit()
-    return {"name": name, "latched": False, "cleared": latch.reason}
 
 
 @router.get("/alarms")

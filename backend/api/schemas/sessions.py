@@ -14,6 +14,8 @@ class SessionIn(Strict):
     clock: Literal["realtime", "fast"] = "realtime"
     preset: str | None = Field(None, max_length=32)
     seed: int | None = Field(None, ge=0, le=2**31 - 1)
+    #: the configured station (GET /stations); none: the default station of the protocol's kind
+    station: str | None = Field(None, min_length=1, max_length=64)
 
 
 class AbortIn(Strict):
@@ -41,6 +43,8 @@ class SessionOut(BaseModel):
     clock: str
     preset: str | None
     seed: int
+    #: the configured station the session runs on (None: recorded before stations were configured)
+    station: str | None = None
     reason: str | None
     created_by: int | None
     created_at: UtcDateTime

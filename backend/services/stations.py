@@ -1,0 +1,240 @@
+"""Configured stations: stored in the database (``stations``, revision 0004), kept in memory for the hot paths.
+
+A station is one configured instance of a kind (:class:`~backend.domain.devices.station_config.StationConfig`).
+This module stores, checks and lists them, and runs their connection check:
+
+- the kinds and what they offer come from the simulated twins (``sim_devices``: every kind has one; its
+  :class:`StationInfo` is what a real driver of that kind must offer too, :func:`kind_info`);
+- a configuration is checked against its kind before it is stored (:meth:`StationStore.problems`: field-level,
+  for the API's 422);
+- the e-stop and the session manager read the names and configurations from memory (:meth:`StationStore.get`,
+  :meth:`StationStore.names`), never the database: the e-stop runs without a pooled connection;
+- with nothing stored (an empty table), the default configuration is seeded: one ``sim`` station per kind, named
+  after it (revision 0004 writes the same rows), so that ``make run`` works with nothing configured.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from functools import lru_cache
+from typing import Any, Iterable
+
+from pydantic import ValidationError
+from sqlalchemy import select
+from sqlalchemy.orm import Session, sessionmaker
+
+from backend.domain.devices.base import StationInfo
+from backend.domain.devices.station_config import (StationConfig, StationHealth, StreamHealth, assess,
+                                                    check_against_kind, driver_factory, driver_probe,
+                                                    registered_drivers, simulated_health)
+from backend.storage.models import StationRow
+from sim_devices import presets as sim_presets
+
+log = logging.getLogger(__name__)
+
+#: the columns of ``stations``; everything else of a StationConfig goes into its JSON ``config``
+_COLUMNS = ("name", "kind", "driver", "location", "enabled")
+
+
+@lru_cache(maxsize=None)
+def kind_info(kind: str) -> StationInfo:
+    """What a station of ``kind`` offers (streams, channels, actuators): its simulated twin's, built once."""
+    preset = next((p for p in sim_presets.all_presets() if p.station == kind), None)
+    if preset is None:
+        raise KeyError(f"unknown station kind {kind!r}")
+    station = preset.make_station(0, dict(preset.patient))
+    try:
+        return station.info
+    finally:
+        stop = getattr(station, "stop", None)
+        if callable(stop):
+            try:
+                stop()
+            except Exception:  # noqa: BLE001 - a throw-away twin
+                pass
+
+
+def kinds() -> list[str]:
+    """Every station kind (one per simulated twin), sorted."""
+    return sorted({p.station for p in sim_presets.all_presets()})
+
+
+def kind_protocols(kind: str) -> list[str]:
+    """The protocols a station of ``kind`` runs (those of its kind's presets)."""
+    return sorted({proto for p in sim_presets.all_presets() if p.station == kind for proto in p.protocols})
+
+
+def preset_for(config: StationConfig, protocol: str) -> str | None:
+    """The virtual patient of a session on the ``sim`` station ``config`` that names none: the station's own preset
+    when it offers ``protocol``, else the first preset of the kind that does (None: none does)."""
+    if config.preset is not None:
+        try:
+            p = sim_presets.get(config.preset)
+            if protocol in p.protocols and p.station == config.kind:
+                return p.id
+        except KeyError:
+            pass
+    return next((p.id for p in sim_presets.all_presets() if p.station == config.kind and protocol in p.protocols),
+                None)
+
+
+def default_configs() -> list[StationConfig]:
+    """The default configuration: one simulated station per kind, named after its kind (as revision 0004)."""
+    return [StationConfig(name=k, kind=k, driver="sim", location=f"simulated {k}") for k in kinds()]
+
+
+def to_config(row: StationRow) -> StationConfig:
+    return StationConfig.model_validate({**(row.config or {}), **{c: getattr(row, c) for c in _COLUMNS}})
+
+
+def _row_values(config: StationConfig) -> dict[str, Any]:
+    data = config.model_dump(mode="json")
+    return {**{c: data.pop(c) for c in _COLUMNS}, "config": data}
+
+
+class StationStore:
+    """The configured stations of one service (database rows, mirrored in memory; writes go through here)."""
+
+    def __init__(self, factory: sessionmaker[Session]) -> None:
+        self.factory = factory
+        self._lock = threading.Lock()
+        self._configs: dict[str, StationConfig] = {}
+        self._loaded = False
+
+    # -- reading ---------------------------------------------------------------------------------------
+    def load(self, *, seed_defaults: bool = True) -> None:
+        """Read every station from the database (seeding the default configuration into an empty table)."""
+        with self.factory() as db:
+            rows = list(db.scalars(select(StationRow).order_by(StationRow.id)))
+            if not rows and seed_defaults:
+                for cfg in default_configs():
+                    db.add(StationRow(**_row_values(cfg)))
+                db.commit()
+                log.info("no station configured: the simulated default stations were created")
+                rows = list(db.scalars(select(StationRow).order_by(StationRow.id)))
+            configs: dict[str, StationConfig] = {}
+            for row in rows:
+                try:
+                    configs[row.name] = to_config(row)
+                except ValidationError:  # a row written by a newer version, or by hand: skipped, said loudly
+                    log.exception("station %r could not be read; it is left out", row.name)
+        with self._lock:
+            self._configs = configs
+            self._loaded = True
+
+    def _ensure(self) -> None:
+        if not self._loaded:
+            self.load()
+
+    def all(self) -> list[StationConfig]:
+        self._ensure()
+        with self._lock:
+            return list(self._configs.values())
+
+    def names(self) -> list[str]:
+        """The names of every configured station, from memory (the e-stop reads them; the database only if the
+        service never loaded them, as when a manager is used without the app's start-up)."""
+        self._ensure()
+        with self._lock:
+            return list(self._configs)
+
+    def get(self, name: str) -> StationConfig | None:
+        self._ensure()
+        with self._lock:
+            return self._configs.get(name)
+
+    def default_for_kind(self, kind: str) -> StationConfig | None:
+        """The default station of ``kind``: the station named after the kind when it is enabled, else the first
+        enabled one of that kind configured (None: there is none)."""
+        configs = [c for c in self.all() if c.kind == kind and c.enabled]
+        return next((c for c in configs if c.name == kind), configs[0] if configs else None)
+
+    # -- checking --------------------------------------------------------------------------------------
+    def problems(self, config: StationConfig) -> list[tuple[str, str]]:
+        """What does not fit in ``config`` (``(field, message)``; empty: it may be stored)."""
+        if config.kind not in kinds():
+            return [("kind", f"unknown kind {config.kind!r} (one of {', '.join(kinds())})")]
+        found: list[tuple[str, str]] = []
+        drivers = ("sim", *registered_drivers())
+        if config.driver not in drivers:
+            found.append(("driver", f"driver {config.driver!r} is not installed (installed: {', '.join(drivers)})"))
+        if config.preset is not None:
+            try:
+                p = sim_presets.get(config.preset)
+                if p.station != config.kind:
+                    found.append(("preset", f"preset {config.preset} is a virtual patient of a {p.station} station, "
+                                  f"not of a {config.kind} one"))
+            except KeyError:
+                found.append(("preset", f"unknown preset {config.preset!r}"))
+        found += check_against_kind(config, kind_info(config.kind))
+        return found
+
+    # -- writing (the caller commits) -------------------------------------------------------------------
+    def create(self, db: Session, config: StationConfig, user_id: int | None) -> None:
+        db.add(StationRow(**_row_values(config), updated_by=user_id))
+        db.flush()
+
+    def replace(self, db: Session, name: str, config: StationConfig, user_id: int | None) -> None:
+        row = db.scalar(select(StationRow).where(StationRow.name == name))
+        if row is None:
+            raise KeyError(name)
+        for key, value in _row_values(config).items():
+            setattr(row, key, value)
+        row.updated_by = user_id
+        db.flush()
+
+    def delete(self, db: Session, name: str) -> None:
+        row = db.scalar(select(StationRow).where(StationRow.name == name))
+        if row is not None:
+            db.delete(row)
+            db.flush()
+
+    def committed(self) -> None:
+        """Re-read after a committed write (the in-memory copy follows the database)."""
+        self.load(seed_defaults=False)
+
+    # -- the connection check ----------------------------------------------------------------------------
+    def health(self, config: StationConfig, *, in_use: bool = False) -> StationHealth:
+        """The connection check of ``config``: the kind's expected streams against what the driver reports.
+
+        ``sim``: every stream connected at its nominal rate.  A real driver: its probe
+        (:func:`~backend.domain.devices.station_config.register_probe`) when it has one; else, when the station is
+        not in use, one of its station objects is built and its ``health()`` read (and the object stopped); else
+        the driver cannot report (``checked: false``)."""
+        info = kind_info(config.kind)
+        if config.driver == "sim":
+            return assess(config, info, simulated_health(config, info))
+        factory = driver_factory(config.driver)
+        probe = driver_probe(config.driver)
+        if factory is None and probe is None:
+            return StationHealth(ready=False, checked=True, driver=config.driver,
+                                 problems=[f"driver {config.driver!r} is not installed"])
+        reported: list[StreamHealth] | None = None
+        try:
+            if probe is not None:
+                reported = list(probe(config, info))
+            elif factory is not None and not in_use:
+                station = factory(config, info, {})
+                try:
+                    health = getattr(station, "health", None)
+                    reported = list(health()) if callable(health) else None
+                finally:
+                    try:
+                        station.stop()
+                    except Exception:  # noqa: BLE001 - the check's own station object
+                        pass
+        except Exception as exc:  # a driver failing its check is a finding, not a 500
+            log.exception("connection check of station %s failed", config.name)
+            return StationHealth(ready=False, checked=True, driver=config.driver,
+                                 problems=[f"the connection check of driver {config.driver!r} failed: {exc}"])
+        return assess(config, info, reported)
+
+
+def config_from(data: dict[str, Any]) -> StationConfig:
+    """A StationConfig from a request's JSON (pydantic ValidationError on a bad field)."""
+    return StationConfig.model_validate(data)
+
+
+def as_dicts(configs: Iterable[StationConfig]) -> list[dict[str, Any]]:
+    return [c.model_dump(mode="json") for c in configs]
