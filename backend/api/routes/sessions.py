@@ -86,7 +86,7 @@ def session_out(s: TrainingSession, manager: ManagerDep) -> SessionOut:
         phase_duration_s=live["phase_duration_s"] if live else None,
         t_s=live["t_s"] if live else s.elapsed_s,
         protocol=s.protocol, patient_id=s.patient_id, params=s.params, clock=s.clock, preset=s.preset,
-        seed=s.seed, reason=(live["reason"] if live else None) or s.reason, created_by=s.created_by,
+        seed=s.seed, station=s.station, reason=(live["reason"] if live else None) or s.reason, created_by=s.created_by,
         created_at=s.created_at, started_at=s.started_at, ended_at=s.ended_at, phases=phases,
     )
 
@@ -111,7 +111,7 @@ def create_session(body: SessionIn, principal: Operator, db: SessionDep, manager
                                 f"only a clinician or an admin may set {', '.join(restricted)} (safety "
                                 f"parameters; leave them at their defaults)")
     s = manager.create(db, patient_id=body.patient_id, protocol=body.protocol, params=body.params, clock=body.clock,
-                       preset=body.preset, seed=body.seed, user_id=principal.id)
+                       preset=body.preset, seed=body.seed, user_id=principal.id, station=body.station)
     db.commit()
     return session_out(s, manager)
 
