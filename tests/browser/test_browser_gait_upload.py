@@ -32,3 +32,34 @@ def test_upload_real_trial_and_a_broken_one(page: Page, server: LiveServer, tmp_
     page.locator("#ga-submit").click()
     expect(page.locator("#ga-file-error")).to_contain_text("heel")
     expect(page.locator("#ga-summary")).to_have_count(0)
+
+
+def test_lab_names_mapping_events_plot_and_export(page: Page, server: LiveServer, tmp_path: Path) -> None:
+    """Issue 14: names no convention knows are refused with the markers found; a mapping in the form fixes it; the
+    page shows the mapping used, the events over the heel/toe heights, the warnings of a one-stride trial, and
+    exports the events as CSV."""
+    text = (DATA / "ktk_walk_forceplate.csv").read_text()
+    head, rest = text.split("\n", 1)
+    trial = tmp_path / "lab.csv"
+    trial.write_text(head.replace("LHEE_", "HeelA_").replace("RHEE_", "HeelB_") + "\n" + rest)
+    login(page, server, "researcher", "#/gait")
+    page.locator("#ga-file").set_input_files(str(trial))
+    page.locator("#ga-submit").click()
+    expect(page.locator("#ga-file-error")).to_contain_text("HeelA", timeout=20_000)
+    page.locator("#ga-advanced summary").click()
+    page.locator("#ga-map").fill("HeelA = LHEE\nHeelB = RHEE")
+    page.locator("#ga-submit").click()
+    expect(page.locator("#ga-summary h2")).to_contain_text("1 gait cycles (paretic left)", timeout=20_000)
+    expect(page.locator("#ga-mapping")).to_contain_text("your mapping")
+    expect(page.locator("#ga-warnings")).to_contain_text("complete left gait cycle")
+    expect(page.locator("#ga-trial-indices")).to_contain_text("swings: paretic 2, non-paretic 1")
+    expect(page.locator("#ga-chart canvas").first).to_be_visible()
+    with page.expect_download() as dl:
+        page.locator("#ga-export-csv").click()
+    path = tmp_path / "events.csv"
+    dl.value.save_as(path)
+    assert path.read_text().startswith("record,side,kind,t_s")
+    audit(page, "31_gait_upload_mapping")
+    page.locator("#ga-map").fill("HeelA LHEE")
+    page.locator("#ga-submit").click()
+    expect(page.locator("#ga-map-error")).to_contain_text("lab name = LHEE")
