@@ -126,14 +126,25 @@ class LokomatStation:
         servo_stiffness_nm_rad: tuple[float, float] = (1500.0, 800.0),
         max_acceleration_m_s2: float = 0.2,
         scripted_effort: Callable[[float], float] | None = None,
+        fitting_drift: float = 0.15,
+        fitting_drift_tau_s: float = 600.0,
+        effort_drift: float = 0.1,
     ) -> None:
         if not 0.0 < sample_rate_hz <= MAX_SAMPLE_RATE_HZ:
             raise ValueError(f"sample rate must be in (0, {MAX_SAMPLE_RATE_HZ}] Hz")
         self.seed = seed
         self.subject_params = subject
         ss = np.random.SeedSequence(seed)
-        fit_ss, subj_ss, sens_ss = ss.spawn(3)
+        fit_ss, subj_ss, sens_ss, drift_ss = ss.spawn(4)  # the first three as before: same fittings per seed
         self.fitting: StrapFitting = draw_fitting(np.random.default_rng(fit_ss), fitting_variability)
+        # within-session drift of the fitting (straps settle, the subject shifts in the harness, tissues warm up,
+        # muscle tone rises with effort): the passive forces move part of the way towards those of another
+        # fitting, so a passive model from the passive phase carries a gait-locked error later on
+        drift_rng = np.random.default_rng(drift_ss)
+        self.drift_fitting: StrapFitting = draw_fitting(drift_rng, fitting_variability)
+        self.fitting_drift = fitting_drift * float(drift_rng.uniform(0.5, 1.5))
+        self.fitting_drift_tau_s = fitting_drift_tau_s
+        self.effort_drift = effort_drift * float(drift_rng.uniform(0.5, 1.5))
         self.subject = VirtualSubject(subject, np.random.default_rng(subj_ss))
         self.subject.scripted_effort = scripted_effort
         self._sens_rng = np.random.default_rng(sens_ss)
@@ -226,6 +237,10 @@ class LokomatStation:
         self._segments = (0.0, 0.0, 0.0, 0.0)
         self._machine_power = math.nan
         self._machine_power_filt = 0.0
+        self._walk_s = 0.0
+        self._drift_mix = 0.0
+        self._defl_rate = [[0.0, 0.0], [0.0, 0.0]]
+        self._defl_acc = [[0.0, 0.0], [0.0, 0.0]]
 
     # ---------------------------------------------------------------------------- Station API
     def start(self, t_s: float) -> None:
@@ -336,6 +351,8 @@ class LokomatStation:
             "machine_power_w": self._machine_power_filt,
             "display": {"target_w": tgt, "estimate_w": est, "estimate_visible": vis},
             "fitting": self.fitting.to_dict(),
+            "drift_fitting": self.drift_fitting.to_dict(),
+            "fitting_drift_mix": self._drift_mix,
         }
 
     def truth_now(self) -> dict[str, Any]:
@@ -359,7 +376,12 @@ class LokomatStation:
         th, th1, th2 = hip_angle(q)
         tk, tk1, tk2 = knee_angle(q)
         d = self._defl[leg]
-        return th + d[0], tk + d[1], th1 * f_hz, tk1 * f_hz, th2 * f_hz * f_hz, tk2 * f_hz * f_hz
+        r = self._defl_rate[leg]
+        a = self._defl_acc[leg]
+        # the deflection's own rate and acceleration are part of the motion (kinematically consistent: the
+        # forces of a deflected leg are those of the motion it really makes)
+        return (th + d[0], tk + d[1], th1 * f_hz + r[0], tk1 * f_hz + r[1],
+                th2 * f_hz * f_hz + a[0], tk2 * f_hz * f_hz + a[1])
 
     def _subject_torques(self, leg: int, q: float, t_s: float) -> tuple[float, float, float, float]:
         """``(tau_h, tau_k)`` of volition (incl. resisting) and the same with spasm added."""
@@ -408,12 +430,24 @@ class LokomatStation:
             vol_abs += abs((vh + vk) * d1) + abs(-vk * d2)
             joint_abs += abs(th_tot * dth) + abs(tk_tot * dtk)
             net += th_tot * dth + tk_tot * dtk
-            # servo deflection, lagged 50 ms
+            # servo deflection, lagged 50 ms (first order: rate (target - d) / 50 ms)
             d = self._defl[leg]
             kh, kk = self.servo_stiffness_nm_rad
-            d[0] = kd * d[0] + (1.0 - kd) * th_tot / kh
-            d[1] = kd * d[1] + (1.0 - kd) * tk_tot / kk
+            rt = self._defl_rate[leg]
+            ac = self._defl_acc[leg]
+            for j, target in ((0, th_tot / kh), (1, tk_tot / kk)):
+                d[j] = kd * d[j] + (1.0 - kd) * target
+                rate = (target - d[j]) / 0.05
+                # its acceleration as a filtered derivative (50 ms, backward Euler): bounded for the very short
+                # steps that end a read() and for the effort's white-noise increments
+                ac[j] = (0.05 * ac[j] + (rate - rt[j])) / (0.05 + h)
+                rt[j] = rate
         raw = abs(seg[0]) + abs(seg[1]) + abs(seg[2]) + abs(seg[3])
+        # fitting drift: grows with walking time towards ``fitting_drift``, plus a part that follows the effort
+        if self._speed > 0.0:
+            self._walk_s += h
+        self._drift_mix = min(1.0, self.fitting_drift * (1.0 - math.exp(-self._walk_s / self.fitting_drift_tau_s))
+                              + self.effort_drift * self.subject.effort)
         g = 1.0 - math.exp(-FILTER_BANDWIDTH_RAD_S * h)
         self._truth_raw = raw
         self._segments = (seg[0], seg[1], seg[2], seg[3])
@@ -441,6 +475,12 @@ class LokomatStation:
         q1, q2 = inverse_dynamics(sp, t1, t2, d1, d2, dd1, dd2)
         # passive tissues, straps, cuffs, friction (joint torques -> generalized)
         ph, pk = lf.passive_joint_torques(th, tk, dth, dtk)
+        m = self._drift_mix
+        lb = self.drift_fitting.legs[leg]
+        if m > 0.0:
+            bh, bk = lb.passive_joint_torques(th, tk, dth, dtk)
+            ph += m * (bh - ph)
+            pk += m * (bk - pk)
         # foot-belt contact: vertical load towards the hip plus belt shear; the machine carries its share
         qq = (phase + 0.5 * leg) % 1.0
         w_self = stance_weight(qq)
@@ -453,10 +493,11 @@ class LokomatStation:
             r = math.hypot(ax, ay)
             vx = ankle_velocity_x(sp, t1, t2, d1, d2)
             slip = vx + self._speed  # belt runs backwards at the gait speed
-            fx = -ax / r * load - lf.shear_coefficient * load * math.tanh(slip / 0.05)
+            shear = lf.shear_coefficient + m * (lb.shear_coefficient - lf.shear_coefficient)
+            fx = -ax / r * load - shear * load * math.tanh(slip / 0.05)
             fy = -ay / r * load
             gq1, gq2 = ankle_force_generalized(sp, t1, t2, fx, fy)
-        share = self._stance_share[leg]
+        share = self._stance_share[leg] * (1.0 + m * (lb.machine_stance_share / lf.machine_stance_share - 1.0))
         pn = self._posture[leg]
         _, _, tau_h, tau_k = self._subject_torques(leg, qq, t_s)
         tau_h += ph + pn[0]

@@ -17,6 +17,8 @@ phase's orthosis samples.  It
    and so the offset, would be optimistically small), each segment's share of it (mean ``|W|``, for
    the rectification-corrected estimate) and the sd of each segment's apparent power (used by
    :func:`~backend.domain.analysis.work_rate.expected_estimate_bias_w`).
+5. learns the gait loop and the passive drive forces as functions of gait phase for the signed estimate
+   (:func:`~backend.domain.analysis.active_power.calibrate_active_power`, docs/work_rate.md eq. WR.7).
 
 The result serialises to a plain dict (stored with the session, reused for the cross-validation of
 Table 4.2 by :func:`cross_validation_table`).
@@ -31,6 +33,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from backend.domain.analysis.active_power import ActivePowerCalibration, calibrate_active_power
 from backend.domain.analysis.lokomat_geometry import LOKOMAT_GEOMETRY, LokomatGeometry
 from backend.domain.analysis.work_rate import (
     FILTER_BANDWIDTH_RAD_S,
@@ -142,6 +145,9 @@ class PassiveCalibration:
     candidates: tuple[tuple[str, int, float | None], ...]
     n_train: int
     n_valid: int
+    #: the signed, gait-phase-resolved estimate's calibration (:mod:`.active_power`, docs/work_rate.md eq. WR.7);
+    #: None for a record stored before it existed or when the phase could not be learned
+    active: ActivePowerCalibration | None = None
 
     def summary(self) -> dict[str, Any]:
         """``{"type", "order", "fit_pct"}`` as the results contract wants (``fit_pct``: mean over drives)."""
@@ -176,6 +182,7 @@ class PassiveCalibration:
             "candidates": [list(c) for c in self.candidates],
             "n_train": self.n_train,
             "n_valid": self.n_valid,
+            "active": None if self.active is None else self.active.to_dict(),
         }
 
     @classmethod
@@ -192,6 +199,7 @@ class PassiveCalibration:
             candidates=tuple((str(c[0]), int(c[1]), None if c[2] is None else float(c[2])) for c in d["candidates"]),
             n_train=int(d["n_train"]),
             n_valid=int(d["n_valid"]),
+            active=ActivePowerCalibration.from_dict(d["active"]) if d.get("active") else None,
         )
 
 
@@ -263,6 +271,10 @@ def calibrate_passive_model(
     sd = tuple(float(x) for x in seg.std(axis=0, ddof=1))
     mean_abs = tuple(float(x) for x in np.abs(seg).mean(axis=0))
     table = {c: best_by_kind(results[c]) for c in FORCE_CHANNELS}
+    try:
+        active: ActivePowerCalibration | None = calibrate_active_power(t[ok], {c: a[ok] for c, a in v.items()})
+    except ValueError:  # too few cycles to learn the gait loop: the thesis's estimates still work
+        active = None
     return PassiveCalibration(
         model=model,
         offset_w=offset,
@@ -273,6 +285,7 @@ def calibrate_passive_model(
         candidates=tuple(mean_fits),
         n_train=int(np.count_nonzero(ok[:k])),
         n_valid=int(np.count_nonzero(ok[k:])),
+        active=active,
     )
 
 

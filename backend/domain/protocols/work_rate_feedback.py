@@ -20,7 +20,11 @@ The running statistics (``TrackingStats``, ``RunningMean``) and ``json_safe``/``
 
 Which estimate drives the biofeedback (``feedback_estimate``):
 
-* ``"corrected"`` (default, our choice): the rectification-corrected estimate of
+* ``"active"`` (default, the one docs/work_rate.md recommends): the signed, gait-phase-resolved estimate of
+  :mod:`backend.domain.analysis.active_power` (eq. WR.7), with its sd.  Its bias is bounded and stated (docs/
+  work_rate.md: within +-5 % of the true active power and +-0.5 W in passive walking over S1-S3, SET and IET, at
+  5 and 100 Hz); it falls back to ``"corrected"`` when the calibration has no phase model.
+* ``"corrected"``: the rectification-corrected estimate of
   ``backend.domain.analysis.work_rate`` (our extension).  The thesis's estimate (eq. 4.41) removes the passive
   offset, which is right at zero power but reads low by up to that offset once the subject works (docs/
   work_rate.md: a subject truly at 14 W reads ~7-8 W).  That error is nearly *additive*, so a target set as a
@@ -45,6 +49,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Literal, Mapping, Sequence
 
+from backend.domain.analysis.active_power import ActivePowerTracker
 from backend.domain.analysis.passive_force_model import (
     PassiveCalibration,
     calibrate_passive_model,
@@ -60,7 +65,7 @@ __all__ = [
     "sample_rate_hz", "sim_truth_record_spec", "true_active_work_rate_w", "true_value", "work_rate_record_spec",
 ]
 
-FeedbackEstimate = Literal["corrected", "thesis"]
+FeedbackEstimate = Literal["active", "corrected", "thesis"]
 #: stream of a station that delivers a work-rate estimate itself
 DIRECT_STREAM = "work_rate"
 DIRECT_CHANNEL = "work_rate_w"
@@ -87,6 +92,8 @@ def work_rate_record_spec(rate_hz: float) -> StreamSpec:
             ChannelSpec("corrected_w", "W", -200.0, 500.0, role="estimate"),
             ChannelSpec("displayed_w", "W", -200.0, 500.0, role="estimate"),
             ChannelSpec("raw_w", "W", 0.0, 2000.0, role="estimate"),
+            ChannelSpec("active_w", "W", -200.0, 500.0, role="estimate"),
+            ChannelSpec("active_sd_w", "W", 0.0, 500.0, role="estimate"),
             ChannelSpec("tick_t_s", "s", 0.0, 1e6, role="status"),
         ),
     )
@@ -169,24 +176,28 @@ class PassiveCollector:
 
 @dataclass(frozen=True, slots=True)
 class FeedbackSample:
-    """One estimate: the thesis's (eq. 4.41), the corrected one, and the one the display shows."""
+    """One estimate: the thesis's (eq. 4.41), the corrected one, the signed active one (eq. WR.7) with its sd,
+    and the one the display shows."""
 
     t_s: float
     estimate_w: float
     corrected_w: float
     displayed_w: float
     raw_w: float
+    active_w: float = math.nan
+    active_sd_w: float = math.nan
 
 
 class WorkRateFeedback:
     """Estimator and display of the inner loop (thesis Fig. 4.11); see the module docstring."""
 
-    def __init__(self, info: StationInfo, feedback_estimate: FeedbackEstimate = "corrected") -> None:
+    def __init__(self, info: StationInfo, feedback_estimate: FeedbackEstimate = "active") -> None:
         names = {s.name for s in info.streams}
         self.direct = ORTHOSIS_STREAM not in names and DIRECT_STREAM in names
         self.feedback_estimate = feedback_estimate
         self.calibration: PassiveCalibration | None = None
         self._est: WorkRateEstimator | None = None
+        self._active: ActivePowerTracker | None = None
         self.last: FeedbackSample | None = None
         self._warm: list[Sample] = []
 
@@ -198,9 +209,12 @@ class WorkRateFeedback:
         """Use this passive model from now on; ``warm_up`` (the last passive samples) starts the filter."""
         self.calibration = cal
         self._est = cal.estimator()
+        self._active = cal.active.tracker() if cal.active is not None else None
         for s in warm_up:
             if s.stream == ORTHOSIS_STREAM:
                 self._est.update(s.t_s, s.values)
+                if self._active is not None:
+                    self._active.update(s.t_s, s.values)
 
     def update(self, samples: Sequence[Sample]) -> list[FeedbackSample]:
         """Feed new samples; return the estimates they produced (one per orthosis sample, after the first)."""
@@ -217,17 +231,25 @@ class WorkRateFeedback:
         est = self._est
         if est is None:
             return out
-        thesis = self.feedback_estimate == "thesis"
+        choice = self.feedback_estimate
+        trk = self._active
         for s in samples:
             if s.stream != ORTHOSIS_STREAM:
                 continue
+            a = trk.update(s.t_s, s.values) if trk is not None else None
             r = est.update(s.t_s, s.values)
             if r is None:
                 continue
             corrected = r.corrected_w if r.corrected_w is not None else r.estimate_w
-            fs = FeedbackSample(
-                r.t_s, r.estimate_w, corrected, r.estimate_w if thesis else corrected, r.raw_w
-            )
+            active = a.active_w if a is not None else math.nan
+            active_sd = a.sd_w if a is not None else math.nan
+            if choice == "thesis":
+                shown = r.estimate_w
+            elif choice == "active" and a is not None:
+                shown = active
+            else:
+                shown = corrected
+            fs = FeedbackSample(r.t_s, r.estimate_w, corrected, shown, r.raw_w, active, active_sd)
             out.append(fs)
             self.last = fs
         return out

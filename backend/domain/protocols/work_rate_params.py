@@ -34,10 +34,11 @@ class LokomatWalkParams(ProtocolParams):
         15.0, ge=0.0, le=120.0, description="start of the passive phase left out of the calibration (s)"
     )
     gait_speed_m_s: float = Field(0.5, ge=0.1, le=0.9, description="treadmill and reference-gait speed (m/s)")
-    feedback_estimate: Literal["corrected", "thesis"] = Field(
-        "corrected",
-        description="estimate shown to the subject: 'corrected' (rectification-corrected, default) or "
-        "'thesis' (eq. 4.41 exactly)",
+    feedback_estimate: Literal["active", "corrected", "thesis"] = Field(
+        "active",
+        description="estimate shown to the subject: 'active' (signed, gait-phase-resolved, bias bounded and "
+        "stated in docs/work_rate.md; default), 'corrected' (rectification-corrected) or 'thesis' (eq. 4.41 "
+        "exactly)",
     )
     max_work_rate_w: float | None = Field(
         None,

@@ -187,6 +187,8 @@ class WalkingLoop:
                     "corrected_w": fs.corrected_w,
                     "displayed_w": fs.displayed_w,
                     "raw_w": fs.raw_w,
+                    "active_w": fs.active_w,
+                    "active_sd_w": fs.active_sd_w,
                     "tick_t_s": tick,
                 },
             )

@@ -96,7 +96,10 @@ def test_estimate_follows_a_known_subject_at_zero_and_known_power(seed: int) -> 
     sec = res["secondary_passive"]
     assert truth["secondary_passive_true_mean_w"] < 0.5
     assert abs(sec["thesis_estimate_mean_w"]) < 1.0
-    assert 1.0 < sec["corrected_mean_w"] < 5.0 and sec["offset_w"] == sec["corrected_mean_w"]
+    assert 1.0 < sec["corrected_mean_w"] < 5.0
+    # the displayed estimate is the signed active one (docs/work_rate.md eq. WR.7): about 0 where the truth is
+    # (one short session: 0.75 W; the +-0.5 W bound is on the median over seeds, bench/bench_work_rate_bias.py)
+    assert abs(sec["offset_w"] - truth["secondary_passive_true_mean_w"]) < 0.75
 
 
 def test_short_set_with_the_volitional_subject() -> None:
@@ -114,9 +117,9 @@ def test_short_set_with_the_volitional_subject() -> None:
     assert left_upper["channel"] == "left_hip_force_n"
     for kind in ("Fourier", "Interp. I", "Interp. II", "Polynomial"):
         assert TABLE_4_3_RANGE[0] - 2 < left_upper[kind]["fit_pct"] < TABLE_4_3_RANGE[1] + 2
-    # the subject holds the displayed (corrected) estimate near the target
+    # the subject holds the displayed (signed active, the default) estimate near the target
     tr = res["tracking"]
-    assert tr["estimate"] == "corrected"
+    assert tr["estimate"] == "active"
     assert abs(tr["mean_w"] - 11.6) < 0.1 * 11.6 and tr["rmse_w"] < 4.0 and tr["within_10pct_fraction"] > 0.15
     # ... while truly producing more (the estimate reads low, see the scripted test)
     assert res["simulator_truth"]["active_mean_true_w"] > tr["mean_w"]
@@ -213,7 +216,7 @@ def test_max_effort_measures_and_stores_the_maximum() -> None:
     assert res["max_work_rate_w"] == max(b["mean_w"] for b in res["bouts"])
     up = res["patient_updates"]
     assert up["max_work_rate_w"] == res["max_work_rate_w"]
-    assert up["models"]["work_rate_max"]["estimate"] == "corrected"
+    assert up["models"]["work_rate_max"]["estimate"] == "active"
     assert "passive_force_model" in up["models"]
     # bouts ask for a maximal effort and show the estimate without a target line
     bout_cmds = [c for c in cap.stream("commands") if 85.5 < c["t_s"] < 94.5]
