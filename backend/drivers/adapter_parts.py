@@ -29,7 +29,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Sequence
 
-from backend.domain.devices.base import DeviceError, Sample, Station, StationInfo
+from backend.domain.devices.base import DeviceError, Sample, Station, StationInfo, StreamSpec
 from backend.domain.devices.registry import StationUnavailable
 from backend.domain.devices.station_config import StationConfig, driver_factory
 
@@ -109,18 +109,23 @@ def resolve_actuators(config: StationConfig, kind_info: StationInfo, label: str,
 
 
 def part_info(kind_info: StationInfo, name: str, streams: Sequence[str], actuators: Sequence[str],
-              config: StationConfig | None = None) -> StationInfo:
+              config: StationConfig | None = None, device_rate_hz: float | None = None) -> StationInfo:
     """The kind's ``info`` restricted to ``streams`` and ``actuators`` (the kind's own specs, in its order).
 
-    A stream whose binding declares ``nominal_rate_hz`` gets that rate (an FTMS machine notifies at about 1 Hz
-    where the kind's simulated stream runs at 5 Hz): the watchdog and ``device_check`` then judge the device by
-    the rate it has."""
+    A stream whose binding declares ``nominal_rate_hz`` gets that rate; otherwise ``device_rate_hz``, the rate
+    the device class notifies at, when the adapter knows one (FTMS machines: about 1 Hz, where the kind's
+    simulated work-rate stream runs at 5 Hz).  The watchdog and ``device_check`` then judge the device by the
+    rate it has, not the simulator's."""
     rates = {b.stream: b.nominal_rate_hz for b in (config.streams if config is not None else ())
              if b.nominal_rate_hz is not None}
+
+    def rate(s: StreamSpec) -> StreamSpec:
+        r = rates.get(s.name, device_rate_hz)
+        return s if r is None else dataclasses.replace(s, rate_hz=r)
+
     return StationInfo(
         name=name, title=f"{kind_info.title} ({name} part)",
-        streams=tuple(dataclasses.replace(s, rate_hz=rates[s.name]) if s.name in rates else s
-                      for s in kind_info.streams if s.name in streams),
+        streams=tuple(rate(s) for s in kind_info.streams if s.name in streams),
         actuators=tuple(a for a in kind_info.actuators if a.name in actuators))
 
 

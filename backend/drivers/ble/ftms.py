@@ -60,6 +60,9 @@ from backend.drivers.ble import ftms_codec as fc
 from backend.drivers.ble.transport import BleakTransport, BleTransport, uuid16
 
 DRIVER = "ftms"
+#: the rate FTMS machines notify their data at ("typically once per second"; ``options.rate_hz`` or a binding's
+#: ``nominal_rate_hz`` overrides it)
+DATA_RATE_HZ = 1.0
 DEFAULT_STREAMS = {"work_rate_w": ChannelMap("work_rate_w", "power_w")}
 #: kind actuator -> (device target, scale) per machine
 DEFAULT_ACTUATORS: dict[str, dict[str, ActuatorMap]] = {
@@ -340,7 +343,8 @@ class FtmsStation(AdapterPart):
 def make_ftms_station(config: StationConfig, kind_info: StationInfo, patient: Mapping[str, Any], *,
                       transport: BleTransport | None = None, clock: Callable[[], float] | None = None) -> Any:
     """The ``ftms`` driver's factory: ``options.address`` (the machine's BLE address), ``options.machine``
-    (``treadmill`` / ``indoor_bike``), optional ``adapter``, ``connect_timeout_s``, ``response_timeout_s``,
+    (``treadmill`` / ``indoor_bike``), optional ``rate_hz`` (1), ``adapter``, ``connect_timeout_s``,
+    ``response_timeout_s``,
     ``device_name``, ``rest_driver``, ``rest_options``."""
     opts = config.options
     machine = str(opts.get("machine", ""))
@@ -357,7 +361,8 @@ def make_ftms_station(config: StationConfig, kind_info: StationInfo, patient: Ma
         if not address:
             raise StationUnavailable(f"station {config.name!r}: the ftms driver needs options.address")
         transport = BleakTransport(str(address), adapter=opts.get("adapter"))
-    info = part_info(kind_info, DRIVER, tuple(streams), tuple(actuators), config)
+    info = part_info(kind_info, DRIVER, tuple(streams), tuple(actuators), config,
+                     device_rate_hz=float(opts.get("rate_hz", DATA_RATE_HZ)))
     part = FtmsStation(info, machine, transport, streams, actuators,
                        connect_timeout_s=float(opts.get("connect_timeout_s", 10.0)),
                        response_timeout_s=float(opts.get("response_timeout_s", 5.0)), clock=clock)

@@ -21,10 +21,10 @@ runner's clamps (the supervisor's actuator ranges and the protocol's patient lim
 rule 3) on the last path before the wire, so that no path reaches the stimulator unclamped.
 
 **Keep-alive.**  Every ``write`` (the control loop's, 50 Hz for the FES protocols) sends an update, at most one
-per ``options.min_update_interval_s`` (20 ms, the RehaStim 2's fastest); a decrease is never held back; when an
-update is held back for longer than ``options.keepalive_s`` (0.5 s) a Watchdog goes out instead.  There is
-deliberately no background keep-alive thread: when the loop stalls, nothing refreshes the device, and its own
-watchdog (about 1 s) stops stimulation.
+per ``options.min_update_interval_s`` (15 ms: the RehaStim 2's fastest 20 ms less the loop's jitter); a decrease
+is never held back; when an update is held back for longer than ``options.keepalive_s`` (0.5 s) a Watchdog goes
+out instead.  There is deliberately no background keep-alive thread: when the loop stalls, nothing refreshes the
+device, and its own watchdog (about 1 s) stops stimulation.
 
 **Faults.**  An update not acknowledged within ``options.ack_timeout_s`` (0.25 s), a refused update, a
 Stimulation Error (emergency switch, electrode, module), an Unknown Command, an Init in mid-session (the device
@@ -62,6 +62,10 @@ from backend.drivers.sciencemode import framing as sm
 from backend.drivers.sciencemode.transport import PySerialTransport, SerialTransport
 
 DRIVER = "sciencemode"
+#: the shortest interval between two updates: the RehaStim 2's 20 ms less room for the control loop's jitter (a
+#: 50 Hz loop whose tick comes 1 ms early must not skip an update: the stim stream, fed by the acks, would then
+#: go silent for two periods, the watchdog's limit)
+MIN_UPDATE_INTERVAL_S = 0.015
 DEFAULT_CHANNELS: dict[str, int] = {"quadriceps_left": 1, "hamstrings_left": 2, "gluteals_left": 3,
                                     "quadriceps_right": 5, "hamstrings_right": 6, "gluteals_right": 7}
 
@@ -86,7 +90,8 @@ class ScienceModeStation(AdapterPart):
     def __init__(self, info: StationInfo, transport: SerialTransport, muscles: Sequence[tuple[str, str, int]],
                  limits: Mapping[tuple[str, str], tuple[float, float]], streams: Mapping[str, Sequence[ChannelMap]],
                  *, frequency_hz: float = STIM_FREQUENCY_HZ, init_timeout_s: float = 3.0,
-                 ack_timeout_s: float = 0.25, min_update_interval_s: float = 0.02, keepalive_s: float = 0.5,
+                 ack_timeout_s: float = 0.25, min_update_interval_s: float = MIN_UPDATE_INTERVAL_S,
+                 keepalive_s: float = 0.5,
                  clock: Callable[[], float] | None = None, sleep: Callable[[float], None] = time.sleep) -> None:
         super().__init__(info)
         self.transport = transport
@@ -314,6 +319,6 @@ def make_sciencemode_station(config: StationConfig, kind_info: StationInfo, pati
         info, transport, muscles, limits, streams,
         frequency_hz=float(opts.get("frequency_hz", STIM_FREQUENCY_HZ)),
         init_timeout_s=float(opts.get("init_timeout_s", 3.0)), ack_timeout_s=float(opts.get("ack_timeout_s", 0.25)),
-        min_update_interval_s=float(opts.get("min_update_interval_s", 0.02)),
+        min_update_interval_s=float(opts.get("min_update_interval_s", MIN_UPDATE_INTERVAL_S)),
         keepalive_s=float(opts.get("keepalive_s", 0.5)), clock=clock, sleep=sleep)
     return compose_with_rest(config, kind_info, patient, part, DRIVER)

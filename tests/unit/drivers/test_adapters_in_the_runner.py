@@ -86,9 +86,9 @@ def run(station: Any, commands: Mapping[str, float]) -> SessionRunner:
 
 
 def bike_station(t: FakeBle) -> Any:
-    return make_ftms_station(StationConfig(name="Ergo 1", kind="ergo", driver="ftms",
-                                           options={"machine": "indoor_bike"}), ERGO_KIND, {}, transport=t,
-                             clock=FakeClock())
+    config = StationConfig(name="Ergo 1", kind="ergo", driver="ftms",
+                           options={"machine": "indoor_bike", "rate_hz": 5.0})  # this fake notifies every read
+    return make_ftms_station(config, ERGO_KIND, {}, transport=t, clock=FakeClock())
 
 
 def test_session_completes_on_an_ergometer() -> None:

@@ -185,15 +185,23 @@ def test_machine_stopped_or_control_lost_is_a_fault(status: str, needle: str) ->
 def test_reported_target_is_a_device_channel() -> None:
     t = FakeBle(ftms_accept_all)
     c = StationConfig(name="Ergo 1", kind="ergo", driver="ftms", options={"machine": "indoor_bike"},
-                      streams=(StreamBinding(stream="work_rate", device_name="ftms", nominal_rate_hz=1.0,
+                      streams=(StreamBinding(stream="work_rate", device_name="ftms", nominal_rate_hz=2.0,
                                              channels=({"channel": "work_rate_w", "device_channel": "target_power_w",
                                                         "device_unit": "W"},)),))
     s = make_ftms_station(c, ERGO_KIND, {}, transport=t, clock=FakeClock())
-    assert s.info.stream("work_rate").rate_hz == 1.0, "the binding's nominal rate"
+    assert s.info.stream("work_rate").rate_hz == 2.0, "the binding's nominal rate"
     s.start(0.0)
     t.notify(0x2ADA, bytes.fromhex("08 78 00"))
     t.notify(0x2AD2, bytes.fromhex("40 00 c4 09 c8 00"))
     assert [x.values for x in s.read(1.0, 0.2)] == [{"work_rate_w": 120.0}]
+
+
+def test_served_streams_take_the_machines_rate_not_the_simulators() -> None:
+    assert ERGO_KIND.stream("work_rate").rate_hz == 5.0
+    s = make_ftms_station(cfg(), ERGO_KIND, {}, transport=FakeBle())
+    assert s.info.stream("work_rate").rate_hz == 1.0, "FTMS data comes about once a second"
+    s = make_ftms_station(cfg(rate_hz=4.0), ERGO_KIND, {}, transport=FakeBle())
+    assert s.info.stream("work_rate").rate_hz == 4.0
 
 
 def test_factory_needs_machine_and_binds_known_channels_only() -> None:

@@ -266,6 +266,17 @@ def test_rate_limit_decrease_and_keepalive() -> None:
     assert dev2.received[-1][1] == 4, "a Watchdog keeps the device alive while updates wait"
 
 
+def test_a_jittery_50_hz_loop_updates_every_tick() -> None:
+    s, dev, c = stimulator()  # default options
+    qa, qw = current_actuator("quadriceps", "left"), pulse_width_actuator("quadriceps", "left")
+    n = len(dev.received)
+    for k, dt in enumerate((0.019, 0.021, 0.0185, 0.02, 0.0195) * 4):
+        c.t += dt
+        s.write(0.02 * k, 0.02, {qa: 20.0 + k, qw: 200.0})
+        assert len(s.read(0.02 * k, 0.02)) == 1, "every tick's ack feeds the stim stream"
+    assert len(dev.received) == n + 20
+
+
 def test_safe_is_immediate_and_never_raises_and_stop_ends_the_mode() -> None:
     s, dev, c = stimulator(min_update_interval_s=10.0)
     c.t += 20.0
