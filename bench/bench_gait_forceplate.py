@@ -8,13 +8,14 @@ foot-speed detector (:mod:`backend.domain.analysis.gait_foot_speed`) runs *witho
 held out, the bias model (the median error per event kind) is fitted on the other labs' plate events and applied to
 the held-out lab: the errors printed are those of held-out labs only.  A plate event counts as detected when a
 detected event of the same kind and side lies within ``TOL_S``.  Zeni et al. (2008) is printed for comparison, and
-each trial is analysed once more after cropping 0.3 s from both ends (the events must not move).
+each trial's CSV is cropped by 0.3 s at both ends, keeping its t_s, and analysed again (the events must not move).
 """
 
 from __future__ import annotations
 
 import json
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +23,7 @@ import numpy as np
 
 from backend.domain.analysis.gait_events import detect_gait_events
 from backend.domain.analysis.gait_foot_speed import PLATE_BIAS_S, detect_foot_speed_events
-from backend.domain.analysis.marker_io import MarkerTrial, analyze_trial, read_trial
+from backend.domain.analysis.marker_io import analyze_trial, read_trial
 
 TOL_S = 0.1
 KINDS = ("hs", "to")
@@ -61,21 +62,25 @@ def raw_errors(data: Path) -> list[dict[str, Any]]:
 
 
 def crop_check(data: Path, crop_s: float = 0.3) -> list[tuple[str, int, float]]:
-    """Per trial: events compared between the full trial and a copy cropped by ``crop_s`` at both ends
-    (events more than 0.2 s inside the cropped copy); returns (trial, n compared, max |difference| s)."""
+    """Per trial: a cropped copy of the CSV file (its first and last ``crop_s`` removed, ``t_s`` kept as it is) is
+    analysed like an upload; its events more than 0.2 s inside it are compared with the full trial's.  Returns
+    (trial, events compared, largest |difference| in s)."""
     out = []
     for tr in json.loads((data / "manifest.json").read_text()):
-        full = read_trial(data / tr["csv"])
-        keep = (full.t_s >= full.t_s[0] + crop_s) & (full.t_s <= full.t_s[-1] - crop_s)
-        crop = MarkerTrial(full.t_s[keep], {k: v[keep] for k, v in full.markers.items()}, full.rate_hz)
-        a = detect_foot_speed_events(full.t_s, full.markers).events.as_dict()
-        b = detect_foot_speed_events(crop.t_s, crop.markers).events.as_dict()
-        lo, hi = crop.t_s[0] + 0.2, crop.t_s[-1] - 0.2
+        lines = (data / tr["csv"]).read_text().splitlines()
+        t = np.array([float(x.split(",", 1)[0]) for x in lines[1:]])
+        keep = [line for line, ti in zip(lines[1:], t) if t[0] + crop_s <= ti <= t[-1] - crop_s]
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / tr["csv"]
+            path.write_text("\n".join([lines[0]] + keep) + "\n")
+            crop = analyze_trial(path, "left")
+        full = analyze_trial(data / tr["csv"], "left")
+        lo, hi = crop["time_base"]["t_first_s"] + 0.2, crop["time_base"]["t_last_s"] - 0.2
         diffs = []
-        for k in a:
-            for x in a[k]:
+        for k, times in full["events"].items():
+            for x in times:
                 if lo <= x <= hi:
-                    d = [abs(y - x) for y in b[k]]
+                    d = [abs(y - x) for y in crop["events"][k]]
                     diffs.append(min(d) if d else np.inf)
         out.append((tr["name"], len(diffs), max(diffs) if diffs else 0.0))
     return out

@@ -6,15 +6,17 @@ detection in healthy and pathological populations during complex motor tasks*, F
 Ridge 2014, scaled by the walking speed so that they hold for slow pathological gait):
 
 - **heel strike** (initial contact): the first foot marker to stop, i.e. the instant the heel's 3D speed falls
-  below ``0.5 x walking speed`` (rearfoot contact) or a forefoot marker's (toe, MT2, MT5) falls below it
+  below ``0.5 x walking speed`` (rearfoot contact) or a forefoot marker's (toe, MT1, MT2, MT5) falls below it
   (forefoot contact), whichever comes first;
 - **toe off** (final contact): the instant the last forefoot marker's 3D speed rises above ``0.8 x walking
   speed`` (with the heel already moving: faster than ``0.5 x walking speed``).
 
 Speeds are taken relative to the floor: overground the lab frame, on a treadmill the belt (the median velocity
-of the heels while they are low, as :func:`backend.domain.analysis.gait_events.find_axes` finds the belt).  The
-walking speed is the pelvis's horizontal speed (overground; the median over the frames where it moves faster than
-half its 95th percentile, so that standing at the start or end of a walkway pass does not count) or the belt's.
+of the heels while they are low, as :func:`backend.domain.analysis.gait_events.find_axes` finds the belt).  Which
+of the two it is follows from what moves faster, the stance heels (a belt) or the pelvis: a short walkway pass
+whose pelvis travels less than a treadmill's threshold is still overground.  The walking speed is the pelvis's
+horizontal speed (overground; the median over the frames where it moves faster than half its 95th percentile,
+so that standing at the start or end of a walkway pass does not count) or the belt's.
 
 Why this and not Zeni's coordinate method (:mod:`backend.domain.analysis.gait_events`): on the six development
 trials with force plates, Zeni's heel strike comes 24-65 ms early (a bias of the method: the heel's most anterior
@@ -157,8 +159,11 @@ def _phases(t: FloatArray, heel_sp: FloatArray, fore_sp: Sequence[FloatArray], f
     hs_lvl, to_lvl = HS_SPEED_FRACTION * v, TO_SPEED_FRACTION * v
     n = len(t)
     fore = np.stack(fore_sp) if fore_sp else np.empty((0, n))
-    valid = np.isfinite(heel_sp) & (np.isfinite(fore).all(axis=0) if len(fore) else True)
-    fore_min = fore.min(axis=0) if len(fore) else np.full(n, np.inf)
+    # a frame counts when the heel and at least one forefoot marker are seen (a missing MT5 does not hide events)
+    valid = np.isfinite(heel_sp) & (np.isfinite(fore).any(axis=0) if len(fore) else True)
+    with np.errstate(invalid="ignore"):
+        fore_min = np.nanmin(np.where(np.isfinite(fore), fore, np.inf), axis=0) if len(fore) else np.full(n, np.inf)
+    fore = np.where(np.isfinite(fore), fore, np.inf)
     state: str | None = None
     out: list[tuple[Kind, float, str, int]] = []
     for i in range(n):
@@ -231,7 +236,7 @@ def detect_foot_speed_events(
 ) -> FootSpeedEvents:
     """Bonci et al. (2022) speed-threshold events, corrected by :data:`PLATE_BIAS_S` (or ``bias_s``).
 
-    ``markers``: standard names (``LHEE``/``RHEE`` required; ``LTOE``, ``LMT2``, ``LMT5`` and the right ones used
+    ``markers``: standard names (``LHEE``/``RHEE`` required; ``LTOE``, ``LMT1/2/5`` and the right ones used
     when present; pelvis markers as :mod:`gait_events` names them) -> ``(n, 3)`` in mm, NaN for a gap.  Times
     are returned in the time base of ``t_s``.  Raises ``ValueError`` with a reason when nothing can be detected.
     """
@@ -259,7 +264,20 @@ def detect_foot_speed_events(
         if np.isfinite(clean[m]).all(axis=1).sum() < 10:
             raise ValueError(f"heel marker {m} is missing in almost every frame")
     vertical, direction, mode, pelvis, ref_name = find_axes(clean, rate_hz)
-    belt = _belt_velocity([clean["LHEE"], clean["RHEE"]], t, vertical) if mode == "treadmill" else np.zeros(3)
+    # treadmill or overground from what moves: the belt under the stance heels, or the pelvis (find_axes decides by
+    # the pelvis's travel, which a short walkway pass may not have)
+    belt = _belt_velocity([clean["LHEE"], clean["RHEE"]], t, vertical)
+    v_pelvis = _walking_speed(pelvis, t, vertical, "overground", belt)
+    if float(np.linalg.norm(belt)) > v_pelvis:
+        if mode != "treadmill":
+            direction = np.tile(-belt / float(np.linalg.norm(belt)), (n, 1))
+        mode = "treadmill"
+    else:
+        if mode != "overground":
+            mv = np.nanmean(np.gradient(pelvis, t, axis=0), axis=0)
+            mv = mv - (mv @ vertical) * vertical
+            direction = np.tile(mv / float(np.linalg.norm(mv)), (n, 1))
+        mode, belt = "overground", np.zeros(3)
     v = _walking_speed(pelvis, t, vertical, mode, belt)
     if not math.isfinite(v) or v < 100.0:
         raise ValueError("no walking found: the pelvis (or belt) moves slower than 0.1 m/s")
@@ -274,11 +292,11 @@ def detect_foot_speed_events(
     for side in SIDES:
         p = PREFIX[side]
         heel = f"{p}HEE"
-        fore_names = [f"{p}{s}" for s in ("TOE", "MT2", "MT5") if f"{p}{s}" in clean
+        fore_names = [f"{p}{s}" for s in ("TOE", "MT2", "MT1", "MT5") if f"{p}{s}" in clean
                       and np.isfinite(clean[f"{p}{s}"]).all(axis=1).sum() >= 10]
         fore_used[side] = fore_names
         if not fore_names:
-            warnings.append(f"no {side} toe/MT2/MT5 marker: {side} toe-off is taken from the heel (early)")
+            warnings.append(f"no {side} toe/MT1/MT2/MT5 marker: {side} toe-off is taken from the heel (early)")
         heel_sp = _speed(clean[heel], t, belt)
         fore_sp = [_speed(clean[m], t, belt) for m in fore_names]
         heel_ap = ap(clean[heel] - pelvis)

@@ -111,3 +111,29 @@ def test_no_walking_is_a_clear_error() -> None:
     with pytest.raises(ValueError):
         detect_foot_speed_events(t, still)
     assert math.isfinite(PLATE_BIAS_S["hs"])
+
+
+def test_a_short_walkway_pass_is_overground_even_if_the_pelvis_travels_little() -> None:
+    """1.4 s of a slow (0.4 m/s) walker overground: the pelvis travels < 0.6 m, which find_axes takes for a
+    treadmill; the stance heels stand still, so it is overground and the events are found."""
+    t, markers, truth, _, _ = walker_trial(seed=9, duration_s=10.0, overground=True)
+    keep = (t >= 4.0) & (t < 5.4)
+    res = detect_foot_speed_events(t[keep], {k: v[keep] for k, v in markers.items()})
+    assert res.events.axes.mode == "overground" and 300 < res.walking_speed_mm_s < 500
+    for key in ("left_hs", "right_hs"):
+        inside = [x for x in truth[key] if 4.15 < x < 5.25]
+        for x in inside:
+            assert min(abs(y - x) for y in res.events.as_dict()[key]) < 0.03, key
+
+
+def test_forefoot_markers_without_a_toe_marker() -> None:
+    """IOR/CAST-style feet (calcaneus, MT2 and MT5 heads, no toe marker): toe-off from the last of them to move."""
+    t, markers, truth, _, _ = walker_trial(seed=10, duration_s=10.0)
+    m = {k: v for k, v in markers.items() if not k.endswith("TOE")}
+    m["LMT2"], m["RMT2"] = markers["LTOE"], markers["RTOE"]
+    m["LMT5"], m["RMT5"] = markers["LTOE"] + [0.0, 0.0, 0.0], markers["RTOE"].copy()
+    m["LMT5"][200:260] = np.nan  # one forefoot marker missing for 0.6 s does not hide the events
+    res = detect_foot_speed_events(t, m)
+    assert res.forefoot_markers["left"] == ["LMT2", "LMT5"]
+    e, missed = match(res.events.left_to, truth["left_to"], 1.0, t[-1] - 1.0)
+    assert missed == 0 and np.max(np.abs(e)) < 0.040
