@@ -64,9 +64,43 @@ function refuse(reason = "") {
 }
 
 // ---------------------------------------------------------------- drawing
-function phaseTitle(name) {
-  const p = view.phases.find((x) => x.name === name);
-  return p ? p.title : name || "";
+function phaseOf(name) {
+  return view.phases.find((x) => x.name === name) || null;
+}
+
+/**
+ * The phase title in the patient's words (issue 18, found 9): from what the phase does (`kind`, `role`), not the
+ * protocol's engineering title ("B: walking guided by the NDT trainer", "PRBS on the throttle"); the protocol's
+ * title only when the kind is unknown.
+ */
+export function patientTitle(phase, protocol = "") {
+  if (!phase) return "";
+  const cycling = /^fes_/.test(protocol);
+  if (isBaseline(phase)) return "Walk as you normally do";
+  if (phase.role === "bout") return "Push as hard as you can";
+  if (phase.role === "recovery") return "Walk easily and recover";
+  switch (phase.kind) {
+    case "tare": return protocol === "sckafo_walk" ? "Stand and shift your weight" : "Stand still";
+    case "stream": return "Stand still";
+    case "rest": return "Rest";
+    case "passive": return cycling ? "Let the motor turn the pedals" : "Walk with the machine";
+    case "guided_walk": return "Walk with the guidance";
+    case "walk": return "Walk";
+    case "active": case "control": case "prbs": return cycling ? "Pedal" : "Follow the target";
+    default: return phase.title || phase.name || "";
+  }
+}
+
+/** A baseline phase (the A of an A-B-A design) must show no feedback at all: no cue, no asymmetry marker. */
+export function isBaseline(phase) {
+  return Boolean(phase) && /^A\d?$/.test(phase.role || "");
+}
+
+/** The end message follows how the session ended (no "Well done!" after an abort or a fault). */
+export function endMessage(state) {
+  if (state === "completed") return "Session finished. Well done!";
+  if (state === "aborted") return "The session has ended.";
+  return "The session was stopped. Please wait for your therapist.";
 }
 
 function niceCeil(x) {
@@ -98,6 +132,16 @@ function drawTarget(f, d) {
   $("d-estimate-unit").textContent = unit;
   $("d-target-unit").textContent = unit;
   document.querySelector(".d-num-you").hidden = est === null;
+  // max effort has no target (its 500 W "ceiling" is not one): no TARGET number, line or legend key
+  document.querySelector(".d-num-target").hidden = target === null;
+  $("d-key-target").hidden = target === null;
+  // VO2 control: the oxygen uptake (20 s average) against its goal, beside the work rate to follow
+  const vo2 = f.vo2 && typeof f.vo2.average_ml_min === "number" ? f.vo2 : null;
+  $("d-vo2").hidden = !vo2;
+  if (vo2) {
+    $("d-vo2-value").textContent = vo2.average_ml_min.toFixed(0);
+    $("d-vo2-goal").textContent = typeof vo2.reference_ml_min === "number" ? vo2.reference_ml_min.toFixed(0) : "–";
+  }
   let cue = d.message || "";
   if (!cue && est !== null && target !== null) {
     const lo = band ? band[0] : target * 0.9;
@@ -142,16 +186,23 @@ function drawTrace() {
 }
 
 function drawPhase(f, d) {
-  const msg = d?.message || (f.state === "paused" ? "" : "Follow your therapist.");
+  const baseline = isBaseline(phaseOf(f.phase));
+  const msg = baseline ? "" : d?.message || (f.state === "paused" ? "" : "Follow your therapist.");
   $("d-message").textContent = msg;
-  const asym = d && typeof d.asymmetry_pct === "number" ? d.asymmetry_pct : null;
+  const asym = !baseline && d && typeof d.asymmetry_pct === "number" ? d.asymmetry_pct : null;
   $("d-asym").hidden = asym === null;
   if (asym !== null) {
     const band = Array.isArray(d.asymmetry_band_pct) ? d.asymmetry_band_pct : [-5, 5];
     const range = Math.max(30, Math.abs(asym) * 1.2, Math.abs(band[0]) * 2, Math.abs(band[1]) * 2);
-    const pos = (v) => `${50 + (50 * Math.max(-range, Math.min(range, v))) / range}%`;
-    $("d-asym-band").style.left = pos(band[0]);
-    $("d-asym-band").style.width = `calc(${pos(band[1])} - ${pos(band[0])})`;
+    // NDT eqs. 12-13: positive = the paretic side's swing (step) is the longer; drawn towards that side's end
+    const paretic = d.paretic_side === "left" || d.paretic_side === "right" ? d.paretic_side : null;
+    const sign = paretic === "left" ? -1 : 1;
+    $("d-asym-left").textContent = paretic ? "◀ LEFT longer" : "◀ other leg longer";
+    $("d-asym-right").textContent = paretic ? "RIGHT longer ▶" : "weaker leg longer ▶";
+    const pos = (v) => `${50 + (50 * Math.max(-range, Math.min(range, sign * v))) / range}%`;
+    const [b0, b1] = sign > 0 ? band : [band[1], band[0]];
+    $("d-asym-band").style.left = pos(b0);
+    $("d-asym-band").style.width = `calc(${pos(b1)} - ${pos(b0)})`;
     $("d-asym-marker").style.left = pos(asym);
     const inside = asym >= band[0] && asym <= band[1];
     $("d-asym-value").textContent = `${inside ? "● inside the band" : "◆ outside the band"} (${asym.toFixed(0)} %)`;
@@ -163,7 +214,7 @@ function render() {
   const f = view.frame;
   if (!f || view.refused) return;
   if (ENDED.has(f.state)) {
-    info("Session finished. Well done!", "");
+    info(endMessage(f.state), "");
     return;
   }
   if (f.state === "created") {
@@ -178,7 +229,7 @@ function render() {
     $("d-time").textContent = "";
     show("relax");
   } else {
-    $("d-phase").textContent = f.state === "paused" ? "Paused" : phaseTitle(f.phase);
+    $("d-phase").textContent = f.state === "paused" ? "Paused" : patientTitle(phaseOf(f.phase) || { name: f.phase }, view.protocol);
     $("d-time").textContent = fmtClock(left);
     if (pv === "target" && d && (d.target !== undefined || d.estimate !== undefined)) {
       show("target");
@@ -230,7 +281,8 @@ async function start() {
   if (!meta) return refuse();
   view.sessionId = meta.session_id;
   view.phases = meta.phases || [];
-  if (ENDED.has(meta.state)) info("Session finished. Well done!");
+  view.protocol = meta.protocol || "";
+  if (ENDED.has(meta.state)) info(endMessage(meta.state));
   else info(meta.state === "created" ? "Get ready…" : "Connecting…");
   const socket = new LiveSocket(meta.session_id, {
     token,

@@ -274,7 +274,7 @@ def test_display_reconnects_by_itself(page: Page, dserver: LiveServer, dapi: htt
     page.wait_for_timeout(500)
     assert page.evaluate("() => window.__rehabloop.display.frame.t_s") > before
     dapi.post(f"/sessions/{sid}/abort").raise_for_status()
-    expect(page.locator("#d-info-text")).to_have_text("Session finished. Well done!")
+    expect(page.locator("#d-info-text")).to_have_text("The session has ended.")  # no "Well done!" after an abort
 
 
 def test_display_views_drawn_from_known_frames(page: Page, dserver: LiveServer, dapi: httpx.Client) -> None:

@@ -82,9 +82,17 @@ def display_token_session(db: Session, token: str) -> int | None:
     return row.session_id if row is not None else None
 
 
+#: what the patient display may show of a VO2 session's live part: the 20 s average and its goal (issue 18, found 9)
+DISPLAY_VO2_KEYS = ("average_ml_min", "reference_ml_min")
+
+
 def display_frame(frame: dict[str, Any]) -> dict[str, Any]:
     out = {k: frame.get(k) for k in DISPLAY_KEYS}
-    out["display"] = frame.get("live", {}).get("display")
+    live = frame.get("live") or {}
+    out["display"] = live.get("display")
+    vo2 = live.get("vo2")
+    if isinstance(vo2, dict):
+        out["vo2"] = {k: vo2.get(k) for k in DISPLAY_VO2_KEYS}
     return out
 
 
@@ -100,7 +108,9 @@ def display_session(token: str, db: SessionDep, manager: ManagerDep) -> dict[str
     definition = manager.protocols.protocols.get(s.protocol)
     phases = []
     if definition is not None:
-        phases = [{"name": p.name, "title": p.title, "duration_s": p.duration_s, "patient_view": p.patient_view}
+        # kind and role let the display word the phase for the patient and keep baseline (A) phases free of feedback
+        phases = [{"name": p.name, "title": p.title, "duration_s": p.duration_s, "patient_view": p.patient_view,
+                   "kind": p.kind, "role": p.role}
                   for p in definition.phases(definition.parse_params(s.params))]
     return {"session_id": session_id, "protocol": s.protocol, "state": live["state"] if live else s.state,
             "phase": live["phase"] if live else s.phase, "phases": phases}

@@ -129,6 +129,7 @@ class LiveGait:
         ctx.set_live("display", {
             "asymmetry_pct": sum(recent) / len(recent) if recent else None,
             "asymmetry_band_pct": [-10.0, 10.0],
+            "paretic_side": self.paretic,  # the sign of eqs. 12-13: the display labels the bar's ends left/right
             "message": "Even steps" if recent and abs(sum(recent) / len(recent)) <= 10 else "Take longer steps "
             f"with your {self.paretic} leg",
         })
