@@ -231,3 +231,22 @@ def test_results_versions_in_the_openapi_document(client) -> None:  # noqa: ANN0
         "$ref": "#/components/schemas/ResultVersionDetailOut"}
     assert {"version", "analysis_version", "results"} <= set(schemas["ReanalysisOut"]["properties"])
     assert schemas["ResultVersionOut"]["properties"]["created_at"]["format"] == "date-time"
+
+
+def test_session_list_filters_by_protocol_and_state(client, login, patient_id) -> None:  # noqa: ANN001
+    """Issue 18 (found 8, 14): the trends and the previous-visit comparison ask for one protocol's completed
+    sessions; ``?protocol=`` was silently ignored before, an unknown protocol is a 422 naming the field."""
+    h = login("clinician")
+    done = create(client, h, patient_id)
+    client.post(f"/api/v1/sessions/{done['id']}/start", headers=h)
+    wait_state(client, h, done["id"], {"completed"})
+    waiting = create(client, h, patient_id)
+    base = f"/api/v1/sessions?patient_id={patient_id}"
+    ids = [s["id"] for s in client.get(f"{base}&protocol=device_check", headers=h).json()]
+    assert done["id"] in ids and waiting["id"] in ids
+    assert client.get(f"{base}&protocol=aba_gait", headers=h).json() == []
+    completed = client.get(f"{base}&protocol=device_check&state=completed", headers=h).json()
+    assert [s["id"] for s in completed] == [done["id"]]
+    r = client.get(f"{base}&protocol=no_such_protocol", headers=h)
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["query", "protocol"]
+    assert client.get(f"{base}&state=finished", headers=h).status_code == 422

@@ -94,10 +94,22 @@ def session_out(s: TrainingSession, manager: ManagerDep) -> SessionOut:
 @router.get("", response_model=list[SessionOut])
 def list_sessions(principal: Operator, db: SessionDep, manager: ManagerDep,
                   patient_id: int | None = Query(None, ge=1, le=DB_ID_MAX),
+                  protocol: str | None = Query(None, min_length=1, max_length=64,
+                                               description="only sessions of this protocol (an unknown id is a 422)"),
+                  state: SessionState | None = Query(None, description="only sessions in this state (e.g. completed: "
+                                                     "the dashboard's trends and previous-visit comparison)"),
                   limit: int = Query(100, ge=1, le=1000)) -> list[SessionOut]:
     stmt = select(TrainingSession).order_by(TrainingSession.id.desc()).limit(limit)
     if patient_id is not None:
         stmt = stmt.where(TrainingSession.patient_id == patient_id)
+    if protocol is not None:
+        if protocol not in manager.protocols.protocols:
+            raise HTTPException(422, [{"loc": ["query", "protocol"], "msg": f"unknown protocol {protocol!r}",
+                                       "type": "value_error"}])
+        stmt = stmt.where(TrainingSession.protocol == protocol)
+    if state is not None:
+        # the stored state: final for an ended session (a running one's live state is newer, see session_out)
+        stmt = stmt.where(TrainingSession.state == state.value)
     return [session_out(s, manager) for s in db.scalars(stmt)]
 
 
