@@ -29,7 +29,8 @@ Control Permission Lost, Reset, Stopped by Safety Key or Stopped by the User sta
 runner then makes the station safe and faults the session.
 
 **safe()** writes Stop or Pause (stop) at once, bypassing the queue, from any thread and any state; it never
-raises.  Responses to the requests it overtook are then ignored.  **A silent machine** gives no samples: the
+raises.  The responses to the requests it overtook (earlier Stops included) come first, in order, and are
+ignored.  **A silent machine** gives no samples: the
 runner's watchdog sees the stream absent.
 """
 
@@ -38,7 +39,7 @@ from __future__ import annotations
 import math
 import queue
 import threading
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from typing import Any, Callable, Mapping, Sequence
 
 from backend.domain.devices.base import DeviceError, Sample, StationInfo
@@ -91,8 +92,9 @@ class FtmsControl:
         self.pending: OrderedDict[int, bytes] = OrderedDict()
         self.has_control = False
         self.running = False
-        #: after safe(): responses to requests sent before it are not errors
-        self.overtaken: set[int] = set()
+        #: after safe(): the op codes of the requests it overtook, whose responses come first (in order) and are
+        #: ignored, whatever their result
+        self.overtaken: deque[int] = deque()
         self.acknowledged: dict[int, bytes] = {}
         self._sent_frame: dict[int, bytes] = {}
 
@@ -112,27 +114,24 @@ class FtmsControl:
 
     def on_response(self, data: bytes) -> fc.Response:
         r = fc.parse_response(data)
+        if self.overtaken:  # a request that safe() overtook: answered before the Stop, in order
+            self.overtaken.popleft()
+            return r
         if self.outstanding is None or self.outstanding[0] != r.request_op:
-            if r.request_op in self.overtaken:
-                self.overtaken.discard(r.request_op)
-                return r
             expected = "none" if self.outstanding is None else fc.OP_NAMES.get(self.outstanding[0], "?")
             raise DeviceError(f"FTMS control point: response to {r.describe()} while the outstanding request "
                               f"is {expected}")
         op = r.request_op
         self.outstanding = None
-        if op in self.overtaken and not r.ok:  # the stop of safe() overtook it: its refusal is no fault
-            self.overtaken.discard(op)
-        elif not r.ok:
+        if not r.ok:
             raise DeviceError(f"FTMS control point refused {r.describe()}")
-        else:
-            if op == fc.REQUEST_CONTROL:
-                self.has_control = True
-            elif op == fc.START_OR_RESUME:
-                self.running = True
-            elif op == fc.STOP_OR_PAUSE:
-                self.running = False
-            self.acknowledged[op] = self._sent_frame.get(op, b"")
+        if op == fc.REQUEST_CONTROL:
+            self.has_control = True
+        elif op == fc.START_OR_RESUME:
+            self.running = True
+        elif op == fc.STOP_OR_PAUSE:
+            self.running = False
+        self.acknowledged[op] = self._sent_frame.get(op, b"")
         self._next()
         return r
 
@@ -146,7 +145,7 @@ class FtmsControl:
         """safe(): forget the queue, write Stop at once (the outstanding request's response is then ignored)."""
         self.pending.clear()
         if self.outstanding is not None:
-            self.overtaken.add(self.outstanding[0])
+            self.overtaken.append(self.outstanding[0])
         frame = fc.encode_request(fc.STOP_OR_PAUSE, fc.STOP)
         self.outstanding = (fc.STOP_OR_PAUSE, self._clock())
         self._sent_frame[fc.STOP_OR_PAUSE] = frame

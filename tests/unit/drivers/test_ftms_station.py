@@ -258,3 +258,31 @@ def test_the_rest_of_the_kind_goes_to_the_rest_driver(monkeypatch: pytest.Monkey
     st.safe()
     assert rests[0].calls == ["start", "write ['estimate_visible', 'estimate_work_rate_w', 'gait_speed_m_s']",
                               "safe"]
+
+
+def test_safe_from_another_thread_while_the_loop_runs() -> None:
+    import threading
+
+    s, t, _ = bike()
+    errors: list[BaseException] = []
+    stop = threading.Event()
+
+    def hammer() -> None:
+        try:
+            while not stop.is_set():
+                s.safe()
+        except BaseException as exc:  # noqa: BLE001  collected for the assertion below
+            errors.append(exc)
+
+    th = threading.Thread(target=hammer)
+    th.start()
+    try:
+        for k in range(300):
+            s.write(0.02 * k, 0.02, {"target_work_rate_w": 50.0 + k % 7})
+            s.read(0.02 * k, 0.02)
+    finally:
+        stop.set()
+        th.join()
+    assert errors == []
+    s.safe()
+    assert t.cp_writes()[-1] == bytes.fromhex("08 01")

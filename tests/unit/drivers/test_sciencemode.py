@@ -41,8 +41,9 @@ def stuff(data: list[int]) -> list[int]:
 
 
 def frame(number: int, command: int, data: list[int] = (), *, crc_unstuffed: bool = False) -> bytes:  # type: ignore[assignment]
-    """The packet structure: start, stuffed checksum, stuffed length, packet data, stop."""
-    body = [number, command] + stuff(list(data))
+    """The packet structure: start, stuffed checksum, stuffed length, packet data (number, command, data, every
+    reserved byte stuffed), stop."""
+    body = stuff([number, command, *data])
     cks = crc8([number, command, *data]) if crc_unstuffed else crc8(body)
     return bytes([0xF0, 0x81, cks ^ 0x55, 0x81, len(body) ^ 0x55, *body, 0x0F])
 
@@ -152,7 +153,7 @@ class FakeRehaStim:
         self._n = 100
 
     def push(self, command: int, data: list[int]) -> None:
-        self._n += 1
+        self._n = (self._n + 1) % 256  # its own packet numbers, reserved values included (sent stuffed)
         self.outbox += frame(self._n, command, data)
 
     def open(self) -> None:
@@ -343,3 +344,33 @@ def test_adapters_are_registered_on_import() -> None:
     import backend.drivers.adapters as adapters
 
     assert set(adapters.ADAPTER_DRIVERS) <= set(station_config.registered_drivers())
+
+
+def test_safe_from_another_thread_while_the_loop_runs() -> None:
+    import threading
+
+    s, dev, c = stimulator(min_update_interval_s=0.0)
+    qa, qw = current_actuator("quadriceps", "left"), pulse_width_actuator("quadriceps", "left")
+    errors: list[BaseException] = []
+    stop = threading.Event()
+
+    def hammer() -> None:
+        try:
+            while not stop.is_set():
+                s.safe()
+        except BaseException as exc:  # noqa: BLE001  collected for the assertion below
+            errors.append(exc)
+
+    th = threading.Thread(target=hammer)
+    th.start()
+    try:
+        for k in range(300):
+            c.t += 0.02
+            s.write(0.02 * k, 0.02, {qa: 30.0, qw: 200.0})
+            s.read(0.02 * k, 0.02)
+    finally:
+        stop.set()
+        th.join()
+    assert errors == []
+    s.safe()
+    assert dev.received[-1][2] == [0, 0, 0, 0] * 6
