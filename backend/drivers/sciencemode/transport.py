@@ -2,8 +2,8 @@
 
 The driver takes a :class:`SerialTransport` (open, write bytes, read what has arrived without waiting, close);
 :class:`PySerialTransport` is the RehaStim 2's USB serial port at 460800 baud, 8 data bits, even parity, one
-stop bit (the settings ``pysciencemode`` opens it with).  The tests inject a fake that plays the device.
-Untested without a stimulator (docs/device_adapters.md).
+stop bit (the settings ``pysciencemode`` opens it with).  The tests inject a fake that plays the device,
+and run this class on pyserial's ``loop://`` loopback; it is untested on a real port (docs/device_adapters.md).
 """
 
 from __future__ import annotations
@@ -29,7 +29,8 @@ class SerialTransport(Protocol):
 
 
 class PySerialTransport:
-    """:class:`SerialTransport` on a ``pyserial`` port (e.g. ``/dev/ttyUSB0``)."""
+    """:class:`SerialTransport` on a ``pyserial`` port (``/dev/ttyUSB0``, or any ``serial_for_url`` URL: the
+    tests use ``loop://``, pyserial's loopback, which returns what was written)."""
 
     def __init__(self, port: str) -> None:
         self.port = port
@@ -39,8 +40,9 @@ class PySerialTransport:
         import serial  # pyserial; imported here so that the tests never touch a port
 
         try:
-            self._serial = serial.Serial(self.port, BAUD_RATE, bytesize=serial.EIGHTBITS, parity=serial.PARITY_EVEN,
-                                         stopbits=serial.STOPBITS_ONE, timeout=0, write_timeout=0.05)
+            self._serial = serial.serial_for_url(self.port, BAUD_RATE, bytesize=serial.EIGHTBITS,
+                                                 parity=serial.PARITY_EVEN, stopbits=serial.STOPBITS_ONE, timeout=0,
+                                                 write_timeout=0.05)
         except (serial.SerialException, OSError) as exc:
             raise DeviceError(f"stimulator port {self.port} cannot be opened: {exc}") from exc
 
