@@ -185,9 +185,32 @@ function drawTrace() {
   line("estimate", "#56b4e9", 9, []);
 }
 
+/** The orthosis's cue (sckafo_walk's display `cue`): 1 standing calibration, 2 walking. */
+const ORTHOSIS_CUES = { 1: "Shift your weight slowly from one foot to the other", 2: "Walk with your crutches" };
+
+/**
+ * Walking in the orthosis: a large indicator per leg (stance: the knee is locked; swing: the knee moves), from the
+ * detected part of the gait cycle (SCKAFO paper, Tables 1-2: own parts 1-5 stance, 6-8 swing; the left leg's
+ * part i is the right's i + 4), the cue, and a sensor fault in plain words.
+ */
+function drawGait(d) {
+  $("d-gait").hidden = false;
+  const part = Math.round(d.part || 0);
+  for (const leg of ["left", "right"]) {
+    const own = !part ? 0 : leg === "right" ? part : ((part + 3) % 8) + 1;
+    const stance = own === 0 || own <= 5;
+    $(`d-leg-${leg}`).dataset.stance = String(stance);
+    $(`d-leg-${leg}-state`).textContent = own === 0 ? "STAND" : stance ? "STANCE" : "SWING";
+  }
+  return d.fault ? "Stop and stand still: both knees are locked" : ORTHOSIS_CUES[Math.round(d.cue || 0)] || "";
+}
+
 function drawPhase(f, d) {
   const baseline = isBaseline(phaseOf(f.phase));
-  const msg = baseline ? "" : d?.message || (f.state === "paused" ? "" : "Follow your therapist.");
+  const gait = !baseline && d && typeof d.part === "number";
+  $("d-gait").hidden = true;
+  let msg = baseline ? "" : d?.message || (f.state === "paused" ? "" : "Follow your therapist.");
+  if (gait) msg = drawGait(d) || msg;
   $("d-message").textContent = msg;
   const asym = !baseline && d && typeof d.asymmetry_pct === "number" ? d.asymmetry_pct : null;
   $("d-asym").hidden = asym === null;

@@ -4,6 +4,7 @@ import "./work_rate.js";
 import "./gait.js";
 import "./vo2.js";
 import "./fes.js";
+import "./sckafo.js";
 
 export { protocolHooks, registerProtocol } from "./registry.js";
 export { recordTable, renderTree, keyLabel, valueText } from "./generic.js";
