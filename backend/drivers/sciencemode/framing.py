@@ -173,7 +173,8 @@ class FrameSplitter:
 
     The checksum and length bytes (positions 2 and 4) may XOR to 0x0F, so the stop byte is looked for from
     position 5 on; anything before a start byte, or a frame longer than the protocol's 69 bytes, is a
-    ``FrameError`` (after which the splitter resynchronises on the next start byte)."""
+    ``FrameError`` (after which the splitter resynchronises on the next start byte).  Complete frames before
+    such bytes are returned first; the error comes with the next call (``feed(b"")`` will do)."""
 
     def __init__(self) -> None:
         self._buf = bytearray()
@@ -183,6 +184,8 @@ class FrameSplitter:
         frames: list[bytes] = []
         while self._buf:
             if self._buf[0] != START:
+                if frames:
+                    break  # the frames before the junk first; the next feed (even empty) reports it
                 j = self._buf.find(bytes((START,)))
                 junk = bytes(self._buf[: j if j >= 0 else len(self._buf)])
                 del self._buf[: len(junk)]

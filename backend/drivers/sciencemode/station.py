@@ -127,19 +127,38 @@ class ScienceModeStation(AdapterPart):
         self.sent.append(frame)
         self.transport.write(frame)
 
-    def _packets(self) -> list[sm.Packet]:
+    def _packets(self) -> tuple[list[sm.Packet], sm.FrameError | None]:
+        """The packets received since the last call, and the first malformed frame among them (the good ones
+        are still returned, so that an ack before a bad frame is not lost)."""
+        packets: list[sm.Packet] = []
+        error: sm.FrameError | None = None
         data = self.transport.read_available()
-        if not data:
-            return []
-        return [sm.decode(f) for f in self._splitter.feed(data)]
+        try:
+            frames = self._splitter.feed(data)
+        except sm.FrameError as exc:
+            return packets, exc
+        for f in frames:
+            try:
+                packets.append(sm.decode(f))
+            except sm.FrameError as exc:
+                error = error or exc
+        if error is None:
+            try:
+                self._splitter.feed(b"")  # junk after the frames: reported now
+            except sm.FrameError as exc:
+                error = exc
+        return packets, error
 
     def _wait_for(self, command: int, what: str) -> sm.Packet:
         deadline = self.arrival.now() + self.init_timeout_s
         while True:
-            for p in self._packets():
+            packets, error = self._packets()
+            for p in packets:
                 if p.command == command:
                     return p
                 self._check_unsolicited(p)
+            if error is not None:
+                raise error
             if self.arrival.now() > deadline:
                 raise DeviceError(f"stimulator: no {what} within {self.init_timeout_s:g} s")
             self._sleep(0.005)
@@ -207,11 +226,12 @@ class ScienceModeStation(AdapterPart):
     def read(self, t_s: float, period_s: float) -> Sequence[Sample]:
         self._raise_pending()
         out: list[Sample] = []
-        error: DeviceError | None = None
         with self._lock:
             now = self.arrival.now()
+            packets, frame_error = self._packets()
+            error: DeviceError | None = frame_error
             try:
-                for p in self._packets():
+                for p in packets:
                     if p.command == sm.START_CHANNEL_LIST_MODE_ACK:
                         self._expect_ok(p)
                         if not self._unacked:
@@ -229,7 +249,7 @@ class ScienceModeStation(AdapterPart):
                     raise DeviceError(f"stimulator: an update was not acknowledged within "
                                       f"{self.ack_timeout_s * 1e3:.0f} ms")
             except DeviceError as exc:
-                error = exc
+                error = error or exc
         return self._finish_read(out, error)
 
     def _samples(self, t_s: float, now: float) -> list[Sample]:

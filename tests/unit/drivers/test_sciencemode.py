@@ -249,6 +249,19 @@ def test_garbage_on_the_line_is_a_device_error() -> None:
         s.read(1.0, 0.02)
 
 
+@pytest.mark.parametrize("bad, needle", [(b"\x13\x37", "outside a frame"),
+                                         (frame(7, 33, [0])[:-2] + b"\x01\x0f", "checksum")])
+def test_an_ack_before_a_bad_frame_is_kept(bad: bytes, needle: str) -> None:
+    s, dev, c = stimulator()
+    c.t += 1.0
+    s.write(1.0, 0.02, {current_actuator("quadriceps", "left"): 10.0, pulse_width_actuator("quadriceps", "left"): 100})
+    dev.outbox += bad
+    out = s.read(1.0, 0.02)
+    assert len(out) == 1 and out[0].values["quadriceps_left_ma"] == 10.0, "the ack's delivered values"
+    with pytest.raises(DeviceError, match=needle):
+        s.read(1.02, 0.02)
+
+
 def test_rate_limit_decrease_and_keepalive() -> None:
     s, dev, c = stimulator(min_update_interval_s=0.05, keepalive_s=0.5)
     qa, qw = current_actuator("quadriceps", "left"), pulse_width_actuator("quadriceps", "left")
