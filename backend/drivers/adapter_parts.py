@@ -214,6 +214,21 @@ def compose_with_rest(config: StationConfig, kind_info: StationInfo, patient: Ma
     rest_config = config.model_copy(update={"driver": str(rest_driver),
                                             "options": dict(config.options.get("rest_options") or {})})
     rest = factory(rest_config, part_info(kind_info, kind_info.name, rest_streams, rest_actuators), patient)
+    return _composite(kind_info, part, rest)
+
+
+def _composite(kind_info: StationInfo, part: Station, rest: Station) -> Station:
+    """``part`` and ``rest`` as one station (:class:`~sim_devices.composite.CompositeStation`), without the
+    rest's ``health()``.
+
+    The composite would otherwise hand the rest's ``health()`` to the connection check (its ``__getattr__``
+    returns the one part that has an attribute), which would then report the adapter's streams as not connected
+    and refuse every start.  An adapter cannot report before its session (it connects at ``start``), so the
+    station reports no health (``checked: false``): the start is not refused on it, and a device that is not
+    there fails the session's ``start`` with a ``DeviceError`` instead."""
     from sim_devices.composite import CompositeStation  # the generic composite (it simulates nothing)
 
-    return CompositeStation(kind_info.name, kind_info.title, (part, rest))
+    class AdapterComposite(CompositeStation):
+        health = None
+
+    return AdapterComposite(kind_info.name, kind_info.title, (part, rest))

@@ -329,6 +329,9 @@ def test_fes_trike_needs_a_rest_driver_for_its_encoder_and_motor(monkeypatch: py
             self.info = info
             self.safe_calls = 0
 
+        def health(self) -> list[Any]:  # an LSL-like rest reports its own streams only
+            return []
+
         def start(self, t_s: float) -> None: ...
 
         def read(self, t_s: float, period_s: float) -> list[Sample]:
@@ -348,6 +351,7 @@ def test_fes_trike_needs_a_rest_driver_for_its_encoder_and_motor(monkeypatch: py
     assert {s.name for s in st.info.streams} == {"crank", "stim"}
     assert {a.name for a in st.info.actuators} == {a.name for a in FES_TRIKE.actuators}
     assert [a.name for a in st.part("fes_trike").info.actuators] == ["throttle_v", "trainer_level"]
+    assert getattr(st, "health", None) is None, "not the rest's health(): it would call 'stim' not connected"
     st.start(0.0)
     st.safe()
     assert st.part("fes_trike").safe_calls == 1  # type: ignore[attr-defined]
