@@ -78,6 +78,43 @@ function phaseTable(r) {
       h("td", { class: "num" }, ms(phases[p].asym_sl_pct))))))));
 }
 
+/**
+ * Live key variables of an A-B-A trial: where the trial is (A1 / B / A2 of which guide, the phase's progress), the
+ * gait cycles analysed so far, and the swing-time asymmetry of the last cycles against its target band (the
+ * same number and band the patient sees in B; none is shown to the patient in A).
+ */
+function livePanel(host, ctx) {
+  const phases = ctx?.session?.phases || [];
+  const where = h("strong", { class: "countdown", id: "aba-where" }, "–");
+  const progress = h("progress", { id: "aba-progress", max: "1", value: "0", "aria-label": "Progress of this phase" });
+  const cycles = h("strong", { class: "countdown", id: "aba-cycles" }, "0");
+  const asym = h("strong", { class: "countdown", id: "aba-asym" }, "–");
+  const band = h("div", { class: "hint", id: "aba-band" }, "");
+  host.append(h("section", { class: "card", "aria-label": "A-B-A key variables", id: "aba-live" },
+    h("h3", {}, "A-B-A trial"),
+    h("div", { class: "key-vars" },
+      h("div", {}, h("div", { class: "countdown-label" }, "phase"), where, progress),
+      h("div", {}, h("div", { class: "countdown-label" }, "gait cycles analysed"), cycles),
+      h("div", {}, h("div", { class: "countdown-label" }, "swing-time asymmetry, last 5 cycles (%)"), asym, band))));
+  return {
+    onFrame(f) {
+      const ph = phases.find((p) => p.name === f.phase);
+      const role = ph?.role || f.phase || "–";
+      where.textContent = `${role === "A2" ? "A'" : role}${ph?.guide && ph.guide !== "none" ? ` · ${ph.guide}` : ""}`;
+      if (f.phase_duration_s) progress.value = String(Math.min(1, (f.phase_elapsed_s || 0) / f.phase_duration_s));
+      if (typeof f.live?.cycles === "number") cycles.textContent = String(f.live.cycles);
+      const d = f.live?.display;
+      if (d && typeof d.asymmetry_pct === "number") {
+        const [lo, hi] = Array.isArray(d.asymmetry_band_pct) ? d.asymmetry_band_pct : [-10, 10];
+        const inside = d.asymmetry_pct >= lo && d.asymmetry_pct <= hi;
+        asym.textContent = fmtNum(d.asymmetry_pct, 1);
+        band.textContent = `${inside ? "● inside" : "◆ outside"} the target band ${fmtNum(lo, 0)} to ${fmtNum(hi, 0)} %`;
+      }
+    },
+    destroy() {},
+  };
+}
+
 const GUIDE_TEXT = { therapist: "the therapist", trainer: "the NDT trainer", both: "the therapist, then the NDT trainer" };
 
 registerProtocol("aba_gait", {
@@ -106,6 +143,7 @@ registerProtocol("aba_gait", {
     }
     return false;
   },
+  live: livePanel,
   mode: (s) => ((s.params?.visit || "single") === "single" ? s.params?.guide || "trainer" : "both"),
   trend(r) {
     const out = [];

@@ -16,9 +16,42 @@ const key = (c) => `${c.stream}.${c.name}`;
 
 /** Live: the 20 s VO2 average against its reference and ideal response first, over the whole session. */
 const liveHints = {
+  live: livePanel,
   livePriority: (d) => (d.stream === "vo2_loop" && d.unit === "ml/min" ? -2 : d.stream === "breath" && d.unit === "ml/min" ? -1 : null),
   liveWindowS: (d) => (VO2_STREAMS.has(d.stream) ? Infinity : null),
 };
+
+/**
+ * Live key variables of a VO2 session: the newest 20 s VO2 average against its reference and the ideal response
+ * (thesis Fig. 5.10), the breath-by-breath value, the work-rate target the controller sets, the heart rate against
+ * its ceiling.  The chart of the whole session is the first live chart (liveHints).
+ */
+function livePanel(host) {
+  const cell = (id, label) => {
+    const v = h("strong", { class: "countdown", id }, "–");
+    return [v, h("div", {}, h("div", { class: "countdown-label" }, label), v)];
+  };
+  const [avg, avgEl] = cell("vo2-avg", "VO2, 20 s average (ml/min)");
+  const [ref, refEl] = cell("vo2-ref", "reference (ml/min)");
+  const [ideal, idealEl] = cell("vo2-ideal", "ideal response (ml/min)");
+  const [target, targetEl] = cell("vo2-target-w", "work-rate target (W)");
+  const [hr, hrEl] = cell("vo2-hr", "heart rate (1/min)");
+  host.append(h("section", { class: "card", "aria-label": "VO2 key variables", id: "vo2-live" }, h("h3", {}, "Oxygen uptake"),
+    h("div", { class: "key-vars" }, avgEl, refEl, idealEl, targetEl, hrEl)));
+  const n = (x, d = 0) => (typeof x === "number" ? fmtNum(x, d) : "–");
+  return {
+    onFrame(f) {
+      const v = f.live?.vo2;
+      if (!v) return;
+      avg.textContent = n(v.average_ml_min);
+      ref.textContent = n(v.reference_ml_min);
+      ideal.textContent = n(v.ideal_ml_min);
+      target.textContent = n(v.target_w, 1);
+      hr.textContent = typeof v.hr_bpm === "number" ? `${n(v.hr_bpm)}${typeof v.hr_ceiling_bpm === "number" ? ` / ${n(v.hr_ceiling_bpm)}` : ""}` : "–";
+    },
+    destroy() {},
+  };
+}
 
 /** Recorded VO2 (20 s average) with its reference and ideal response (thesis Fig. 5.10), when recorded. */
 function vo2VsReference(channels) {

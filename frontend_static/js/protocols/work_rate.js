@@ -71,16 +71,22 @@ function trend(r, session) {
 function live(host) {
   const target = h("strong", { class: "countdown", id: "wr-target" }, "–");
   const est = h("strong", { class: "countdown", id: "wr-estimate" }, "–");
-  host.append(h("section", { class: "card", "aria-label": "Work rate target and estimate" },
+  const band = h("div", { class: "hint", id: "wr-band" }, "");
+  host.append(h("section", { class: "card", "aria-label": "Work rate target and estimate", id: "wr-live" },
     h("h3", {}, "Work rate"),
-    h("div", { class: "grid-2" }, h("div", {}, h("div", { class: "countdown-label" }, "target (W)"), target),
-      h("div", {}, h("div", { class: "countdown-label" }, "estimate (W)"), est))));
+    h("div", { class: "key-vars" }, h("div", {}, h("div", { class: "countdown-label" }, "target (W)"), target),
+      h("div", {}, h("div", { class: "countdown-label" }, "estimate shown to the patient (W)"), est, band))));
   return {
     onFrame(f) {
       const d = f.live?.display;
       if (!d) return;
-      target.textContent = d.target === null || d.target === undefined ? "–" : fmtNum(d.target, 1);
-      est.textContent = d.estimate === null || d.estimate === undefined ? "–" : fmtNum(d.estimate, 1);
+      const has = (x) => x !== null && x !== undefined;
+      target.textContent = has(d.target) ? fmtNum(d.target, 1) : "–";
+      est.textContent = has(d.estimate) ? fmtNum(d.estimate, 1) : "–";
+      const b = Array.isArray(d.band) ? d.band : null;
+      band.textContent = b && has(d.estimate)
+        ? `${d.estimate < b[0] ? "▲ below" : d.estimate > b[1] ? "▼ above" : "● within"} the band ${fmtNum(b[0], 1)} to ${fmtNum(b[1], 1)} W`
+        : has(d.target) ? "" : "no target: maximal effort";
     },
     destroy() {},
   };
