@@ -24,6 +24,7 @@ earlier than the stream's previous sample), so a sample carries when it was rece
 from __future__ import annotations
 
 import dataclasses
+from importlib import import_module
 import math
 import time
 from dataclasses import dataclass
@@ -209,6 +210,12 @@ def compose_with_rest(config: StationConfig, kind_info: StationInfo, patient: Ma
             f"{sorted(served_actuators)} of kind {kind_info.name!r}; its streams {rest_streams} and actuators "
             f"{rest_actuators} need another driver (options.rest_driver, e.g. 'lsl')")
     factory = driver_factory(str(rest_driver))
+    if factory is None and str(rest_driver).isidentifier():
+        try:  # a driver package registers itself on import (``backend.drivers.lsl``)
+            import_module(f"backend.drivers.{rest_driver}")
+        except ModuleNotFoundError:
+            pass
+        factory = driver_factory(str(rest_driver))
     if factory is None or rest_driver == "sim":
         raise StationUnavailable(f"station {config.name!r}: rest_driver {rest_driver!r} is not an installed driver")
     rest_config = config.model_copy(update={"driver": str(rest_driver),

@@ -286,3 +286,17 @@ def test_safe_from_another_thread_while_the_loop_runs() -> None:
     assert errors == []
     s.safe()
     assert t.cp_writes()[-1] == bytes.fromhex("08 01")
+
+
+def test_rest_driver_package_is_imported_when_not_registered(monkeypatch: pytest.MonkeyPatch) -> None:
+    import backend.drivers.adapter_parts as parts
+
+    imported: list[str] = []
+
+    def fake_import(name: str) -> None:  # what importing a driver package does: it registers its factory
+        imported.append(name)
+        monkeypatch.setitem(station_config._DRIVERS, "fakerest", lambda c, info, p: _Rest(info))  # test-only
+
+    monkeypatch.setattr(parts, "import_module", fake_import)
+    st = make_ftms_station(cfg(rest_driver="fakerest"), VO2_KIND, {}, transport=FakeBle(), clock=FakeClock())
+    assert imported == ["backend.drivers.fakerest"] and isinstance(st, CompositeStation)
