@@ -192,3 +192,20 @@ def test_trends_compare_like_with_like(page: Page, server: LiveServer, visits: d
     assert height < 6000, height
     _not_wider_than_the_window(page)
     audit(page, "53_patient_trends_like_with_like")
+
+
+def test_vo2_peak_and_rer_from_breaths(page: Page, server: LiveServer) -> None:
+    """The report's VO2 peak: the highest mean over any 20 s of breaths, and VCO2/VO2 over the same breaths,
+    checked against the same definition computed here."""
+    t = [3.0 * i for i in range(60)]
+    vo2 = [2000.0 + 10 * (i % 3) + (x - 60) * (100 - x) / 40 if 60 <= x <= 100 else 1000.0 for i, x in enumerate(t)]
+    vco2 = [1.1 * v if v > 1500 else 0.85 * v for v in vo2]
+    page.goto(f"{server.url}/")
+    got = page.evaluate("""async ([t, a, b]) => (await import('/static/js/report.js')).vo2Peak(t, a, b)""",
+                        [t, vo2, vco2])
+    best = max((sum(vo2[j] for j in range(len(t)) if ti - 20 <= t[j] <= ti)
+                / sum(1 for j in range(len(t)) if ti - 20 <= t[j] <= ti), ti) for ti in t if ti >= 20)
+    assert got["vo2"] == pytest.approx(best[0]) and got["t_end_s"] == best[1]
+    window = [j for j in range(len(t)) if best[1] - 20 <= t[j] <= best[1]]
+    assert got["rer"] == pytest.approx(sum(vco2[j] for j in window) / sum(vo2[j] for j in window))
+    assert got["rer"] == pytest.approx(1.1)  # the whole window is on the plateau
