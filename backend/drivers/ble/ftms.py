@@ -177,7 +177,8 @@ class FtmsStation(AdapterPart):
         self._record: dict[str, float] = {}
         self._targets: dict[str, float] = {}  # the targets the machine reported (status)
         self._sent_targets: dict[str, float] = {}
-        self.statuses: list[fc.Status] = []
+        #: the machine's status notifications, newest last (bounded)
+        self.statuses: deque[fc.Status] = deque(maxlen=256)
         self._connected = False
         self._safe_values = {a.name: a.safe_value for a in info.actuators}
 
