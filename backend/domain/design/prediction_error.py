@@ -282,9 +282,43 @@ def _covariance(res: Any, n_model: int, eps: np.ndarray, kind: CovarianceKind) -
     return cov_all[:n_model, :n_model], sigma2
 
 
+#: Huber's tuning constant (95 % efficiency at the normal distribution, Huber 1981)
+HUBER_C = 1.345
+
+
+def _jacobian(fn: Callable[[np.ndarray], np.ndarray], x: np.ndarray) -> np.ndarray:
+    """Central-difference Jacobian of the residual vector (the raw one, not scipy's loss-weighted ``jac``)."""
+    cols = []
+    for i in range(x.size):
+        h = 1e-6 * max(1.0, abs(float(x[i])))
+        xp, xm = x.copy(), x.copy()
+        xp[i] += h
+        xm[i] -= h
+        cols.append((fn(xp) - fn(xm)) / (2 * h))
+    return np.column_stack(cols)
+
+
+def _huber_covariance(J: np.ndarray, eps: np.ndarray, c: float, n_model: int,
+                      kind: CovarianceKind) -> tuple[np.ndarray, float]:
+    """M-estimator covariance (Huber 1981, 7.6): ``(J^T J)^-1 J^T R_psi J (J^T J)^-1 / mean(psi')^2`` with
+    ``psi = clip(eps, -c, c)``; ``R_psi = var(psi) I`` for white residuals, the AR-based covariance of ``psi``
+    for the sandwich."""
+    n, p_all = J.shape
+    dof = max(n - p_all, 1)
+    psi = np.clip(eps, -c, c)
+    dpsi = max(float(np.mean(np.abs(eps) <= c)), 1.0 / n)
+    jtj_inv = np.linalg.pinv(J.T @ J)
+    if kind == "white":
+        cov_all = (float(psi @ psi) / dof) * jtj_inv / dpsi**2
+    else:
+        Rv = ar_spectrum_covariance(psi) * n / dof
+        cov_all = jtj_inv @ (J.T @ Rv @ J) @ jtj_inv / dpsi**2
+    return cov_all[:n_model, :n_model], float(eps @ eps) / dof
+
+
 def _pem(
     method: str, u: np.ndarray, y: np.ndarray, k: int, orders: tuple[int, int, int, int, int], x0_model: np.ndarray,
-    covariance: CovarianceKind, estimate_initial: bool = True,
+    covariance: CovarianceKind, estimate_initial: bool = True, robust: bool = False,
 ) -> PolyModel:
     nb1, na, nf, nc, nd = orders
     skip = max(na, k + nb1 - 1) if na > 0 else 0
@@ -303,9 +337,28 @@ def _pem(
         x = res.x
         B, A, F, C, D, _ = _split_theta(x, *orders)
         notes.append("restarted from reflected polynomials")
-    eps = eps_fn(x)
     n_model = nb1 + na + nf + nc + nd
-    cov, sigma2 = _covariance(res, n_model, eps, covariance)
+    if robust:
+        # Huber's M-estimate (Huber 1964; Ljung 1999, 15.2): quadratic for |eps| <= 1.345 s, linear beyond, with
+        # s the residual's scale (1.4826 MAD) after the quadratic fit; 95 % efficient on Gaussian residuals,
+        # a bounded influence for the outliers (hyperventilation episodes, thesis 5.5)
+        e0 = eps_fn(x)
+        scale = 1.4826 * float(np.median(np.abs(e0 - np.median(e0))))
+        if scale > 0.0:
+            c = HUBER_C * scale
+            res = least_squares(eps_fn, x, method="trf", loss="huber", f_scale=c, x_scale="jac",
+                                max_nfev=40 * x0.size)
+            x = res.x
+            B, A, F, C, D, _ = _split_theta(x, *orders)
+            eps = eps_fn(x)
+            J = _jacobian(eps_fn, x)
+            cov, sigma2 = _huber_covariance(J, eps, c, n_model, covariance)
+            notes.append(f"Huber loss, c = {c:.3g}")
+        else:
+            robust = False
+    if not robust:
+        eps = eps_fn(x)
+        cov, sigma2 = _covariance(res, n_model, eps, covariance)
     ok = bool(res.success) and _stable(F) and _stable(C) and _stable(D)
     if not ok:
         notes.append("not converged to a stable predictor")
@@ -326,7 +379,7 @@ def _check(nb1: int, nf: int, k: int) -> None:
 
 @off_loop
 def estimate_oe(u: Signal, y: Signal, nb1: int, nf: int, k: int,
-                covariance: CovarianceKind = "sandwich") -> PolyModel:
+                covariance: CovarianceKind = "sandwich", robust: bool = False) -> PolyModel:
     """Output-error model ``y = q^-k B/F u + v`` (Ljung eq. 4.25), started from ARX(nf, nb1, k)'s A and B."""
     _check(nb1, nf, k)
     uu, yy = _signals(u, y)
@@ -335,11 +388,12 @@ def estimate_oe(u: Signal, y: Signal, nb1: int, nf: int, k: int,
     if not _stable(np.r_[1.0, f0]):
         f0 = _reflect(np.r_[1.0, f0])[1:]
     x0 = np.concatenate([np.asarray(arx.B, dtype=float), f0])
-    return _pem("oe", uu, yy, k, (nb1, 0, nf, 0, 0), x0, covariance)
+    return _pem("oe", uu, yy, k, (nb1, 0, nf, 0, 0), x0, covariance, robust=robust)
 
 
 @off_loop
-def estimate_bj(u: Signal, y: Signal, nb1: int, nc: int, nd: int, nf: int, k: int) -> PolyModel:
+def estimate_bj(u: Signal, y: Signal, nb1: int, nc: int, nd: int, nf: int, k: int,
+                robust: bool = False) -> PolyModel:
     """Box-Jenkins ``y = q^-k B/F u + C/D e`` (Ljung eq. 4.31): OE first, then ARMA(nd, nc) of its residual
     (long AR then least squares, Hannan and Rissanen 1982) as the starting point of the joint minimisation."""
     _check(nb1, nf, k)
@@ -348,7 +402,7 @@ def estimate_bj(u: Signal, y: Signal, nb1: int, nc: int, nd: int, nf: int, k: in
     v = yy - simulate_model(oe, uu)
     c0, d0 = _hannan_rissanen(v, nc, nd)
     x0 = np.concatenate([np.asarray(oe.B), np.asarray(oe.F[1:]), c0, d0])
-    return _pem("bj", uu, yy, k, (nb1, 0, nf, nc, nd), x0, "white")
+    return _pem("bj", uu, yy, k, (nb1, 0, nf, nc, nd), x0, "white", robust=robust)
 
 
 @off_loop

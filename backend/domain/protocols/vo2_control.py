@@ -29,7 +29,8 @@ from backend.domain.design.rst_design import RSTDesign
 from backend.domain.devices.base import ChannelSpec, Sample, StationInfo
 from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolRun, RunContext
 from backend.domain.protocols.refusal import refuse
-from backend.domain.protocols.vo2_design import choose_design_model, design_controller, model_static_gain
+from backend.domain.protocols.vo2_design import choose_design_model, design_controller, model_static_gain, \
+    uncertainty_check
 from backend.domain.protocols.vo2_loop import phase_window_mean
 from backend.domain.protocols.vo2_params import LOKOMAT_STATIONS, Vo2ControlParams, resolve_max_work_rate
 from backend.domain.protocols.vo2_reference_models import REFERENCE_MODELS
@@ -74,6 +75,18 @@ def prepare(protocol_id: str, params: Vo2ControlParams, patient: Mapping[str, An
                    "override it with a reason")
         notes.append(f"vector margin {design.vector_margin:.3f} below {params.min_vector_margin:g}, armed on the "
                      f"clinician's override: {params.vector_margin_override_reason}")
+    robust = uncertainty_check(design, model, params.robust_rise_time_band, params.prefilter)
+    model["uncertainty_check"] = robust
+    if not robust["passed"]:
+        if not params.robustness_override_reason:
+            refuse(protocol_id, "robustness_override_reason",
+                   f"over the design model's 95 % confidence region {robust['reason']} (issue 15): the controller "
+                   f"designed from {model.get('source')} is not robust enough to arm; a clinician may override it "
+                   "with a reason")
+        notes.append(f"the check over the model's confidence region failed ({robust['reason']}), armed on the "
+                     f"clinician's override: {params.robustness_override_reason}")
+    elif not robust["checked"]:
+        notes.append(f"no check over a confidence region: {robust['reason']}")
     rng = model.get("work_rate_range_w")
     if isinstance(rng, (list, tuple)) and len(rng) == 2:
         lo, hi = params.reference_low_fraction * max_work_rate_w, params.reference_high_fraction * max_work_rate_w

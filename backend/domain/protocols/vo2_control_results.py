@@ -26,7 +26,8 @@ from backend.domain.protocols.util import rounded
 from backend.domain.protocols.work_rate_results import common_fields, truth_note
 from backend.domain.runner.record import RunRecord
 
-_MODEL_KEYS = ("A", "B", "k", "source", "fit_pct", "name", "session_id", "units", "work_rate_range_w")
+_MODEL_KEYS = ("A", "B", "k", "source", "fit_pct", "name", "session_id", "units", "work_rate_range_w", "method",
+               "estimator", "gain_ci", "time_constant_s", "time_constant_ci_s", "confidence_level")
 _WINDOW_KEYS = ("t_s", "vo2_ml_min", "reference_ml_min", "ideal_ml_min", "target_w", "v_w", "mean_estimate_w",
                 "phase")
 
@@ -91,7 +92,9 @@ def control_results(record: RunRecord) -> dict[str, Any]:
     out["arming"] = {"vector_margin": round(d.vector_margin, 4), "min_vector_margin": p.min_vector_margin,
                      "override_reason": p.vector_margin_override_reason,
                      "armed_at_s": rounded(armed.t_start_s if armed else None, 2),
-                     "reference_ml_min": rounded(y_base, 1), "arming_reference": p.arming_reference}
+                     "reference_ml_min": rounded(y_base, 1), "arming_reference": p.arming_reference,
+                     "uncertainty": model.get("uncertainty_check"),
+                     "robustness_override_reason": p.robustness_override_reason}
     out["reference"] = {"levels_ml_min": [round(x, 1) for x in levels] if levels else None,
                         "levels_work_rate_w": [round(p.reference_low_fraction * m, 2),
                                                round(p.reference_high_fraction * m, 2)],

@@ -228,3 +228,121 @@ def cross_subject_check(
             }
         )
     return out
+
+
+# ---------------------------------------------------------------------------------------------- uncertainty
+
+
+def closed_loop_rise_time_s(design: RSTDesign, A: qp.Poly, B: qp.Poly, k: int, prefilter: bool = False,
+                            n: int = 200) -> float | None:
+    """10-90 % rise time of the designed loop's step response on plant ``(A, B, k)``:
+    ``y/r = F q^-k B T / (A R + q^-k B S)`` (thesis eq. 2.20; ``F = lambda_f A_m / A_f`` with the pre-filter,
+    eq. 2.45), on the sample grid with linear interpolation (as ``vo2_results.rise_times``).  None if the step
+    response never reaches 90 % of its final value in ``n`` samples."""
+    from scipy.signal import lfilter
+
+    a, b = qp.as_poly(A), qp.as_poly(B)
+    num = qp.pmul(qp.delay(b, int(k)), design.T)
+    den = qp.padd(qp.pmul(a, design.R), qp.pmul(qp.delay(b, int(k)), design.S))
+    if prefilter and design.prefilter_num and design.prefilter_den:
+        num = qp.pmul(num, design.prefilter_num)
+        den = qp.pmul(den, design.prefilter_den)
+    step = lfilter(num, den, np.ones(n))
+    final = float(qp.value_at_one(num) / qp.value_at_one(den))
+    if not math.isfinite(final) or abs(final) < 1e-12:
+        return None
+    z = step / final
+    ts = design.sample_time_s
+
+    def cross(level: float) -> float | None:
+        for j, v in enumerate(z):
+            if v >= level:
+                if j == 0:
+                    return 0.0
+                return (j - 1 + (level - z[j - 1]) / (v - z[j - 1])) * ts
+        return None
+
+    t10, t90 = cross(0.1), cross(0.9)
+    return None if t10 is None or t90 is None else t90 - t10
+
+
+def confidence_region_points(theta: Sequence[float], cov: Sequence[Sequence[float]], level: float = 0.95,
+                             ring: int = 16) -> list[np.ndarray]:
+    """Points on the boundary of the ``level`` confidence ellipsoid ``(th - theta)^T P^-1 (th - theta) <= chi2_p``
+    (Ljung 1999 eq. 9.56's normal approximation): both ends of each principal axis, and for two parameters a
+    ring of ``ring`` points (the whole boundary of the ellipse, so that no direction is missed)."""
+    from scipy.stats import chi2
+
+    th = np.asarray(theta, dtype=float)
+    P = np.asarray(cov, dtype=float).reshape(th.size, th.size)
+    P = 0.5 * (P + P.T)
+    w, V = np.linalg.eigh(P)
+    w = np.clip(w, 0.0, None)
+    r = math.sqrt(float(chi2.ppf(level, th.size)))
+    L = V @ np.diag(np.sqrt(w))
+    pts = []
+    for i in range(th.size):
+        for s in (-1.0, 1.0):
+            e = np.zeros(th.size)
+            e[i] = s * r
+            pts.append(th + L @ e)
+    if th.size == 2:
+        for j in range(ring):
+            ang = 2 * math.pi * (j + 0.5) / ring
+            pts.append(th + L @ (r * np.array([math.cos(ang), math.sin(ang)])))
+    return pts
+
+
+def uncertainty_check(design: RSTDesign, model: Mapping[str, Any], band: float, prefilter: bool = False,
+                      level: float = 0.95) -> dict[str, Any]:
+    """The arming rule's robustness part (issue 15): over the model's confidence region the designed loop must
+    be stable and its 10-90 % rise time within ``band`` (a fraction) of the nominal loop's.
+
+    The region is the ``level`` ellipsoid of the stored parameters ``theta = (b_0.., f_1..)`` with their
+    covariance (``design/unbiased.py``); the loop is checked at its boundary points (an ellipse of 16 points for
+    a first-order model, the principal-axis ends otherwise) and at the nominal model.  A model without a
+    covariance (thesis eq. 5.2, a reference or custom model) cannot be checked: ``checked`` is False.
+    """
+    theta, cov = model.get("theta"), model.get("covariance")
+    nominal = closed_loop_rise_time_s(design, design.A, design.B, design.delay, prefilter)
+    out: dict[str, Any] = {"checked": False, "band_fraction": band, "level": level,
+                           "nominal_rise_time_s": None if nominal is None else round(nominal, 1)}
+    if not theta or not cov:
+        out["passed"] = True
+        out["reason"] = "the design model has no parameter covariance (only an identified model has one)"
+        return out
+    nb1 = len(model["B"])
+    k = int(model["k"])
+    pts = confidence_region_points(theta, cov, level)
+    worst_radius, rises, n_unstable = 0.0, [], 0
+    for th in pts:
+        B, A = th[:nb1], np.r_[1.0, th[nb1:]]
+        char = qp.padd(qp.pmul(A, design.R), qp.pmul(qp.delay(B, k), design.S))
+        radius = float(np.max(np.abs(qp.roots_z(qp.trim(char)))))
+        worst_radius = max(worst_radius, radius)
+        if radius >= 1.0:
+            n_unstable += 1
+            continue
+        rt = closed_loop_rise_time_s(design, A, B, k, prefilter)
+        rises.append(math.inf if rt is None else rt)
+    lo = (1.0 - band) * nominal if nominal else None
+    hi = (1.0 + band) * nominal if nominal else None
+    fin = [r for r in rises if math.isfinite(r)]
+    in_band = nominal is not None and len(fin) == len(rises) and all(lo <= r <= hi for r in fin)  # type: ignore[operator]
+    out.update({
+        "checked": True, "n_points": len(pts), "n_unstable": n_unstable,
+        "max_pole_radius": round(worst_radius, 4),
+        "rise_time_range_s": [round(min(fin), 1), round(max(fin), 1)] if fin else None,
+        "rise_time_band_s": [round(lo, 1), round(hi, 1)] if lo is not None and hi is not None else None,
+        "passed": bool(n_unstable == 0 and in_band),
+    })
+    if not out["passed"]:
+        why = []
+        if n_unstable:
+            why.append(f"{n_unstable} of {len(pts)} models of the {level:.0%} confidence region make the loop "
+                       "unstable")
+        if not in_band:
+            why.append(f"the rise time over the region ({out['rise_time_range_s']} s) leaves the band "
+                       f"{out['rise_time_band_s']} s (nominal {out['nominal_rise_time_s']} s +-{band:.0%})")
+        out["reason"] = "; ".join(why)
+    return out

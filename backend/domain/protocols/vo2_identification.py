@@ -19,6 +19,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from backend.domain.design.arx import identify_arx
+from backend.domain.design.unbiased import unbiased_design_model
 from backend.domain.design.prbs import hold_lengths, prbs
 from backend.domain.devices.base import StationInfo
 from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolRun, RunContext
@@ -175,6 +176,19 @@ def identification_results(record: RunRecord) -> dict[str, Any]:
         "max_work_rate_w": m, "feedback_estimate": out["feedback_estimate"], "show_estimate": p.show_estimate,
         "order_table": out["order_table"],
     }
+    try:
+        dm = unbiased_design_model(us, y_filled, p.orders or list(TABLE_5_2_ORDERS), p.split, T,
+                                   structure=(ident.best.na, ident.best.nb1, ident.best.k))
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        out["identification_error"] = f"the output-error identification failed: {exc}"
+        dm = None
+    if dm is not None:
+        out["design_model"] = dm["design_model"]
+        out["oe_order_table"] = dm["oe_order_table"]
+        out["estimators"] = dm["estimators"]
+        # the controller is designed on the unbiased model (issue 15), not on the least-squares ARX of Table 5.2
+        stored = {**stored, **{k: v for k, v in dm["design_model"].items() if k != "order_table"},
+                  "arx_selected": out["selected"]}
     out["patient_updates"] = {"models": {**passive_update, VO2_MODEL_KEY: stored}}
     if record.sim_truth is not None:
         out["sim_truth"] = identification_truth(record.sim_truth, us, trues, y_filled, p.split, T)
@@ -201,6 +215,8 @@ def identification_truth(sim_truth: Mapping[str, Any], us: Sequence[float], true
     while n_t and trues[n_t - 1] is None:  # the last period's truth arrives after the session
         n_t -= 1
     filled_t, _ = fill_gaps(trues[:n_t])
+    if filled_t is not None:
+        st["true_work_rate_w"] = [round(x, 3) for x in filled_t]
     if filled_t is not None and n_t > 20:
         try:
             mt = identify_arx(filled_t, list(y_filled[:n_t]), [(1, 1, 1)], split=split).best

@@ -216,6 +216,15 @@ class Vo2ControlParams(Vo2Params):
         None, json_schema_extra=SAFETY, max_length=500,
         description="clinician only: arm although the vector margin is below the minimum",
     )
+    robust_rise_time_band: float = Field(
+        0.5, json_schema_extra=SAFETY, ge=0.05, le=5.0,
+        description="arming rule over the model's 95 % confidence region (issue 15): the loop must be stable and "
+        "its 10-90 % rise time within this fraction of the nominal design's",
+    )
+    robustness_override_reason: str | None = Field(
+        None, json_schema_extra=SAFETY, max_length=500,
+        description="clinician only: arm although the loop fails the check over the model's confidence region",
+    )
     cross_check_models: list[ModelIn] = Field(
         default_factory=list, description="more models for the cross-subject check (5.4.3)"
     )
@@ -232,7 +241,7 @@ class Vo2ControlParams(Vo2Params):
             f"a preset in {sorted(REFERENCE_MODELS)}"
         )
 
-    @field_validator("vector_margin_override_reason")
+    @field_validator("vector_margin_override_reason", "robustness_override_reason")
     @classmethod
     def _blank_is_none(cls, v: str | None) -> str | None:
         return v if v is None or v.strip() else None

@@ -61,10 +61,16 @@ class Vo2IdentificationResults(Vo2Results):
     choice_rule: str | None = None
     operating_point: dict[str, float] | None = None
     split_index: int | None = None
+    #: the model the controller is designed on (issue 15): output error, with its gain and time constant and
+    #: their 95 % intervals (design/unbiased.py); ``selected`` stays Table 5.2's least-squares ARX choice
+    design_model: dict[str, Any] | None = None
+    oe_order_table: dict[str, float | None] | None = None
+    #: LS, OE, BJ, ARMAX, SRIV, RIV of the design model's orders on the same data, with their intervals
+    estimators: list[dict[str, Any]] | None = None
 
     OMIT_IF_NONE: ClassVar[frozenset[str]] = Vo2Results.OMIT_IF_NONE | {
         "identification_error", "models", "order_table", "selected", "choice_rule", "operating_point",
-        "split_index"}
+        "split_index", "design_model", "oe_order_table", "estimators"}
 
 
 class Vo2ControlResults(Vo2Results):

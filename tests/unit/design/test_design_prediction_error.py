@@ -140,13 +140,13 @@ def test_the_design_model_is_not_least_squares() -> None:
     g, t, ls, cover = [], [], [], 0
     for s in range(8):
         u, y = data(100 + s, n=90)
-        out = unbiased_design_model(u + 36.0, y + 700.0, [(1, 1, 1), (1, 1, 2), (2, 1, 1)], 0.5, TS)
+        out = unbiased_design_model(u + 36.0, y + 700.0, [(1, 1, 1), (2, 1, 1)], 0.5, TS)
         dm = out["design_model"]
         g.append(dm["static_gain_ml_min_per_w"])
         t.append(dm["time_constant_s"])
         cover += int(dm["gain_ci"][0] <= GAIN <= dm["gain_ci"][1])
         ls.append(next(e for e in out["estimators"] if e["method"] == "ls")["static_gain_ml_min_per_w"])
-        assert dm["method"] == "oe" and len(dm["covariance"]) == len(dm["theta"])
+        assert dm["method"] == DESIGN_ESTIMATOR and len(dm["covariance"]) == len(dm["theta"])
     assert float(np.median(ls)) < 0.95 * GAIN
     assert float(np.median(g)) == pytest.approx(GAIN, rel=0.05)
     assert float(np.median(t)) == pytest.approx(TAU, rel=0.05)

@@ -115,7 +115,16 @@ def test_identification_on_a_known_subject() -> None:
     assert res["data"]["y_ml_min"][-1] == pytest.approx(avg[ks[-1] - 1], abs=3.0)
     # stored on the patient for vo2_control
     vm = res["patient_updates"]["models"]["vo2_model"]
-    assert vm["A"] == sel["A"] and vm["sample_time_s"] == 20.0 and vm["work_rate_range_w"] == [24.5, 49.0]
+    # issue 15: the stored (design) model is the prediction-error one, not Table 5.2's least-squares choice
+    dm = res["design_model"]
+    assert dm["method"] in ("bj", "oe") and vm["estimator"] == dm["method"]
+    assert vm["A"] == dm["A"] and vm["B"] == dm["B"] and vm["A"] != sel["A"] and vm["arx_selected"] == sel
+    assert set(dm) >= {"A", "B", "k", "method", "static_gain_ml_min_per_w", "gain_ci"}
+    # this seed: BJ 5.39 ml/min/W (interval 3.3-7.5), tau 119 s; least squares 4.47 (-21 %), 97 s; truth 5.67, 132 s
+    assert dm["gain_ci"][0] < expected < dm["gain_ci"][1]
+    assert dm["static_gain_ml_min_per_w"] == pytest.approx(expected, rel=0.10)
+    assert dm["time_constant_s"] == pytest.approx(truth["tau2_s"], rel=0.15)
+    assert vm["sample_time_s"] == 20.0 and vm["work_rate_range_w"] == [24.5, 49.0]
     assert vm["passive_vo2_ml_min"] == res["passive_vo2_ml_min"] > res["rest_vo2_ml_min"]
 
 
@@ -233,7 +242,10 @@ def test_control_designs_from_the_identified_model_on_record() -> None:
     patient = stored_like_recorder(PATIENT, ident, 41)
     d: Vo2Control = REGISTRY.get("vo2_control")
     run_ = d.create_run(d.parse_params({}), follower(4).info, patient)
-    assert run_.model["A"] == ident["selected"]["A"] and "session 41" in run_.model["source"]
+    # the controller is designed on the prediction-error model (issue 15), not on Table 5.2's least squares
+    assert run_.model["A"] == ident["design_model"]["A"] and run_.model["A"] != ident["selected"]["A"]
+    assert run_.model["estimator"] in ("bj", "oe") and "session 41" in run_.model["source"]
+    assert run_.model["uncertainty_check"]["checked"] and run_.model["uncertainty_check"]["passed"]
     res_design = run_.design
     # the thesis's R has the integrator and is third order for arx111 (eq. 5.5); T(1) = S(1) (eq. 2.40)
     assert len(res_design.R) == 4 and sum(res_design.R) == pytest.approx(0.0, abs=1e-12)
