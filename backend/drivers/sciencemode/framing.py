@@ -161,7 +161,7 @@ def decode(frame: bytes) -> Packet:
     payload = _unstuff(raw, what)
     if length not in (len(raw), len(payload)):
         raise FrameError(f"{what}: length field {length}, packet data of {len(raw)} bytes ({frame.hex(' ')})")
-    if checksum not in (crccheck.crc.Crc8.calc(raw), crccheck.crc.Crc8.calc(payload)):
+    if checksum != crccheck.crc.Crc8.calc(raw) and (raw == payload or checksum != crccheck.crc.Crc8.calc(payload)):
         raise FrameError(f"{what}: checksum 0x{checksum:02x} does not match its data ({frame.hex(' ')})")
     if len(payload) < 2:
         raise FrameError(f"{what}: no packet number and command ({frame.hex(' ')})")
