@@ -16,6 +16,7 @@ Fault injection (``sim_devices.emulator_faults``) makes it misbehave as real dev
 
 from __future__ import annotations
 
+import importlib
 import math
 import signal
 import sys
@@ -32,11 +33,27 @@ from sim_devices import presets as sim_presets
 from sim_devices.emulator_faults import EmulatorFaults
 
 
+#: the simulator module whose presets serve each kind (imported alone: a device app starts in about a second,
+#: not after every simulator's imports)
+KIND_MODULES = {"bench": "sim_devices.bench_station.presets", "ndt": "sim_devices.ndt.presets",
+                "lokomat": "sim_devices.lokomat.presets", "lokomat_vo2": "sim_devices.vo2.presets",
+                "fes_trike": "sim_devices.fes_trike.presets", "sckafo": "sim_devices.sckafo.presets"}
+
+
+def _preset(kind: str, preset: str) -> sim_presets.Preset:
+    module = KIND_MODULES.get(kind)
+    if module is None:
+        raise ValueError(f"unknown station kind {kind!r} (one of {', '.join(KIND_MODULES)})")
+    importlib.import_module(module)
+    found = sim_presets._PRESETS.get(preset)  # noqa: SLF001 - only this kind's module is loaded, on purpose
+    return found if found is not None else sim_presets.get(preset)
+
+
 class DeviceEmulator:
     def __init__(self, kind: str, preset: str, seed: int, *, name: str | None = None,
                  faults: EmulatorFaults | None = None, time_scale: float = 1.0, tick_s: float | None = None,
                  safe_after_ms: float = 250.0, patient: Mapping[str, Any] | None = None) -> None:
-        p = sim_presets.get(preset)
+        p = _preset(kind, preset)
         if p.station != kind:
             raise ValueError(f"preset {preset!r} is a {p.station!r} station, not {kind!r}")
         self.kind = kind
@@ -61,7 +78,8 @@ class DeviceEmulator:
         self.lost_commands = 0
         self.last_cmd_wall: float | None = None
         self.host_connected_at: float | None = None
-        self._resolver: Any = None
+        self._resolver: str | None = None  # the predicate of the host's command stream (None: outlets closed)
+        self._found: Any = None  # a stream info the finder thread resolved
         self._clock_shift = 0.0
         self._timed_done = False
         self._held: dict[str, tuple[float, dict[str, float]]] = {}  # wrong-rate streams: next t, last values
@@ -89,8 +107,7 @@ class DeviceEmulator:
             ch.append_child_value("label", label)
             ch.append_child_value("unit", "")
         self.status_outlet = lsl.StreamOutlet(info, 1, 30)
-        self._resolver = lsl.ContinuousResolver(
-            pred=f"name='{COMMAND_STREAM}' and type='{self.kind}' and source_id='{self.name}/host'", forget_after=2.0)
+        self._resolver = f"name='{COMMAND_STREAM}' and type='{self.kind}' and source_id='{self.name}/host'"
 
     def _close_outlets(self) -> None:
         self.outlets.clear()
@@ -116,15 +133,33 @@ class DeviceEmulator:
         self.commands = {a.name: a.safe_value for a in self.info.actuators}
         self.station.safe()
 
+    def _host_finder(self) -> None:
+        """Background thread: one-shot resolves of the host's command stream while none is connected (liblsl's
+        continuous resolver cancels its unicast round at every 0.5 s wave, and on this machine-only
+        configuration only the unicast round reaches every process)."""
+        lsl = self._lsl
+        while not self.stop_event.is_set():
+            pred = self._resolver
+            if pred is None or self.cmd_inlet is not None or self._found is not None:
+                self.stop_event.wait(0.05)
+                continue
+            try:
+                found = lsl.resolve_bypred(pred, 1, 1.0)
+            except Exception:  # noqa: BLE001 - liblsl busy or shutting down: try again
+                found = []
+            if found and self._resolver == pred:
+                self._found = found[0]
+
     def _find_host(self, now: float) -> None:
-        if self._resolver is None:
-            return
-        found = self._resolver.results()
-        if not found:
+        found, self._found = self._found, None
+        if found is None or self._resolver is None:
             return
         lsl = self._lsl
-        inlet = lsl.StreamInlet(found[0], max_buflen=5, recover=False)
-        info = inlet.info(1.0)
+        try:
+            inlet = lsl.StreamInlet(found, max_buflen=5, recover=False)
+            info = inlet.info(1.0)
+        except Exception:  # noqa: BLE001 - a host stream that went away (the resolver remembers it a while)
+            return
         labels = []
         ch = info.desc().child("channels").child("channel")
         while not ch.empty():
@@ -139,13 +174,14 @@ class DeviceEmulator:
         if bad:
             print(f"emulator {self.name}: refusing commands for unknown actuators {bad}", file=sys.stderr, flush=True)
             return
-        inlet.open_stream(1.0)
+        try:
+            inlet.open_stream(1.0)
+        except Exception:  # noqa: BLE001 - as above
+            return
         self.cmd_inlet = inlet
         self.cmd_columns = [(label, 1.0) for label in labels[len(COMMAND_HEAD):]]
         self.last_cmd_wall = now
         self.last_seq = 0.0
-        if self.host_connected_at is None:
-            self.host_connected_at = now
 
     def _poll_commands(self, now: float) -> None:
         if self.cmd_inlet is None:
@@ -158,6 +194,8 @@ class DeviceEmulator:
         for row in chunk:
             seq, safe = row[0], row[1]
             self.last_cmd_wall = now
+            if self.host_connected_at is None:
+                self.host_connected_at = now  # the first command: a session started (the fault clock's zero)
             if seq <= self.last_seq:
                 continue  # an old or repeated command
             if self.last_seq and seq > self.last_seq + 1:
@@ -194,6 +232,7 @@ class DeviceEmulator:
     def run(self, duration_s: float | None = None, ready: Any = None) -> None:
         lsl = self._lsl
         self._open_outlets()
+        threading.Thread(target=self._host_finder, name="host-finder", daemon=True).start()
         scale = self.time_scale
         t0 = lsl.local_clock()
         self.station.start(0.0)

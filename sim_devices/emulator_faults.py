@@ -1,7 +1,7 @@
 """Fault injection flags of ``rehabloop device-emulator`` (what a real device app can get wrong).
 
-Timed faults (drop, stall, clock jump, restart) happen ``--fault-at`` seconds (wall) after the first host
-connected its command stream, i.e. shortly after a session started; the others hold from the start.
+Timed faults (drop, stall, clock jump, restart) happen ``--fault-at`` seconds (wall) after the first command
+sample of a host arrived (a session's start sends one); the others hold from the start.
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def add_fault_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--wrong-unit", action="append", default=[], metavar="STREAM.CHANNEL=UNIT",
                    help="declare UNIT for a channel")
     g.add_argument("--fault-at", type=float, default=1.0, metavar="S",
-                   help="timed faults S seconds after the first host connection (default 1)")
+                   help="timed faults S seconds after the first command from a host (default 1)")
 
 
 def _pairs(items: list[str], what: str) -> list[tuple[str, str]]:

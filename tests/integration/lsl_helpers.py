@@ -47,28 +47,57 @@ class ScaledClock(RealClock):
         return super().sleep_until(t_s / self.scale) * self.scale
 
 
+def start_emulator(kind: str, preset: str, seed: int = 1, *flags: str, name: str | None = None,
+                   time_scale: float = 1.0) -> tuple[str, subprocess.Popen[str]]:
+    """Start ``rehabloop device-emulator`` in its own process (not yet ready: :func:`wait_ready`)."""
+    name = name or unique_name(kind)
+    cmd = [sys.executable, "-m", "backend.cli", "device-emulator", kind, "--preset", preset, "--seed", str(seed),
+           "--name", name, "--time-scale", str(time_scale), "--duration", "120", *flags]
+    return name, subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+
+
+def wait_ready(proc: subprocess.Popen[str]) -> None:
+    assert proc.stdout is not None
+    line = proc.stdout.readline()
+    assert "ready" in line, f"emulator did not start: {line!r}"
+    threading.Thread(target=proc.stdout.read, daemon=True).start()  # keep its pipe drained
+
+
+def stop_emulators(procs: Sequence[subprocess.Popen[str]], *, kill: bool = False) -> None:
+    """SIGTERM (the app closes its outlets) or, ``kill``, SIGKILL (a pulled plug: no waiting for liblsl)."""
+    for proc in procs:
+        if proc.poll() is None:
+            proc.kill() if kill else proc.terminate()
+    for proc in procs:
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
 @contextlib.contextmanager
 def emulator(kind: str, preset: str, seed: int = 1, *flags: str, name: str | None = None,
              time_scale: float = 1.0) -> Iterator[tuple[str, subprocess.Popen[str]]]:
     """``rehabloop device-emulator`` in its own process, ready when this yields ``(name, process)``."""
-    name = name or unique_name(kind)
-    cmd = [sys.executable, "-m", "backend.cli", "device-emulator", kind, "--preset", preset, "--seed", str(seed),
-           "--name", name, "--time-scale", str(time_scale), "--duration", "120", *flags]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    name, proc = start_emulator(kind, preset, seed, *flags, name=name, time_scale=time_scale)
     try:
-        assert proc.stdout is not None
-        line = proc.stdout.readline()
-        assert "ready" in line, f"emulator did not start: {line!r}"
-        threading.Thread(target=proc.stdout.read, daemon=True).start()  # keep its pipe drained
+        wait_ready(proc)
         yield name, proc
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_emulators([proc])
+
+
+@contextlib.contextmanager
+def emulators(specs: Mapping[str, tuple[str, str, int, tuple[str, ...]]]) -> Iterator[dict[str, str]]:
+    """Several emulators started at once: ``{key: (kind, preset, seed, flags)}`` -> ``{key: name}``."""
+    started = {key: start_emulator(kind, preset, seed, *flags) for key, (kind, preset, seed, flags) in specs.items()}
+    try:
+        for _, proc in started.values():
+            wait_ready(proc)
+        yield {key: name for key, (name, _) in started.items()}
+    finally:
+        stop_emulators([proc for _, proc in started.values()], kill=True)
 
 
 def lsl_station(kind: str, name: str, **options: Any) -> LslStation:
@@ -82,8 +111,10 @@ def _preset_of(kind: str) -> str:
 
 def run_over_lsl(protocol: str, station: LslStation, params: Mapping[str, Any],
                  patient: Mapping[str, Any] | None = None, *, time_scale: float = 1.0,
-                 timeout_s: float = 60.0) -> tuple[SessionRunner, list[Document]]:
-    """One realtime session of ``protocol`` on ``station`` (its loop in a thread), to its end."""
+                 timeout_s: float = 60.0, during: Any = None,
+                 during_at_s: float = 1.0) -> tuple[SessionRunner, list[Document]]:
+    """One realtime session of ``protocol`` on ``station`` (its loop in a thread), to its end; ``during()`` is
+    called from this thread ``during_at_s`` (wall) after the start, while the session runs."""
     definition = default_registry().get(protocol)
     docs: list[Document] = []
     clock = RealClock() if time_scale == 1.0 else ScaledClock(time_scale)
@@ -91,6 +122,9 @@ def run_over_lsl(protocol: str, station: LslStation, params: Mapping[str, Any],
                            station=station, clock=clock, patient=dict(patient or {}), seed=1,
                            subscribers=[docs.append], live_fps=0)
     runner.command("start")
+    if during is not None:
+        time.sleep(during_at_s)
+        during()
     assert runner.wait(timeout_s), "the session did not end"
     return runner, docs
 

@@ -14,7 +14,7 @@ error) or one that goes backwards.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Sequence
 
 from backend.domain.devices.base import DeviceError
 from backend.drivers.lsl._pylsl import pylsl_module
@@ -81,13 +81,34 @@ def check_stream(smap: StreamMap, info: Any) -> tuple[tuple[ChannelMap, ...], st
     return tuple(out), None
 
 
-def resolve(smap: StreamMap, timeout_s: float) -> list[Any]:
-    return list(pylsl_module().resolve_bypred(smap.predicate(), 1, timeout_s))
+def resolve_all(smaps: Sequence[StreamMap], timeout_s: float) -> dict[str, list[Any]]:
+    """The LSL streams matching each of ``smaps`` (by kind stream name), in one resolve per source id.
+
+    One resolve waits a whole query round (liblsl's 0.5 s by default), so the streams of one device app are
+    resolved together (``source_id='...'``, returning as soon as that many are seen) and matched on name and type
+    here; a stream with no source id is resolved on its own."""
+    lsl = pylsl_module()
+    by_source: dict[str, list[StreamMap]] = {}
+    for m in smaps:
+        by_source.setdefault(m.source_id, []).append(m)
+    out: dict[str, list[Any]] = {}
+    for source, group in by_source.items():
+        if not source:
+            for m in group:
+                out[m.spec.name] = list(lsl.resolve_bypred(m.predicate(), 1, timeout_s))
+            continue
+        found = list(lsl.resolve_bypred(f"source_id='{source}'", len(group), timeout_s))
+        for m in group:
+            out[m.spec.name] = [i for i in found if i.name() == m.name and (not m.type or i.type() == m.type)]
+    return out
 
 
-def open_stream(smap: StreamMap, timeout_s: float) -> tuple[Any, tuple[ChannelMap, ...]]:
-    """Resolve, check and open the inlet of ``smap`` (raises :class:`LslStreamError` naming the stream)."""
-    found = resolve(smap, timeout_s)
+def open_stream(smap: StreamMap, timeout_s: float,
+                found: list[Any] | None = None) -> tuple[Any, tuple[ChannelMap, ...]]:
+    """Check and open the inlet of ``smap`` among ``found`` (resolved now if None); raises
+    :class:`LslStreamError` naming the stream."""
+    if found is None:
+        found = resolve_all([smap], timeout_s)[smap.spec.name]
     if not found:
         raise LslStreamError(f"stream {smap.spec.name!r} not found: no LSL stream {smap.label} on this machine "
                              f"within {timeout_s:g} s (is the device app running?)")
@@ -150,7 +171,12 @@ class StreamReader:
     def pull(self, now: float) -> list[tuple[float, float, float, dict[str, float]]]:
         """New samples as ``(session t, device t, offset, {channel: value})`` (raises LslStreamError)."""
         self.update_offset(now)
-        chunk, stamps = self.inlet.pull_chunk(timeout=0.0)
+        try:
+            chunk, stamps = self.inlet.pull_chunk(timeout=0.0)
+        except Exception as exc:  # pylsl's LostError (recover=False): the outlet is gone
+            self.connected = False
+            raise LslStreamError(f"stream {self.name!r} lost: the device app closed it or stopped "
+                                 f"({type(exc).__name__})") from exc
         if not stamps:
             return []
         out = []

@@ -48,10 +48,11 @@ from backend.drivers.lsl.config import (
     StreamMap,
     command_maps,
     options_of,
+    source_of,
     status_map,
     stream_maps,
 )
-from backend.drivers.lsl.inlet import LslStreamError, StreamReader, open_stream
+from backend.drivers.lsl.inlet import LslStreamError, StreamReader, open_stream, resolve_all
 from backend.drivers.lsl.outlets import CommandOutlet
 
 SIDE_SUFFIX = "_lsl"
@@ -101,10 +102,10 @@ class LslStation:
             raise
 
     # -- connecting -------------------------------------------------------------------------------------------
-    def _open(self, smap: StreamMap) -> StreamReader | None:
+    def _open(self, smap: StreamMap, found: list[Any] | None) -> StreamReader | None:
         o = self.opts
         try:
-            inlet, chans = open_stream(smap, o.resolve_timeout_s)
+            inlet, chans = open_stream(smap, o.resolve_timeout_s, found)
         except LslStreamError as exc:
             self.problems[smap.spec.name] = str(exc)
             return None
@@ -113,23 +114,39 @@ class LslStation:
 
     def _connect(self, strict: bool) -> None:
         maps = stream_maps(self.config, self.kind_info)
+        status = status_map(self.config, self.kind_info) if self.opts.require_status else None
+        found = resolve_all([*maps, *([status] if status else [])], self.opts.resolve_timeout_s)
         for smap in maps:
-            r = self._open(smap)
+            r = self._open(smap, found[smap.spec.name])
             if r is not None:
                 self.readers.append(r)
             elif strict:
                 break
-        if self.opts.require_status and not (strict and self.problems):
-            self.status = self._open(status_map(self.config, self.kind_info))
+        if status is not None and not (strict and self.problems):
+            self.status = self._open(status, found[status.spec.name])
         if strict and self.problems:
             raise LslStreamError("; ".join(self.problems.values()))
         safe = {a.name: a.safe_value for a in self.kind_info.actuators}
         for cmap in command_maps(self.config, self.kind_info):
             self.outlets.append(CommandOutlet(cmap, safe, self.opts.heartbeat_ms * 1e-3))
+        if self.readers and not (strict and self.problems):
+            # ready when the device app listens to the commands: the session's first (safe) command reaches it
+            for o in self.outlets:
+                if not o.wait_for_device(self.opts.resolve_timeout_s):
+                    self.problems["commands"] = (f"device app {source_of(self.config)!r} does not listen to the "
+                                                 f"command stream {o.cmap.name!r} (source id {o.cmap.source_id!r}) "
+                                                 f"within {self.opts.resolve_timeout_s:g} s")
+            if strict and self.problems:
+                raise LslStreamError("; ".join(self.problems.values()))
         now = local_clock()
-        for r in self.readers + ([self.status] if self.status else []):
-            r.update_offset(now, timeout=1.0)  # the first estimate (a few round trips on loopback)
-        self._last_status_wall = now
+        # the first clock-offset estimates (8 probes each), side by side: liblsl waits without the GIL
+        threads = [threading.Thread(target=r.update_offset, args=(now, 1.0), daemon=True)
+                   for r in self.readers + ([self.status] if self.status else [])]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        self._last_status_wall = local_clock()
 
     # -- Station ------------------------------------------------------------------------------------------------
     def start(self, t_s: float) -> None:
@@ -249,7 +266,7 @@ def probe(config: StationConfig, kind_info: StationInfo) -> list[StreamHealth]:
         reports = st.health()
     finally:
         st.stop()
-    device = st.problems.get("device") or st.problems.get("status")
+    device = st.problems.get("device") or st.problems.get("status") or st.problems.get("commands")
     if device:
         reports = [h if h.problem else h.model_copy(update={"problem": device}) for h in reports]
     return reports

@@ -1,0 +1,104 @@
+"""The LSL bridge end to end: ``rehabloop device-emulator`` as the device app, an LSL station, the runner.
+
+* a short realtime ``device_check`` over LSL completes with its results and per-stream health, and records both
+  the device's and the corrected time stamp of every sample (the ``<stream>_lsl`` side streams);
+* the device app's contract: commands arrive with their sequence numbers, and the device goes to its safe state
+  when the host's heartbeat stops;
+* a device app restarted between two sessions is found again by the next session;
+* a short ``set`` (work-rate step on the Lokomat) over LSL completes with its results (20x accelerated on both
+  ends: ``--time-scale 20``, 75 s of session in ~4 s).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from backend.drivers.lsl._pylsl import local_clock
+from tests.integration.lsl_helpers import alarms, emulator, lsl_station, run_over_lsl, wait_until
+
+#: see test_lsl_faults.OPTIONS (CI shares two cores with other suites: the allowances are loose here, the
+#: detection thresholds are tested against the station's own limits in test_lsl_faults)
+OPTIONS = {"transport_ms": 100.0, "device_timeout_ms": 1000.0}
+
+
+def test_device_check_over_lsl_with_health_and_a_device_app_restart_between_sessions() -> None:
+    with emulator("bench", "bench", 2) as (name, _):
+        st = lsl_station("bench", name, **OPTIONS)
+        seen: list[list] = []
+        runner, docs = run_over_lsl("device_check", st, {"tare_s": 0.5, "duration_s": 1.5}, timeout_s=20,
+                                    during=lambda: seen.append(st.health()), during_at_s=1.5)
+        assert runner.state.value == "completed", runner.reason
+        res = runner.results_data
+        assert res is not None and res["pass"] is True, res
+        by_stream = {s["stream"]: s for s in res["streams"]}
+        assert by_stream["load_cells"]["rate_ok"] and by_stream["mocap"]["rate_ok"]
+        assert not alarms(docs)
+        health = {h.name: h for h in seen[0]}  # while the session ran
+        for name_, rate in (("load_cells", 60.0), ("mocap", 100.0)):
+            h = health[name_]
+            assert h.connected and h.channel_count == h.expected_channel_count
+            assert h.measured_rate_hz == pytest.approx(rate, rel=0.05)
+            assert h.clock_offset_s is not None and abs(h.clock_offset_s) < 0.005  # one machine, one clock
+            assert h.jitter_ms is not None and h.jitter_ms < 5.0
+            assert h.last_sample_age_s is not None and h.last_sample_age_s < 0.5
+        assert not any(h.connected for h in st.health())  # the session's end closed the inlets
+        # both time stamps of every sample: the side stream has one row per sample, at the same session times
+        rec = runner.record_data
+        assert rec is not None
+        lc, side = rec.stream("load_cells"), rec.stream("load_cells_lsl")
+        assert len(side) == len(lc) and np.array_equal(side.t_s, lc.t_s)
+        device_t = side.column("device_t_s")
+        corrected = device_t + side.column("clock_offset_s")
+        # session time = corrected LSL time - the LSL time at the session start: a constant difference
+        d = corrected - lc.t_s
+        assert float(np.ptp(d)) < 1e-6
+    # the device app restarts (a new process, the same source id): the next session finds it again
+    with emulator("bench", "bench", 2, name=name):
+        r2, _ = run_over_lsl("device_check", lsl_station("bench", name, **OPTIONS), {"tare_s": 0.5, "duration_s": 1.0},
+                             timeout_s=20)
+    assert r2.state.value == "completed", r2.reason
+    assert r2.results_data is not None and r2.results_data["pass"] is True
+
+
+def test_commands_carry_sequence_numbers_and_the_device_goes_safe_without_heartbeat() -> None:
+    with emulator("lokomat", "lokomat_s1", 1) as (name, _):
+        st = lsl_station("lokomat", name, **OPTIONS)
+        try:
+            st.start(0.0)
+            st.read(0.0, 0.1)
+            end = local_clock() + 0.6
+            while local_clock() < end:  # the loop's writes: the commands, then the heartbeat
+                st.write(0.0, 0.1, {"gait_speed_m_s": 0.3})
+                st.read(0.0, 0.1)
+                time.sleep(0.01)
+            state = st.device_state
+            assert state["safe"] == 0.0, state  # the device applies the commands
+            sent = st.outlets[0].seq
+            assert 0 <= sent - state["last_command_seq"] <= 3, (sent, state)  # it saw them, in order
+            # the host stops writing (its loop hung): no command sample for 250 ms -> the device goes safe
+            t_stop = local_clock()
+
+            def device_safe() -> bool:
+                st.read(0.0, 0.1)
+                return st.device_state.get("safe") == 1.0
+
+            assert wait_until(device_safe, 2.0)
+            assert local_clock() - t_stop < 0.25 + 0.3  # its timeout, a status period and a loaded CI
+        finally:
+            st.stop()
+
+
+@pytest.mark.slow
+def test_set_over_lsl_completes_with_results() -> None:
+    with emulator("lokomat", "lokomat_s1", 1, time_scale=20.0) as (name, _):
+        # at 20x a wall hiccup of the loaded CI counts twenty times: a wider transport allowance (this test is about
+        # the protocol completing over the bridge, the watchdog's thresholds are test_lsl_faults')
+        st = lsl_station("lokomat", name, time_scale=20.0, **{**OPTIONS, "transport_ms": 300.0})
+        runner, docs = run_over_lsl("set", st, {"rest_s": 5, "passive_s": 30, "active_s": 30, "final_passive_s": 10},
+                                    {"max_work_rate_w": 29.0, "body_mass_kg": 102.0}, time_scale=20.0, timeout_s=60)
+    assert runner.state.value == "completed", runner.reason
+    res = runner.results_data
+    assert res is not None and not res.get("partial") and "passive_calibration" in res, res
