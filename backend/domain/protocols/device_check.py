@@ -4,6 +4,15 @@ Phases: ``tare`` (mean of every tareable channel at rest becomes its zero), ``st
 results give the achieved rate, dropouts (expected minus received samples, and gaps inside received samples),
 noise (SD), offset (mean after tare for tareable channels, mean otherwise) and pass/fail with the reasons.
 
+With ``patient_attached`` (a person in the device, moving: the NDT trainer's walker) a channel's spread and mean
+are the person's movement and posture, not the sensor's noise and offset (48 of 52 marker channels failed "noise"
+with a walking patient).  Then the noise is estimated from the third differences of consecutive samples, which
+cancel a smooth movement (a cubic locally) and keep white measurement noise: ``var(d3 x) = 20 sigma^2`` for white
+noise (a difference-based variance estimator, Gasser, Sroka & Jennen-Steinmetz 1986; Hall, Kay & Titterington
+1990), taken robustly as ``1.4826 MAD(d3 x) / sqrt(20)`` so that an occasional marker jump does not dominate; offsets
+are reported, not judged; and a channel fails when it leaves its declared range or does not change at all (a
+stuck sensor: a moving person's signals always change).
+
 The results are a pure function of the record (:meth:`DeviceCheck.compute`), so a stored check can be re-analysed:
 the run tares live (the ``tared`` stream) and records the specification it is judged against (a ``setting`` event
 as the tare starts); ``compute`` reads the samples each stream delivered in each phase while the session ran
@@ -32,6 +41,8 @@ class DeviceCheckParams(ProtocolParams):
     duration_s: float = Field(10.0, ge=1.0, le=600.0, description="streaming phase duration (s)")
     control_rate_hz: float = Field(200.0, ge=100.0, le=1000.0,
                                    description="loop rate (Hz); the sensors keep their own rates")
+    patient_attached: bool = Field(False, description="a person is in the device and moving: noise from "
+                                   "sample-to-sample differences, offsets not judged, range and stuck checks")
 
 
 class _Out(BaseModel):
@@ -72,6 +83,8 @@ class DeviceCheckResults(ProtocolResults):
 
     station: str
     duration_s: float
+    #: "at_rest" (spread = noise, mean = offset) or "patient_attached" (noise from third differences)
+    mode: str = "at_rest"
     passed: bool = Field(alias="pass")
     streams: list[StreamCheck]
     channels: list[ChannelCheck]
@@ -124,6 +137,23 @@ def allowed_dropouts(max_fraction: float, expected_samples: float) -> int:
     return max(1, math.ceil(max_fraction * expected_samples - 1e-9))
 
 
+#: var(d3 x) / sigma^2 for white noise: the binomial coefficients 1, -3, 3, -1 squared and summed
+D3_VARIANCE_FACTOR = 20.0
+#: MAD -> SD of a normal distribution
+MAD_TO_SD = 1.4826
+
+
+def difference_noise_sd(x: np.ndarray) -> float:
+    """Measurement noise SD of a moving signal from its third differences (module docstring): robust
+    ``1.4826 MAD(d3 x) / sqrt(20)``; NaN with fewer than 8 samples.  ``x`` holds consecutive samples (gaps
+    removed: a jump across a gap is one outlier among the differences, which the MAD ignores)."""
+    if len(x) < 8:
+        return math.nan
+    d3 = np.diff(x, n=3)
+    mad = float(np.median(np.abs(d3 - np.median(d3))))
+    return MAD_TO_SD * mad / math.sqrt(D3_VARIANCE_FACTOR)
+
+
 def _r(x: float | None) -> float | None:
     return None if x is None or math.isnan(x) else round(x, 6)
 
@@ -147,6 +177,7 @@ class DeviceCheck(ProtocolDefinition[DeviceCheckParams]):
         spec = next((e.data for e in record.events_of("setting") if e.message == SPEC_MESSAGE), None)
         if spec is None:
             raise ValueError(f"the record of session {record.session_id} has no {SPEC_MESSAGE!r} event")
+        attached = bool((record.params or {}).get("patient_attached", False))
         tare_ticks, _ = record.running("tare")
         stream_ticks, ran_s = record.running("stream")
         duration = max(ran_s, 1e-9)
@@ -170,7 +201,10 @@ class DeviceCheck(ProtocolDefinition[DeviceCheckParams]):
                 good = x[~np.isnan(x)] - (off or 0.0)
                 gaps = len(x) - len(good) + missing
                 mean = float(good.mean()) if len(good) else 0.0  # (0 without data, as the run's running mean)
-                sd = float(good.std(ddof=1)) if len(good) > 1 else math.nan
+                if attached:
+                    sd = difference_noise_sd(good)
+                else:
+                    sd = float(good.std(ddof=1)) if len(good) > 1 else math.nan
                 allowed = allowed_dropouts(s["max_dropout_fraction"], expected)
                 reasons = []
                 if not rate_ok:
@@ -182,8 +216,16 @@ class DeviceCheck(ProtocolDefinition[DeviceCheckParams]):
                     reasons.append("no data")
                 if c["noise_sd_max"] is not None and not (sd <= c["noise_sd_max"]):
                     reasons.append(f"noise SD {sd:.4g} {c['unit']} > {c['noise_sd_max']:g} {c['unit']}")
-                if c["offset_max"] is not None and not (abs(mean) <= c["offset_max"]):
+                if not attached and c["offset_max"] is not None and not (abs(mean) <= c["offset_max"]):
                     reasons.append(f"offset {mean:.4g} {c['unit']} beyond +-{c['offset_max']:g} {c['unit']}")
+                if attached and len(good) >= 2:
+                    raw = good + (off or 0.0)
+                    outside = int(np.count_nonzero((raw < c["low"]) | (raw > c["high"])))
+                    if outside:
+                        reasons.append(f"{outside} samples outside its range {c['low']:g} to {c['high']:g} "
+                                       f"{c['unit']}")
+                    if c["noise_sd_max"] is not None and len(good) >= 10 and float(np.ptp(good)) == 0.0:
+                        reasons.append("no change over the whole stream (stuck)")
                 channels.append(ChannelCheck(
                     stream=s["name"], channel=c["name"], unit=c["unit"], achieved_rate_hz=round(rate, 3),
                     samples=len(good), gaps=len(x) - len(good), dropouts=round(missing),
@@ -192,6 +234,7 @@ class DeviceCheck(ProtocolDefinition[DeviceCheckParams]):
                     offset_max=c["offset_max"], passed=not reasons, reasons=reasons))
         passed = all(st.rate_ok for st in streams) and all(ch.passed for ch in channels)
         return DeviceCheckResults(station=record.station, duration_s=round(duration, 4),
+                                  mode="patient_attached" if attached else "at_rest",
                                   passed=passed, streams=streams, channels=channels,
                                   partial=not record.completed, sim_truth=record.sim_truth)
 

@@ -19,6 +19,9 @@ registerProtocol("device_check", {
         h("span", {}, `${r.station} station · ${fmtNum(r.duration_s, 1)} s of streaming · `
           + `${r.channels.length - nFail} of ${r.channels.length} channels within specification`),
         r.partial ? h("span", { class: "badge fail" }, "partial: the session did not complete") : null),
+      r.mode === "patient_attached" ? h("p", { class: "hint", id: "check-mode" }, "Checked with a patient attached: "
+        + "noise from the sample-to-sample (third) differences, offsets not judged (they are the person's posture and "
+        + "load), every channel within its range and changing.") : null,
       h("h3", {}, "Streams"),
       h("div", { class: "table-wrap" }, h("table", { class: "data", id: "streams-table" },
         h("thead", {}, h("tr", {}, ["Stream", "Nominal rate (Hz)", "Achieved rate (Hz)", "Expected", "Received",
