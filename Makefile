@@ -7,11 +7,13 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 VENDOR := frontend_static/vendor/uplot/uPlot.iife.min.js
+# the official BIDS validator (npm, pinned in package.json / package-lock.json): the BIDS export's tests run it
+BIDS_VALIDATOR := node_modules/.bin/bids-validator
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: run test setup migrate bench bench-quick chromium rt-tests clean test-fast check
+.PHONY: run test setup migrate bench bench-quick chromium rt-tests clean test-fast check pango
 
-setup: $(STAMP) $(VENDOR)
+setup: $(STAMP) $(VENDOR) $(BIDS_VALIDATOR) pango
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -23,6 +25,19 @@ $(VENDOR): package.json package-lock.json
 	mkdir -p frontend_static/vendor/uplot
 	cp node_modules/uplot/dist/uPlot.iife.min.js node_modules/uplot/dist/uPlot.min.css frontend_static/vendor/uplot/
 	cp node_modules/uplot/LICENSE frontend_static/vendor/uplot/LICENSE 2>/dev/null || true
+
+# installed with the front-end libraries (devDependencies); again when node_modules lost it
+$(BIDS_VALIDATOR): package.json package-lock.json $(VENDOR)
+	test -x $@ || npm ci --no-audit --no-fund --loglevel=error
+	touch -c $@
+
+# Debian's pango for WeasyPrint (the server-side PDF report, backend/services/exports/pdf_report.py)
+pango:
+	@ldconfig -p | grep -q 'libpangoft2-1.0.so.0' || { \
+	  echo "installing Debian's pango for the PDF report"; \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libpango-1.0-0 libpangoft2-1.0-0 \
+	    libharfbuzz-subset0 >/dev/null) \
+	  || { echo "could not install pango (need root and the Debian mirror)"; exit 1; }; }
 
 # Debian's Chromium for the Playwright browser tests (Playwright never downloads a browser here).
 chromium:

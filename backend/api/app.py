@@ -24,7 +24,7 @@ from backend.api.live import LiveHub
 from backend.api.load_control import AdmissionLimit, RateLimit, rate_rules
 from backend.api import security_headers
 from backend.api.routes import (
-    audit, auth, catalog, design, gait, health, live, patients, safety, scene, sessions, stations, users,
+    audit, auth, catalog, design, exports, gait, health, live, patients, safety, scene, sessions, stations, users,
 )
 from backend.core.database import make_engine, make_session_factory
 from backend.core.settings import PROJECT_ROOT, Settings, get_settings
@@ -157,7 +157,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.live_hub = hub
     app.state.scene = None
     errors.install(app)
-    for r in (health, auth, users, patients, catalog, sessions, safety, stations, live, scene, audit, design, gait):
+    for r in (health, auth, users, patients, catalog, sessions, safety, stations, live, scene, audit, design, gait,
+              exports):
         app.include_router(r.router, prefix=API_PREFIX)
     safety.install_fast_path(app, API_PREFIX)  # the e-stop ahead of every FastAPI dependency
     openapi.install(app)

@@ -141,7 +141,8 @@ def rate_rules(prefix: str, expensive: str, session_create: str) -> list[RateRul
         RateRule("design", frozenset({"POST"}), re.compile(rf"^{p}/design/[^/]+$"), exp),
         RateRule("gait", frozenset({"POST"}), re.compile(rf"^{p}/gait/analyze$"), exp),
         RateRule("export", frozenset({"GET"}),
-                 re.compile(rf"^{p}/sessions/\d+/(samples\.csv|report\.pdf|export/[^/]+)$"), exp),
+                 re.compile(rf"^{p}/(sessions/\d+/(samples\.csv|report\.pdf|export/[^/]+)|export/bids)$"), exp),
+        RateRule("import", frozenset({"POST"}), re.compile(rf"^{p}/sessions/\d+/import/[^/]+$"), exp),
         RateRule("session_create", frozenset({"POST"}), re.compile(rf"^{p}/sessions$"), parse(session_create)),
         RateRule("reanalyze", frozenset({"POST"}), re.compile(rf"^{p}/sessions/\d+/reanalyze$"), exp),
     ]
