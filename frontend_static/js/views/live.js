@@ -13,6 +13,7 @@ import { LiveSocket } from "../live_socket.js";
 import { wallNowMs } from "../metrics.js";
 import { protocolHooks } from "../protocols/index.js";
 import { banner, confirmDialog, stateBadge, unbanner } from "../ui.js";
+import { connectionCheck } from "../connection_check.js";
 
 export const STALE_MS = 250;
 const LOOPBACK = ["127.0.0.1", "localhost"];
@@ -107,6 +108,21 @@ export async function render(main, params) {
   const eventsList = h("ul", { class: "events-list", id: "events" });
   const sceneCard = h("section", { class: "card", id: "scene-card", hidden: true, "aria-label": "3D view" });
   const chartsNote = h("p", { class: "muted", id: "charts-note" }, "Charts appear when the session streams data.");
+  // the station's own stop and its connection check (a realtime session holds its station; a fast one holds none)
+  const onStation = session.clock === "realtime" && session.station ? session.station : null;
+  const stationCheck = onStation ? connectionCheck(onStation, { id: "live-check", title: "Station" }) : null;
+  const stationStop = onStation ? h("button", { type: "button", class: "btn btn-danger", id: "btn-station-stop",
+    "aria-label": `Stop station ${onStation}`, onclick: async () => {
+      const ok = await confirmDialog({ title: `Stop station ${onStation}?`, okLabel: "Stop station",
+        text: "Its devices go to their safe state now and this session ends. The station stays latched until a clinician re-arms it." });
+      if (!ok) return;
+      try {
+        await post(`/stations/${encodeURIComponent(onStation)}/stop`);
+        toast(`Station ${onStation} stopped.`);
+      } catch (err) {
+        toast(`Stop failed: ${err.message}`, 6000);
+      }
+    } }, `Stop station ${onStation}`) : null;
 
   main.append(
     h("div", { class: "live-head" },
@@ -114,19 +130,21 @@ export async function render(main, params) {
         h("h1", {}, `${protocol.title} · session #${id}`),
         h("div", { class: "meta" }, "Patient ", h("a", { href: `#/patients/${patient.id}`, id: "patient-code" }, patient.code),
           patient.paretic_side ? [" · paretic side ", h("span", { class: `side-${patient.paretic_side}` }, patient.paretic_side)] : null,
-          ` · ${session.clock === "fast" ? "fast simulation" : "real time"}${session.preset ? ` · simulated: ${session.preset}` : ""}`,
+          ` · ${session.clock === "fast" ? "fast simulation" : "real time"}${session.station ? ` · station ${session.station}` : ""}`
+          + `${session.preset ? ` · simulated: ${session.preset}` : ""}`,
           ` · seed ${session.seed}`)),
       badge,
       h("div", { class: "countdown-box" }, countdown, countdownLabel)),
     timeline,
     h("div", { class: "controls", role: "group", "aria-label": "Session controls" },
       buttons.start, buttons.pause, buttons.resume, buttons.advance, advanceNote, buttons.abort,
-      h("span", { class: "sep", "aria-hidden": "true" }), displayBtn, sceneBtn, resultsLink,
+      stationStop, h("span", { class: "sep", "aria-hidden": "true" }), displayBtn, sceneBtn, resultsLink,
       h("span", { class: "spacer" }), conn),
     sceneCard,
     h("div", { class: "cols" },
       h("div", {}, extraHost, chartsNote, chartsHost, rawSection),
       h("div", {},
+        stationCheck,
         h("section", { class: "card", "aria-labelledby": "alarms-h" },
           h("div", { class: "row" }, h("h2", { id: "alarms-h", style: { margin: 0 } }, "Alarms"), h("span", { class: "spacer" }),
             h("button", { type: "button", class: "btn btn-small", id: "ack-all", onclick: () => alarms.ackAll() }, "Acknowledge all")),

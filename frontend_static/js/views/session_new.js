@@ -1,14 +1,16 @@
-// New session: patient, protocol, virtual patient (simulation), clock, seed, and the protocol's own settings
-// generated from its JSON Schema.  Creating does not start it: the live page has the Start button, so the patient
+// New session: patient, protocol, station (with its connection check), virtual patient (simulation), clock, seed,
+// and the protocol's own settings generated from its JSON Schema.  Creating does not start it: the live page has the Start button, so the patient
 // display can be opened and the patient prepared first.
 
 import { get, post } from "../api.js";
+import { connectionCheck } from "../connection_check.js";
 import { fmtClock, h, navigate, replace } from "../dom.js";
 import { schemaForm } from "../schema_form.js";
 import { field, setFieldError, showErrors } from "../ui.js";
 
 export async function render(main, _params, query) {
-  const [patients, protocols, presets] = await Promise.all([get("/patients"), get("/protocols"), get("/presets")]);
+  const [patients, protocols, presets, stations] = await Promise.all([get("/patients"), get("/protocols"), get("/presets"),
+    get("/stations").catch(() => [])]);
   const fields = {};
   const patientSel = h("select", { name: "patient_id" },
     h("option", { value: "" }, "– choose a patient –"),
@@ -17,6 +19,11 @@ export async function render(main, _params, query) {
   const protoSel = h("select", { name: "protocol" },
     protocols.map((p) => h("option", { value: p.id, selected: p.id === query.get("protocol") }, p.title)));
   fields.protocol = field({ id: "ns-protocol", label: "Protocol", control: protoSel, required: true });
+  // the station: "" is the default station of the protocol's kind (the server picks it: POST /sessions without one)
+  const stationSel = h("select", { name: "station" });
+  fields.station = field({ id: "ns-station", label: "Station", control: stationSel,
+    hint: "Where the session runs; one session per station at a time" });
+  const check = connectionCheck(null, { id: "ns-check", title: "Connection check" });
   const presetSel = h("select", { name: "preset" });
   fields.preset = field({ id: "ns-preset", label: "Virtual patient (simulated devices)", control: presetSel,
     hint: "Which simulated patient and station the session runs against" });
@@ -42,22 +49,52 @@ export async function render(main, _params, query) {
   function showProtocol() {
     const p = protocol();
     desc.textContent = p ? p.description : "";
-    const offered = presets.filter((x) => x.protocols.includes(p.id));
-    replace(presetSel, offered.map((x) => h("option", { value: x.id }, `${x.title}`)));
-    if (!offered.length) presetSel.appendChild(h("option", { value: "" }, "none offers this protocol (real devices)"));
+    const defaultKind = presets.find((x) => x.protocols.includes(p.id))?.station;
+    const fit = stations.filter((st) => st.enabled && (st.protocols || []).includes(p.id));
+    const byDefault = fit.find((st) => st.kind === defaultKind && st.name === defaultKind)
+      || fit.find((st) => st.kind === defaultKind) || null;
+    replace(stationSel, h("option", { value: "" }, byDefault ? `${byDefault.name} (default)` : "default station"),
+      fit.filter((st) => st !== byDefault).map((st) => h("option", { value: st.name },
+        `${st.name} (${st.kind}${st.driver === "sim" ? ", simulated" : `, ${st.driver}`}${st.state === "ready" ? "" : `, ${st.state.replace("_", " ")}`})`)));
+    showStation();
     replace(phases, (p.phases || []).map((ph) => h("li", { style: { flexGrow: String(Math.max(1, Math.min(6, (ph.duration_s || 60) / 30))) } },
       h("span", { class: "ph-title" }, ph.title),
       h("span", { class: "ph-dur" }, ph.duration_s ? fmtClock(ph.duration_s) : "until advanced"))));
     paramsHost.replaceChildren();
     form = schemaForm(paramsHost, p.params_schema, { prefix: "params" });
   }
+  /** The station chosen, or (default) the default station of the chosen virtual patient's kind. */
+  function station() {
+    if (stationSel.value) return stations.find((st) => st.name === stationSel.value) || null;
+    const p = protocol();
+    const kind = (presets.find((x) => x.id === presetSel.value) || presets.find((x) => x.protocols.includes(p.id)))?.station;
+    return stations.find((st) => st.enabled && st.kind === kind && st.name === kind)
+      || stations.find((st) => st.enabled && st.kind === kind) || null;
+  }
+
+  function showStation() {
+    const p = protocol();
+    const chosen = stationSel.value ? station() : null;
+    // a chosen station: the virtual patients of its kind (a simulated one), none for a real one; the default
+    // station: every virtual patient of the protocol (the server runs it on the default station of its kind)
+    const offered = presets.filter((x) => x.protocols.includes(p.id) && (!chosen || x.station === chosen.kind));
+    const real = chosen && chosen.driver !== "sim";
+    replace(presetSel, real ? [] : offered.map((x) => h("option", { value: x.id, selected: chosen?.preset === x.id }, `${x.title}`)));
+    if (real || !offered.length) presetSel.appendChild(h("option", { value: "" }, "none (real devices)"));
+    presetSel.disabled = Boolean(real);
+    const st = station();
+    check.check(st ? st.name : null);
+  }
   protoSel.addEventListener("change", showProtocol);
+  stationSel.addEventListener("change", showStation);
+  presetSel.addEventListener("change", () => { if (!stationSel.value) { const st = station(); check.check(st ? st.name : null); } });
 
   const el = h("form", { class: "form card", novalidate: true, id: "session-form" },
     formError,
     h("div", { class: "form-grid" }, fields.patient_id.wrap, fields.protocol.wrap),
     desc,
     h("h2", {}, "Phases"), phases,
+    h("fieldset", { class: "group" }, h("legend", {}, "Station"), h("div", { class: "form-grid" }, fields.station.wrap), check),
     h("fieldset", { class: "group" }, h("legend", {}, "Simulation"),
       h("div", { class: "form-grid" }, fields.preset.wrap, fields.seed.wrap), clockWrap),
     h("fieldset", { class: "group" }, h("legend", {}, "Protocol settings"), paramsHost),
@@ -75,6 +112,7 @@ export async function render(main, _params, query) {
     const seedText = fields.seed.input.value.trim();
     const body = { patient_id: Number(patientSel.value), protocol: protoSel.value, params: form.values(),
       clock: el.querySelector("input[name=clock]:checked").value, preset: presetSel.value || null,
+      ...(stationSel.value ? { station: stationSel.value } : {}),
       seed: seedText === "" ? null : Number.isFinite(Number(seedText)) ? Number(seedText) : seedText };
     submit.disabled = true;
     try {
