@@ -211,6 +211,15 @@ class LokomatStation:
             w * sp.knee_to_hip_torque_ratio * knee_angle(q)[1] / _KNEE_SHAPE_MAX,
         )
 
+    def _volitional_shape_rate(self, q: float, leg: int) -> tuple[float, float]:
+        """Derivative of :meth:`_volitional_shape` with respect to the phase."""
+        sp = self.subject_params
+        w = 2.0 * (sp.left_strength_fraction if leg == 0 else 1.0 - sp.left_strength_fraction)
+        return (
+            w * hip_angle(q)[2] / _HIP_SHAPE_MAX,
+            w * sp.knee_to_hip_torque_ratio * knee_angle(q)[2] / _KNEE_SHAPE_MAX,
+        )
+
     def _reset_state(self) -> None:
         self._started = False
         self._stopped = False
@@ -371,7 +380,9 @@ class LokomatStation:
         # the machine's gait timing wanders slightly (belt speed regulation, pattern adaptation)
         return self._speed * (1.0 + self._wobble) / self.stride_length_m
 
-    def _kinematics(self, leg: int, phase: float, f_hz: float) -> tuple[float, float, float, float, float, float]:
+    def _kinematics(
+        self, leg: int, phase: float, f_hz: float, ahead_s: float = 0.0
+    ) -> tuple[float, float, float, float, float, float]:
         q = (phase + 0.5 * leg) % 1.0
         th, th1, th2 = hip_angle(q)
         tk, tk1, tk2 = knee_angle(q)
@@ -380,7 +391,9 @@ class LokomatStation:
         a = self._defl_acc[leg]
         # the deflection's own rate and acceleration are part of the motion (kinematically consistent: the
         # forces of a deflected leg are those of the motion it really makes)
-        return (th + d[0], tk + d[1], th1 * f_hz + r[0], tk1 * f_hz + r[1],
+        # (``ahead_s``: a sample taken between physics steps sees the deflection carried on by its rate)
+        return (th + d[0] + r[0] * ahead_s, tk + d[1] + r[1] * ahead_s,
+                th1 * f_hz + r[0] + a[0] * ahead_s, tk1 * f_hz + r[1] + a[1] * ahead_s,
                 th2 * f_hz * f_hz + a[0], tk2 * f_hz * f_hz + a[1])
 
     def _subject_torques(self, leg: int, q: float, t_s: float) -> tuple[float, float, float, float]:
@@ -435,13 +448,14 @@ class LokomatStation:
             kh, kk = self.servo_stiffness_nm_rad
             rt = self._defl_rate[leg]
             ac = self._defl_acc[leg]
-            for j, target in ((0, th_tot / kh), (1, tk_tot / kk)):
+            # the target's rate from the volitional torque's shape (its slow effort changes and spasms left out),
+            # so that the deflection's acceleration has no lag (a lagged one does spurious work: docs/work_rate.md)
+            c = (self.subject.effort - self.subject.resist) * self._torque_scale
+            sh1, sk1 = self._volitional_shape_rate(q, leg)
+            for j, target, target_rate in ((0, th_tot / kh, c * sh1 * f / kh), (1, tk_tot / kk, c * sk1 * f / kk)):
                 d[j] = kd * d[j] + (1.0 - kd) * target
-                rate = (target - d[j]) / 0.05
-                # its acceleration as a filtered derivative (50 ms, backward Euler): bounded for the very short
-                # steps that end a read() and for the effort's white-noise increments
-                ac[j] = (0.05 * ac[j] + (rate - rt[j])) / (0.05 + h)
-                rt[j] = rate
+                rt[j] = (target - d[j]) / 0.05
+                ac[j] = (target_rate - rt[j]) / 0.05
         raw = abs(seg[0]) + abs(seg[1]) + abs(seg[2]) + abs(seg[3])
         # fitting drift: grows with walking time towards ``fitting_drift``, plus a part that follows the effort
         if self._speed > 0.0:
@@ -467,7 +481,7 @@ class LokomatStation:
         """True ``(theta_h, theta_k, F1, F2, machine power)`` of one leg at ``t_s``."""
         sp = self.segments[leg]
         lf = self.fitting.legs[leg]
-        th, tk, dth, dtk, ddth, ddtk = self._kinematics(leg, phase, f_hz)
+        th, tk, dth, dtk, ddth, ddtk = self._kinematics(leg, phase, f_hz, max(0.0, t_s - self._t))
         t1 = THREE_HALVES_PI + th  # eq. 4.15
         t2 = t1 - tk  # eq. 4.16
         d1, d2 = dth, dth - dtk

@@ -33,6 +33,7 @@ from backend.domain.protocols.work_rate_results import (
     TrackingSummary,
     WorkRateResults,
     _Block,
+    active_estimate_block,
     bias_range,
     common_fields,
     estimate_rows,
@@ -126,6 +127,8 @@ class ExerciseResults(WorkRateResults):
     tracking_by_estimate: dict[str, TrackingSummary]
     secondary_passive: SecondaryPassive
     thesis_estimate_bias_range_w: BiasRange | None = omitted_if_none()
+    #: the signed active estimate with its CI (docs/work_rate.md); absent for a record made before it existed
+    active_estimate: dict[str, Any] | None = omitted_if_none()
 
 
 class SetResults(ExerciseResults):
@@ -168,11 +171,13 @@ def compute_exercise(record: RunRecord, params: ExerciseParams) -> dict[str, Any
     rc = recorded_calibration(record)
     strategy = params.target()
     tracking = TrackingStats()
-    by = {"thesis": TrackingStats(), "corrected": TrackingStats()}
+    by = {"thesis": TrackingStats(), "corrected": TrackingStats(), "active": TrackingStats()}
     truth_tracking = TrackingStats()
-    vs_truth = {"thesis": TrackingStats(), "corrected": TrackingStats()}  # truth as the "target"
+    vs_truth = {"thesis": TrackingStats(), "corrected": TrackingStats(), "active": TrackingStats()}
     active_truth = RunningMean()
-    sec = {k: RunningMean() for k in ("estimate", "corrected", "displayed", "truth")}
+    sec = {k: RunningMean() for k in ("estimate", "corrected", "displayed", "truth", "active")}
+    act_mean = RunningMean()
+    span = {"active": [math.inf, -math.inf], "secondary": [math.inf, -math.inf]}
     window: deque[tuple[float, float]] = deque()
     window_sum, peak = 0.0, None
     for r in estimate_rows(record):
@@ -181,6 +186,9 @@ def compute_exercise(record: RunRecord, params: ExerciseParams) -> dict[str, Any
             sec["corrected"].add(r.corrected_w)
             sec["displayed"].add(r.displayed_w)
             sec["truth"].add(r.truth_w)
+            if math.isfinite(r.active_w):
+                sec["active"].add(r.active_w)
+                span["secondary"] = [min(span["secondary"][0], r.t_s), max(span["secondary"][1], r.t_s)]
         if r.kind != "active":
             continue
         window.append((r.t_s, r.displayed_w))
@@ -195,11 +203,18 @@ def compute_exercise(record: RunRecord, params: ExerciseParams) -> dict[str, Any
             tracking.add(r.target_w, r.displayed_w)
             by["thesis"].add(r.target_w, r.estimate_w)
             by["corrected"].add(r.target_w, r.corrected_w)
+            has_active = math.isfinite(r.active_w)
+            if has_active:
+                by["active"].add(r.target_w, r.active_w)
+                act_mean.add(r.active_w)
+                span["active"] = [min(span["active"][0], r.t_s), max(span["active"][1], r.t_s)]
             truth = r.truth_w
             if truth is not None and math.isfinite(truth):
                 truth_tracking.add(r.target_w, truth)
                 vs_truth["thesis"].add(truth, r.estimate_w)
                 vs_truth["corrected"].add(truth, r.corrected_w)
+                if has_active:
+                    vs_truth["active"].add(truth, r.active_w)
                 active_truth.add(truth)
     out = common_fields(record, params, max_w, source, rc)
     out["tracking"] = {
@@ -218,6 +233,13 @@ def compute_exercise(record: RunRecord, params: ExerciseParams) -> dict[str, Any
         note=SECONDARY_NOTE,
     )
     out["thesis_estimate_bias_range_w"] = bias_range(rc, strategy.bias_level_w(m))
+    block = active_estimate_block(rc, act_mean, sec["active"], max(0.0, span["active"][1] - span["active"][0]),
+                                  max(0.0, span["secondary"][1] - span["secondary"][0]))
+    if block is not None:
+        out["active_estimate"] = block
+    if by["active"].to_dict().get("n", 0) == 0:
+        del by["active"]
+        del vs_truth["active"]
     if record.sim_truth is not None:  # a simulated station; on a real one there is no truth to compare with
         out["sim_truth"] = {
             "note": truth_note(),

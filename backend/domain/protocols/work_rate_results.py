@@ -12,6 +12,7 @@ have live.  Keys and values are those of the results before they were computed f
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Iterator
 
@@ -147,6 +148,27 @@ def bias_range(rc: RecordedCalibration, level_w: float) -> BiasRange | None:
     )
 
 
+def active_estimate_block(
+    rc: RecordedCalibration, active: Any, secondary: Any, active_s: float, secondary_s: float
+) -> dict[str, Any] | None:
+    """The signed active estimate's means (``RunningMean`` of the active phase after settling and of the secondary
+    passive phase) with their 95 % CI from the calibration (docs/work_rate.md eqs. WR.12-WR.13); ``None`` when the
+    calibration has no phase model or the record no active column."""
+    cal = rc.calibration.active if rc.calibration is not None else None
+    if cal is None or active.mean is None or not math.isfinite(active.mean):
+        return None
+    sec_ok = secondary.mean is not None and math.isfinite(secondary.mean)
+    return {
+        "active_mean_w": rounded(active.mean, 2),
+        "active_ci95_w": rounded(cal.mean_ci_w(active_s), 2),
+        "secondary_passive_mean_w": rounded(secondary.mean, 2) if sec_ok else None,
+        "secondary_passive_ci95_w": rounded(cal.mean_ci_w(secondary_s), 2) if sec_ok else None,
+        "live_sd_w": rounded(cal.sd_w, 2),
+        "note": "signed, gait-phase-resolved estimate (docs/work_rate.md eq. WR.7); +-CI: calibration noise and "
+        "offset, not the bias bound of the docs' table",
+    }
+
+
 def is_direct(record: RunRecord) -> bool:
     """The station estimated the work rate itself (no orthosis stream): nothing was calibrated."""
     return ORTHOSIS_STREAM not in record.streams and DIRECT_STREAM in record.streams
@@ -180,6 +202,9 @@ class EstimateRow:
     role: str | None
     #: time into the phase of the tick that computed it (what the run compared its settling times with)
     elapsed_s: float
+    #: the signed active estimate (docs/work_rate.md eq. WR.7) and its sd; NaN in a record made before it existed
+    active_w: float = math.nan
+    active_sd_w: float = math.nan
 
 
 def estimate_rows(record: RunRecord) -> Iterator[EstimateRow]:
@@ -195,6 +220,9 @@ def estimate_rows(record: RunRecord) -> Iterator[EstimateRow]:
     plan = {str(p["name"]): p for p in record.plan}
     phases = record.phases
     cols = [s.column(c).tolist() for c in ("target_w", "estimate_w", "corrected_w", "displayed_w")]
+    nan = [math.nan] * len(s)
+    act = s.column("active_w").tolist() if "active_w" in names else nan
+    act_sd = s.column("active_sd_w").tolist() if "active_sd_w" in names else nan
     t_list, tick_list = s.t_s.tolist(), tick.tolist()
     j = 0
     for i, tk in enumerate(tick_list):
@@ -215,6 +243,8 @@ def estimate_rows(record: RunRecord) -> Iterator[EstimateRow]:
             str(p.get("kind", "work")),
             p.get("role"),
             tk - ph.t_start_s,
+            act[i],
+            act_sd[i],
         )
 
 

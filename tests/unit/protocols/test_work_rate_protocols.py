@@ -100,6 +100,12 @@ def test_estimate_follows_a_known_subject_at_zero_and_known_power(seed: int) -> 
     # the displayed estimate is the signed active one (docs/work_rate.md eq. WR.7): about 0 where the truth is
     # (one short session: 0.75 W; the +-0.5 W bound is on the median over seeds, bench/bench_work_rate_bias.py)
     assert abs(sec["offset_w"] - truth["secondary_passive_true_mean_w"]) < 0.75
+    # the signed active estimate in the results, with its CI (docs/work_rate.md eqs. WR.12-WR.13)
+    act = res["active_estimate"]
+    # (one short session, 100 s of calibration: 10 %; the 5 % bound is on the median over seeds, bench)
+    assert abs(act["active_mean_w"] - true_w) < 0.10 * true_w and 0.0 < act["active_ci95_w"] < 3.0
+    assert abs(truth["estimate_minus_truth"]["active"]["mean_w"]) < 0.10 * true_w
+    assert act["live_sd_w"] > 0.0 and act["secondary_passive_ci95_w"] > 0.0
 
 
 def test_short_set_with_the_volitional_subject() -> None:
