@@ -4,7 +4,7 @@
 // plots and its key recorded signals.  Page 2 onwards is the detail: settings used, loop timing, the event log;
 // every result value stays on screen in a collapsed section (not printed).  CSV export of chosen channels.
 
-import { API, get } from "../api.js";
+import { API, get, post } from "../api.js";
 import { ChannelBook, labelOf } from "../descriptors.js";
 import { keyUnit } from "../units.js";
 import { staticChart } from "../charts.js";
@@ -124,7 +124,8 @@ export async function render(main, params) {
       h("h1", { id: "report-title" }, `Session report #${id}: ${protocol.title}`),
       h("div", { class: "actions no-print" },
         h("button", { type: "button", class: "btn", id: "print-report", onclick: () => window.print() }, "Print report"),
-        h("a", { class: "btn", href: `#/sessions/${id}/live` }, "Live view"))),
+        h("a", { class: "btn", href: `#/sessions/${id}/live` }, "Live view"),
+        exportMenu(id, channels))),
     h("section", { class: "card", "aria-label": "Session" }, h("div", { class: "report-head", id: "report-head" },
       h("div", {}, h("span", { class: "lbl" }, "Patient code"), h("strong", { id: "report-patient" }, patient.code)),
       h("div", {}, h("span", { class: "lbl" }, "Date"), h("strong", { id: "report-date" }, fmtDateTime(session.started_at || session.created_at))),
@@ -257,4 +258,38 @@ export async function render(main, params) {
         h("td", {}, fmtDateTime(e.at, { seconds: true })), h("td", {}, e.t_s === null ? "–" : fmtClock(e.t_s)),
         h("td", {}, e.kind), h("td", {}, e.message), h("td", {}, e.username || "system"))))))));
   if (channels.length && preferred.size) await plot();
+}
+
+// Export menu (issue 20, docs/exports.md): the server's PDF report, C3D (both event conventions) when the session has
+// markers or joint angles, BIDS, FHIR; and a metabolic cart's breath-by-breath file aligned with this session.
+function exportMenu(id, channels) {
+  const base = `${API}/sessions/${id}`;
+  const link = (href, text, file, lid) => h("li", {}, h("a", { href, download: file, id: lid }, text));
+  const spatial = channels.some((c) => c.role === "marker" || c.role === "joint_angle");
+  const out = h("div", { id: "cart-result", role: "status", class: "hint" });
+  const file = h("input", { type: "file", id: "cart-file", accept: ".csv,.txt,.tsv,.xlsx", "aria-label": "Cart file" });
+  const upload = async () => {
+    if (!file.files.length) return;
+    const data = new FormData();
+    data.append("file", file.files[0]);
+    replace(out, "Reading…");
+    try {
+      const r = await post(`/sessions/${id}/import/cart`, data);
+      const sel = r.identification?.selected;
+      replace(out, `${r.vendor}: ${r.breaths} breaths, clock offset ${fmtNum(r.alignment.clock_offset_s, 1)} s `
+        + `(${r.alignment.method}), work rate → VO2 lag ${fmtNum(r.alignment.work_rate_vo2_lag_s, 1)} s`
+        + (sel ? `; identified ${sel.name}, fit ${fmtNum(sel.fit_pct, 1)} %` : r.identification_error ? `; ${r.identification_error}` : ""));
+    } catch (err) {
+      replace(out, h("span", { class: "form-error", role: "alert" }, err.message));
+    }
+  };
+  return h("details", { class: "export-menu no-print", id: "export-menu" }, h("summary", { class: "btn" }, "Export"),
+    h("ul", { class: "menu" },
+      link(`${base}/report.pdf`, "PDF report", `session-${id}-report.pdf`, "export-pdf"),
+      spatial ? link(`${base}/export/c3d?events=vicon`, "C3D (Vicon events)", `session-${id}.c3d`, "export-c3d") : null,
+      spatial ? link(`${base}/export/c3d?events=motion_analysis`, "C3D (Motion Analysis events)", `session-${id}-ma.c3d`, "export-c3d-ma") : null,
+      link(`${base}/export/bids`, "BIDS (zip)", `session-${id}-bids.zip`, "export-bids"),
+      link(`${base}/export/fhir`, "FHIR Bundle (JSON)", `session-${id}-fhir.json`, "export-fhir")),
+    h("div", { class: "cart-import" }, h("label", { for: "cart-file" }, "Metabolic-cart file"), file,
+      h("button", { type: "button", class: "btn", id: "cart-upload", onclick: upload }, "Import and align"), out));
 }
