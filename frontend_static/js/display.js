@@ -129,7 +129,9 @@ function drawTarget(f, d) {
   }
   $("d-estimate").textContent = num(est);
   $("d-target-value").textContent = num(target);
-  $("d-estimate-unit").textContent = unit;
+  // the active estimate states its uncertainty (docs/work_rate.md): "12 ± 1.8 W"
+  const sd = typeof d.estimate_sd === "number" && Number.isFinite(d.estimate_sd) ? d.estimate_sd : null;
+  $("d-estimate-unit").textContent = sd !== null && est !== null ? ` ± ${sd.toFixed(1)} ${unit}` : unit;
   $("d-target-unit").textContent = unit;
   document.querySelector(".d-num-you").hidden = est === null;
   // max effort has no target (its 500 W "ceiling" is not one): no TARGET number, line or legend key

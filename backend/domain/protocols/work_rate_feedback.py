@@ -258,6 +258,14 @@ class WorkRateFeedback:
     def displayed_w(self) -> float | None:
         return None if self.last is None else self.last.displayed_w
 
+    @property
+    def displayed_sd_w(self) -> float | None:
+        """The sd of the displayed estimate when it is the active one (the others state no sd), else None."""
+        last = self.last
+        if last is None or self.feedback_estimate != "active" or not math.isfinite(last.active_sd_w):
+            return None
+        return last.active_sd_w if last.displayed_w == last.active_w else None
+
     def bias_range_w(self, level_w: float) -> tuple[float, float] | None:
         """Expected noise-rectification bias of the thesis's estimate at ``level_w`` (eqs. 4.33-4.41), for the
         clinician next to the estimate; ``None`` without a calibration."""
@@ -284,8 +292,10 @@ def display_frame(
     scale_max_w: float,
     message: str = "",
     band_fraction: float = 0.1,
+    estimate_sd_w: float | None = None,
 ) -> dict[str, Any]:
-    """The patient display's object (frontend_static/js/display.js): target, estimate, +-10 % band, scale."""
+    """The patient display's object (frontend_static/js/display.js): target, estimate (with its sd when it has
+    one: the active estimate, shown as "+- sd"), +-10 % band, scale."""
     band = None
     if target_w is not None and target_w > 0.0:
         band = [round(target_w * (1.0 - band_fraction), 2), round(target_w * (1.0 + band_fraction), 2)]
@@ -293,6 +303,7 @@ def display_frame(
         "unit": "W",
         "target": None if target_w is None else round(target_w, 2),
         "estimate": None if estimate_w is None else round(estimate_w, 2),
+        "estimate_sd": None if (estimate_w is None or estimate_sd_w is None) else round(estimate_sd_w, 2),
         "band": band,
         "scale_max": round(scale_max_w, 1),
         "message": message,

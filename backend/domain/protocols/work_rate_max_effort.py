@@ -85,7 +85,8 @@ class MaxEffortRun(WorkRateRun):
             last = self.walk.feedback.last
             ctx.set_live(
                 "display",
-                display_frame(None, last.displayed_w if last else None, self.scale_max_w(), self.walk.message),
+                display_frame(None, last.displayed_w if last else None, self.scale_max_w(), self.walk.message,
+                              estimate_sd_w=self.walk.feedback.displayed_sd_w),
             )
 
     def update_target(self, t_s: float, elapsed_s: float, ctx: RunContext) -> None:

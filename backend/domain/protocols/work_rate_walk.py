@@ -221,7 +221,8 @@ class WalkingLoop:
         last = fb.last
         shown = last.displayed_w if (last is not None and self.visible) else None
         target = view_target if view_target is not None else (self.target_w or None)
-        ctx.set_live("display", display_frame(target, shown, scale_max_w, self.message))
+        ctx.set_live("display", display_frame(target, shown, scale_max_w, self.message,
+                                              estimate_sd_w=fb.displayed_sd_w if shown is not None else None))
         cal = fb.calibration
         bias = fb.bias_range_w(self.target_w) if self.target_w > 0 else None
         ctx.set_live(
@@ -231,6 +232,8 @@ class WalkingLoop:
                 "estimate_w": rounded(last.estimate_w if last else None, 2),
                 "corrected_w": rounded(last.corrected_w if last else None, 2),
                 "displayed_w": rounded(last.displayed_w if last else None, 2),
+                "active_w": rounded(last.active_w if last else None, 2),
+                "active_sd_w": rounded(last.active_sd_w if last else None, 2),
                 "feedback_estimate": self.params.feedback_estimate,
                 "estimate_visible_to_patient": bool(self.visible and last is not None),
                 "max_work_rate_w": max_work_rate_w,

@@ -101,3 +101,11 @@ def test_gait_loop_projection_recovers_the_phase() -> None:
         assert loop.project(pt, phi + 0.03) == pytest.approx(phi, abs=1e-6)
         assert loop.search(pt) % 1.0 == pytest.approx(phi, abs=1e-6)
     assert math.isclose(fourier_basis(np.array([0.0]), 2)[0][0, 0], 1.0)
+
+
+def test_display_frame_carries_the_sd_of_the_estimate() -> None:
+    from backend.domain.protocols.work_rate_feedback import display_frame
+
+    assert display_frame(12.0, 11.6, 30.0, estimate_sd_w=1.764)["estimate_sd"] == 1.76
+    assert display_frame(12.0, 11.6, 30.0)["estimate_sd"] is None
+    assert display_frame(12.0, None, 30.0, estimate_sd_w=1.7)["estimate_sd"] is None
