@@ -41,6 +41,32 @@ def test_default_configuration_one_sim_station_per_kind(client, login, patient_i
     s = client.post("/api/v1/sessions", headers=h, json={"patient_id": patient_id, "protocol": "aba_gait",
                                                          "clock": "fast", "params": {}})
     assert s.status_code == 201 and s.json()["station"] == "ndt", s.text
+    r = client.post("/api/v1/sessions", headers=h, json={"patient_id": patient_id, "protocol": "device_check",
+                                                         "clock": "fast", "station": "nowhere"})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "station"], r.text
+    r = client.post("/api/v1/sessions", headers=h, json={"patient_id": patient_id, "protocol": "aba_gait",
+                                                         "clock": "fast", "station": "lokomat"})
+    assert r.status_code == 422 and "does not run aba_gait" in r.text
+    # a session recorded before revision 0004 has no station: it starts on the default station of its preset's kind
+    from backend.storage.models import TrainingSession
+
+    old = create(client, h, patient_id, preset="ndt_patient_1")
+    with client.app.state.session_factory() as db:
+        db.get(TrainingSession, old["id"]).station = None
+        db.commit()
+    assert client.post(f"/api/v1/sessions/{old['id']}/start", headers=h).status_code == 200
+    assert client.app.state.manager.session_station[old["id"]] == "ndt"
+    wait_state(client, h, old["id"], {"completed"})
+    # with nothing configured, the defaults come back at the next start
+    store = client.app.state.manager.station_store
+    for name in store.names():
+        assert client.delete(f"{A}/{name}", headers=login("admin")).status_code == 204
+    assert client.get(A, headers=h).json() == []
+    r = client.post("/api/v1/sessions", headers=h, json={"patient_id": patient_id, "protocol": "device_check",
+                                                         "clock": "fast"})
+    assert r.status_code == 422 and "no enabled station of kind bench" in r.text
+    store.load()
+    assert len(client.get(A, headers=h).json()) == 6
 
 
 def test_crud_roles_and_audit(client, login, patient_id) -> None:  # noqa: ANN001
