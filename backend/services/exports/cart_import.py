@@ -145,7 +145,7 @@ def _rows_xlsx(path: str, filename: str) -> list[list[str]]:
         wb.close()
 
 
-def _rows_csv(path: str, filename: str) -> list[list[str]]:
+def _csv_text(path: str, filename: str) -> str:
     raw = Path(path).read_bytes()
     for enc in ("utf-8-sig", "cp1252"):
         try:
@@ -157,13 +157,23 @@ def _rows_csv(path: str, filename: str) -> list[list[str]]:
         raise CartFileError(filename, "not a text file")
     if "\x00" in text[:4096]:
         raise CartFileError(filename, "binary content: not a CSV export (an XLSX must be named .xlsx)")
-    sample = text[:16384]
+    return text
+
+
+def _csv_candidates(text: str) -> list[str]:
+    """Delimiters to try, the sniffed one first: with decimal commas (Cortex's German exports) the sniffer alone
+    can take the comma for the delimiter."""
+    order: list[str] = []
     try:
-        dialect: Any = csv.Sniffer().sniff(sample, delimiters=",;\t")
+        order.append(csv.Sniffer().sniff(text[:16384], delimiters=",;\t").delimiter)
     except csv.Error:
-        dialect = csv.excel_tab if sample.count("\t") > sample.count(";") else csv.excel
+        pass
+    return order + [d for d in (";", "\t", ",") if d not in order]
+
+
+def _rows_csv(text: str, delimiter: str, filename: str) -> list[list[str]]:
     rows = []
-    for i, r in enumerate(csv.reader(io.StringIO(text), dialect)):
+    for i, r in enumerate(csv.reader(io.StringIO(text), delimiter=delimiter)):
         if i >= MAX_ROWS:
             raise CartFileError(filename, f"more than {MAX_ROWS} rows")
         rows.append(r)
@@ -258,10 +268,24 @@ def read_cart_file(path: str, filename: str, vendor: str | None = None) -> CartD
         raise CartFileError(filename, f"unknown vendor {vendor!r} (one of {', '.join(VENDORS)})", field="vendor")
     with open(path, "rb") as fh:
         head = fh.read(4)
-    rows = _rows_xlsx(path, filename) if head.startswith(b"PK") else _rows_csv(path, filename)
-    if not rows:
-        raise CartFileError(filename, "empty file")
-    hi, cols, units = _find_header(rows, filename)
+    if head.startswith(b"PK"):
+        rows = _rows_xlsx(path, filename)
+        hi, cols, units = _find_header(rows, filename)
+    else:
+        text = _csv_text(path, filename)
+        found_table: tuple[list[list[str]], int, dict[str, int], dict[str, str]] | None = None
+        first_error: CartFileError | None = None
+        for delimiter in _csv_candidates(text):
+            rows = _rows_csv(text, delimiter, filename)
+            try:
+                found_table = (rows, *_find_header(rows, filename))
+                break
+            except CartFileError as exc:
+                first_error = first_error or exc
+        if found_table is None:
+            assert first_error is not None
+            raise first_error
+        rows, hi, cols, units = found_table
     start = hi + 1
     units_row = start < len(rows) and _looks_like_units(rows[start], cols)
     if units_row:

@@ -73,3 +73,15 @@ def test_xcorr_finds_a_known_shift() -> None:
     assert lag == pytest.approx(1234.4 + 37.0, abs=0.6) and r > 0.9
     with pytest.raises(ValueError, match="do not overlap"):  # within 600 s no lag overlaps enough
         xcorr_lag(t, steps, t_b + 1234.4, b, max_lag_s=600)
+
+
+def test_the_committed_synthetic_files_read_as_their_vendor() -> None:
+    """``fixtures/synthetic_*``: 60 synthetic breaths (``synthetic_breaths(60, seed=0)``) in each layout, kept in
+    the repository so that the layouts can be seen; synthetic, not vendor files."""
+    d = Path(__file__).parent / "fixtures"
+    want = synthetic_breaths(n=60, seed=0)
+    for name, vendor in (("synthetic_cosmed_omnia.xlsx", "cosmed"), ("synthetic_cortex_metasoft.csv", "cortex"),
+                         ("synthetic_vyntus_sentrysuite.csv", "vyntus")):
+        got = read_cart_file(str(d / name), name)
+        assert got.vendor == vendor and got.t_s.size == 60
+        np.testing.assert_allclose(got.vo2_ml_min, want["vo2_ml_min"], atol=0.06)
