@@ -191,7 +191,7 @@ def test_a_is_held_while_calibration_fails_then_the_session_faults(monkeypatch: 
     def no_axes(*args: Any) -> Any:
         raise ValueError("no strides found")
 
-    monkeypatch.setattr(aba_gait_live, "fit_live_axes", no_axes)
+    monkeypatch.setattr(aba_gait_live, "calibrate", no_axes)  # the live detector's calibration (issue 14)
     d = default_registry().get("aba_gait")
     patient = {"paretic_side": "left", "code": "ndt_patient_1"}
     rec = Recorder()

@@ -93,6 +93,8 @@ class FootSpeedEvents:
     walking_speed_mm_s: float
     forefoot_markers: dict[str, list[str]]
     warnings: list[str] = field(default_factory=list)
+    #: the floor's velocity the speeds are relative to (the belt on a treadmill, zero overground), mm/s
+    floor_velocity_mm_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 def _speed(xyz: FloatArray, t: FloatArray, floor_velocity: FloatArray) -> FloatArray:
@@ -337,4 +339,5 @@ def detect_foot_speed_events(
         toe_marker={s: (fore_used[s][0] if fore_used[s] else f"{PREFIX[s]}HEE") for s in SIDES},
     )
     details.sort(key=lambda d: d.t_s)
-    return FootSpeedEvents(events, tuple(details), v, fore_used, warnings)
+    return FootSpeedEvents(events, tuple(details), v, fore_used, warnings,
+                           (float(belt[0]), float(belt[1]), float(belt[2])))

@@ -2,9 +2,12 @@
 detector's calibration, the therapist's profile a following trainer B uses) and by ``compute(record)`` (the
 block analyses and the learnt profile of the results).
 
-The per-block gait analysis is the offline one of ``/gait/analyze`` (``backend.domain.analysis.marker_io.
-analyze_trial``): Zeni et al.'s coordinate method (``detect_gait_events``) and the paretic cycles with NDT
-eqs. 12-13 (``cycles_from_events``), then split by phase (``split_by_phase``, ``phase_summaries``).
+The per-block gait analysis (the results, Table II) is Zeni et al.'s coordinate method (``detect_gait_events``; the
+simulated walkers' Table II columns are reproduced through it) and the paretic cycles with NDT eqs. 12-13
+(``cycles_from_events``), then split by phase (``split_by_phase``, ``phase_summaries``).  The heel strikes that time
+the ropes come from the foot-speed detector validated against force plates (``detect_foot_speed_events``, as in
+``/gait/analyze``), live and in the therapist's learnt profile alike, so that a profile is replayed against the
+event it was learnt on.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import numpy as np
 from backend.domain.analysis.asymmetry import cycles_from_events, phase_summaries, split_by_phase
 from backend.domain.analysis.force_profile import ForceProfile, build_expert_profiles
 from backend.domain.analysis.gait_events import GaitEvents, detect_gait_events
+from backend.domain.analysis.gait_foot_speed import detect_foot_speed_events
 from backend.domain.analysis.live_gait import LiveAxes
 from backend.domain.devices.base import Side
 from backend.domain.protocols.aba_gait_params import ANALYSIS_MARKERS
@@ -73,9 +77,9 @@ def fit_live_axes(t: np.ndarray, markers: MarkerArrays, names: Sequence[str]) ->
 def learn_expert_profiles(t_mocap: np.ndarray, markers: MarkerArrays, t_force: np.ndarray,
                           left_lb: np.ndarray, right_lb: np.ndarray) -> dict[str, ForceProfile]:
     """The therapist's expert profile per side from one B phase (NDT section III): the gait events of the
-    phase's markers, then each rope's tared force against the opposite heel strikes (``build_expert_profiles``).
-    ValueError when the phase gives no profile."""
-    ev = detect_gait_events(t_mocap, dict(markers))
+    phase's markers (foot-speed heel strikes, the live detector's rule), then each rope's tared force against the
+    opposite heel strikes (``build_expert_profiles``).  ValueError when the phase gives no profile."""
+    ev = detect_foot_speed_events(t_mocap, dict(markers)).events
     return build_expert_profiles(t_force, left_lb, right_lb, ev.left_hs, ev.right_hs)
 
 

@@ -2,8 +2,9 @@
 
 From the start of the first A (``start_walking``) the run hands every motion-capture frame to
 :class:`LiveGait`.  After ``CALIBRATION_S`` of walking it fits the detector's axes off the loop
-(``ctx.offload(fit_live_axes)``: 14 ms, 3-4 periods of the 250 Hz force loop); from then on each frame feeds the
-live gait-event detector (``LiveGaitEvents``), and each completed cycle's step-period and step-length asymmetry
+(``ctx.offload(calibrate)``: the Zeni axes and the foot-speed settings, a few tens of ms); from then on each frame
+feeds the live gait-event detector (``LiveFootSpeedEvents``: the foot-speed rules validated against force plates,
+the same as ``/gait/analyze``; issue 14), and each completed cycle's step-period and step-length asymmetry
 (Asym_SP, Asym_SL; the NDT paper's gait indices) is recorded (``gait_cycles``) and shown (live fields ``cycles``,
 ``last_cycle`` and the patient display).  The heel strikes it finds re-time a phase-locked rope profile and gate a
 trainer B (:meth:`not_ready`: a calibrated detector and ``MIN_STRIDES_FOR_B`` plausible strides).  The results
@@ -17,9 +18,9 @@ from concurrent.futures import Future
 from typing import Any
 
 from backend.domain.analysis.gait_events import GaitEvents
-from backend.domain.analysis.live_gait import LiveAxes, LiveGaitEvents
+from backend.domain.analysis.gait_live_speed import LiveFootSpeedEvents, LiveSpeedAxes, calibrate
 from backend.domain.devices.base import Sample, Side
-from backend.domain.protocols.aba_gait_analysis import SampleBuffer, fit_live_axes
+from backend.domain.protocols.aba_gait_analysis import SampleBuffer
 from backend.domain.protocols.aba_gait_params import CALIBRATION_S, MIN_STRIDES_FOR_B, SIDES
 from backend.domain.protocols.base import RunContext
 
@@ -35,11 +36,11 @@ class LiveGait:
         self.markers = markers
         self.paretic = paretic
         self.mocap = mocap
-        self.live: LiveGaitEvents | None = None
+        self.live: LiveFootSpeedEvents | None = None
         self.walk_t0: float | None = None
         self.n_cycles = 0
         self.recent_asym: list[float] = []
-        self._fit: Future[tuple[GaitEvents, LiveAxes]] | None = None
+        self._fit: Future[tuple[GaitEvents, LiveSpeedAxes]] | None = None
 
     def start_walking(self, t_s: float) -> None:
         """The patient walks from now (the first A): calibration starts counting."""
@@ -88,7 +89,7 @@ class LiveGait:
         if self.live is None:
             if self._fit is None and smp.t_s - walk_t0 >= CALIBRATION_S:
                 t_m, markers = self.mocap.markers(self.markers, walk_t0, smp.t_s + 1e-9)
-                self._fit = ctx.offload(fit_live_axes, t_m, markers, tuple(self.markers))
+                self._fit = ctx.offload(calibrate, t_m, markers, tuple(self.markers))
             if self._fit is not None and self._fit.done():
                 self._calibrated(smp.t_s, ctx)
             return []
@@ -103,15 +104,16 @@ class LiveGait:
         fut, self._fit = self._fit, None
         assert fut is not None
         try:
-            ev, axes = fut.result()
+            ev, cal = fut.result()
         except ValueError as exc:
             self.walk_t0 = t_s  # try again on the next window
             ctx.alarm("medium", "gait_calibration", f"gait detection not calibrated yet: {exc}")
             return
-        self.live = LiveGaitEvents(axes, self.paretic)
+        self.live = LiveFootSpeedEvents(cal, self.paretic)
         ctx.event("setting", "gait detection calibrated",
-                  {"stride_period_s": round(ev.stride_period_s, 3), "mode": ev.axes.mode,
-                   "pelvis": ev.axes.pelvis_reference})
+                  {"stride_period_s": round(cal.axes.stride_period_s, 3), "mode": ev.axes.mode,
+                   "pelvis": ev.axes.pelvis_reference, "walking_speed_m_s": round(cal.walking_speed_mm_s / 1000, 3),
+                   "method": "foot_speed"})
 
     def _on_cycle(self, cycle: Any, phase: str | None, ctx: RunContext) -> None:
         entry = {"t_end_s": cycle.t_end_s, "phase": phase, "asym_sp_pct": cycle.asym_sp_pct,
