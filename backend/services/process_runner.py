@@ -75,9 +75,11 @@ def _child_main(spec: dict[str, Any], docs_conn: Connection, cmd_conn: Connectio
         if spec.get("station_config") is not None:  # a configured station (backend/services/stations.py)
             from backend.domain.devices.registry import build_configured
             from backend.domain.devices.station_config import StationConfig
-            from backend.services.stations import kind_info
+            from backend.services.stations import kind_info, load_drivers
 
             config = StationConfig.model_validate(spec["station_config"])
+            if config.driver != "sim":
+                load_drivers()  # this process registers the real drivers as the service did
             info = kind_info(config.kind) if config.driver != "sim" else None  # a twin built only for a driver
             station = build_configured(config, info, preset=preset, seed=spec["seed"], patient=spec["patient"])
         else:

@@ -36,6 +36,31 @@ log = logging.getLogger(__name__)
 #: the columns of ``stations``; everything else of a StationConfig goes into its JSON ``config``
 _COLUMNS = ("name", "kind", "driver", "location", "enabled")
 
+#: the packages whose import registers the real drivers (``lsl``; the adapters ``ftms``, ``hrs``, ``sciencemode``)
+DRIVER_MODULES = ("backend.drivers.lsl", "backend.drivers.adapters")
+_drivers_loaded = False
+_drivers_lock = threading.Lock()
+
+
+def load_drivers() -> tuple[str, ...]:
+    """Import the real drivers once, so that they register themselves (``register_driver``, ``register_probe``).
+
+    Only when a station needs one (a configuration naming a driver other than ``sim``): a service with only
+    simulated stations never imports pylsl or bleak.  A driver whose import fails (a missing library) is left
+    out, said in the log, and a station using it is ``offline``.  Returns the drivers registered."""
+    global _drivers_loaded
+    import importlib
+
+    with _drivers_lock:
+        if not _drivers_loaded:
+            _drivers_loaded = True
+            for module in DRIVER_MODULES:
+                try:
+                    importlib.import_module(module)
+                except Exception:  # one driver's missing library must not stop the service
+                    log.exception("driver package %s could not be loaded; its stations stay offline", module)
+    return registered_drivers()
+
 
 @lru_cache(maxsize=None)
 def kind_info(kind: str) -> StationInfo:
@@ -119,6 +144,8 @@ class StationStore:
                     configs[row.name] = to_config(row)
                 except ValidationError:  # a row written by a newer version, or by hand: skipped, said loudly
                     log.exception("station %r could not be read; it is left out", row.name)
+        if any(c.driver != "sim" for c in configs.values()):
+            load_drivers()
         with self._lock:
             self._configs = configs
             self._loaded = True
@@ -156,7 +183,7 @@ class StationStore:
         if config.kind not in kinds():
             return [("kind", f"unknown kind {config.kind!r} (one of {', '.join(kinds())})")]
         found: list[tuple[str, str]] = []
-        drivers = ("sim", *registered_drivers())
+        drivers = ("sim", *(load_drivers() if config.driver != "sim" else registered_drivers()))
         if config.driver not in drivers:
             found.append(("driver", f"driver {config.driver!r} is not installed (installed: {', '.join(drivers)})"))
         if config.preset is not None:
@@ -205,6 +232,7 @@ class StationStore:
         info = kind_info(config.kind)
         if config.driver == "sim":
             return assess(config, info, simulated_health(config, info))
+        load_drivers()
         factory = driver_factory(config.driver)
         probe = driver_probe(config.driver)
         if factory is None and probe is None:

@@ -251,9 +251,13 @@ def test_assess_silence_and_unreported_drivers() -> None:
     found = assess(config, info, [StreamHealth(name="slow", expected_rate_hz=0.5, connected=True,
                                                last_sample_age_s=4.5),
                                   StreamHealth(name="fast", expected_rate_hz=100.0, connected=True,
-                                               last_sample_age_s=0.05)])
-    # 2 periods of the slow one (4 s) and of the fast one (20 ms) are its watchdog
-    assert found.problems == ["stream 'slow' is silent for 4.5 s", "stream 'fast' is silent for 0.05 s"]
+                                               last_sample_age_s=0.6)])
+    # 2 periods of the slow one (4 s) are its watchdog; a fast one gets at least 0.5 s (chunks arrive late)
+    assert found.problems == ["stream 'slow' is silent for 4.5 s", "stream 'fast' is silent for 0.6 s"]
+    chunked = assess(config, info, [StreamHealth(name="slow", expected_rate_hz=0.5, connected=True),
+                                    StreamHealth(name="fast", expected_rate_hz=100.0, connected=True,
+                                                 last_sample_age_s=0.04)])
+    assert chunked.ready, chunked.problems
     unknown = assess(config, info, None)
     assert (unknown.ready, unknown.checked) == (False, False)
 

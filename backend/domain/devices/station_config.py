@@ -24,11 +24,12 @@ from typing import Any, Callable, Mapping, Sequence
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from backend.domain.devices.base import Station, StationInfo, StreamSpec
+from backend.domain.protocols.base import FiniteModel
 
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9 _.\-]{0,62}$"
 
 
-class ChannelBinding(BaseModel):
+class ChannelBinding(FiniteModel):
     """One kind channel read from one device channel: ``kind_value = scale * device_value + offset``."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -41,7 +42,7 @@ class ChannelBinding(BaseModel):
     offset: float = Field(0.0, description="conversion to the kind channel's unit (added after scaling)")
 
 
-class StreamBinding(BaseModel):
+class StreamBinding(FiniteModel):
     """A kind stream and the device stream that carries it (resolved by name, type and source id)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -55,7 +56,7 @@ class StreamBinding(BaseModel):
     channels: tuple[ChannelBinding, ...] = Field((), description="the channels (empty: same names and units)")
 
 
-class ActuatorBinding(BaseModel):
+class ActuatorBinding(FiniteModel):
     """A kind actuator written to a device command stream: ``device_value = scale * command``."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -67,7 +68,7 @@ class ActuatorBinding(BaseModel):
     scale: float = Field(1.0)
 
 
-class ActuatorLimit(BaseModel):
+class ActuatorLimit(FiniteModel):
     """A station's own, narrower limits of one actuator (within the kind's: never wider)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -84,7 +85,7 @@ class ActuatorLimit(BaseModel):
         return self
 
 
-class StationConfig(BaseModel):
+class StationConfig(FiniteModel):
     """One configured station (see the module docstring)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -248,6 +249,10 @@ _PROBES: dict[str, ProbeHook] = {}
 #: the band around the expected rate inside which a measured rate passes the connection check: a check over a
 #: few seconds measures the rate of a clocked stream to a few percent (device_check's 2 % is its own, longer test)
 RATE_CHECK_FRACTION = 0.1
+#: the connection check is a snapshot of streams that arrive in chunks (a device app pushes every few ticks): a
+#: stream is silent for it beyond its watchdog or this age, whichever is longer (measured: a 60 Hz emulator
+#: stream read 40 ms after its last sample, past its 33 ms watchdog); in a session the runner's watchdog is strict
+SILENCE_CHECK_MIN_S = 0.5
 
 
 def register_probe(driver: str, probe: ProbeHook) -> None:
@@ -281,7 +286,7 @@ def assess(config: StationConfig, info: StationInfo, reported: Sequence[StreamHe
     not report).  A stream is a problem when it is not reported or not connected, when its measured rate is off
     by more than :data:`RATE_CHECK_FRACTION` (or the stream's own wider tolerance), when it carries another
     number of channels than the kind's, when it has been silent for longer than its watchdog (``watchdog_periods``
-    periods, at least 1 s for streams slower than 2 Hz, as the runner's watchdog), or when the driver names one."""
+    periods) or :data:`SILENCE_CHECK_MIN_S`, whichever is longer, or when the driver names one."""
     if reported is None:
         return StationHealth(ready=False, checked=False, driver=config.driver,
                              streams=[StreamHealth(name=s.name, expected_rate_hz=expected_rate(config, s),
@@ -306,7 +311,7 @@ def assess(config: StationConfig, info: StationInfo, reported: Sequence[StreamHe
                     RATE_CHECK_FRACTION, spec.rate_tolerance_fraction):
                 problem = f"stream {spec.name!r} runs at {h.measured_rate_hz:.3g} Hz, expected {rate:.3g} Hz"
             elif h.last_sample_age_s is not None and h.last_sample_age_s > max(
-                    spec.watchdog_periods / rate, 1.0 if rate < 2.0 else 0.0):
+                    spec.watchdog_periods / rate, SILENCE_CHECK_MIN_S):
                 problem = f"stream {spec.name!r} is silent for {h.last_sample_age_s:.3g} s"
         elif spec.name not in problem:
             problem = f"stream {spec.name!r}: {problem}"
