@@ -64,6 +64,30 @@ def fourier_basis(phi: NDArray[np.float64], harmonics: int) -> tuple[NDArray[np.
     return b, db
 
 
+class FourierSeries:
+    """Fast scalar evaluation of ``fourier_basis(phi) @ coef`` and its phase derivative (the per-sample step)."""
+
+    __slots__ = ("k2pi", "c0", "cc", "cs", "dc", "ds")
+
+    def __init__(self, coef: NDArray[np.float64], harmonics: int) -> None:
+        k2pi = TWO_PI * np.arange(1, harmonics + 1, dtype=float)
+        self.k2pi = k2pi
+        self.c0 = np.array(coef[0], dtype=float)
+        self.cc = np.ascontiguousarray(coef[1 : harmonics + 1].T)  # (m, H)
+        self.cs = np.ascontiguousarray(coef[harmonics + 1 :].T)
+        self.dc = self.cs * k2pi  # d/dphi of sin terms -> cos
+        self.ds = -self.cc * k2pi  # d/dphi of cos terms -> sin
+
+    def value(self, phi: float) -> NDArray[np.float64]:
+        x = self.k2pi * phi
+        return self.c0 + self.cc @ np.cos(x) + self.cs @ np.sin(x)
+
+    def value_and_rate(self, phi: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        x = self.k2pi * phi
+        c, s = np.cos(x), np.sin(x)
+        return self.c0 + self.cc @ c + self.cs @ s, self.dc @ c + self.ds @ s
+
+
 @dataclass(frozen=True)
 class GaitLoop:
     """The four joint angles as Fourier series in gait phase, ``Theta(phi)`` (rad), learned in passive walking."""
@@ -72,9 +96,13 @@ class GaitLoop:
     harmonics: int
     frequency_hz: float
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_series", FourierSeries(self.coef, self.harmonics))
+
     def angles(self, phi: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        b, db = fourier_basis(np.array([phi]), self.harmonics)
-        return (b @ self.coef)[0], (db @ self.coef)[0]
+        """``Theta(phi)`` and ``dTheta/dphi`` (rad, rad per cycle), the four angles in :data:`LOOP_ANGLES` order."""
+        series: FourierSeries = self._series  # type: ignore[attr-defined]
+        return series.value_and_rate(phi)
 
     def project(self, measured: NDArray[np.float64], phi0: float, prior_weight: float = 0.0, iters: int = 3) -> float:
         """Gauss-Newton: the phase near ``phi0`` whose loop point is closest to the measured angles."""
@@ -176,6 +204,7 @@ class ActivePowerTracker:
         self.loop = loop
         self.forces = forces
         self.force_harmonics = 0 if forces is None else (forces.shape[0] - 1) // 2
+        self._force_series = None if forces is None else FourierSeries(forces, self.force_harmonics)
         self.sd_w = sd_w
         self.geometry = geometry
         self.max_gap_s = max_gap_s
@@ -230,21 +259,19 @@ class ActivePowerTracker:
     def update(self, t_s: float, values: Mapping[str, float]) -> ActivePowerSample | None:
         """Take one sample; ``None`` when a channel is missing or not finite (the chain restarts)."""
         try:
-            meas = np.array([values[c] for c in LOOP_ANGLES], dtype=float)
-            fa = np.array([values[c] for c in FORCE_CHANNELS], dtype=float)
+            ang = [values[c] for c in LOOP_ANGLES]
+            frc = [values[c] for c in FORCE_CHANNELS]
         except KeyError:
             self._t = None
             return None
-        if not (np.all(np.isfinite(meas)) and np.all(np.isfinite(fa))):
+        if not all(math.isfinite(x) for x in ang) or not all(math.isfinite(x) for x in frc):
             self._t = None
             return None
+        meas = np.array(ang, dtype=float)
+        fa = np.array(frc, dtype=float)
         phi, dt = self.step_phase(t_s, meas)
         terms = self.segment_terms(phi, meas)
-        if self.forces is not None:
-            b, _ = fourier_basis(np.array([phi % 1.0]), self.force_harmonics)
-            fp = (b @ self.forces)[0]
-        else:
-            fp = np.zeros(4)
+        fp = self._force_series.value(phi % 1.0) if self._force_series is not None else np.zeros(4)
         raw = float(terms @ (fp - fa))  # signed sum of eqs. 4.9-4.10 over the four segments
         # the previous sample's value held over the interval, as the thesis's filter (ZOH)
         y = self._filter.update(self._raw_prev, dt) if dt > 0.0 else self._filter.y
