@@ -59,7 +59,12 @@ function boundsHint(s, unit) {
  * Build the fields of `schema` into `host`.  Returns {fields: {"params.x": field}, values(): object}.
  * `prefix` is the error-location prefix ("params").
  */
-export function schemaForm(host, schema, { prefix = "params", idPrefix = "param", initial = {} } = {}) {
+/**
+ * `basic`: the top-level settings a clinician sets for every session (a protocol's `basicParams` hook); the others
+ * go into a folded "Advanced settings" section (opened by itself when one of them has an error).  Without a list
+ * every setting is shown.
+ */
+export function schemaForm(host, schema, { prefix = "params", idPrefix = "param", initial = {}, basic = null } = {}) {
   const fields = {};
   const getters = [];
   // optional nested objects (`x: Model | None = None`, e.g. vo2_control's custom_model): their fields are pre-filled
@@ -67,12 +72,28 @@ export function schemaForm(host, schema, { prefix = "params", idPrefix = "param"
   // would ask for its required fields.  Such a group is sent only once one of its fields was changed.
   const optionalGroups = [];
 
+  const basicSet = Array.isArray(basic) ? new Set(basic) : null;
+  let advanced = null;
+  let advancedGrid = null;
+  let advancedCount = null;
+
   function build(container, objSchema, path, init) {
     const props = objSchema.properties || {};
     const required = new Set(objSchema.required || []);
     const grid = h("div", { class: "form-grid" });
     container.appendChild(grid);
     for (const [name, raw] of Object.entries(props)) {
+      // top level: a setting outside the protocol's basic list goes into the folded advanced section
+      const folded = basicSet && !path.length && !basicSet.has(name) && !required.has(name);
+      if (folded && !advanced) {
+        advancedCount = h("span", { class: "muted" });
+        advancedGrid = h("div", { class: "advanced-body" });
+        advanced = h("details", { class: "advanced-settings", id: `${idPrefix}-advanced` },
+          h("summary", {}, "Advanced settings ", advancedCount), advancedGrid);
+      }
+      const target = folded ? advancedGrid : container;
+      const targetGrid = folded ? (advancedGrid.lastElementChild?.classList.contains("form-grid") ? advancedGrid.lastElementChild
+        : advancedGrid.appendChild(h("div", { class: "form-grid" }))) : grid;
       const { s, nullable } = unwrap(raw, schema);
       const key = [...path, name];
       const id = `${idPrefix}-${key.join("-")}`;
@@ -81,7 +102,7 @@ export function schemaForm(host, schema, { prefix = "params", idPrefix = "param"
         const optional = (nullable || !required.has(name)) && (start === undefined || start === null);
         const fs = h("fieldset", { class: "group", dataset: optional ? { optional: "true" } : {} },
           h("legend", {}, labelFrom(name, s), optional ? h("span", { class: "muted" }, " (optional: sent only if you change it)") : null));
-        container.appendChild(fs);
+        target.appendChild(fs);
         const first = getters.length;
         build(fs, s, key, start || {});
         if (optional) optionalGroups.push({ first, last: getters.length });
@@ -122,18 +143,32 @@ export function schemaForm(host, schema, { prefix = "params", idPrefix = "param"
       }
       const f = field({ id, label: labelFrom(name, s), unit, control, required: required.has(name),
         hint: [boundsHint(s, unit), s.type === "array" ? "comma-separated" : ""].filter(Boolean).join("; ") });
-      grid.appendChild(f.wrap);
+      targetGrid.appendChild(f.wrap);
+      if (folded) f.advanced = true;
       fields[[prefix, ...key].join(".")] = f;
       getters.push([key, read]);
     }
   }
 
   build(host, deref(schema, schema), [], initial);
+  if (advanced) {
+    advancedCount.textContent = `(${advanced.querySelectorAll(".field").length})`;
+    host.appendChild(advanced);
+  }
   const initialValues = getters.map(([, read]) => JSON.stringify(read()));
   if (!Object.keys(fields).length) host.appendChild(h("p", { class: "muted" }, "This protocol has no settings."));
 
   return {
     fields,
+    advanced,
+    /** Open the advanced section when a setting in it has an error (after the server's 422). */
+    revealErrors() {
+      const bad = advanced && advanced.querySelector(".field.invalid");
+      if (!bad) return;
+      advanced.open = true;
+      const first = host.querySelector(".field.invalid input, .field.invalid select");
+      if (first && !first.closest(".field.invalid")?.contains(document.activeElement)) first.focus();
+    },
     values() {
       const out = {};
       const now = getters.map(([, read]) => read());

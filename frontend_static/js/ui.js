@@ -100,11 +100,53 @@ export function setFieldError(f, message) {
  * Put an ApiError's field messages next to the fields (fields: {"params.tare_s": fieldObj, ...}); what no field
  * takes goes to the form's error box.  Focuses the first invalid field.
  */
+/** A character class of a pattern (`A-Za-z0-9_.@-`) in words: "letters, digits, _ . @ -". */
+function classWords(cls) {
+  const parts = [];
+  let rest = cls;
+  if (/A-Z/.test(rest) || /a-z/.test(rest)) parts.push(/A-Z/.test(rest) && /a-z/.test(rest) ? "letters" : /A-Z/.test(rest) ? "capital letters" : "small letters");
+  rest = rest.replace(/A-Z|a-z/g, "");
+  if (/0-9/.test(rest)) parts.push("digits");
+  rest = rest.replace(/0-9/g, "").replace(/\\/g, "");
+  const chars = Array.from(new Set(rest.split(""))).filter((c) => c.trim());
+  if (chars.length) parts.push(chars.join(" "));
+  return parts.join(", ");
+}
+
+/**
+ * The server's validation message (pydantic) in a clinician's words: never a regular expression (issue 18, found
+ * 13).  A simple pattern `^[...]+$` is described by its characters; other patterns by "the expected form".
+ */
+export function humanMessage(msg) {
+  const m = String(msg || "");
+  const pat = m.match(/should match pattern '(.*)'/);
+  if (pat) {
+    const cls = pat[1].match(/^\^\[([^\]]+)\][+*]\$$/);
+    return cls ? `Use only ${classWords(cls[1])} (no spaces).` : "This is not in the expected form.";
+  }
+  const rules = [
+    [/^Field required$/, () => "This field is required."],
+    [/valid number|valid integer|unable to parse/, () => "Enter a number."],
+    [/greater than or equal to (\S+)/, (x) => `Must be at least ${x[1]}.`],
+    [/greater than (\S+)/, (x) => `Must be above ${x[1]}.`],
+    [/less than or equal to (\S+)/, (x) => `Must be at most ${x[1]}.`],
+    [/less than (\S+)/, (x) => `Must be below ${x[1]}.`],
+    [/at least (\d+) characters?/, (x) => `Use at least ${x[1]} characters.`],
+    [/at most (\d+) characters?/, (x) => `Use at most ${x[1]} characters.`],
+  ];
+  for (const [re, say] of rules) {
+    const x = m.match(re);
+    if (x) return say(x);
+  }
+  return m.replace(/^Value error, /, "");
+}
+
 export function showErrors(err, fields, formError) {
   for (const f of Object.values(fields)) setFieldError(f, "");
   const rest = [];
   const entries = Object.entries(err.fields || {});
-  for (const [key, msg] of entries) {
+  for (const [key, raw] of entries) {
+    const msg = humanMessage(raw);
     const f = fields[key] || fields[key.split(".").slice(-1)[0]];
     if (f) setFieldError(f, msg);
     else rest.push(`${key === "_" ? "" : `${key}: `}${msg}`);

@@ -82,6 +82,7 @@ def test_vo2_control_created_from_the_form_with_default_settings(page: Page, ser
     page.goto(f"{server.url}/#/sessions/new?patient={p['id']}")
     page.locator("#ns-protocol").select_option("vo2_control")
     page.locator("#param-design_model").fill("custom")
+    page.locator("#param-advanced > summary").click()  # the custom model is an advanced setting (found 13)
     page.locator("#param-custom_model-label").fill("from the lab")
     with page.expect_request(lambda r: r.url.endswith("/api/v1/sessions") and r.method == "POST") as req2:
         page.locator("#ns-create").click()

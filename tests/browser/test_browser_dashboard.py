@@ -110,8 +110,9 @@ def test_create_and_edit_patient_with_field_errors(page: Page, server: LiveServe
     page.locator("#pf-save").click()
     code_err = page.locator("[data-field=pf-code] .field-error")
     mass_err = page.locator("[data-field=pf-body_mass_kg] .field-error")
-    expect(code_err).to_contain_text("pattern")
-    expect(mass_err).to_contain_text("greater than or equal to 15")
+    # in words, never the server's regular expression (issue 18, found 13)
+    expect(code_err).to_have_text("Use only letters, digits, _ - (no spaces).")
+    expect(mass_err).to_contain_text("at least 15")
     expect(page.locator("#pf-code")).to_have_attribute("aria-invalid", "true")
     audit(page, "04_patient_form_errors")
     page.locator("#pf-code").fill("P-EDIT-1")
@@ -153,7 +154,7 @@ def test_live_device_check_pause_resume_estop_results_csv_report_rearm(
     page.locator("#param-tare_s").fill("1")
     page.locator("#param-duration_s").fill("9999")  # above the schema's 600 s: the server says so at the field
     page.locator("#ns-create").click()
-    expect(page.locator("[data-field=param-duration_s] .field-error")).to_contain_text("less than or equal to 600")
+    expect(page.locator("[data-field=param-duration_s] .field-error")).to_contain_text("at most 600")  # in words
     audit(page, "06_new_session_error")
     page.locator("#param-duration_s").fill("20")
     page.locator("#ns-create").click()

@@ -10,6 +10,8 @@ function spec(value, max, unit, digits = 3) {
 }
 
 registerProtocol("device_check", {
+  basicParams: ["tare_s", "duration_s", "patient_attached"],
+
   results(host, r) {
     if (!r.channels) return false;
     const nFail = r.channels.filter((c) => !c.pass).length;

@@ -522,6 +522,7 @@ const liveHints = (protocolId) => ({
 
 registerProtocol("fes_identification", {
   ...liveHints("fes_identification"),
+  basicParams: ["rest_s", "prbs_s", "max_cadence_rpm"],
   live,
   results: identificationResults,
   defaultChannels: (channels) => channels.filter((c) => c.stream === "ctrl_throttle" && c.name === "cadence_mrad_s").map(key),
@@ -537,6 +538,7 @@ registerProtocol("fes_identification", {
 
 registerProtocol("fes_cadence", {
   ...liveHints("fes_cadence"),
+  basicParams: ["session", "model", "reference", "level_rpm", "track_s", "active_s", "max_current_ma"],
   live,
   results: cadenceResults,
   defaultChannels: (channels) => channels.filter((c) => c.stream === "ctrl_cadence" && c.unit === "rpm").map(key),

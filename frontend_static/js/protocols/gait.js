@@ -118,6 +118,8 @@ function livePanel(host, ctx) {
 const GUIDE_TEXT = { therapist: "the therapist", trainer: "the NDT trainer", both: "the therapist, then the NDT trainer" };
 
 registerProtocol("aba_gait", {
+  basicParams: ["guide", "visit", "a1_s", "b_s", "a2_s", "rest_phase_s", "force_limit_lb"],
+
   /** Outcome: NDT Table II (mean (SD) per guide and phase, improved cells bold) and the rope force tracking. */
   summary(host, r) {
     if (!r.phases) return false;

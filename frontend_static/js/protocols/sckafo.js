@@ -119,6 +119,8 @@ function live(host) {
 }
 
 registerProtocol("sckafo_walk", {
+  basicParams: ["walk_s", "rest_s", "include_pid", "toe_off_deg", "peak_deg", "extended_deg"],
+
   summary, results, trend, live,
   // the knee angle against its reference first, then the detected part; the motor voltages after them
   livePriority: (d) => (d.unit === "deg" && d.part === "knee" ? -2 : d.stream === "gait" && d.name === "part" ? -1 : null),

@@ -99,6 +99,7 @@ function modelFitPlot(host, r) {
 
 registerProtocol("vo2_identification", {
   ...liveHints,
+  basicParams: ["prbs_s", "max_work_rate_w", "vo2_peak_ml_min", "hr_ceiling_bpm"],
   defaultChannels: vo2VsReference,
   cardiopulmonary: true,
   /** Outcome: the selected ARX model (thesis eq. 2.8) and its validation fit. */
@@ -128,6 +129,8 @@ registerProtocol("vo2_identification", {
 
 registerProtocol("vo2_control", {
   ...liveHints,
+  basicParams: ["active_s", "square_period_s", "reference_low_fraction", "reference_high_fraction", "design_model",
+    "max_work_rate_w", "vo2_peak_ml_min", "hr_ceiling_bpm"],
   defaultChannels: vo2VsReference,
   cardiopulmonary: true,
   /** Outcome: VO2 tracking against the reference and the ideal response (thesis 5.3), the controller's margin. */

@@ -128,8 +128,15 @@ function livePriority(desc) {
   return desc.stream === "work_rate_estimate" && desc.unit === "W" ? -1 : null;
 }
 
+/** The settings a clinician sets for every session; the rest are under "Advanced settings". */
+const BASIC = {
+  max_effort: ["bouts", "bout_s", "recovery_s", "max_work_rate_w"],
+  set: ["active_s", "step_fraction", "max_work_rate_w"],
+  iet: ["ramp_to_max_s", "max_active_s", "max_work_rate_w"],
+};
+
 for (const id of ["max_effort", "set", "iet"]) {
-  registerProtocol(id, { summary, trend, live, livePriority,
+  registerProtocol(id, { summary, trend, live, livePriority, basicParams: BASIC[id],
     defaultChannels: id === "max_effort" ? effortOnly : targetVsEstimate });
 }
 

@@ -7,6 +7,8 @@ import { connectionCheck } from "../connection_check.js";
 import { fmtClock, h, navigate, replace } from "../dom.js";
 import { schemaForm } from "../schema_form.js";
 import { field, setFieldError, showErrors } from "../ui.js";
+import { protocolHooks } from "../protocols/index.js";
+import { preStartChecks, presetFromHistory } from "../checklist.js";
 
 export async function render(main, _params, query) {
   const [patients, protocols, presets, stations] = await Promise.all([get("/patients"), get("/protocols"), get("/presets"),
@@ -39,6 +41,24 @@ export async function render(main, _params, query) {
   const phases = h("ol", { class: "timeline", id: "ns-phases", "aria-label": "Phases of this protocol" });
   const paramsHost = h("div", { id: "ns-params" });
   const formError = h("div", { class: "form-error", role: "alert", hidden: true, tabindex: "-1", id: "ns-error" });
+  // the pre-start checklist: the record and the choices, read before the session is created (checklist.js)
+  const checklist = h("ul", { class: "checklist", id: "ns-checklist", "aria-live": "polite" });
+  let history = [];
+  const patientOf = () => patients.find((x) => String(x.id) === patientSel.value) || null;
+  function showChecks() {
+    const items = preStartChecks({ protocol: protocol()?.id, patient: patientOf(), preset: presetSel.value || null, presets,
+      history, params: form ? form.values() : {} });
+    replace(checklist, items.length ? items.map((c) => h("li", { class: `check-${c.level}`, dataset: { check: c.id } },
+      h("span", { class: "sr-only" }, c.level === "warn" ? "Warning: " : "OK: "), c.text))
+      : h("li", { class: "check-ok" }, "Nothing to check for this protocol."));
+  }
+  async function loadHistory() {
+    history = patientSel.value ? await get(`/sessions?patient_id=${patientSel.value}&limit=50`).catch(() => []) : [];
+    const offered = Array.from(presetSel.options).map((o) => ({ id: o.value }));
+    const mine = presetFromHistory(history, offered);
+    if (mine && !presetSel.disabled) presetSel.value = mine;
+    showChecks();
+  }
   const submit = h("button", { type: "submit", class: "btn btn-primary btn-big", id: "ns-create" }, "Create session");
   let form = null;
 
@@ -61,7 +81,12 @@ export async function render(main, _params, query) {
       h("span", { class: "ph-title" }, ph.title),
       h("span", { class: "ph-dur" }, ph.duration_s ? fmtClock(ph.duration_s) : "until advanced"))));
     paramsHost.replaceChildren();
-    form = schemaForm(paramsHost, p.params_schema, { prefix: "params" });
+    form = schemaForm(paramsHost, p.params_schema, { prefix: "params", basic: protocolHooks(p.id).basicParams || null });
+    if (history.length) {
+      const mine = presetFromHistory(history, Array.from(presetSel.options).map((o) => ({ id: o.value })));
+      if (mine && !presetSel.disabled) presetSel.value = mine;
+    }
+    showChecks();
   }
   /** The station chosen, or (default) the default station of the chosen virtual patient's kind. */
   function station() {
@@ -87,7 +112,9 @@ export async function render(main, _params, query) {
   }
   protoSel.addEventListener("change", showProtocol);
   stationSel.addEventListener("change", showStation);
-  presetSel.addEventListener("change", () => { if (!stationSel.value) { const st = station(); check.check(st ? st.name : null); } });
+  presetSel.addEventListener("change", () => { if (!stationSel.value) { const st = station(); check.check(st ? st.name : null); } showChecks(); });
+  patientSel.addEventListener("change", loadHistory);
+  paramsHost.addEventListener("change", showChecks);
 
   const el = h("form", { class: "form card", novalidate: true, id: "session-form" },
     formError,
@@ -98,6 +125,7 @@ export async function render(main, _params, query) {
     h("fieldset", { class: "group" }, h("legend", {}, "Simulation"),
       h("div", { class: "form-grid" }, fields.preset.wrap, fields.seed.wrap), clockWrap),
     h("fieldset", { class: "group" }, h("legend", {}, "Protocol settings"), paramsHost),
+    h("section", { class: "group", "aria-labelledby": "ns-checklist-h" }, h("h2", { id: "ns-checklist-h" }, "Before you start"), checklist),
     h("div", { class: "form-actions" }, submit, h("a", { class: "btn", href: query.get("patient") ? `#/patients/${query.get("patient")}` : "#/sessions" }, "Cancel")));
 
   el.addEventListener("submit", async (ev) => {
@@ -120,11 +148,13 @@ export async function render(main, _params, query) {
       navigate(`#/sessions/${s.id}/live`);
     } catch (err) {
       showErrors(err, all, formError);
+      form.revealErrors();
     } finally {
       submit.disabled = false;
     }
   });
   main.append(h("div", { class: "page-head" }, h("h1", {}, "New session")), el);
   showProtocol();
+  loadHistory();
   (patientSel.value ? protoSel : patientSel).focus();
 }
