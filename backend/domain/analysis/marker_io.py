@@ -465,8 +465,10 @@ def analyze_trial(
     else:
         events = detect_gait_events(tr.t_s, markers, max_gap_s=max_gap_s, cutoff_hz=cutoff_hz)
     n_events = sum(len(v) for v in events.as_dict().values())
+    if n_events == 0:
+        raise ValueError("no heel strike or toe-off found: the trial shows no step (is the subject walking?)")
     if len(events.left_hs) + len(events.right_hs) == 0:
-        raise ValueError("no heel strike found: the trial shows no step (is the subject walking?)")
+        warnings.append("no heel strike found: only toe-offs, so no swing time or step length")
     cycles, rejected = cycles_from_events(events, paretic_side)
     if len(cycles) < 2:
         warnings.append(f"{len(cycles)} complete {paretic_side} gait cycle{'s' if len(cycles) != 1 else ''}: "

@@ -137,3 +137,16 @@ def test_forefoot_markers_without_a_toe_marker() -> None:
     assert res.forefoot_markers["left"] == ["LMT2", "LMT5"]
     e, missed = match(res.events.left_to, truth["left_to"], 1.0, t[-1] - 1.0)
     assert missed == 0 and np.max(np.abs(e)) < 0.040
+
+
+def test_heels_seen_in_fewer_than_half_the_frames_still_give_their_events() -> None:
+    """Issue 14: a trial whose heels are seen in 40 % of the frames was refused; the frames that see them count."""
+    t, markers, truth, _, _ = walker_trial(seed=12, duration_s=10.0)
+    m = {k: v.copy() for k, v in markers.items()}
+    m["LHEE"][:600] = np.nan
+    m["RHEE"][:600] = np.nan
+    out = analyze_trial(_trial(t, m), "left")
+    assert out["missing_frames"]["LHEE"]["missing"] == 600
+    for key in ("left_hs", "right_hs"):
+        e, missed = match(out["events"][key], [x for x in truth[key] if x > 6.3], 6.3, t[-1] - 0.5)
+        assert missed == 0 and len(e) >= 2 and np.max(np.abs(e)) < 0.03, key
