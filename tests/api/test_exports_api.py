@@ -264,7 +264,8 @@ def test_fhir_bundle_parses_and_references_patient_and_procedure(env: Env) -> No
             assert o["resource"]["partOf"] == [{"reference": procedure["fullUrl"]}]
         codes = {c["code"] for o in by_type["Observation"] for c in o["resource"]["code"]["coding"]}
         if sid == env.vo2:
-            assert {"60842-2", "94122-9", "8867-4", "max-work-rate"} <= codes
+            assert {"60842-2", "94122-9", "8867-4"} <= codes
+            assert "max-work-rate" not in codes  # an input of the identification (patient record), not measured
             rec = env.record(sid)
             peak = float(np.nanmax(rec.stream("vo2_avg").column("vo2_ml_min")))
             vals = {o["resource"]["code"]["coding"][0]["code"]: o["resource"]["valueQuantity"]["value"]

@@ -19,7 +19,7 @@ One ``collection`` Bundle per session:
   VO2                           LOINC 60842-2 (oxygen consumption)          highest 20 s average, mL/min
   VO2 peak per kg               LOINC 94122-9                               that average / body mass, mL/min/kg
   heart rate                    LOINC 8867-4                                mean over the session, /min
-  maximal work rate             local ``max-work-rate``                     results ``max_work_rate_w``, W
+  maximal work rate             local ``max-work-rate``                     max_effort's measured maximum, W
   step-period asymmetry         local ``step-period-asymmetry``             per phase: mean %, sd, n (NDT eq. 12)
   step-length asymmetry         local ``step-length-asymmetry``             per phase: mean %, sd, n (NDT eq. 13)
   ============================  =========================================  ===================================
@@ -53,6 +53,9 @@ _NS = uuid.UUID("6f1e3c2a-5b7d-4e0f-9a8b-2c4d6e8f0a1b")
 #: the VO2 streams, first found wins: (stream, channel) of the 20 s averages
 VO2_AVERAGES = (("vo2_avg", "vo2_ml_min"), ("vo2_loop", "vo2_avg_ml_min"))
 HR_CHANNEL = ("heart_rate", "hr_bpm")
+#: the protocols whose ``max_work_rate_w`` is measured in the session; the others' is an input (a parameter or
+#: the patient record, whatever ``max_work_rate_source`` says), not an observation of that session
+MEASURES_MAX_WORK_RATE = frozenset({"max_effort"})
 ASYMMETRY = {"asym_sp_pct": ("step-period-asymmetry", "Step-period asymmetry (NDT eq. 12)"),
              "asym_sl_pct": ("step-length-asymmetry", "Step-length asymmetry (NDT eq. 13)")}
 
@@ -110,12 +113,12 @@ def observations(record: RunRecord, meta: SessionMeta) -> list[tuple[str, dict[s
             "valueQuantity": _quantity(float(np.mean(hr)), "/min", "/min")}))
     results = meta.results or {}
     mwr = finite_or_none(results.get("max_work_rate_w"))
-    if mwr is not None:
+    if mwr is not None and record.protocol in MEASURES_MAX_WORK_RATE:
         out.append(("max_work_rate", {
             "status": status, "category": _category("activity"),
             "code": {"coding": [{"system": LOCAL_SYSTEM, "code": "max-work-rate", "display": "Maximal work rate"}],
                      "text": "Maximal work rate"},
-            "method": {"text": f"source: {results.get('max_work_rate_source', 'results')}"},
+            "method": {"text": "the best bout's mean work rate (max_effort, thesis ch. 4)"},
             "valueQuantity": _quantity(mwr, "W", "W")}))
     phases = results.get("phases")
     if isinstance(phases, Mapping):

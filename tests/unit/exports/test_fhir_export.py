@@ -1,6 +1,7 @@
 """The FHIR Bundle of a hand-made record against JSON checked by hand (fixtures/fhir_bundle_expected.json: VO2
 peak 1500 of the averages 1000/1500/1200 mL/min, 1500 / 80 kg = 18.75 mL/min/kg, heart rate (100 + 110 + 120 +
-130) / 4 = 115 /min, the results' maximal work rate and A1 asymmetry); only the UUIDs are taken from the code."""
+130) / 4 = 115 /min, the results' A1 asymmetry; the results' maximal work rate is an input of vo2_control, not
+an observation); only the UUIDs are taken from the code."""
 
 from __future__ import annotations
 
@@ -38,8 +39,18 @@ def test_bundle_equals_the_hand_checked_json() -> None:
     want = _fill(json.loads(EXPECTED.read_text()))
     assert got == want
     parsed = Bundle.model_validate(got)
-    assert len(parsed.entry or []) == 7
-    assert len({e["fullUrl"] for e in got["entry"]}) == 7  # every resource its own id
+    assert len(parsed.entry or []) == 6
+    assert len({e["fullUrl"] for e in got["entry"]}) == 6  # every resource its own id
+
+
+def test_max_effort_gives_the_measured_maximal_work_rate() -> None:
+    rec = vo2_record()
+    rec = type(rec)(**{**rec.__dict__, "protocol": "max_effort"})
+    got = session_bundle(rec, SessionMeta(**{**META, "protocol": "max_effort"}))
+    mwr = [e["resource"] for e in got["entry"]
+           if e["resource"].get("code", {}).get("coding", [{}])[0].get("code") == "max-work-rate"]
+    assert len(mwr) == 1 and mwr[0]["valueQuantity"] == {"value": 98.5, "unit": "W",
+                                                         "system": "http://unitsofmeasure.org", "code": "W"}
 
 
 def test_no_body_mass_no_per_kg_and_an_aborted_session_is_preliminary() -> None:
