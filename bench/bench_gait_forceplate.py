@@ -139,6 +139,18 @@ def main(argv: list[str]) -> int:
     print()
     for name, n, worst in crop_check(data):
         print(f"cropped copy of {name}: {n} events compared, largest shift {worst * 1000:.2f} ms")
+    bad = []
+    for tr in json.loads((data / "manifest.json").read_text()):
+        ev = analyze_trial(data / tr["csv"], "left")["events"]
+        for side in ("left", "right"):
+            marks = [(t, "H") for t in ev[f"{side}_hs"]] + [(t, "T") for t in ev[f"{side}_to"]]
+            seq = "".join(k for _, k in sorted(marks))
+            if any(a == b for a, b in zip(seq, seq[1:])):
+                bad.append(f"{tr['name']} {side}: {seq}")
+    n_all = sum(len(v) for tr in json.loads((data / "manifest.json").read_text())
+                for v in analyze_trial(data / tr["csv"], "left")["events"].values())
+    print(f"all detected events (with or without a plate): {n_all}; sides where heel strikes and toe-offs do not "
+          f"alternate (a missed or an extra event): {len(bad)}" + "".join(f"\n  {x}" for x in bad))
     ref = refusals(data)
     print(f"refused analyses: {len(ref)}" + "".join(f"\n  {x}" for x in ref))
     return 0
