@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from backend.domain.analysis import c3d_events
-from backend.domain.analysis.asymmetry import GaitCycle, asymmetry_pct, cycles_from_events, other_side, summarize
+from backend.domain.analysis.asymmetry import asymmetry_pct, cycles_from_events, other_side, summarize
 from backend.domain.analysis.gait_events import GaitEvents, detect_gait_events
 from backend.domain.analysis.gait_foot_speed import EventDetail, detect_foot_speed_events
 from backend.domain.analysis.marker_mapping import MarkerMapping, resolve
@@ -518,8 +518,3 @@ def analyze_trial(
         "warnings": warnings,
     }
 
-
-def cycles_of(result: Mapping[str, Any]) -> list[GaitCycle]:
-    """The cycles of an :func:`analyze_trial` answer as :class:`GaitCycle` objects (for the exports)."""
-    return [GaitCycle(**{k: (math.nan if v is None else v) for k, v in c.items()})  # type: ignore[arg-type]
-            for c in result["cycles"]]
