@@ -221,14 +221,16 @@ def _split_theta(theta: np.ndarray, nb1: int, na: int, nf: int, nc: int, nd: int
 
 
 def _residual_fn(
-    u: np.ndarray, y: np.ndarray, orders: tuple[int, int, int, int, int], k: int, skip: int
+    u: np.ndarray, y: np.ndarray, orders: tuple[int, int, int, int, int], k: int, skip: int, offset_param: bool
 ) -> Callable[[np.ndarray], np.ndarray]:
     nb1, na, nf, nc, nd = orders
 
     def eps(x: np.ndarray) -> np.ndarray:
-        B, A, F, C, D, zi = _split_theta(x, nb1, na, nf, nc, nd)
-        w = _filtered(B, F, k, u, zi if nf > 0 or zi.size else None)
+        B, A, F, C, D, rest = _split_theta(x, nb1, na, nf, nc, nd)
+        zi, offset = (rest[:-1], rest[-1]) if offset_param else (rest, 0.0)
+        w = _filtered(B, F, k, u, zi if zi.size else None)
         v = (lfilter(A, [1.0], y) - w) if na > 0 else (y - w)
+        v = v - offset
         v = v[skip:]
         if nc == 0 and nd == 0:
             return v
@@ -318,13 +320,18 @@ def _huber_covariance(J: np.ndarray, eps: np.ndarray, c: float, n_model: int,
 
 def _pem(
     method: str, u: np.ndarray, y: np.ndarray, k: int, orders: tuple[int, int, int, int, int], x0_model: np.ndarray,
-    covariance: CovarianceKind, estimate_initial: bool = True, robust: bool = False,
+    covariance: CovarianceKind, estimate_initial: bool = True, robust: bool = False, offset: bool = False,
 ) -> PolyModel:
     nb1, na, nf, nc, nd = orders
     skip = max(na, k + nb1 - 1) if na > 0 else 0
     n_zi = _filter_state_size(np.ones(nb1), np.ones(nf + 1), k) if (estimate_initial and nf > 0) else 0
-    x0 = np.concatenate([x0_model, np.zeros(n_zi)])
-    eps_fn = _residual_fn(u, y, orders, k, skip)
+    # the extra parameters: the B/F filter's initial state and, with ``offset``, an output offset (the record's
+    # mean is not the operating point of a dynamic response: noise-free, mean removal leaves a constant that OE
+    # cannot otherwise fit; with a slow drift the offset is nearly collinear with a pole near 1 and makes the
+    # estimate erratic, so it is off by default, docs/vo2.md)
+    n_off = 1 if offset else 0
+    x0 = np.concatenate([x0_model, np.zeros(n_zi + n_off)])
+    eps_fn = _residual_fn(u, y, orders, k, skip, offset)
     notes: list[str] = []
     res = least_squares(eps_fn, x0, method="lm", x_scale="jac", max_nfev=40 * x0.size)
     x = res.x
@@ -332,7 +339,7 @@ def _pem(
     if not (_stable(F) and _stable(C) and _stable(D)):
         # restart from the reflected polynomials (Ljung 1999, 10.2: keep the predictor stable)
         F, C, D = _reflect(F), _reflect(C), _reflect(D)
-        x1 = np.concatenate([B, A[1:], F[1:], C[1:], D[1:], np.zeros(n_zi)])
+        x1 = np.concatenate([B, A[1:], F[1:], C[1:], D[1:], np.zeros(n_zi + n_off)])
         res = least_squares(eps_fn, x1, method="lm", x_scale="jac", max_nfev=40 * x0.size)
         x = res.x
         B, A, F, C, D, _ = _split_theta(x, *orders)
@@ -379,7 +386,7 @@ def _check(nb1: int, nf: int, k: int) -> None:
 
 @off_loop
 def estimate_oe(u: Signal, y: Signal, nb1: int, nf: int, k: int,
-                covariance: CovarianceKind = "sandwich", robust: bool = False) -> PolyModel:
+                covariance: CovarianceKind = "sandwich", robust: bool = False, offset: bool = False) -> PolyModel:
     """Output-error model ``y = q^-k B/F u + v`` (Ljung eq. 4.25), started from ARX(nf, nb1, k)'s A and B."""
     _check(nb1, nf, k)
     uu, yy = _signals(u, y)
@@ -388,7 +395,7 @@ def estimate_oe(u: Signal, y: Signal, nb1: int, nf: int, k: int,
     if not _stable(np.r_[1.0, f0]):
         f0 = _reflect(np.r_[1.0, f0])[1:]
     x0 = np.concatenate([np.asarray(arx.B, dtype=float), f0])
-    return _pem("oe", uu, yy, k, (nb1, 0, nf, 0, 0), x0, covariance, robust=robust)
+    return _pem("oe", uu, yy, k, (nb1, 0, nf, 0, 0), x0, covariance, robust=robust, offset=offset)
 
 
 @off_loop
