@@ -179,6 +179,7 @@ class DeviceEmulator:
         except Exception:  # noqa: BLE001 - as above
             return
         self.cmd_inlet = inlet
+        print(f"emulator {self.name}: host command stream connected", flush=True)
         self.cmd_columns = [(label, 1.0) for label in labels[len(COMMAND_HEAD):]]
         self.last_cmd_wall = now
         self.last_seq = 0.0
@@ -194,8 +195,8 @@ class DeviceEmulator:
         for row in chunk:
             seq, safe = row[0], row[1]
             self.last_cmd_wall = now
-            if self.host_connected_at is None:
-                self.host_connected_at = now  # the first command: a session started (the fault clock's zero)
+            if self.host_connected_at is None and safe < 0.5:
+                self.host_connected_at = now  # the first command out of the safe state: a session runs (faults' zero)
             if seq <= self.last_seq:
                 continue  # an old or repeated command
             if self.last_seq and seq > self.last_seq + 1:
@@ -208,6 +209,8 @@ class DeviceEmulator:
                 for (name, _), v in zip(self.cmd_columns, row[len(COMMAND_HEAD):]):
                     self.commands[name] = float(v)
         if self.last_cmd_wall is not None and now - self.last_cmd_wall > self.safe_after_s:
+            print(f"emulator {self.name}: no command for {(now - self.last_cmd_wall) * 1e3:.0f} ms: safe state",
+                  flush=True)
             self._go_safe()  # the heartbeat stopped: safe state, look for the host again
             self._drop_host()
 

@@ -1,7 +1,7 @@
 """Fault injection flags of ``rehabloop device-emulator`` (what a real device app can get wrong).
 
 Timed faults (drop, stall, clock jump, restart) happen ``--fault-at`` seconds (wall) after the first command
-sample of a host arrived (a session's start sends one); the others hold from the start.
+sample out of the safe state arrived (a session's first control tick sends it); the others hold from the start.
 """
 
 from __future__ import annotations

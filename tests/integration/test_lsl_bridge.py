@@ -78,12 +78,14 @@ def test_commands_carry_sequence_numbers_and_the_device_goes_safe_without_heartb
             assert state["safe"] == 0.0, state  # the device applies the commands
             sent = st.outlets[0].seq
             assert 0 <= sent - state["last_command_seq"] <= 3, (sent, state)  # it saw them, in order
-            # the host stops writing (its loop hung): no command sample for 250 ms -> the device goes safe
+            # the host's loop hangs (no read, no write: no heartbeat) -> after 250 ms the device goes safe; its status
+            # is read straight from the status inlet (a station ``read`` would send the heartbeat)
             t_stop = local_clock()
+            assert st.status is not None
 
             def device_safe() -> bool:
-                st.read(0.0, 0.1)
-                return st.device_state.get("safe") == 1.0
+                rows = st.status.pull(local_clock())
+                return bool(rows) and rows[-1][3]["safe"] == 1.0
 
             assert wait_until(device_safe, 2.0)
             assert local_clock() - t_stop < 0.25 + 0.3  # its timeout, a status period and a loaded CI

@@ -42,9 +42,11 @@ class LslOptions(BaseModel):
                                      description="the host faults when the device's status stream is silent longer; "
                                                  "the device goes safe when the host's heartbeat stops this long")
     resolve_timeout_s: float = Field(3.0, gt=0.0, le=60.0, description="how long to look for each stream")
-    transport_ms: float = Field(20.0, ge=0.0, le=1000.0,
+    transport_ms: float = Field(50.0, ge=0.0, le=1000.0,
                                 description="added to every stream's watchdog: delivery delay over LSL on a loaded "
-                                            "host (the kind's watchdog counts sample periods only)")
+                                            "host (the kind's watchdog counts sample periods only). 50 ms: eight "
+                                            "stations on this 2-core machine at 20 ms had spurious faults "
+                                            "(bench/bench_lsl_detection.py --eight)")
     max_clock_error_ms: float = Field(250.0, gt=0.0, le=10_000.0,
                                       description="a sample whose corrected time stamp is further than this from its "
                                                   "arrival is a device clock fault (a jump)")

@@ -4,7 +4,8 @@ A command sample is ``[seq, safe, value...]`` (``config.COMMAND_HEAD`` then the 
 device units): ``seq`` counts up by one per sample sent on that outlet, so a device app sees a lost, repeated or
 reordered command; ``safe`` is 1 when the host puts the actuators into their safe state.  The runner writes every
 control tick; a sample goes out when a value changed or when ``heartbeat_s`` has passed since the last one, so
-the stream never stays silent longer than the heartbeat while the session's loop runs.  A device app goes to its
+the stream never stays silent longer than the heartbeat while the session's loop runs (``heartbeat`` from the
+station's ``read``, which the runner calls every tick, also for a station without actuators).  A device app goes to its
 safe state when no command sample came for its timeout (``docs/device_apps.md``).
 """
 
@@ -39,6 +40,7 @@ class CommandOutlet:
         self._lock = threading.Lock()
         self.seq = 0
         self._last: list[float] | None = None
+        self._last_safe = 1
         self._last_push = -1e300
         self._last_push_t_s: float | None = None
 
@@ -46,6 +48,7 @@ class CommandOutlet:
         self.seq += 1
         self.outlet.push_sample([float(self.seq), float(safe), *values], now)
         self._last = values
+        self._last_safe = safe
         self._last_push = now
 
     def write(self, commands: Mapping[str, float], now: float) -> bool:
@@ -57,6 +60,19 @@ class CommandOutlet:
                 self._push(0, values, now)
                 return True
         return False
+
+    def heartbeat(self, now: float) -> None:
+        """The last commands again if the heartbeat is due (the runner writes only to stations with actuators, and
+        reads every tick: the loop's ``read`` keeps the heartbeat going either way)."""
+        with self._lock:
+            if now - self._last_push >= self.heartbeat_s:
+                last = self._last if self._last is not None else list(self._safe)
+                self._push(1 if self._last is None else self._last_safe, last, now)
+
+    def session_started(self) -> None:
+        """From now on the heartbeat says the host is in control (``safe`` 0) until :meth:`safe` is called."""
+        with self._lock:
+            self._last_safe = 0
 
     def safe(self, now: float) -> None:
         """The safe state, at once (any thread)."""

@@ -138,6 +138,8 @@ class LslStation:
                                                  f"within {self.opts.resolve_timeout_s:g} s")
             if strict and self.problems:
                 raise LslStreamError("; ".join(self.problems.values()))
+        # until the session starts, the heartbeat carries the safe state (the device app keeps its connection)
+        threading.Thread(target=self._keepalive, name="lsl-keepalive", daemon=True).start()
         now = local_clock()
         # the first clock-offset estimates (8 probes each), side by side: liblsl waits without the GIL
         threads = [threading.Thread(target=r.update_offset, args=(now, 1.0), daemon=True)
@@ -147,6 +149,13 @@ class LslStation:
         for t in threads:
             t.join()
         self._last_status_wall = local_clock()
+
+    def _keepalive(self) -> None:
+        """The safe state every heartbeat from connection to the session's start (then ``write`` takes over)."""
+        period = self.opts.heartbeat_ms * 1e-3
+        while not self._started and not self._closed:
+            self.safe()
+            time.sleep(period)
 
     # -- Station ------------------------------------------------------------------------------------------------
     def start(self, t_s: float) -> None:
@@ -160,10 +169,13 @@ class LslStation:
         self._started = True
         for o in self.outlets:
             o.safe(now)  # the device learns the session's first sequence number in the safe state
+            o.session_started()
 
     def read(self, t_s: float, period_s: float) -> Sequence[Sample]:
         now = local_clock()
         out: list[Sample] = []
+        for o in self.outlets:
+            o.heartbeat(now)
         if self.status is not None:
             got = self.status.pull(now)
             if got:
