@@ -17,6 +17,9 @@ import numpy as np
 import pytest
 
 from backend.drivers.lsl._pylsl import local_clock
+from backend.drivers.lsl.config import emulator_config
+from backend.drivers.lsl.station import probe
+from sim_devices.bench_station.station import BENCH_INFO
 from tests.integration.lsl_helpers import alarms, emulator, lsl_station, run_over_lsl, wait_until
 
 #: see test_lsl_faults.OPTIONS (CI shares two cores with other suites: the allowances are loose here, the
@@ -28,8 +31,15 @@ def test_device_check_over_lsl_with_health_and_a_device_app_restart_between_sess
     with emulator("bench", "bench", 2) as (name, _):
         st = lsl_station("bench", name, **OPTIONS)
         seen: list[list] = []
-        runner, docs = run_over_lsl("device_check", st, {"tare_s": 0.5, "duration_s": 1.5}, timeout_s=20,
-                                    during=lambda: seen.append(st.health()), during_at_s=1.5)
+        probed: list[list] = []
+
+        def during() -> None:
+            seen.append(st.health())
+            # the connection check beside the running session (GET /stations/{name}/health): inlets only
+            probed.append(probe(emulator_config("bench", name), BENCH_INFO))
+
+        runner, docs = run_over_lsl("device_check", st, {"tare_s": 0.5, "duration_s": 2.5}, timeout_s=20,
+                                    during=during, during_at_s=1.0)
         assert runner.state.value == "completed", runner.reason
         res = runner.results_data
         assert res is not None and res["pass"] is True, res
@@ -45,6 +55,7 @@ def test_device_check_over_lsl_with_health_and_a_device_app_restart_between_sess
             assert h.jitter_ms is not None and h.jitter_ms < 5.0
             assert h.last_sample_age_s is not None and h.last_sample_age_s < 0.5
         assert not any(h.connected for h in st.health())  # the session's end closed the inlets
+        assert all(h.connected and h.problem is None for h in probed[0]), probed[0]
         # both time stamps of every sample: the side stream has one row per sample, at the same session times
         rec = runner.record_data
         assert rec is not None

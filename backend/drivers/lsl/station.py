@@ -126,20 +126,28 @@ class LslStation:
             self.status = self._open(status, found[status.spec.name])
         if strict and self.problems:
             raise LslStreamError("; ".join(self.problems.values()))
+        if not strict:
+            # the connection check opens no command stream: during a session a second host stream of the same
+            # source id could be taken by the device app for the session's own
+            self._finish_connect()
+            return
         safe = {a.name: a.safe_value for a in self.kind_info.actuators}
         for cmap in command_maps(self.config, self.kind_info):
             self.outlets.append(CommandOutlet(cmap, safe, self.opts.heartbeat_ms * 1e-3))
-        if self.readers and not (strict and self.problems):
+        if self.readers and not self.problems:
             # ready when the device app listens to the commands: the session's first (safe) command reaches it
             for o in self.outlets:
                 if not o.wait_for_device(self.opts.resolve_timeout_s):
                     self.problems["commands"] = (f"device app {source_of(self.config)!r} does not listen to the "
                                                  f"command stream {o.cmap.name!r} (source id {o.cmap.source_id!r}) "
                                                  f"within {self.opts.resolve_timeout_s:g} s")
-            if strict and self.problems:
+            if self.problems:
                 raise LslStreamError("; ".join(self.problems.values()))
         # until the session starts, the heartbeat carries the safe state (the device app keeps its connection)
         threading.Thread(target=self._keepalive, name="lsl-keepalive", daemon=True).start()
+        self._finish_connect()
+
+    def _finish_connect(self) -> None:
         now = local_clock()
         # the first clock-offset estimates (8 probes each), side by side: liblsl waits without the GIL
         threads = [threading.Thread(target=r.update_offset, args=(now, 1.0), daemon=True)
@@ -268,9 +276,9 @@ PROBE_S = 1.0
 
 
 def probe(config: StationConfig, kind_info: StationInfo) -> list[StreamHealth]:
-    """The connection check of a station that is not running: resolve, check and measure every stream for
-    :data:`PROBE_S` (each stream's problem named in its report; the device app's status problem on every
-    stream's)."""
+    """The connection check: resolve, check and measure every stream for :data:`PROBE_S` (each stream's problem
+    named in its report; the device app's status problem on every stream's).  It opens inlets only (no command
+    stream), so it may run beside a session on the same station."""
     st = LslStation(config, kind_info, {}, strict=False)
     try:
         if st.readers:
@@ -278,7 +286,7 @@ def probe(config: StationConfig, kind_info: StationInfo) -> list[StreamHealth]:
         reports = st.health()
     finally:
         st.stop()
-    device = st.problems.get("device") or st.problems.get("status") or st.problems.get("commands")
+    device = st.problems.get("device") or st.problems.get("status")
     if device:
         reports = [h if h.problem else h.model_copy(update={"problem": device}) for h in reports]
     return reports
