@@ -123,9 +123,9 @@ class CommandRefused(LifecycleError):
 
 
 class _StreamBuffer:
-    __slots__ = ("spec", "columns", "order", "t", "v", "n_channels", "live_t", "live_v", "live_series")
+    __slots__ = ("spec", "columns", "order", "t", "v", "n_channels", "live_t", "live_v", "live_series", "live")
 
-    def __init__(self, spec: StreamSpec) -> None:
+    def __init__(self, spec: StreamSpec, live: bool = True) -> None:
         self.spec = spec
         self.columns = {c.name: i for i, c in enumerate(spec.channels)}
         self.order = tuple(self.columns)
@@ -136,6 +136,8 @@ class _StreamBuffer:
         self.live_v = array("d")
         #: wide streams (motion capture: 48 channels) send only their newest values live, no series
         self.live_series = self.n_channels <= LIVE_SERIES_MAX_CHANNELS
+        #: whether live frames are made at all (no: ``live_fps`` 0, nobody watches; nothing is kept for them)
+        self.live = live
 
     def add(self, t_s: float, values: Mapping[str, float]) -> None:
         if len(values) == self.n_channels and tuple(values) == self.order:
@@ -150,6 +152,8 @@ class _StreamBuffer:
             row = full  # type: ignore[assignment]
         self.t.append(t_s)
         self.v.extend(row)
+        if not self.live:
+            return
         if self.live_series:
             self.live_t.append(t_s)
             self.live_v.extend(row)
@@ -298,7 +302,8 @@ class SessionRunner:
         names = [s.name for s in streams]
         if len(set(names)) != len(names):
             raise ValueError(f"duplicate stream names {names}")
-        self._buffers: dict[str, _StreamBuffer] = {s.name: _StreamBuffer(s) for s in streams}
+        live = self.live_period_s != math.inf
+        self._buffers: dict[str, _StreamBuffer] = {s.name: _StreamBuffer(s, live) for s in streams}
 
     # -- scheduling ------------------------------------------------------------------------------------
     def _schedule(self, tasks: Sequence[Task]) -> list[tuple[int, Task]]:
@@ -639,9 +644,6 @@ class SessionRunner:
             if now_wall >= next_live_wall:
                 self._publish_live()
                 next_live_wall = now_wall + self.live_period_s
-            elif self.live_period_s == math.inf and k % 4096 == 0:
-                for buf in self._buffers.values():  # nobody watches: keep the live buffers from growing
-                    buf.take_live()
         self._flush()
 
     def _estimate(self, t: float, samples: Sequence[Sample]) -> bool:
@@ -740,9 +742,12 @@ class SessionRunner:
             self._safe_quietly()
             self._finish(SessionState.ABORTED, "estop", self._estop_user)
             return True
+        commands = self._commands
         while True:
+            if commands.empty():  # the usual tick: no raise and catch of queue.Empty
+                return False
             try:
-                name, user, data = self._commands.get_nowait()
+                name, user, data = commands.get_nowait()
             except queue.Empty:
                 return False
             if name == "_design_done":  # a design step finished (its future's callback, any thread)

@@ -47,6 +47,13 @@ class SafetySupervisor:
         self._ranges: dict[str, dict[str, tuple[float, float]]] = {
             s.name: {c.name: (c.low, c.high) for c in s.channels} for s in info.streams
         }
+        #: stream -> (its channel names in order, (low, high)) for a stream whose channels share one range (motion
+        #: capture: 48 channels of -5 to 5 m): a sample with every channel in order is checked by min/max in C
+        self._uniform: dict[str, tuple[tuple[str, ...], tuple[float, float]]] = {
+            s.name: (tuple(c.name for c in s.channels), (s.channels[0].low, s.channels[0].high))
+            for s in info.streams
+            if s.channels and len({(c.low, c.high) for c in s.channels}) == 1
+        }
         # silence allowed per stream: watchdog_periods of its own period, plus one control period because
         # samples are only seen at control ticks
         self._silence_s = {
@@ -104,8 +111,8 @@ class SafetySupervisor:
                 step = spec.max_rate_per_s * period_s
                 value = min(max(value, prev - step), prev + step)
             out[spec.name] = value
-        unknown = set(commands) - set(out)
-        if unknown:
+        if not commands.keys() <= out.keys():  # a set comparison of the views, no set built on the usual tick
+            unknown = set(commands) - set(out)
             raise ValueError(f"unknown actuator(s) {sorted(unknown)} for station {self.info.name}")
         self._last_cmd.update(out)
         return out
@@ -123,12 +130,23 @@ class SafetySupervisor:
             samples = list(samples)
         self.governor.observe(samples)
         ranges_of = self._ranges
+        uniform_of = self._uniform
+        last_t = self._last_sample_t
         for smp in samples:
-            self._last_sample_t[smp.stream] = smp.t_s
+            last_t[smp.stream] = smp.t_s
             ranges = ranges_of.get(smp.stream)
             if ranges is None:
                 continue
-            for name, value in smp.values.items():
+            values = smp.values
+            uniform = uniform_of.get(smp.stream)
+            if uniform is not None and tuple(values) == uniform[0]:
+                lo, hi = uniform[1]
+                vals = values.values()
+                # max(lo, *vals) > hi iff some value > hi, min(hi, *vals) < lo iff some value < lo: NaN never
+                # replaces the running extreme (both comparisons fail), so a gap passes, as in the loop below
+                if max(lo, *vals) <= hi and min(hi, *vals) >= lo:
+                    continue  # else the loop below finds the first value outside and names it
+            for name, value in values.items():
                 lo_hi = ranges.get(name)
                 # NaN fails both comparisons: a gap (an occluded marker) is not a fault, so test it last
                 if lo_hi is None or lo_hi[0] <= value <= lo_hi[1] or value != value:
