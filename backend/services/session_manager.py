@@ -240,6 +240,7 @@ class SessionManager:
 
     # -- lifecycle -------------------------------------------------------------------------------------
     def start(self, session_id: int, user_id: int | None) -> SessionRunner:
+        self._check_before_start(session_id)  # a real station's connection check: seconds, outside the lock
         with self._lock:
             with self.factory() as db:
                 s = db.get(TrainingSession, session_id)
@@ -259,8 +260,6 @@ class SessionManager:
                 raise Conflict(f"station {name} is disabled: an admin enables it on the Stations page")
             if clock == "realtime":
                 self._check_free(name)
-            if config.driver != "sim":
-                self._check_connected(config)
             definition = self.protocols.get(protocol)
             params = definition.parse_params(params_raw)
             subscribers: list[Subscriber] = [self.recorder, self._subscriber(session_id, name)]
@@ -313,6 +312,25 @@ class SessionManager:
         if config is None:
             raise Conflict(f"no enabled station of kind {kind}")
         return config
+
+    def _check_before_start(self, session_id: int) -> None:
+        """Before a start takes the lock: on a real station, the refusals a person can act on first (latched, in
+        use), then the connection check (a probe resolves and measures the device's streams for seconds, which must
+        not hold every other start and the station stops behind the lock).  The start checks again under it."""
+        with self.factory() as db:
+            s = db.get(TrainingSession, session_id)
+            if s is None or s.state != SessionState.CREATED.value:
+                return  # the start under the lock says why
+            protocol, preset_id, station_name, clock = s.protocol, s.preset, s.station, s.clock
+        try:
+            config = self._station_of(protocol, preset_id, station_name)
+        except Conflict:
+            return
+        if config.driver == "sim" or not config.enabled or config.name in self.latches:
+            return
+        if clock == "realtime":
+            self._check_free(config.name)
+        self._check_connected(config)
 
     def _check_connected(self, config: StationConfig) -> None:
         """Conflict naming the stream when a real station's connection check finds a missing or wrong stream (a
@@ -460,15 +478,31 @@ class SessionManager:
         it stopped as by the e-stop (actuators safe at once, the session ended within a control period).  Other
         stations and their sessions go on.  Returns the sessions stopped."""
         self.latches.setdefault(name, Latch("station stop", datetime.now(timezone.utc), None))
-        stopped = [sid for sid, r in list(self.runners.items())
-                   if self.session_station.get(sid) == name and not r.done]
-        for sid in stopped:
-            self.runners[sid].estop(user_id)
-        with self._lock:  # a start past its latch check registers under the lock: stop it too
-            for sid, r in list(self.runners.items()):
-                if self.session_station.get(sid) == name and not r.done and sid not in stopped:
-                    r.estop(user_id)
-                    stopped.append(sid)
+        stopped = self._station_sweep(name, user_id, set())
+        # a start past its latch check registers its runner under the lock: the sweep under it stops that one
+        # too, now if the lock is free, else in a thread as soon as it is (never waiting, as the e-stop)
+        if self._lock.acquire(blocking=False):
+            try:
+                stopped += self._station_sweep(name, user_id, set(stopped))
+            finally:
+                self._lock.release()
+        else:
+            def late_sweep(already: set[int]) -> None:
+                with self._lock:
+                    late = self._station_sweep(name, user_id, already)
+                if late:
+                    log.warning("station %s stop: session(s) started during the stop stopped too: %s", name, late)
+
+            threading.Thread(target=late_sweep, args=(set(stopped),), name="station-stop-sweep",
+                             daemon=True).start()
+        return stopped
+
+    def _station_sweep(self, name: str, user_id: int | None, already: set[int]) -> list[int]:
+        stopped = []
+        for sid, runner in list(self.runners.items()):
+            if sid not in already and self.session_station.get(sid) == name and not runner.done:
+                runner.estop(user_id)
+                stopped.append(sid)
         return stopped
 
     def running_on(self, name: str) -> list[int]:

@@ -200,9 +200,11 @@ class _FakeStation:
 @pytest.fixture
 def fake_driver(monkeypatch: pytest.MonkeyPatch) -> Iterator[dict[str, Any]]:
     """A driver ``fake`` whose probe reports what the test puts in ``report`` (a real driver's connection check)."""
-    state: dict[str, Any] = {"report": []}
+    state: dict[str, Any] = {"report": [], "lock": None, "under_lock": []}
 
     def probe(config: StationConfig, info: StationInfo) -> Sequence[StreamHealth]:
+        if state["lock"] is not None:  # a probe takes seconds: never under the manager's lock
+            state["under_lock"].append(state["lock"]._is_owned())
         return state["report"]
 
     monkeypatch.setitem(station_config._DRIVERS, "fake", lambda config, info, patient: _FakeStation(info))
@@ -226,6 +228,7 @@ def test_health_of_sim_and_real_stations_and_a_start_refused_naming_the_stream(
     assert h["ready"] is False and h["problems"] == ["stream 'mocap' is not connected"], h
     assert {s["name"]: s["connected"] for s in h["streams"]} == {"load_cells": True, "mocap": False}
     hc = login("clinician")
+    fake_driver["lock"] = client.app.state.manager._lock
     # a real station runs only in realtime; a start with a missing stream is refused naming it
     r = client.post("/api/v1/sessions", headers=hc, json={"patient_id": patient_id, "protocol": "device_check",
                                                           "station": "Lab bench", "clock": "fast"})
@@ -242,6 +245,7 @@ def test_health_of_sim_and_real_stations_and_a_start_refused_naming_the_stream(
     assert r.status_code == 409, r.text
     assert "'load_cells' runs at 30 Hz, expected 60 Hz" in r.text and "'mocap' has 9 channels, expected 12" in r.text
     assert client.get(f"/api/v1/sessions/{s['id']}", headers=hc).json()["state"] == "created"
+    assert fake_driver["under_lock"] == [False, False]  # both starts probed outside the manager's lock
 
 
 def test_assess_silence_and_unreported_drivers() -> None:
