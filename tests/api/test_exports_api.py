@@ -365,3 +365,13 @@ def test_researcher_may_not_export_a_clinicians_session_and_pending_is_409(env: 
     assert env.client.get(f"{API}/export/bids", headers=hr).status_code == 404  # none of theirs
     assert env.client.get(f"{API}/sessions/{env.aba}/export/fhir").status_code == 401
     assert env.client.get(f"{API}/sessions/999999/export/fhir", headers=env.h["clinician"]).status_code == 404
+
+
+def test_a_study_too_large_for_one_worker_is_422(env: Env, monkeypatch: pytest.MonkeyPatch) -> None:
+    from backend.api.routes import exports
+
+    monkeypatch.setattr(exports, "MAX_STUDY_VALUES", 1000)
+    r = env.client.get(f"{API}/export/bids", headers=env.h["clinician"])
+    assert r.status_code == 422 and "recorded values" in r.json()["detail"][0]["msg"], r.text
+    r = env.client.get(f"{API}/export/bids?patient_id=0", headers=env.h["clinician"])
+    assert r.status_code == 422

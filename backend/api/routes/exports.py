@@ -49,6 +49,9 @@ router = APIRouter(tags=["exports"])
 EXPORT_TIMEOUT_S = 120.0
 #: sessions one study export may hold (more: filter by patient or protocol)
 MAX_STUDY_SESSIONS = 40
+#: recorded values one study export may hold (float64: 8 bytes each in the web process and again in the worker;
+#: a 12-minute aba_gait visit has 5.1 M)
+MAX_STUDY_VALUES = 25_000_000
 MAX_CART_BYTES = 20 * 1024 * 1024
 CHUNK_BYTES = 1024 * 1024
 _ERROR_TEXT = {
@@ -187,11 +190,20 @@ def _prepare_study(request: Request, principal: Principal, patient_ids: list[int
                                        "msg": f"{len(sessions)} sessions match, at most {MAX_STUDY_SESSIONS} per "
                                               f"export: choose patients (patient_id) or a protocol"}])
         out = []
+        values = 0
         for s in sessions:
             try:
-                out.append((load_record(db, s.id), _meta(db, s)))
+                record = load_record(db, s.id)
             except RecordUnavailable:
                 continue
+            values += sum(st.values.size for st in record.streams.values())
+            if values > MAX_STUDY_VALUES:
+                raise HTTPException(422, [{"loc": ["query", "patient_id"], "type": "value_error",
+                                           "msg": f"the {len(sessions)} matching sessions hold more than "
+                                                  f"{MAX_STUDY_VALUES // 1_000_000} M recorded values (one export "
+                                                  f"is built in one worker's memory): choose patients "
+                                                  f"(patient_id) or a protocol"}])
+            out.append((record, _meta(db, s)))
         audit(db, request, principal.id, "study_bids_export", "session", None,
               session_ids=[m.session_id for _, m in out], patient_ids=sorted({s.patient_id for s in sessions}))
         db.commit()
@@ -205,7 +217,8 @@ async def export_study_bids(principal: Operator, request: Request,
                             protocol: str | None = Query(None, max_length=32, pattern=r"^[a-z0-9_]+$"),
                             ) -> Response:
     """A study as one BIDS dataset (zip): every ended session the caller may export (clinician, admin: all;
-    researcher: their own), optionally of the given patients and one protocol; at most 40 sessions."""
+    researcher: their own), optionally of the given patients and one protocol; at most 40 sessions and 25 M
+    recorded values (422 above: filter)."""
     for pid in patient_id or []:
         if not 1 <= pid <= DB_ID_MAX:
             raise HTTPException(422, [{"loc": ["query", "patient_id"], "msg": "not a valid id",

@@ -27,7 +27,9 @@ One ``collection`` Bundle per session:
   The local code system (:data:`LOCAL_SYSTEM`) is documented in ``docs/exports.md``.  Asymmetry observations
   carry the phase (``A1``, ``B``, ``A2``) and guide as components, sd and n as components.
 
-Identifiers are UUID 5 of the session id (``urn:uuid:``), so the same session gives the same Bundle.
+Identifiers are UUID 5 of the session id (``urn:uuid:``), so the same session gives the same Bundle.  The LOINC
+codings carry no ``display`` except heart rate's ("Heart rate"): the others' LOINC display names were not at hand
+to check, and a wrong display is worse than none (the ``text`` says what the value is).
 """
 
 from __future__ import annotations
@@ -90,7 +92,7 @@ def observations(record: RunRecord, meta: SessionMeta) -> list[tuple[str, dict[s
         peak = float(np.max(vo2))
         out.append(("vo2", {
             "status": status, "category": _category("activity"),
-            "code": {"coding": [{"system": LOINC, "code": "60842-2", "display": "Oxygen consumption (VO2)"}],
+            "code": {"coding": [{"system": LOINC, "code": "60842-2"}],
                      "text": "VO2, highest 20 s average"},
             "method": {"text": "highest of the session's 20 s breath-by-breath averages (thesis Fig. 5.2)"},
             "valueQuantity": _quantity(peak, "mL/min", "mL/min")}))
@@ -98,8 +100,7 @@ def observations(record: RunRecord, meta: SessionMeta) -> list[tuple[str, dict[s
         if mass is not None and mass > 0:
             out.append(("vo2_peak_per_kg", {
                 "status": status, "category": _category("activity"),
-                "code": {"coding": [{"system": LOINC, "code": "94122-9",
-                                     "display": "Oxygen consumption (VO2) peak/Body weight"}],
+                "code": {"coding": [{"system": LOINC, "code": "94122-9"}],
                          "text": "VO2 peak per kg"},
                 "method": {"text": "highest 20 s average VO2 / body mass in the patient record at the start"},
                 "valueQuantity": _quantity(peak / mass, "mL/min/kg", "mL/min/kg")}))
