@@ -25,6 +25,10 @@ $(VENDOR): package.json package-lock.json
 	mkdir -p frontend_static/vendor/uplot
 	cp node_modules/uplot/dist/uPlot.iife.min.js node_modules/uplot/dist/uPlot.min.css frontend_static/vendor/uplot/
 	cp node_modules/uplot/LICENSE frontend_static/vendor/uplot/LICENSE 2>/dev/null || true
+	# Swagger UI for the API docs (/api/v1/docs), served from here: the docs work offline
+	mkdir -p frontend_static/vendor/swagger-ui
+	cp node_modules/swagger-ui-dist/swagger-ui-bundle.js node_modules/swagger-ui-dist/swagger-ui.css \
+	  node_modules/swagger-ui-dist/favicon-32x32.png node_modules/swagger-ui-dist/LICENSE frontend_static/vendor/swagger-ui/
 
 # installed with the front-end libraries (devDependencies); again when node_modules lost it
 $(BIDS_VALIDATOR): package.json package-lock.json $(VENDOR)

@@ -16,7 +16,7 @@ from starlette.requests import Request
 from starlette.exceptions import HTTPException
 
 from backend import __version__
-from backend.api import errors, openapi
+from backend.api import docs_page, errors, openapi
 from backend.api import auth_cache
 from backend.api.deps import client_of
 from backend.api.estop_journal import EstopJournal
@@ -145,7 +145,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             live_scene.stop()
         engine.dispose()
 
-    app = FastAPI(title="RehabLoop", version=__version__, lifespan=lifespan, docs_url="/docs",
+    # docs: the local Swagger UI page (docs_page.py) instead of FastAPI's CDN-loaded /docs and /redoc
+    app = FastAPI(title="RehabLoop", version=__version__, lifespan=lifespan, docs_url=None, redoc_url=None,
                   openapi_url=f"{API_PREFIX}/openapi.json",
                   dependencies=[Depends(errors.single_valued_query)])
     app.state.settings = settings
@@ -161,6 +162,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
               exports):
         app.include_router(r.router, prefix=API_PREFIX)
     safety.install_fast_path(app, API_PREFIX)  # the e-stop ahead of every FastAPI dependency
+    docs_page.install(app, API_PREFIX)
     openapi.install(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     # outermost last: rate limits first (a refused request takes no admission slot), then the admission queue

@@ -6,7 +6,8 @@ Headers (:class:`SecurityHeaders`, a pure ASGI middleware):
   no inline script can run, so an injected ``<script>`` does nothing), no plugins, no ``<base>``; frames only from
   the 3D view (viser's port on this host's loopback names); ``frame-ancestors 'none'``: no other page may frame the
   dashboard (E-STOP and all), except the patient display, which may frame itself (``'self'``).  The API docs page
-  (``/docs``, FastAPI's Swagger UI) keeps its own inline bootstrap and CDN: it gets a policy that allows them.
+  (``/docs``, ``/api/v1/docs``: Swagger UI served from here, docs_page.py) gets the same origin-only policy with
+  inline styles allowed.
 * ``X-Frame-Options`` (``DENY`` / ``SAMEORIGIN``, for browsers without ``frame-ancestors``),
   ``X-Content-Type-Options: nosniff``, ``Referrer-Policy: no-referrer`` (a display URL carries its token).
 * ``Cache-Control: no-store`` on every ``/api/`` answer (patient data, tokens) unless the route set its own.
@@ -28,11 +29,12 @@ from backend.core.settings import Settings
 
 _BASE_CSP = ("default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data: blob:; "
              "font-src 'self'; connect-src 'self'; object-src 'none'; base-uri 'none'; form-action 'self'")
-#: FastAPI's Swagger UI: an inline bootstrap script and the swagger-ui bundle from jsDelivr
-_DOCS_CSP = ("default-src 'self'; script-src 'self' 'unsafe-inline' https://cdn.jsdelivr.net; "
-             "style-src 'self' 'unsafe-inline' https://cdn.jsdelivr.net; img-src 'self' data: https:; "
-             "object-src 'none'; base-uri 'none'; frame-ancestors 'none'")
-_DOCS_PATHS = ("/docs", "/redoc")
+#: the API docs page (docs_page.py): Swagger UI from this server, started by an external script; its React code
+#: sets style attributes, hence inline styles (no inline script, no other origin)
+_DOCS_CSP = ("default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data:; "
+             "font-src 'self'; connect-src 'self'; object-src 'none'; base-uri 'none'; form-action 'self'; "
+             "frame-ancestors 'none'")
+_DOCS_PATHS = ("/docs", "/redoc", "/api/v1/docs")
 
 
 def _frame_src(app: Any, settings: Settings, host_header: str) -> str:

@@ -231,6 +231,21 @@ def still_valid(app: Any, conns: list[LiveConnection]) -> list[tuple[LiveConnect
     return ended
 
 
+#: states after which a session sends no more frames
+ENDED_STATES = frozenset({"completed", "aborted", "faulted", "interrupted"})
+
+
+def end_of_stream(frame: Any) -> bool:
+    """Whether ``frame`` is a session's final frame (a ``frame`` message in an ended state)."""
+    return isinstance(frame, dict) and frame.get("type", "frame") == "frame" and frame.get("state") in ENDED_STATES
+
+
+def end_message(session_id: int, frame: dict[str, Any]) -> dict[str, Any]:
+    """``{"type": "end", "session_id", "state", "reason", "results"}``: sent once after the final frame."""
+    return {"type": "end", "session_id": session_id, "state": frame.get("state"), "reason": frame.get("reason"),
+            "results": f"/api/v1/sessions/{session_id}/results"}
+
+
 @router.websocket("/ws/sessions/{session_id}")
 async def live_ws(websocket: WebSocket, session_id: DbId) -> None:
     app = websocket.app
@@ -252,6 +267,7 @@ async def live_ws(websocket: WebSocket, session_id: DbId) -> None:
                           expires_at=grant.expires_at)
     hub.register(conn, lambda conns: still_valid(app, conns))
     hub.expire()  # a credential that ends while the handshake ran
+    sent_end = False
     try:
         while True:
             frame = await q.get(timeout=HEARTBEAT_S)
@@ -265,6 +281,11 @@ async def live_ws(websocket: WebSocket, session_id: DbId) -> None:
             else:
                 text = hub.encoded.text(frame)
             await websocket.send_text(text)
+            if not sent_end and end_of_stream(frame):
+                # the end-of-stream message, once, after the session's final frame: a client needs no polling to
+                # know that nothing more comes (the socket stays open; the results are ready at ``results``)
+                sent_end = True
+                await websocket.send_json(end_message(session_id, frame))
     except LiveClosed as closed:
         try:
             await websocket.close(code=closed.code, reason=closed.reason)
