@@ -134,8 +134,8 @@ def main(argv: list[str]) -> int:
     print(f"detected: {det}/{sum(total.values())} plate events ({100.0 * det / sum(total.values()):.0f} %)")
     fitted = {k: float(np.median([r["err_s"] for r in rows if r["kind"] == k and r["err_s"] is not None]))
               for k in KINDS}
-    print(f"bias model fitted on all labs (median raw error, s): hs {-fitted['hs']:+.4f}, to {-fitted['to']:+.4f}"
-          f"  (shipped PLATE_BIAS_S: {PLATE_BIAS_S})")
+    print(f"bias model fitted on all labs (minus the median raw error, s): hs {-fitted['hs']:+.4f}, "
+          f"to {-fitted['to']:+.4f}  (shipped PLATE_BIAS_S: {PLATE_BIAS_S})")
     print()
     for name, n, worst in crop_check(data):
         print(f"cropped copy of {name}: {n} events compared, largest shift {worst * 1000:.2f} ms")

@@ -154,13 +154,22 @@ function table(id, caption, head, rows) {
 
 function markersView(res) {
   const mm = res.marker_mapping || { mapping: {}, unmapped: [], conflicts: [], user_mapped: [] };
+  const gaps = res.missing_frames || {};
+  const missingText = (std) => {
+    const g = gaps[std];
+    if (!g || !g.missing) return "none";
+    const left = g.missing - g.filled;
+    return `${g.missing} (${g.filled} filled${left ? `, ${left} left as gaps` : ""})`;
+  };
   const rows = Object.entries(mm.mapping).map(([lab, std]) => h("tr", {},
-    h("td", {}, lab), h("td", {}, std), h("td", {}, mm.user_mapped.includes(lab) ? "your mapping" : "automatic")));
+    h("td", {}, lab), h("td", {}, std), h("td", {}, mm.user_mapped.includes(lab) ? "your mapping" : "automatic"),
+    h("td", {}, missingText(std))));
   const unused = mm.unmapped.length ? h("p", { class: "muted", id: "ga-unmapped" },
     `Not used (${mm.unmapped.length}): ${mm.unmapped.slice(0, 40).join(", ")}${mm.unmapped.length > 40 ? " …" : ""}`) : null;
   return h("section", { class: "card", id: "ga-markers" },
     h("h3", {}, `Markers found: ${(res.markers_found || []).length} · convention: ${mm.convention || "?"}`),
-    table("ga-mapping", "Mapping used (lab name → standard name)", ["Lab name", "Standard", "How"], rows),
+    table("ga-mapping", "Mapping used (lab name → standard name) and missing frames",
+      ["Lab name", "Standard", "How", "Missing frames"], rows),
     unused,
     mm.conflicts.length ? h("p", { class: "muted" }, `Also matched, not used: ${mm.conflicts.join("; ")}`) : null);
 }
