@@ -130,6 +130,10 @@ def main(argv: list[str]) -> int:
         print(f"{k.upper()} leave-one-lab-out: n={len(e)}/{total[k]} detected, mean {e.mean():+.1f} ms, "
               f"MAE {np.abs(e).mean():.1f} ms, worst {np.abs(e).max():.1f} ms   "
               f"(Zeni 2008: mean {z.mean():+.1f}, MAE {np.abs(z).mean():.1f}, worst {np.abs(z).max():.1f} ms)")
+    for k in KINDS:
+        e = np.array([r["err_s"] for r in rows if r["kind"] == k and r["err_s"] is not None]) * 1000
+        print(f"{k.upper()} without the bias model: mean {e.mean():+.1f} ms, MAE {np.abs(e).mean():.1f} ms, "
+              f"worst {np.abs(e).max():.1f} ms")
     det = sum(len(held[k]) for k in KINDS)
     print(f"detected: {det}/{sum(total.values())} plate events ({100.0 * det / sum(total.values()):.0f} %)")
     fitted = {k: float(np.median([r["err_s"] for r in rows if r["kind"] == k and r["err_s"] is not None]))
