@@ -136,6 +136,7 @@ def test_validation_is_a_field_level_422_and_a_station_only_narrows_limits(clien
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "name"]
 
 
+@pytest.mark.slow
 def test_one_session_per_station_two_stations_at_once_own_stop_and_rearm(client, login, patient_id) -> None:  # noqa: ANN001
     ha, hc, hr = login("admin"), login("clinician"), login("researcher")
     assert client.post(A, json={"name": "Bench 2", "kind": "bench"}, headers=ha).status_code == 201
