@@ -1,11 +1,11 @@
 """The session report as a PDF made by the server (issue 20, item 4): HTML rendered by WeasyPrint.
 
 The same content, in the same order, as the results page printed with ``frontend_static/css/print.css``: page 1
-is the summary (the session, its outcome first, the key plots, the phases), the detail (the settings log, the
-control-loop timing, the events) starts on page 2; every result value stays on the screen only, as there.  Each
-page carries the running title and its number, and the footer says who ran the session and which software version
-made the report.  Plots are matplotlib figures written as SVG and drawn by WeasyPrint as vector graphics (no
-raster image in the PDF).
+is the summary (the session, its outcome first, the key plots), the detail (the settings, the settings log, the
+phases, the control-loop timing, the events) starts on page 2; every result value stays on the screen only, as
+there.  Each page carries the running title and its number, and the footer says who ran the session and which
+software version made the report.  Plots are matplotlib figures written as SVG and drawn by WeasyPrint as vector
+graphics (no raster image in the PDF).
 
 Why WeasyPrint (not ReportLab): it lays out the HTML and CSS the print view already is, and Debian's pango
 libraries it needs are on the machines (the Makefile installs them when missing, as it does Chromium).
@@ -68,7 +68,7 @@ MAX_EVENTS = 80
 CSS = """
 @page { size: A4; margin: 16mm 14mm 18mm;
   @top-center { content: "RehabLoop session report"; font-size: 8pt; color: #333; }
-  @bottom-left { content: string(footer); font-size: 8pt; color: #333; }
+  @bottom-left { content: element(footer); }
   @bottom-right { content: "page " counter(page) " of " counter(pages); font-size: 8pt; color: #333; } }
 body { font-family: sans-serif; font-size: 10.5pt; color: #000; }
 h1 { font-size: 16pt; margin: 0 0 3mm; }
@@ -77,12 +77,13 @@ table.data { width: 100%; border-collapse: collapse; font-size: 9pt; }
 table.data th, table.data td { border: 1px solid #555; padding: 1.2mm 2mm; text-align: left; }
 table.data th { background: #eee; }
 table.data tr { break-inside: avoid; }
+table.data td:first-child { white-space: nowrap; }
 .head td { padding: 0.6mm 3mm 0.6mm 0; }
 .head .lbl { color: #333; }
 .plot { break-inside: avoid; margin: 2mm 0; }
 .plot img { width: 100%; }
 .detail { break-before: page; }
-.footer { string-set: footer content(); font-size: 8pt; }
+.footer { position: running(footer); font-size: 8pt; color: #333; }
 """
 
 
@@ -213,20 +214,22 @@ def report_html(record: RunRecord, meta: SessionMeta) -> str:
     phases = [(str(p["name"]), f"{p['onset_s']:.1f}", f"{p['duration_s']:.1f}", str(p["end_reason"] or ""))
               for p in phase_rows(record)]
     log = settings_log(record, meta)
+    settings = [(k, _fmt(v)) for k, v in record.params.items()]
     timing = [(k, v) for k, v in flatten(results.get("loop_timing") or {}, max_items=20)]
     other = [(f"{e.t_s:.1f} s", e.kind, e.message[:160]) for e in record.events
              if e.kind not in ("setting", "command", "alarm", "alarm_ack", "estop", "controller")][:MAX_EVENTS]
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>Session {meta.session_id} report</title>
 <style>{CSS}</style></head><body>
-<p class="footer">Run by {html.escape(meta.operator or 'n/a')} · RehabLoop {html.escape(meta.software_version)} ·
-report made {made}</p>
+<div class="footer">Run by {html.escape(meta.operator or 'n/a')} · RehabLoop {html.escape(meta.software_version)} ·
+report made {made}</div>
 <h1>RehabLoop session report: session #{meta.session_id}</h1>
 <table class="head">{head_html}</table>
 <h2>Outcome</h2>{_table(outcome_rows(record.protocol, results), ["", "value"])}
 <h2>Plots</h2>{plots or "<p>No signal to plot.</p>"}
-<h2>Phases</h2>{_table(phases, ["phase", "start (s)", "duration (s)", "ended"])}
 <div class="detail">
+<h2>Settings</h2>{_table(settings, ["parameter", "value"])}
 <h2>Settings log</h2>{_table(log, ["time", "kind", "what", "who"]) if log else "<p>No setting changed.</p>"}
+<h2>Phases</h2>{_table(phases, ["phase", "start (s)", "duration (s)", "ended"])}
 {"<h2>Control-loop timing</h2>" + _table(timing, ["", "value"]) if timing else ""}
 <h2>Events</h2>{_table(other, ["time", "kind", "what"]) if other else "<p>No other event.</p>"}
 <p>Software version {html.escape(meta.software_version)}. Run by {html.escape(meta.operator or 'n/a')}.</p>
