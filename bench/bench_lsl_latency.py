@@ -1,14 +1,15 @@
 """LSL bridge latency: device sample -> controller input, and sample -> actuator command round trip.
 
-A minimal device app (this file with ``--device``, its own process) pushes one sample per period at 250 Hz and
-1 kHz, stamped with LSL's clock at the push, and echoes back the time of the sample whose counter each command
-carries.  The host reads it through the LSL station (``backend/drivers/lsl``, the runner's read path) on a
-RealClock loop at the stream's rate, writes the newest counter as its command every tick, and measures:
+A minimal device app (this file with ``--device``, its own process, SCHED_FIFO 98) pushes one sample per period at
+250 Hz and 1 kHz, stamped with LSL's clock at the push, and echoes back the time of the sample whose counter each
+command carries.  The host reads it through the LSL station (``backend/drivers/lsl``, the runner's read path) on a
+RealClock loop at the stream's rate (SCHED_FIFO 99, as a session's process), writes the newest counter as its
+command every tick, and measures:
 
 * sample -> controller input: session time at the tick that hands the sample to the controller minus the
   sample's corrected time stamp (transport + the wait for the next tick, up to one period);
 * round trip: on the device, the arrival of the command minus the push of the sample it answers (includes the
-  host's tick wait and LSL both ways).
+  host's tick wait, LSL both ways and the device's wait for its own next tick: it reads commands once a period).
 
     .venv/bin/python bench/bench_lsl_latency.py --seconds 10
 """
@@ -48,8 +49,18 @@ def pct(xs: list[float], q: float) -> float:
     return s[min(len(s) - 1, max(0, math.ceil(q / 100 * len(s)) - 1))] if s else math.nan
 
 
+def realtime(priority: int) -> str:
+    """SCHED_FIFO for this thread, as the service's session process runs its loop (process_runner.py)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return f"FIFO {priority}"
+    except (AttributeError, OSError, PermissionError):
+        return "ordinary"
+
+
 def device(rate_hz: float, name: str, seconds: float) -> None:
     """The device app: a sensor outlet, the status stream, the host's commands echoed into round trips."""
+    realtime(98)
     lsl = pylsl_module()
     info = lsl.StreamInfo("sensor", "echo", 2, rate_hz, lsl.cf_double64, name)
     ch = info.desc().append_child("channels")
@@ -104,7 +115,8 @@ def device(rate_hz: float, name: str, seconds: float) -> None:
             next_status = now + 0.05
             status.push_sample([float(k), seen, 0.0, 0.0])
         pushed.pop(k - 2000, None)
-    print(json.dumps({"rtt_ms": [r * 1e3 for r in rtts[int(rate_hz):]]}), flush=True)
+    ms = [r * 1e3 for r in rtts[int(rate_hz):]]  # after the first second
+    print(json.dumps({"n": len(ms), "p50": pct(ms, 50), "p99": pct(ms, 99)}), flush=True)
 
 
 def host(rate_hz: float, seconds: float) -> dict[str, Any]:
@@ -116,6 +128,7 @@ def host(rate_hz: float, seconds: float) -> dict[str, Any]:
     config = StationConfig(name="echo", kind="echo", driver="lsl", source_id=name)
     st = LslStation(config, echo_info(rate_hz), {})
     clock = RealClock()
+    sched = realtime(99)
     period = 1.0 / rate_hz
     lat: list[float] = []
     late: list[float] = []
@@ -137,12 +150,12 @@ def host(rate_hz: float, seconds: float) -> dict[str, Any]:
     st.stop()
     proc.send_signal(signal.SIGTERM)
     out, _ = proc.communicate(timeout=20)
-    rtt = json.loads(out.strip().splitlines()[-1])["rtt_ms"]
+    rtt = json.loads(out.strip().splitlines()[-1])
     ms = [x * 1e3 for x in lat]
     return {"rate_hz": rate_hz, "samples": len(ms), "input_p50_ms": round(pct(ms, 50), 3),
             "input_p99_ms": round(pct(ms, 99), 3), "input_max_ms": round(max(ms), 3),
-            "rtt_p50_ms": round(pct(rtt, 50), 3), "rtt_p99_ms": round(pct(rtt, 99), 3),
-            "loop_late_p99_ms": round(pct([x * 1e3 for x in late], 99), 3)}
+            "round_trips": rtt["n"], "rtt_p50_ms": round(rtt["p50"], 3), "rtt_p99_ms": round(rtt["p99"], 3),
+            "loop_late_p99_ms": round(pct([x * 1e3 for x in late], 99), 3), "scheduling": sched}
 
 
 def main() -> None:
