@@ -19,6 +19,7 @@ const ROUTES = [
   ["/stations", () => import("./views/stations.js")],
   ["/gait", () => import("./views/gait_upload.js")],
   ["/users", () => import("./views/users.js")],
+  ["/account", () => import("./views/account.js")],
 ];
 
 const NAV = [
@@ -125,6 +126,7 @@ function drawNav(path) {
   }
   box.appendChild(h("a", { id: "running-indicator", class: "running-indicator", href: "#/sessions", hidden: true }));
   box.appendChild(h("span", {}, h("strong", { id: "whoami" }, auth.user.username), ` (${auth.user.role})`));
+  box.appendChild(h("a", { class: "btn btn-small", id: "account-link", href: "#/account" }, "Password"));
   box.appendChild(h("button", { type: "button", class: "btn btn-small", id: "logout",
     onclick: () => logout("You logged out.") }, "Log out"));
 }

@@ -74,6 +74,8 @@ export async function logout(reason) {
 
 /** Forget the login locally (after a 401 or a logout) and show the login page. */
 export function forget(reason) {
+  // whose page the login page may return to: only the same person's (the next user starts on the patient list)
+  if (auth.user) sessionStorage.setItem("rehabloop.afterUser", auth.user.username);
   auth.user = null;
   sessionStorage.removeItem(STORE);
   if (reason) sessionStorage.setItem("rehabloop.logoutReason", reason);

@@ -25,8 +25,12 @@ export async function render(main) {
     try {
       await login(user.input.value.trim(), pass.input.value);
       const after = sessionStorage.getItem("rehabloop.after");
+      const whose = sessionStorage.getItem("rehabloop.afterUser");
       sessionStorage.removeItem("rehabloop.after");
-      location.hash = `#${after && !after.startsWith("/login") ? after : "/patients"}`;
+      sessionStorage.removeItem("rehabloop.afterUser");
+      // back to the page the login was lost on, for the same person only (issue 18, found 15)
+      const same = !whose || whose === user.input.value.trim();
+      location.hash = `#${after && same && !after.startsWith("/login") ? after : "/patients"}`;
     } catch (err) {
       error.hidden = false;
       error.textContent = err.status === 401 ? "Wrong username or password." : err.message;

@@ -1,9 +1,9 @@
-// Users (admin only): list and create.
+// Users (admin only): list, create, deactivate (their logins end at once) and activate again.
 
-import { get, post } from "../api.js";
-import { can } from "../auth.js";
+import { api, get, post } from "../api.js";
+import { auth, can } from "../auth.js";
 import { h, replace, toast } from "../dom.js";
-import { field, showErrors } from "../ui.js";
+import { confirmDialog, field, showErrors } from "../ui.js";
 
 export async function render(main) {
   if (!can.manageUsers()) {
@@ -42,11 +42,28 @@ export async function render(main) {
   });
   main.append(h("div", { class: "page-head" }, h("h1", {}, "Users")),
     h("section", { class: "card" }, h("h2", {}, "Accounts"), h("div", { class: "table-wrap" }, h("table", { class: "data", id: "users-table" },
-      h("thead", {}, h("tr", {}, ["Username", "Role", "Active"].map((t) => h("th", { scope: "col" }, t)))), body))),
+      h("thead", {}, h("tr", {}, ["Username", "Role", "Active", "Account"].map((t) => h("th", { scope: "col" }, t)))), body))),
     h("section", { class: "card" }, h("h2", {}, "New user"), form));
+  async function setActive(u, active) {
+    if (!active) {
+      const ok = await confirmDialog({ title: `Deactivate ${u.username}?`, okLabel: "Deactivate",
+        text: "Their logins end now (open pages and live views too) and they cannot log in until an administrator activates the account again." });
+      if (!ok) return;
+    }
+    try {
+      await api("PATCH", `/users/${u.id}`, { active });
+      toast(`${u.username} ${active ? "activated" : "deactivated"}.`);
+    } catch (err) {
+      toast(err.message);
+    }
+    load();
+  }
   async function load() {
     const users = await get("/users");
-    replace(body, users.map((u) => h("tr", {}, h("td", {}, u.username), h("td", {}, u.role), h("td", {}, u.active ? "yes" : "no"))));
+    replace(body, users.map((u) => h("tr", { dataset: { user: u.username } }, h("td", {}, u.username), h("td", {}, u.role),
+      h("td", {}, u.active ? "yes" : "no"),
+      h("td", {}, u.id === auth.user?.id ? h("span", { class: "muted" }, "you") : h("button", { type: "button", class: `btn btn-small${u.active ? " btn-danger" : ""}`,
+        id: `user-active-${u.id}`, onclick: () => setActive(u, !u.active) }, u.active ? "Deactivate" : "Activate")))));
   }
   await load();
 }
