@@ -125,6 +125,11 @@ def test_results_open_with_the_outcome_and_the_previous_visit(page: Page, server
     _not_wider_than_the_window(page)
     audit(page, "51_max_effort_results_bouts_previous")
 
+    # an A-B-A ended before its start: said so, not an empty phase table (found 15)
+    page.goto(f"{server.url}/#/sessions/{visits['aba_trainer']}/results")
+    expect(page.locator("#never-started")).to_be_visible()
+    expect(page.locator("#asymmetry-table, table.table-ii")).to_have_count(0)
+
 
 # ------------------------------------------------------------------------------------------------------ defect 3
 def _pdf_pages(pdf: bytes) -> int:

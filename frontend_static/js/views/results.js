@@ -147,7 +147,9 @@ export async function render(main, params) {
     results.error ? h("p", { class: "form-error" }, results.error) : null,
     outcomeHost, h("h3", {}, "Compared with the previous visit"), compareHost));
   const metrics = hooks.trend ? hooks.trend(results, session) : [];
-  const summarised = hooks.summary ? hooks.summary(outcomeHost, results, ctx) : false;
+  const summarised = !session.started_at ? outcomeHost.appendChild(h("p", { class: "empty", id: "never-started" },
+    "The session was ended before it started: nothing was recorded.")) && true
+    : hooks.summary ? hooks.summary(outcomeHost, results, ctx) : false;
   if (!summarised) {
     if (metrics.length) outcomeHost.append(outcomeRows(metrics.map((m) => [m.label, `${fmtNum(m.value, 2)}${m.unit ? ` ${m.unit}` : ""}`, m.metric])));
     else outcomeHost.append(h("p", { class: "empty" }, "This protocol has no summary yet: see the result values below."));
