@@ -6,12 +6,14 @@
   patient form in test_browser_dashboard.py);
 - the VO2-ceiling warning is in the pre-start checklist, before the session is created (not in the event log after
   Start); the checklist follows the settings;
+- "repeat last session's settings" fills the form with the patient's latest session of the protocol;
 - the virtual patient is tied to the patient record: the one of the patient's latest sessions is offered first, a
   different one is flagged.
 """
 
 from __future__ import annotations
 
+import time
 import uuid
 
 import httpx
@@ -62,6 +64,22 @@ def test_session_form_basic_advanced_and_checklist(page: Page, server: LiveServe
     expect(err).to_contain_text("Must be at most")
     expect(err).not_to_contain_text("less than or equal")
     audit(page, "62_session_form_advanced_error")
+
+    # "repeat last session's settings": the patient's latest session of the protocol that ran
+    r = api.post("/sessions", json={"patient_id": p["id"], "protocol": "device_check", "clock": "fast",
+                                    "params": {"tare_s": 1, "duration_s": 3, "patient_attached": True}})
+    sid = r.json()["id"]
+    api.post(f"/sessions/{sid}/start").raise_for_status()
+    deadline = time.monotonic() + 30
+    while api.get(f"/sessions/{sid}").json()["state"] != "completed":
+        assert time.monotonic() < deadline
+        time.sleep(0.2)
+    page.goto(f"{server.url}/#/sessions/new?patient={p['id']}&protocol=device_check")
+    expect(page.locator("#param-duration_s")).to_have_value("10")
+    page.locator("#ns-repeat-last").click()
+    expect(page.locator("#ns-repeated")).to_contain_text(f"#{sid}")
+    expect(page.locator("#param-duration_s")).to_have_value("3")
+    expect(page.locator("#param-patient_attached")).to_have_value("true")
 
 
 def test_virtual_patient_follows_the_record(page: Page, server: LiveServer) -> None:

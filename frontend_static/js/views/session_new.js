@@ -4,7 +4,7 @@
 
 import { get, post } from "../api.js";
 import { connectionCheck } from "../connection_check.js";
-import { fmtClock, h, navigate, replace } from "../dom.js";
+import { fmtClock, fmtDateTime, h, navigate, replace } from "../dom.js";
 import { schemaForm } from "../schema_form.js";
 import { field, setFieldError, showErrors } from "../ui.js";
 import { protocolHooks } from "../protocols/index.js";
@@ -57,7 +57,23 @@ export async function render(main, _params, query) {
     const offered = Array.from(presetSel.options).map((o) => ({ id: o.value }));
     const mine = presetFromHistory(history, offered);
     if (mine && !presetSel.disabled) presetSel.value = mine;
+    showRepeat();
     showChecks();
+  }
+  // "repeat last session's settings": this patient's latest session of the protocol that ran (issue 18)
+  const repeatHost = h("div", { id: "ns-repeat", class: "row" });
+  function showRepeat() {
+    const p = protocol();
+    const last = history.find((x) => x.protocol === p.id && x.started_at && x.params);
+    if (!last) return repeatHost.replaceChildren();
+    return replace(repeatHost, h("button", { type: "button", class: "btn", id: "ns-repeat-last", onclick: () => {
+      paramsHost.replaceChildren();
+      form = schemaForm(paramsHost, p.params_schema, { prefix: "params", initial: last.params,
+        basic: protocolHooks(p.id).basicParams || null });
+      if (last.preset && Array.from(presetSel.options).some((o) => o.value === last.preset)) presetSel.value = last.preset;
+      repeatHost.replaceChildren(h("p", { class: "muted", id: "ns-repeated" }, `The settings of session #${last.id} (${last.state}).`));
+      showChecks();
+    } }, `Use the settings of the last session (#${last.id}, ${fmtDateTime(last.started_at)})`));
   }
   const submit = h("button", { type: "submit", class: "btn btn-primary btn-big", id: "ns-create" }, "Create session");
   let form = null;
@@ -82,6 +98,7 @@ export async function render(main, _params, query) {
       h("span", { class: "ph-dur" }, ph.duration_s ? fmtClock(ph.duration_s) : "until advanced"))));
     paramsHost.replaceChildren();
     form = schemaForm(paramsHost, p.params_schema, { prefix: "params", basic: protocolHooks(p.id).basicParams || null });
+    showRepeat();
     if (history.length) {
       const mine = presetFromHistory(history, Array.from(presetSel.options).map((o) => ({ id: o.value })));
       if (mine && !presetSel.disabled) presetSel.value = mine;
@@ -124,7 +141,7 @@ export async function render(main, _params, query) {
     h("fieldset", { class: "group" }, h("legend", {}, "Station"), h("div", { class: "form-grid" }, fields.station.wrap), check),
     h("fieldset", { class: "group" }, h("legend", {}, "Simulation"),
       h("div", { class: "form-grid" }, fields.preset.wrap, fields.seed.wrap), clockWrap),
-    h("fieldset", { class: "group" }, h("legend", {}, "Protocol settings"), paramsHost),
+    h("fieldset", { class: "group" }, h("legend", {}, "Protocol settings"), repeatHost, paramsHost),
     h("section", { class: "group", "aria-labelledby": "ns-checklist-h" }, h("h2", { id: "ns-checklist-h" }, "Before you start"), checklist),
     h("div", { class: "form-actions" }, submit, h("a", { class: "btn", href: query.get("patient") ? `#/patients/${query.get("patient")}` : "#/sessions" }, "Cancel")));
 
