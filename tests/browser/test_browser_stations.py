@@ -108,3 +108,28 @@ def test_connection_check_on_new_session_and_live_pages_and_a_refused_start(
         audit(page, "62_live_start_refused_missing_stream")
     finally:
         _abort(api, sid)
+
+
+def test_admin_adds_a_station_with_errors_at_their_fields_and_deletes_it(page: Page, server: LiveServer) -> None:
+    login(page, server, role="admin", hash_="#/stations")
+    page.locator("#station-add").click()
+    page.locator("#st-name").fill("Bench 3")
+    page.locator("#st-kind").select_option("ndt")
+    page.locator("#st-location").fill("room 3")
+    page.locator("#station-form details summary").click()
+    page.locator("#st-limits").fill('[{"actuator": "left_motor_rate_khz", "low": 0, "high": 99, "safe_value": 0}]')
+    audit(page, "63_station_form")
+    page.locator("#st-save").click()
+    # the server's field-level 422 goes next to the field it names
+    expect(page.locator("#st-limits-error")).to_contain_text("limits.0.high")
+    expect(page.locator("#st-limits-error")).to_contain_text("only narrow")
+    page.locator("#st-limits").fill('[{"actuator": "left_motor_rate_khz", "low": 0, "high": 2, "safe_value": 0}]')
+    page.locator("#st-save").click()
+    row = page.locator("[data-station='Bench 3']")
+    expect(row).to_have_attribute("data-state", "ready")
+    expect(row).to_contain_text("room 3")
+    page.locator("[id='disable-Bench 3']").click()
+    expect(row).to_have_attribute("data-state", "offline")
+    page.locator("[id='delete-Bench 3']").click()
+    page.locator("#confirm-ok").click()
+    expect(row).to_have_count(0)
