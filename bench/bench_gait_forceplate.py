@@ -43,6 +43,23 @@ def match(detected: list[float], ref: list[float]) -> list[float | None]:
     return out
 
 
+def fva_best_case(trial: Any, kind: str, side: str, ref: list[float]) -> list[float | None]:
+    """O'Connor et al. (2007) foot-velocity algorithm, *best case*: the foot centre's (heel-toe midpoint) vertical
+    velocity, 10 Hz as ours; heel strike = a local minimum, toe-off = a local maximum, taking for each plate event
+    the extremum nearest to it within TOL_S (a real detector must also choose among extrema: this flatters it)."""
+    from scipy.signal import find_peaks
+
+    from backend.domain.analysis.gait_events import fill_gaps, find_axes, lowpass
+
+    rate = trial.rate_hz
+    clean = {k: lowpass(fill_gaps(trial.t_s, v, int(0.1 * rate)), rate, 10.0) for k, v in trial.markers.items()}
+    vertical = find_axes(clean, rate)[0]
+    p = "L" if side == "left" else "R"
+    vz = np.gradient(0.5 * (clean[f"{p}HEE"] + clean[f"{p}TOE"]) @ vertical, trial.t_s)
+    peaks, _ = find_peaks(np.nan_to_num(-vz if kind == "hs" else vz, nan=-1e9))
+    return match([float(trial.t_s[i]) for i in peaks], ref)
+
+
 def raw_errors(data: Path) -> list[dict[str, Any]]:
     rows = []
     zero = {k: 0.0 for k in KINDS}
@@ -55,9 +72,10 @@ def raw_errors(data: Path) -> list[dict[str, Any]]:
             zn = {k: [] for k in fs}
         for key, ref in tr["reference_events_s"].items():
             kind = key.split("_")[1]
-            for r, e, z in zip(ref, match(fs[key], ref), match(zn[key], ref)):
+            fva = fva_best_case(trial, kind, key.split("_")[0], ref)
+            for r, e, z, f in zip(ref, match(fs[key], ref), match(zn[key], ref), fva):
                 rows.append({"trial": tr["name"], "lab": lab_of(tr["name"]), "event": key, "kind": kind,
-                             "ref_s": r, "err_s": e, "zeni_err_s": z})
+                             "ref_s": r, "err_s": e, "zeni_err_s": z, "fva_err_s": f})
     return rows
 
 
@@ -130,6 +148,11 @@ def main(argv: list[str]) -> int:
         print(f"{k.upper()} leave-one-lab-out: n={len(e)}/{total[k]} detected, mean {e.mean():+.1f} ms, "
               f"MAE {np.abs(e).mean():.1f} ms, worst {np.abs(e).max():.1f} ms   "
               f"(Zeni 2008: mean {z.mean():+.1f}, MAE {np.abs(z).mean():.1f}, worst {np.abs(z).max():.1f} ms)")
+    for k in KINDS:
+        f = [r["fva_err_s"] for r in rows if r["kind"] == k]
+        e = np.array([x for x in f if x is not None]) * 1000
+        print(f"{k.upper()} O'Connor 2007 foot velocity, best case: {len(e)}/{len(f)} within {TOL_S * 1000:.0f} ms, "
+              f"mean {e.mean():+.1f} ms, MAE {np.abs(e).mean():.1f} ms, worst {np.abs(e).max():.1f} ms")
     for k in KINDS:
         e = np.array([r["err_s"] for r in rows if r["kind"] == k and r["err_s"] is not None]) * 1000
         print(f"{k.upper()} without the bias model: mean {e.mean():+.1f} ms, MAE {np.abs(e).mean():.1f} ms, "
