@@ -299,9 +299,31 @@ function drawBand(u, band) {
   ctx.restore();
 }
 
+/** Event markers on a chart: a dashed vertical line at each mark's time and its label at the top. */
+function drawMarks(u, marks) {
+  const { ctx } = u;
+  const dpr = window.devicePixelRatio || 1;
+  ctx.save();
+  ctx.strokeStyle = "#6b4f00";
+  ctx.fillStyle = "#1a1f24";
+  ctx.lineWidth = 2 * dpr;
+  ctx.setLineDash([6 * dpr, 4 * dpr]);
+  ctx.font = `${12 * dpr}px system-ui, sans-serif`;
+  for (const m of marks) {
+    const x = u.valToPos(m.t, "x", true);
+    if (!(x >= u.bbox.left && x <= u.bbox.left + u.bbox.width)) continue;
+    ctx.beginPath();
+    ctx.moveTo(x, u.bbox.top);
+    ctx.lineTo(x, u.bbox.top + u.bbox.height);
+    ctx.stroke();
+    ctx.fillText(`◆ ${m.label}`, x + 4 * dpr, u.bbox.top + 14 * dpr);
+  }
+  ctx.restore();
+}
+
 /** A static line chart: x (seconds or, with time=true, Unix seconds) and named columns. */
 export function staticChart(host, { x, columns, xLabel = "t (s)", yLabel = "", time = false, heightPx = 260,
-  points = false, xTicks = null, xPad = 0 }) {
+  points = false, xTicks = null, xPad = 0, marks = [] }) {
   if (!uplotAvailable()) return missing(host);
   const opts = {
     width: widthOf(host), height: heightPx,
@@ -315,6 +337,8 @@ export function staticChart(host, { x, columns, xLabel = "t (s)", yLabel = "", t
     })],
     // xTicks {splits(u) -> x values, values(u, splits) -> labels}: e.g. the visits of a trend, labelled by date
     axes: [{ ...AXIS, label: xLabel, ...(xTicks || {}) }, { ...AXIS, label: yLabel, size: 64 }],
+    // marks [{t, label}]: the clinician's event markers, dashed vertical lines with their words
+    hooks: marks.length ? { draw: [(u) => drawMarks(u, marks)] } : {},
   };
   const plot = new window.uPlot(opts, [x, ...columns.map((c) => c.values)], host);
   const ro = new ResizeObserver(() => plot.setSize({ width: widthOf(host), height: heightPx }));

@@ -291,6 +291,28 @@ def acknowledge_session_alarm(session_id: DbId, body: AlarmAckIn, principal: Ope
     return {"session_id": session_id, "code": body.code, "t_s": body.t_s, "acknowledged": True}
 
 
+class NoteIn(Strict):
+    text: str = Field(min_length=1, max_length=200, description="what happened (\"patient stumbled\")")
+
+
+@router.post("/{session_id}/notes", status_code=201, response_model=EventOut)
+def add_session_note(session_id: DbId, body: NoteIn, principal: Operator, db: SessionDep,
+                     manager: ManagerDep) -> EventOut:
+    """A clinician's event marker while the session runs or is paused ("patient stumbled", "adjusted straps"):
+    stored as a ``note`` session event at the session's current time, with who; the results plot and the report
+    show it.  409 unless the session is running or paused (a marker needs the session's clock)."""
+    _get(db, session_id)
+    live = manager.status(session_id)
+    if live is None or live["state"] not in ("running", "paused"):
+        raise HTTPException(status.HTTP_409_CONFLICT, "event markers are added while the session runs or is paused")
+    e = SessionEvent(session_id=session_id, kind="note", message=body.text.strip(), user_id=principal.id,
+                     t_s=float(live["t_s"]), data={"marker": True})
+    db.add(e)
+    db.commit()
+    return EventOut(id=e.id, at=e.at, t_s=e.t_s, kind=e.kind, message=e.message, user_id=e.user_id,
+                    username=principal.user.username, data=e.data)
+
+
 #: wall-clock time one re-analysis may take in its sandbox worker (a long aba_gait session's gait analysis)
 REANALYSIS_TIMEOUT_S = 120.0
 

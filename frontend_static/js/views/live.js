@@ -106,6 +106,32 @@ export async function render(main, params) {
   });
   const alarmsHost = h("div");
   const eventsList = h("ul", { class: "events-list", id: "events" });
+  /**
+   * Clinician event markers ("patient stumbled"): a note at the session's current time (POST .../notes), listed with
+   * the events, drawn on the results plot and printed in the report's event log.
+   */
+  function markerCard() {
+    const input = h("input", { type: "text", id: "marker-text", maxlength: "200", autocomplete: "off",
+      "aria-label": "What happened", placeholder: "what happened" });
+    const send = async (text) => {
+      if (!text.trim()) return;
+      try {
+        await post(`/sessions/${id}/notes`, { text: text.trim() });
+        input.value = "";
+        toast(`Marked: ${text.trim()}`);
+        refreshEvents();
+      } catch (err) {
+        toast(err.message);
+      }
+    };
+    const form = h("form", { class: "row", id: "marker-form", onsubmit: (ev) => { ev.preventDefault(); send(input.value); } },
+      input, h("button", { type: "submit", class: "btn btn-small", id: "marker-add" }, "Mark"));
+    return h("section", { class: "card", "aria-labelledby": "marker-h", id: "marker-card" },
+      h("h2", { id: "marker-h" }, "Mark an event"),
+      h("div", { class: "row" }, ["patient stumbled", "adjusted straps", "patient asked to rest"].map((t) =>
+        h("button", { type: "button", class: "btn btn-small", dataset: { marker: t }, onclick: () => send(t) }, t))),
+      form);
+  }
   const sceneCard = h("section", { class: "card", id: "scene-card", hidden: true, "aria-label": "3D view" });
   const chartsNote = h("p", { class: "muted", id: "charts-note" }, "Charts appear when the session streams data.");
   // the station's own stop and its connection check (a realtime session holds its station; a fast one holds none)
@@ -153,6 +179,7 @@ export async function render(main, params) {
           h("div", { class: "table-wrap" }, h("table", { class: "data values-table", id: "values" },
             h("thead", {}, h("tr", {}, h("th", { scope: "col" }, "Channel"), h("th", { scope: "col", class: "num" }, "Value"), h("th", { scope: "col" }, "Unit"))),
             valuesBody, markerBody)), markerToggle),
+        markerCard(),
         h("section", { class: "card", "aria-labelledby": "events-h" }, h("h2", { id: "events-h" }, "Events"), eventsList))));
 
   // what each channel is (unit, side, role): the live socket's first message; the values table and charts use it

@@ -227,7 +227,9 @@ export async function render(main, params) {
     // the recorded channels' units come with them (GET /sessions/{id}/channels), not from their names
     const descs = header.slice(1).map((k) => book.get(k));
     const units = new Set(descs.map((d) => d.unit));
-    window.__rehabloop.resultsPlot = staticChart(plotHost, { x, xLabel: "session time (s)", yLabel: units.size === 1 ? Array.from(units)[0] : "",
+    const marks = events.filter((e) => e.kind === "note" && typeof e.t_s === "number").map((e) => ({ t: e.t_s, label: e.message }));
+    plotHost.dataset.marks = String(marks.length);
+    window.__rehabloop.resultsPlot = staticChart(plotHost, { x, marks, xLabel: "session time (s)", yLabel: units.size === 1 ? Array.from(units)[0] : "",
       columns: descs.map((d, i) => ({ label: `${d.stream} · ${labelOf(d)}`, channel: d, values: ys[i] })) });
     plotHost.dataset.points = String(x.length);
   }
