@@ -14,6 +14,7 @@ medians per preset:
 
     .venv/bin/python -m bench.bench_vo2_identification_bias [--seeds 5] [--presets vo2_sa,vo2_sb] [--json out.json]
     .venv/bin/python -m bench.bench_vo2_identification_bias --from-json out.json   # table from saved runs
+    .venv/bin/python -m bench.bench_vo2_identification_bias --structural   # noise-free structural check (~10 s)
 
 Wall time: about 30 s per preset and seed on one core (a 2600 s identification and a 2200 s control session).
 """
@@ -59,9 +60,9 @@ def true_input_oe(res: dict[str, Any]) -> dict[str, Any] | None:
     return {"gain": ci["static_gain"], "tau": ci["time_constant_s"]}
 
 
-def one(settings: Any, preset: str, seed: int, control: bool) -> dict[str, Any]:
+def one(settings: Any, preset: str, seed: int, control: bool, params: dict[str, Any] | None = None) -> dict[str, Any]:
     t0 = time.perf_counter()
-    ident = simulate_session(settings, "vo2_identification", preset=preset, seed=seed)["results"]
+    ident = simulate_session(settings, "vo2_identification", preset=preset, seed=seed, params=params)["results"]
     st = ident.get("sim_truth") or ident.get("simulator_truth") or {}
     dm = ident.get("design_model") or {}
     ls = next((e for e in ident.get("estimators", []) if e.get("method") == "ls"), {})
@@ -70,6 +71,7 @@ def one(settings: Any, preset: str, seed: int, control: bool) -> dict[str, Any]:
         "true_gain": st.get("expected_model_static_gain_ml_min_per_w"), "true_tau": st.get("tau2_s"),
         "kinetics_gain": st.get("vo2_gain_ml_min_per_w"),
         "inner_loop": st.get("inner_loop_gain_true_w_per_reference_w"),
+        "feedback_estimate": ident.get("feedback_estimate"),
         "design": dm.get("name"), "gain": dm.get("static_gain_ml_min_per_w"), "gain_ci": dm.get("gain_ci"),
         "tau": dm.get("time_constant_s"), "tau_ci": dm.get("time_constant_ci_s"), "fit": dm.get("fit_pct"),
         "ls_gain": ls.get("static_gain_ml_min_per_w"), "ls_tau": ls.get("time_constant_s"),
@@ -80,9 +82,15 @@ def one(settings: Any, preset: str, seed: int, control: bool) -> dict[str, Any]:
                                                                      if k != "true_work_rate_w"}},
     }
     if control and dm:
-        params = {"design_model": "patient", "min_model_fit_pct": -100.0,
+        cparams = {"design_model": "patient", "min_model_fit_pct": -100.0,
                   "robustness_override_reason": "bench: measure every preset's loop"}
-        out = simulate_session(settings, "vo2_control", preset=preset, seed=seed, params=params)
+        if params and "feedback_estimate" in params:
+            cparams["feedback_estimate"] = params["feedback_estimate"]
+        try:
+            out = simulate_session(settings, "vo2_control", preset=preset, seed=seed, params=cparams)
+        except ValueError as exc:  # refused at creation (a 422 through the API): no usable model
+            row.update({"control_state": f"refused: {exc}"[:300], "wall_s": round(time.perf_counter() - t0, 1)})
+            return row
         c = out["results"]
         rt = c.get("rise_time_s") or {}
         row.update({"control_state": out["state"], "rise_measured": rt.get("measured"),
@@ -91,6 +99,52 @@ def one(settings: Any, preset: str, seed: int, control: bool) -> dict[str, Any]:
                     "arming": (c.get("arming") or {}).get("uncertainty", {}).get("passed")})
     row["wall_s"] = round(time.perf_counter() - t0, 1)
     return row
+
+
+def structural_limit() -> None:
+    """Noise-free: the presets' kinetics (no drift, no breaths, true work rate = the PRBS) averaged over 20 s,
+    and prediction-error fits of several structures (with an output offset, exact for a true first-order plant):
+    the bias a model structure has before any noise (phase I's fast 20 %, the 10 s delay)."""
+    from dataclasses import replace
+
+    from sim_devices.vo2.kinetics import Vo2Kinetics
+    from sim_devices.vo2.subjects import SUBJECTS
+
+    print("\nnoise-free structural check: gain / time-constant error of each structure (nf, nb1, k) against the "
+          "kinetics gain and tau2 (thesis PRBS: holds 40-200 s, 25/50 % of the maximum, 90 samples, 3 sequences)")
+    structures = ((1, 1, 1), (1, 2, 1), (2, 2, 1), (2, 3, 1))
+    print("| preset | " + " | ".join(f"oe{nb}{nf}{k}" for nf, nb, k in structures) + " |")
+    print("|---|" + "---|" * len(structures))
+    for sid, subj in SUBJECTS.items():
+        p = replace(subj.kinetics, drift_sd_ml_min=0.0)
+        cells = []
+        for nf, nb, k in structures:
+            ge, te = [], []
+            for seq in range(3):
+                rng = np.random.default_rng(seq)
+                lev: list[int] = []
+                level = int(rng.integers(2))
+                while len(lev) < 100:
+                    lev += [level] * int(rng.integers(2, 11))
+                    level = 1 - level
+                u = np.where(np.array(lev[:100]) == 1, 0.5, 0.25) * subj.max_work_rate_w
+                kin = Vo2Kinetics(p)
+                kin.reset(0.0, float(u[0]), True)
+                ys = []
+                for uk in u:
+                    acc = 0.0
+                    for _ in range(40):
+                        kin.step(0.5, float(uk), True)
+                        acc += kin.vo2_ml_min * 0.5
+                    ys.append(acc / 20.0)
+                uu, yy = u[10:99], np.array(ys[9:98])  # y(k): the mean over the period before u(k)
+                m = estimate_oe(uu - uu.mean(), yy - yy.mean(), nb, nf, k, offset=True)
+                ci = gain_tau_ci(m, 20.0)
+                ge.append(_pct(float(ci["static_gain"]), p.gain_ml_min_per_w))  # type: ignore[arg-type]
+                tau = ci["time_constant_s"]
+                te.append(_pct(float(tau), p.tau2_s) if isinstance(tau, float) else None)
+            cells.append(f"{_fmt(_med(ge), 0)} / {_fmt(_med(te), 0)} %")
+        print(f"| {sid} | " + " | ".join(cells) + " |")
 
 
 def _med(xs: list[float | None]) -> float | None:
@@ -142,10 +196,16 @@ def main() -> None:
     ap.add_argument("--presets", default=",".join(PRESETS))
     ap.add_argument("--no-control", action="store_true")
     ap.add_argument("--json", type=Path, default=None, help="save the runs here (appended as they finish)")
-    ap.add_argument("--from-json", type=Path, default=None, help="print the table of saved runs and stop")
+    ap.add_argument("--from-json", type=Path, nargs="*", default=None, help="print the table of saved runs and stop")
+    ap.add_argument("--structural", action="store_true", help="the noise-free structural check only")
+    ap.add_argument("--params", type=json.loads, default=None, help="identification params (JSON), e.g. "
+                    "'{\"feedback_estimate\": \"corrected\"}'")
     a = ap.parse_args()
+    if a.structural:
+        structural_limit()
+        return
     if a.from_json:
-        table(json.loads(a.from_json.read_text()))
+        table([r for f in a.from_json for r in json.loads(f.read_text())])
         return
     rows: list[dict[str, Any]] = []
     t0 = time.perf_counter()
@@ -153,7 +213,7 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             s = _settings(tmp)
             for seed in range(a.first_seed, a.first_seed + a.seeds):
-                r = one(s, p, seed, not a.no_control)
+                r = one(s, p, seed, not a.no_control, a.params)
                 rows.append(r)
                 print(f"{p} seed {seed}: gain {r['gain']} (truth {r['true_gain']}), tau {r['tau']} (tau2 "
                       f"{r['true_tau']}), rise {r.get('rise_measured')} / {r.get('rise_designed')} s, "
