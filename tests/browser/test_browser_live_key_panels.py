@@ -50,3 +50,14 @@ def test_key_variable_panels(page: Page, server: LiveServer) -> None:
     expect(page.locator("#wr-target")).to_have_text("20.0")
     expect(page.locator("#wr-estimate")).to_have_text("17.0")
     expect(page.locator("#wr-band")).to_contain_text("below the band 18.0 to 22.0 W")
+
+
+def test_3d_view_says_when_there_is_nothing_to_draw(page: Page, server: LiveServer) -> None:
+    """Found 10: a session without markers or hip/knee angles gets a sentence, not a floor and a dot."""
+    page.goto(f"{server.url}/")
+    got = page.evaluate("""async () => { const m = await import('/static/js/views/live.js');
+        return [m.hasKinematics([{role: 'marker', part: 'LASI'}]),
+                m.hasKinematics([{role: 'joint_angle', part: 'hip'}]),
+                m.hasKinematics([{role: 'measured', part: null}, {role: 'joint_angle', part: 'ankle'}]),
+                m.hasKinematics([])]; }""")
+    assert got == [True, True, False, False]

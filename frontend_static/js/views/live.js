@@ -47,6 +47,11 @@ export function foldEvents(evs) {
   return out;
 }
 
+/** Whether the 3D view has something to draw: motion-capture markers or hip/knee joint angles (backend/api/scene.py). */
+export function hasKinematics(channels) {
+  return channels.some((c) => c.role === "marker" || (c.role === "joint_angle" && ["hip", "knee"].includes(c.part)));
+}
+
 const ENDED = new Set(["completed", "aborted", "faulted", "interrupted"]);
 const ALLOWED = {
   start: ["created"], pause: ["running"], resume: ["paused"], advance: ["running", "paused"],
@@ -480,6 +485,13 @@ export async function render(main, params) {
     if (!info || !info.enabled || !info.url) {
       replace(sceneCard, h("h2", {}, "3D view"), h("p", { class: "empty", id: "scene-missing" },
         "The 3D view is not available on this server (viser disabled or not announced)."));
+      return;
+    }
+    if (live.channels && !hasKinematics(live.channels)) {
+      // nothing to draw but a floor and a dot: say so (issue 18, found 10)
+      replace(sceneCard, h("h2", {}, "3D view"), h("p", { class: "empty", id: "scene-no-kinematics" },
+        "This session records no kinematic data (no motion-capture markers, no joint angles): the 3D view has nothing to show."));
+      sceneLoaded = false;
       return;
     }
     const url = sceneUrl(info);
