@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import re
 import gc
 import logging
 from contextlib import asynccontextmanager
@@ -24,7 +25,8 @@ from backend.api.live import LiveHub
 from backend.api.load_control import AdmissionLimit, RateLimit, rate_rules
 from backend.api import security_headers
 from backend.api.routes import (
-    audit, auth, catalog, design, exports, gait, health, live, patients, safety, scene, sessions, stations, users,
+    audit, auth, catalog, design, exports, gait, health, live, patients, safety, scene, session_wait, sessions,
+    stations, users,
 )
 from backend.core.database import make_engine, make_session_factory
 from backend.core.settings import PROJECT_ROOT, Settings, get_settings
@@ -158,8 +160,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.live_hub = hub
     app.state.scene = None
     errors.install(app)
-    for r in (health, auth, users, patients, catalog, sessions, safety, stations, live, scene, audit, design, gait,
-              exports):
+    for r in (health, auth, users, patients, catalog, session_wait, sessions, safety, stations, live, scene, audit,
+              design, gait, exports):
         app.include_router(r.router, prefix=API_PREFIX)
     safety.install_fast_path(app, API_PREFIX)  # the e-stop ahead of every FastAPI dependency
     docs_page.install(app, API_PREFIX)
@@ -223,9 +225,11 @@ def freeze_startup_heap() -> bool:
 def _unqueued(path: str) -> bool:
     """Paths that never wait in the admission queue: the e-stop and the health checks; and the compute routes
     (control design, gait analysis), which are async, run in the sandbox's worker processes and wait in its own
-    bounded queue: holding an admission slot for their seconds of computation would starve every other request."""
-    return path in _UNQUEUED or path.startswith(_COMPUTE)
+    bounded queue: holding an admission slot for their seconds of computation would starve every other request;
+    and a session's wait (a coroutine, bounded on its own: ``routes/session_wait.py``), for the same reason."""
+    return path in _UNQUEUED or path.startswith(_COMPUTE) or _WAIT.fullmatch(path) is not None
 
 
 _UNQUEUED = frozenset({f"{API_PREFIX}/estop", f"{API_PREFIX}/health", "/health"})
 _COMPUTE = (f"{API_PREFIX}/design/", f"{API_PREFIX}/gait/analyze")
+_WAIT = re.compile(re.escape(API_PREFIX) + r"/sessions/[0-9]+/wait")
