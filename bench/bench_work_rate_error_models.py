@@ -166,13 +166,18 @@ def run_estimates(data: dict, err: np.ndarray) -> dict[str, float]:
             "active": float(x[:, 2].mean() - x[:, 3].mean()), "truth": float(x[:, 3].mean())}
 
 
+def base_error(data: dict) -> dict[str, float]:
+    """The three estimates' errors on the recorded session without added error."""
+    return run_estimates(data, np.zeros((data["t"].size, 4)))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--draws", type=int, default=6)
     ap.add_argument("--seed", type=int, default=1)
     a = ap.parse_args()
     data = record_session(a.seed)
-    base = run_estimates(data, np.zeros((data["t"].size, 4)))
+    base = base_error(data)
     print(f"S1 seed {a.seed}, 5 Hz, true active power {base['truth']:.2f} W; without added error: thesis "
           f"{base['thesis']:+.2f} W, corrected {base['corrected']:+.2f} W, active {base['active']:+.2f} W")
     print("bias change caused by the added error, W: median [min, max] over draws; 'active - predicted' is the "
