@@ -914,15 +914,18 @@ class SessionRunner:
         self._emit(StateDoc(self.session_id, state.value, phase, self.t_s, reason))
 
     def _finish(self, state: SessionState, reason: str | None, user_id: int | None = None) -> None:
+        # the new state first, while this thread still has the loop's priority: the parent (and the person who
+        # pressed Stop) learns it before the results' seconds of CPU at ordinary priority (measured: at load 12-17
+        # an e-stopped session was reported aborted ~11 s after the press, its actuators safe at once)
+        self._set_state(state, reason, user_id)
+        if reason:
+            self.event("end", f"session {state.value}: {reason}", {"state": state.value}, user_id=user_id)
         if self._on_loop_end is not None:
             try:
                 self._on_loop_end()
             except Exception:
                 log.exception("on_loop_end failed")
         loop_ended()  # results and on_stop come after the last tick
-        self._set_state(state, reason, user_id)
-        if reason:
-            self.event("end", f"session {state.value}: {reason}", {"state": state.value}, user_id=user_id)
         try:
             self.run.on_stop(self, state.value)
         except Exception:

@@ -349,3 +349,31 @@ def test_a_suspender_does_not_resume_a_session_a_person_paused_meanwhile() -> No
     assert commands[:3] == [("pause", None, True), ("resume", 7, False), ("pause", 7, False)], commands
     assert ("resume", None, True) not in commands  # the suspender's resume was dropped, and not recorded
     assert runner.reason == "maximal session duration reached"
+
+
+def test_the_final_state_goes_out_before_the_loop_leaves_its_priority() -> None:
+    """The end state (an e-stop's "aborted") is sent while the loop thread still runs at the loop's priority:
+    ``on_loop_end`` (the session process drops to ordinary scheduling there) comes after it, and the results
+    after that."""
+    from backend.domain.runner.documents import RunStop, StateDoc
+
+    class D(Proto):
+        def create_run(self, params: Params, station: StationInfo, patient: Mapping[str, Any]) -> ProtocolRun:
+            return OscillatingRun()
+
+        def phases(self, params: Params) -> list[Phase]:
+            return [Phase("only", "Only", 60.0)]
+
+    order: list[str] = []
+
+    def sub(doc: Document) -> None:
+        if isinstance(doc, StateDoc) and doc.state == "aborted":
+            order.append("state")
+        elif isinstance(doc, RunStop):
+            order.append("results")
+
+    runner = SessionRunner(session_id=1, definition=D(), params=Params(), station=MotorStation(), clock=SimClock(),
+                           subscribers=[sub], live_fps=0, max_duration_s=2.0,
+                           on_loop_end=lambda: order.append("loop end"))
+    runner.run_blocking()
+    assert order == ["state", "loop end", "results"], order
