@@ -4,7 +4,7 @@
   the device's and the corrected time stamp of every sample (the ``<stream>_lsl`` side streams);
 * the device app's contract: commands arrive with their sequence numbers, and the device goes to its safe state
   when the host's heartbeat stops;
-* a device app restarted between two sessions is found again by the next session;
+* (a device app restarted between two sessions is found again by the next session: tests/api/test_lsl_api.py);
 * a short ``set`` (work-rate step on the Lokomat) over LSL completes with its results (20x accelerated on both
   ends: ``--time-scale 20``, 75 s of session in ~4 s).
 """
@@ -27,7 +27,7 @@ from tests.integration.lsl_helpers import alarms, emulator, lsl_station, run_ove
 OPTIONS = {"transport_ms": 100.0, "device_timeout_ms": 1000.0}
 
 
-def test_device_check_over_lsl_with_health_and_a_device_app_restart_between_sessions() -> None:
+def test_device_check_over_lsl_completes_with_results_health_and_both_time_stamps() -> None:
     with emulator("bench", "bench", 2) as (name, _):
         st = lsl_station("bench", name, **OPTIONS)
         seen: list[list] = []
@@ -66,12 +66,6 @@ def test_device_check_over_lsl_with_health_and_a_device_app_restart_between_sess
         # session time = corrected LSL time - the LSL time at the session start: a constant difference
         d = corrected - lc.t_s
         assert float(np.ptp(d)) < 1e-6
-    # the device app restarts (a new process, the same source id): the next session finds it again
-    with emulator("bench", "bench", 2, name=name):
-        r2, _ = run_over_lsl("device_check", lsl_station("bench", name, **OPTIONS), {"tare_s": 0.5, "duration_s": 1.0},
-                             timeout_s=20)
-    assert r2.state.value == "completed", r2.reason
-    assert r2.results_data is not None and r2.results_data["pass"] is True
 
 
 def test_commands_carry_sequence_numbers_and_the_device_goes_safe_without_heartbeat() -> None:
