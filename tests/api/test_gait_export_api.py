@@ -33,6 +33,8 @@ def test_marker_map_and_new_fields(researcher_client) -> None:  # noqa: ANN001
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "marker_map"]
     r = post(marker_map="{not json")
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "marker_map"]
+    r = post(gap_fill_limit_s="0.6")
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "gap_fill_limit_s"]
 
 
 def test_export_csv_and_c3d(researcher_client, tmp_path) -> None:  # noqa: ANN001

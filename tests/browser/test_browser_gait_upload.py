@@ -23,7 +23,8 @@ def test_upload_real_trial_and_a_broken_one(page: Page, server: LiveServer, tmp_
     page.locator("#ga-file").set_input_files(str(DATA / "gaitkit_parkinson_markers.csv"))
     page.locator("#ga-side").select_option("left")
     page.locator("#ga-submit").click()
-    expect(page.locator("#ga-summary h2")).to_contain_text("gait cycles (paretic left)", timeout=20_000)
+    # the first analysis may start the sandbox worker (imports scipy, ezc3d: over 20 s on a loaded 2-core machine)
+    expect(page.locator("#ga-summary h2")).to_contain_text("gait cycles (paretic left)", timeout=60_000)
     assert page.locator("#ga-cycles tbody tr").count() >= 1
     audit(page, "30_gait_upload_result")
     broken = tmp_path / "broken.csv"
@@ -45,11 +46,11 @@ def test_lab_names_mapping_events_plot_and_export(page: Page, server: LiveServer
     login(page, server, "researcher", "#/gait")
     page.locator("#ga-file").set_input_files(str(trial))
     page.locator("#ga-submit").click()
-    expect(page.locator("#ga-file-error")).to_contain_text("HeelA", timeout=20_000)
+    expect(page.locator("#ga-file-error")).to_contain_text("HeelA", timeout=60_000)
     page.locator("#ga-advanced summary").click()
     page.locator("#ga-map").fill("HeelA = LHEE\nHeelB = RHEE")
     page.locator("#ga-submit").click()
-    expect(page.locator("#ga-summary h2")).to_contain_text("1 gait cycles (paretic left)", timeout=20_000)
+    expect(page.locator("#ga-summary h2")).to_contain_text("1 gait cycles (paretic left)", timeout=60_000)
     expect(page.locator("#ga-mapping")).to_contain_text("your mapping")
     expect(page.locator("#ga-warnings")).to_contain_text("complete left gait cycle")
     expect(page.locator("#ga-trial-indices")).to_contain_text("swings: paretic 2, non-paretic 1")

@@ -20,7 +20,7 @@ from fastapi.responses import Response
 from backend.api.deps import Operator, SessionDep, audit
 from backend.api.schemas.common import DB_ID_MAX
 from backend.domain.analysis.gait_export import export_trial
-from backend.domain.analysis.marker_io import analyze_trial
+from backend.domain.analysis.marker_io import MAX_GAP_S, analyze_trial
 from backend.services.sandbox import JobFailed, Sandbox, SandboxError, default_sandbox
 
 router = APIRouter(prefix="/gait", tags=["gait"])
@@ -109,6 +109,8 @@ async def analyze(
                                               '{"L.Heel": "LHEE", "L_FM2": "LTOE"}'),
     method: Literal["foot_speed", "zeni"] = Form("foot_speed", description="foot_speed: validated against force "
                                                  "plates (default); zeni: Zeni et al. 2008, for comparison"),
+    gap_fill_limit_s: float = Form(MAX_GAP_S, ge=0.0, le=0.5, description="marker gaps up to this long are filled "
+                                   "(cubic spline); longer ones stay gaps and no event is reported inside them"),
 ) -> dict[str, Any]:
     """Heel strikes and toe-offs from the foot markers, swing time and step length per side per cycle, and the
     asymmetry indices of NDT eqs. 12-13 with the given paretic side; events are in the file's own time base.  A
@@ -123,7 +125,7 @@ async def analyze(
         # the worker reads the spooled file: the format follows the upload's name, else the content's signature
         result = await sandbox_of(request).run_async(analyze_trial, path, paretic_side, filename=filename or None,
                                                      marker_map=mapping, method=method,
-                                                     timeout_s=ANALYSIS_TIMEOUT_S)
+                                                     max_gap_s=gap_fill_limit_s, timeout_s=ANALYSIS_TIMEOUT_S)
     except SandboxError as exc:
         raise_for(exc, _loc(exc))
     finally:
@@ -145,6 +147,7 @@ async def export(
                                                                "csv: one row per event and per cycle"),
     marker_map: str | None = Form(None, max_length=MARKER_MAP_MAX_CHARS),
     method: Literal["foot_speed", "zeni"] = Form("foot_speed"),
+    gap_fill_limit_s: float = Form(MAX_GAP_S, ge=0.0, le=0.5),
     patient_id: int | None = Form(None, ge=1, le=DB_ID_MAX),
 ) -> Response:
     """The detected events (Nexus ``Foot Strike``/``Foot Off`` with ``Left``/``Right``) and the per-cycle indices
@@ -157,7 +160,7 @@ async def export(
     try:
         content, media, name = await sandbox_of(request).run_async(
             export_trial, path, paretic_side, format, filename=filename or None, marker_map=mapping, method=method,
-            timeout_s=ANALYSIS_TIMEOUT_S)
+            max_gap_s=gap_fill_limit_s, timeout_s=ANALYSIS_TIMEOUT_S)
     except SandboxError as exc:
         raise_for(exc, _loc(exc))
     finally:

@@ -20,7 +20,8 @@ from typing import Any, Literal, Mapping
 import numpy as np
 
 from backend.domain.analysis import c3d_events
-from backend.domain.analysis.marker_io import MarkerTrial, Method, Source, analyze_trial, open_c3d, read_trial
+from backend.domain.analysis.marker_io import (MAX_GAP_S, MarkerTrial, Method, Source, analyze_trial, open_c3d,
+                                               read_trial)
 
 Format = Literal["c3d", "csv"]
 CSV_COLUMNS = ("record", "side", "kind", "t_s", "confidence", "marker", "t_end_s", "swing_paretic_s",
@@ -69,10 +70,10 @@ def _new_c3d(trial: MarkerTrial) -> Any:
 
 def export_trial(source: Source, paretic_side: Literal["left", "right"], fmt: Format, *,
                  filename: str | None = None, marker_map: Mapping[str, str] | None = None,
-                 method: Method = "foot_speed") -> tuple[bytes, str, str]:
+                 method: Method = "foot_speed", max_gap_s: float = MAX_GAP_S) -> tuple[bytes, str, str]:
     """``(content, media type, file name)`` of the export of one trial (runs in the sandbox worker)."""
     trial = read_trial(source, filename)
-    result = analyze_trial(trial, paretic_side, marker_map=marker_map, method=method)
+    result = analyze_trial(trial, paretic_side, marker_map=marker_map, method=method, max_gap_s=max_gap_s)
     stem = os.path.splitext(os.path.basename(filename or trial.source or "trial"))[0] or "trial"
     if fmt == "csv":
         return events_csv(result).encode(), "text/csv", f"{stem}_events.csv"

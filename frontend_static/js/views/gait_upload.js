@@ -55,8 +55,12 @@ export async function render(main) {
     h("option", { value: "foot_speed" }, "foot-marker speeds (validated against force plates)"),
     h("option", { value: "zeni" }, "Zeni et al. 2008 (for comparison)"));
   fields.method = field({ id: "ga-method", label: "Event detector", control: method });
+  const gapLimit = h("input", { name: "gap_fill_limit_s", type: "number", min: "0", max: "0.5", step: "0.01",
+    value: "0.1", inputmode: "decimal" });
+  fields.gap_fill_limit_s = field({ id: "ga-gap", label: "Fill marker gaps up to", unit: "s", control: gapLimit,
+    hint: "longer gaps stay gaps: no event is reported inside them (0 to 0.5 s)" });
   const advanced = h("details", { class: "advanced", id: "ga-advanced" }, h("summary", {}, "Marker names and detector"),
-    fields.marker_map.wrap, fields.method.wrap);
+    fields.marker_map.wrap, fields.method.wrap, fields.gap_fill_limit_s.wrap);
   const formError = h("div", { class: "form-error", role: "alert", hidden: true, tabindex: "-1", id: "ga-error" });
   const out = h("div", { id: "ga-result", "aria-live": "polite" });
   const submit = h("button", { type: "submit", class: "btn btn-primary", id: "ga-submit" }, "Analyse");
@@ -77,6 +81,7 @@ export async function render(main) {
     data.append("file", file, file.name);
     data.append("paretic_side", side.value);
     data.append("method", method.value);
+    if (gapLimit.value !== "") data.append("gap_fill_limit_s", gapLimit.value);
     if (mapping) data.append("marker_map", JSON.stringify(mapping));
     if (who.value) data.append("patient_id", who.value);
     return { data, file };
@@ -131,7 +136,7 @@ export async function render(main) {
       replace(out, resultView(res, fd.file.name, download));
     } catch (err) {
       replace(out);
-      if (err.fields && err.fields.marker_map) advanced.open = true;
+      if (err.fields && (err.fields.marker_map || err.fields.gap_fill_limit_s)) advanced.open = true;
       showErrors(err, fields, formError);
     } finally {
       submit.disabled = false;

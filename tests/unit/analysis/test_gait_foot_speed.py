@@ -96,6 +96,9 @@ def test_gaps_up_to_the_limit_are_filled_longer_ones_give_no_event_and_are_repor
     gap = out["missing_frames"]["LHEE"]
     assert gap["missing"] == 48 and gap["filled"] == 8 and len(gap["unfilled_gaps_s"]) == 1
     assert any("LHEE" in w and "gap-fill" in w for w in out["warnings"])
+    none = analyze_trial(_trial(t, m), "left", max_gap_s=0.0)  # the user's limit: no filling at all
+    assert none["gap_fill_limit_s"] == 0.0 and none["missing_frames"]["LHEE"]["filled"] == 0
+    assert all(abs(x - hs[0]) > 0.04 for x in none["events"]["left_hs"])  # inside the now unfilled gap
 
 
 def _trial(t, m):  # noqa: ANN001, ANN202
