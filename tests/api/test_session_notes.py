@@ -8,7 +8,7 @@ from tests.api.test_sessions import create, wait_state
 
 def test_a_note_is_an_event_at_the_session_time(client, login, patient_id) -> None:  # noqa: ANN001
     h = login("clinician")
-    s = create(client, h, patient_id, clock="realtime", params={"tare_s": 0.5, "duration_s": 3})
+    s = create(client, h, patient_id, clock="realtime", params={"tare_s": 0.5, "duration_s": 2})
     assert client.post(f"/api/v1/sessions/{s['id']}/notes", json={"text": "too early"}, headers=h).status_code == 409
     client.post(f"/api/v1/sessions/{s['id']}/start", headers=h)
     wait_state(client, h, s["id"], {"running"})

@@ -27,9 +27,10 @@ from tests.browser.live_server import LiveServer
 
 pytestmark = pytest.mark.browser
 
-ME_PARAMS = {"rest_s": 5, "passive_s": 60, "bouts": 2, "bout_s": 8, "bout_settle_s": 3, "recovery_s": 15}
-IET_PARAMS = {"rest_s": 5, "passive_s": 60, "ramp_to_max_s": 120, "max_active_s": 240, "final_passive_s": 10,
-              "tracking_settle_s": 10}
+ME_PARAMS = {"rest_s": 5, "passive_s": 40, "settle_s": 5, "bouts": 2, "bout_s": 8, "bout_settle_s": 3,
+             "recovery_s": 10}
+IET_PARAMS = {"rest_s": 5, "passive_s": 40, "settle_s": 5, "ramp_to_max_s": 60, "max_active_s": 120,
+              "final_passive_s": 10, "tracking_settle_s": 10}
 #: A4 minus the print stylesheet's 14 mm side margins, in CSS px (96 per inch)
 PRINT_WIDTH_PX = round((210 - 28) / 25.4 * 96)
 
