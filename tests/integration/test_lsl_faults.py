@@ -31,6 +31,7 @@ OPTIONS = {"transport_ms": 100.0}
 FAULTS: dict[str, tuple[str, ...]] = {
     "drop": ("--drop", "load_cells"),
     "stall": ("--stall", "600"),
+    "stall_long": ("--stall", "900"),
     "clock_jump": ("--clock-jump", "2.0"),
     "clock_back": ("--clock-jump", "-1.0"),
     "restart": ("--restart", "1.0"),
@@ -85,6 +86,17 @@ def test_stalled_device_app_faults(emulators: dict[str, str]) -> None:
     assert runner.supervisor.fault.code in ("watchdog", "device_error")
     last = max(runner.record_data.stream(s).t_s[-1] for s in ("load_cells", "mocap"))
     assert runner.supervisor.fault.t_s - last <= _silence_limit_s(st, "load_cells") + CONTROL_PERIOD_S + 1e-6
+
+
+def test_a_silent_status_stream_faults_within_the_device_timeout(emulators: dict[str, str]) -> None:
+    """The device app's heartbeat: with watchdogs wider than the stall (a slow stream's, e.g. a breath every 4 s),
+    the status stream's 250 ms timeout catches the frozen app, well within 1 s."""
+    st = lsl_station("bench", emulators["stall_long"], transport_ms=1000.0, device_timeout_ms=250.0)
+    runner, docs = run_over_lsl("device_check", st, DEVICE_CHECK, timeout_s=20)
+    assert runner.state.value == "faulted" and runner.supervisor.fault.code == "device_error", runner.reason
+    assert "status stream silent" in runner.reason
+    last = max(runner.record_data.stream(s).t_s[-1] for s in ("load_cells", "mocap"))
+    assert runner.supervisor.fault.t_s - last < 0.25 + 0.05 + 0.1 + CONTROL_PERIOD_S  # timeout + a status period
 
 
 @pytest.mark.parametrize("key", ["clock_jump", "clock_back"])
