@@ -71,6 +71,8 @@ class AbaGait(ProtocolDefinition[AbaGaitParams]):
     stations = ("ndt",)
     Params = AbaGaitParams
     Results = AbaGaitResults
+    #: 2: the therapist's learnt profile is cut at the foot-speed heel strikes (issue 14), not Zeni's
+    analysis_version = 2
 
     def phases(self, params: AbaGaitParams) -> list[Phase]:
         return plan_phases(params)
