@@ -1,0 +1,113 @@
+"""Many stations at once (issue 19): N realtime device_check sessions at 200 Hz, each in its own session process
+(as the service runs them), at the same time; then one alone, in the same run, for comparison.
+
+Per session: wake-up lateness p50 / p99 / max, late ticks (later than one period) and stalls (the first of a run
+of late ticks), how many stalls were its own (no platform probe stalled as long at the same time: the probe is a
+bare Python loop at SCHED_FIFO 98 per CPU, ``bench/_platform_floor.py``, attributed as ``bench_loop_lateness``
+does), and the CPU its process used while the loop ran (``/proc/<pid>/stat`` utime + stime, all its threads: loop,
+pipe sender, command listener; per second of session time, start-up and results excluded).
+
+    .venv/bin/python -m bench.bench_many_stations [--sessions 8] [--seconds 30] [--rate 200]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import threading
+import time
+
+import backend  # noqa: F401  (first: the service's BLAS threading)
+from bench._platform_floor import StallProbe, attribute_stalls, count_misses
+from bench._service import percentiles
+from backend.services.process_runner import ProcessRunner
+
+_TICK = os.sysconf("SC_CLK_TCK")
+
+
+def _cpu_s(pid: int) -> float | None:
+    """utime + stime of process ``pid`` (s), None once it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            parts = fh.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(parts[11]) + int(parts[12])) / _TICK
+
+
+def _loop_cpu_pct(samples: list[tuple[float, float]]) -> float:
+    """CPU of the session process while its loop ran (% of one core): from 2 s of session time on (the process's
+    start, imports and station build excluded) to the last sample while running (the results excluded)."""
+    inside = [(t, c) for t, c in samples if t >= 2.0]
+    if len(inside) < 2 or inside[-1][0] <= inside[0][0]:
+        return float("nan")
+    (t0, c0), (t1, c1) = inside[0], inside[-1]
+    return 100.0 * (c1 - c0) / (t1 - t0)
+
+
+def run(n: int, seconds: float, rate_hz: float, first_id: int) -> list[dict]:
+    """``n`` sessions started together; per-session figures (the first second skipped: warm-up)."""
+    spec0 = {"protocol": "device_check", "params": {"tare_s": 0.5, "duration_s": seconds, "control_rate_hz": rate_hz},
+             "preset": "bench", "seed": 1, "patient": {}, "station": "bench", "modes": {}, "batch_s": 0.5,
+             "live_fps": 30.0, "priority": 99}
+    runners = [ProcessRunner({**spec0, "session_id": first_id + i, "seed": 1 + i}, []) for i in range(n)]
+    probe = StallProbe(rate_hz, seconds + 6.0)
+    time.sleep(0.5)
+    for r in runners:
+        r.command("start")
+    cpu: dict[int, list[tuple[float, float]]] = {r.session_id: [] for r in runners}
+    stop = threading.Event()
+
+    def sample_cpu() -> None:  # (session time, CPU time) of each session process while its loop runs
+        while not stop.is_set():
+            for r in runners:
+                if r.child_pid is not None and r.state.value == "running":
+                    c = _cpu_s(r.child_pid)
+                    if c is not None:
+                        cpu[r.session_id].append((r.t_s, c))
+            time.sleep(0.2)
+
+    th = threading.Thread(target=sample_cpu, daemon=True)
+    th.start()
+    for r in runners:
+        r.wait(seconds + 60)
+    stop.set()
+    th.join(2)
+    platform = probe.stalls()
+    period_ms = 1000.0 / rate_hz
+    out = []
+    for r in runners:
+        late_s = list(r.lateness_s[int(rate_hz):])
+        late_ms = [x * 1e3 for x in late_s]
+        st = percentiles(late_ms)
+        missed, stalls = count_misses(late_ms, period_ms)
+        att = attribute_stalls(late_s, r.clock_t0_perf_s or 0.0, 1.0 / rate_hz, int(rate_hz), platform)
+        out.append({"session": r.session_id, "state": r.state.value, "p50_ms": st["p50"], "p99_ms": st["p99"],
+                    "max_ms": st["max"], "late_ticks": missed, "stalls": stalls, "own": att["own"],
+                    "own_stalls": att["own_stalls"][:3], "cpu_pct": _loop_cpu_pct(cpu[r.session_id]),
+                    "warm": r.warm_start, "fifo": r.realtime_priority})
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sessions", type=int, default=8)
+    ap.add_argument("--seconds", type=float, default=30.0)
+    ap.add_argument("--rate", type=float, default=200.0)
+    a = ap.parse_args()
+    print(f"load average at the start: {os.getloadavg()[0]:.1f}")
+    for label, n, first in ((f"{a.sessions} at once", a.sessions, 1), ("one alone", 1, 100)):
+        rows = run(n, a.seconds, a.rate, first)
+        print(f"\n{label}, device_check {a.rate:g} Hz, {a.seconds:g} s (load average now {os.getloadavg()[0]:.1f})")
+        print("session  p50_ms  p99_ms  max_ms  late  stalls  own  cpu_%  fifo  state")
+        for r in rows:
+            print(f"{r['session']:7d}  {r['p50_ms']:6.3f}  {r['p99_ms']:6.3f}  {r['max_ms']:6.1f}  "
+                  f"{r['late_ticks']:4d}  {r['stalls']:6d}  {r['own']:3d}  {r['cpu_pct']:5.1f}  "
+                  f"{str(r['fifo']):5s} {r['state']}")
+        for r in rows:
+            if r["own_stalls"]:
+                print(f"  session {r['session']} own stalls: {r['own_stalls']}")
+
+
+if __name__ == "__main__":
+    main()
