@@ -226,10 +226,15 @@ def _unqueued(path: str) -> bool:
     """Paths that never wait in the admission queue: the e-stop and the health checks; and the compute routes
     (control design, gait analysis), which are async, run in the sandbox's worker processes and wait in its own
     bounded queue: holding an admission slot for their seconds of computation would starve every other request;
-    and a session's wait (a coroutine, bounded on its own: ``routes/session_wait.py``), for the same reason."""
-    return path in _UNQUEUED or path.startswith(_COMPUTE) or _WAIT.fullmatch(path) is not None
+    and a session's wait (a coroutine, bounded on its own: ``routes/session_wait.py``), for the same reason; and the
+    exports and the cart import (issue 20: async, their work in the sandbox, bounded by their own slots:
+    ``routes/exports.py`` ``_export_slot``)."""
+    return (path in _UNQUEUED or path.startswith(_COMPUTE) or _WAIT.fullmatch(path) is not None
+            or _EXPORT.fullmatch(path) is not None)
 
 
 _UNQUEUED = frozenset({f"{API_PREFIX}/estop", f"{API_PREFIX}/health", "/health"})
 _COMPUTE = (f"{API_PREFIX}/design/", f"{API_PREFIX}/gait/analyze")
 _WAIT = re.compile(re.escape(API_PREFIX) + r"/sessions/[0-9]+/wait")
+_EXPORT = re.compile(re.escape(API_PREFIX)
+                     + r"/(sessions/[0-9]+/(export/(c3d|bids|fhir)|report\.pdf|import/cart)|export/bids)")

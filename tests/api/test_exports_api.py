@@ -15,6 +15,7 @@ import json
 import os
 import shutil
 import subprocess
+import threading
 import time
 import zipfile
 from pathlib import Path
@@ -50,6 +51,7 @@ class Env:
                  aba: int, vo2: int, pending: int) -> None:
         self.client, self.factory, self.h = client, factory, headers
         self.aba, self.vo2, self.pending = aba, vo2, pending
+        self.settings: Settings | None = None
 
     def record(self, sid: int) -> Any:
         with self.factory() as db:
@@ -106,7 +108,9 @@ def env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Env]:
         pending = client.post(f"{API}/sessions", json={"patient_id": p1, "protocol": "aba_gait", "params": {},
                                                        "clock": "fast", "preset": "ndt_patient_1"},
                               headers=hc).json()["id"]
-        yield Env(client, factory, headers, aba, vo2, pending)
+        e = Env(client, factory, headers, aba, vo2, pending)
+        e.settings = settings
+        yield e
     sb.close()
     engine.dispose()
 
@@ -375,3 +379,70 @@ def test_a_study_too_large_for_one_worker_is_422(env: Env, monkeypatch: pytest.M
     assert r.status_code == 422 and "recorded values" in r.json()["detail"][0]["msg"], r.text
     r = env.client.get(f"{API}/export/bids?patient_id=0", headers=env.h["clinician"])
     assert r.status_code == 422
+
+
+# ------------------------------------------------------------------------------------------ under a burst
+class _HeldSandbox:
+    """A sandbox whose jobs wait until the test releases them: exports that are "working" for as long as the test
+    needs, without spending CPU.  Counts the jobs inside and the pooled connections checked out meanwhile."""
+
+    def __init__(self, engine: Any) -> None:
+        self.limits = SandboxLimits(workers=1, max_queued=2)
+        self.release = threading.Event()
+        self.inside: list[str] = []
+        self.engine = engine
+
+    async def run_async(self, fn: Any, *args: Any, timeout_s: float | None = None, **kwargs: Any) -> Any:
+        import asyncio
+
+        self.inside.append(fn.__name__)
+        while not self.release.is_set():
+            await asyncio.sleep(0.01)
+        return b"%PDF-stub" if fn.__name__ == "report_pdf" else b"stub"
+
+
+def test_a_burst_of_exports_does_not_hold_off_ordinary_requests(env: Env) -> None:
+    """Exports do not take admission slots (as the compute routes): with one admission slot and a queue of one,
+    three exports working in the sandbox at once leave GET /sessions answered 200 (before, the first export held
+    the slot for its seconds of work and the list waited and was refused 503), no pooled connection is held while
+    they work, and a fourth export is refused at once with 503 and Retry-After (the export slots: the sandbox's
+    workers plus its queue) before its record is read."""
+    from backend.api.app import create_app
+
+    assert env.settings is not None
+    settings = env.settings.model_copy(update={"api_max_concurrent": 1, "api_max_queued": 1,
+                                               "api_queue_timeout_s": 0.3})
+    app = create_app(settings)
+    held = _HeldSandbox(app.state.engine)
+    app.state.sandbox = held
+    answers: dict[str, Any] = {}
+    with TestClient(app) as c:
+        r = c.post(f"{API}/auth/login", json={"username": "clinician", "password": PASSWORDS["clinician"]})
+        h = {"Authorization": f"Bearer {r.json()['access_token']}"}
+        c.cookies.clear()
+
+        def fetch(path: str) -> None:
+            answers[path] = c.get(f"{API}/sessions/{env.aba}/{path}", headers=h)
+
+        threads = [threading.Thread(target=fetch, args=(p,)) for p in ("report.pdf", "export/c3d", "export/bids")]
+        try:
+            for t in threads:
+                t.start()
+            deadline = time.monotonic() + 30
+            while len(held.inside) < 3 and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert sorted(held.inside) == ["bids_zip", "c3d_bytes", "report_pdf"], (held.inside, answers)
+            assert app.state.engine.pool.checkedout() == 0  # the records were read, the connections returned
+            r = c.get(f"{API}/sessions", headers=h)
+            assert r.status_code == 200, r.text
+            assert any(s["id"] == env.aba for s in r.json())
+            r = c.get(f"{API}/sessions/{env.aba}/export/fhir", headers=h)  # every export slot is taken
+            assert r.status_code == 503 and r.headers["retry-after"] == "5", r.text
+        finally:
+            held.release.set()
+            for t in threads:
+                t.join(30)
+        assert {p: a.status_code for p, a in answers.items()} == dict.fromkeys(answers, 200)
+        assert answers["report.pdf"].content.startswith(b"%PDF")
+        assert c.get(f"{API}/sessions/{env.aba}/export/fhir", headers=h).status_code == 200  # slots freed
+    app.state.engine.dispose()

@@ -11,15 +11,23 @@ Every export and import is audited (``c3d_export``, ``bids_export``, ``study_bid
 export (the ``export`` rule of ``backend/api/load_control.py``), and the heavy ones (C3D, BIDS, PDF, the cart
 file's parsing and identification) run in a sandbox worker (``backend.services.sandbox``): a timeout is a 503
 with ``Retry-After``, never a stalled service.  The record is read with ``load_record`` in a worker thread.
+
+Like the compute routes (``/design/*``, ``/gait/analyze``), the exports do not wait in the admission queue
+(``backend/api/app.py`` ``_unqueued``): an export's seconds of work would hold an admission slot and starve the
+ordinary requests.  They are bounded by their own slots instead (:func:`_export_slot`): as many exports at once as
+the sandbox admits jobs (its workers plus its queue), one more is refused at once with 503 and ``Retry-After``,
+before its record is read.  The database is read in one short worker-thread call with a session of its own,
+closed before the sandbox job starts: no pooled connection is held while the sandbox works.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import tempfile
 from datetime import datetime, timezone
-from typing import Any, Literal
+from typing import Any, AsyncIterator, Literal
 
 import anyio.to_thread
 from fastapi import APIRouter, File, Form, HTTPException, Query, Request, UploadFile, status
@@ -135,6 +143,28 @@ async def _prepared(request: Request, principal: Principal, session_id: int, act
                                                             **detail))
 
 
+@contextlib.asynccontextmanager
+async def _export_slot(request: Request) -> AsyncIterator[None]:
+    """One of the app's export slots for the whole export (reading the record, then the sandbox job), or 503 with
+    ``Retry-After`` at once when every slot is taken.  There are as many slots as the sandbox admits jobs
+    (``workers + max_queued``): an export that could not get a worker anyway is refused before its record (40 MB
+    for a 12-minute gait visit) is read.  The count lives on ``app.state`` and is only touched on the event loop,
+    so it needs no lock."""
+    sb = sandbox_of(request)
+    limit = sb.limits.workers + sb.limits.max_queued
+    state = request.app.state
+    busy = getattr(state, "export_jobs", 0)
+    if busy >= limit:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE,
+                            f"every export slot is taken ({limit} exports at once); try again shortly",
+                            headers={"Retry-After": str(sb.limits.retry_after_s)})
+    state.export_jobs = busy + 1
+    try:
+        yield
+    finally:
+        state.export_jobs -= 1
+
+
 async def _in_sandbox(request: Request, fn: Any, *args: Any, loc: list[str | int]) -> Any:
     try:
         return await sandbox_of(request).run_async(fn, *args, timeout_s=EXPORT_TIMEOUT_S)
@@ -157,8 +187,9 @@ async def export_c3d(session_id: DbId, principal: Operator, request: Request,
     """The session as a C3D file (ezc3d): markers and joint angles as points, rope forces and commands as analog
     channels at a common rate (each held over its own period), gait events and phases as C3D events, the
     pseudonymous subject and the session's metadata (``docs/exports.md``)."""
-    record, meta = await _prepared(request, principal, session_id, "c3d_export", events=events)
-    content = await _in_sandbox(request, c3d_bytes, record, meta, events, loc=["path", "session_id"])
+    async with _export_slot(request):
+        record, meta = await _prepared(request, principal, session_id, "c3d_export", events=events)
+        content = await _in_sandbox(request, c3d_bytes, record, meta, events, loc=["path", "session_id"])
     return _attachment(content, "application/octet-stream", f"session-{session_id}.c3d")
 
 
@@ -166,9 +197,10 @@ async def export_c3d(session_id: DbId, principal: Operator, request: Request,
 async def export_bids(session_id: DbId, principal: Operator, request: Request) -> Response:
     """The session as a BIDS dataset in a zip archive (BIDS-motion, physio and beh, events, participants by
     pseudonymous code only)."""
-    record, meta = await _prepared(request, principal, session_id, "bids_export")
-    content = await _in_sandbox(request, bids_zip, [(record, meta)], f"RehabLoop session {session_id}",
-                                loc=["path", "session_id"])
+    async with _export_slot(request):
+        record, meta = await _prepared(request, principal, session_id, "bids_export")
+        content = await _in_sandbox(request, bids_zip, [(record, meta)], f"RehabLoop session {session_id}",
+                                    loc=["path", "session_id"])
     return _attachment(content, "application/zip", f"session-{session_id}-bids.zip")
 
 
@@ -223,8 +255,9 @@ async def export_study_bids(principal: Operator, request: Request,
         if not 1 <= pid <= DB_ID_MAX:
             raise HTTPException(422, [{"loc": ["query", "patient_id"], "msg": "not a valid id",
                                        "type": "value_error"}])
-    items = await anyio.to_thread.run_sync(_prepare_study, request, principal, patient_id, protocol)
-    content = await _in_sandbox(request, bids_zip, items, "RehabLoop study export", loc=["query"])
+    async with _export_slot(request):
+        items = await anyio.to_thread.run_sync(_prepare_study, request, principal, patient_id, protocol)
+        content = await _in_sandbox(request, bids_zip, items, "RehabLoop study export", loc=["query"])
     return _attachment(content, "application/zip", "rehabloop-study-bids.zip")
 
 
@@ -233,12 +266,13 @@ async def export_fhir(session_id: DbId, principal: Operator, request: Request) -
     """The session's FHIR Bundle (R4B models, reads as R4): the pseudonymous Patient, the session as a
     Procedure, and Observations (VO2 LOINC 60842-2, VO2 peak per kg 94122-9, heart rate 8867-4, maximal work
     rate and gait asymmetry under the local code system of ``docs/exports.md``)."""
-    record, meta = await _prepared(request, principal, session_id, "fhir_export")
-    try:
-        bundle = await anyio.to_thread.run_sync(session_bundle, record, meta)
-    except ValueError as exc:
-        raise HTTPException(422, [{"loc": ["path", "session_id"], "msg": str(exc)[:500],
-                                   "type": "value_error"}]) from None
+    async with _export_slot(request):
+        record, meta = await _prepared(request, principal, session_id, "fhir_export")
+        try:
+            bundle = await anyio.to_thread.run_sync(session_bundle, record, meta)
+        except ValueError as exc:
+            raise HTTPException(422, [{"loc": ["path", "session_id"], "msg": str(exc)[:500],
+                                       "type": "value_error"}]) from None
     return JSONResponse(bundle, media_type="application/fhir+json")
 
 
@@ -246,8 +280,9 @@ async def export_fhir(session_id: DbId, principal: Operator, request: Request) -
 async def report(session_id: DbId, principal: Operator, request: Request) -> Response:
     """The session report as a PDF (WeasyPrint): the print view's content, outcome first, plots as vector
     graphics, the settings log, who ran it and the software version."""
-    record, meta = await _prepared(request, principal, session_id, "report_pdf")
-    content = await _in_sandbox(request, report_pdf, record, meta, loc=["path", "session_id"])
+    async with _export_slot(request):
+        record, meta = await _prepared(request, principal, session_id, "report_pdf")
+        content = await _in_sandbox(request, report_pdf, record, meta, loc=["path", "session_id"])
     return _attachment(content, "application/pdf", f"session-{session_id}-report.pdf")
 
 
@@ -286,11 +321,15 @@ async def import_cart_file(
     cross-correlation (the lag reported), and for a ``vo2_identification`` session the identification run on
     the uploaded breaths.  422 naming the file, row and field for a file that cannot be read."""
     filename = (file.filename or "upload")[:120]
-    record, _ = await _prepared(request, principal, session_id, "cart_import", filename=filename, vendor=vendor)
     ext = os.path.splitext(filename)[1].lower()
+    # spooled before taking an export slot: a slow upload holds no slot
     path = await _spool(file, ext if ext in (".csv", ".txt", ".tsv", ".xlsx") else "")
     try:
-        return await _in_sandbox(request, import_cart, path, filename, record, vendor, response_lag_s,
-                                 loc=["body", "file"])
+        async with _export_slot(request):
+            record, _ = await _prepared(request, principal, session_id, "cart_import", filename=filename,
+                                        vendor=vendor)
+            result: dict[str, Any] = await _in_sandbox(request, import_cart, path, filename, record, vendor,
+                                                       response_lag_s, loc=["body", "file"])
+            return result
     finally:
         os.unlink(path)
