@@ -81,6 +81,27 @@ def visits(server: LiveServer) -> Iterator[dict[str, Any]]:
         api.close()
 
 
+_saved: dict[int, tuple[float, Any]] = {}
+
+
+def _set_elapsed(server: LiveServer, sid: int, value: float | None) -> None:
+    """Set (or restore, None) a session's stored clock as after a restart: the runner forgotten (its live clock
+    gone), the stored one lagging, as an interrupted session's."""
+    from backend.storage.models import TrainingSession
+
+    runners = server.app.state.manager.runners
+    with server.app.state.session_factory() as db:
+        s = db.get(TrainingSession, sid)
+        if value is None:
+            s.elapsed_s, runner = _saved.pop(sid)
+            if runner is not None:
+                runners[sid] = runner
+        else:
+            _saved.setdefault(sid, (s.elapsed_s, runners.pop(sid, None)))
+            s.elapsed_s = value
+        db.commit()
+
+
 def _not_wider_than_the_window(page: Page) -> None:
     sizes = page.evaluate("() => ({scroll: document.documentElement.scrollWidth, inner: window.innerWidth})")
     assert sizes["scroll"] <= sizes["inner"], sizes
@@ -125,6 +146,18 @@ def test_results_open_with_the_outcome_and_the_previous_visit(page: Page, server
     assert cells[2][0] == ("+" if d > 0 else "−" if d < 0 else "±"), cells
     _not_wider_than_the_window(page)
     audit(page, "51_max_effort_results_bouts_previous")
+
+    # a stored clock that lags the data (an interrupted session's 0:02 for 11 s of data, found 15): the data's end
+    _set_elapsed(server, visits["me1"], 2.0)
+    try:
+        page.goto(f"{server.url}/#/sessions/{visits['me1']}/results")
+        expect(page.locator("#report-duration-note")).to_contain_text("last stored at 0:02")
+        plotted_end = page.evaluate("() => { const x = window.__rehabloop.resultsPlot.data[0]; return x.at(-1); }")
+        assert plotted_end > 60
+        minutes, seconds = divmod(int(plotted_end), 60)
+        expect(page.locator("#report-duration")).to_have_text(f"{minutes}:{seconds:02d}")
+    finally:
+        _set_elapsed(server, visits["me1"], None)
 
     # an A-B-A ended before its start: said so, not an empty phase table (found 15)
     page.goto(f"{server.url}/#/sessions/{visits['aba_trainer']}/results")

@@ -132,7 +132,8 @@ export async function render(main, params) {
       h("div", {}, h("span", { class: "lbl" }, "Protocol"), h("strong", {}, protocol.title)),
       h("div", {}, h("span", { class: "lbl" }, "State"), stateBadge(session.state), session.reason ? h("div", { class: "hint" }, session.reason) : null),
       h("div", {}, h("span", { class: "lbl" }, "Run by"), h("strong", { id: "report-user" }, runBy)),
-      h("div", {}, h("span", { class: "lbl" }, "Duration"), h("strong", {}, fmtClock(session.t_s))),
+      h("div", {}, h("span", { class: "lbl" }, "Duration"), h("strong", { id: "report-duration" }, fmtClock(session.t_s)),
+        h("div", { class: "hint", id: "report-duration-note" })),
       h("div", {}, h("span", { class: "lbl" }, "Clock"), h("strong", {}, session.clock === "fast" ? "fast simulation" : "real time")),
       h("div", {}, h("span", { class: "lbl" }, "Devices"), h("strong", {}, session.preset ? `simulated: ${session.preset}` : "real")),
       h("div", {}, h("span", { class: "lbl" }, "Seed"), h("strong", {}, String(session.seed))))));
@@ -232,6 +233,12 @@ export async function render(main, params) {
     window.__rehabloop.resultsPlot = staticChart(plotHost, { x, marks, xLabel: "session time (s)", yLabel: units.size === 1 ? Array.from(units)[0] : "",
       columns: descs.map((d, i) => ({ label: `${d.stream} · ${labelOf(d)}`, channel: d, values: ys[i] })) });
     plotHost.dataset.points = String(x.length);
+    // an interrupted session's clock is the last one stored, which can lag its data (found 15: 0:02 for 11 s)
+    const lastT = x.length ? x[x.length - 1] : null;
+    if (typeof lastT === "number" && lastT > (session.t_s || 0) + 1) {
+      main.querySelector("#report-duration").textContent = fmtClock(lastT);
+      main.querySelector("#report-duration-note").textContent = `from the recorded data; the session's clock was last stored at ${fmtClock(session.t_s || 0)}`;
+    }
   }
   plotBtn.addEventListener("click", plot);
 
