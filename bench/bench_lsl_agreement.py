@@ -7,7 +7,7 @@ over the bridge the simulator is stepped by the emulator's own ticks (its physic
 elsewhere), and the commands reach it after the transport delay.  So the results agree to within the run-to-run
 spread of the protocol, not bit for bit; this prints every numeric result leaf both ways with the difference.
 
-    .venv/bin/python bench/bench_lsl_agreement.py
+    .venv/bin/python bench/bench_lsl_agreement.py [PROTOCOL ...]
 """
 
 from __future__ import annotations
@@ -28,7 +28,13 @@ from sim_devices import presets  # noqa: E402
 from tests.integration.lsl_helpers import emulator, lsl_station, run_over_lsl  # noqa: E402
 
 SCALE = 20.0
+#: the NDT trainer's 100 Hz motion capture (48 channels) and 250 Hz loop: 2x is what the two cores carry
+SCALES = {"ndt": 2.0}
 CASES = [
+    ("aba_gait", "ndt_patient_1", {"guide": "trainer", "tare_s": 1, "a1_s": 20, "b_s": 20, "a2_s": 20, "rest_s": 0,
+                                   "rest_phase_s": 5}, None,
+     ["phases.A1.asym_sp_pct.mean", "phases.B.asym_sp_pct.mean", "phases.A2.asym_sp_pct.mean",
+      "phases.A1.asym_sp_pct.n", "force_tracking_rmse_lb.left", "force_tracking_rmse_lb.right"]),
     ("set", "lokomat_s1", {"rest_s": 5, "passive_s": 60, "active_s": 120, "final_passive_s": 20},
      {"max_work_rate_w": 29.0, "body_mass_kg": 102.0},
      ["passive_calibration.offset_w", "passive_calibration.fit_pct", "target_w"]),
@@ -58,14 +64,18 @@ def in_process(protocol: str, preset: str, params: dict[str, Any], patient: dict
 
 def over_lsl(protocol: str, preset: str, params: dict[str, Any], patient: dict[str, Any]) -> dict[str, Any]:
     kind = presets.get(preset).station
-    with emulator(kind, preset, 1, time_scale=SCALE) as (name, _):
-        st = lsl_station(kind, name, time_scale=SCALE, transport_ms=300.0, device_timeout_ms=1000.0)
-        r, _ = run_over_lsl(protocol, st, params, patient, time_scale=SCALE, timeout_s=600)
+    scale = SCALES.get(kind, SCALE)
+    with emulator(kind, preset, 1, time_scale=scale) as (name, _):
+        st = lsl_station(kind, name, time_scale=scale, transport_ms=300.0, device_timeout_ms=1000.0)
+        r, _ = run_over_lsl(protocol, st, params, patient, time_scale=scale, timeout_s=600)
     return {"state": r.state.value, "reason": r.reason, "results": r.results_data or {}}
 
 
 def main() -> None:
+    only = set(sys.argv[1:])
     for protocol, preset, params, patient, keys in CASES:
+        if only and protocol not in only:
+            continue
         patient = patient if patient is not None else dict(presets.get(preset).patient)
         a = in_process(protocol, preset, params, patient)
         b = over_lsl(protocol, preset, params, patient)

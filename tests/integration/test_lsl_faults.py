@@ -33,7 +33,6 @@ FAULTS: dict[str, tuple[str, ...]] = {
     "stall": ("--stall", "600"),
     "stall_long": ("--stall", "900"),
     "clock_jump": ("--clock-jump", "2.0"),
-    "clock_back": ("--clock-jump", "-1.0"),
     "restart": ("--restart", "1.0"),
     "wrong_rate": ("--wrong-rate", "load_cells=0.8"),
     "jitter": ("--jitter", "3"),
@@ -99,9 +98,9 @@ def test_a_silent_status_stream_faults_within_the_device_timeout(emulators: dict
     assert runner.supervisor.fault.t_s - last < 0.25 + 0.05 + 0.1 + CONTROL_PERIOD_S  # timeout + a status period
 
 
-@pytest.mark.parametrize("key", ["clock_jump", "clock_back"])
-def test_device_clock_jump_faults(emulators: dict[str, str], key: str) -> None:
-    runner, st, docs = _faulted(emulators, key)
+def test_device_clock_jump_faults(emulators: dict[str, str]) -> None:
+    """A jump forward over the bridge (a jump back: tests/unit/test_lsl_health.py, on the reader itself)."""
+    runner, st, docs = _faulted(emulators, "clock_jump")
     assert runner.supervisor.fault.code == "device_error" and "clock jumped" in runner.reason, runner.reason
 
 

@@ -5,8 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from backend.drivers.lsl.config import ChannelMap, emulator_config, stream_maps
 from backend.drivers.lsl.health import StreamTracker
+from backend.drivers.lsl.inlet import LslStreamError, StreamReader
 from backend.drivers.lsl.timebase import OffsetLine
+from sim_devices.bench_station.station import BENCH_INFO
 
 
 def test_tracker_counts_dropouts_rate_and_jitter() -> None:
@@ -46,3 +49,44 @@ def test_offset_line_fits_offset_and_drift() -> None:
     for t in (1.0, 2.0, 3.0):
         repeat.add(t, 0.5)  # liblsl hands back the same estimate until it makes a new one: one point
     assert len(repeat.points) == 1 and repeat.offset(10.0) == 0.5 and repeat.drift_ppm is None
+
+
+class _FakeInlet:
+    """What StreamReader uses of a pylsl inlet: chunks handed in by the test, a zero clock offset."""
+
+    def __init__(self) -> None:
+        self.chunks: list[tuple[list[list[float]], list[float]]] = []
+
+    def pull_chunk(self, timeout: float = 0.0) -> tuple[list[list[float]], list[float]]:
+        return self.chunks.pop(0) if self.chunks else ([], [])
+
+    def time_correction(self, timeout: float = 0.0) -> float:
+        return 0.0
+
+    def flush(self) -> None:
+        pass
+
+
+def _reader() -> tuple[StreamReader, _FakeInlet]:
+    smap = stream_maps(emulator_config("bench", "x"), BENCH_INFO)[0]
+    # the device sends right, left (by label) and in N: left_force_lb = 0.2248 * N
+    chans = (ChannelMap("left_force_lb", "left", "N", 1, 0.2248, 0.0), ChannelMap("right_force_lb", "right", "N", 0))
+    inlet = _FakeInlet()
+    r = StreamReader(smap, inlet, chans, time_scale=1.0, max_clock_error_s=0.25, window_s=2.0)
+    r.start(1000.0)
+    return r, inlet
+
+
+def test_reader_maps_channels_and_time_and_refuses_clock_jumps() -> None:
+    r, inlet = _reader()
+    inlet.chunks.append(([[1.0, 10.0]], [1000.5]))
+    (t, dev_t, off, values), = r.pull(1000.51)
+    assert (t, dev_t, off) == (pytest.approx(0.5), 1000.5, 0.0)
+    assert values == {"left_force_lb": pytest.approx(2.248), "right_force_lb": 1.0}
+    inlet.chunks.append(([[1.0, 1.0]], [1003.0]))  # 2.5 s ahead of its arrival: a device clock that jumped
+    with pytest.raises(LslStreamError, match="in the future"):
+        r.pull(1000.52)
+    r2, inlet2 = _reader()
+    inlet2.chunks.append(([[1.0, 1.0], [1.0, 1.0]], [1000.5, 1000.0]))  # back by 0.5 s
+    with pytest.raises(LslStreamError, match="went back by 500 ms"):
+        r2.pull(1000.6)
