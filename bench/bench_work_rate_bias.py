@@ -38,6 +38,9 @@ class SessionBias:
     true_active_w: float
     true_passive_w: float
     active_sd_w: float
+    #: the same biases against the signed truth (the estimand of eq. WR.8: net_active_power_w)
+    active_pct_net: dict[str, float]
+    passive_w_net: dict[str, float]
 
 
 def run_session(preset: str, protocol: str, seed: int, rate_hz: float, **station_options: float) -> SessionBias:
@@ -93,9 +96,10 @@ def run_session(preset: str, protocol: str, seed: int, rate_hz: float, **station
                     state["below_since"] = None
         st.write(t, DT_S, {"target_work_rate_w": state["target"], "estimate_work_rate_w": a.active_w,
                            "estimate_visible": 1.0 if state["visible"] else 0.0})
-        truth = st.truth_now()["active_work_rate_w"]
+        now = st.truth_now()
         code = 1.0 if state["phase"] == "active" else 2.0
-        rows.append((code, el, r.estimate_w, r.corrected_w or 0.0, a.active_w, truth, a.sd_w))
+        rows.append((code, el, r.estimate_w, r.corrected_w or 0.0, a.active_w, now["active_work_rate_w"], a.sd_w,
+                     now["net_active_power_w"]))
         return False
 
     advance(360.0 + (600.0 if protocol == "set" else 900.0), on)
@@ -105,6 +109,7 @@ def run_session(preset: str, protocol: str, seed: int, rate_hz: float, **station
     act = (r[:, 0] == 1.0) & (r[:, 1] >= 30.0)
     fin = (r[:, 0] == 2.0) & (r[:, 1] >= 30.0)
     ta, tp = float(r[act, 5].mean()), float(r[fin, 5].mean())
+    na, npas = float(r[act, 7].mean()), float(r[fin, 7].mean())
     cols = {"thesis": 2, "corrected": 3, "active": 4}
     return SessionBias(
         {k: 100.0 * (float(r[act, c].mean()) - ta) / ta for k, c in cols.items()},
@@ -112,6 +117,8 @@ def run_session(preset: str, protocol: str, seed: int, rate_hz: float, **station
         ta,
         tp,
         float(r[act, 6].mean()),
+        {k: 100.0 * (float(r[act, c].mean()) - na) / na for k, c in cols.items()},
+        {k: float(r[fin, c].mean()) - npas for k, c in cols.items()},
     )
 
 
@@ -127,10 +134,11 @@ def main() -> None:
     ap.add_argument("--protocols", default="set,iet")
     a = ap.parse_args()
     rates = [float(x) for x in a.rates.split(",")]
-    print("median [min, max] over seeds; active bias in % of the true mean, final passive bias in W")
+    print("median [min, max] over seeds; active bias in % of the true mean, final passive bias in W; truth: the "
+          "thesis's measure (active_work_rate_w, sum of |segment powers|); 'vs signed' against net_active_power_w")
     print("| preset | protocol | rate | true active W | thesis (4.32) | corrected | **active (WR.7)** | "
-          "active sd W | passive: thesis | corrected | **active** |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "active sd W | passive: thesis | corrected | **active** | active vs signed | passive vs signed |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     worst_a, worst_p = 0.0, 0.0
     wall0 = time.perf_counter()
     for p in a.presets.split(","):
@@ -148,7 +156,8 @@ def main() -> None:
                     + "".join(f"| {_cell([x.active_pct[k] for x in res], '+.1f')} " for k in ESTIMATES)
                     + f"| {statistics.median(x.active_sd_w for x in res):.2f} "
                     + "".join(f"| {_cell([x.passive_w[k] for x in res], '+.2f')} " for k in ESTIMATES)
-                    + "|",
+                    + f"| {_cell([x.active_pct_net['active'] for x in res], '+.1f')} "
+                    + f"| {_cell([x.passive_w_net['active'] for x in res], '+.2f')} |",
                     flush=True,
                 )
     print(f"worst cell median: active {worst_a:.1f} % (bound 5 %), passive {worst_p:.2f} W (bound 0.5 W); "

@@ -372,6 +372,7 @@ class LokomatStation:
             "active_work_rate_w": self._truth_filt,
             "active_work_rate_raw_w": self._truth_raw,
             "volitional_work_rate_w": self._vol_filt,
+            "net_active_power_w": self._net_filt,
             "effort": self.subject.effort,
         }
 
@@ -448,11 +449,20 @@ class LokomatStation:
             kh, kk = self.servo_stiffness_nm_rad
             rt = self._defl_rate[leg]
             ac = self._defl_acc[leg]
-            # the target's rate from the volitional torque's shape (its slow effort changes and spasms left out),
+            # the target's rate from the volitional torque's shape and the spasm's envelope (slow effort changes
+            # left out),
             # so that the deflection's acceleration has no lag (a lagged one does spurious work: docs/work_rate.md)
             c = (self.subject.effort - self.subject.resist) * self._torque_scale
             sh1, sk1 = self._volitional_shape_rate(q, leg)
-            for j, target, target_rate in ((0, th_tot / kh, c * sh1 * f / kh), (1, tk_tot / kk, c * sk1 * f / kk)):
+            rh, rk = c * sh1 * f, c * sk1 * f
+            sp = self.subject.spasm
+            if sp is not None and sp.legs[leg]:  # the spasm's sin^2 envelope: its rate analytically
+                x = (t_new - sp.t0_s) / sp.duration_s
+                if 0.0 < x < 1.0:
+                    env_rate = math.sin(2.0 * math.pi * x) * math.pi / sp.duration_s
+                    rh += sp.hip_nm * env_rate
+                    rk += sp.knee_nm * env_rate
+            for j, target, target_rate in ((0, th_tot / kh, rh / kh), (1, tk_tot / kk, rk / kk)):
                 d[j] = kd * d[j] + (1.0 - kd) * target
                 rt[j] = (target - d[j]) / 0.05
                 ac[j] = (target_rate - rt[j]) / 0.05
