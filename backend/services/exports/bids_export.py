@@ -15,6 +15,11 @@ sub-<code>/ses-<id>/beh/sub-<code>_ses-<id>_task-<protocol>_beh.tsv|.json
 - **motion**: every stream with markers (``POS``, one column per axis, ``tracked_point`` = the marker) or joint
   angles (``JNTANG``, ``tracked_point`` = side and joint), one ``tracksys`` per stream, on the stream's own
   uniform grid (``frame_indices``: each sample its own frame), ``n/a`` where a frame has no sample.
+- **each joint angle once**: a controller or an estimator records the angle it was given, the station's latest
+  sample held on the control loop's tick (SCKAFO: ``gait`` and ``ctrl_knee`` hold ``joints``' knee angles).  Such a
+  held copy (:func:`held_copy`) is not written again: the angle is written once, by the stream that measured it,
+  and the copy's sidecar says where it is.  An angle that is not such a copy (filtered, estimated) is written,
+  under its stream's name.
 - **physio** (beh): every other stream of forces, references, commands, estimates and measurements sampled on a
   regular clock (load cells, rope references, work rate, the 20 s VO2 averages, heart rate): headerless
   ``.tsv.gz``, the columns and their units in the sidecar.  A stream whose samples come irregularly (breath by
@@ -112,8 +117,55 @@ def _n_frames(st: StreamRecord, rate: float) -> int:
     return int(frame_indices(st.t_s, rate)[-1]) + 1 if len(st) else 0
 
 
-def _motion_files(base: Path, prefix: str, task: str, st: StreamRecord) -> bool:
-    """The motion files of one stream (markers or joint angles); False when it has neither."""
+def held_copy(copy_t: np.ndarray, copy_v: np.ndarray, orig_t: np.ndarray, orig_v: np.ndarray) -> bool:
+    """True when every sample of a channel is the other channel's latest sample at its time (sample and hold: a
+    control loop records the last value a device sent, on the loop's own tick).  Samples before the other's
+    first sample are not compared; a channel with none after it is no copy.  Equality to float32 precision (the
+    record's storage)."""
+    idx = np.searchsorted(orig_t, copy_t, side="right") - 1
+    ok = idx >= 0
+    if not ok.any():
+        return False
+    a, b = copy_v[ok], orig_v[idx[ok]]
+    return bool(np.all(np.isclose(a, b, rtol=1e-6, atol=0.0) | (np.isnan(a) & np.isnan(b))))
+
+
+def _angle_key(c: Any) -> tuple[str, str]:
+    return (c.side or "", c.part or c.name)
+
+
+def angle_copies(record: RunRecord) -> dict[tuple[str, int], tuple[str, str]]:
+    """The joint-angle channels that are held copies of another stream's angle of the same side and joint:
+    ``(stream, column) -> (stream, channel name)`` of the angle written instead.  Of two channels that are copies
+    of each other, the first stream in the record keeps it."""
+    angles: dict[tuple[str, str], list[tuple[str, int]]] = {}
+    for st in record.streams.values():
+        if len(st) and not _irregular(st):
+            for i, c in enumerate(st.channels):
+                if c.role == "joint_angle":
+                    angles.setdefault(_angle_key(c), []).append((st.name, i))
+    out: dict[tuple[str, int], tuple[str, str]] = {}
+    order = list(record.streams)
+    for cands in angles.values():
+        for name, i in cands:
+            st = record.streams[name]
+            for oname, j in cands:
+                if oname == name or (oname, j) in out:
+                    continue
+                other = record.streams[oname]
+                if not held_copy(st.t_s, st.values[:, i], other.t_s, other.values[:, j]):
+                    continue
+                mutual = held_copy(other.t_s, other.values[:, j], st.t_s, st.values[:, i])
+                if not mutual or order.index(oname) < order.index(name):
+                    out[(name, i)] = (oname, other.channels[j].name)
+                    break
+    return out
+
+
+def _motion_files(base: Path, prefix: str, task: str, st: StreamRecord,
+                  copies: dict[tuple[str, int], tuple[str, str]]) -> bool:
+    """The motion files of one stream (markers or joint angles, less the angles in ``copies``); False when it has
+    none to write."""
     rate = _rate(st)
     chans: list[tuple[int, str, str, str, str]] = []  # (column, name, component, type, tracked point)
     for m in marker_names(st):
@@ -121,7 +173,7 @@ def _motion_files(base: Path, prefix: str, task: str, st: StreamRecord) -> bool:
             if c.role == "marker" and c.part == m and c.axis in ("x", "y", "z"):
                 chans.append((i, c.name, c.axis, "POS", m))
     for i, c in enumerate(st.channels):
-        if c.role == "joint_angle":
+        if c.role == "joint_angle" and (st.name, i) not in copies:
             chans.append((i, c.name, "n/a", "JNTANG", f"{c.side or ''}_{c.part or c.name}".strip("_")))
     if not chans or rate <= 0:
         return False
@@ -152,9 +204,11 @@ def _motion_files(base: Path, prefix: str, task: str, st: StreamRecord) -> bool:
     return True
 
 
-def _physio_files(base: Path, prefix: str, task: str, st: StreamRecord) -> bool:
+def _physio_files(base: Path, prefix: str, task: str, st: StreamRecord,
+                  copies: dict[tuple[str, int], tuple[str, str]]) -> bool:
     rate = _rate(st)
     cols = [(i, c) for i, c in enumerate(st.channels) if (c.role or "measured") in PHYSIO_ROLES]
+    held = {st.channels[i].name: f"{o}.{n}" for (name, i), (o, n) in copies.items() if name == st.name}
     if not cols or rate <= 0:
         return False
     stem = f"{prefix}_task-{task}_recording-{bids_label(st.name)}_physio"
@@ -173,6 +227,10 @@ def _physio_files(base: Path, prefix: str, task: str, st: StreamRecord) -> bool:
         side[c.name] = {"Units": _UNITS.get(c.unit or "", c.unit or "n/a"),
                         "Description": f"{st.name}.{c.name} ({c.role or 'measured'}"
                                        f"{', ' + c.side if c.side else ''})"}
+    if held:
+        side["HeldCopies"] = {k: f"this stream also recorded {k}, the latest sample of {v} on its own clock: "
+                                 f"the angle is written once, from {v} (motion, tracksys-"
+                                 f"{bids_label(v.split('.')[0])})" for k, v in sorted(held.items())}
     _write_json(base / f"{stem}.json", side)
     return True
 
@@ -236,9 +294,10 @@ def write_session(root: Path, record: RunRecord, meta: SessionMeta, sub: str) ->
     motion_dir, beh_dir = sdir / "motion", sdir / "beh"
     written: list[str] = []
     motion_streams = set()
+    copies = angle_copies(record)
     for st in record.streams.values():
         if len(st) and not _irregular(st) and any(c.role in ("marker", "joint_angle") for c in st.channels):
-            if _motion_files(motion_dir, prefix, task, st):
+            if _motion_files(motion_dir, prefix, task, st, copies):
                 motion_streams.add(st.name)
     if motion_streams:
         written.append("motion")
@@ -248,7 +307,7 @@ def write_session(root: Path, record: RunRecord, meta: SessionMeta, sub: str) ->
     for st in record.streams.values():
         if not len(st) or _irregular(st) or st.name.startswith("sim_truth"):
             continue
-        _physio_files(beh_dir, prefix, task, st)
+        _physio_files(beh_dir, prefix, task, st, copies)
     rows, side = _beh_table(breath)
     _write(beh_dir / f"{prefix}_task-{task}_beh.tsv", _tsv(rows))
     _write_json(beh_dir / f"{prefix}_task-{task}_beh.json", {
