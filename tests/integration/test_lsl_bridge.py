@@ -29,7 +29,9 @@ OPTIONS = {"transport_ms": 100.0, "device_timeout_ms": 1000.0}
 
 def test_device_check_over_lsl_completes_with_results_health_and_both_time_stamps() -> None:
     with emulator("bench", "bench", 2) as (name, _):
-        st = lsl_station("bench", name, **OPTIONS)
+        # the probe below runs in this process, beside the session's loop thread (in the service it runs in the web
+        # process, the session in its own): a wider allowance keeps their GIL sharing from faulting the session
+        st = lsl_station("bench", name, **{**OPTIONS, "transport_ms": 300.0})
         seen: list[list] = []
         probed: list[list] = []
 
