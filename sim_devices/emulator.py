@@ -62,6 +62,7 @@ class DeviceEmulator:
         self.time_scale = time_scale
         self.station: Station = p.make_station(seed, dict(patient if patient is not None else p.patient))
         self.info = self.station.info
+        self._check_faults()
         fastest = max(s.rate_hz for s in self.info.streams) * time_scale
         self.tick_s = tick_s if tick_s is not None else max(0.0005, min(0.005, 0.25 / fastest))
         self.safe_after_s = safe_after_ms * 1e-3
@@ -83,6 +84,18 @@ class DeviceEmulator:
         self._clock_shift = 0.0
         self._timed_done = False
         self._held: dict[str, tuple[float, dict[str, float]]] = {}  # wrong-rate streams: next t, last values
+
+    def _check_faults(self) -> None:
+        """A fault flag naming a stream or channel the kind does not have is refused (not silently ignored)."""
+        f = self.faults
+        streams = {s.name: {c.name for c in s.channels} for s in self.info.streams}
+        named = set(f.drop) | set(f.rate_factor) | set(f.declare_rate) | set(f.channel_count) | {s for s, _ in f.unit}
+        unknown = sorted(named - set(streams))
+        if unknown:
+            raise ValueError(f"kind {self.kind} has no stream {', '.join(unknown)} (it has {', '.join(streams)})")
+        for s, c in f.unit:
+            if c not in streams[s]:
+                raise ValueError(f"stream {s} has no channel {c!r}")
 
     # -- outlets ------------------------------------------------------------------------------------------
     def _open_outlets(self) -> None:
