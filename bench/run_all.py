@@ -22,7 +22,7 @@ BENCHES: list[tuple[str, list[str]]] = [
 ]
 OPTIONAL = ["bench_priority", "bench_tick_work", "bench_offload", "bench_design", "bench_controllers",
             "bench_work_rate", "bench_aba_session", "bench_vo2_visit", "bench_set_session", "bench_browser_latency",
-            "bench_tick_phase_changes"]
+            "bench_tick_phase_changes", "bench_lsl_latency", "bench_lsl_detection", "bench_lsl_agreement"]
 
 
 def main() -> int:
