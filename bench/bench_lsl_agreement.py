@@ -43,6 +43,8 @@ CASES = [
     ("iet", "lokomat_s1", {"rest_s": 5, "passive_s": 60, "max_active_s": 120, "final_passive_s": 20},
      {"max_work_rate_w": 29.0, "body_mass_kg": 102.0},
      ["passive_calibration.offset_w", "passive_calibration.fit_pct"]),
+    ("vo2_control", "vo2_sa", {"rest_s": 5, "passive_s": 30, "armed_s": 60, "active_s": 200,
+                               "square_period_s": 200}, None, ["passive_vo2_ml_min", "breaths"]),
     ("vo2_identification", "vo2_sa", {"rest_s": 5, "passive_s": 30, "prbs_s": 500, "discard_s": 60}, None,
      ["passive_vo2_ml_min", "breaths", "passive_calibration.offset_w"]),
 ]
