@@ -1,9 +1,10 @@
 """FHIR Bundle of a session's Observations (issue 20, item 3), validated with the ``fhir.resources`` models.
 
-Version: ``fhir.resources`` 8 ships FHIR R5 as its default package and R4B (4.3.0) under ``fhir.resources.R4B``;
-R4 (4.0.1) itself is only in the 6.x releases, which need pydantic 1.  R4B changed no element of Patient,
-Procedure, Observation or Bundle that is used here, so the Bundle is built and validated with the R4B models and
-reads as R4.
+Version: the Bundle is FHIR R4B (4.3.0), built and validated with ``fhir.resources.R4B``; ``fhir.resources`` 8
+ships R5 as its default and has no R4 (4.0.1), which is only in the 6.x releases that need pydantic 1.  For the
+elements written here R4 and R4B define the same names, types, cardinalities, required flags and codes (compared
+element by element, ``docs/exports.md``); the one difference, R4B's wider ``Observation.subject`` targets, does
+not apply to a Patient subject.  So the Bundle also reads as R4.
 
 One ``collection`` Bundle per session:
 
