@@ -20,6 +20,7 @@ const ROUTES = [
   ["/gait", () => import("./views/gait_upload.js")],
   ["/users", () => import("./views/users.js")],
   ["/account", () => import("./views/account.js")],
+  ["/audit", () => import("./views/audit.js")],
 ];
 
 const NAV = [
@@ -28,6 +29,7 @@ const NAV = [
   { href: "#/gait", label: "Gait analysis", show: () => true },
   { href: "#/stations", label: "Stations", show: () => true },
   { href: "#/users", label: "Users", show: () => can.manageUsers() },
+  { href: "#/audit", label: "Audit", show: () => can.manageUsers() },
 ];
 
 let cleanup = null;

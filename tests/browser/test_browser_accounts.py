@@ -3,7 +3,8 @@
 - an administrator deactivates a user (their logins end) and activates them again;
 - a user changes their own password (wrong current password said at its field; then the login page);
 - after a logout the next person lands on the patient list, not on the previous person's page;
-- the Log out button keeps its contrast on hover (before: 1.5:1).
+- the Log out button keeps its contrast on hover (before: 1.5:1);
+- an administrator reads the audit log (filtered by action).
 """
 
 from __future__ import annotations
@@ -82,5 +83,14 @@ def test_deactivate_password_change_and_logout_landing(page: Page, server: LiveS
         audit(page, "64_users_deactivated")
         row.locator("button", has_text="Activate").click()
         expect(row.locator("td").nth(2)).to_have_text("yes")
+
+        # the audit viewer: both changes, with who made them
+        page.locator("#nav a", has_text="Audit").click()
+        page.locator("#au-action").fill("user_updated")
+        page.locator("#audit-apply").click()
+        rows = page.locator(f"#audit-table tbody tr[data-action=user_updated][data-target='user:{uid}']")
+        expect(rows).to_have_count(2)
+        expect(rows.first).to_contain_text("admin")
+        audit(page, "66_audit_viewer")
     finally:
         admin.close()

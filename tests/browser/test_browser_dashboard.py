@@ -87,7 +87,8 @@ def test_login_by_keyboard_and_role_aware_menus(page: Page, server: LiveServer) 
     page.locator("#logout").click()
 
     login(page, server, "admin")
-    expect(page.locator("#nav a")).to_have_text(["Patients", "Sessions", "Gait analysis", "Stations", "Users"])
+    expect(page.locator("#nav a")).to_have_text(["Patients", "Sessions", "Gait analysis", "Stations", "Users",
+                                                 "Audit"])
     page.locator("#nav a", has_text="Users").click()
     page.locator("#nu-username").fill("physio2")
     page.locator("#nu-password").fill("short")
