@@ -155,6 +155,8 @@ class _FrameClock:
 
     def due(self, t_s: float) -> list[tuple[int, float, bool]]:
         """``(index, timestamp, delivered)`` of every sample instant up to ``t_s`` not yet handled."""
+        if self.t0 + self.next_i * self.period_s > t_s:
+            return []  # most control ticks: no sample instant (a 250 Hz loop, 100 Hz mocap, 60 Hz load cells)
         out: list[tuple[int, float, bool]] = []
         while True:
             nominal = self.t0 + self.next_i * self.period_s
@@ -273,14 +275,18 @@ class NdtStation:
                 self.start(t_s - period_s)
             out: list[Sample] = []
             new_stride = False
-            lc = self.clock["load_cells"].due(t_s)
+            lc_clock = self.clock["load_cells"]
+            lc = lc_clock.due(t_s)
+            n_lc = len(lc)
             j = 0
             while True:
                 # next breakpoint: a load-cell sample, a true heel strike, the stride's end, or t_s
                 t_next = t_s
                 kind = "end"
-                if j < len(lc) and self.clock["load_cells"].nominal(lc[j][0]) <= t_next:
-                    t_next, kind = self.clock["load_cells"].nominal(lc[j][0]), "lc"
+                if j < n_lc:
+                    t_lc = lc_clock.nominal(lc[j][0])
+                    if t_lc <= t_next:
+                        t_next, kind = t_lc, "lc"
                 if self._hs_queue and self._hs_queue[0][0] < t_next:
                     t_next, kind = self._hs_queue[0][0], "hs"
                 t1 = self.walker.stride().t1
@@ -310,7 +316,8 @@ class NdtStation:
                     out.append(self._emit("mocap", ts, dict(zip(self._mocap_channels, row))))
             if not new_stride:
                 self._draw_ahead()
-            out.sort(key=lambda s: s.t_s)
+            if len(out) > 1:
+                out.sort(key=lambda s: s.t_s)
             return out
 
     def write(self, t_s: float, period_s: float, commands: Mapping[str, float]) -> None:
