@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import secrets
 import threading
+import time
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from typing import Any, Callable
@@ -27,7 +28,7 @@ from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend.domain.devices.registry import StationRegistry, StationUnavailable, build_configured
-from backend.domain.devices.station_config import StationConfig
+from backend.domain.devices.station_config import StationConfig, StationHealth, StreamHealth, assess
 from backend.domain.protocols.base import ProtocolRegistry, SetpointRejected, check_setpoint
 from backend.domain.runner.clocks import RealClock, SimClock
 from backend.domain.runner.documents import Document, RunStop, Subscriber
@@ -41,6 +42,9 @@ from backend.storage.recorder import Recorder
 from sim_devices import presets as sim_presets
 
 log = logging.getLogger(__name__)
+
+#: a running session's stream health older than this (wall s; it comes about once a second) is not answered with
+SESSION_HEALTH_STALE_S = 5.0
 
 
 class NotFound(Exception):
@@ -112,6 +116,9 @@ class SessionManager:
         self.recorder = Recorder(factory)
         self.runners: dict[int, SessionRunner] = {}
         self.latches: dict[str, Latch] = {}
+        #: per station, the running session's own stream health (its live frames, about 1 Hz): session id, wall
+        #: time (monotonic) and the assessed StationHealth; GET /stations/{name}/health answers from it
+        self.session_health: dict[str, tuple[int, float, StationHealth]] = {}
         self.session_station: dict[int, str] = {}
         #: station name -> the realtime session holding it (released when that session's runner is done)
         self.holders: dict[str, Holder] = {}
@@ -374,7 +381,13 @@ class SessionManager:
         from backend.domain.runner.documents import LiveDoc, RunStart, channels_message
 
         def on_doc(doc: Document) -> None:
-            if isinstance(doc, LiveDoc) and self.live_publish is not None:
+            if isinstance(doc, LiveDoc) and doc.station_health is not None:
+                health = self._note_session_health(session_id, name, doc.station_health)
+                if self.live_publish is not None:
+                    frame = doc.to_json()
+                    frame["station_health"] = health.model_dump(mode="json")
+                    self.live_publish(session_id, frame)
+            elif isinstance(doc, LiveDoc) and self.live_publish is not None:
                 self.live_publish(session_id, doc.to_json())
             elif isinstance(doc, RunStart) and self.live_publish is not None:
                 # the channel descriptors: the live hub keeps them and sends them first to every viewer
@@ -390,6 +403,38 @@ class SessionManager:
                         log.exception("on_end hook failed")
 
         return on_doc
+
+    def _note_session_health(self, session_id: int, name: str, reported: list[dict[str, Any]]) -> StationHealth:
+        """A running session's stream health (from its live frame), assessed as the connection check assesses a
+        probe's, kept for :meth:`running_health`."""
+        config = self.station_store.get(name)
+        try:
+            streams = [StreamHealth.model_validate(h) for h in reported]
+            health = (assess(config, kind_info(config.kind), streams) if config is not None
+                      else StationHealth(ready=False, checked=False, driver="?", problems=[f"no station {name}"]))
+        except (ValueError, KeyError) as exc:
+            health = StationHealth(ready=False, checked=False, driver=config.driver if config else "?",
+                                   problems=[f"session {session_id} reported unreadable stream health: {exc}"])
+        health = health.model_copy(update={"session_id": session_id})
+        self.session_health[name] = (session_id, time.monotonic(), health)
+        return health
+
+    def running_health(self, name: str) -> StationHealth | None:
+        """The health of station ``name`` as the session running on it measures it (None: no realtime session
+        holds it).  Until its first report (a second or so after the start) the answer says it is not checked
+        yet: a second probe beside the session is not made, as it would open a second set of inlets."""
+        h = self.holder(name)
+        if h is None:
+            return None
+        got = self.session_health.get(name)
+        if got is not None and got[0] == h.session_id and time.monotonic() - got[1] <= SESSION_HEALTH_STALE_S:
+            return got[2]
+        config = self.station_store.get(name)
+        age = "" if got is None or got[0] != h.session_id else f" for {time.monotonic() - got[1]:.0f} s"
+        return StationHealth(ready=False, checked=False, driver=config.driver if config else "?",
+                             session_id=h.session_id,
+                             problems=[f"session {h.session_id} runs on station {name}; it has not reported its "
+                                       f"streams' health{age}"])
 
     def command(self, session_id: int, name: str, user_id: int | None, **data: Any) -> None:
         runner = self.runners.get(session_id)

@@ -1,8 +1,9 @@
 """The LSL bridge through the API (issue 13's "done means"): an admin configures a station with the ``lsl`` driver,
 ``rehabloop device-emulator`` is its device app, the connection check passes, a realtime ``device_check`` runs on
-it in its own session process to completion with results; the device app restarts, the next session finds it again,
-and a pulled plug (the emulator killed) faults that session safely: ``faulted`` with an alarm, the station
-latched."""
+it in its own session process to completion with results; while a session runs the connection check answers
+with that session's own stream health (carried from its process in the live frames); the device app restarts,
+the next session finds it again, and a pulled plug (the emulator killed) faults that session safely: ``faulted``
+with an alarm, the station latched."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import time
 
 import pytest
 
+from backend.services import stations as stations_service
 from tests.api.test_sessions import create, wait_state
 from tests.integration.lsl_helpers import emulator
 
@@ -18,7 +20,8 @@ A = "/api/v1/stations"
 
 
 @pytest.mark.slow
-def test_lsl_station_through_the_api_runs_and_a_pulled_plug_faults(client, login, patient_id) -> None:  # noqa: ANN001
+def test_lsl_station_through_the_api_runs_and_a_pulled_plug_faults(client, login, patient_id,  # noqa: ANN001
+                                                                   monkeypatch) -> None:  # noqa: ANN001
     name = f"LSL bench {os.getpid()}"
     ha, hc = login("admin"), login("clinician")
     with emulator("bench", "bench", 6, name=name) as (_, proc):
@@ -46,6 +49,27 @@ def test_lsl_station_through_the_api_runs_and_a_pulled_plug_faults(client, login
                 break
             time.sleep(0.05)
         assert body["state"] == "running", body
+        # the connection check while it runs: the session's own inlets' health (its live frames, ~1 Hz, carried
+        # from the session process), not a second probe beside it
+        probes: list[str] = []
+        real_probe = stations_service.driver_probe
+        monkeypatch.setattr(stations_service, "driver_probe",
+                            lambda driver: (probes.append(driver), real_probe(driver))[1])
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            live = client.get(f"{A}/{name}/health", headers=hc).json()
+            if live.get("session_id") == s2["id"] and all(h["measured_rate_hz"] for h in live["streams"]):
+                break  # the first report may come before the streams' first samples
+            time.sleep(0.1)
+        assert live.get("session_id") == s2["id"] and live["ready"] is True, live
+        by = {h["name"]: h for h in live["streams"]}
+        assert by["load_cells"]["measured_rate_hz"] == pytest.approx(60.0, rel=0.1), by
+        assert by["mocap"]["measured_rate_hz"] == pytest.approx(100.0, rel=0.1), by
+        for h in by.values():
+            assert h["connected"] and h["jitter_ms"] is not None and h["clock_offset_s"] is not None, h
+            assert h["last_sample_age_s"] is not None and h["last_sample_age_s"] < 1.0, h
+        assert probes == []
+        monkeypatch.undo()
         proc.kill()
         ended = wait_state(client, hc, s2["id"], {"completed", "faulted", "aborted"}, timeout=20)
     assert ended["state"] == "faulted", ended

@@ -182,9 +182,14 @@ def delete_station(name: StationName, principal: Admin, request: Request, db: Se
 @router.get("/{name}/health", response_model=StationHealth)
 def station_health(name: StationName, principal: AnyUser, manager: ManagerDep) -> StationHealth:
     """The connection check: the streams the station's kind expects against the connected ones, each with its
-    health; ``ready`` when nothing is missing or wrong (``problems`` name the stream)."""
+    health; ``ready`` when nothing is missing or wrong (``problems`` name the stream).  While a session runs on
+    the station, the health its own inlets measure (its live frames, about once a second; ``session_id`` says
+    which), not a second probe beside it."""
     config = _config(manager, name)
-    return manager.station_store.health(config, in_use=manager.holder(name) is not None)
+    running = manager.running_health(name)
+    if running is not None:
+        return running
+    return manager.station_store.health(config)
 
 
 @router.post("/{name}/stop", response_model=StationStopOut)

@@ -168,10 +168,16 @@ class LiveDoc:
     series: dict[str, list[list[float | None]]]
     live: ProtocolLive = field(default_factory=ProtocolLive)
     alarms: list[dict[str, Any]] = field(default_factory=list)
+    #: the station's own per-stream health as its driver measures it in the session (``StreamHealth`` JSON, one
+    #: per stream), in at most one frame a second (``LIVE_HEALTH_PERIOD_S``); ``None`` in the others and on
+    #: stations whose driver has no ``live_health()``.  The web process assesses it (``station_health`` of the
+    #: frame it sends is then a ``StationHealth``) and answers ``GET /stations/{name}/health`` from it.
+    station_health: list[dict[str, Any]] | None = None
 
     def to_json(self) -> dict[str, Any]:
-        """The frame as the live socket sends it (``type: "frame"``; same keys and order as before typing)."""
-        return {
+        """The frame as the live socket sends it (``type: "frame"``; same keys and order as before typing, and
+        ``station_health`` last, only in a frame that carries it)."""
+        frame: dict[str, Any] = {
             "type": "frame",
             "session_id": self.session_id,
             "t_s": self.t_s,
@@ -190,6 +196,9 @@ class LiveDoc:
             "live": self.live.to_json(),
             "alarms": self.alarms,
         }
+        if self.station_health is not None:
+            frame["station_health"] = self.station_health
+        return frame
 
     @property
     def frame(self) -> dict[str, Any]:

@@ -87,6 +87,8 @@ T = TypeVar("T")
 LIVE_POINTS_PER_FRAME = 64
 #: streams with more channels than this publish only their newest values in live frames
 LIVE_SERIES_MAX_CHANNELS = 16
+#: the station's per-stream health (``station.live_health()``) goes out in a live frame at most this often (wall s)
+LIVE_HEALTH_PERIOD_S = 1.0
 #: a RealClock tick this late is reported as a "timing" event (at most one per STALL_EVENT_EVERY_S of session time);
 #: every tick's lateness is summarised in the results' ``loop_timing``
 STALL_EVENT_S = 0.010
@@ -222,6 +224,11 @@ class SessionRunner:
         self.batch_s = batch_s
         #: live frames at most this often (wall time); live_fps <= 0: none (nobody watches, e.g. the CLI)
         self.live_period_s = 1.0 / live_fps if live_fps > 0 else math.inf
+        #: the driver's own per-stream health, read on the loop thread at most every LIVE_HEALTH_PERIOD_S: a
+        #: driver offers ``live_health()`` only when it is cheap and cannot block (the LSL station's reads the
+        #: counters its inlets keep); ``health()`` may probe, so it is not called here
+        self._live_health: Callable[[], Sequence[Any]] | None = getattr(station, "live_health", None)
+        self._next_health_wall = 0.0
         if max_duration_s is None and not clock.realtime:
             # a simulated session runs as fast as it can, also while paused (the simulated person goes on): a
             # pause nobody resumes (a suspender past its automatic resumes) must not run on for ever
@@ -1027,9 +1034,23 @@ class SessionRunner:
             series=series,
             live=ProtocolLive.of(self._live),
             alarms=self._alarms,
+            station_health=self._station_health(),
         )
         self._alarms = []
         self._emit(doc)
+
+    def _station_health(self) -> list[dict[str, Any]] | None:
+        """The driver's per-stream health as JSON, once every LIVE_HEALTH_PERIOD_S (None between, or without it)."""
+        fn = self._live_health
+        now = time.monotonic()
+        if fn is None or now < self._next_health_wall:
+            return None
+        self._next_health_wall = now + LIVE_HEALTH_PERIOD_S
+        try:
+            return [h.model_dump(mode="json") for h in fn()]
+        except Exception:  # health is shown, never a reason to stop the loop
+            log.exception("station health failed")
+            return None
 
 
 def _worker_priority() -> None:

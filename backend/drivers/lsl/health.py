@@ -16,6 +16,8 @@ from __future__ import annotations
 import math
 from collections import deque
 
+import numpy as np
+
 from backend.domain.devices.station_config import StreamHealth
 
 
@@ -61,14 +63,16 @@ class StreamTracker:
         return (len(t) - 1) / (t[-1] - t[0])
 
     def jitter_s(self) -> float | None:
-        t = list(self.times)
-        if len(t) < 4:
+        """In numpy: a 1 kHz stream's 2 s window is 2000 intervals, and the runner reads this on its loop thread
+        once a second for the live frames (``LslStation.live_health``)."""
+        if len(self.times) < 4:
             return None
-        d = [b - a for a, b in zip(t, t[1:]) if not self.clocked or b - a <= 1.5 * self.period_s]
-        if len(d) < 3:
+        d = np.diff(np.fromiter(self.times, dtype=float, count=len(self.times)))
+        if self.clocked:
+            d = d[d <= 1.5 * self.period_s]
+        if d.size < 3:
             return None
-        m = sum(d) / len(d)
-        return math.sqrt(sum((x - m) ** 2 for x in d) / (len(d) - 1)) / math.sqrt(2.0)
+        return float(np.std(d, ddof=1)) / math.sqrt(2.0)
 
     def report(self, *, now_session_t: float | None, connected: bool, offset_s: float | None,
                drift_ppm: float | None, channel_count: int | None, units: tuple[str, ...] | None,

@@ -253,6 +253,12 @@ class LslStation:
                     update={"expected_channel_count": len(s.channels)}))
         return out
 
+    def live_health(self) -> list[StreamHealth]:
+        """:meth:`health` for the running session's live frames (the runner calls it on its loop thread about once
+        a second): it makes no LSL call but ``local_clock()`` and reads only what the inlets have counted, so it
+        cannot block; about 0.1 ms per 1 kHz stream (the jitter of its 2 s window, in numpy)."""
+        return self.health()
+
     def probe_read(self, seconds: float) -> None:
         """Read for ``seconds`` (wall) outside a session: what :func:`probe` measures."""
         self.start(0.0)
