@@ -28,7 +28,8 @@ from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend.domain.devices.registry import StationRegistry, StationUnavailable, build_configured
-from backend.domain.devices.station_config import StationConfig, StationHealth, StreamHealth, assess
+from backend.domain.devices.station_config import (StationConfig, StationHealth, StreamHealth, assess,
+                                                    driver_probe)
 from backend.domain.protocols.base import ProtocolRegistry, SetpointRejected, check_setpoint
 from backend.domain.runner.clocks import RealClock, SimClock
 from backend.domain.runner.documents import Document, RunStop, Subscriber
@@ -421,8 +422,10 @@ class SessionManager:
 
     def running_health(self, name: str) -> StationHealth | None:
         """The health of station ``name`` as the session running on it measures it (None: no realtime session
-        holds it).  Until its first report (a second or so after the start) the answer says it is not checked
-        yet: a second probe beside the session is not made, as it would open a second set of inlets."""
+        holds it, or its driver neither reports health from the session nor probes: the store's own check then
+        answers, e.g. a simulated station's).  For a driver that probes (``lsl``), until the session's first report
+        (a second or so after the start) the answer says it is not checked yet: a second probe beside the session
+        is not made, as it would open a second set of inlets."""
         h = self.holder(name)
         if h is None:
             return None
@@ -430,9 +433,10 @@ class SessionManager:
         if got is not None and got[0] == h.session_id and time.monotonic() - got[1] <= SESSION_HEALTH_STALE_S:
             return got[2]
         config = self.station_store.get(name)
+        if config is None or driver_probe(config.driver) is None:
+            return None
         age = "" if got is None or got[0] != h.session_id else f" for {time.monotonic() - got[1]:.0f} s"
-        return StationHealth(ready=False, checked=False, driver=config.driver if config else "?",
-                             session_id=h.session_id,
+        return StationHealth(ready=False, checked=False, driver=config.driver, session_id=h.session_id,
                              problems=[f"session {h.session_id} runs on station {name}; it has not reported its "
                                        f"streams' health{age}"])
 

@@ -1,7 +1,9 @@
 // The connection check of one station (GET /stations/{name}/health): the streams its kind expects against the
-// connected ones, each with its rate, last-sample age, dropouts and clock offset, and what is missing or wrong.
-// Shown on the new-session page, the live page and the Stations page.  It refreshes while it is on the page and
-// the tab is visible, for at most 5 minutes (an open page must not keep an idle login alive), and on "Check again".
+// connected ones, each with its rate, last-sample age, dropouts, jitter, clock offset and drift, and what is missing
+// or wrong.  Shown on the new-session page, the live page and the Stations page.  It refreshes while it is on the
+// page and the tab is visible, for at most 5 minutes (an open page must not keep an idle login alive), and on "Check
+// again".  While a session runs on the station, the health is the session's own (its inlets, `session_id` set): the
+// live page also shows it from the live frames as they come (`panel.show(health)`, about once a second).
 
 import { get } from "./api.js";
 import { fmtNum, h, replace } from "./dom.js";
@@ -30,7 +32,7 @@ export function connectionCheck(name, { id = "connection-check", title = "Connec
     status, problems,
     h("div", { class: "table-wrap" }, h("table", { class: "data", id: `${id}-table` },
       h("thead", {}, h("tr", {}, ["Stream", "Connected", "Expected rate", "Measured rate", "Last sample", "Dropouts",
-        "Clock offset", "Problem"].map((t) => h("th", { scope: "col" }, t)))), body)));
+        "Jitter", "Clock offset", "Clock drift", "Problem"].map((t) => h("th", { scope: "col" }, t)))), body)));
   heading.id = `${id}-title`;
   let station = name;
   let timer = null;
@@ -51,10 +53,18 @@ export function connectionCheck(name, { id = "connection-check", title = "Connec
       status.textContent = `The check failed: ${err.message}`;
       return;
     }
+    render(health);
+  }
+
+  /** Show one StationHealth (GET /stations/{name}/health, or a live frame's `station_health`). */
+  function render(health) {
     panel.dataset.ready = String(Boolean(health.ready));
-    status.textContent = health.ready
+    panel.dataset.session = health.session_id ?? "";
+    const source = health.session_id ? ` Measured by session ${health.session_id}.` : "";
+    status.textContent = (health.ready
       ? `Ready: every stream is connected (${health.driver === "sim" ? "simulated devices" : `driver ${health.driver}`}).`
-      : health.checked === false ? "Not checked: the driver reports no stream health." : "Not ready.";
+      : health.checked === false ? (health.session_id ? "Not checked yet." : "Not checked: the driver reports no stream health.")
+        : "Not ready.") + source;
     status.className = `conn-status ${health.ready ? "pass" : "fail"}`;
     replace(problems, (health.problems || []).map((p) => h("li", {}, p)));
     replace(body, (health.streams || []).map((s) => h("tr", { dataset: { stream: s.name, connected: String(Boolean(s.connected)) } },
@@ -64,7 +74,9 @@ export function connectionCheck(name, { id = "connection-check", title = "Connec
       h("td", {}, rate(s.measured_rate_hz)),
       h("td", {}, cell(s.last_sample_age_s, 2, " s ago")),
       h("td", {}, s.dropouts ?? "–"),
+      h("td", {}, cell(s.jitter_ms, 2, " ms")),
       h("td", {}, cell(s.clock_offset_s === null || s.clock_offset_s === undefined ? null : s.clock_offset_s * 1000, 2, " ms")),
+      h("td", {}, cell(s.clock_drift_ppm, 1, " ppm")),
       h("td", {}, s.problem || "–"))));
   }
 
@@ -77,6 +89,7 @@ export function connectionCheck(name, { id = "connection-check", title = "Connec
 
   again.addEventListener("click", () => { started = Date.now(); load(); if (!timer) timer = setTimeout(tick, REFRESH_MS); });
   panel.check = (next) => { station = next; started = Date.now(); return load(); };
+  panel.show = (health) => { if (station && health) { panel.hidden = false; render(health); } };
   panel.ready = load().then(() => { timer = setTimeout(tick, REFRESH_MS); });
   return panel;
 }

@@ -106,8 +106,27 @@ def test_connection_check_on_new_session_and_live_pages_and_a_refused_start(
         expect(page.locator("#toast")).to_contain_text("'mocap' is not connected")
         expect(page.locator("#session-state")).to_have_text("created")
         audit(page, "62_live_start_refused_missing_stream")
+        # a running session's own stream health, as its live frames carry it (about 1 Hz): the panel shows it
+        page.evaluate("(f) => window.__rehabloop.live.feed(f)", {**_FRAME, "session_id": sid, "station_health": {
+            "ready": True, "checked": True, "driver": "lsl", "session_id": sid, "problems": [], "streams": [
+                {"name": "load_cells", "expected_rate_hz": 60.0, "measured_rate_hz": 60.02, "connected": True,
+                 "last_sample_age_s": 0.01, "dropouts": 3, "clock_offset_s": 0.0004, "clock_drift_ppm": 12.5,
+                 "jitter_ms": 0.31, "channel_count": 2, "problem": None}]}})
+        panel = page.locator("#live-check")
+        expect(panel).to_have_attribute("data-ready", "true")
+        expect(panel).to_have_attribute("data-session", str(sid))
+        expect(page.locator("#live-check-status")).to_contain_text(f"Measured by session {sid}")
+        row = panel.locator("[data-stream=load_cells]")
+        for text in ("60.02 Hz", "0.01 s ago", "0.31 ms", "0.40 ms", "12.5 ppm"):
+            expect(row).to_contain_text(text)
     finally:
         _abort(api, sid)
+
+
+#: a live frame of a running session (values and series empty), as the live socket sends it
+_FRAME = {"type": "frame", "t_s": 5.0, "sample_t_s": 5.0, "sample_wall_time_s": None, "wall_time_s": 0.0,
+          "state": "created", "reason": None, "phase": None, "phase_index": None, "phase_elapsed_s": 0.0,
+          "phase_duration_s": None, "patient_view": "relax", "values": {}, "series": {}, "live": {}, "alarms": []}
 
 
 def test_admin_adds_a_station_with_errors_at_their_fields_and_deletes_it(page: Page, server: LiveServer) -> None:

@@ -189,7 +189,7 @@ def station_health(name: StationName, principal: AnyUser, manager: ManagerDep) -
     running = manager.running_health(name)
     if running is not None:
         return running
-    return manager.station_store.health(config)
+    return manager.station_store.health(config, in_use=manager.holder(name) is not None)
 
 
 @router.post("/{name}/stop", response_model=StationStopOut)

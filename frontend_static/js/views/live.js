@@ -74,6 +74,7 @@ export async function render(main, params) {
     advanceBlocked: null,
   };
   window.__rehabloop.live = live;
+  live.feed = (f) => onFrame(f); // tests: a known frame, as the live socket would hand it over
   let socket = null;
 
   // ---------------------------------------------------------------- layout
@@ -358,6 +359,7 @@ export async function render(main, params) {
     live.phaseElapsed = f.phase_elapsed_s;
     for (const a of f.alarms || []) alarms.add(a);
     if (extra) extra.onFrame(f);
+    if (stationCheck && f.station_health) stationCheck.show(f.station_health); // the session's own, ~1 Hz
     const blocked = (f.live && f.live.advance_blocked) || null;
     const changed = f.state !== live.state || f.phase !== live.phase;
     const blockedChanged = blocked !== live.advanceBlocked;
