@@ -7,7 +7,7 @@ bare Python loop at SCHED_FIFO 98 per CPU, ``bench/_platform_floor.py``, attribu
 does), and the CPU its process used while the loop ran (``/proc/<pid>/stat`` utime + stime, all its threads: loop,
 pipe sender, command listener; per second of session time, start-up and results excluded).
 
-    .venv/bin/python -m bench.bench_many_stations [--sessions 8] [--seconds 30] [--rate 200]
+    .venv/bin/python -m bench.bench_many_stations [--sessions 8] [--seconds 30] [--rate 200] [--live-fps 30]
 """
 
 from __future__ import annotations
@@ -45,11 +45,11 @@ def _loop_cpu_pct(samples: list[tuple[float, float]]) -> float:
     return 100.0 * (c1 - c0) / (t1 - t0)
 
 
-def run(n: int, seconds: float, rate_hz: float, first_id: int) -> list[dict]:
+def run(n: int, seconds: float, rate_hz: float, first_id: int, live_fps: float = 30.0) -> list[dict]:
     """``n`` sessions started together; per-session figures (the first second skipped: warm-up)."""
     spec0 = {"protocol": "device_check", "params": {"tare_s": 0.5, "duration_s": seconds, "control_rate_hz": rate_hz},
              "preset": "bench", "seed": 1, "patient": {}, "station": "bench", "modes": {}, "batch_s": 0.5,
-             "live_fps": 30.0, "priority": 99}
+             "live_fps": live_fps, "priority": 99}
     runners = [ProcessRunner({**spec0, "session_id": first_id + i, "seed": 1 + i}, []) for i in range(n)]
     probe = StallProbe(rate_hz, seconds + 6.0)
     time.sleep(0.5)
@@ -94,10 +94,11 @@ def main() -> None:
     ap.add_argument("--sessions", type=int, default=8)
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--rate", type=float, default=200.0)
+    ap.add_argument("--live-fps", type=float, default=30.0, help="live frames per second (0: none, nobody watches)")
     a = ap.parse_args()
     print(f"load average at the start: {os.getloadavg()[0]:.1f}")
     for label, n, first in ((f"{a.sessions} at once", a.sessions, 1), ("one alone", 1, 100)):
-        rows = run(n, a.seconds, a.rate, first)
+        rows = run(n, a.seconds, a.rate, first, a.live_fps)
         print(f"\n{label}, device_check {a.rate:g} Hz, {a.seconds:g} s (load average now {os.getloadavg()[0]:.1f})")
         print("session  p50_ms  p99_ms  max_ms  late  stalls  own  cpu_%  fifo  state")
         for r in rows:
