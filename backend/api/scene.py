@@ -20,7 +20,13 @@ is comes from the session's channel descriptors (the hub's first ``channels`` me
   theta_k``, the anticlockwise angles of thigh and shank from the walking direction (thesis Fig. 4.3), so a segment
   of length L ends at ``(L cos theta, L sin theta)`` in the sagittal plane (x forward, z up).  Segment lengths are ours
   (the thesis gives none): thigh and shank 0.43 m (0.245 of a 1.75 m body height, Winter's segment proportions),
-  hip joints 0.92 m high and 0.18 m apart.
+  hip joints 0.92 m high and 0.18 m apart (the pelvis is held still over the treadmill by the Lokomat).
+  The orthosis stream is slow (5 Hz) and a live frame carries only the streams that sampled since the frame before
+  (the runner's ``_publish_live``, at most once per control tick: 10 Hz on the Lokomat protocols), so every other
+  frame has no joint angle; drawing frames as they came hid the legs in those, replaced the nodes at every change
+  (6 points, then none) and left a floor and a dot (issue 18, found 10).  So the scene holds each joint angle at
+  its last value for up to :data:`HOLD_PERIODS` of its channel's sample periods (:func:`hold_joint_angles`,
+  session time).
 * **Rope forces (NDT trainer).**  The two ropes are attached at the ASIS (NDT paper section II), so each load cell's
   force is an arrow starting at the ASIS marker (or a default ASIS position without motion capture), 0.01 m per lb,
   at most 0.6 m.  The paper does not give the rope direction; we draw the pull forward (walking direction), which is
@@ -79,6 +85,9 @@ ARROW_MAX_M = 0.6
 MAX_UPDATE_HZ = 30.0
 #: an occluded marker is drawn at its last position for this long (a camera loses a marker for a few frames)
 OCCLUSION_HOLD_S = 0.3
+#: a joint angle absent from a frame is drawn at its last value for this many of its channel's sample periods
+#: (at least OCCLUSION_HOLD_S): a frame carries only the streams that sampled since the previous frame
+HOLD_PERIODS = 2.5
 ENDED_STATES = frozenset({"completed", "aborted", "faulted", "interrupted"})
 
 LB_PER_N = 1.0 / 4.4482216152605
@@ -256,6 +265,33 @@ def joint_angles_from_values(values: Mapping[str, Any],
     return {s: a for s, a in legs.items() if "hip" in a and "knee" in a}
 
 
+def hold_s(channel: ChannelInfo) -> float:
+    """How long (session s) a value of ``channel`` stays drawn without a newer one: :data:`HOLD_PERIODS` sample
+    periods from its declared rate, at least :data:`OCCLUSION_HOLD_S`."""
+    rate = channel.rate_hz
+    return max(OCCLUSION_HOLD_S, HOLD_PERIODS / rate) if rate and rate > 0 else OCCLUSION_HOLD_S
+
+
+def hold_joint_angles(held: dict[str, tuple[float, float]], values: Mapping[str, Any], channels: Channels,
+                      t_s: float) -> dict[str, Any]:
+    """``values`` with each ``joint_angle`` channel missing from this frame (or NaN) filled in with its last value
+    in ``held``, if that is at most :func:`hold_s` old at session time ``t_s``.  ``held`` (key -> (value, t_s))
+    is updated with this frame's finite joint angles.  Sample-and-hold: a frame carries only the streams that
+    sampled since the previous frame, and the orthosis samples at 5 Hz while frames go out at 10 Hz or more."""
+    out = dict(values)
+    for key, c in channels.items():
+        if c.role != "joint_angle":
+            continue
+        v = values.get(key)
+        if v is not None and _finite(v):
+            held[key] = (float(v), t_s)
+            continue
+        last = held.get(key)
+        if last is not None and 0.0 <= t_s - last[1] <= hold_s(c):
+            out[key] = last[0]
+    return out
+
+
 def orthosis_leg(hip_m: Vec3, theta_h_rad: float, theta_k_rad: float,
                  thigh_m: float = THIGH_M, shank_m: float = SHANK_M) -> tuple[Vec3, Vec3, Vec3]:
     """Hip, knee and ankle of one orthosis leg from the Lokomat's joint angles (thesis eqs. 4.15-4.16, Fig. 4.3).
@@ -427,6 +463,8 @@ class LiveScene:
         self._axes: Frame | None = None
         self._axes_session: int | None = None
         self._seen: dict[str, tuple[Vec3, float]] = {}
+        #: the session's last joint angles: key -> (value, session t_s) (:func:`hold_joint_angles`)
+        self._held: dict[str, tuple[float, float]] = {}
         self._generation = 0
         self._shapes: dict[str, tuple[int, ...]] = {}
         scene = self.server.scene
@@ -510,9 +548,13 @@ class LiveScene:
 
     def _apply(self, session_id: int, frame: Mapping[str, Any]) -> None:
         if session_id != self._axes_session:
-            self._axes, self._axes_session, self._seen = None, session_id, {}
+            self._axes, self._axes_session, self._seen, self._held = None, session_id, {}, {}
         now = time.monotonic()
         channels = self.channels.get(session_id, {})
+        t_s = frame.get("t_s")
+        if _finite(t_s):  # the orthosis samples slower than frames go out: hold its angles between samples
+            frame = {**frame, "values": hold_joint_angles(self._held, frame.get("values") or {}, channels,
+                                                          float(t_s))}  # type: ignore[arg-type]
         lab = markers_from_values(frame.get("values") or {}, channels)
         for name, p in lab.items():
             self._seen[name] = (p, now)

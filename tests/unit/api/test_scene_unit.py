@@ -281,3 +281,112 @@ def test_smoothed_frame_stays_orthonormal() -> None:
     for u in (fx, fy, fz):
         assert sc._dot(u, u) == pytest.approx(1.0)
     assert sc._dot(fx, fy) == pytest.approx(0.0, abs=1e-12) and sc._dot(fy, fz) == pytest.approx(0.0, abs=1e-12)
+
+
+# ------------------------------------------------------------------ issue 18, found 10: the Lokomat's orthosis legs
+def test_build_model_draws_both_orthosis_legs_at_hand_computed_points() -> None:
+    """Known hip and knee angles -> known knee and ankle points per leg, the pelvis fixed over the treadmill."""
+    angles = {"left": (0.3, 0.6), "right": (-0.2, 0.1)}  # (hip, knee) rad: one leg in swing, one in stance
+    values = {k: angles[c.side][0 if c.part == "hip" else 1] for k, c in LOKOMAT.items() if c.role == "joint_angle"}
+    m = sc.build_model(1, {"state": "running", "phase": "rest", "values": values}, LOKOMAT)
+    segs = {(side, round(a[2], 6)): (a, b) for a, b, side in m.segments}
+    assert len(m.segments) == 4
+    for side, y in (("left", sc.HIP_HALF_WIDTH_M), ("right", -sc.HIP_HALF_WIDTH_M)):
+        th, tk = angles[side]
+        knee = (sc.THIGH_M * math.sin(th), y, sc.HIP_HEIGHT_M - sc.THIGH_M * math.cos(th))  # thigh th from vertical
+        ankle = (knee[0] + sc.SHANK_M * math.sin(th - tk), y, knee[2] - sc.SHANK_M * math.cos(th - tk))
+        thigh = segs[(side, sc.HIP_HEIGHT_M)]
+        assert thigh[0] == pytest.approx((0.0, y, sc.HIP_HEIGHT_M)) and thigh[1] == pytest.approx(knee, abs=1e-12)
+        shank = segs[(side, round(knee[2], 6))]
+        assert shank[0] == pytest.approx(knee, abs=1e-12) and shank[1] == pytest.approx(ankle, abs=1e-12)
+
+
+def test_joint_angles_are_held_between_the_orthosis_samples() -> None:
+    """A frame carries only the streams that sampled since the frame before: the 5 Hz orthosis is in one frame in
+    two at the Lokomat protocols' 10 Hz ticks.  Its angles are held for 2.5 sample periods (0.5 s at 5 Hz) of
+    session time, no longer."""
+    keys = [k for k, c in LOKOMAT.items() if c.role == "joint_angle"]
+    assert {LOKOMAT[k].rate_hz for k in keys} == {5.0}
+    held: dict[str, tuple[float, float]] = {}
+    sample = {k: 0.25 for k in keys}
+    assert sc.hold_joint_angles(held, {"commands.gait_speed_m_s": 0.5, **sample}, LOKOMAT, 10.0) == {
+        "commands.gait_speed_m_s": 0.5, **sample}
+    between = sc.hold_joint_angles(held, {"commands.gait_speed_m_s": 0.5}, LOKOMAT, 10.1)
+    assert {k: between[k] for k in keys} == sample  # held
+    assert len(sc.build_model(1, {"values": between}, LOKOMAT).segments) == 4
+    assert sc.hold_joint_angles(held, {LOKOMAT[keys[0]].key: None}, LOKOMAT, 10.5)[keys[0]] == 0.25  # NaN: held
+    stale = sc.hold_joint_angles(held, {}, LOKOMAT, 10.51)  # the orthosis stopped sampling: nothing is made up
+    assert not any(k in stale for k in keys)
+
+
+def lokomat_live_frames(monkeypatch: pytest.MonkeyPatch, protocol: str = "set", preset_id: str = "lokomat_s1",
+                        seconds: float = 6.0, fps: float = 30.0) -> list[dict]:
+    """A ``protocol`` session on a simulated Lokomat preset run by the real runner, its live frames made as they
+    are in real time: at most ``fps`` frames per second of session time and one per control tick (the runner
+    paces them by ``time.monotonic``, here the simulated clock's time), aborted after ``seconds``; the hub's
+    channels message first."""
+    import types
+
+    from backend.domain.protocols.registry import default_registry
+    from backend.domain.runner import runner as runner_mod
+    from backend.domain.runner.clocks import SimClock
+    from backend.domain.runner.documents import LiveDoc, RunStart
+    from sim_devices.presets import get
+
+    clock = SimClock()
+    fake_time = types.SimpleNamespace(**{n: getattr(runner_mod.time, n) for n in dir(runner_mod.time)
+                                         if not n.startswith("_")})
+    fake_time.monotonic = clock.now
+    monkeypatch.setattr(runner_mod, "time", fake_time)
+    d = default_registry().get(protocol)
+    preset = get(preset_id)
+    patient = {**preset.patient, "code": preset_id}
+    out: list[dict] = []
+    runner: runner_mod.SessionRunner
+
+    def subscriber(doc: object) -> None:
+        if isinstance(doc, RunStart):
+            out.append(channels_message(1, doc.channels))
+        elif isinstance(doc, LiveDoc):
+            out.append(doc.to_json())
+            if doc.t_s >= seconds and doc.state == "running":
+                runner.command("abort")
+
+    runner = runner_mod.SessionRunner(session_id=1, definition=d, params=d.parse_params({}),
+                                      station=preset.make_station(1, patient), clock=clock, patient=patient,
+                                      subscribers=[subscriber], live_fps=fps)
+    runner.run_blocking()
+    return out
+
+
+@pytest.mark.parametrize("protocol, preset_id", [("set", "lokomat_s1"), ("vo2_identification", "vo2_sa")])
+def test_a_lokomat_sessions_live_frames_draw_both_legs_in_every_frame(
+        live_scene: sc.LiveScene, monkeypatch: pytest.MonkeyPatch, protocol: str, preset_id: str) -> None:
+    """The bug: the legs were drawn only from the frames that carried an orthosis sample (one in two), the nodes
+    replaced at each change: the view showed a floor and a dot."""
+    messages = lokomat_live_frames(monkeypatch, protocol, preset_id)
+    live_scene.on_frame(9, messages[0])
+    frames = messages[1:]
+    assert len(frames) > 50
+    carrying = [f for f in frames if "orthosis.left_hip_angle_rad" in f["values"]]
+    assert len(carrying) < 0.6 * len(frames)  # the 5 Hz orthosis is in one frame in two (10 Hz ticks)
+    first = frames.index(carrying[0])
+    drawn, node = 0, None
+    for f in frames[first:]:
+        if f["state"] != "running":
+            continue
+        live_scene._apply(9, f)
+        segs = live_scene._handles["segments"]
+        assert segs.visible and segs.points.shape == (4, 2, 3), f["t_s"]  # thigh and shank of both legs
+        assert {s for _, _, s in live_scene.model.segments} == {"left", "right"}
+        assert live_scene._handles["points"].points.shape == (6, 3)  # hip, knee, ankle per leg
+        node = node or segs
+        assert segs is node  # updated in place, never replaced
+        drawn += 1
+    assert drawn > 50
+    # the legs are where the held angles put them: the newest orthosis sample of the last frame drawn
+    last = [f for f in frames[first:] if f["state"] == "running" and "orthosis.left_hip_angle_rad" in f["values"]][-1]
+    _, knee, _ = sc.orthosis_leg((0.0, sc.HIP_HALF_WIDTH_M, sc.HIP_HEIGHT_M),
+                                 last["values"]["orthosis.left_hip_angle_rad"],
+                                 last["values"]["orthosis.left_knee_angle_rad"])
+    assert knee in live_scene.model.points
