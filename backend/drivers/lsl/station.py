@@ -256,7 +256,8 @@ class LslStation:
     def live_health(self) -> list[StreamHealth]:
         """:meth:`health` for the running session's live frames (the runner calls it on its loop thread about once
         a second): it makes no LSL call but ``local_clock()`` and reads only what the inlets have counted, so it
-        cannot block; about 0.1 ms per 1 kHz stream (the jitter of its 2 s window, in numpy)."""
+        cannot block.  A 1 kHz stream's report takes about 0.23 ms on this loaded machine, its 2 s window's jitter
+        0.05 ms of it in numpy (0.24 ms as the Python loop it was)."""
         return self.health()
 
     def probe_read(self, seconds: float) -> None:
