@@ -248,7 +248,7 @@ def closed_loop_rise_time_s(design: RSTDesign, A: qp.Poly, B: qp.Poly, k: int, p
         num = qp.pmul(num, design.prefilter_num)
         den = qp.pmul(den, design.prefilter_den)
     step = lfilter(num, den, np.ones(n))
-    final = float(qp.value_at_one(num) / qp.value_at_one(den))
+    final = float(qp.value_at_one(num)) / float(qp.value_at_one(den))
     if not math.isfinite(final) or abs(final) < 1e-12:
         return None
     z = step / final
@@ -263,7 +263,7 @@ def closed_loop_rise_time_s(design: RSTDesign, A: qp.Poly, B: qp.Poly, k: int, p
         return None
 
     t10, t90 = cross(0.1), cross(0.9)
-    return None if t10 is None or t90 is None else t90 - t10
+    return None if t10 is None or t90 is None else float(t90 - t10)
 
 
 def confidence_region_points(theta: Sequence[float], cov: Sequence[Sequence[float]], level: float = 0.95,
@@ -324,9 +324,9 @@ def uncertainty_check(design: RSTDesign, model: Mapping[str, Any], band: float, 
             n_unstable += 1
             continue
         rt = closed_loop_rise_time_s(design, A, B, k, prefilter)
-        rises.append(math.inf if rt is None else rt)
-    lo = (1.0 - band) * nominal if nominal else None
-    hi = (1.0 + band) * nominal if nominal else None
+        rises.append(math.inf if rt is None else float(rt))
+    lo = (1.0 - band) * float(nominal) if nominal else None
+    hi = (1.0 + band) * float(nominal) if nominal else None
     fin = [r for r in rises if math.isfinite(r)]
     in_band = nominal is not None and len(fin) == len(rises) and all(lo <= r <= hi for r in fin)  # type: ignore[operator]
     out.update({

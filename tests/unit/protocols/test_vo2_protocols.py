@@ -394,17 +394,26 @@ def test_identification_and_control_on_the_lokomat_composite() -> None:
     )  # the corrected estimate reads ~10 % low
     assert ident["selected"]["fit_pct"] > 20.0 and ident["selected"]["stable"]
     patient = stored_like_recorder(patient, ident, 1)
-    r, _ = run("vo2_control", pr.make_station(9, dict(patient)), {"active_s": 1600}, patient, 9)
+    # this seed's model (BJ, gain 95 % interval wide) fails the arming check over its confidence region (issue
+    # 15: rise time 107-426 s over the region, band 100-300 s): refused unless a clinician overrides
+    c = REGISTRY.get("vo2_control")
+    with pytest.raises(ValidationError) as exc:
+        c.create_run(c.parse_params({"active_s": 1600}), pr.make_station(9, dict(patient)).info, patient)
+    assert exc.value.errors()[0]["loc"] == ("robustness_override_reason",)
+    r, _ = run("vo2_control", pr.make_station(9, dict(patient)),
+               {"active_s": 1600, "robustness_override_reason": "test of the full chain"}, patient, 9)
     res = r.results_data
     assert_recomputes("vo2_control", r)
     assert r.state.value == "completed" and res["design_model"]["source"].startswith("patient record")
     assert res["vector_margin"] > 0.5
-    # the identified model's error moves the rise time away from the design (here arx212 with a static gain of
-    # 2.8 for a true 6.6 ml/min per reference W: the controller is too strong, so the loop is faster); the loop
-    # stays stable and on the reference
+    # the design model's error moves the rise time away from the design (a gain read low makes the controller
+    # too strong, so the loop is faster); the loop stays stable and on the reference.  The controller is designed
+    # on the prediction-error model (issue 15), not on Table 5.2's least-squares choice
+    assert res["design_model"]["A"] == ident["design_model"]["A"] != ident["selected"]["A"]
     rt = res["rise_time_s"]
-    assert 0.4 * rt["designed"] < rt["measured"] < 1.5 * rt["designed"]
-    too_low = ident["selected"]["static_gain_ml_min_per_w"] < truth["expected_model_static_gain_ml_min_per_w"]
+    # (this seed: 77 s, the model the arming check refused; the bench's loops that pass it: median +0.7 %)
+    assert 0.3 * rt["designed"] < rt["measured"] < 1.5 * rt["designed"]
+    too_low = ident["design_model"]["static_gain_ml_min_per_w"] < truth["expected_model_static_gain_ml_min_per_w"]
     assert (rt["measured"] < rt["ideal"]) == too_low
     assert abs(res["tracking"]["mean_error_ml_min"]) < 30.0
     assert res["tracking"]["rmse_vs_ideal_ml_min"] < res["tracking"]["rmse_ml_min"]
