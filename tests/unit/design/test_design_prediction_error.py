@@ -86,7 +86,6 @@ def test_oe_is_the_minimiser_of_the_simulation_error() -> None:
     assert simulate_model(m, u).shape == u.shape
 
 
-@pytest.mark.slow
 def test_monte_carlo_least_squares_is_biased_the_others_are_not() -> None:
     n_runs = 30
     gains: dict[str, list[float]] = {k: [] for k in ("ls", "oe", "bj", "armax", "sriv", "riv")}
