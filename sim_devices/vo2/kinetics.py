@@ -44,9 +44,15 @@ Demands (ml/min above rest): ``d_walk = walking_vo2_ml_min * walking`` and ``d_w
 
 VCO2 follows VO2 times a respiratory exchange ratio rising with relative intensity, through an extra lag:
 "similar in form to those of oxygen but slower due to the larger capacitance ... for CO2 storage" (thesis
-5.2.3). Heart rate follows the (undelayed) metabolic demand with a faster lag (cardiac output leads VO2,
-thesis 5.2.3 [132]), linearly between rest and maximum over the VO2 reserve, plus cardiovascular drift while
-walking.
+5.2.3).  Above the gas-exchange threshold (the VO2 of the steady state at ``threshold_work_rate_w`` while
+walking, unless ``gas_exchange_threshold_vo2_ml_min`` sets it) lactate is buffered by bicarbonate
+(HCO3- + H+ -> H2O + CO2) and VCO2 gains ``vco2_buffer_slope`` ml/min per ml/min of VO2 above it: the
+breakpoint of the V-slope plot (Beaver, Wasserman & Whipp 1986, J Appl Physiol 60:2020).  The threshold is
+the one of the slow component: the lower boundary of the heavy-exercise domain is the lactate (gas-exchange)
+threshold (Whipp 1994, Med Sci Sports Exerc 26:1319; Poole & Jones 2012, Compr Physiol 2:933).  Below it
+VCO2 is unchanged.  Heart rate follows the (undelayed) metabolic demand with a faster lag (cardiac output leads
+VO2, thesis 5.2.3 [132]), linearly between rest and maximum over the VO2 reserve, plus cardiovascular drift
+while walking.
 
 Breath-level effects (breath timing, breath noise, hyperventilation) are not here: see ``breathing.py``.
 The step is plain Python arithmetic (the station steps it at its read rate).
@@ -102,6 +108,12 @@ class KineticsParams:
     rer_peak: float = 1.15
     #: extra lag of VCO2 behind RER * VO2 (so that VCO2 is slower than VO2, thesis 5.2.3)
     tau_co2_extra_s: float = 30.0
+    #: extra VCO2 per ml/min of VO2 above the gas-exchange threshold (bicarbonate buffering of lactate): the
+    #: V-slope's S2 - S1 (Beaver et al. 1986 call a break only when it exceeds 0.1); 0 switches it off
+    vco2_buffer_slope: float = 0.0
+    #: VO2 at the gas-exchange threshold (ml/min); ``None``: the walking steady state at
+    #: ``threshold_work_rate_w`` (see :func:`gas_exchange_threshold_vo2_ml_min`)
+    gas_exchange_threshold_vo2_ml_min: float | None = None
     hr_rest_bpm: float = 68.0
     hr_max_bpm: float = 192.0
     tau_hr_s: float = 25.0
@@ -157,6 +169,21 @@ def steady_state_vo2_ml_min(p: KineticsParams, work_rate_w: float, walking: bool
     d = p.vo2_rest_ml_min + (p.walking_vo2_ml_min if walking else 0.0) + p.gain_ml_min_per_w * work_rate_w
     d += p.slow_gain_ml_min_per_w * max(0.0, work_rate_w - p.threshold_work_rate_w)
     return saturate_at_peak(d, p.vo2_peak_ml_min)
+
+
+def gas_exchange_threshold_vo2_ml_min(p: KineticsParams) -> float:
+    """VO2 at the gas-exchange threshold: the parameter if set, else the phase-III VO2 of walking at the
+    slow-component threshold work rate (without the slow component, which starts there)."""
+    if p.gas_exchange_threshold_vo2_ml_min is not None:
+        return p.gas_exchange_threshold_vo2_ml_min
+    return p.vo2_rest_ml_min + p.walking_vo2_ml_min + p.gain_ml_min_per_w * p.threshold_work_rate_w
+
+
+def vco2_target_ml_min(p: KineticsParams, vo2_ml_min: float, vo2_model_ml_min: float, get_ml_min: float) -> float:
+    """The VCO2 the CO2 lag moves toward: RER(VO2) x VO2 plus the buffering excess
+    ``vco2_buffer_slope * (VO2_model - VO2_GET)+`` (the metabolic VO2 drives lactate, not the slow
+    disturbance d(t))."""
+    return rer(p, vo2_ml_min) * vo2_ml_min + p.vco2_buffer_slope * max(0.0, vo2_model_ml_min - get_ml_min)
 
 
 def rer(p: KineticsParams, vo2_ml_min: float) -> float:
@@ -227,7 +254,8 @@ class Vo2Kinetics:
         self.walking = walking
         self.walking_time_s = 0.0
         vo2 = self.vo2_ml_min
-        self.vco2_ml_min = rer(p, vo2) * vo2
+        self._get_ml_min = gas_exchange_threshold_vo2_ml_min(p)
+        self.vco2_ml_min = vco2_target_ml_min(p, vo2, self.vo2_model_ml_min, self._get_ml_min)
         self.hr_bpm = self._hr_target(d_walk + d_work + self.xs)
 
     @property
@@ -297,7 +325,8 @@ class Vo2Kinetics:
         if drift_sd > 0.0:
             self.drift = a_drift * self.drift + drift_sd * self._normal()
         vo2 = self.vo2_ml_min
-        self.vco2_ml_min += kc * (rer(p, vo2) * vo2 - self.vco2_ml_min)
+        self.vco2_ml_min += kc * (vco2_target_ml_min(p, vo2, self.vo2_model_ml_min, self._get_ml_min)
+                                  - self.vco2_ml_min)
         if walking:
             self.walking_time_s += dt_s
         self.hr_bpm += kh * (self._hr_target(d_walk + d_work + self.xs) - self.hr_bpm)
@@ -316,6 +345,7 @@ class Vo2Kinetics:
             "vo2_slow_ml_min": self.xs,
             "vo2_disturbance_ml_min": self.drift,
             "vco2_ml_min": self.vco2_ml_min,
+            "gas_exchange_threshold_vo2_ml_min": self._get_ml_min,
             "hr_bpm": self.hr_bpm,
             "work_rate_w": self.work_rate_w,
             "walking": self.walking,

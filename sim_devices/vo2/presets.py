@@ -35,7 +35,8 @@ from sim_devices.vo2.subjects import SUBJECTS, VirtualSubject, draw_subject
 from sim_devices.vo2.work_rate_follower import WorkRateFollowerStation
 
 STATION_KIND = "lokomat_vo2"
-PROTOCOLS = ("vo2_identification", "vo2_control", "max_effort", "device_check")
+#: ``iet`` too: an incremental test with the gas analyser gives the ventilatory threshold (issue 18)
+PROTOCOLS = ("vo2_identification", "vo2_control", "max_effort", "device_check", "iet")
 #: the patient record a simulation creates: Table 5.1's mass, the maximal work rate our ``max_effort`` measures
 #: on the preset (seed 1, rectification-corrected estimate at 5 Hz; thesis 5.3.6: the first, familiarisation
 #: session determined it) and the VO2 peak of the subject (as from an earlier exercise test) for the suspender.

@@ -20,6 +20,10 @@ Table 5.1 gives sex, mass, body-weight support (BWS) and height; everything else
 - maximal work rate in the orthosis (W): our choice (not in the thesis); a heavy-domain threshold at 62 % of
   it, above which a slow component appears; the protocols' 25-50 % of the maximum stays below it, as in the
   thesis;
+- gas-exchange threshold: the same 62 % of the maximum (the heavy domain starts at the lactate threshold); above
+  it VCO2 gains 0.30-0.45 ml/min per ml/min of VO2 (``vco2_buffer_slope``, the V-slope's S2 - S1; below it the
+  local slope S1 is 0.9-1.0).  Our choice inside what V-slope plots of healthy subjects show (S1 near 1, S2
+  clearly steeper: Beaver, Wasserman & Whipp 1986, J Appl Physiol 60:2020; they call a break only above 0.1);
 - VO2 peak (ml/kg/min): 40-50, usual for young able-bodied students; age 22-27, HR max = 208 - 0.7 age
   (Tanaka);
 - noise: most of it is a slow physiological disturbance (``drift_sd_ml_min``, correlation time 150 s, close to
@@ -100,6 +104,7 @@ def _subject(
     drift_sd: float,
     breathing: BreathingParams,
     description: str,
+    vco2_buffer_slope: float = 0.35,
 ) -> VirtualSubject:
     gain = thesis_eq_5_2_static_gain_ml_kg_min_per_w() * 72.0 * gain_factor  # ml/min per W
     kin = KineticsParams(
@@ -120,6 +125,7 @@ def _subject(
         rer_rest=0.82,
         rer_peak=1.15,
         tau_co2_extra_s=30.0,
+        vco2_buffer_slope=vco2_buffer_slope,
         hr_rest_bpm=hr_rest,
         hr_max_bpm=208.0 - 0.7 * age,
         tau_hr_s=25.0,
@@ -160,6 +166,7 @@ SUBJECTS: dict[str, VirtualSubject] = {
             drift_sd=12.0,
             breathing=BreathingParams(vo2_noise_sd_ml_min=10.0, vo2_noise_cv=0.01),
             description="regular responses; its arx111 model (thesis eq. 5.2) designs the controller",
+            vco2_buffer_slope=0.40,
         ),
         _subject(
             "vo2_sb",
@@ -183,6 +190,7 @@ SUBJECTS: dict[str, VirtualSubject] = {
                 hyperventilation_vo2_ml_min=(150.0, 380.0),
             ),
             description="discomfort while walking: hyperventilation episodes spoil the fits (thesis 5.5)",
+            vco2_buffer_slope=0.35,
         ),
         _subject(
             "vo2_sc",
@@ -200,6 +208,7 @@ SUBJECTS: dict[str, VirtualSubject] = {
             drift_sd=22.0,
             breathing=BreathingParams(vo2_noise_sd_ml_min=18.0, vo2_noise_cv=0.015),
             description="heavier subject, noisier data (lower fits in Table 5.2)",
+            vco2_buffer_slope=0.30,
         ),
         _subject(
             "vo2_sd",
@@ -225,6 +234,7 @@ SUBJECTS: dict[str, VirtualSubject] = {
                 hyperventilation_vo2_ml_min=(120.0, 320.0),
             ),
             description="discomfort while walking: hyperventilation episodes spoil the fits (thesis 5.5)",
+            vco2_buffer_slope=0.35,
         ),
         _subject(
             "vo2_se",
@@ -242,6 +252,7 @@ SUBJECTS: dict[str, VirtualSubject] = {
             drift_sd=13.0,
             breathing=BreathingParams(vo2_noise_sd_ml_min=12.0, vo2_noise_cv=0.01),
             description="regular responses, slightly faster kinetics",
+            vco2_buffer_slope=0.45,
         ),
     )
 }

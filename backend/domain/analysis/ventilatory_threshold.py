@@ -17,10 +17,15 @@ slope increase by more than 10 % of the lower slope), and, like them, remove out
 more than 3 local SDs from a 9-breath running median; Lamarra et al. 1987 found breath noise white, so the
 SD is estimated from the residuals).
 
+Breaths of acute hyperventilation (discomfort, talking: the 9-breath running median of VE/VCO2 more than
+10 % above the phase's median) are left out for the same reason as the data above the respiratory
+compensation point: the extra CO2 comes from the stores, not from buffering (our rule, in Beaver et al.'s
+spirit).
+
 Ventilatory equivalents (Wasserman et al., Principles of Exercise Testing and Interpretation; Reinhard et al.
 1979): at the threshold VE/VO2 starts to rise while VE/VCO2 does not (VE follows VCO2, and VCO2 rises faster
-than VO2).  :func:`equivalents_threshold` finds where VE/VO2 turns up as the two-line split of VE against VO2
-(the same pooled-RSS split) and checks that VE/VCO2 does not rise above it; it is a cross-check only:
+than VO2).  :func:`equivalents_threshold` finds where VE/VO2 turns up as the two-line split of VE against the
+running-mean VO2 (the same pooled-RSS split) and checks that VE/VCO2 does not rise above it; it is a cross-check only:
 agreement within 10 % of
 the V-slope VO2 raises the confidence.
 
@@ -45,6 +50,8 @@ MIN_BREATHS_EACH_SIDE = 20
 #: outlier rule: more than this many local SDs from the running median of ``MEDIAN_BREATHS`` breaths
 OUTLIER_SD = 3.0
 MEDIAN_BREATHS = 9
+#: breaths whose 9-breath running median of VE/VCO2 is this much above the phase's median are left out
+HYPERVENTILATION_RATIO = 1.10
 #: cross-check agreement: equivalents VO2 within this fraction of the V-slope VO2
 AGREEMENT_FRACTION = 0.10
 
@@ -154,28 +161,36 @@ class EquivalentsCheck:
     reason: str | None = None
 
 
-def equivalents_threshold(vo2: NDArray[np.float64], vco2: NDArray[np.float64], ve: NDArray[np.float64],
-                          min_each: int = MIN_BREATHS_EACH_SIDE) -> tuple[float | None, float | None, bool | None]:
-    """(VO2 where VE/VO2 turns up, rise of dVE/dVO2 there, VE/VCO2 rises above it), ``vo2`` sorted.
+def equivalents_threshold(t: NDArray[np.float64], vo2: NDArray[np.float64], vco2: NDArray[np.float64],
+                          ve: NDArray[np.float64], min_each: int = MIN_BREATHS_EACH_SIDE
+                          ) -> tuple[float | None, float | None, bool | None]:
+    """(VO2 where VE/VO2 turns up, its slope increase per minute, VE/VCO2 rises above it), breaths in time order.
 
-    VE/VO2 turns up where VE starts to rise faster than VO2, so the break is found as the two-line split of
-    VE against VO2 (the ratio itself divides the breath noise of two channels and is much noisier); it counts
-    when the slope increases by more than 10 %.  VE/VCO2 "rises" when, from the break to the highest VO2, its
-    regression line climbs by more than 5 % of its mean (it should stay flat: Wasserman's criterion).
+    VE/VO2 turns up where VE starts to rise faster than VO2, so the break is the two-line split of the
+    breath-by-breath VE against the 9-breath running mean of VO2 (the ratio divides two noisy channels and
+    curves with RER below the threshold; sorting by the raw VO2 flattens both ends, the noise being in the
+    abscissa; against time, a plateau of the load at the end would be the strongest break); it counts when
+    the slope rises by more than 10 %.  VE/VCO2 "rises" when, from the break to the highest VO2, its
+    regression line climbs by more than 5 % of its mean (it should stay flat: the criterion of the method).
     """
-    fit = two_line_fit(vo2, ve, min_each)
+    eq_co2 = ve / vco2 * 1000.0
+    k = min(MEDIAN_BREATHS, t.size)
+    vo2_mean = np.convolve(np.pad(vo2, (k // 2, k - 1 - k // 2), mode="edge"), np.ones(k) / k, mode="valid")
+    order = np.argsort(vo2_mean, kind="stable")
+    xs, ys = vo2_mean[order], ve[order]
+    fit = two_line_fit(xs, ys, min_each)
     if fit is None or not (fit.s1 > 0.0 and fit.s2 - fit.s1 > 0.1 * fit.s1):
         return None, None, None
     x = fit.intersection_x
-    if not (vo2[0] <= x <= vo2[-1]):
+    if not (xs[0] <= x <= xs[-1]):
         return None, None, None
-    up = vo2 >= x
+    up = xs >= x
     if int(up.sum()) < 3:
         return None, None, None
-    eq_co2 = ve[up] / vco2[up] * 1000.0
-    slope = float(np.polyfit(vo2[up], eq_co2, 1)[0])
-    climb = slope * float(vo2[up][-1] - vo2[up][0])
-    return x, (fit.s2 - fit.s1) * 1000.0, bool(climb > 0.05 * float(eq_co2.mean()))
+    eq_up = eq_co2[order][up]
+    slope = float(np.polyfit(xs[up], eq_up, 1)[0])
+    climb = slope * float(xs[up][-1] - xs[up][0])
+    return x, fit.s2 - fit.s1, bool(climb > 0.05 * float(eq_up.mean()))
 
 
 @dataclass(slots=True)
@@ -259,6 +274,14 @@ def detect(
     early = t < t0 + exclude_start_s
     out.excluded["first_%d_s" % int(exclude_start_s)] = int((early & keep).sum())
     keep &= ~early
+    if have_ve:  # acute hyperventilation: CO2 washed out of the stores, not produced (VE/VCO2 runs high)
+        ratio = e / c
+        k9 = min(MEDIAN_BREATHS, ratio.size)
+        padded = np.pad(ratio, k9 // 2, mode="edge")
+        local = np.median(np.lib.stride_tricks.sliding_window_view(padded, k9), axis=1)[: ratio.size]
+        hyper = local > HYPERVENTILATION_RATIO * float(np.median(ratio[keep]))
+        out.excluded["hyperventilation"] = int((hyper & keep).sum())
+        keep &= ~hyper
     order = np.argsort(v[keep], kind="stable")
     tv, vv, cv, ev = (a[keep][order] for a in (t, v, c, e))
     if have_ve and vv.size >= 2 * min_each:  # above the respiratory compensation point: VE outruns VCO2
@@ -303,7 +326,8 @@ def detect(
     notes: list[str] = []
     agrees: bool | None = None
     if have_ve:
-        ex, inc, co2_rises = equivalents_threshold(vv, cv, ev, min_each)
+        by_time = np.argsort(tv, kind="stable")
+        ex, inc, co2_rises = equivalents_threshold(tv[by_time], vv[by_time], cv[by_time], ev[by_time], min_each)
         agrees = None if ex is None else bool(abs(ex - x) <= AGREEMENT_FRACTION * x and not co2_rises)
         out.equivalents = asdict(EquivalentsCheck(
             ex, inc, co2_rises, agrees,

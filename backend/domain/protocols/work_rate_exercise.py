@@ -16,6 +16,7 @@ from typing import Any, ClassVar, Mapping, TypeVar
 
 from backend.domain.devices.base import StationInfo
 from backend.domain.protocols.base import Phase, RunContext
+from backend.domain.protocols.cardiopulmonary import ventilatory_threshold_block
 from backend.domain.protocols.util import RunningMean, TrackingStats, omitted_if_none, rounded
 from backend.domain.protocols.work_rate_calibration import recorded_calibration
 from backend.domain.protocols.work_rate_common import LokomatProtocol, common_phases
@@ -140,6 +141,9 @@ class IetResults(ExerciseResults):
     ramp: Ramp
     peak_work_rate_w: float | None
     active_end: ActiveEnd
+    #: the V-slope ventilatory threshold of the ramp's breaths (issue 18, :mod:`.cardiopulmonary`); absent on a
+    #: station without a gas analyser
+    ventilatory_threshold: dict[str, Any] | None = omitted_if_none()
 
 
 def _active_end(record: RunRecord, params: ExerciseParams, max_w: float) -> dict[str, Any]:
@@ -180,6 +184,8 @@ def compute_exercise(record: RunRecord, params: ExerciseParams) -> dict[str, Any
     span = {"active": [math.inf, -math.inf], "secondary": [math.inf, -math.inf]}
     window: deque[tuple[float, float]] = deque()
     window_sum, peak = 0.0, None
+    load_t: list[float] = []
+    load_w: list[float] = []
     for r in estimate_rows(record):
         if r.kind == "passive" and r.role == "secondary":
             sec["estimate"].add(r.estimate_w)
@@ -191,6 +197,8 @@ def compute_exercise(record: RunRecord, params: ExerciseParams) -> dict[str, Any
                 span["secondary"] = [min(span["secondary"][0], r.t_s), max(span["secondary"][1], r.t_s)]
         if r.kind != "active":
             continue
+        load_t.append(r.t_s)
+        load_w.append(r.target_w)
         window.append((r.t_s, r.displayed_w))
         window_sum += r.displayed_w
         while window and window[0][0] < r.t_s - PEAK_WINDOW_S:
@@ -252,6 +260,13 @@ def compute_exercise(record: RunRecord, params: ExerciseParams) -> dict[str, Any
             "secondary_passive_true_mean_w": rounded(sec["truth"].mean),
             "true_max_work_rate_w": rounded(true_value(record.sim_truth, "max_work_rate_w")),
         }
+    if isinstance(params, IetParams):
+        vt = ventilatory_threshold_block(record, "active", (load_t, load_w) if load_t else None)
+        if vt is not None:
+            out["ventilatory_threshold"] = vt
+            truth_vt = true_value(record.sim_truth, "gas_exchange_threshold_vo2_ml_min")
+            if "sim_truth" in out and truth_vt is not None:
+                out["sim_truth"]["gas_exchange_threshold_vo2_ml_min"] = rounded(float(truth_vt), 1)
     updates = passive_model_update(record, rc)
     if updates:
         out["patient_updates"] = {"models": updates}

@@ -20,7 +20,7 @@ def test_five_presets_registered_from_table_5_1() -> None:
     ids = {p.id for p in registry.all_presets()}
     assert {"vo2_sa", "vo2_sb", "vo2_sc", "vo2_sd", "vo2_se"} <= ids
     p = registry.get("vo2_sd")
-    assert p.protocols == ("vo2_identification", "vo2_control", "max_effort", "device_check")
+    assert p.protocols == ("vo2_identification", "vo2_control", "max_effort", "device_check", "iet")
     assert p.station == "lokomat_vo2"
     # Table 5.1: sex, mass, BWS, height
     table = {
