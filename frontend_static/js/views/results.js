@@ -15,6 +15,18 @@ import { cardiopulmonary, comparisonTable, outcomeRows, previousVisit } from "..
 
 const MAX_PLOT_POINTS = 20_000;
 
+/** The ventilatory threshold's outcome text from the results' block (issue 18, V-slope): VO2, % of this test's
+ * peak, work rate and time, method and confidence; or why it was not determined. */
+export function ventilatoryThresholdText(vt) {
+  if (!vt) return "not determined: needs an incremental test (IET) with breath-by-breath gas exchange";
+  if (vt.vo2_ml_min === null || vt.vo2_ml_min === undefined) return `not determined: ${vt.reason || "no breakpoint"}`;
+  const parts = [`${fmtNum(vt.vo2_ml_min, 0)} ml/min`];
+  if (vt.vo2_pct_peak !== null && vt.vo2_pct_peak !== undefined) parts.push(`${fmtNum(vt.vo2_pct_peak, 0)} % of this test's VO2 peak`);
+  if (vt.work_rate_w !== null && vt.work_rate_w !== undefined) parts.push(`at ${fmtNum(vt.work_rate_w, 0)} W`);
+  if (vt.t_into_phase_s !== null && vt.t_into_phase_s !== undefined) parts.push(`${fmtClock(vt.t_into_phase_s)} into the ramp`);
+  return `${parts.join(", ")} · ${vt.method} · confidence ${vt.confidence}${vt.reason ? ` (${vt.reason})` : ""}`;
+}
+
 /**
  * samples.csv -> columns.  Channels of different streams have their own time stamps, so a row holds only some of
  * them: an empty cell becomes `undefined`, which uPlot joins over (it is "no sample of this stream now"), while
@@ -155,7 +167,7 @@ export async function render(main, params) {
     if (metrics.length) outcomeHost.append(outcomeRows(metrics.map((m) => [m.label, `${fmtNum(m.value, 2)}${m.unit ? ` ${m.unit}` : ""}`, m.metric])));
     else outcomeHost.append(h("p", { class: "empty" }, "This protocol has no summary yet: see the result values below."));
   }
-  if (hooks.cardiopulmonary) {
+  if (hooks.cardiopulmonary || results.ventilatory_threshold) {
     cardiopulmonary(id, channels).then((cp) => {
       const host = h("div", { id: "cardiopulmonary" });
       outcomeHost.append(host);
@@ -163,7 +175,7 @@ export async function render(main, params) {
       host.append(h("h3", {}, "Cardiopulmonary"), outcomeRows([
         ["VO2 peak (highest 20 s mean)", `${fmtNum(cp.vo2, 0)} ml/min${patient.body_mass_kg ? ` (${fmtNum(cp.vo2 / patient.body_mass_kg, 1)} ml/kg/min)` : ""}`, "vo2_peak"],
         ["RER at the peak (VCO2/VO2)", cp.rer === null ? "–" : fmtNum(cp.rer, 2), "rer_peak"],
-        ["Ventilatory threshold", "not determined: needs an incremental test to exhaustion (V-slope)", "vt"],
+        ["Ventilatory threshold", ventilatoryThresholdText(results.ventilatory_threshold), "vt"],
       ], "cardiopulmonary-table"));
       return null;
     }).catch(() => {});
