@@ -51,7 +51,8 @@ def test_refusal_text_gives_the_reason(page: Page, server: LiveServer) -> None:
     got = page.evaluate("""async () => {
       const m = await import('/static/js/views/results.js');
       return [m.ventilatoryThresholdText(undefined),
-              m.ventilatoryThresholdText({vo2_ml_min: null, reason: "too few breaths above the threshold (7, need 20)"})];
+              m.ventilatoryThresholdText({vo2_ml_min: null,
+                                          reason: "too few breaths above the threshold (7, need 20)"})];
     }""")
     assert got[0].startswith("not determined: needs an incremental test")
     assert got[1] == "not determined: too few breaths above the threshold (7, need 20)"
