@@ -29,6 +29,9 @@ $(VENDOR): package.json package-lock.json
 	mkdir -p frontend_static/vendor/swagger-ui
 	cp node_modules/swagger-ui-dist/swagger-ui-bundle.js node_modules/swagger-ui-dist/swagger-ui.css \
 	  node_modules/swagger-ui-dist/favicon-32x32.png node_modules/swagger-ui-dist/LICENSE frontend_static/vendor/swagger-ui/
+	# ReDoc (/api/v1/redoc), its standalone bundle, likewise served from here
+	mkdir -p frontend_static/vendor/redoc
+	cp node_modules/redoc/bundles/redoc.standalone.js node_modules/redoc/LICENSE frontend_static/vendor/redoc/
 
 # installed with the front-end libraries (devDependencies); again when node_modules lost it
 $(BIDS_VALIDATOR): package.json package-lock.json $(VENDOR)

@@ -1,6 +1,8 @@
 """The API docs page, served from this machine (issue 18, found 14): Swagger UI from the npm package
 ``swagger-ui-dist`` (package.json; ``make setup`` copies it to ``frontend_static/vendor/swagger-ui/``), started by
 an external script, so the page works offline and under a Content-Security-Policy without CDN or inline script.
+ReDoc (a reading view of the same document) is served the same way at ``/api/v1/redoc``: the standalone bundle of
+the npm package ``redoc``, copied to ``frontend_static/vendor/redoc/``.
 FastAPI's own ``/docs`` loads Swagger UI from jsDelivr and is blank without the internet; it is turned off.
 
 The page is at ``/api/v1/docs`` and ``/docs``; the OpenAPI document (``/api/v1/openapi.json``) carries the
@@ -16,6 +18,8 @@ from backend.core.settings import PROJECT_ROOT
 
 PAGE = PROJECT_ROOT / "frontend_static" / "api_docs.html"
 VENDOR = PROJECT_ROOT / "frontend_static" / "vendor" / "swagger-ui" / "swagger-ui-bundle.js"
+REDOC_PAGE = PROJECT_ROOT / "frontend_static" / "redoc.html"
+REDOC_VENDOR = PROJECT_ROOT / "frontend_static" / "vendor" / "redoc" / "redoc.standalone.js"
 
 LIVE_DOC = """
 ## Live stream (WebSocket)
@@ -42,7 +46,8 @@ A slow client loses intermediate frames (the newest is kept), never the `channel
 
 
 def install(app: FastAPI, prefix: str) -> None:
-    """``GET /docs`` and ``GET {prefix}/docs``: the local Swagger UI page; the WebSocket format in the document."""
+    """``GET /docs`` and ``GET {prefix}/docs``: the local Swagger UI page; ``GET {prefix}/redoc``: the local ReDoc
+    page; the WebSocket format in the document."""
     app.description = (app.description or "") + LIVE_DOC
 
     async def docs() -> HTMLResponse | FileResponse:
@@ -54,3 +59,12 @@ def install(app: FastAPI, prefix: str) -> None:
 
     for path in ("/docs", f"{prefix}/docs"):
         app.add_api_route(path, docs, methods=["GET"], include_in_schema=False, response_model=None)
+
+    async def redoc() -> HTMLResponse | FileResponse:
+        if not REDOC_VENDOR.exists():
+            return HTMLResponse("<!doctype html><title>API docs</title><p>ReDoc is not installed on this server: "
+                                "run <code>make setup</code>. The OpenAPI document is at "
+                                f"<a href='{prefix}/openapi.json'>{prefix}/openapi.json</a>.</p>", status_code=503)
+        return FileResponse(REDOC_PAGE, media_type="text/html")
+
+    app.add_api_route(f"{prefix}/redoc", redoc, methods=["GET"], include_in_schema=False, response_model=None)

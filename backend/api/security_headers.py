@@ -5,9 +5,9 @@ Headers (:class:`SecurityHeaders`, a pure ASGI middleware):
 * ``Content-Security-Policy``: scripts, styles, connections and images from this origin only (``script-src 'self'``:
   no inline script can run, so an injected ``<script>`` does nothing), no plugins, no ``<base>``; frames only from
   the 3D view (viser's port on this host's loopback names); ``frame-ancestors 'none'``: no other page may frame the
-  dashboard (E-STOP and all), except the patient display, which may frame itself (``'self'``).  The API docs page
-  (``/docs``, ``/api/v1/docs``: Swagger UI served from here, docs_page.py) gets the same origin-only policy with
-  inline styles allowed.
+  dashboard (E-STOP and all), except the patient display, which may frame itself (``'self'``).  The API docs pages
+  (``/docs``, ``/api/v1/docs``: Swagger UI; ``/api/v1/redoc``: ReDoc; both served from here, docs_page.py) get the
+  same origin-only policy with inline styles allowed.
 * ``X-Frame-Options`` (``DENY`` / ``SAMEORIGIN``, for browsers without ``frame-ancestors``),
   ``X-Content-Type-Options: nosniff``, ``Referrer-Policy: no-referrer`` (a display URL carries its token).
 * ``Cache-Control: no-store`` on every ``/api/`` answer (patient data, tokens) unless the route set its own.
@@ -34,7 +34,7 @@ _BASE_CSP = ("default-src 'self'; script-src 'self'; style-src 'self'; img-src '
 _DOCS_CSP = ("default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data:; "
              "font-src 'self'; connect-src 'self'; object-src 'none'; base-uri 'none'; form-action 'self'; "
              "frame-ancestors 'none'")
-_DOCS_PATHS = ("/docs", "/redoc", "/api/v1/docs")
+_DOCS_PATHS = ("/docs", "/redoc", "/api/v1/docs", "/api/v1/redoc")
 
 
 def _frame_src(app: Any, settings: Settings, host_header: str) -> str:

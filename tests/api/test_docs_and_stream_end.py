@@ -22,6 +22,17 @@ def test_docs_page_is_local_and_documents_the_websocket(client) -> None:  # noqa
     assert "/api/v1/ws/sessions/{session_id}" in desc and '"type": "end"' in desc and "heartbeat" in desc
 
 
+def test_redoc_page_is_local(client) -> None:  # noqa: ANN001
+    """ReDoc at /api/v1/redoc: the standalone bundle from this server, an origin-only CSP (before: 404)."""
+    r = client.get("/api/v1/redoc")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/html"), r.status_code
+    assert "/static/vendor/redoc/redoc.standalone.js" in r.text and not re.search(r"https?://", r.text)
+    csp = r.headers["content-security-policy"]
+    assert not re.search(r"https?://", csp) and "script-src 'self';" in csp and "frame-ancestors 'none'" in csp, csp
+    assert client.get("/static/vendor/redoc/redoc.standalone.js").status_code == 200
+    assert client.get("/static/js/redoc_page.js").status_code == 200
+
+
 def test_live_stream_sends_end_after_the_final_frame(client, login, patient_id) -> None:  # noqa: ANN001
     h = login("clinician")
     token = h["Authorization"].split()[1]
