@@ -26,7 +26,7 @@ from backend.api.load_control import AdmissionLimit, RateLimit, rate_rules
 from backend.api import security_headers
 from backend.api.routes import (
     audit, auth, catalog, design, exports, gait, health, live, patients, safety, scene, session_wait, sessions,
-    stations, users,
+    stations, templates, users,
 )
 from backend.core.database import make_engine, make_session_factory
 from backend.core.settings import PROJECT_ROOT, Settings, get_settings
@@ -160,8 +160,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.live_hub = hub
     app.state.scene = None
     errors.install(app)
-    for r in (health, auth, users, patients, catalog, session_wait, sessions, safety, stations, live, scene, audit,
-              design, gait, exports):
+    for r in (health, auth, users, patients, templates, catalog, session_wait, sessions, safety, stations, live,
+              scene, audit, design, gait, exports):
         app.include_router(r.router, prefix=API_PREFIX)
     safety.install_fast_path(app, API_PREFIX)  # the e-stop ahead of every FastAPI dependency
     docs_page.install(app, API_PREFIX)
