@@ -2,7 +2,8 @@
 // and the protocol's own settings generated from its JSON Schema.  Creating does not start it: the live page has the Start button, so the patient
 // display can be opened and the patient prepared first.
 
-import { get, post } from "../api.js";
+import { api, get, post } from "../api.js";
+import { can } from "../auth.js";
 import { connectionCheck } from "../connection_check.js";
 import { fmtClock, fmtDateTime, h, navigate, replace } from "../dom.js";
 import { schemaForm } from "../schema_form.js";
@@ -58,7 +59,72 @@ export async function render(main, _params, query) {
     const mine = presetFromHistory(history, offered);
     if (mine && !presetSel.disabled) presetSel.value = mine;
     showRepeat();
+    loadTemplates();
     showChecks();
+  }
+  // templates of this patient (issue 18, found 13): a protocol's settings saved under a name, applied here
+  let templates = [];
+  const templatesHost = h("div", { id: "ns-templates", class: "row" });
+  const tplError = h("div", { class: "form-error", role: "alert", hidden: true, tabindex: "-1", id: "ns-templates-error" });
+  const tplName = field({ id: "ns-template-name", label: "Template name", hint: "e.g. Week 2: longer B phase",
+    control: h("input", { name: "template_name", type: "text", maxlength: "48", autocomplete: "off" }) });
+  async function loadTemplates() {
+    templates = patientSel.value ? await get(`/patients/${patientSel.value}/templates`).catch(() => []) : [];
+    showTemplates();
+  }
+  function applyParams(params) {
+    const p = protocol();
+    paramsHost.replaceChildren();
+    form = schemaForm(paramsHost, p.params_schema, { prefix: "params", initial: params,
+      basic: protocolHooks(p.id).basicParams || null });
+    showChecks();
+  }
+  function showTemplates() {
+    const p = protocol();
+    const mine = templates.filter((t) => t.protocol === p.id);
+    if (!patientSel.value) return templatesHost.replaceChildren();
+    const pick = h("select", { name: "template" },
+      mine.map((t) => h("option", { value: t.name }, `${t.name} (${t.saved_by || "?"}, ${fmtDateTime(t.saved_at)})`)));
+    const pickField = field({ id: "ns-template", label: "Templates of this patient", control: pick });
+    const chosen = () => mine.find((t) => t.name === pick.value);
+    const parts = [];
+    if (mine.length) {
+      parts.push(pickField.wrap, h("button", { type: "button", class: "btn", id: "ns-template-apply", onclick: () => {
+        const t = chosen();
+        if (!t) return;
+        applyParams(t.params);
+        tplError.hidden = true;
+        replace(templatesHost.querySelector("#ns-template-note"), `Settings of the template "${t.name}".`);
+      } }, "Apply template"));
+      if (can.editPatients()) parts.push(h("button", { type: "button", class: "btn", id: "ns-template-delete", onclick: async (ev) => {
+        const t = chosen();
+        if (!t) return;
+        if (ev.currentTarget.dataset.armed !== t.name) { // a second click deletes
+          ev.currentTarget.dataset.armed = t.name;
+          ev.currentTarget.textContent = `Delete "${t.name}": click again`;
+          return;
+        }
+        await api("DELETE", `/patients/${patientSel.value}/templates?protocol=${encodeURIComponent(t.protocol)}&name=${encodeURIComponent(t.name)}`);
+        loadTemplates();
+      } }, "Delete"));
+    } else parts.push(h("p", { class: "muted" }, "No templates of this protocol for this patient."));
+    parts.push(h("p", { class: "muted", id: "ns-template-note", "aria-live": "polite" }));
+    if (can.editPatients()) parts.push(h("div", { class: "row" }, tplName.wrap,
+      h("button", { type: "button", class: "btn", id: "ns-template-save", onclick: async () => {
+        try {
+          const t = await post(`/patients/${patientSel.value}/templates`,
+            { name: tplName.input.value.trim(), protocol: p.id, params: form.values() });
+          tplName.input.value = "";
+          setFieldError(tplName, "");
+          tplError.hidden = true;
+          await loadTemplates();
+          replace(templatesHost.querySelector("#ns-template-note"), `Saved as "${t.name}".`);
+        } catch (err) {
+          showErrors(err, { name: tplName, ...form.fields }, tplError);
+          form.revealErrors();
+        }
+      } }, "Save settings as template")));
+    return replace(templatesHost, parts);
   }
   // "repeat last session's settings": this patient's latest session of the protocol that ran (issue 18)
   const repeatHost = h("div", { id: "ns-repeat", class: "row" });
@@ -99,6 +165,7 @@ export async function render(main, _params, query) {
     paramsHost.replaceChildren();
     form = schemaForm(paramsHost, p.params_schema, { prefix: "params", basic: protocolHooks(p.id).basicParams || null });
     showRepeat();
+    showTemplates();
     if (history.length) {
       const mine = presetFromHistory(history, Array.from(presetSel.options).map((o) => ({ id: o.value })));
       if (mine && !presetSel.disabled) presetSel.value = mine;
@@ -141,7 +208,7 @@ export async function render(main, _params, query) {
     h("fieldset", { class: "group" }, h("legend", {}, "Station"), h("div", { class: "form-grid" }, fields.station.wrap), check),
     h("fieldset", { class: "group" }, h("legend", {}, "Simulation"),
       h("div", { class: "form-grid" }, fields.preset.wrap, fields.seed.wrap), clockWrap),
-    h("fieldset", { class: "group" }, h("legend", {}, "Protocol settings"), repeatHost, paramsHost),
+    h("fieldset", { class: "group" }, h("legend", {}, "Protocol settings"), repeatHost, tplError, templatesHost, paramsHost),
     h("section", { class: "group", "aria-labelledby": "ns-checklist-h" }, h("h2", { id: "ns-checklist-h" }, "Before you start"), checklist),
     h("div", { class: "form-actions" }, submit, h("a", { class: "btn", href: query.get("patient") ? `#/patients/${query.get("patient")}` : "#/sessions" }, "Cancel")));
 
