@@ -8,6 +8,8 @@ test that caused it.
 
 from __future__ import annotations
 
+import time
+
 import re
 import uuid
 from pathlib import Path
@@ -104,8 +106,19 @@ def patient(api: httpx.Client) -> dict[str, Any]:
 
 
 def rearm_all(server: LiveServer) -> None:
+    """Every station free: an earlier test's session still running on one (the server is shared) is aborted and
+    waited for, and a latch left by an earlier e-stop re-armed."""
     c = server.client("clinician")
     try:
+        deadline = time.monotonic() + 30
+        while True:
+            held = [st for st in c.get("/stations").json() if st.get("session_id") is not None]
+            if not held:
+                break
+            assert time.monotonic() < deadline, f"stations still held: {held}"
+            for st in held:
+                c.post(f"/sessions/{st['session_id']}/abort", json={"reason": "an earlier test's session"})
+            time.sleep(0.2)
         for st in c.get("/stations").json():
             if st["latched"]:
                 c.post(f"/stations/{st['name']}/rearm").raise_for_status()
@@ -115,7 +128,8 @@ def rearm_all(server: LiveServer) -> None:
 
 @pytest.fixture
 def rearmed(server: LiveServer) -> None:
-    """No station latched by an earlier test's e-stop (re-arming itself is tested through the UI)."""
+    """No station held by an earlier test's session nor latched by its e-stop (re-arming itself is tested
+    through the UI)."""
     rearm_all(server)
 
 
