@@ -209,6 +209,12 @@ def test_a_started_session_lists_the_phases_it_stored(client, login, patient_id,
     s = create(client, h, patient_id, params={"tare_s": 1, "duration_s": 2})
     assert client.post(f"/api/v1/sessions/{s['id']}/start", headers=h).status_code == 200
     wait_state(client, h, s["id"], {"completed"})
+    # "completed" comes from the runner in memory; the recorder stores the run (start document first, results last)
+    # from its own thread just after: wait for the results, so that the start document is surely stored
+    deadline = time.monotonic() + 20
+    while client.get(f"/api/v1/sessions/{s['id']}/results", headers=h).status_code != 200:
+        assert time.monotonic() < deadline, "the run was never recorded"
+        time.sleep(0.05)
     monkeypatch.setattr(DeviceCheck, "phases", lambda self, params: [Phase("changed", "Changed since", 1.0)])
     phases = client.get(f"/api/v1/sessions/{s['id']}", headers=h).json()["phases"]
     assert [(p["name"], p["duration_s"], p["kind"]) for p in phases] == [("tare", 1.0, "tare"),
