@@ -3,6 +3,7 @@ aba_gait, B waits for the gait detector's calibration, and the reason comes from
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
 import httpx
@@ -29,9 +30,14 @@ def test_next_phase_shows_why_b_cannot_start(page: Page, server: LiveServer, api
     page.locator("#btn-start").click()
     note = page.locator("#advance-blocked")
     expect(note).to_contain_text("phase B needs the gait detector's calibration", timeout=20_000)
-    expect(note).to_contain_text("of 10 s of walking recorded")
+    # the reason moves on as the walking goes (recorded seconds, calibrating, strides seen): any of its stages;
+    # the button's title and the note read in one go (a frame may change both between two reads)
+    expect(note).to_have_text(re.compile(r"calibration: (\d+ of 10 s of walking recorded|calibrating|"
+                                         r"\d+ of \d+ strides seen)"))
     expect(page.locator("#btn-advance")).to_be_disabled()
-    assert page.locator("#btn-advance").get_attribute("title") == note.inner_text()
+    title, text = page.evaluate("() => [document.querySelector('#btn-advance').title, "
+                                "document.querySelector('#advance-blocked').innerText]")
+    assert title == text
     # the API agrees with the button
     refused = api.post(f"/sessions/{sid}/advance")
     assert refused.status_code == 409 and refused.json()["detail"].startswith("phase B needs")
