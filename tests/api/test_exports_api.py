@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import shutil
 import subprocess
 import threading
@@ -196,10 +195,8 @@ def test_c3d_of_a_session_without_markers_is_422(env: Env) -> None:
 
 # ------------------------------------------------------------------------------------------------ BIDS
 def _validate(root: Path) -> dict[str, Any]:
-    if not VALIDATOR.exists():
-        if os.environ.get("CI"):
-            pytest.fail(f"{VALIDATOR} is missing: `make setup` installs it (npm ci)")
-        pytest.skip("the npm bids-validator is not installed (make setup)")
+    # `make setup` (so `make test`) installs it: a missing validator fails, never skips the validation
+    assert VALIDATOR.exists(), f"{VALIDATOR} is missing: `make setup` installs it (npm ci)"
     node = shutil.which("node")
     assert node, "node is needed by the bids-validator"
     r = subprocess.run([str(VALIDATOR), str(root), "--json"], capture_output=True, text=True, timeout=120)

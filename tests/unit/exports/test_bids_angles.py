@@ -6,13 +6,11 @@ official validator finds no error."""
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from backend.core.settings import PROJECT_ROOT
 from backend.services.exports.bids_export import angle_copies, held_copy, write_dataset
@@ -85,10 +83,8 @@ def test_each_knee_angle_written_once_and_the_dataset_validates(tmp_path: Path) 
     rows = (motion / "sub-P07_ses-7_task-sckafowalk_tracksys-joints_motion.tsv").read_text().splitlines()
     k = frame_indices(rec.streams["joints"].t_s, 1000.0)  # type: ignore[attr-defined]
     assert float(rows[int(k[100])].split("\t")[0]) == float(knee_r[100])
-    if not VALIDATOR.exists():
-        if os.environ.get("CI"):
-            pytest.fail(f"{VALIDATOR} is missing: `make setup` installs it (npm ci)")
-        pytest.skip("the npm bids-validator is not installed (make setup)")
+    # `make setup` (so `make test`) installs it: a missing validator fails, never skips the validation
+    assert VALIDATOR.exists(), f"{VALIDATOR} is missing: `make setup` installs it (npm ci)"
     assert shutil.which("node"), "node is needed by the bids-validator"
     r = subprocess.run([str(VALIDATOR), str(root), "--json"], capture_output=True, text=True, timeout=120)
     errors = json.loads(r.stdout)["issues"]["errors"]
