@@ -26,11 +26,11 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from backend.domain.analysis.asymmetry import GaitCycle, Side, cycles_from_events
-from backend.domain.analysis.gait_events import GaitAxes, GaitEvents, detect_gait_events
+from backend.domain.analysis.asymmetry import Side
+from backend.domain.analysis.gait_events import GaitEvents, detect_gait_events
 from backend.domain.analysis.gait_foot_speed import (HS_SPEED_FRACTION, MIN_SWING_PEAK_FRACTION, MIN_SWING_S,
                                                       PLATE_BIAS_S, TO_SPEED_FRACTION, detect_foot_speed_events)
-from backend.domain.analysis.live_gait import KEEP_S, LiveAxes
+from backend.domain.analysis.live_gait import LiveAxes, LiveEventLog
 from backend.domain.runner.loop_guard import off_loop
 
 SIDES: tuple[Side, Side] = ("left", "right")
@@ -142,7 +142,7 @@ def _cross(t0: float, t1: float, a: float, b: float, level: float) -> float:
     return t0 + min(max((level - a) / (b - a), 0.0), 1.0) * (t1 - t0)
 
 
-class LiveFootSpeedEvents:
+class LiveFootSpeedEvents(LiveEventLog):
     """Feed motion-capture frames (``{"LHEE_x_mm": ..., ...}``) with :meth:`feed`; read events and cycles.  The
     same interface as :class:`backend.domain.analysis.live_gait.LiveGaitEvents`."""
 
@@ -201,28 +201,3 @@ class LiveFootSpeedEvents:
         if out:
             self._trim(t_s)
         return out
-
-    def _trim(self, t_s: float) -> None:
-        lo = t_s - KEEP_S
-        for s in SIDES:
-            while self.hs[s] and self.hs[s][0] < lo:
-                del self.hs[s][0]
-                del self.step_m[s][0]
-            while self.to[s] and self.to[s][0] < lo:
-                del self.to[s][0]
-
-    def latest_cycle(self) -> GaitCycle | None:
-        """The newest complete paretic cycle not returned before (None when there is none)."""
-        ax = self.axes
-        events = GaitEvents(
-            left_hs=tuple(self.hs["left"]), right_hs=tuple(self.hs["right"]),
-            left_to=tuple(self.to["left"]), right_to=tuple(self.to["right"]),
-            left_step_length_m=tuple(self.step_m["left"]), right_step_length_m=tuple(self.step_m["right"]),
-            axes=GaitAxes(ax.vertical, ax.walking, "treadmill", "+".join(ax.pelvis_markers)),
-            stride_period_s=ax.stride_period_s,
-        )
-        cycles, _ = cycles_from_events(events, self.paretic_side)
-        if not cycles or cycles[-1].t_end_s <= self._last_cycle_end:
-            return None
-        self._last_cycle_end = cycles[-1].t_end_s
-        return cycles[-1]

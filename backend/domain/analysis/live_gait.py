@@ -88,7 +88,46 @@ class LiveAxes:
         return cls(events.axes.vertical, events.axes.walking, events.stride_period_s, pelvis)
 
 
-class LiveGaitEvents:
+class LiveEventLog:
+    """The recent events of a live detector (``hs``/``to``/``step_m`` per side, the last ``KEEP_S`` seconds) and the
+    newest complete paretic cycle from them: shared by the extremum detector here and the foot-speed one
+    (``gait_live_speed``).  The detector sets ``hs``, ``to``, ``step_m``, ``axes``, ``paretic_side`` and
+    ``_last_cycle_end``."""
+
+    hs: dict[str, list[float]]
+    to: dict[str, list[float]]
+    step_m: dict[str, list[float]]
+    axes: LiveAxes
+    paretic_side: Side
+    _last_cycle_end: float
+
+    def _trim(self, t_s: float) -> None:
+        lo = t_s - KEEP_S
+        for s in SIDES:
+            while self.hs[s] and self.hs[s][0] < lo:
+                del self.hs[s][0]
+                del self.step_m[s][0]
+            while self.to[s] and self.to[s][0] < lo:
+                del self.to[s][0]
+
+    def latest_cycle(self) -> GaitCycle | None:
+        """The newest complete paretic cycle not returned before (None when there is none)."""
+        ax = self.axes
+        events = GaitEvents(
+            left_hs=tuple(self.hs["left"]), right_hs=tuple(self.hs["right"]),
+            left_to=tuple(self.to["left"]), right_to=tuple(self.to["right"]),
+            left_step_length_m=tuple(self.step_m["left"]), right_step_length_m=tuple(self.step_m["right"]),
+            axes=GaitAxes(ax.vertical, ax.walking, "treadmill", "+".join(ax.pelvis_markers)),
+            stride_period_s=ax.stride_period_s,
+        )
+        cycles, _ = cycles_from_events(events, self.paretic_side)
+        if not cycles or cycles[-1].t_end_s <= self._last_cycle_end:
+            return None
+        self._last_cycle_end = cycles[-1].t_end_s
+        return cycles[-1]
+
+
+class LiveGaitEvents(LiveEventLog):
     """Feed motion-capture frames (``{"LHEE_x_mm": ..., ...}``) with :meth:`feed`; read events and cycles."""
 
     def __init__(self, axes: LiveAxes, paretic_side: Side, hysteresis_mm: float = 15.0, smooth: int = 3) -> None:
@@ -151,28 +190,3 @@ class LiveGaitEvents:
         if out:
             self._trim(t_s)
         return out
-
-    def _trim(self, t_s: float) -> None:
-        lo = t_s - KEEP_S
-        for s in SIDES:
-            while self.hs[s] and self.hs[s][0] < lo:
-                del self.hs[s][0]
-                del self.step_m[s][0]
-            while self.to[s] and self.to[s][0] < lo:
-                del self.to[s][0]
-
-    def latest_cycle(self) -> GaitCycle | None:
-        """The newest complete paretic cycle not returned before (None when there is none)."""
-        ax = self.axes
-        events = GaitEvents(
-            left_hs=tuple(self.hs["left"]), right_hs=tuple(self.hs["right"]),
-            left_to=tuple(self.to["left"]), right_to=tuple(self.to["right"]),
-            left_step_length_m=tuple(self.step_m["left"]), right_step_length_m=tuple(self.step_m["right"]),
-            axes=GaitAxes(ax.vertical, ax.walking, "treadmill", "+".join(ax.pelvis_markers)),
-            stride_period_s=ax.stride_period_s,
-        )
-        cycles, _ = cycles_from_events(events, self.paretic_side)
-        if not cycles or cycles[-1].t_end_s <= self._last_cycle_end:
-            return None
-        self._last_cycle_end = cycles[-1].t_end_s
-        return cycles[-1]
