@@ -168,6 +168,10 @@ HIP_RANGE = (-0.2, 1.9)
 #: optimal joint angles (rad) and widths of the force-length Gaussians; maximal shortening velocities (rad/s)
 OPTIMUM = {"quadriceps": (1.1, 0.9), "hamstrings": (0.8, 0.9), "gluteals": (1.2, 1.0)}
 V_MAX = {"quadriceps": 12.0, "hamstrings": 12.0, "gluteals": 10.0}
+#: ``force_velocity``'s constants per muscle (``v_max``, ``0.25 v_max``, ``0.1 v_max``), for ``Rider.step``
+_VQ, _VQ4, _VQ10 = V_MAX["quadriceps"], 0.25 * V_MAX["quadriceps"], 0.1 * V_MAX["quadriceps"]
+_VH, _VH4, _VH10 = V_MAX["hamstrings"], 0.25 * V_MAX["hamstrings"], 0.1 * V_MAX["hamstrings"]
+_VG, _VG4, _VG10 = V_MAX["gluteals"], 0.25 * V_MAX["gluteals"], 0.1 * V_MAX["gluteals"]
 
 
 def force_velocity(v_short: float, v_max: float) -> float:
@@ -175,6 +179,51 @@ def force_velocity(v_short: float, v_max: float) -> float:
     if v_short >= 0.0:
         return max(0.0, (1.0 - v_short / v_max) / (1.0 + v_short / (0.25 * v_max)))
     return min(1.3, 1.0 - 0.3 * v_short / (0.1 * v_max))
+
+
+def _leg_moment(muscle: float, omega: float, dk: float, dh: float, mq: float | None, mh: float | None,
+                mg: float | None, fq: float, fh: float, fg: float) -> float:
+    """``muscle`` plus one leg's FES moment at the crank (``Rider.step``): ``mq, mh, mg`` are ``M_max a f`` of
+    quadriceps, hamstrings, gluteals (``None``: off), ``fq, fh, fg`` their force-length factors here, ``dk, dh``
+    the knee's and hip's ``dphi/dtheta``.  :func:`force_velocity` is inlined (this runs every 2 ms) with the
+    same operations in the same order, and the terms are added to ``muscle`` one by one as before, so the sum
+    is the same to the bit."""
+    knee_v, hip_v = dk * omega, dh * omega
+    if mq is not None:  # knee extension: shortens when the knee extends (knee_v < 0)
+        v = -knee_v
+        if v >= 0.0:
+            fv = (1.0 - v / _VQ) / (1.0 + v / _VQ4)
+            fv = fv if fv > 0.0 else 0.0
+        else:
+            fv = 1.0 - 0.3 * v / _VQ10
+            fv = fv if fv < 1.3 else 1.3
+        muscle -= mq * fq * fv * dk
+    if mh is not None:  # knee flexion and hip extension
+        v = knee_v
+        if v >= 0.0:
+            fv1 = (1.0 - v / _VH) / (1.0 + v / _VH4)
+            fv1 = fv1 if fv1 > 0.0 else 0.0
+        else:
+            fv1 = 1.0 - 0.3 * v / _VH10
+            fv1 = fv1 if fv1 < 1.3 else 1.3
+        v = -hip_v
+        if v >= 0.0:
+            fv2 = (1.0 - v / _VH) / (1.0 + v / _VH4)
+            fv2 = fv2 if fv2 > 0.0 else 0.0
+        else:
+            fv2 = 1.0 - 0.3 * v / _VH10
+            fv2 = fv2 if fv2 < 1.3 else 1.3
+        muscle += mh * fh * (fv1 * dk - 0.5 * fv2 * dh)
+    if mg is not None:  # hip extension
+        v = -hip_v
+        if v >= 0.0:
+            fv = (1.0 - v / _VG) / (1.0 + v / _VG4)
+            fv = fv if fv > 0.0 else 0.0
+        else:
+            fv = 1.0 - 0.3 * v / _VG10
+            fv = fv if fv < 1.3 else 1.3
+        muscle -= mg * fg * fv * dh
+    return muscle
 
 
 class Rider:
@@ -185,11 +234,14 @@ class Rider:
         self.rng = rng
         self.legs = (leg_tables(p, 0.0), leg_tables(p, math.pi))
         self.keys = [(m, s) for s in LEG_SIDES for m in MUSCLES]
-        self.act = {k: 0.0 for k in self.keys}
-        self.fitness = {k: 1.0 for k in self.keys}
-        self.dose_nc_s = {k: 0.0 for k in self.keys}  # integral of delivered charge rate (nC * pulses / s * s)
-        self._queue: list[tuple[float, dict[tuple[str, str], float]]] = []
-        self._recruit = {k: 0.0 for k in self.keys}
+        # per channel, in ``keys`` order (lists: advance_muscles runs every read interval): activation, fitness,
+        # dose (integral of delivered charge rate, nC * pulses / s * s); ``act``, ``fitness``, ``dose_nc_s`` are
+        # their dict views by (muscle, side)
+        self._act = [0.0] * len(self.keys)
+        self._fit = [1.0] * len(self.keys)
+        self._dose = [0.0] * len(self.keys)
+        self._queue: list[tuple[float, tuple[float, ...]]] = []
+        self._recruit: tuple[float, ...] = (0.0,) * len(self.keys)
         self.spasm_until = -1.0
         self.spasm_nm = 0.0
         self.spasm_side = 0
@@ -197,7 +249,14 @@ class Rider:
         self.muscle_torque_nm = 0.0
         self.passive_torque_nm = 0.0
         self._fast_rng = random.Random(int(rng.integers(0, 2 ** 31)))  # the per-step spasm draw (numpy is slow)
+        #: the last delivered pattern and its recruitment (``stimulate`` is called every read interval, the
+        #: pattern changes far less often)
+        self._stim_key: tuple[tuple[float, float], ...] | None = None
+        self._stim_recruit: tuple[float, ...] = ()
+        self._stim_src: object = None
+        self._m_max = [p.max_moment_nm[m][LEG_SIDES.index(side)] for m, side in self.keys]
         self._tabulate()
+        self._muscle_factors()
 
     def recruitment(self, current_ma: float, pulse_width_us: float) -> float:
         q = max(current_ma, 0.0) * max(pulse_width_us, 0.0)
@@ -206,31 +265,81 @@ class Rider:
         return x * x * (3.0 - 2.0 * x)  # smooth ramp (the sigmoid recruitment curve)
 
     def stimulate(self, t_s: float, delivered: dict[tuple[str, str], tuple[float, float]]) -> None:
-        """The stimulator's delivered (current, pulse width) per channel from ``t_s`` on."""
-        self._queue.append((t_s + self.p.act_delay_s,
-                            {k: self.recruitment(*delivered.get(k, (0.0, 0.0))) for k in self.keys}))
+        """The stimulator's delivered (current, pulse width) per channel from ``t_s`` on.
+
+        The recruitment is recomputed only when the pattern changed, and an entry equal to the last one queued is
+        not queued again: taking it from the queue would set the same recruitment (the queue's times never
+        decrease), so the activations are bit-identical to queueing every call.  ``delivered`` is read, never
+        kept beyond its identity: a caller must not change a dict it has passed (the station passes a new dict
+        when the pattern changes)."""
+        if delivered is not self._stim_src:  # the station hands the same (unchanged) dict while nothing changes
+            self._stim_src = delivered
+            key = tuple(delivered.get(k, (0.0, 0.0)) for k in self.keys)
+            if key != self._stim_key:
+                self._stim_key = key
+                self._stim_recruit = tuple(self.recruitment(*d) for d in key)
+        if self._queue and self._queue[-1][1] is self._stim_recruit:
+            return
+        elif not self._queue and self._recruit is self._stim_recruit:
+            return
+        self._queue.append((t_s + self.p.act_delay_s, self._stim_recruit))
 
     def inertia(self, idx: int) -> tuple[float, float]:
-        return (self.legs[0].inertia[idx] + self.legs[1].inertia[idx],
-                self.legs[0].dinertia[idx] + self.legs[1].dinertia[idx])
+        """Both legs' inertia at the crank and its derivative at table index ``idx`` (``_tabulate``'s sums)."""
+        return self.inertia_table[idx], self.dinertia_table[idx]
+
+    @property
+    def act(self) -> dict[tuple[str, str], float]:
+        """Activation per (muscle, side) (a copy)."""
+        return dict(zip(self.keys, self._act))
+
+    @property
+    def fitness(self) -> dict[tuple[str, str], float]:
+        """Fitness per (muscle, side) (a copy)."""
+        return dict(zip(self.keys, self._fit))
+
+    @property
+    def dose_nc_s(self) -> dict[tuple[str, str], float]:
+        """Delivered charge per (muscle, side), nC * pulses / s * s (a copy)."""
+        return dict(zip(self.keys, self._dose))
 
     def advance_muscles(self, t_s: float, dt: float, stim_charge: dict[tuple[str, str], float]) -> None:
         """Advance activations, fitness and dose by ``dt`` from ``t_s`` (explicit Euler; the station calls it
         once per read interval, 10-20 ms, well below the 0.1 s activation time constant)."""
-        p = self.p
-        while self._queue and self._queue[0][0] <= t_s:
-            self._recruit = self._queue.pop(0)[1]
+        queue = self._queue
+        while queue and queue[0][0] <= t_s:
+            self._recruit = queue.pop(0)[1]
         if dt <= 0.0:
             return
-        for key in self.keys:
-            r = self._recruit[key]
-            a = self.act[key]
-            a += min(dt / (p.tau_act_s if r > a else p.tau_deact_s), 1.0) * (r - a)
-            self.act[key] = a
-            f = self.fitness[key]
-            f += dt * ((p.fitness_min - f) * a / p.fatigue_s + (1.0 - f) * (1.0 - a) / p.recovery_s)
-            self.fitness[key] = f
-            self.dose_nc_s[key] += dt * stim_charge.get(key, 0.0)
+        p = self.p
+        tau_act, tau_deact, f_min, t_fat, t_rec = p.tau_act_s, p.tau_deact_s, p.fitness_min, p.fatigue_s, \
+            p.recovery_s
+        act, fit, dose = self._act, self._fit, self._dose
+        changed = False
+        for i, (r, key) in enumerate(zip(self._recruit, self.keys)):
+            a = act[i]
+            f = fit[i]
+            q = stim_charge.get(key, 0.0)
+            if r == 0.0 and a == 0.0 and f == 1.0 and q == 0.0:
+                continue  # at rest and fully recovered: the update below leaves a, f and the dose as they are
+            a += min(dt / (tau_act if r > a else tau_deact), 1.0) * (r - a)
+            act[i] = a
+            f += dt * ((f_min - f) * a / t_fat + (1.0 - f) * (1.0 - a) / t_rec)
+            fit[i] = f
+            dose[i] += dt * q
+            changed = True
+        if changed:
+            self._muscle_factors()
+
+    def _muscle_factors(self) -> None:
+        """Per leg (left, right) and muscle (quadriceps, hamstrings, gluteals), ``keys`` order: ``M_max a f``,
+        the muscle's peak moment scaled by its activation and fitness, or ``None`` when the activation is below
+        1e-6 (the muscle is off).  Activations and fitness change only in :meth:`advance_muscles`, so
+        :meth:`step` (every 2 ms) reads these instead of recomputing them."""
+        mm = tuple(m_max * a * f if a > 1e-6 else None
+                   for m_max, a, f in zip(self._m_max, self._act, self._fit))
+        self._mm = mm
+        self._any_muscle = any(v is not None for v in mm)
 
     def _tabulate(self) -> None:
         """Per crank-table index: the elastic and gravity torque, the damping factor, and per leg the joint
@@ -244,6 +353,9 @@ class Rider:
             el += knee_el * leg.dknee + hip_el * leg.dhip + leg.gravity
             d2 += leg.dknee ** 2 + leg.dhip ** 2
         self._el, self._d2 = el.tolist(), d2.tolist()
+        #: both legs' inertia at the crank and its derivative per table index (the station's loop reads them)
+        self.inertia_table: list[float] = (self.legs[0].inertia + self.legs[1].inertia).tolist()
+        self.dinertia_table: list[float] = (self.legs[0].dinertia + self.legs[1].dinertia).tolist()
         self._dk = [leg.dknee.tolist() for leg in self.legs]
         self._dh = [leg.dhip.tolist() for leg in self.legs]
         self._fl: list[dict[str, list[float]]] = []
@@ -254,39 +366,34 @@ class Rider:
                 joint = leg.hip if m == "gluteals" else leg.knee
                 fl[m] = np.exp(-((joint - opt) / width) ** 2).tolist()
             self._fl.append(fl)
+        #: per index, everything ``step`` reads, in one tuple: elastic/gravity torque, damping factor, then per leg
+        #: (left, right) dknee, dhip and the force-length factors of quadriceps, hamstrings, gluteals
+        self._rows = [(self._el[i], self._d2[i],
+                       *[v for leg_i in (0, 1) for v in (self._dk[leg_i][i], self._dh[leg_i][i],
+                                                          self._fl[leg_i]["quadriceps"][i],
+                                                          self._fl[leg_i]["hamstrings"][i],
+                                                          self._fl[leg_i]["gluteals"][i])])
+                      for i in range(N_TABLE)]
 
     def step(self, t_s: float, dt: float, idx: int, omega: float) -> float:
         """The rider's torque at the crank (N m) at crank table index ``idx`` and speed ``omega``; spasms are
         drawn over ``dt``.  Joint moments map to the crank through ``dphi/dtheta`` (module docstring):
-        quadriceps ``-M dknee``, hamstrings ``M dknee - M/2 dhip``, gluteals ``-M dhip``."""
+        quadriceps ``-M dknee``, hamstrings ``M dknee - M/2 dhip``, gluteals ``-M dhip``, each ``M = M_max a f
+        FL(phi) FV(v)``, left leg then right (``_leg_moment``)."""
         p = self.p
-        passive = self._el[idx] - p.joint_damping_nms * self._d2[idx] * omega
+        el, d2, dk0, dh0, fq0, fh0, fg0, dk1, dh1, fq1, fh1, fg1 = self._rows[idx]
+        passive = el - p.joint_damping_nms * d2 * omega
         muscle = 0.0
-        for leg_i in (0, 1):
-            side = LEG_SIDES[leg_i]
-            dk, dh = self._dk[leg_i][idx], self._dh[leg_i][idx]
-            knee_v, hip_v = dk * omega, dh * omega
-            fl = self._fl[leg_i]
-            a = self.act[("quadriceps", side)]
-            if a > 1e-6:  # knee extension: shortens when the knee extends (knee_v < 0)
-                mmax = p.max_moment_nm["quadriceps"][leg_i] * a * self.fitness[("quadriceps", side)]
-                muscle -= mmax * fl["quadriceps"][idx] * force_velocity(-knee_v, V_MAX["quadriceps"]) * dk
-            a = self.act[("hamstrings", side)]
-            if a > 1e-6:  # knee flexion and hip extension
-                mmax = p.max_moment_nm["hamstrings"][leg_i] * a * self.fitness[("hamstrings", side)]
-                f = fl["hamstrings"][idx]
-                muscle += mmax * f * (force_velocity(knee_v, V_MAX["hamstrings"]) * dk
-                                      - 0.5 * force_velocity(-hip_v, V_MAX["hamstrings"]) * dh)
-            a = self.act[("gluteals", side)]
-            if a > 1e-6:  # hip extension
-                mmax = p.max_moment_nm["gluteals"][leg_i] * a * self.fitness[("gluteals", side)]
-                muscle -= mmax * fl["gluteals"][idx] * force_velocity(-hip_v, V_MAX["gluteals"]) * dh
+        if self._any_muscle:
+            mq0, mh0, mg0, mq1, mh1, mg1 = self._mm
+            muscle = _leg_moment(muscle, omega, dk0, dh0, mq0, mh0, mg0, fq0, fh0, fg0)
+            muscle = _leg_moment(muscle, omega, dk1, dh1, mq1, mh1, mg1, fq1, fh1, fg1)
         # spasms: a knee-extensor or -flexor burst; rate rises with the knee's stretch velocity
         spasm = 0.0
         if t_s < self.spasm_until:
-            spasm = self.spasm_nm * self._dk[self.spasm_side][idx]
+            spasm = self.spasm_nm * (dk0 if self.spasm_side == 0 else dk1)
         else:
-            stretch = abs(self._dk[0][idx] * omega)
+            stretch = abs(dk0 * omega)
             rate = p.spasm_rate_hz + p.spasm_rate_per_rad_s * stretch
             if self._fast_rng.random() < rate * dt:
                 self.spasms += 1
@@ -300,7 +407,7 @@ class Rider:
 
     def truth(self) -> dict[str, object]:
         return {
-            "fitness": {f"{m}_{s}": round(self.fitness[(m, s)], 4) for m, s in self.keys},
+            "fitness": {f"{m}_{s}": round(f, 4) for (m, s), f in zip(self.keys, self._fit)},
             "spasms": self.spasms,
-            "dose_uc": {f"{m}_{s}": round(self.dose_nc_s[(m, s)] * 1e-3, 3) for m, s in self.keys},
+            "dose_uc": {f"{m}_{s}": round(d * 1e-3, 3) for (m, s), d in zip(self.keys, self._dose)},
         }

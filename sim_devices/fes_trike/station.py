@@ -71,6 +71,15 @@ BOX_JITTER_S = 0.0008
 DT_S = 0.002
 
 
+#: (channel, current actuator, pulse-width actuator) of every stimulation channel, for ``write``
+_STIM_NAMES = tuple((k, current_actuator(*k), pulse_width_actuator(*k)) for k in channels())
+#: what a silent stimulator delivers (the keep-alive expired), and its charge (read-only)
+_NO_STIM: dict[tuple[str, str], tuple[float, float]] = {k: (0.0, 0.0) for k in channels()}
+_NO_CHARGE: dict[tuple[str, str], float] = {k: 0.0 for k in channels()}
+#: the ``stim`` stream's channels, current then pulse width per channel (``channels()`` order)
+_STIM_CHANNELS = tuple(f"{m}_{s}_{unit}" for m, s in channels() for unit in ("ma", "us"))
+
+
 def _stim_actuators() -> tuple[ActuatorSpec, ...]:
     out = []
     for m, s in channels():
@@ -167,6 +176,12 @@ class FesTrikeStation:
         self._counts_hist: list[tuple[float, int]] = []
         self._stim_cmd: dict[tuple[str, str], list[float]] = {k: [0.0, 0.0] for k in channels()}
         self._stim_written_t = -1.0
+        self._stim_version = 0           # bumped by every change of a stimulation command
+        self._delivered_version = -1
+        self._delivered_now: dict[tuple[str, str], tuple[float, float]] = {}
+        self._charge_now: dict[tuple[str, str], float] = {}
+        self._stim_values_of: object = None
+        self._stim_values: tuple[float, ...] = ()
         self._tau_motor = 0.0
         self._tau_rider = 0.0
         self._trainer_level = self.trike.trainer_level
@@ -191,53 +206,91 @@ class FesTrikeStation:
         self._u_hist = [(t_s, 0.0)]
 
     def _delivered(self, t_s: float) -> dict[tuple[str, str], tuple[float, float]]:
+        """What the stimulator delivers per channel (read-only: the dict is cached until the next change of a
+        command, ``write``/``safe``, since it is asked for several times per tick)."""
         if t_s - self._stim_written_t > KEEPALIVE_S:  # the stimulator's own keep-alive
-            return {k: (0.0, 0.0) for k in self._stim_cmd}
-        return {k: (v[0], v[1]) if v[0] > 0 and v[1] > 0 else (0.0, 0.0) for k, v in self._stim_cmd.items()}
+            return _NO_STIM
+        if self._delivered_version != self._stim_version:
+            self._delivered_version = self._stim_version
+            self._delivered_now = {k: (v[0], v[1]) if v[0] > 0 and v[1] > 0 else (0.0, 0.0)
+                                   for k, v in self._stim_cmd.items()}
+            self._charge_now = {k: c * w * STIM_FREQUENCY_HZ for k, (c, w) in self._delivered_now.items()}
+        return self._delivered_now
 
-    def _throttle_at(self, t_s: float) -> float:
-        """The throttle command as the motor controller sees it after its dead time."""
-        hist = self._u_hist
-        target = t_s - self.trike.dead_time_s
-        while len(hist) > 1 and hist[1][0] <= target:
-            hist.pop(0)
-        return hist[0][1] if hist[0][0] <= target or len(hist) == 1 else 0.0
+    def _charge(self, delivered: dict[tuple[str, str], tuple[float, float]]) -> dict[tuple[str, str], float]:
+        """The charge rate per channel of ``delivered`` (``_delivered``'s dict): current x width x frequency."""
+        return _NO_CHARGE if delivered is _NO_STIM else self._charge_now
 
     def _advance(self, t_s: float) -> None:
+        """Integrate the crank from ``self._t`` to ``t_s`` in steps of ``DT_S`` (explicit Euler).
+
+        Written for speed (it runs 500 times per simulated second): the loop's state and constants are locals,
+        the throttle's dead-time queue (``_throttle_at``) is inlined, and every expression keeps the operations
+        and their order of the plain form, so the trajectory is the same to the bit
+        (``tests/unit/sim/test_fes_trike.py::test_advance_matches_the_reference_loop``)."""
         p = self.trike
-        j0 = p.inertia_kg_m2
         rider = self.rider
+        t = self._t
+        if rider is not None:
+            delivered = self._delivered(t)
+            rider.stimulate(t, delivered)
+            rider.advance_muscles(t, t_s - t, self._charge(delivered))
+        end = t_s - 1e-12
+        if not t < end:
+            return
+        j0 = p.inertia_kg_m2
         a_noise = math.exp(-2 * math.pi * p.noise_corner_hz * DT_S)
         s_noise = p.noise_nm * math.sqrt(1 - a_noise * a_noise)
         two_pi = 2 * math.pi
-        charge: dict[tuple[str, str], float] = {}
-        delivered = self._delivered(self._t)
+        lag_s, dead_v, k_u, k_e = p.throttle_lag_s, p.motor_dead_v, p.motor_nm_per_v, p.back_emf_nms
+        coulomb, viscous, ripple = p.coulomb_nm, p.viscous_nms, p.ripple_nm
+        level, k_tr, w_tr = self._trainer_level, p.trainer_nms, p.trainer_omega_rad_s
+        dead_time = p.dead_time_s
+        hist = self._u_hist
+        pushes = self._push
+        normal = self.rng.standard_normal
+        tanh, sin = math.tanh, math.sin
+        u_lag, w, theta, noise = self._u_lag, self._omega, self._theta, self._noise
+        tau_m = tau_r = 0.0
         if rider is not None:
-            rider.stimulate(self._t, delivered)
-            charge = {k: c * w * STIM_FREQUENCY_HZ for k, (c, w) in delivered.items()}
-            rider.advance_muscles(self._t, t_s - self._t, charge)
-        while self._t < t_s - 1e-12:
-            dt = min(DT_S, t_s - self._t)
-            u_d = self._throttle_at(self._t)
-            self._u_lag += dt / p.throttle_lag_s * (u_d - self._u_lag)
-            w = self._omega
-            tau_m = max(0.0, p.motor_nm_per_v * max(self._u_lag - p.motor_dead_v, 0.0) - p.back_emf_nms * w)
-            fric = p.coulomb_nm * math.tanh(w / 0.1) + p.viscous_nms * w \
-                + p.ripple_nm * math.sin(2 * self._theta) * (1.0 if w > 0.05 else 0.0)
-            trainer = self._trainer_level * p.trainer_nms * w / (1.0 + abs(w) / p.trainer_omega_rad_s)
-            self._noise = a_noise * self._noise + s_noise * float(self.rng.standard_normal())
-            push = sum(tq for t0, t1, tq in self._push if t0 <= self._t < t1)
-            j, coriolis, tau_r = j0, 0.0, 0.0
+            rider_step, j_tab, dj_tab = rider.step, rider.inertia_table, rider.dinertia_table
+        # the throttle queue's head, and when its next entry takes over (hist changes only in write/safe)
+        h0_t, h0_u = hist[0]
+        single = len(hist) == 1
+        next_t = math.inf if single else hist[1][0]
+        while t < end:
+            dt = t_s - t
+            if dt > DT_S:
+                dt = DT_S
+            target = t - dead_time      # the throttle after the motor controller's dead time
+            if next_t <= target:
+                while len(hist) > 1 and hist[1][0] <= target:
+                    hist.pop(0)
+                h0_t, h0_u = hist[0]
+                single = len(hist) == 1
+                next_t = math.inf if single else hist[1][0]
+            u_d = h0_u if h0_t <= target or single else 0.0
+            u_lag += dt / lag_s * (u_d - u_lag)
+            x = u_lag - dead_v
+            x = k_u * (0.0 if x < 0.0 else x) - k_e * w       # max(0, k_u max(u - u_dead, 0) - k_e w)
+            tau_m = x if x > 0.0 else 0.0
+            fric = coulomb * tanh(w / 0.1) + viscous * w
+            if w > 0.05:                                       # the ripple is 0 below 0.05 rad/s
+                fric += ripple * sin(2 * theta)
+            trainer = level * k_tr * w / (1.0 + abs(w) / w_tr)
+            noise = a_noise * noise + s_noise * normal()
+            push = sum(tq for t0, t1, tq in pushes if t0 <= t < t1) if pushes else 0
             if rider is not None:
-                idx = int(self._theta / two_pi * N_TABLE) % N_TABLE
-                jl, djl = rider.inertia(idx)
-                j += jl
-                coriolis = 0.5 * djl * w * w
-                tau_r = rider.step(self._t, dt, idx, w)
-            self._tau_motor, self._tau_rider = tau_m, tau_r
-            self._omega = w + dt * (tau_m + tau_r - fric - trainer - coriolis + self._noise + push) / j
-            self._theta = (self._theta + dt * self._omega) % two_pi
-            self._t += dt
+                idx = int(theta / two_pi * N_TABLE) % N_TABLE
+                tau_r = rider_step(t, dt, idx, w)
+                w = w + dt * (tau_m + tau_r - fric - trainer - 0.5 * dj_tab[idx] * w * w + noise + push) \
+                    / (j0 + j_tab[idx])
+            else:
+                w = w + dt * (tau_m + 0.0 - fric - trainer - 0.0 + noise + push) / j0
+            theta = (theta + dt * w) % two_pi
+            t += dt
+        self._t, self._u_lag, self._omega, self._theta, self._noise = t, u_lag, w, theta, noise
+        self._tau_motor, self._tau_rider = tau_m, tau_r
 
     def read(self, t_s: float, period_s: float) -> Sequence[Sample]:
         out: list[Sample] = []
@@ -258,11 +311,10 @@ class FesTrikeStation:
             for ts in self.stim_timing.due(t_s):
                 self._advance(ts)
                 d = self._delivered(ts)
-                vals: dict[str, float] = {}
-                for (m, s), (c, w) in d.items():
-                    vals[f"{m}_{s}_ma"] = c
-                    vals[f"{m}_{s}_us"] = w
-                out.append(Sample("stim", ts, vals))
+                if d is not self._stim_values_of:  # the channels' values of this pattern, in the stream's order
+                    self._stim_values_of = d
+                    self._stim_values = tuple(v for key in self._stim_cmd for v in d[key])
+                out.append(Sample("stim", ts, dict(zip(_STIM_CHANNELS, self._stim_values))))
             self._advance(t_s)
         out.sort(key=lambda smp: smp.t_s)
         return out
@@ -301,13 +353,19 @@ class FesTrikeStation:
             if "trainer_level" in commands:
                 self._trainer_level = min(max(float(commands["trainer_level"]), 1.0), 10.0)
             wrote = False
-            for m, s in channels():
-                c, w = current_actuator(m, s), pulse_width_actuator(m, s)
+            for key, c, w in _STIM_NAMES:
+                cmd = self._stim_cmd[key]
                 if c in commands:
-                    self._stim_cmd[(m, s)][0] = min(max(float(commands[c]), 0.0), DEVICE_MAX_CURRENT_MA)
+                    v = min(max(float(commands[c]), 0.0), DEVICE_MAX_CURRENT_MA)
+                    if v != cmd[0]:
+                        cmd[0] = v
+                        self._stim_version += 1
                     wrote = True
                 if w in commands:
-                    self._stim_cmd[(m, s)][1] = min(max(float(commands[w]), 0.0), DEVICE_MAX_PULSE_WIDTH_US)
+                    v = min(max(float(commands[w]), 0.0), DEVICE_MAX_PULSE_WIDTH_US)
+                    if v != cmd[1]:
+                        cmd[1] = v
+                        self._stim_version += 1
                     wrote = True
             if wrote:
                 self._stim_written_t = t_s
@@ -318,6 +376,7 @@ class FesTrikeStation:
             self._u_hist.append((self._t, 0.0))
             for v in self._stim_cmd.values():
                 v[0] = v[1] = 0.0
+            self._stim_version += 1
 
     def stop(self) -> None:
         self.safe()

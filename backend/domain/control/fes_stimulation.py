@@ -138,21 +138,47 @@ class CrankReading:
     t_s: float
 
 
+#: per channel: (current actuator, pulse-width actuator, window start, window width, ramp, current, pulse width)
+_ChannelPlan = tuple[str, str, float, float, float, float, float]
+
+
+def channel_plan(s: StimulationSettings) -> tuple[_ChannelPlan, ...]:
+    """What :func:`stimulation_commands` needs of the settings per channel, computed once: the window (rule 1)
+    and its ramp as :func:`window_gain` derives them, and the law's clamped current and pulse width (rule 3).
+    The same numbers by the same operations as computing them on every call, so the commands are the same to
+    the bit."""
+    cur_max = max(s.max_current_ma - CURRENT_BAND_MA, 0.0)
+    pw_max = max(s.max_pulse_width_us - PULSE_WIDTH_BAND_US, 0.0)
+    out = []
+    for m, side in channels():
+        start, end = window_for(m, side, s.windows_deg)
+        width = _wrap(end - start)
+        ramp = min(max(s.ramp_deg, 0.0), width / 2.0)
+        cur = min(max(s.current_ma.get(m, 0.0), 0.0), cur_max)
+        pw = min(max(s.pulse_width_us.get(m, 0.0), 0.0), pw_max)
+        out.append((current_actuator(m, side), pulse_width_actuator(m, side), start, width, ramp, cur, pw))
+    return tuple(out)
+
+
 def stimulation_commands(angle_deg: float, cadence_rpm: float, s: StimulationSettings,
-                         intensity: float = 1.0) -> dict[str, float]:
-    """Every stimulator actuator's command at this crank angle (rules 1-3, the law's own clamp)."""
+                         intensity: float = 1.0, plan: tuple[_ChannelPlan, ...] | None = None) -> dict[str, float]:
+    """Every stimulator actuator's command at this crank angle (rules 1-3, the law's own clamp); ``plan`` is
+    :func:`channel_plan` of ``s`` when the caller keeps it (the law does: it runs at 50 Hz)."""
     advance = cadence_rpm * 6.0 * s.advance_s  # deg/s times s
     a = _wrap(angle_deg + max(advance, 0.0))
     k = min(max(intensity, 0.0), 1.0)
     out: dict[str, float] = {}
-    for m, side in channels():
-        start, end = window_for(m, side, s.windows_deg)
-        g = window_gain(a, start, end, s.ramp_deg) * k
-        cur = min(max(s.current_ma.get(m, 0.0), 0.0), max(s.max_current_ma - CURRENT_BAND_MA, 0.0)) * g
-        pw_max = max(s.max_pulse_width_us - PULSE_WIDTH_BAND_US, 0.0)
-        pw = min(max(s.pulse_width_us.get(m, 0.0), 0.0), pw_max) if g > 0.0 else 0.0
-        out[current_actuator(m, side)] = cur if g > 0.0 else 0.0
-        out[pulse_width_actuator(m, side)] = pw
+    for cur_name, pw_name, start, width, ramp, cur, pw in (plan or channel_plan(s)):
+        pos = _wrap(a - start)  # window_gain(a, start, end, ramp_deg), its width and ramp from the plan
+        if width <= 0.0 or pos >= width:
+            gain = 0.0
+        elif ramp <= 0.0:
+            gain = 1.0
+        else:
+            gain = min(1.0, pos / ramp, (width - pos) / ramp)
+        g = gain * k
+        out[cur_name] = cur * g if g > 0.0 else 0.0
+        out[pw_name] = pw if g > 0.0 else 0.0
     return out
 
 
@@ -173,6 +199,7 @@ class StimulationLaw:
         self.s = settings
         self.crank = crank
         self.intensity = intensity
+        self._plan = channel_plan(settings)
 
     def step(self, t_s: float) -> ControlOutput:
         c = self.crank()
@@ -184,7 +211,7 @@ class StimulationLaw:
             cmds = zero_commands()
             angle = c.angle_deg
         else:
-            cmds = stimulation_commands(c.angle_deg, c.cadence_rpm, self.s, self.intensity())
+            cmds = stimulation_commands(c.angle_deg, c.cadence_rpm, self.s, self.intensity(), self._plan)
             angle = c.angle_deg
         total = sum(v for k, v in cmds.items() if k.endswith("_ma"))
         return ControlOutput(cmds, {"crank_angle_deg": angle, "stale": 1.0 if stale else 0.0,

@@ -337,3 +337,28 @@ def test_every_stimulator_actuator_is_safe_at_zero_and_governed() -> None:
         spec = info.actuator(name)
         assert spec.safe_value == 0.0 and spec.low == 0.0 and spec.patient_channels and spec.gain_per_unit == 1.0
     assert math.isclose(info.actuator(current_actuator("gluteals", "right")).high, DEVICE_MAX_CURRENT_MA)
+
+
+def test_the_law_with_its_kept_plan_gives_the_per_call_formula_to_the_bit() -> None:
+    """Issue 19: the law keeps the per-channel window, ramp and clamped intensity (``channel_plan``) instead of
+    deriving them at every 50 Hz step; every command equals rules 1-3 computed from scratch with
+    ``window_for`` and ``window_gain``, across the crank circle, at two cadences and intensities."""
+    s = StimulationSettings({"quadriceps": 70.0, "hamstrings": 40.0, "gluteals": 0.0},
+                            {"quadriceps": 400.0, "hamstrings": 250.0, "gluteals": 300.0}, 60.0, 350.0,
+                            ramp_deg=20.0)
+    for rpm in (6.0, 33.3):                 # above the stall limit (rule 6)
+        for k in (0.37, 1.0):
+            for angle in np.arange(0.0, 360.0, 0.7):
+                a = (float(angle) + max(rpm * 6.0 * s.advance_s, 0.0)) % 360.0
+                want: dict[str, float] = {}
+                for m, side in channels():
+                    g = window_gain(a, *window_for(m, side, s.windows_deg), s.ramp_deg) * k
+                    cur = min(max(s.current_ma[m], 0.0), s.max_current_ma - 1.0) * g
+                    want[current_actuator(m, side)] = cur if g > 0.0 else 0.0
+                    want[pulse_width_actuator(m, side)] = min(s.pulse_width_us[m], s.max_pulse_width_us - 5.0) \
+                        if g > 0.0 else 0.0
+                reading = CrankReading(float(angle), rpm, 0.0)
+                law = StimulationLaw(s, lambda r=reading: r, lambda k=k: k)  # type: ignore[misc]
+                got = law.step(0.0).commands
+                assert list(got) == list(want)
+                assert all(got[n] == want[n] for n in want), (rpm, k, angle)

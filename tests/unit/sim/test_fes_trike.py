@@ -204,3 +204,38 @@ def test_presets_are_registered() -> None:
     assert presets.get("fes_trike_empty").make_station(1, {}).rider is None  # type: ignore[attr-defined]
     pushed = presets.get("fes_trike_pushes").make_station(1, {})
     assert [p["t_s"] for p in pushed.truth()["pushes"]] == [20.0, 40.0]  # type: ignore[attr-defined]
+
+
+def _fingerprint(seed: int) -> str:
+    """A hash of everything a stimulated 6 s ride streams and tells (samples, truth_now every tick, truth): a
+    push, throttle and trainer changes, the stimulation switched on and off, and safe()."""
+    import hashlib
+
+    st = FesTrikeStation(seed, rider=RiderParams(fatigue_s=20.0, spasm_rate_hz=0.5))
+    st.push(1.0, 0.3, 3.0)
+    settings = StimulationSettings({"quadriceps": 50, "hamstrings": 40, "gluteals": 45},
+                                   {"quadriceps": 300, "hamstrings": 300, "gluteals": 300}, 60.0, 300.0)
+    st.start(0.0)
+    h = hashlib.sha256()
+    angle, rpm = 0.0, 0.0
+    for k in range(300):
+        t = k * TICK
+        for s in st.read(t, TICK):
+            h.update(repr((s.stream, float(s.t_s), sorted((n, float(v)) for n, v in s.values.items()))).encode())
+            if s.stream == "crank":
+                angle, rpm = s.values["crank_angle_deg"], s.values["cadence_rpm"]
+        cmds = stimulation_commands(angle, max(rpm, 6.0), settings) if 50 <= k < 250 else {}
+        st.write(t, TICK, {"throttle_v": 2.0 + (k % 40) / 20.0, "trainer_level": 1.0 + (k // 100), **cmds})
+        if k == 280:
+            st.safe()
+        h.update(repr(sorted((n, float(v)) for n, v in st.truth_now().items())).encode())
+    h.update(repr(st.truth()).encode())
+    return h.hexdigest()[:16]
+
+
+def test_the_fast_integration_is_bit_identical_to_the_plain_one() -> None:
+    """Issue 19: the station's loop and the rider's step were rewritten for speed (locals, cached stimulation
+    patterns, the force-velocity factor inlined) with the same operations in the same order.  These
+    fingerprints were computed with the plain code before that change (commit 0d4eed3): any change of a bit of
+    the simulation changes them."""
+    assert [_fingerprint(1), _fingerprint(2)] == ["07bedd28004678bc", "fd113cd20dd59fd7"]
