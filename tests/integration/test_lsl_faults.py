@@ -49,8 +49,9 @@ def emulators() -> Iterator[dict[str, str]]:
 
 
 def _silence_limit_s(station: Any, stream: str) -> float:
-    spec = station.info.stream(stream)
-    return spec.watchdog_periods * spec.period_s + CONTROL_PERIOD_S
+    """The station's own watchdog (backend/drivers/lsl/watchdog.py), checked at every read, plus the time it held
+    its verdict (a host stall or late delivery in this run)."""
+    return station.silence_limit_s(stream) + CONTROL_PERIOD_S + station.watch.held_s
 
 
 def _faulted(emulators: dict[str, str], key: str, rate_hz: float = 60.0) -> tuple[Any, Any, list[Any]]:
@@ -71,11 +72,12 @@ def _faulted(emulators: dict[str, str], key: str, rate_hz: float = 60.0) -> tupl
 
 def test_dropped_stream_faults_within_its_watchdog(emulators: dict[str, str]) -> None:
     runner, st, docs = _faulted(emulators, "drop")
-    assert runner.supervisor.fault.code == "watchdog" and "load_cells" in runner.reason
+    assert runner.supervisor.fault.code == "device_error", runner.reason
+    assert "stream 'load_cells' silent" in runner.reason, runner.reason
     last = runner.record_data.stream("load_cells").t_s[-1]
     detected = runner.supervisor.fault.t_s - last
-    # within its silence limit (2 of its periods + the transport allowance + a control period) and one tick
-    assert detected <= _silence_limit_s(st, "load_cells") + CONTROL_PERIOD_S + 1e-6, detected
+    # within its silence limit (2 of its periods + the transport allowance), one read later at most
+    assert detected <= _silence_limit_s(st, "load_cells") + 1e-6, detected
     # the other stream went on until the fault
     assert runner.record_data.stream("mocap").t_s[-1] > last
 
@@ -84,7 +86,7 @@ def test_stalled_device_app_faults(emulators: dict[str, str]) -> None:
     runner, st, docs = _faulted(emulators, "stall")
     assert runner.supervisor.fault.code in ("watchdog", "device_error")
     last = max(runner.record_data.stream(s).t_s[-1] for s in ("load_cells", "mocap"))
-    assert runner.supervisor.fault.t_s - last <= _silence_limit_s(st, "load_cells") + CONTROL_PERIOD_S + 1e-6
+    assert runner.supervisor.fault.t_s - last <= _silence_limit_s(st, "load_cells") + 1e-6
 
 
 def test_a_silent_status_stream_faults_within_the_device_timeout(emulators: dict[str, str]) -> None:

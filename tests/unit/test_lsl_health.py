@@ -90,3 +90,12 @@ def test_reader_maps_channels_and_time_and_refuses_clock_jumps() -> None:
     inlet2.chunks.append(([[1.0, 1.0], [1.0, 1.0]], [1000.5, 1000.0]))  # back by 0.5 s
     with pytest.raises(LslStreamError, match="went back by 500 ms"):
         r2.pull(1000.6)
+
+
+def test_reader_forgets_samples_stamped_before_the_session_start() -> None:
+    """A sample stamped before the start that reaches the inlet after its flush is not the session's: its negative
+    session time made the runner's watchdog take it as the stream's last sample and fault at once."""
+    r, inlet = _reader()  # the session started at LSL time 1000.0
+    inlet.chunks.append(([[1.0, 1.0], [2.0, 2.0]], [999.5, 1000.01]))
+    got = r.pull(1000.02)
+    assert [round(t, 6) for t, *_ in got] == [0.01]

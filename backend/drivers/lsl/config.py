@@ -42,11 +42,12 @@ class LslOptions(BaseModel):
                                      description="the host faults when the device's status stream is silent longer; "
                                                  "the device goes safe when the host's heartbeat stops this long")
     resolve_timeout_s: float = Field(3.0, gt=0.0, le=60.0, description="how long to look for each stream")
-    transport_ms: float = Field(50.0, ge=0.0, le=1000.0,
-                                description="added to every stream's watchdog: delivery delay over LSL on a loaded "
-                                            "host (the kind's watchdog counts sample periods only). 50 ms: eight "
-                                            "stations on this 2-core machine at 20 ms had spurious faults "
-                                            "(bench/bench_lsl_detection.py --eight)")
+    transport_ms: float = Field(10.0, ge=0.0, le=1000.0,
+                                description="delivery allowance added to every data stream's watchdog (its periods, "
+                                            "judged on the device's time stamps: watchdog.py), and the lateness of "
+                                            "a read that counts as a host stall: a sample's delay from its stamp "
+                                            "to the inlet on a healthy host (measured max 8.5-9 ms here, "
+                                            "bench/bench_lsl_latency.py, bench/bench_lsl_detection.py)")
     max_clock_error_ms: float = Field(250.0, gt=0.0, le=10_000.0,
                                       description="a sample whose corrected time stamp is further than this from its "
                                                   "arrival is a device clock fault (a jump)")

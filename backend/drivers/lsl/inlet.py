@@ -158,7 +158,7 @@ class StreamReader:
             pass
 
     def start(self, t0_lsl: float) -> None:
-        """Session start: forget what queued before it."""
+        """Session start: forget what queued before it (and, in :meth:`pull`, what was stamped before it)."""
         self.t0_lsl = t0_lsl
         self.inlet.flush()
         self._last_device_t = None
@@ -193,6 +193,11 @@ class StreamReader:
                                      "(the device's clock jumped)")
             self._last_device_t = ts
             t = self.session_time(ts)
+            if t < 0.0:
+                # stamped before the session started but still in flight at its start's flush: not the session's
+                # (measured: under load such a sample came 0.5 s old, and the runner's watchdog, taking the
+                # newest sample's time as the stream's last, faulted at once)
+                continue
             values = {c.channel: c.scale * float(row[c.index]) + c.offset for c in chans}
             self.tracker.add(ts * self.time_scale, t)
             out.append((t, ts, off, values))

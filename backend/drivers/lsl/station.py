@@ -14,13 +14,15 @@ Then, as a :class:`~backend.domain.devices.base.Station`:
   (``timebase.py``).  Each kind stream ``S`` has a side stream ``S_lsl`` with the same time stamps carrying the
   device's own time stamp (``device_t_s``, LSL clock of the device's host) and the clock offset applied
   (``clock_offset_s``): the record keeps both the device and the corrected time of every sample.
-* Silence: the runner's supervisor faults a stream silent for more than ``watchdog_periods`` of its periods plus
-  one control period.  This station's ``info`` is the kind's with ``transport_ms`` (LSL delivery on a loaded host)
-  added to every stream's watchdog.  A device app that dies is caught sooner, by its status stream (20 Hz):
-  silent for ``device_timeout_ms`` (250 ms) and ``read`` raises :class:`LslStreamError`, which the runner turns
-  into a ``device_error`` fault (actuators safe, session faulted, alarm) - within 1 s also for streams slower
-  than 2 Hz (a breath-by-breath gas stream has 6 of its ~4 s periods).  pylsl's ``LostError`` is not used (it
-  comes only after its timeout unless ``recover=False``: pylsl issue 88).
+* Silence (``watchdog.py``): at every read a stream is faulted when no sample stamped in its last
+  ``watchdog_periods`` periods plus ``transport_ms`` has arrived, after a prompt read (a host stall or a late
+  delivery holds the verdict for one more drain): ``read`` raises :class:`LslStreamError`, which the runner turns
+  into a ``device_error`` fault (actuators safe, session faulted, alarm).  The device app's status stream (20 Hz)
+  is watched the same way with ``device_timeout_ms`` (250 ms) as its limit: a device app that dies is caught
+  within 1 s also when its streams are slower than 2 Hz (a breath-by-breath gas stream has 6 of its ~4 s periods).
+  The runner's supervisor keeps its own watchdog as a backstop, ``device_timeout_ms`` wider (``lsl_info``).
+  pylsl's ``LostError`` is not relied on (it comes only after its timeout unless ``recover=False``: pylsl
+  issue 88).
 * Wrong data at run time faults the session with a message naming the stream: a clock jump (a time stamp from
   the future or one going back), a clocked stream whose measured rate leaves its nominal rate by more than
   ``rate_fault_fraction`` over a full window.  Out-of-range values are the supervisor's (channel ranges).
@@ -35,6 +37,7 @@ station that is not running (``register_probe``).
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from dataclasses import replace
@@ -54,6 +57,7 @@ from backend.drivers.lsl.config import (
 )
 from backend.drivers.lsl.inlet import LslStreamError, StreamReader, open_stream, resolve_all
 from backend.drivers.lsl.outlets import CommandOutlet
+from backend.drivers.lsl.watchdog import SilenceWatch
 
 SIDE_SUFFIX = "_lsl"
 SIDE_CHANNELS = ("device_t_s", "clock_offset_s")
@@ -68,10 +72,12 @@ def side_stream(spec: StreamSpec) -> StreamSpec:
 
 
 def lsl_info(kind_info: StationInfo, opts: LslOptions) -> StationInfo:
-    """The kind's streams with the transport allowance in their watchdogs, plus their side streams."""
+    """The kind's streams, plus their side streams, for the runner.  Their watchdogs are the supervisor's backstop:
+    the station judges silence itself (``watchdog.py``), so the supervisor's limit is each stream's watchdog plus
+    ``transport_ms`` and ``device_timeout_ms``: it fires only if the station's verdict was held that long."""
     streams = []
     for s in kind_info.streams:
-        margin_periods = opts.transport_ms * 1e-3 * opts.time_scale * s.rate_hz
+        margin_periods = (opts.transport_ms + opts.device_timeout_ms) * 1e-3 * opts.time_scale * s.rate_hz
         streams.append(replace(s, watchdog_periods=s.watchdog_periods + margin_periods))
     return replace(kind_info, streams=tuple(streams) + tuple(side_stream(s) for s in streams))
 
@@ -93,13 +99,26 @@ class LslStation:
         self._lock = threading.Lock()
         self._closed = False
         self._started = False
-        self._last_status_wall = 0.0
         self.device_state: dict[str, float] = {}
+        #: the silence verdicts (watchdog.py): every kind stream's watchdog periods, the status stream's timeout
+        self.watch = SilenceWatch(self.opts.transport_ms * 1e-3)
+        before = _thread_ids()
         try:
             self._connect(strict)
         except BaseException:
             self.stop()
             raise
+        #: liblsl's own threads (data and time receivers, the outlets' servers), started by the connection
+        self._lsl_threads = _thread_ids() - before - {t.native_id for t in threading.enumerate()}
+        scale = self.opts.time_scale
+        for r in self.readers:
+            spec = r.smap.spec
+            self.watch.add(r.name, spec.watchdog_periods / (r.smap.rate_hz * scale), f"stream {r.name!r}",
+                           f"{spec.watchdog_periods:g} periods")
+        if self.status is not None:
+            self.watch.add(self.status.name, self.opts.device_timeout_ms * 1e-3,
+                           f"device app {source_of(config)!r}: status stream",
+                           f"device timeout {self.opts.device_timeout_ms:g} ms", transport=False)
 
     # -- connecting -------------------------------------------------------------------------------------------
     def _open(self, smap: StreamMap, found: list[Any] | None) -> StreamReader | None:
@@ -156,7 +175,6 @@ class LslStation:
             t.start()
         for t in threads:
             t.join()
-        self._last_status_wall = local_clock()
 
     def _keepalive(self) -> None:
         """The safe state every heartbeat from connection to the session's start (then ``write`` takes over)."""
@@ -173,40 +191,68 @@ class LslStation:
             r.start(t0)
         if self.status is not None:
             self.status.start(t0)
-        self._last_status_wall = now
+        self.watch.start(now)
         self._started = True
+        self._share_priority()
         for o in self.outlets:
             o.safe(now)  # the device learns the session's first sequence number in the safe state
             o.session_started()
 
+    def _share_priority(self) -> None:
+        """Give liblsl's threads a real-time priority one below the loop's when the loop runs at one (the session
+        process: ``process_runner``, SCHED_FIFO 99; the station was built before, at ordinary priority, so
+        liblsl's threads did not inherit it).  They take the device's samples off the sockets into the inlets:
+        at ordinary priority, behind other processes, they delivered samples tens of ms late on this loaded
+        2-core machine (``bench/bench_lsl_detection.py --eight``), which the watchdog cannot tell from a
+        device's silence.  Nothing changes under an ordinary loop (tests, the connection check)."""
+        try:
+            policy = os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0)
+            if policy != os.SCHED_FIFO:
+                return
+            prio = max(1, os.sched_getparam(0).sched_priority - 1)
+            for tid in self._lsl_threads:
+                try:
+                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(prio))
+                except OSError:  # the thread has ended
+                    pass
+        except (AttributeError, PermissionError, OSError):
+            pass
+
     def read(self, t_s: float, period_s: float) -> Sequence[Sample]:
         now = local_clock()
         out: list[Sample] = []
+        watch = self.watch
         for o in self.outlets:
             o.heartbeat(now)
         if self.status is not None:
             got = self.status.pull(now)
             if got:
-                self._last_status_wall = now
+                watch.saw(self.status.name, got[0][1] + got[0][2], got[-1][1] + got[-1][2])
                 self.device_state = dict(got[-1][3])
-            silent = now - self._last_status_wall
-            if silent > self.opts.device_timeout_ms * 1e-3:
-                raise LslStreamError(f"device app {self.config.source_id or self.config.name!r}: status stream "
-                                     f"silent for {silent * 1e3:.0f} ms (limit {self.opts.device_timeout_ms:g} ms): "
-                                     "the device app stopped or lost its connection")
         frac = self.opts.rate_fault_fraction
         for r in self.readers:
             name, side = r.name, r.name + SIDE_SUFFIX
-            for t, dev_t, off, values in r.pull(now):
+            got = r.pull(now)
+            for t, dev_t, off, values in got:
                 out.append(Sample(name, t, values))
                 out.append(Sample(side, t, {"device_t_s": dev_t, "clock_offset_s": off}))
+            if got:
+                watch.saw(name, got[0][1] + got[0][2], got[-1][1] + got[-1][2])
             tr = r.tracker
             if tr.clocked and tr.window_full():
                 rate = tr.measured_rate_hz()
                 if rate is not None and abs(rate - tr.nominal_rate_hz) > frac * tr.nominal_rate_hz:
                     raise LslStreamError(f"stream {name!r} runs at {rate:.3g} Hz, its nominal rate is "
                                          f"{tr.nominal_rate_hz:g} Hz (beyond {100 * frac:g} %)")
+        if self._started:
+            silent = watch.check(now, period_s / self.opts.time_scale)
+            if silent is not None:
+                raise LslStreamError(silent)
         return out
+
+    def silence_limit_s(self, stream: str) -> float:
+        """Session seconds of silence after which ``stream`` is faulted (at the next read; ``watchdog.py``)."""
+        return self.watch.limit_s(stream) * self.opts.time_scale
 
     def write(self, t_s: float, period_s: float, commands: Mapping[str, float]) -> None:
         now = local_clock()
@@ -261,16 +307,27 @@ class LslStation:
         return self.health()
 
     def probe_read(self, seconds: float) -> None:
-        """Read for ``seconds`` (wall) outside a session: what :func:`probe` measures."""
+        """Read for ``seconds`` (wall) outside a session: what :func:`probe` measures.  Only the status stream's
+        silence is a verdict here (the device app stopped); a silent kind stream shows in its health (its age)."""
+        self.watch.keep({self.status.name} if self.status is not None else set())
         self.start(0.0)
         end = time.monotonic() + seconds
+        every = 0.01
         while time.monotonic() < end:
             try:
-                self.read(0.0, 0.0)
+                self.read(0.0, every * self.opts.time_scale)
             except LslStreamError as exc:
                 self.problems.setdefault("device", str(exc))
                 return
-            time.sleep(0.01)
+            time.sleep(every)
+
+
+def _thread_ids() -> set[int]:
+    """The kernel's ids of this process's threads (Linux; empty elsewhere)."""
+    try:
+        return {int(t) for t in os.listdir("/proc/self/task")}
+    except OSError:
+        return set()
 
 
 def make_lsl_station(config: StationConfig, kind_info: StationInfo, patient: Mapping[str, Any]) -> LslStation:
