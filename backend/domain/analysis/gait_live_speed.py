@@ -68,6 +68,7 @@ class _Side:
         self.belt = belt
         self.hs_lvl, self.to_lvl, self.v = HS_SPEED_FRACTION * v, TO_SPEED_FRACTION * v, v
         self.buf: dict[str, deque[Vec]] = {m: deque(maxlen=5) for m in (heel, *fore)}
+        self._markers = (heel, *fore)  # the heel first
         self.t: deque[float] = deque(maxlen=5)
         self.state: str | None = None
         self.prev: tuple[float, float, float] | None = None  # (t, heel speed, min forefoot speed) at the last frame
@@ -81,33 +82,70 @@ class _Side:
         self.t.clear()
 
     def _speed(self, m: str, dt: float) -> float:
+        """Speed of marker ``m`` relative to the belt at the window's centre frame (NaN before 5 frames).
+
+        The 5-point derivative written out, in the order ``sum(w * p for w, p in zip(_SG, window))`` adds its terms
+        (``0 + w0 p0 + w1 p1 + ...``, left to right: the same bits as that sum, without its generator)."""
         b = self.buf[m]
         if len(b) < 5:
             return math.nan
-        v = [sum(w * p[k] for w, p in zip(_SG, b)) / (10.0 * dt) - self.belt[k] for k in range(3)]
-        return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        p0, p1, p2, p3, p4 = b
+        d = 10.0 * dt
+        bx, by, bz = self.belt
+        vx = (0.0 + -2.0 * p0[0] + -1.0 * p1[0] + 0.0 * p2[0] + 1.0 * p3[0] + 2.0 * p4[0]) / d - bx
+        vy = (0.0 + -2.0 * p0[1] + -1.0 * p1[1] + 0.0 * p2[1] + 1.0 * p3[1] + 2.0 * p4[1]) / d - by
+        vz = (0.0 + -2.0 * p0[2] + -1.0 * p1[2] + 0.0 * p2[2] + 1.0 * p3[2] + 2.0 * p4[2]) / d - bz
+        return math.sqrt(vx * vx + vy * vy + vz * vz)
 
     def feed(self, t_s: float, pos: Mapping[str, Vec | None]) -> list[tuple[str, float]]:
         """One frame; returns the events it confirmed as ``(kind, raw time)``."""
-        if pos.get(self.heel) is None or not any(pos.get(m) is not None for m in self.fore):
+        get = pos.get
+        if get(self.heel) is None:
             self.reset()
             return []
-        self.t.append(t_s)
+        for m in self.fore:
+            if get(m) is not None:
+                break
+        else:
+            self.reset()
+            return []
+        tw = self.t
+        tw.append(t_s)
         for m, window in self.buf.items():
-            p = pos.get(m)
+            p = get(m)
             if p is None:
                 window.clear()  # this forefoot marker restarts its window
             else:
                 window.append(p)
-        if len(self.t) < 5:
+        if len(tw) < 5:
             return []
-        dt = (self.t[-1] - self.t[0]) / 4.0
-        tc = self.t[2]  # the frame the derivative belongs to
-        h = self._speed(self.heel, dt)
-        fs = [x for x in (self._speed(m, dt) for m in self.fore) if math.isfinite(x)]
-        if not math.isfinite(h) or not fs:
+        dt = (tw[-1] - tw[0]) / 4.0
+        tc = tw[2]  # the frame the derivative belongs to
+        # the heel's speed, then the smallest finite forefoot speed (the first of equal ones, as min() of them):
+        # :meth:`_speed` written out for each marker (it runs for 6-8 markers per frame)
+        d = 10.0 * dt
+        bx, by, bz = self.belt
+        buf = self.buf
+        h = f = math.nan
+        heel = True
+        for m in self._markers:
+            win = buf[m]
+            if len(win) < 5:
+                x = math.nan
+            else:
+                p0, p1, p2, p3, p4 = win
+                vx = (0.0 + -2.0 * p0[0] + -1.0 * p1[0] + 0.0 * p2[0] + 1.0 * p3[0] + 2.0 * p4[0]) / d - bx
+                vy = (0.0 + -2.0 * p0[1] + -1.0 * p1[1] + 0.0 * p2[1] + 1.0 * p3[1] + 2.0 * p4[1]) / d - by
+                vz = (0.0 + -2.0 * p0[2] + -1.0 * p1[2] + 0.0 * p2[2] + 1.0 * p3[2] + 2.0 * p4[2]) / d - bz
+                x = math.sqrt(vx * vx + vy * vy + vz * vz)
+            if heel:
+                if not math.isfinite(x):
+                    return []
+                h, heel = x, False
+            elif math.isfinite(x) and not (f <= x):  # f NaN (none yet) or x < f
+                f = x
+        if f != f:
             return []
-        f = min(fs)
         prev, self.prev = self.prev, (tc, h, f)
         out: list[tuple[str, float]] = []
         if self.state is None or prev is None:
@@ -160,6 +198,9 @@ class LiveFootSpeedEvents(LiveEventLog):
         self._last_cycle_end = -math.inf
         self.frames = 0
         self.skipped = 0
+        #: the markers read per frame with their channel names (built once: no f-string or set per frame)
+        names = {"LHEE", "RHEE", *cal.forefoot["left"], *cal.forefoot["right"]}
+        self._keys = tuple((m, f"{m}_x_mm", f"{m}_y_mm", f"{m}_z_mm") for m in names)
 
     @staticmethod
     def _pos(values: Mapping[str, float], m: str) -> Vec | None:
@@ -168,6 +209,18 @@ class LiveFootSpeedEvents(LiveEventLog):
         except KeyError:
             return None
         return None if any(math.isnan(x) for x in p) else p
+
+    def _positions(self, values: Mapping[str, float]) -> dict[str, Vec | None]:
+        """:meth:`_pos` of every marker the detector reads (None: missing or a NaN coordinate)."""
+        pos: dict[str, Vec | None] = {}
+        for m, kx, ky, kz in self._keys:
+            try:
+                x, y, z = values[kx], values[ky], values[kz]
+            except KeyError:
+                pos[m] = None
+                continue
+            pos[m] = None if (x != x or y != y or z != z) else (x, y, z)
+        return pos
 
     def _step_at(self, t: float, sign: float) -> float:
         """Heel-to-heel distance along the walking direction at ``t`` (m), from the last frames."""
@@ -180,17 +233,22 @@ class LiveFootSpeedEvents(LiveEventLog):
     def feed(self, t_s: float, values: Mapping[str, float]) -> list[tuple[str, str, float]]:
         """One frame; returns the events it confirmed as ``(kind, side, t_s)`` with kind ``"hs"`` or ``"to"``."""
         self.frames += 1
-        names = {"LHEE", "RHEE", *self.cal.forefoot["left"], *self.cal.forefoot["right"]}
-        pos = {m: self._pos(values, m) for m in names}
+        pos = self._positions(values)
         lh, rh = pos.get("LHEE"), pos.get("RHEE")
         if lh is None or rh is None:
             self.skipped += 1
         else:
             w = self.axes.walking
-            self._inter_heel.append((t_s, sum((lh[k] - rh[k]) * w[k] for k in range(3))))
+            # the terms in sum()'s order (0 + t0 + t1 + t2): the same bits, no generator
+            self._inter_heel.append((t_s, 0.0 + (lh[0] - rh[0]) * w[0] + (lh[1] - rh[1]) * w[1]
+                                     + (lh[2] - rh[2]) * w[2]))
         out: list[tuple[str, str, float]] = []
+        sides = self._sides
         for s in SIDES:
-            for kind, t_raw in self._sides[s].feed(t_s, pos):
+            events = sides[s].feed(t_s, pos)
+            if not events:
+                continue
+            for kind, t_raw in events:
                 t = t_raw + self.bias.get(kind, 0.0)
                 if kind == "hs":
                     self.hs[s].append(t)

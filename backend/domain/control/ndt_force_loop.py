@@ -169,29 +169,52 @@ class RopeForceLaw:
         self.measured = measured
         self.sides: tuple[Side, ...] = ("left", "right")
         self._actuators = {s: actuator(s) for s in self.sides}
+        #: per side, what :meth:`step` reads and writes (looked up once: it runs at every control tick)
+        self._plan = tuple((s, self._actuators[s], f"{s}_ref_lb", f"{s}_measured_lb", f"{s}_command_khz")
+                           for s in self.sides)
 
     def ramp(self, t_s: float) -> float:
+        """``max(0, min(1, (t - a) / ramp_s, (b - t) / ramp_s))`` (written out: the same value, no calls)."""
         a, b = self.window
-        if self.ramp_s <= 0:
+        ramp_s = self.ramp_s
+        if ramp_s <= 0:
             return 1.0 if a <= t_s < b else 0.0
-        return max(0.0, min(1.0, (t_s - a) / self.ramp_s, (b - t_s) / self.ramp_s))
+        k = 1.0
+        up = (t_s - a) / ramp_s
+        if up < k:
+            k = up
+        down = (b - t_s) / ramp_s
+        if down < k:
+            k = down
+        return k if k > 0.0 else 0.0
 
     def reference(self, side: str, t_s: float) -> tuple[float, float]:
         """``(reference, mean)`` of a rope at ``t_s`` (lb)."""
+        return self._reference(side, t_s, self.ramp(t_s))
+
+    def _reference(self, side: str, t_s: float, k: float) -> tuple[float, float]:
+        """:meth:`reference` with the ramp ``k`` at ``t_s`` given (``min(x, limit)`` written out: the same value)."""
         prof = self.profiles[side]
-        k = self.ramp(t_s)
-        mean = 0.5 * (prof.f_min_lb + prof.f_max_lb)
-        return min(k * prof(t_s), self.limit_lb), min(k * mean, self.limit_lb)
+        limit = self.limit_lb
+        ref = k * prof(t_s)
+        if limit < ref:
+            ref = limit
+        mean = k * (0.5 * (prof.f_min_lb + prof.f_max_lb))
+        if limit < mean:
+            mean = limit
+        return ref, mean
 
     def step(self, t_s: float) -> ControlOutput:
         commands: dict[str, float] = {}
         terms: dict[str, float] = {}
-        for s in self.sides:
-            ref, mean = self.reference(s, t_s)
-            y = self.measured[s]
-            u = self.loops[s].step(ref, mean, y)
-            commands[self._actuators[s]] = u
-            terms[f"{s}_ref_lb"] = ref
-            terms[f"{s}_measured_lb"] = y
-            terms[f"{s}_command_khz"] = u
+        k = self.ramp(t_s)  # the same for both ropes
+        measured, loops = self.measured, self.loops
+        for s, actuator, ref_key, measured_key, command_key in self._plan:
+            ref, mean = self._reference(s, t_s, k)
+            y = measured[s]
+            u = loops[s].step(ref, mean, y)
+            commands[actuator] = u
+            terms[ref_key] = ref
+            terms[measured_key] = y
+            terms[command_key] = u
         return ControlOutput(commands, terms)

@@ -25,11 +25,11 @@ steady state for a constant error when that exists).
 from __future__ import annotations
 
 import math
-from typing import Any, Literal, Sequence
+from typing import Any, Callable, Literal, Sequence
 
 import numpy as np
 
-from backend.domain.control.base import ControllerBase, clamp
+from backend.domain.control.base import ControllerBase
 
 __all__ = ["DiscreteFilter", "StateSpaceController", "discretise"]
 
@@ -54,15 +54,69 @@ def _mat(m: Any) -> list[list[float]]:
 
 
 def _state_update(A: list[list[float]], x: list[float], b: list[float], w: float) -> list[float]:
-    """``A x + b w`` in plain Python (small systems: cheaper than numpy per step, see ARCHITECTURE.md)."""
-    n = len(x)
-    out = [0.0] * n
-    for i in range(n):
-        row = A[i]
-        acc = b[i] * w
-        for j in range(n):
-            acc += row[j] * x[j]
-        out[i] = acc
+    """``A x + b w`` in plain Python (small systems: cheaper than numpy per step, see ARCHITECTURE.md); each row
+    summed as ``b_i w + a_i0 x_0 + a_i1 x_1 + ...``, left to right."""
+    out = []
+    for row, bi in zip(A, b):
+        acc = bi * w
+        for a, xj in zip(row, x):
+            acc += a * xj
+        out.append(acc)
+    return out
+
+
+#: largest state dimension whose update and output are written out (:func:`_affine`); larger ones loop
+UNROLL_MAX_N = 16
+
+
+def _affine(A: list[list[float]], b: list[float], c: list[float] | None = None
+            ) -> Callable[[list[float], float], Any]:
+    """``(x, w) -> A x + b w`` (``c`` given: ``(x, w) -> b[0] w + c . x``, a scalar) as a function with this
+    ``A``, ``b`` and ``c`` written out in its code, each sum in :func:`_state_update`'s order (``b_i w + a_i0 x_0 +
+    a_i1 x_1 + ...``, Python adds left to right): the same floating-point operations on the same values, the same
+    bits, without a loop per element (a control tick runs it twice per controller).  The constants are the
+    function's default arguments (the float objects themselves: nothing is printed and parsed)."""
+    n = len(c) if c is not None else len(b)
+    consts: dict[str, float] = {}
+
+    def const(name: str, value: float) -> str:
+        consts[name] = value
+        return name
+
+    xs = [f"x{j}" for j in range(n)]
+    if c is not None:
+        body = " + ".join([f"{const('d', b[0])} * w"] + [f"{const(f'c{j}', c[j])} * {xs[j]}" for j in range(n)])
+    else:
+        rows = [" + ".join([f"{const(f'b{i}', b[i])} * w"]
+                           + [f"{const(f'a{i}_{j}', A[i][j])} * {xs[j]}" for j in range(n)]) for i in range(n)]
+        body = "[" + ", ".join(rows) + "]"
+    unpack = f"    {', '.join(xs)}, = x\n" if n else ""
+    src = (f"def affine(x, w, {', '.join(f'{k}={k}' for k in consts)}):\n" if consts else "def affine(x, w):\n") + \
+        unpack + f"    return {body}\n"
+    ns: dict[str, Any] = dict(consts)
+    exec(compile(src, f"<statespace affine n={n}>", "exec"), ns)  # our own source; the constants are not in it
+    fn: Callable[[list[float], float], Any] = ns["affine"]
+    return fn
+
+
+def _update_fn(A: list[list[float]], b: list[float]) -> Callable[[list[float], float], list[float]]:
+    """``(x, w) -> A x + b w``: :func:`_affine` for a square ``A`` of up to UNROLL_MAX_N states, else the loop."""
+    n = len(b)
+    if n <= UNROLL_MAX_N and len(A) == n and all(len(row) == n for row in A):
+        return _affine(A, b)
+    return lambda x, w: _state_update(A, x, b, w)
+
+
+def _output_fn(c: list[float], d: float) -> Callable[[list[float], float], float]:
+    """``(x, w) -> d w + c . x`` (summed in that order, as the steps' loops do)."""
+    if len(c) <= UNROLL_MAX_N:
+        return _affine([], [d], c)
+
+    def out(x: list[float], w: float) -> float:
+        z = d * w
+        for ci, xi in zip(c, x):
+            z += ci * xi
+        return z
     return out
 
 
@@ -77,6 +131,8 @@ class DiscreteFilter:
         self._c = self.C[0] if self.n else []
         self._d = self.D[0][0]
         self.x = [0.0] * self.n
+        self._output = _output_fn(self._c, self._d)
+        self._update = _update_fn(self.A, self._b)
 
     @classmethod
     def from_continuous(cls, sys_c: Any, sample_time_s: float, prewarp_rad_s: float | None = None) -> "DiscreteFilter":
@@ -96,12 +152,9 @@ class DiscreteFilter:
         self.x = [float(v) for v in xs]
 
     def step(self, w: float) -> float:
-        x, A, b, c = self.x, self.A, self._b, self._c
-        n = self.n
-        z = self._d * w
-        for i in range(n):
-            z += c[i] * x[i]
-        self.x = _state_update(A, x, b, w)
+        x = self.x
+        z = self._output(x, w)  # d w + c . x
+        self.x = self._update(x, w)  # A x + b w
         return z
 
 
@@ -151,7 +204,11 @@ class StateSpaceController(ControllerBase):
             raise ValueError(f"unknown anti_windup mode {anti_windup!r}")
         self.anti_windup = mode
         self.x = [0.0] * self.n
-        self._terms: dict[str, float] = {}
+        self._output = _output_fn(self._c, self._d)  # d e + c . x
+        self._update = _update_fn(self.A, self._b)  # A x + b e
+        self._update_hanus = _update_fn(self._ah, self._bh) if mode == "hanus" else self._update
+        #: the newest step's (r_filtered, e, v, u, saturated): a tuple per step, the dict only when asked
+        self._terms: tuple[float, float, float, float, float] | None = None
         self._pending_init = None
 
     @classmethod
@@ -176,7 +233,7 @@ class StateSpaceController(ControllerBase):
         self.x = [0.0] * self.n
         if self.reference_filter is not None:
             self.reference_filter.reset()
-        self._terms = {}
+        self._terms = None
         self._pending_init = None
 
     def _initialise(self, u0: float, e: float) -> None:
@@ -205,30 +262,35 @@ class StateSpaceController(ControllerBase):
             return self._held()
         r = float(reference)
         init = self._pending_init
-        if init is not None and self.reference_filter is not None:
-            self.reference_filter.reset(r)  # as if r had been applied forever
-        rf = self.reference_filter.step(r) if self.reference_filter is not None else r
+        rfilt = self.reference_filter
+        if init is not None and rfilt is not None:
+            rfilt.reset(r)  # as if r had been applied forever
+        rf = rfilt.step(r) if rfilt is not None else r
         e = rf - float(measurement)
         if init is not None:
             self._initialise(init, e)
             self._pending_init = None
-        x, n = self.x, self.n
-        c = self._c
-        v = self._d * e
-        for i in range(n):
-            v += c[i] * x[i]
-        u = clamp(v, self._low, self._high)
+        x = self.x
+        v = self._output(x, e)
+        u = v  # clamp(v, low, high) written out
+        if v > self._high:
+            u = self._high
+        elif v < self._low:
+            u = self._low
         sat = u != v
-        if n:
+        if self.n:
             if self.anti_windup == "hanus":
-                self.x = _state_update(self._ah, x, self._bh, u)
+                self.x = self._update_hanus(x, u)  # (A - B D^-1 C) x + B D^-1 u
             elif self.anti_windup == "clamp" and sat:
                 pass  # state frozen while saturated
             else:
-                self.x = _state_update(self.A, x, self._b, e)
+                self.x = self._update(x, e)
         self._last_u = u
-        self._terms = {"r_filtered": rf, "e": e, "v": v, "u": u, "saturated": 1.0 if sat else 0.0}
+        self._terms = (rf, e, v, u, 1.0 if sat else 0.0)
         return u
 
     def terms(self) -> dict[str, float]:
-        return dict(self._terms)
+        t = self._terms
+        if t is None:
+            return {}
+        return {"r_filtered": t[0], "e": t[1], "v": t[2], "u": t[3], "saturated": t[4]}

@@ -46,6 +46,10 @@ from backend.domain.runner.components import Components, ControllerSlot
 ROPES = ControllerSlot("ropes", ("left_motor_rate_khz", "right_motor_rate_khz"), terms=ROPE_LAW_TERMS,
                        description="NDT rope force loops (H-infinity loop shaping, NDT section IV) in a trainer B")
 
+#: per rope: (side, its load-cell channel, its tared and reference channels of ``force_ref``)
+_LOAD_KEYS: tuple[tuple[Side, str, str, str], ...] = tuple(
+    (s, f"{s}_force_lb", f"{s}_force_tared_lb", f"{s}_ref_lb") for s in SIDES)
+
 
 class AbaGaitRun(ProtocolRun[AbaGaitParams]):
     #: the force loop's design runs in the session's design process under RealClock (ctx.design isolate)
@@ -259,8 +263,9 @@ class AbaGaitRun(ProtocolRun[AbaGaitParams]):
     def _on_load_cells(self, smp: Sample, tare: bool, ctx: RunContext) -> None:
         v = smp.values
         row: dict[str, float] = {}
-        for s in SIDES:
-            raw = v.get(f"{s}_force_lb", math.nan)
+        over = self.limit_lb + self.p.over_limit_margin_lb
+        for s, raw_key, tared_key, _ in _LOAD_KEYS:
+            raw = v.get(raw_key, math.nan)
             if math.isnan(raw):
                 continue
             if tare:
@@ -269,8 +274,8 @@ class AbaGaitRun(ProtocolRun[AbaGaitParams]):
                 continue
             f = raw - self.offset[s]
             self.force[s] = f
-            row[f"{s}_force_tared_lb"] = f
-            if f > self.limit_lb + self.p.over_limit_margin_lb:
+            row[tared_key] = f
+            if f > over:
                 since = self.over_since[s]
                 if since is None:
                     self.over_since[s] = smp.t_s
@@ -282,24 +287,26 @@ class AbaGaitRun(ProtocolRun[AbaGaitParams]):
         if tare or not row:
             return
         if self.law is not None:
-            for s in SIDES:
-                row[f"{s}_ref_lb"] = self.law.reference(s, smp.t_s)[0]
+            for s, _, _, ref_key in _LOAD_KEYS:
+                row[ref_key] = self.law.reference(s, smp.t_s)[0]
         else:
             therapist = ctx.sim.therapist if ctx.sim is not None else None
             if therapist is not None and therapist.engaged:
                 # what the virtual therapist means to pull (simulator only: a real therapist's is not known)
                 row["left_ref_lb"], row["right_ref_lb"] = therapist.pull_lb(smp.t_s)
         ctx.record("force_ref", smp.t_s, row)
-        self.forces.add(smp.t_s, {"left": row.get("left_force_tared_lb", math.nan),
-                                  "right": row.get("right_force_tared_lb", math.nan)})
+        self.forces.add_row(smp.t_s, (row.get("left_force_tared_lb", math.nan),
+                                      row.get("right_force_tared_lb", math.nan)))
 
     def _on_mocap(self, smp: Sample, ctx: RunContext) -> None:
         self.mocap.add(smp.t_s, smp.values)
-        if not self.gait.walking:
+        gait = self.gait
+        if gait.walk_t0 is None:  # not walking yet
             return
         if self.blocked_shown is not None:
             self._show_blocked(ctx)
-        events = self.gait.feed(smp, self.phase.name if self.phase else None, ctx)
+        phase = self.phase
+        events = gait.feed(smp, phase.name if phase else None, ctx)
         if events and self.law is not None and self.p.profile == "phase_locked":
             for kind, side, t in events:
                 if kind == "hs":

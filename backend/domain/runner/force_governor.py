@@ -179,34 +179,57 @@ class ForceGovernor:
 
     def govern(self, name: str, value: float, period_s: float) -> float:
         """The admissible command for actuator ``name`` given the requested ``value`` (see the module
-        docstring), called once per control period ``period_s``; actuators without a rule pass unchanged."""
+        docstring), called once per control period ``period_s``; actuators without a rule pass unchanged.
+
+        (:meth:`_reading` and the band written out here, in the same order of operations: this runs for every
+        governed actuator at every tick.)"""
         rule = self.rules.get(name)
         if rule is None:
             return value
-        d = value - rule.safe_value
-        direction = -1.0 if d < 0.0 and not rule.one_sided else 1.0
-        y = self._reading(rule, direction)
-        self.reading[name] = None if y is None else y * direction
+        safe = rule.safe_value
+        one_sided = rule.one_sided
+        d = value - safe
+        direction = -1.0 if d < 0.0 and not one_sided else 1.0
+        y: float | None = None  # _reading(rule, direction)
+        latest = self._latest
+        offset = rule.offset
+        for key in rule.channels:
+            v = latest.get(key)
+            if v is None:
+                continue
+            v = abs(v - offset) if one_sided else (v - offset) * direction
+            if y is None or v > y:
+                y = v
         if y is None:
+            self.reading[name] = None
             s = 0.0
         else:
-            if y > rule.limit - rule.band:
-                target = max(0.0, (rule.limit - y) / rule.band)
+            self.reading[name] = y * direction
+            limit, band = rule.limit, rule.band
+            if y > limit - band:
+                target = (limit - y) / band
+                if not target > 0.0:  # max(0.0, target): 0.0 (not -0.0) unless above it
+                    target = 0.0
             else:
                 target = 1.0
             s = self._scale[name]
             # the first reading sets the scale at once; then it falls at once and rises at a bounded rate
-            s = target if target <= s or s < 0.0 else min(target, s + ADMIT_RISE_PER_S * period_s)
+            if target <= s or s < 0.0:
+                s = target
+            else:
+                risen = s + ADMIT_RISE_PER_S * period_s
+                s = risen if risen < target else target  # min(target, risen)
             self._scale[name] = s
-        if d == 0.0 or (rule.one_sided and d < 0.0):
+        if d == 0.0 or (one_sided and d < 0.0):
             self.admitted[name] = 1.0
             return value  # at the safe value, or lowering the reading
         requested = d
-        if rule.cap is not None and abs(d) > rule.cap:
-            d = direction * rule.cap
+        cap = rule.cap
+        if cap is not None and abs(d) > cap:
+            d = direction * cap
         d *= s
         self.admitted[name] = d / requested
-        return rule.safe_value + d
+        return safe + d
 
     def describe(self) -> dict[str, dict[str, Any]]:
         return {name: rule.describe() for name, rule in self.rules.items()}

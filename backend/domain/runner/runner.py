@@ -40,11 +40,13 @@ import logging
 import math
 import os
 import queue
+import struct
 import threading
 import time
 from array import array
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict
+from operator import itemgetter
 from typing import Any, Callable, Mapping, Sequence, TypeVar
 
 from backend.domain.devices.base import DeviceError, Sample, Station, StreamSpec
@@ -124,8 +126,19 @@ class CommandRefused(LifecycleError):
         self.reason = reason
 
 
+def _row_getter(names: tuple[str, ...]) -> Callable[[Mapping[str, float]], tuple[float, ...]]:
+    """``lambda values: tuple(values[n] for n in names)``, in C where it can be (``itemgetter``)."""
+    if len(names) > 1:
+        return itemgetter(*names)
+    if len(names) == 1:
+        name = names[0]
+        return lambda values: (values[name],)
+    return lambda values: ()
+
+
 class _StreamBuffer:
-    __slots__ = ("spec", "columns", "order", "t", "v", "n_channels", "live_t", "live_v", "live_series", "live")
+    __slots__ = ("spec", "columns", "order", "t", "v", "n_channels", "live_t", "live_v", "live_series", "live",
+                 "_row", "_pack")
 
     def __init__(self, spec: StreamSpec, live: bool = True) -> None:
         self.spec = spec
@@ -140,22 +153,41 @@ class _StreamBuffer:
         self.live_series = self.n_channels <= LIVE_SERIES_MAX_CHANNELS
         #: whether live frames are made at all (no: ``live_fps`` 0, nobody watches; nothing is kept for them)
         self.live = live
+        #: every channel's value of a mapping as a tuple in the spec's order, looked up in C (KeyError if one is
+        #: missing), and the tuple as the bytes of its doubles: ``array.frombytes`` of them is ~4x cheaper than
+        #: ``array.extend`` of the floats (48 motion-capture channels: 1.3 against 5 us), the same bits
+        self._row = _row_getter(self.order)
+        self._pack = struct.Struct(f"{self.n_channels}d").pack
 
     def add(self, t_s: float, values: Mapping[str, float]) -> None:
-        if len(values) == self.n_channels and tuple(values) == self.order:
-            row = values.values()  # the usual case: a sample with every channel, in the spec's order
-        else:
+        """One sample; a channel it lacks is NaN, a name that is no channel is not recorded."""
+        row: Any = None
+        if len(values) >= self.n_channels:  # (fewer names: some channel is missing, no KeyError raised for it)
+            try:
+                row = self._row(values)
+            except KeyError:
+                pass
+        if row is None:  # some channel missing: NaN there
             full = [math.nan] * self.n_channels
             cols = self.columns
             for name, value in values.items():
                 i = cols.get(name)
                 if i is not None:
                     full[i] = value
-            row = full  # type: ignore[assignment]
+            row = full
+        self.t.append(t_s)
+        self.v.frombytes(self._pack(*row))
+        if self.live:
+            self._add_live(t_s, row)
+
+    def add_row(self, t_s: float, row: Any) -> None:
+        """A sample's values already in the spec's channel order (every channel)."""
         self.t.append(t_s)
         self.v.extend(row)
-        if not self.live:
-            return
+        if self.live:
+            self._add_live(t_s, row)
+
+    def _add_live(self, t_s: float, row: Any) -> None:
         if self.live_series:
             self.live_t.append(t_s)
             self.live_v.extend(row)
@@ -272,6 +304,10 @@ class SessionRunner:
             (self._every(f"controller {c.name}", c.rate_hz or self.control_rate_hz), c)
             for c in self.components.controllers]
         self._claimed: dict[str, str] = {a: c.name for c in self.components.controllers for a in c.actuators}
+        #: per slot (every, slot, its actuators' safe values, their names): what _step_controllers needs each tick
+        self._slot_plan: tuple[tuple[int, ControllerSlot, dict[str, float], frozenset[str]], ...] = tuple(
+            (every, c, {a: station.info.actuator(a).safe_value for a in c.actuators}, frozenset(c.actuators))
+            for every, c in self._slots)
         self._laws: dict[str, ControlLaw] = {}
         self._law_out: dict[str, dict[str, float]] = {}
         self._estimators: tuple[EstimatorSlot, ...] = self.components.estimators
@@ -306,6 +342,8 @@ class SessionRunner:
         self._gov_totals: dict[str, dict[str, float]] = {}
         self._gov_alarm_t: dict[str, float] = {}
         self._gov_described: dict[str, Any] | None = None
+        #: the governed actuators in the order of the ``governor`` stream's channels
+        self._gov_order: tuple[str, ...] = tuple(self.supervisor.governor.governed)
         names = [s.name for s in streams]
         if len(set(names)) != len(names):
             raise ValueError(f"duplicate stream names {names}")
@@ -559,10 +597,23 @@ class SessionRunner:
         next_flush_t = 10.0  # SimClock: also flush every 10 s of session time
         next_live_wall = 0.0
         next_stall_event_t = 0.0
+        # what every tick reads, looked up once (none of it changes while the loop runs)
+        RUNNING = SessionState.RUNNING
+        sleep_until = self.clock.sleep_until
+        estop_set = self._estop.is_set
+        no_commands = self._commands.empty
+        buffers_get = self._buffers.get
+        max_duration_s = self.max_duration_s
+        suspenders = bool(self._suspenders)
+        estimators = bool(self._estimators)
+        slots = bool(self._slots)
+        tasks = self._tasks
+        batch_s, live_period_s = self.batch_s, self.live_period_s
+        monotonic = time.monotonic
         k = 0
         while True:
             t = k * period
-            late = self.clock.sleep_until(t)
+            late = sleep_until(t)
             if realtime:
                 self.lateness_s.append(late)
                 if late > STALL_EVENT_S and t >= next_stall_event_t:
@@ -571,9 +622,11 @@ class SessionRunner:
                                f"({late / period:.0f} periods at {self.control_rate_hz:g} Hz)",
                                {"late_ms": round(late * 1e3, 2), "period_ms": round(period * 1e3, 3)})
             self.t_s = t
-            if self._handle_commands():
+            # _handle_commands only when there is something to handle (it checks both again)
+            if (estop_set() or not no_commands()) and self._handle_commands():
                 break
-            if self.state == SessionState.RUNNING:
+            running = self.state == RUNNING
+            if running:
                 # phase transitions happen at the start of a tick, so a phase starts exactly at its tick's time
                 phase = self.phases[self.phase_index]
                 reason = self._end_phase_reason
@@ -582,10 +635,11 @@ class SessionRunner:
                 if reason is not None and self._pending_end is None:
                     self._pending_end = (reason, None)
                 self._end_phase_reason = None
-            if self._pending_end is not None and self.state == SessionState.RUNNING:
-                if not self._end_phase_when_ready():
-                    break
-            if self.max_duration_s is not None and t >= self.max_duration_s:  # paused too: see __init__
+                if self._pending_end is not None:
+                    if not self._end_phase_when_ready():
+                        break
+                    running = self.state == RUNNING  # (a phase's start may fault or pause: read it again)
+            if max_duration_s is not None and t >= max_duration_s:  # paused too: see __init__
                 self._safe_quietly()
                 self._finish(SessionState.ABORTED, "maximal session duration reached")
                 break
@@ -596,11 +650,11 @@ class SessionRunner:
                 sup.trip(Fault("device_error", str(exc), None, t))
                 samples = ()
             for smp in samples:
-                buf = self._buffers.get(smp.stream)
+                buf = buffers_get(smp.stream)
                 if buf is not None:
                     buf.add(smp.t_s, smp.values)
             sup.observe(samples, t)
-            if self._suspenders:
+            if suspenders:
                 self._watch_suspenders(t, samples)
             fault = sup.fault
             if fault is not None:
@@ -611,14 +665,16 @@ class SessionRunner:
                     self.alarm("high", fault.code, fault.message)
                     self._finish(SessionState.FAULTED, f"{fault.code}: {fault.message}")
                 break
-            if self._estimators and not self._estimate(t, samples):
-                break
-            if self.state == SessionState.RUNNING:
+            if estimators:
+                if not self._estimate(t, samples):
+                    break
+                running = self.state == RUNNING
+            if running:
                 try:
                     commands = run.step(t, samples, self)
-                    if self._slots:
+                    if slots:
                         commands = self._step_controllers(k, t, commands)
-                    for every, task in self._tasks:
+                    for every, task in tasks:
                         if k % every == 0:
                             task.run(t, self)
                 except Exception as exc:
@@ -633,24 +689,26 @@ class SessionRunner:
                 limited = sup.limit(commands, period)
                 if limited:
                     station.write(t, period, limited)
-                    if cmd_buf is not None:
-                        cmd_buf.add(t, limited)
+                    if cmd_buf is not None:  # limit's answer is in the station's actuator order: the stream's
+                        cmd_buf.add_row(t, limited.values())
                     if gov_buf is not None:
                         self._governor_tick(t, gov_buf)
             except DeviceError as exc:
                 self._safe_quietly()
                 sup.trip(Fault("device_error", str(exc), None, t))
             k += 1
-            if self.state == SessionState.RUNNING:
+            if self.state == RUNNING:
                 self.phase_elapsed_s += period
-            now_wall = time.monotonic()
+            now_wall = monotonic()
             if now_wall >= next_flush_wall or t >= next_flush_t:
                 self._flush()
-                next_flush_wall = now_wall + self.batch_s
+                next_flush_wall = now_wall + batch_s
                 next_flush_t = t + 10.0
-            if now_wall >= next_live_wall:
+            # a frame at the first tick after the live period that read samples (issue 19): a frame made at a tick
+            # that read none carried a sample up to a stream's period old; one period later it goes out anyway
+            if now_wall >= next_live_wall and (samples or now_wall >= next_live_wall + live_period_s):
                 self._publish_live()
-                next_live_wall = now_wall + self.live_period_s
+                next_live_wall = now_wall + live_period_s
         self._flush()
 
     def _estimate(self, t: float, samples: Sequence[Sample]) -> bool:
@@ -676,26 +734,30 @@ class SessionRunner:
     def _step_controllers(self, k: int, t: float, commands: Mapping[str, float]) -> dict[str, float]:
         """The protocol's commands for unclaimed actuators plus each slot's (its law's, held between its steps;
         the safe value while none is engaged)."""
-        taken = [a for a in commands if a in self._claimed]
-        if taken:
-            raise RuntimeError(f"the protocol wrote {taken}, claimed by controller(s) "
-                               f"{sorted({self._claimed[a] for a in taken})}")
+        if commands:
+            claimed = self._claimed
+            taken = [a for a in commands if a in claimed]
+            if taken:
+                raise RuntimeError(f"the protocol wrote {taken}, claimed by controller(s) "
+                                   f"{sorted({claimed[a] for a in taken})}")
         out = dict(commands)
-        for every, slot in self._slots:
-            law = self._laws.get(slot.name)
+        laws, law_out = self._laws, self._law_out
+        for every, slot, safe, own in self._slot_plan:
+            name = slot.name
+            law = laws.get(name)
             if law is None:
-                for a in slot.actuators:
-                    out[a] = self.station.info.actuator(a).safe_value
+                out.update(safe)  # every actuator of the slot at its safe value
                 continue
-            if k % every == 0 or slot.name not in self._law_out:
+            held = law_out.get(name)
+            if held is None or k % every == 0:
                 res = law.step(t)
-                extra = [a for a in res.commands if a not in slot.actuators]
-                if extra:
-                    raise RuntimeError(f"controller {slot.name} wrote {extra}, which it did not claim")
-                self._law_out[slot.name] = dict(res.commands)
+                if not res.commands.keys() <= own:  # a set comparison in C; the names only when it fails
+                    extra = [a for a in res.commands if a not in slot.actuators]
+                    raise RuntimeError(f"controller {name} wrote {extra}, which it did not claim")
+                held = law_out[name] = dict(res.commands)
                 if slot.terms and res.terms:  # an open-loop law has no terms: no row of NaN
                     self._buffers[slot.stream].add(t, res.terms)
-            out.update(self._law_out[slot.name])
+            out.update(held)
         return out
 
     def _watch_suspenders(self, t: float, samples: Sequence[Sample]) -> None:
@@ -843,7 +905,10 @@ class SessionRunner:
         """Record what the governor let through this tick; open and close its engagements (events, alarm)."""
         gov = self.supervisor.governor
         admitted = gov.admitted
-        buf.add(t, admitted_channels(admitted))
+        if tuple(admitted) == self._gov_order:  # the governor's actuators in the stream's order (always, so far)
+            buf.add_row(t, admitted.values())
+        else:
+            buf.add(t, admitted_channels(admitted))
         if not self._gov_open and min(admitted.values()) >= GOVERNOR_ENGAGED:
             return  # the usual tick: nothing reduced, no engagement open
         for name, frac in admitted.items():

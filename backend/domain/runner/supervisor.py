@@ -59,6 +59,11 @@ class SafetySupervisor:
         self._silence_s = {
             s.name: s.watchdog_periods * s.period_s + control_period_s for s in info.streams
         }
+        #: per actuator, in the station's order, what :meth:`limit` checks: (name, low, high, safe value,
+        #: governed, max rate per s or None), read once here instead of from the spec's attributes every tick
+        self._plan: tuple[tuple[str, float, float, float, bool, float | None], ...] = tuple(
+            (a.name, a.low, a.high, a.safe_value, bool(a.patient_channels), a.max_rate_per_s)
+            for a in info.actuators)
 
     # -- fault latch ---------------------------------------------------------------------------------
     @property
@@ -98,23 +103,36 @@ class SafetySupervisor:
             self._last_cmd.update(out)
             return out
         out = {}
+        last = self._last_cmd
+        get = commands.get
         govern = self.governor.govern
-        for spec in self.info.actuators:
-            prev = self._last_cmd[spec.name]
-            value = commands.get(spec.name, prev)
-            if not math.isfinite(value):
-                value = spec.safe_value
-            value = min(max(value, spec.low), spec.high)
-            if spec.patient_channels:
-                value = govern(spec.name, value, period_s)
-            if spec.max_rate_per_s is not None:
-                step = spec.max_rate_per_s * period_s
-                value = min(max(value, prev - step), prev + step)
-            out[spec.name] = value
+        isfinite = math.isfinite
+        for name, low, high, safe, governed, rate in self._plan:
+            prev = last[name]
+            value = get(name, prev)
+            if not isfinite(value):
+                value = safe
+            # min(max(value, low), high) written out: the same value (max keeps its first argument unless the
+            # second is larger, min unless the second is smaller), without two calls per actuator
+            if low > value:
+                value = low
+            if high < value:
+                value = high
+            if governed:
+                value = govern(name, value, period_s)
+            if rate is not None:
+                step = rate * period_s
+                lo = prev - step
+                if lo > value:
+                    value = lo
+                hi = prev + step
+                if hi < value:
+                    value = hi
+            out[name] = value
         if not commands.keys() <= out.keys():  # a set comparison of the views, no set built on the usual tick
             unknown = set(commands) - set(out)
             raise ValueError(f"unknown actuator(s) {sorted(unknown)} for station {self.info.name}")
-        self._last_cmd.update(out)
+        last.update(out)
         return out
 
     # -- sensors -------------------------------------------------------------------------------------
@@ -128,38 +146,40 @@ class SafetySupervisor:
         takes its readings from them."""
         if not isinstance(samples, (list, tuple)):
             samples = list(samples)
-        self.governor.observe(samples)
-        ranges_of = self._ranges
-        uniform_of = self._uniform
         last_t = self._last_sample_t
-        for smp in samples:
-            last_t[smp.stream] = smp.t_s
-            ranges = ranges_of.get(smp.stream)
-            if ranges is None:
-                continue
-            values = smp.values
-            uniform = uniform_of.get(smp.stream)
-            if uniform is not None and tuple(values) == uniform[0]:
-                lo, hi = uniform[1]
-                vals = values.values()
-                # max(lo, *vals) > hi iff some value > hi, min(hi, *vals) < lo iff some value < lo: NaN never
-                # replaces the running extreme (both comparisons fail), so a gap passes, as in the loop below
-                if max(lo, *vals) <= hi and min(hi, *vals) >= lo:
-                    continue  # else the loop below finds the first value outside and names it
-            for name, value in values.items():
-                lo_hi = ranges.get(name)
-                # NaN fails both comparisons: a gap (an occluded marker) is not a fault, so test it last
-                if lo_hi is None or lo_hi[0] <= value <= lo_hi[1] or value != value:
+        if samples:
+            self.governor.observe(samples)
+            ranges_of = self._ranges
+            uniform_of = self._uniform
+            for smp in samples:
+                last_t[smp.stream] = smp.t_s
+                ranges = ranges_of.get(smp.stream)
+                if ranges is None:
                     continue
-                return self.trip(
-                    Fault("out_of_range", f"{smp.stream}.{name} = {value:g} outside "
-                          f"[{lo_hi[0]:g}, {lo_hi[1]:g}]", smp.stream, t_s)
-                )
-        for stream, last in self._last_sample_t.items():
+                values = smp.values
+                uniform = uniform_of.get(smp.stream)
+                if uniform is not None and tuple(values) == uniform[0]:
+                    lo, hi = uniform[1]
+                    vals = tuple(values.values())  # one tuple for both unpackings
+                    # max(lo, *vals) > hi iff some value > hi, min(hi, *vals) < lo iff some value < lo: NaN never
+                    # replaces the running extreme (both comparisons fail), so a gap passes, as in the loop below
+                    if max(lo, *vals) <= hi and min(hi, *vals) >= lo:
+                        continue  # else the loop below finds the first value outside and names it
+                for name, value in values.items():
+                    lo_hi = ranges.get(name)
+                    # NaN fails both comparisons: a gap (an occluded marker) is not a fault, so test it last
+                    if lo_hi is None or lo_hi[0] <= value <= lo_hi[1] or value != value:
+                        continue
+                    return self.trip(
+                        Fault("out_of_range", f"{smp.stream}.{name} = {value:g} outside "
+                              f"[{lo_hi[0]:g}, {lo_hi[1]:g}]", smp.stream, t_s)
+                    )
+        silence_of = self._silence_s
+        for stream, last in last_t.items():
             silent = t_s - last
-            if silent > self._silence_s[stream]:
+            if silent > silence_of[stream]:
                 return self.trip(
                     Fault("watchdog", f"stream {stream} silent for {silent * 1000:.0f} ms "
-                          f"(limit {self._silence_s[stream] * 1000:.0f} ms)", stream, t_s)
+                          f"(limit {silence_of[stream] * 1000:.0f} ms)", stream, t_s)
                 )
         return None
