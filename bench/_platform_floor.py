@@ -128,19 +128,31 @@ def available() -> bool:
     return shutil.which("cyclictest") is not None
 
 
-#: run in a child interpreter by :class:`StallProbe`: a bare sleep loop on one CPU that prints the
+#: run in a child interpreter by :class:`StallProbe`: a bare sleep loop on one CPU that records the
 #: CLOCK_MONOTONIC time and length of every wake-up later than ``threshold`` (0.3 ms: a pause of the CPU shorter than
-#: a period shows there as a late wake-up too, though smaller than the pause)
+#: a period shows there as a late wake-up too, though smaller than the pause), until its stdin is closed (or
+#: ``seconds`` have passed, a safety cap), then prints them with the first and last instant it watched
 _PROBE = r"""
-import gc, json, os, sys, time
+import gc, json, os, sys, threading, time
 cpu, period, seconds, threshold = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
+stop = []
+# blocked in read (the GIL released) until the parent closes the pipe; started before the real-time priority, so
+# that it stays an ordinary thread
+threading.Thread(target=lambda: (sys.stdin.buffer.read(), stop.append(1)), daemon=True).start()
 os.sched_setaffinity(0, {cpu})
-os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(98))
+try:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(98))
+    fifo = True
+except PermissionError:  # no real-time priority here (an unprivileged test run): the probe still runs
+    fifo = False
 gc.disable()
 out = []
 t0 = time.perf_counter() + 0.01
 n = int(seconds / period)
+target = t0
 for k in range(n):
+    if stop:
+        break
     target = t0 + k * period
     d = target - time.perf_counter()
     if d > 0:
@@ -148,46 +160,66 @@ for k in range(n):
     late = time.perf_counter() - target
     if late > threshold:
         out.append((target, late))
-print(json.dumps(out))
+print(json.dumps({"start": t0, "end": target, "late": out, "fifo": fifo}))
 """
 
 
 class StallProbe:
     """A bare Python sleep loop at SCHED_FIFO 98 pinned to each CPU, in its own process, recording when (on the
     system-wide ``time.perf_counter`` clock, CLOCK_MONOTONIC) it woke late.  The runner's
-    stalls can then be attributed: one that overlaps a probe's stall was the platform's."""
+    stalls can then be attributed: one that overlaps a probe's stall was the platform's.
 
-    def __init__(self, rate_hz: float, seconds: float, threshold_s: float = 0.0003) -> None:
+    The probes run until :meth:`stalls` (``seconds`` is only a cap) and say which span they watched
+    (:attr:`coverage`): a fixed duration ended them before the sessions' loops did whenever the sessions took long to
+    start (8 session processes spawning on a loaded 2-core machine: up to 2.5 minutes, measured), and every stall
+    after that counted as the runner's own."""
+
+    def __init__(self, rate_hz: float, seconds: float = 3600.0, threshold_s: float = 0.0003) -> None:
         self.period_s = 1.0 / rate_hz
         self._procs = [
             subprocess.Popen([sys.executable, "-c", _PROBE, str(cpu), repr(self.period_s), repr(seconds),
                               repr(threshold_s)],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             for cpu in sorted(os.sched_getaffinity(0))
         ]
         self.seconds = seconds
+        #: (first, last) instant each probe watched, perf_counter seconds (set by :meth:`stalls`)
+        self.coverage: list[tuple[float, float]] = []
+        #: whether each probe ran at SCHED_FIFO 98 (False: not permitted here; its stalls then mean less)
+        self.fifo: list[bool] = []
+        self._stalls: list[tuple[float, float]] | None = None
 
     def stalls(self) -> list[tuple[float, float]]:
-        """(due, woke) of every late probe wake-up on any CPU, perf_counter seconds."""
+        """Stop the probes; (due, woke) of every late probe wake-up on any CPU, perf_counter seconds."""
+        if self._stalls is not None:
+            return self._stalls
         out: list[tuple[float, float]] = []
         for p in self._procs:
-            stdout, err = p.communicate(timeout=self.seconds + 60)
+            stdout, err = p.communicate(input="", timeout=self.seconds + 60)  # closes its stdin: the probe stops
             if p.returncode != 0:
                 raise RuntimeError(f"stall probe failed: {err.strip()[:300]}")
-            out += [(t, t + late) for t, late in json.loads(stdout)]
-        return sorted(out)
+            res = json.loads(stdout)
+            self.coverage.append((res["start"], res["end"]))
+            self.fifo.append(res["fifo"])
+            out += [(t, t + late) for t, late in res["late"]]
+        self._stalls = sorted(out)
+        return self._stalls
 
 
 def attribute_stalls(late_s: list[float], t0_perf_s: float, period_s: float, first_tick: int,
-                     platform: list[tuple[float, float]], slack_s: float = 0.002) -> dict[str, object]:
+                     platform: list[tuple[float, float]], slack_s: float = 0.002,
+                     coverage: list[tuple[float, float]] | None = None) -> dict[str, object]:
     """Which of the runner's stalls the platform explains.
 
     Tick ``first_tick + i`` was due at ``t0_perf_s + (first_tick + i) * period_s``.  A stall (the first of a run of
     late ticks) is the platform's (``shared``) when a probe loop's late wake-up overlaps it and is at least as long
     less one period (the probe sleeps to other instants, so the same pause delays it by up to a period less);
-    otherwise it is the runner's ``own``, listed with its time and length."""
+    otherwise it is the runner's ``own``, listed with its time and length.  With ``coverage`` (each probe's watched
+    span, :attr:`StallProbe.coverage`), a stall outside any probe's span is ``uncovered``: no probe watched then, so
+    it is neither the platform's nor proven the runner's."""
     shared = 0
     own: list[dict[str, float]] = []
+    uncovered = 0
     prev_late = False
     for i, late in enumerate(late_s):
         is_late = late > period_s
@@ -197,8 +229,10 @@ def attribute_stalls(late_s: list[float], t0_perf_s: float, period_s: float, fir
             best = max((b - a for a, b in platform if a - slack_s <= woke and b + slack_s >= due), default=0.0)
             if best >= late - period_s:
                 shared += 1
+            elif coverage is not None and not all(a <= due and woke <= b for a, b in coverage):
+                uncovered += 1
             else:
                 own.append({"t_s": round((first_tick + i) * period_s, 3), "late_ms": round(late * 1e3, 2),
                             "probe_ms": round(best * 1e3, 2)})
         prev_late = is_late
-    return {"shared_with_platform": shared, "own": len(own), "own_stalls": own[:20]}
+    return {"shared_with_platform": shared, "own": len(own), "own_stalls": own[:20], "uncovered": uncovered}

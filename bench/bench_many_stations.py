@@ -7,6 +7,13 @@ bare Python loop at SCHED_FIFO 98 per CPU, ``bench/_platform_floor.py``, attribu
 does), and the CPU its process used while the loop ran (``/proc/<pid>/stat`` utime + stime, all its threads: loop,
 pipe sender, command listener; per second of session time, start-up and results excluded).
 
+The probes run from before the first Start until every session is done, and a stall outside their span is counted
+``uncov`` (no probe watched then), never ``own``.  ``own_old`` is what this bench counted before, in the same run:
+its probes stopped a fixed ``seconds + 6`` s after they started, while 8 session processes took 30-145 s to start
+on the loaded machine (``start_s``: Start to the loop's session time 0), so every stall after the probes' end was
+"own" (docs/realtime_loop.md, "Many sessions at once").  ``pickle_ms`` is the session's longest single pickle in
+its pipe sender; the header gives the load average and the CPU time the hypervisor stole (``/proc/stat``).
+
     .venv/bin/python -m bench.bench_many_stations [--sessions 8] [--seconds 30] [--rate 200] [--live-fps 30]
 """
 
@@ -18,7 +25,7 @@ import threading
 import time
 
 import backend  # noqa: F401  (first: the service's BLAS threading)
-from bench._platform_floor import StallProbe, attribute_stalls, count_misses
+from bench._platform_floor import StallProbe, attribute_stalls, count_misses, steal_ticks
 from bench._service import percentiles
 from backend.services.process_runner import ProcessRunner
 
@@ -51,8 +58,9 @@ def run(n: int, seconds: float, rate_hz: float, first_id: int, live_fps: float =
              "preset": "bench", "seed": 1, "patient": {}, "station": "bench", "modes": {}, "batch_s": 0.5,
              "live_fps": live_fps, "priority": 99}
     runners = [ProcessRunner({**spec0, "session_id": first_id + i, "seed": 1 + i}, []) for i in range(n)]
-    probe = StallProbe(rate_hz, seconds + 6.0)
+    probe = StallProbe(rate_hz)  # runs until every session is done (stalls() stops it)
     time.sleep(0.5)
+    started = time.perf_counter()
     for r in runners:
         r.command("start")
     cpu: dict[int, list[tuple[float, float]]] = {r.session_id: [] for r in runners}
@@ -81,11 +89,20 @@ def run(n: int, seconds: float, rate_hz: float, first_id: int, live_fps: float =
         late_ms = [x * 1e3 for x in late_s]
         st = percentiles(late_ms)
         missed, stalls = count_misses(late_ms, period_ms)
-        att = attribute_stalls(late_s, r.clock_t0_perf_s or 0.0, 1.0 / rate_hz, int(rate_hz), platform)
+        att = attribute_stalls(late_s, r.clock_t0_perf_s or 0.0, 1.0 / rate_hz, int(rate_hz), platform,
+                               coverage=probe.coverage)
+        # what this bench counted before its probe watched the whole run: the probe ran a fixed seconds + 6 s,
+        # and every stall after its end was "own"
+        old_end = min(a for a, _ in probe.coverage) + seconds + 6.0 if probe.coverage else float("inf")
+        att_old = attribute_stalls(late_s, r.clock_t0_perf_s or 0.0, 1.0 / rate_hz, int(rate_hz),
+                                   [(a, b) for a, b in platform if a < old_end])
         out.append({"session": r.session_id, "state": r.state.value, "p50_ms": st["p50"], "p99_ms": st["p99"],
                     "max_ms": st["max"], "late_ticks": missed, "stalls": stalls, "own": att["own"],
-                    "own_stalls": att["own_stalls"][:3], "cpu_pct": _loop_cpu_pct(cpu[r.session_id]),
-                    "warm": r.warm_start, "fifo": r.realtime_priority})
+                    "uncovered": att["uncovered"], "own_old": att_old["own"], "own_stalls": att["own_stalls"][:3],
+                    "cpu_pct": _loop_cpu_pct(cpu[r.session_id]), "warm": r.warm_start, "fifo": r.realtime_priority,
+                    # from Start to the loop's session time 0 (spawn, imports, station and run built)
+                    "start_s": (r.clock_t0_perf_s or started) - started,
+                    "max_pickle_ms": (r.transport_stats or {}).get("max_pickle_ms", float("nan"))})
     return out
 
 
@@ -98,13 +115,18 @@ def main() -> None:
     a = ap.parse_args()
     print(f"load average at the start: {os.getloadavg()[0]:.1f}")
     for label, n, first in ((f"{a.sessions} at once", a.sessions, 1), ("one alone", 1, 100)):
+        load0, steal0 = os.getloadavg()[0], steal_ticks()
         rows = run(n, a.seconds, a.rate, first, a.live_fps)
-        print(f"\n{label}, device_check {a.rate:g} Hz, {a.seconds:g} s (load average now {os.getloadavg()[0]:.1f})")
-        print("session  p50_ms  p99_ms  max_ms  late  stalls  own  cpu_%  fifo  state")
+        steal_ms = (steal_ticks() - steal0) * 1000.0 / _TICK
+        print(f"\n{label}, device_check {a.rate:g} Hz, {a.seconds:g} s (load average {load0:.1f} at its start, "
+              f"{os.getloadavg()[0]:.1f} at its end; CPU time stolen by the hypervisor meanwhile {steal_ms:.0f} ms)")
+        print("session  p50_ms  p99_ms  max_ms  late  stalls  own  uncov  own_old  cpu_%  start_s  pickle_ms  fifo  "
+              "state")
         for r in rows:
             print(f"{r['session']:7d}  {r['p50_ms']:6.3f}  {r['p99_ms']:6.3f}  {r['max_ms']:6.1f}  "
-                  f"{r['late_ticks']:4d}  {r['stalls']:6d}  {r['own']:3d}  {r['cpu_pct']:5.1f}  "
-                  f"{str(r['fifo']):5s} {r['state']}")
+                  f"{r['late_ticks']:4d}  {r['stalls']:6d}  {r['own']:3d}  {r['uncovered']:5d}  {r['own_old']:7d}  "
+                  f"{r['cpu_pct']:5.1f}  {r['start_s']:7.1f}  {r['max_pickle_ms']:9.2f}  {str(r['fifo']):5s} "
+                  f"{r['state']}")
         for r in rows:
             if r["own_stalls"]:
                 print(f"  session {r['session']} own stalls: {r['own_stalls']}")

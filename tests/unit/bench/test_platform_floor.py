@@ -54,3 +54,37 @@ def test_a_runner_stall_is_the_platforms_only_if_a_probe_stalled_as_long() -> No
     assert res["own_stalls"][0]["t_s"] == 0.022 and res["own_stalls"][0]["late_ms"] == 50.0
     # with no probe stall at all, both are the runner's
     assert attribute_stalls(late, t0, period, 0, [])["own"] == 2
+
+
+def test_a_stall_no_probe_watched_is_uncovered_not_the_runners() -> None:
+    """The probes' spans (StallProbe.coverage) decide: a stall after the probes stopped is not proven the runner's
+    (issue 19: a probe of fixed length ended before the 8 sessions' loops did, and every later stall counted as own)."""
+    period = 0.005
+    t0 = 100.0
+    late = [0.0] * 100 + [0.008] + [0.0] * 99 + [0.007] + [0.0] * 10  # stalls due at 100.5 s and 101.0 s
+    coverage = [(99.0, 100.8), (99.0, 100.9)]  # both probes stopped before the second stall
+    res = attribute_stalls(late, t0, period, 0, [], coverage=coverage)
+    assert (res["own"], res["uncovered"], res["shared_with_platform"]) == (1, 1, 0)
+    assert res["own_stalls"][0]["t_s"] == 0.5
+    # one probe missing the stall is enough: both CPUs must have been watched
+    res = attribute_stalls(late, t0, period, 0, [], coverage=[(99.0, 102.0), (99.0, 100.9)])
+    assert (res["own"], res["uncovered"]) == (1, 1)
+    assert attribute_stalls(late, t0, period, 0, [], coverage=[(99.0, 102.0)] * 2)["own"] == 2
+
+
+def test_the_stall_probe_watches_until_it_is_stopped() -> None:
+    """StallProbe runs until stalls() (its seconds are only a cap) and reports the span each CPU's probe watched."""
+    import os
+    import time
+
+    from bench._platform_floor import StallProbe
+
+    probe = StallProbe(200.0, seconds=30.0)
+    time.sleep(0.4)
+    asked = time.perf_counter()
+    probe.stalls()
+    assert len(probe.coverage) == len(os.sched_getaffinity(0)) == len(probe.fifo)
+    for start, end in probe.coverage:
+        assert asked <= end + 0.05  # it watched up to the moment it was asked to stop (or began later: slow start)
+        assert end - start < 20.0  # ... and stopped then, not at its 30 s cap
+    assert probe.stalls() is probe.stalls()  # asked again: the same answer, the probes are not read twice
