@@ -52,3 +52,60 @@ def test_a_gap_delays_but_never_invents_an_event() -> None:
         live.feed(s.t_s, values)
     assert not [h for h in live.hs["left"] if 19.98 <= h < 22.0]
     assert live.skipped >= 190 and [h for h in live.hs["left"] if h > 22.5]
+
+
+def test_written_out_speeds_give_the_bits_of_the_sum_form() -> None:
+    """The detector's 5-point derivative and its smallest forefoot speed (issue 19: written out, no generator) are
+    the same floats as ``sum(w * p for w, p in zip(_SG, window))`` and ``min()`` of the finite speeds, on random
+    frames with gaps, zero coordinates and exact ties."""
+    import math
+    import random
+    from collections import deque
+
+    from backend.domain.analysis.gait_live_speed import _SG, _Side
+
+    rng = random.Random(7)
+    belt = (rng.uniform(-900.0, 900.0), 0.0, rng.uniform(-5.0, 5.0))
+    side = _Side("LHEE", ("LTOE", "LMT5"), belt, 1100.0)
+    windows = {m: deque(maxlen=5) for m in ("LHEE", "LTOE", "LMT5")}
+    times: deque[float] = deque(maxlen=5)
+
+    def ref_speed(m: str, dt: float) -> float:
+        b = windows[m]
+        if len(b) < 5:
+            return math.nan
+        v = [sum(w * p[k] for w, p in zip(_SG, b)) / (10.0 * dt) - belt[k] for k in range(3)]
+        return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+
+    checked = 0
+    for i in range(3000):
+        t = 0.01 * i
+        pos = {}
+        for m in windows:
+            r = rng.random()
+            pos[m] = None if r < 0.03 else (0.0, 0.0, 0.0) if r < 0.06 else \
+                tuple(rng.choice([rng.uniform(-2000.0, 2000.0), 0.0, -0.0]) for _ in range(3))
+        if pos["LTOE"] is not None and rng.random() < 0.1:
+            pos["LMT5"] = pos["LTOE"]  # equal forefoot speeds: min() keeps the first
+        before = side.prev
+        side.feed(t, pos)
+        if pos["LHEE"] is None or all(pos[m] is None for m in ("LTOE", "LMT5")):
+            for w in windows.values():
+                w.clear()
+            times.clear()
+            continue
+        times.append(t)
+        for m, w in windows.items():
+            if pos[m] is None:
+                w.clear()
+            else:
+                w.append(pos[m])
+        if len(times) < 5 or side.prev is before:
+            continue
+        dt = (times[-1] - times[0]) / 4.0
+        fs = [x for x in (ref_speed(m, dt) for m in ("LTOE", "LMT5")) if math.isfinite(x)]
+        assert side.prev is not None
+        assert side.prev[1].hex() == ref_speed("LHEE", dt).hex()
+        assert side.prev[2].hex() == min(fs).hex()
+        checked += 1
+    assert checked > 1000

@@ -89,3 +89,50 @@ def test_bumpless_enable() -> None:
 def test_invalid_prewarp() -> None:
     with pytest.raises(ValueError):
         StateSpaceController.from_continuous(K_PAPER, DT, prewarp_rad_s=1e4)
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 4, 7, 17])
+def test_written_out_updates_give_the_bits_of_the_loops(n: int) -> None:
+    """The state update and output written out per matrix (issue 19) are the loops' floats bit for bit (17
+    states: past UNROLL_MAX_N, the loop itself), and a controller stepped with them follows one stepped with the
+    loops exactly, in every anti-windup mode."""
+    import random
+
+    from backend.domain.control import statespace as ss
+
+    rng = random.Random(n)
+    a = [[rng.uniform(-0.5, 0.5) / max(n, 1) for _ in range(n)] for _ in range(n)]
+    b = [rng.choice([rng.uniform(-2.0, 2.0), 0.0, -0.0]) for _ in range(n)]
+    c = [rng.uniform(-2.0, 2.0) for _ in range(n)]
+    upd, out = ss._update_fn(a, b), ss._output_fn(c, 0.7)
+    for _ in range(200):
+        x = [rng.choice([rng.uniform(-1e3, 1e3), 0.0, -0.0, 1e-300]) for _ in range(n)]
+        w = rng.choice([rng.uniform(-5.0, 5.0), 0.0, -0.0])
+        z = 0.7 * w
+        for ci, xi in zip(c, x):
+            z += ci * xi
+        assert [v.hex() for v in upd(x, w)] == [v.hex() for v in ss._state_update(a, x, b, w)]
+        assert out(x, w).hex() == z.hex()
+    for mode in ("clamp", "none", "hanus"):
+        d = [[0.9]]
+        try:
+            fast = StateSpaceController(a or [[]], [[v] for v in b] or [[]], [c] if n else [[]], d, 0.01,
+                                        output_low=-3.0, output_high=3.0, anti_windup=mode)  # type: ignore[arg-type]
+        except ValueError:
+            continue  # hanus needs a stable A - B D^-1 C
+        if fast.n != n:
+            continue
+        slow_x = list(fast.x)
+        for k in range(300):
+            r, y = rng.uniform(-5.0, 5.0), rng.uniform(-5.0, 5.0)
+            e = r - y
+            v = fast._d * e
+            for ci, xi in zip(fast._c, slow_x):
+                v += ci * xi
+            u = min(max(v, -3.0), 3.0)
+            if fast.anti_windup == "hanus":
+                slow_x = ss._state_update(fast._ah, slow_x, fast._bh, u)
+            elif not (fast.anti_windup == "clamp" and u != v):
+                slow_x = ss._state_update(fast.A, slow_x, fast._b, e)
+            assert fast.step(r, y).hex() == u.hex(), (mode, k)
+            assert [q.hex() for q in fast.x] == [q.hex() for q in slow_x], (mode, k)

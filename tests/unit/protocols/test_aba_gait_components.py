@@ -100,3 +100,37 @@ def test_rope_force_law_ramps_caps_and_reads_the_newest_measured_force() -> None
                            window=(10.0, 40.0), ramp_s=0.0, limit_lb=6.0, measured=measured)
     assert no_ramp.ramp(9.99) == 0.0 and no_ramp.ramp(10.0) == 1.0 and no_ramp.ramp(40.0) == 0.0
     assert not math.isnan(no_ramp.step(39.0).commands["left_motor_rate_khz"])
+
+
+def test_sample_buffer_rows_give_the_columns_as_they_were_added() -> None:
+    """The run's sample buffer keeps its rows interleaved in one array (issue 19); a window gives each column as
+    the samples had it (NaN for a missing name), bit for bit, and the marker stacks from them."""
+    import math
+    import random
+
+    import numpy as np
+
+    from backend.domain.protocols.aba_gait_analysis import SampleBuffer
+
+    rng = random.Random(5)
+    names = [f"{m}_{a}_mm" for m in ("LHEE", "RHEE") for a in "xyz"]
+    buf = SampleBuffer(names)
+    cols: dict[str, list[float]] = {n: [] for n in names}
+    for k in range(200):
+        values = {n: rng.choice([rng.uniform(-1e3, 1e3), -0.0, math.nan]) for n in names}
+        if k % 7 == 0:
+            del values[rng.choice(names)]
+        if k % 5 == 0:
+            values = dict(reversed(list(values.items())))
+        buf.add(0.01 * k, values)
+        for n in names:
+            cols[n].append(values.get(n, math.nan))
+    t, got = buf.window(0.3, 1.2)
+    i0, i1 = 30, 120
+    assert [x.hex() for x in t] == [(0.01 * k).hex() for k in range(i0, i1)]
+    for n in names:
+        assert [x.hex() for x in got[n]] == [x.hex() for x in cols[n][i0:i1]]
+    _, markers = buf.markers(["LHEE"], 0.3, 1.2)
+    assert markers["LHEE"].shape == (i1 - i0, 3)
+    assert np.array_equal(markers["LHEE"][:, 1], got["LHEE_y_mm"], equal_nan=True)
+    assert buf.window(5.0, 6.0)[0].size == 0
