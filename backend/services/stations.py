@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
+from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Any, Iterable
+from typing import Any, Callable, Iterable
 
 from pydantic import ValidationError
 from sqlalchemy import select
@@ -126,6 +128,8 @@ class StationStore:
         self._lock = threading.Lock()
         self._configs: dict[str, StationConfig] = {}
         self._loaded = False
+        #: the connection checks of GET /stations/{name}/health, each real station's in a thread of its own
+        self.checks = HealthChecks(self.health)
 
     # -- reading ---------------------------------------------------------------------------------------
     def load(self, *, seed_defaults: bool = True) -> None:
@@ -257,6 +261,87 @@ class StationStore:
             return StationHealth(ready=False, checked=True, driver=config.driver,
                                  problems=[f"the connection check of driver {config.driver!r} failed: {exc}"])
         return assess(config, info, reported)
+
+
+    def health_now(self, config: StationConfig, *, in_use: bool = False) -> StationHealth:
+        """The connection check for ``GET /stations/{name}/health``, without holding the caller's thread for a
+        probe: :class:`HealthChecks` (a simulated station's is computed at once, as in :meth:`health`)."""
+        if config.driver == "sim":
+            return self.health(config, in_use=in_use)
+        return self.checks.get(config, in_use=in_use)
+
+
+#: a finished connection check is answered again for this long (s): the panels refresh every 3 s and an LSL probe
+#: takes 1-2.4 s (12 s for a process's first resolve), so one check serves every open page
+CHECK_FRESH_S = 5.0
+#: how long a request waits for the check it started before it answers with the last result or "checking" (a
+#: probe that answers at once, a fake driver's or an adapter's, is still answered in the same request)
+CHECK_WAIT_S = 0.25
+
+
+@dataclass
+class _Check:
+    key: str
+    result: StationHealth | None = None
+    at: float = 0.0
+    running: bool = False
+    done: threading.Event = field(default_factory=threading.Event)
+
+
+class HealthChecks:
+    """Connection checks of real stations off the web process's worker threads.
+
+    An LSL probe resolves the streams with timeouts and measures them for a second: 2-12 s in a web worker
+    thread (FastAPI runs a plain ``def`` route in a shared pool of 40), so a few open pages or a client polling
+    in parallel would hold every worker.  Here each station's check runs in a small thread of its own, one at a
+    time: a request answers at once with the last result while it is younger than :data:`CHECK_FRESH_S`, else
+    starts a check (unless one runs), waits for it at most :data:`CHECK_WAIT_S`, and answers with its result,
+    the last one, or "checking" (``checked: false``, the problem saying so) before the first.  A changed
+    configuration is a new check.  The start's own check (``SessionManager._check_connected``) stays blocking:
+    a start must be judged on a check made for it."""
+
+    def __init__(self, run: Callable[..., StationHealth]) -> None:
+        self._run = run
+        self._lock = threading.Lock()
+        self._checks: dict[str, _Check] = {}
+        #: how many checks were started (tests: parallel requests share one)
+        self.started = 0
+
+    def get(self, config: StationConfig, *, in_use: bool = False) -> StationHealth:
+        key = config.model_dump_json()
+        now = time.monotonic()
+        with self._lock:
+            c = self._checks.get(config.name)
+            if c is None or c.key != key:
+                c = self._checks[config.name] = _Check(key)
+            if c.result is not None and now - c.at < CHECK_FRESH_S:
+                return c.result
+            if not c.running:
+                c.running = True
+                c.done = threading.Event()
+                self.started += 1
+                threading.Thread(target=self._check, args=(c, config, in_use), daemon=True,
+                                 name=f"station-check-{config.name}").start()
+            done = c.done
+        done.wait(CHECK_WAIT_S)
+        with self._lock:
+            result = c.result
+        if result is not None:
+            return result
+        return StationHealth(ready=False, checked=False, driver=config.driver,
+                             problems=[f"checking the connection of station {config.name}: the result comes in a "
+                                       "few seconds"])
+
+    def _check(self, c: _Check, config: StationConfig, in_use: bool) -> None:
+        try:
+            result = self._run(config, in_use=in_use)
+        except Exception as exc:  # health() answers a driver's failure itself; this is anything else
+            log.exception("connection check of station %s failed", config.name)
+            result = StationHealth(ready=False, checked=True, driver=config.driver,
+                                   problems=[f"the connection check failed: {exc}"])
+        with self._lock:
+            c.result, c.at, c.running = result, time.monotonic(), False
+            c.done.set()
 
 
 def config_from(data: dict[str, Any]) -> StationConfig:

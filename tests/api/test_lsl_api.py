@@ -28,7 +28,13 @@ def test_lsl_station_through_the_api_runs_and_a_pulled_plug_faults(client, login
         r = client.post(A, headers=ha, json={"name": name, "kind": "bench", "driver": "lsl", "source_id": name,
                                               "options": {"transport_ms": 100.0, "device_timeout_ms": 1000.0}})
         assert r.status_code == 201, r.text
-        health = client.get(f"{A}/{name}/health", headers=hc).json()
+        # the check runs in the station's own thread (HealthChecks): "checking" until it has measured
+        deadline = time.monotonic() + 30
+        while True:
+            health = client.get(f"{A}/{name}/health", headers=hc).json()
+            if health["checked"] or time.monotonic() > deadline:
+                break
+            assert "checking the connection" in health["problems"][0], health
         assert health["ready"] is True and health["problems"] == [], health
         assert {s["name"] for s in health["streams"] if s["connected"]} >= {"load_cells", "mocap"}
         s = create(client, hc, patient_id, station=name, clock="realtime", params={"tare_s": 0.5, "duration_s": 1.5})

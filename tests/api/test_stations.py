@@ -5,6 +5,8 @@ refused naming the stream."""
 
 from __future__ import annotations
 
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Iterator, Sequence
 
 import pytest
@@ -247,6 +249,44 @@ def test_health_of_sim_and_real_stations_and_a_start_refused_naming_the_stream(
     assert "'load_cells' runs at 30 Hz, expected 60 Hz" in r.text and "'mocap' has 9 channels, expected 12" in r.text
     assert client.get(f"/api/v1/sessions/{s['id']}", headers=hc).json()["state"] == "created"
     assert fake_driver["under_lock"] == [False, False]  # both starts probed outside the manager's lock
+
+
+def test_parallel_health_requests_share_one_check_and_hold_no_worker(client, login, fake_driver,  # noqa: ANN001
+                                                                     monkeypatch) -> None:  # noqa: ANN001
+    """An LSL probe holds its thread for seconds.  Twice as many parallel health requests as the service admits at
+    once (``api_max_concurrent``, 8), while the station's probe is blocked, answer "checking" within 0.25 s each,
+    share one probe, and leave room for other requests (before: 8 blocked probes held every admitted slot, and
+    every other request was answered 503 after its second in the queue)."""
+    release = threading.Event()
+    calls: list[int] = []
+
+    def slow(config: StationConfig, info: StationInfo) -> Sequence[StreamHealth]:
+        calls.append(1)
+        release.wait(30)
+        return [StreamHealth(name=n, expected_rate_hz=r, measured_rate_hz=r, connected=True, last_sample_age_s=0.01,
+                             channel_count=c) for n, r, c in (("load_cells", 60.0, 2), ("mocap", 100.0, 12))]
+
+    monkeypatch.setitem(station_config._PROBES, "fake", slow)
+    assert client.post(A, json={"name": "Slow bench", "kind": "bench", "driver": "fake"},
+                       headers=login("admin")).status_code == 201
+    hr = login("researcher")
+    try:
+        with ThreadPoolExecutor(16) as pool:
+            answers = list(pool.map(lambda _: client.get(f"{A}/Slow bench/health", headers=hr), range(16),
+                                    timeout=20))
+            assert client.get(A, headers=hr).status_code == 200  # another request, while the probe still blocks
+        assert all(a.status_code == 200 for a in answers), {(a.status_code, a.text[:200]) for a in answers}
+        bodies = [a.json() for a in answers]
+        assert all(b["checked"] is False and "checking the connection" in b["problems"][0] for b in bodies), bodies[0]
+        assert len(calls) == 1
+    finally:
+        release.set()
+    for _ in range(100):  # each request waits at most 0.25 s for the check
+        h = client.get(f"{A}/Slow bench/health", headers=hr).json()
+        if h["checked"]:
+            break
+    assert h["ready"] is True and h["problems"] == [], h
+    assert len(calls) == 1  # the result is reused while it is fresh
 
 
 def test_assess_silence_and_unreported_drivers() -> None:

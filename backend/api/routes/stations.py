@@ -184,12 +184,15 @@ def station_health(name: StationName, principal: AnyUser, manager: ManagerDep) -
     """The connection check: the streams the station's kind expects against the connected ones, each with its
     health; ``ready`` when nothing is missing or wrong (``problems`` name the stream).  While a session runs on
     the station, the health its own inlets measure (its live frames, about once a second; ``session_id`` says
-    which), not a second probe beside it."""
+    which), not a second probe beside it.  A real station's check runs off the request (``HealthChecks``): the
+    answer is the last check's while it is a few seconds old, else the new one's if it comes within 0.25 s, else
+    the last one or "checking" (``checked: false``)."""
     config = _config(manager, name)
     running = manager.running_health(name)
     if running is not None:
         return running
-    return manager.station_store.health(config, in_use=manager.holder(name) is not None)
+    # a real driver's probe takes seconds: it runs in the station's own check thread, not this worker's
+    return manager.station_store.health_now(config, in_use=manager.holder(name) is not None)
 
 
 @router.post("/{name}/stop", response_model=StationStopOut)
