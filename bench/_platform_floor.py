@@ -16,12 +16,17 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import shutil
+import signal
+import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Iterable
 
 from backend.domain.runner.timing import count_misses as count_misses  # re-exported for the benches
 
@@ -204,6 +209,78 @@ class StallProbe:
             out += [(t, t + late) for t, late in res["late"]]
         self._stalls = sorted(out)
         return self._stalls
+
+
+_PERF_LINE = re.compile(r"^\s*\[(\d+)\]\s+(\d+\.\d+):\s+(\S+):(.*)$")
+_NOW = re.compile(r"\bnow=(\d+)")
+
+
+def silent_spans(lines: Iterable[str], min_gap_s: float = 0.002) -> tuple[list[tuple[float, float]],
+                                                                           tuple[float, float]]:
+    """The spans in which a CPU recorded no event at all, from ``perf script -F cpu,time,event,trace`` output.
+
+    perf stamps its events with the kernel's local clock; each ``timer:hrtimer_expire_entry`` event also carries the
+    CLOCK_MONOTONIC time of its expiry (``now=`` in ns), and the median difference of the two maps the spans onto
+    ``time.perf_counter``.  Returns (spans longer than ``min_gap_s`` on any CPU, (first, last) event), both on
+    perf_counter seconds."""
+    last: dict[int, float] = {}
+    gaps: list[tuple[float, float]] = []
+    offsets: list[float] = []
+    first = math.inf
+    end = -math.inf
+    for line in lines:
+        m = _PERF_LINE.match(line)
+        if m is None:
+            continue
+        cpu, t = int(m.group(1)), float(m.group(2))
+        if m.group(3) == "timer:hrtimer_expire_entry":
+            now = _NOW.search(m.group(4))
+            if now is not None:
+                offsets.append(t - int(now.group(1)) / 1e9)
+        prev = last.get(cpu)
+        if prev is not None and t - prev > min_gap_s:
+            gaps.append((prev, t))
+        last[cpu] = t if prev is None else max(prev, t)
+        first, end = min(first, t), max(end, t)
+    off = statistics.median(offsets) if offsets else 0.0
+    return sorted((a - off, b - off) for a, b in gaps), (first - off, end - off)
+
+
+class SilentCpuTrace:
+    """``perf record`` of every CPU's context switches and timer expiries while the sessions run; :meth:`stop` gives
+    the spans in which a CPU recorded nothing (:func:`silent_spans`).
+
+    Alongside :class:`StallProbe` (whose timer fires on each CPU every period) a CPU silent for longer than a
+    period missed its timer interrupts: it was not running at all.  On this VM that is the host descheduling the
+    vCPU (issue 19: every stall of 8 sessions fell in such a span, docs/realtime_loop.md).  A witness independent
+    of the probes' own wake-ups.  Needs ``perf`` (Debian ``linux-perf``) and the right to trace (root here)."""
+
+    def __init__(self) -> None:
+        exe = shutil.which("perf")
+        if exe is None:
+            raise FileNotFoundError("perf not found (Debian package linux-perf)")
+        self._exe = exe
+        out = tempfile.NamedTemporaryFile(prefix="perf-", suffix=".data", delete=False)
+        out.close()
+        self._path = out.name
+        self._proc = subprocess.Popen([exe, "record", "-q", "-a", "-e", "sched:sched_switch", "-e",
+                                       "timer:hrtimer_expire_entry", "-o", self._path],
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+    def stop(self) -> tuple[list[tuple[float, float]], tuple[float, float]]:
+        """Stop recording; (silent spans, (first, last) event traced), perf_counter seconds."""
+        time.sleep(0.1)
+        self._proc.send_signal(signal.SIGINT)
+        _, err = self._proc.communicate(timeout=120)
+        try:
+            if self._proc.returncode not in (0, -signal.SIGINT):
+                raise RuntimeError(f"perf record failed ({self._proc.returncode}): {err.strip()[:300]}")
+            with subprocess.Popen([self._exe, "script", "-i", self._path, "-F", "cpu,time,event,trace"],
+                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True) as script:
+                assert script.stdout is not None
+                return silent_spans(script.stdout)
+        finally:
+            Path(self._path).unlink(missing_ok=True)
 
 
 def attribute_stalls(late_s: list[float], t0_perf_s: float, period_s: float, first_tick: int,

@@ -88,3 +88,28 @@ def test_the_stall_probe_watches_until_it_is_stopped() -> None:
         assert asked <= end + 0.05  # it watched up to the moment it was asked to stop (or began later: slow start)
         assert end - start < 20.0  # ... and stopped then, not at its 30 s cap
     assert probe.stalls() is probe.stalls()  # asked again: the same answer, the probes are not read twice
+
+
+# perf script -F cpu,time,event,trace, as perf 6.1 prints it; CLOCK_MONOTONIC runs 4 ms behind perf's clock here
+PERF = """[000] 1000.000000: sched:sched_switch: prev_comm=a prev_pid=1 prev_prio=120 prev_state=S ==> next_comm=b
+[001] 1000.001000: timer:hrtimer_expire_entry: hrtimer=0xffff function=hrtimer_wakeup now=999997000000
+[000] 1000.004000: timer:hrtimer_expire_entry: hrtimer=0xffff function=tick_nohz_handler now=1000000000000
+[001] 1000.005000:         sched:sched_switch: prev_comm=b prev_pid=2 prev_prio=0 prev_state=S ==> next_comm=c
+[001] 1000.014000:         sched:sched_switch: prev_comm=c prev_pid=3 prev_prio=120 prev_state=R ==> next_comm=d
+not an event line
+[000] 1000.015000:         sched:sched_switch: prev_comm=b prev_pid=2 prev_prio=120 prev_state=S ==> next_comm=a
+"""
+
+
+def test_silent_spans_are_where_a_cpu_recorded_nothing_on_the_monotonic_clock() -> None:
+    from bench._platform_floor import silent_spans
+
+    spans, traced = silent_spans(PERF.splitlines(), min_gap_s=0.005)
+    # CPU 0 silent from 4 to 15 ms, CPU 1 from 5 to 14 ms (perf's clock): 4 ms earlier on the hrtimers' now= clock
+    assert [(round(a, 6), round(b, 6)) for a, b in spans] == [(1000.0, 1000.011), (1000.001, 1000.01)]
+    assert (round(traced[0], 6), round(traced[1], 6)) == (999.996, 1000.011)
+    # the probes' rule: a 9 ms stall (due at 1000.000 s) inside CPU 0's 11 ms silence is explained by it
+    late = [0.0] * 5 + [0.009] + [0.0] * 3
+    res = attribute_stalls(late, 999.995, 0.001, 0, spans, coverage=[traced])
+    assert (res["shared_with_platform"], res["own"], res["uncovered"]) == (1, 0, 0)
+    assert attribute_stalls(late, 999.995, 0.001, 0, [], coverage=[traced])["own"] == 1
