@@ -26,7 +26,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable
+from typing import Any, Iterable
 
 from backend.domain.runner.timing import count_misses as count_misses  # re-exported for the benches
 
@@ -285,7 +285,7 @@ class SilentCpuTrace:
 
 def attribute_stalls(late_s: list[float], t0_perf_s: float, period_s: float, first_tick: int,
                      platform: list[tuple[float, float]], slack_s: float = 0.002,
-                     coverage: list[tuple[float, float]] | None = None) -> dict[str, object]:
+                     coverage: list[tuple[float, float]] | None = None) -> dict[str, Any]:
     """Which of the runner's stalls the platform explains.
 
     Tick ``first_tick + i`` was due at ``t0_perf_s + (first_tick + i) * period_s``.  A stall (the first of a run of
