@@ -51,6 +51,13 @@ LEGS = ("right", "left")
 SIDE = {"right": "right", "left": "left"}
 
 
+#: the channel names, per leg, of the feet (PS1..PS4) and joints (knee, ankle, current, lock) streams
+_FEET_NAMES = tuple(tuple(f"ps{k}_{leg}_n" for k in range(1, 5)) for leg in LEGS)
+_JOINT_NAMES = tuple((f"knee_{leg}_deg", f"ankle_{leg}_deg", f"current_{leg}_a", f"lock_{leg}") for leg in LEGS)
+#: an encoder count (rad)
+_Q = 2 * math.pi / CPR
+
+
 def _feet_channels() -> tuple[ChannelSpec, ...]:
     return tuple(ChannelSpec(f"ps{k}_{leg}_n", "N", -50.0, 1500.0, side=leg, role="force", part=f"ps{k}")  # type: ignore[arg-type]
                  for leg in LEGS for k in range(1, 5))
@@ -91,8 +98,13 @@ def discretise(p: SckafoParameters = TABLE3, dt: float = DT) -> tuple[np.ndarray
 
 
 class _Leg:
+    """One leg's state: ``x`` the motor-link state (numpy, for the 5x5 product) and ``xl`` the same as floats;
+    per foot sensor (PS1..PS4, lists: the 1 ms step indexes them) its gain, preload, reading, contact and the end
+    of its bounce."""
+
     def __init__(self, rng: np.random.Generator, knee0_rad: float) -> None:
         self.x = np.array([0.0, 0.0, knee0_rad, 0.0, knee0_rad])
+        self.xl: list[float] = self.x.tolist()
         self.v = 0.0
         self.lock_cmd = 1.0
         self.locked = True
@@ -100,9 +112,11 @@ class _Leg:
         self.lock_angle = knee0_rad
         self.gain = rng.uniform(0.6, 1.4, size=4)
         self.preload = rng.uniform(0.0, 25.0, size=4)
-        self.sensor = self.preload.copy()
-        self.contact = np.ones(4)
-        self.bounce_until = np.zeros(4)
+        self.gain_l: list[float] = self.gain.tolist()
+        self.preload_l: list[float] = self.preload.tolist()
+        self.sensor_l: list[float] = self.preload.tolist()
+        self.contact_l: list[float] = [1.0] * 4
+        self.bounce_l: list[float] = [0.0] * 4
         self.fault: list[str | None] = [None] * 4
         self.tau_knee = 0.0
 
@@ -115,6 +129,9 @@ class SckafoStation:
         self.walker_params = walker or WalkerParams()
         self.walker = Walker(self.walker_params, np.random.default_rng(seed + 7))
         self.ad, self.bd = discretise()
+        self._bd0, self._bd1 = self.bd[:, 0].copy(), self.bd[:, 1].copy()
+        self._contacts_t: float | None = None   # the walker's contacts at the last step (truth_now)
+        self._contacts: tuple[tuple[int, ...], tuple[int, ...]] = ((), ())
         self.legs = [_Leg(self.rng, math.radians(5.0)) for _ in LEGS]
         r = self.rng
         self.timing = {s: StreamTiming(RATE_HZ, r, drift_ppm=float(r.normal(0, 20)), jitter_s=0.00005,
@@ -136,14 +153,26 @@ class SckafoStation:
 
     # -- physics -----------------------------------------------------------------------------------
     def _step(self, t: float) -> None:
+        """One 1 ms step of the walker, both legs' motor, link and lock, and the foot sensors.
+
+        Written for speed (it runs 1000 times per simulated second): plain floats and lists instead of numpy's
+        4-element arrays (numpy's elementwise operations in the same order give the same floats), numpy only for
+        the 5x5 product of the exact discretisation (kept: its BLAS summation order is what the results were made
+        with), so the simulation is the same to the bit (``tests/unit/sckafo/test_sckafo_station.py``)."""
         w = self.walker
         w.advance(t)
         contacts = w.contacts(t)
+        self._contacts_t, self._contacts = t, contacts
         for t0, li, k, kind in self._faults:
             if t >= t0:
                 self.legs[li].fault[k] = kind
         weight = self.walker_params.body_mass_kg * 9.81
         feet_down = sum(1 for c in contacts if any(c)) or 1
+        hold = LOCK_HOLD_NM_PER_KG * self.walker_params.body_mass_kg
+        ad, bd0, bd1 = self.ad, self._bd0, self._bd1
+        counters = self.counters
+        walking = w.walking
+        rng = self.rng
         for li, leg in enumerate(self.legs):
             # lock actuation (delayed)
             want = leg.lock_cmd > 0.5
@@ -152,44 +181,49 @@ class SckafoStation:
                     leg.lock_change_t = t + LOCK_DELAY_S
                 elif t >= leg.lock_change_t:
                     leg.locked, leg.lock_change_t = want, None
-                    leg.lock_angle = float(leg.x[4])
+                    leg.lock_angle = leg.xl[4]
             else:
                 leg.lock_change_t = None
-            knee, rate = float(leg.x[4]), float(leg.x[3])
+            xl = leg.xl
+            knee, rate = xl[4], xl[3]
             tau = w.knee_torque_nm(li, knee, rate)
             if knee < 0.0:   # the orthosis's extension stop
                 tau += -2000.0 * knee - 20.0 * rate
             leg.tau_knee = tau
-            hold = LOCK_HOLD_NM_PER_KG * self.walker_params.body_mass_kg
             slipping = leg.locked and abs(tau) > hold
-            x = self.ad @ leg.x + self.bd[:, 0] * leg.v + self.bd[:, 1] * (tau / N_GEAR)
+            x = ad @ leg.x
+            x += bd0 * leg.v
+            x += bd1 * (tau / N_GEAR)
             if leg.locked and not slipping:
                 x[3], x[4] = 0.0, leg.lock_angle
             elif slipping:
-                self.counters["lock_slip_s"] += DT
+                counters["lock_slip_s"] += DT
             leg.x = x
+            leg.xl = xl = x.tolist()
             stance = w.stance(li)
-            if stance and not leg.locked and w.walking:
-                self.counters["unlocked_loaded_s"] += DT
-                if math.degrees(float(x[4])) > 20.0 + (0.0 if not self._buckling[li] else -15.0):
+            if stance and not leg.locked and walking:
+                counters["unlocked_loaded_s"] += DT
+                if math.degrees(xl[4]) > 20.0 + (0.0 if not self._buckling[li] else -15.0):
                     if not self._buckling[li]:
-                        self.counters["buckled"] += 1
+                        counters["buckled"] += 1
                     self._buckling[li] = True
                 else:
                     self._buckling[li] = False
             if not stance and leg.locked:
-                self.counters["locked_swing_s"] += DT
+                counters["locked_swing_s"] += DT
             # foot sensors
-            target = np.asarray(contacts[li], dtype=float)
-            rising = (target > 0.5) & (leg.contact < 0.5)
-            for kk in np.flatnonzero(rising):
-                if self.rng.random() < 0.3:
-                    leg.bounce_until[kk] = t + float(self.rng.uniform(0.005, 0.02))
-            leg.contact = target
-            eff = np.where(t < leg.bounce_until, 0.0, target)
-            n_leg = max(1.0, float(target.sum()))   # the leg's share of the weight over its loaded sensors
-            load = leg.preload + eff * leg.gain * weight / feet_down / n_leg
-            leg.sensor += (DT / 0.008) * (load - leg.sensor)
+            target = contacts[li]
+            contact, bounce, gain, preload, sensor = leg.contact_l, leg.bounce_l, leg.gain_l, leg.preload_l, \
+                leg.sensor_l
+            for kk in range(4):
+                if target[kk] > 0.5 and contact[kk] < 0.5 and rng.random() < 0.3:     # a rising contact bounces
+                    bounce[kk] = t + float(rng.uniform(0.005, 0.02))
+            leg.contact_l = contact = [float(v) for v in target]
+            n_leg = max(1.0, float(contact[0] + contact[1] + contact[2] + contact[3]))
+            for kk in range(4):
+                eff = 0.0 if t < bounce[kk] else contact[kk]
+                load = preload[kk] + eff * gain[kk] * weight / feet_down / n_leg
+                sensor[kk] += (DT / 0.008) * (load - sensor[kk])
 
     def _advance(self, t_s: float) -> None:
         while self._t + DT <= t_s + 1e-12:
@@ -206,27 +240,29 @@ class SckafoStation:
         out: list[Sample] = []
         with self._lock:
             self._advance(t_s)
-            noise = self.rng.normal(0.0, 2.0, size=8)
+            noise = self.rng.normal(0.0, 2.0, size=8).tolist()
             for ts in self.timing["feet"].due(t_s):
                 vals: dict[str, float] = {}
                 for li, leg in enumerate(self.legs):
+                    sensor, names = leg.sensor_l, _FEET_NAMES[li]
                     for k in range(4):
-                        v = float(leg.sensor[k] + noise[4 * li + k])
+                        v = sensor[k] + noise[4 * li + k]
                         if leg.fault[k] == "dead":
                             v = 0.0
                         elif leg.fault[k] == "stuck":
                             v = float(leg.preload[k] + leg.gain[k] * 0.5 * self.walker_params.body_mass_kg * 9.81)
-                        vals[f"ps{k + 1}_{LEGS[li]}_n"] = v
+                        vals[names[k]] = v
                 out.append(Sample("feet", ts, vals))
             for ts in self.timing["joints"].due(t_s):
                 vals = {}
+                walking = self.walker.walking
                 for li, leg in enumerate(self.legs):
-                    q = 2 * math.pi / CPR
-                    vals[f"knee_{LEGS[li]}_deg"] = math.degrees(round(float(leg.x[4]) / q) * q)
-                    ankle = 5.0 * math.sin(2 * math.pi * self.walker.leg_phase(li)) if self.walker.walking else 0.0
-                    vals[f"ankle_{LEGS[li]}_deg"] = math.degrees(round(math.radians(ankle) / q) * q)
-                    vals[f"current_{LEGS[li]}_a"] = float(leg.x[0] + self.rng.normal(0.0, 0.02))
-                    vals[f"lock_{LEGS[li]}"] = 1.0 if leg.locked else 0.0
+                    knee_n, ankle_n, current_n, lock_n = _JOINT_NAMES[li]
+                    vals[knee_n] = math.degrees(round(leg.xl[4] / _Q) * _Q)
+                    ankle = 5.0 * math.sin(2 * math.pi * self.walker.leg_phase(li)) if walking else 0.0
+                    vals[ankle_n] = math.degrees(round(math.radians(ankle) / _Q) * _Q)
+                    vals[current_n] = leg.xl[0] + float(self.rng.normal(0.0, 0.02))
+                    vals[lock_n] = 1.0 if leg.locked else 0.0
                 out.append(Sample("joints", ts, vals))
         return out
 
@@ -239,6 +275,7 @@ class SckafoStation:
                     self.legs[li].lock_cmd = float(commands[f"lock_{leg}"])
             if "cue" in commands:
                 self.walker.set_cue(t_s, int(round(float(commands["cue"]))))
+                self._contacts_t = None   # the walker's state may have changed
 
     def safe(self) -> None:
         with self._lock:
@@ -251,13 +288,13 @@ class SckafoStation:
     # -- truth -------------------------------------------------------------------------------------
     def truth_now(self) -> dict[str, Any]:
         w = self.walker
-        c = w.contacts(self._t)
+        c = self._contacts if self._contacts_t == self._t else w.contacts(self._t)
         return {"part": float(w.part()), "stance_right": float(w.stance(0)), "stance_left": float(w.stance(1)),
                 "walking": float(w.walking), "knee_right_deg": math.degrees(float(self.legs[0].x[4])),
                 "knee_left_deg": math.degrees(float(self.legs[1].x[4])),
                 "tau_right_nm": self.legs[0].tau_knee, "tau_left_nm": self.legs[1].tau_knee,
-                "pattern_right": float(int("".join(map(str, c[0])), 2)),
-                "pattern_left": float(int("".join(map(str, c[1])), 2))}
+                "pattern_right": float(8 * c[0][0] + 4 * c[0][1] + 2 * c[0][2] + c[0][3]),
+                "pattern_left": float(8 * c[1][0] + 4 * c[1][1] + 2 * c[1][2] + c[1][3])}
 
     def truth(self) -> dict[str, Any]:
         p = self.walker_params

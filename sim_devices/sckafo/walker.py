@@ -30,6 +30,7 @@ and Motor Control of Human Movement*, Table 4.1, for a 1.7 m person).
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,7 +47,8 @@ G = 9.81
 
 
 def part_of(p: float, bounds: tuple[float, ...] = BOUNDS_PCT) -> int:
-    """The Table 2 part (1..8) at cycle fraction ``p`` in [0, 1)."""
+    """The Table 2 part (1..8) at cycle fraction ``p`` in [0, 1): the first ``i`` with ``100 (p mod 1) <
+    bounds[i]`` (8 if none)."""
     pct = 100.0 * (p % 1.0)
     for i in range(1, 9):
         if pct < bounds[i]:
@@ -54,12 +56,36 @@ def part_of(p: float, bounds: tuple[float, ...] = BOUNDS_PCT) -> int:
     return 8
 
 
+def _part_sorted(pct: float, bounds: tuple[float, ...]) -> int:
+    """:func:`part_of` from the percentage, for ``bounds[1:9]`` in ascending order (a stride's bounds are): the
+    first ``i >= 1`` with ``pct < bounds[i]`` is bisection's insertion point to the right."""
+    i = bisect_right(bounds, pct, 1, 9)
+    return i if i < 9 else 8
+
+
+_KNEE_XS = (0.0, 0.12, 0.40, 0.60, 0.73, 0.90, 1.0)
+_KNEE_YS = (5.0, 15.0, 5.0, 35.0, 60.0, 10.0, 5.0)
+
+
 def normal_knee_deg(p: float) -> float:
     """A normal knee flexion over the cycle (Winter): 15 deg in loading response, ~5 at terminal stance, 60 at
     73 % (mid swing), back to 5 at initial contact; piecewise linear through those points."""
-    xs = (0.0, 0.12, 0.40, 0.60, 0.73, 0.90, 1.0)
-    ys = (5.0, 15.0, 5.0, 35.0, 60.0, 10.0, 5.0)
-    return float(np.interp(p % 1.0, xs, ys))
+    return _interp_knee(p % 1.0)
+
+
+def _interp_knee(x: float) -> float:
+    """``np.interp(x, _KNEE_XS, _KNEE_YS)`` for ``0 <= x < 1`` in plain Python (it runs twice per 1 ms step):
+    numpy's operations in numpy's order (``slope (x - x_j) + y_j``, ``y_j`` at a knot), so the same to the bit
+    (``tests/unit/sckafo/test_sckafo_station.py``)."""
+    xs, ys = _KNEE_XS, _KNEE_YS
+    j = bisect_right(xs, x) - 1
+    if j >= 6:
+        return ys[6]
+    if j < 0:
+        return ys[0]
+    if xs[j] == x:
+        return ys[j]
+    return (ys[j + 1] - ys[j]) / (xs[j + 1] - xs[j]) * (x - xs[j]) + ys[j]
 
 
 @dataclass(frozen=True)
@@ -89,6 +115,16 @@ class Walker:
         self.p_now = 0.0
         self.shift_t0 = 0.0
         self._skew = rng.normal(0.0, params.sensor_skew_s, size=(2, 4))
+        self._stride_consts()
+        self._part: int | None = None   # part() of the current state (None: to compute)
+        m_s, l_s = 0.061 * params.body_mass_kg, 0.25
+        self._gravity_nm = m_s * G * l_s   # the shank's gravity moment's factor (knee_torque_nm)
+
+    def _stride_consts(self) -> None:
+        """Per stride: each sensor's offset as a fraction of the cycle, and whether the bounds are in order."""
+        self._skew_frac = [[float(v) / self.cycle_s for v in row] for row in self._skew]
+        b = self.bounds
+        self._sorted = all(b[i] <= b[i + 1] for i in range(1, 8))
 
     def set_cue(self, t_s: float, cue: int) -> None:
         if cue == self.mode:
@@ -102,6 +138,7 @@ class Walker:
         if cue == 1:
             self.shift_t0 = t_s
         self.mode = cue
+        self._part = None
 
     def _new_stride(self, t_s: float) -> None:
         p, r = self.p, self.rng
@@ -111,6 +148,8 @@ class Walker:
         inner = [b + float(r.normal(0.0, p.boundary_jitter_pct)) for b in BOUNDS_PCT[1:-1]]
         self.bounds = (0.0, *sorted(inner), 100.0)
         self._skew = r.normal(0.0, p.sensor_skew_s, size=(2, 4))
+        self._stride_consts()
+        self._part = None
 
     def advance(self, t_s: float) -> None:
         if not self.walking:
@@ -119,13 +158,23 @@ class Walker:
             self.t_cycle0 += self.cycle_s
             if self.stop_requested:
                 self.walking = False
+                self._part = None
                 return
             self._new_stride(self.t_cycle0)
         self.p_now = (t_s - self.t_cycle0) / self.cycle_s
+        self._part = None
 
     def part(self) -> int:
-        """The true Table 2 part now (0: standing)."""
-        return part_of(self.p_now, self.bounds) if self.walking else 0
+        """The true Table 2 part now (0: standing); kept until the state changes (it is asked for several
+        times per step)."""
+        part = self._part
+        if part is None:
+            part = self._part = (self._part_at(self.p_now) if self.walking else 0)
+        return part
+
+    def _part_at(self, p: float) -> int:
+        """``part_of(p, self.bounds)``, by bisection when the stride's bounds are in order."""
+        return _part_sorted(100.0 * (p % 1.0), self.bounds) if self._sorted else part_of(p, self.bounds)
 
     def contacts(self, t_s: float) -> tuple[tuple[int, ...], tuple[int, ...]]:
         """Which sensors are truly loaded, each with its own small timing offset at the transitions."""
@@ -136,14 +185,10 @@ class Walker:
                 return (none, STANDING[1]) if 0.3 <= ph < 0.5 else (STANDING[0], none) if 0.8 <= ph < 1.0 \
                     else STANDING
             return STANDING
-        out = []
-        for leg in (0, 1):
-            bits = []
-            for k in range(4):
-                p = self.p_now + self._skew[leg, k] / self.cycle_s
-                bits.append(TABLE1[part_of(p, self.bounds)][leg][k])
-            out.append(tuple(bits))
-        return out[0], out[1]
+        p_now, part_at = self.p_now, self._part_at
+        s0, s1 = self._skew_frac
+        return (tuple([TABLE1[part_at(p_now + s0[k])][0][k] for k in range(4)]),
+                tuple([TABLE1[part_at(p_now + s1[k])][1][k] for k in range(4)]))
 
     def leg_phase(self, leg: int) -> float:
         """The leg's own cycle fraction (the left leg half a cycle after the right)."""
@@ -162,13 +207,15 @@ class Walker:
         """The leg's torque at the knee (flexion positive) from gravity, the weak knee and, in stance, the body
         weight (what the lock holds)."""
         p = self.p
-        m_s, l_s = 0.061 * p.body_mass_kg, 0.25
-        shank = math.radians(self.hip_deg(leg)) - knee_rad
-        tau = m_s * G * l_s * math.sin(shank)
-        target = math.radians(normal_knee_deg(self.leg_phase(leg))) if self.walking else math.radians(5.0)
+        walking = self.walking
+        phase = (self.p_now - 0.5 * leg) % 1.0                   # leg_phase(leg)
+        hip = 10.0 + 20.0 * math.cos(2 * math.pi * phase) if walking else 0.0
+        shank = math.radians(hip) - knee_rad
+        tau = self._gravity_nm * math.sin(shank)
+        target = math.radians(_interp_knee(phase % 1.0)) if walking else math.radians(5.0)
         tau += (1.0 - p.weakness) * (30.0 * (target - knee_rad) - 1.0 * knee_rate_rad_s)
         if self.stance(leg):
-            own = self.leg_phase(leg) if self.walking else 0.3
+            own = phase if walking else 0.3
             share = min(1.0, own / 0.06) if own < 0.6 else 0.3
-            tau += (share if self.walking else 0.5) * p.body_mass_kg * G * p.knee_lever_m
+            tau += (share if walking else 0.5) * p.body_mass_kg * G * p.knee_lever_m
         return tau

@@ -175,13 +175,13 @@ class _FractionalCore(ControllerBase):
         self.c0, self.c1, self.c2 = float(c0), float(c1), float(c2)
         self._i = 0.0
         self._x_prev = 0.0
-        self._terms: dict[str, float] = {}
+        self._last_terms: tuple[float, float, float, float, float] | None = None
 
     def reset(self) -> None:
         self.derivative.reset()
         self._i = 0.0
         self._x_prev = 0.0
-        self._terms = {}
+        self._last_terms = None
         self._pending_init = None
 
     def step(self, reference: float, measurement: float) -> float:
@@ -209,12 +209,15 @@ class _FractionalCore(ControllerBase):
         self._i = i_new
         self._x_prev = x
         self._last_u = u
-        self._terms = {"e": e, "frac_derivative": x, "integral": i_new, "v": v, "u": u,
-                       "saturated": 1.0 if u != v else 0.0}
+        self._last_terms = (e, x, i_new, v, u)   # terms() builds the dict when asked (not every 1 ms step)
         return u
 
     def terms(self) -> dict[str, float]:
-        return dict(self._terms)
+        if self._last_terms is None:
+            return {}
+        e, x, i_new, v, u = self._last_terms
+        return {"e": e, "frac_derivative": x, "integral": i_new, "v": v, "u": u,
+                "saturated": 1.0 if u != v else 0.0}
 
 
 class FractionalPIController(_FractionalCore):

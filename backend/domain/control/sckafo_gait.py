@@ -39,6 +39,12 @@ PERIODS = ("loading_response", "mid_stance", "mid_stance", "terminal_stance", "p
            "mid_swing", "terminal_swing")
 
 
+#: the foot sensors' channels (right PS1..4, left PS1..4) and, per leg, the estimate's channels
+_SENSOR_NAMES = tuple(f"ps{k}_{leg}_n" for leg in LEGS for k in range(1, 5))
+_LEG_OUT_NAMES = tuple((f"pattern_{leg}", f"stance_{leg}", f"loaded_{leg}", f"steps_{leg}", f"knee_{leg}_deg",
+                        f"current_{leg}_a") for leg in LEGS)
+
+
 def own_part(part: int, leg: int) -> int:
     """The part in the leg's own cycle (Table 2: the left leg's part i is the right leg's part i + 4)."""
     if part == 0:
@@ -114,6 +120,9 @@ class GaitPhaseDetector:
         self.knee = [5.0, 5.0]
         self.current = [0.0, 0.0]
         self.out: dict[str, float] = {}
+        self._median: float | None = None
+        self._median_key: tuple[int, list[list[float]]] | None = None
+        self._strides_version = 0
 
     def set_thresholds(self, th: Thresholds) -> None:
         self.th, self.calibrated = th, True
@@ -151,23 +160,29 @@ class GaitPhaseDetector:
                 else:
                     self.strides[leg] = []
                 self.last_hs[leg] = t
+                self._strides_version += 1
         self.part, self.part_t0 = part, t
         return True
 
     def _feet(self, s: Sample) -> None:
         t = s.t_s
         v = s.values
-        vals = [v[f"ps{k}_{leg}_n"] for leg in LEGS for k in range(1, 5)]
-        if any(not (self.range_n[0] <= x <= self.range_n[1]) for x in vals):
-            self._set_fault("a foot sensor reads outside its range")
+        vals = [v[n] for n in _SENSOR_NAMES]
+        lo, hi = self.range_n
+        for x in vals:
+            if not (lo <= x <= hi):
+                self._set_fault("a foot sensor reads outside its range")
+                break
+        on, off, raw, raw_since, bits = self.th.on_n, self.th.off_n, self.raw, self.raw_since, self.bits
+        debounce = self.debounce_s - 1e-9
         for i, x in enumerate(vals):
-            r = 1 if x > self.th.on_n[i] else 0 if x < self.th.off_n[i] else self.raw[i]
-            if r != self.raw[i]:
-                self.raw[i], self.raw_since[i] = r, t
-            if self.bits[i] != r and t - self.raw_since[i] >= self.debounce_s - 1e-9:
-                self.bits[i] = r
-        pat = (tuple(self.bits[:4]), tuple(self.bits[4:]))
-        if sum(self.bits) == 8:
+            r = 1 if x > on[i] else 0 if x < off[i] else raw[i]
+            if r != raw[i]:
+                raw[i], raw_since[i] = r, t
+            if bits[i] != r and t - raw_since[i] >= debounce:
+                bits[i] = r
+        pat = (tuple(bits[:4]), tuple(bits[4:]))
+        if sum(bits) == 8:
             if self.stand_since is None:
                 self.stand_since = t
             if t - self.stand_since >= 0.3 and self.part != 0:
@@ -201,17 +216,23 @@ class GaitPhaseDetector:
             elif s.stream == "joints":
                 self.knee = [s.values["knee_right_deg"], s.values["knee_left_deg"]]
                 self.current = [s.values["current_right_a"], s.values["current_left_a"]]
-        med = self.median_stride_s() or self.default_cycle_s
-        out = {"part": float(self.part), "fault": float(self.fault), "calibrated": float(self.calibrated),
+        key = (self._strides_version, self.strides)
+        if key != self._median_key:  # the median of the recent strides changes only when ``_enter`` adds one
+            self._median = self.median_stride_s()
+            self._median_key = (self._strides_version, [list(self.strides[0]), list(self.strides[1])])
+        med = self._median or self.default_cycle_s
+        part = self.part
+        out = {"part": float(part), "fault": float(self.fault), "calibrated": float(self.calibrated),
                "part_elapsed_s": max(0.0, t_s - self.part_t0),
-               "part_expected_s": (PART_PCT[self.part - 1] / 100.0 * med) if self.part else 0.0}
-        for i, leg in enumerate(LEGS):
-            b = self.bits[4 * i:4 * i + 4]
-            out[f"pattern_{leg}"] = float(b[0] * 8 + b[1] * 4 + b[2] * 2 + b[3])
-            out[f"stance_{leg}"] = float(in_stance(self.part, i))
-            out[f"loaded_{leg}"] = float(any(b))
-            out[f"steps_{leg}"] = float(self.steps[i])
-            out[f"knee_{leg}_deg"] = self.knee[i]
-            out[f"current_{leg}_a"] = self.current[i]
+               "part_expected_s": (PART_PCT[part - 1] / 100.0 * med) if part else 0.0}
+        bits = self.bits
+        for i, (pattern_n, stance_n, loaded_n, steps_n, knee_n, current_n) in enumerate(_LEG_OUT_NAMES):
+            b = bits[4 * i:4 * i + 4]
+            out[pattern_n] = float(b[0] * 8 + b[1] * 4 + b[2] * 2 + b[3])
+            out[stance_n] = float(in_stance(part, i))
+            out[loaded_n] = float(any(b))
+            out[steps_n] = float(self.steps[i])
+            out[knee_n] = self.knee[i]
+            out[current_n] = self.current[i]
         self.out = out
         return out

@@ -41,6 +41,10 @@ from backend.domain.runner.components import ControlOutput
 from backend.domain.runner.loop_guard import off_loop
 
 ControllerKind = Literal["i_alpha_pd", "pi_lambda", "pid"]
+#: per leg: the estimate's knee, loaded and stance channels, the commands, and the terms (built once: the law
+#: runs at 1 kHz)
+_NAMES = tuple((f"knee_{n}_deg", f"loaded_{n}", f"stance_{n}", f"knee_{n}_v", f"lock_{n}", f"ref_{n}_deg",
+                f"v_{n}", f"tracking_{n}", f"own_part_{n}") for n in ("right", "left"))
 KIND_CODE = {"i_alpha_pd": 1.0, "pi_lambda": 2.0, "pid": 3.0}
 SAMPLE_TIME_S = 0.001
 #: the analog band of Oustaloup's filter (Tustin maps it below Nyquist; ``control/fractional.py``): within 1 dB
@@ -139,9 +143,9 @@ class DecisionKneeLaw:
     def _unlock_allowed(self, g: Mapping[str, float], leg: int, name: str) -> bool:
         if g.get("fault", 0.0) > 0.5 or g.get("calibrated", 0.0) < 0.5:
             return False                                    # rule 4
-        if g.get(f"loaded_{name}", 1.0) > 0.5:
+        if g.get(_NAMES[leg][1], 1.0) > 0.5:
             return False                                    # rule 2
-        return g.get(f"stance_{name}", 1.0) < 0.5           # rule 1: released in swing
+        return g.get(_NAMES[leg][2], 1.0) < 0.5             # rule 1: released in swing
 
     def step(self, t_s: float) -> ControlOutput:
         g = self.estimate()
@@ -150,7 +154,8 @@ class DecisionKneeLaw:
                                    "fault": g.get("fault", 0.0)}
         for i, name in enumerate(LEGS):
             st = self.legs[i]
-            knee = g.get(f"knee_{name}_deg", 0.0)
+            knee_n, _, _, v_cmd_n, lock_n, ref_n, v_n, tracking_n, own_n = _NAMES[i]
+            knee = g.get(knee_n, 0.0)
             unlock = self._unlock_allowed(g, i, name)
             own = own_part(int(g.get("part", 0.0)), i)
             if unlock and not st.tracking:
@@ -180,10 +185,13 @@ class DecisionKneeLaw:
             dv = self.rate * SAMPLE_TIME_S
             v = max(st.v - dv, min(st.v + dv, v))                             # rule 3: rate
             st.v = v
-            cmd[f"knee_{name}_v"] = v
-            cmd[f"lock_{name}"] = 0.0 if st.tracking else 1.0
-            terms.update({f"ref_{name}_deg": st.ref, f"knee_{name}_deg": knee, f"v_{name}": v,
-                          f"tracking_{name}": 1.0 if st.tracking else 0.0, f"own_part_{name}": float(own)})
+            cmd[v_cmd_n] = v
+            cmd[lock_n] = 0.0 if st.tracking else 1.0
+            terms[ref_n] = st.ref
+            terms[knee_n] = knee
+            terms[v_n] = v
+            terms[tracking_n] = 1.0 if st.tracking else 0.0
+            terms[own_n] = float(own)
         return ControlOutput(cmd, terms)
 
 

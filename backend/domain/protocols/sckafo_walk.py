@@ -47,6 +47,8 @@ TERMS = tuple([ChannelSpec(n, "", -1e4, 1e4, role="status") for n in ("kind", "p
                   ChannelSpec(f"v_{leg}", "V", -1e4, 1e4, side=leg, role="command"),
                   ChannelSpec(f"tracking_{leg}", "", 0, 1, side=leg, role="flag"),
                   ChannelSpec(f"own_part_{leg}", "", 0, 8, side=leg, role="status"))])
+#: the foot sensors' channels, right PS1..4 then left (the calibration's rows)
+_SENSORS = tuple(f"ps{k}_{leg}_n" for leg in ("right", "left") for k in range(1, 5))
 TRUTH_STREAM = StreamSpec("sim_truth", RATE_HZ, tuple(ChannelSpec(n, "", -1e4, 1e4, role="status") for n in (
     "part", "stance_right", "stance_left", "walking")))
 
@@ -157,8 +159,7 @@ class SckafoWalkRun(ProtocolRun):
     def step(self, t_s: float, samples: Sequence[Sample], ctx: RunContext) -> Mapping[str, float]:
         ph = ctx.phase
         if ph is not None and ph.name == "calibration":
-            self.calib_rows += [[s.values[f"ps{k}_{leg}_n"] for leg in ("right", "left") for k in range(1, 5)]
-                                for s in samples if s.stream == "feet"]
+            self.calib_rows += [[s.values[n] for n in _SENSORS] for s in samples if s.stream == "feet"]
         if ctx.sim is not None and ctx.sim.truth_now is not None:
             tr = ctx.sim.truth_now()
             ctx.record("sim_truth", t_s, {k: float(tr[k]) for k in ("part", "stance_right", "stance_left",
