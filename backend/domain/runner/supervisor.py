@@ -160,10 +160,11 @@ class SafetySupervisor:
                 uniform = uniform_of.get(smp.stream)
                 if uniform is not None and tuple(values) == uniform[0]:
                     lo, hi = uniform[1]
-                    vals = tuple(values.values())  # one tuple for both unpackings
-                    # max(lo, *vals) > hi iff some value > hi, min(hi, *vals) < lo iff some value < lo: NaN never
-                    # replaces the running extreme (both comparisons fail), so a gap passes, as in the loop below
-                    if max(lo, *vals) <= hi and min(hi, *vals) >= lo:
+                    vals = tuple(values.values())
+                    # every value in [lo, hi] (NaN apart) iff min >= lo and max <= hi: a NaN never replaces the
+                    # running extreme (both comparisons fail); a NaN first makes both NaN, and the loop below
+                    # decides (a gap passes there, as here).  No argument tuple built, as max(lo, *vals) did
+                    if min(vals) >= lo and max(vals) <= hi:
                         continue  # else the loop below finds the first value outside and names it
                 for name, value in values.items():
                     lo_hi = ranges.get(name)
