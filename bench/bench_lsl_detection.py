@@ -60,7 +60,7 @@ def _loadavg() -> float:
 
 
 def _session_child(name: str, q: Any, options: dict[str, Any], params: dict[str, Any], rt: bool,
-                   way: str, kill_pid: int | None) -> None:
+                   way: str, kill_pid: int | None, barrier: Any = None) -> None:
     """One session in this process, as the service's session process runs it (``process_runner._child_main``)."""
     import gc
 
@@ -75,6 +75,8 @@ def _session_child(name: str, q: Any, options: dict[str, Any], params: dict[str,
     sys.setswitchinterval(0.0005)
     gc.collect()
     gc.freeze()
+    if barrier is not None:
+        barrier.wait(120)  # --barrier: every session's station is built before any starts
     out["realtime"] = _try_realtime_priority(LOOP_PRIORITY) if rt else False  # the loop thread inherits it
     killed: list[float] = []
     box: list[Any] = []
@@ -113,13 +115,17 @@ def _session_child(name: str, q: Any, options: dict[str, Any], params: dict[str,
                 "detect_ms": round((fault.t_s - t_lost) * 1e3, 2) if fault and t_lost is not None else None,
                 "limit_ms": {s: round(st.silence_limit_s(s) * 1e3, 1) for s in ("load_cells", "mocap")},
                 "holds": st.watch.holds, "held_ms": round(st.watch.held_s * 1e3, 1),
-                "age_at_read": st.watch.age_summary(), "loop_timing": res.get("loop_timing")})
+                "age_at_read": st.watch.age_summary(), "loop_timing": res.get("loop_timing"),
+                # the clock offset applied (same host: truly 0): the line's first estimate and its last
+                "offset_ms": {r.name: [round(p[1] * 1e3, 2) for p in (r.offset.points[0], r.offset.points[-1])]
+                              for r in st.readers if r.offset.points}})
     q.put(out)
 
 
 def _spawn(name: str, q: Any, options: dict[str, Any], params: dict[str, Any], rt: bool, way: str,
-           kill_pid: int | None = None) -> Any:
-    p = mp.get_context("spawn").Process(target=_session_child, args=(name, q, options, params, rt, way, kill_pid))
+           kill_pid: int | None = None, barrier: Any = None) -> Any:
+    p = mp.get_context("spawn").Process(target=_session_child,
+                                        args=(name, q, options, params, rt, way, kill_pid, barrier))
     p.start()
     return p
 
@@ -147,16 +153,18 @@ def one(way: str, options: dict[str, Any], rt: bool, device_priority: int | None
         stop_emulators([proc], kill=True)
 
 
-def eight(options: dict[str, Any], rt: bool, device_priority: int | None) -> dict[str, Any]:
+def eight(options: dict[str, Any], rt: bool, device_priority: int | None, barrier: bool = False) -> dict[str, Any]:
     started = [start_emulator("bench", "bench", 10 + i, *(("--drop", "load_cells", "--fault-at", "6") if i == 0
                                                            else ())) for i in range(8)]
     try:
         for _, p in started:
             wait_ready(p)
             _device_priority(p, device_priority)
-        q = mp.get_context("spawn").Queue()
+        ctx = mp.get_context("spawn")
+        q = ctx.Queue()
         load0 = _loadavg()
-        procs = [_spawn(name, q, options, EIGHT_PARAMS, rt, "drop") for name, _ in started]
+        bar = ctx.Barrier(len(started)) if barrier else None
+        procs = [_spawn(name, q, options, EIGHT_PARAMS, rt, "drop", None, bar) for name, _ in started]
         out = [q.get(timeout=180) for _ in procs]
         for p in procs:
             p.join(30)
@@ -170,7 +178,8 @@ def eight(options: dict[str, Any], rt: bool, device_priority: int | None) -> dic
                    "spurious_reasons": [r["reason"] for r in healthy if r["state"] != "completed"],
                    "dropper_state": faulted["state"], "dropper_detect_ms": faulted["detect_ms"],
                    "dropper_limit_ms": faulted["limit_ms"]["load_cells"],
-                   "holds": [r.get("holds") for r in out], "load_before": load0, "load_after": load1}
+                   "holds": [r.get("holds") for r in out], "barrier": barrier, "load_before": load0,
+                   "load_after": load1}
         print(json.dumps(summary), flush=True)
         return summary
     finally:
@@ -186,12 +195,14 @@ def main() -> None:
     ap.add_argument("--no-rt", action="store_true", help="sessions at ordinary priority")
     ap.add_argument("--device-priority", type=int, default=None, help="emulators at SCHED_FIFO N (chrt -f -a)")
     ap.add_argument("--ways", default="kill,drop,stall")
+    ap.add_argument("--barrier", action="store_true",
+                    help="--eight: every session's station built before any session starts")
     args = ap.parse_args()
     options = {} if args.transport_ms is None else {"transport_ms": args.transport_ms}
     rt = not args.no_rt
     if args.eight:
         for _ in range(args.repeat):
-            eight(options, rt, args.device_priority)
+            eight(options, rt, args.device_priority, args.barrier)
         return
     for way in args.ways.split(","):
         rows = [one(way, options, rt, args.device_priority) for _ in range(args.runs)]
