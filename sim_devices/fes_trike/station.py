@@ -316,7 +316,8 @@ class FesTrikeStation:
                     self._stim_values = tuple(v for key in self._stim_cmd for v in d[key])
                 out.append(Sample("stim", ts, dict(zip(_STIM_CHANNELS, self._stim_values))))
             self._advance(t_s)
-        out.sort(key=lambda smp: smp.t_s)
+        if len(out) > 1:
+            out.sort(key=lambda smp: smp.t_s)
         return out
 
     def _unwrapped_counts(self, ts: float, counts: int) -> int:

@@ -200,6 +200,7 @@ class StimulationLaw:
         self.crank = crank
         self.intensity = intensity
         self._plan = channel_plan(settings)
+        self._current_names = [current_actuator(m, side) for m, side in channels()]
 
     def step(self, t_s: float) -> ControlOutput:
         c = self.crank()
@@ -213,7 +214,7 @@ class StimulationLaw:
         else:
             cmds = stimulation_commands(c.angle_deg, c.cadence_rpm, self.s, self.intensity(), self._plan)
             angle = c.angle_deg
-        total = sum(v for k, v in cmds.items() if k.endswith("_ma"))
+        total = sum([cmds[name] for name in self._current_names])  # the channels' currents, in order
         return ControlOutput(cmds, {"crank_angle_deg": angle, "stale": 1.0 if stale else 0.0,
                                     "total_current_ma": total})
 

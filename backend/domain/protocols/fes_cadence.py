@@ -220,6 +220,9 @@ class FesCadenceRun(ProtocolRun):
         self.law: CadenceRST | None = None
         #: the clinician's throttle (reference "throttle"): the cadence reference now, in rpm
         self.throttle_rpm = throttle_setpoint(p).initial
+        #: the patient display's scale (a function of the parameters: computed once, not every 20 ms)
+        self._scale_max = max(60.0, p.level_rpm + 2 * p.amplitude_rpm,
+                              throttle_setpoint(p).high if p.reference == "throttle" else 0.0)
 
     def reference(self, t_s: float) -> float:
         """The cadence reference ``t_s`` seconds into the controlled phases: the live throttle in the throttle
@@ -286,10 +289,7 @@ class FesCadenceRun(ProtocolRun):
             y = ctx.estimate("crank").get("cadence_rpm")
             ctx.set_live("display", {"unit": "rpm", "target": round(r, 1),
                                      "estimate": None if y is None else round(y, 1), "band": [r - 2.0, r + 2.0],
-                                     "scale_max": max(60.0, self.p.level_rpm + 2 * self.p.amplitude_rpm,
-                                                      throttle_setpoint(self.p).high
-                                                      if self.p.reference == "throttle" else 0.0),
-                                     "message": ""})
+                                     "scale_max": self._scale_max, "message": ""})
         return {"trainer_level": self.p.active_trainer_level if ph is not None and ph.name == "active" else 1.0}
 
 
