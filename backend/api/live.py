@@ -5,7 +5,17 @@ frame to the event loop with ``call_soon_threadsafe`` and returns at once.  Each
 that keeps only the newest frames (ARCHITECTURE.md: a slow viewer must never stall the loop or other viewers).
 Every viewer of a session gets the same frame object, and its JSON text is encoded once (:class:`EncodedCache`)
 and the same text sent to each: with 20 viewers at 30 frames/s, encoding per viewer was 600 encodings a second
-on the event loop that also answers /health and the e-stop (``bench/bench_load.py``).  A viewer's wait for its
+on the event loop that also answers /health and the e-stop (``bench/bench_load.py``).  A session process's frame
+comes already encoded (:class:`~backend.services.live_wire.EncodedFrame`): the web process sends its text as is.
+
+Direct fan-out (:attr:`LiveHub.direct`, issue 19): the event loop's fan-out callback writes a frame's text to
+every idle viewer's socket itself, one after the other in that one callback, instead of waking each viewer's
+handler task to do it (20 task wake-ups per frame, each through the queue's event and a timer).  A send that
+cannot finish at once (the viewer's socket buffer is full: a slow viewer) goes on in a task of its own, and
+that viewer is busy: its next frames wait in its queue (the newest :data:`CLIENT_QUEUE_FRAMES`, the older
+dropped) for its handler, as all frames did before.  So a slow viewer still drops frames and never holds up the
+others.  The channel descriptors, a viewer's first frame, the final frame (with its end message) and heartbeats
+always go through the handler.  A viewer's wait for its
 next frame has its timeout in :meth:`ClientQueue.get` itself (a timer, no task per frame as ``wait_for`` makes
 in Python 3.11).
 
@@ -29,13 +39,14 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
-import json
 import secrets
 import threading
 import time
 from collections import OrderedDict, deque
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable
+from typing import Any, Awaitable, Callable, Coroutine, Generator, Iterable, Mapping
+
+from backend.services.live_wire import EncodedFrame, encode_json
 
 CLIENT_QUEUE_FRAMES = 2
 #: close code of a socket whose credential ended (logout, password change, deactivation, link expiry)
@@ -49,6 +60,41 @@ TICKET_TTL_S = 30.0
 TICKETS_PER_USER = 32
 
 
+#: a direct send to a viewer failed (it went away): its handler ends the connection
+CLOSE_SEND_FAILED = 1011
+#: states after which a session sends no more frames (its final frame carries one of them)
+ENDED_STATES = frozenset({"completed", "aborted", "faulted", "interrupted"})
+
+
+class _Resumed(Awaitable[Any]):
+    """A coroutine that was run by hand until its first wait (``coro.send(None)`` returned ``first``), resumed in
+    a task: awaiting this hands ``first`` to the task and the task's results back to the coroutine, as if the task
+    had run it from the start (what Python 3.12's eager tasks do; this service runs on 3.11)."""
+
+    def __init__(self, coro: Coroutine[Any, Any, Any], first: Any) -> None:
+        self.coro = coro
+        self.first = first
+
+    def __await__(self) -> Generator[Any, Any, Any]:
+        value = self.first
+        while True:
+            try:
+                sent = yield value
+            except GeneratorExit:
+                self.coro.close()
+                raise
+            except BaseException as exc:  # noqa: BLE001 - a cancellation or the awaited future's error: to the coroutine
+                try:
+                    value = self.coro.throw(exc)
+                except StopIteration as stop:
+                    return stop.value
+            else:
+                try:
+                    value = self.coro.send(sent)
+                except StopIteration as stop:
+                    return stop.value
+
+
 class LiveClosed(Exception):
     """Raised by :meth:`ClientQueue.get` once the connection was ended by the server (code, reason)."""
 
@@ -58,26 +104,45 @@ class LiveClosed(Exception):
         self.reason = reason
 
 
-def is_channels(message: dict[str, Any]) -> bool:
+def is_channels(message: Mapping[str, Any]) -> bool:
     """A channel-descriptor message (``type: "channels"``), not a frame."""
     return message.get("type") == "channels"
 
 
+#: a viewer's send of one message's text (``websocket.send_text``)
+Sender = Callable[[str], Coroutine[Any, Any, None]]
+
+
 class ClientQueue:
     def __init__(self, maxlen: int = CLIENT_QUEUE_FRAMES) -> None:
-        self.frames: deque[dict[str, Any]] = deque(maxlen=maxlen)
+        self.frames: deque[Mapping[str, Any]] = deque(maxlen=maxlen)
         #: channel descriptors not delivered yet: always delivered before the frames (never dropped)
-        self.channels: dict[str, Any] | None = None
+        self.channels: Mapping[str, Any] | None = None
         self.event = asyncio.Event()
         self.dropped = 0
         self.closed: tuple[int, str] | None = None
+        #: the viewer's socket, for the hub's direct fan-out (None: every frame through the handler)
+        self.sender: Sender | None = None
+        #: the variant of the text this viewer gets (:meth:`EncodedCache.text`)
+        self.variant = "full"
+        self.transform: Callable[[Mapping[str, Any]], Any] | None = None
+        #: a send to this viewer is under way (the handler's, or a direct one that could not finish at once)
+        self.busy = False
+        #: when (monotonic s) a message last went to this viewer (its handler sends a heartbeat after a silence)
+        self.last_sent = time.monotonic()
+        #: frames the hub's fan-out sent to this viewer itself
+        self.direct_sent = 0
 
-    def put_channels(self, message: dict[str, Any]) -> None:
+    def idle(self) -> bool:
+        """Open, nothing queued for the handler, no send under way: the fan-out may write to the socket now."""
+        return self.closed is None and not self.busy and not self.frames and self.channels is None
+
+    def put_channels(self, message: Mapping[str, Any]) -> None:
         """The session's channel descriptors: the next :meth:`get` returns them, before any frame."""
         self.channels = message
         self.event.set()
 
-    def put(self, frame: dict[str, Any]) -> None:
+    def put(self, frame: Mapping[str, Any]) -> None:
         if len(self.frames) == self.frames.maxlen:
             self.dropped += 1
         self.frames.append(frame)
@@ -89,7 +154,7 @@ class ClientQueue:
             self.closed = (code, reason)
         self.event.set()
 
-    async def get(self, timeout: float | None = None) -> dict[str, Any] | None:
+    async def get(self, timeout: float | None = None) -> Mapping[str, Any] | None:
         """The next message: the descriptors first, then the oldest frame kept.  ``None`` once ``timeout`` s
         passed with nothing to deliver (the caller sends a heartbeat); :class:`LiveClosed` once closed.  The
         timeout is a timer that sets the event, not a task around the wait: cheap per frame, and a frame is
@@ -104,10 +169,11 @@ class ClientQueue:
 
             timer = asyncio.get_running_loop().call_later(timeout, expire)
         try:
-            while (not self.frames and self.channels is None) or self.closed is not None:
+            # busy: a direct send the hub started is still under way (a slow viewer): wait for it to end
+            while (not self.frames and self.channels is None) or self.closed is not None or self.busy:
                 if self.closed is not None:
                     raise LiveClosed(*self.closed)
-                if expired:
+                if expired and not self.busy:
                     return None
                 self.event.clear()
                 await self.event.wait()
@@ -118,12 +184,6 @@ class ClientQueue:
             message, self.channels = self.channels, None
             return message
         return self.frames.popleft()
-
-
-def encode_json(message: Any) -> str:
-    """The text Starlette's ``send_json`` sends (compact separators, UTF-8 as is): clients see the same
-    bytes."""
-    return json.dumps(message, separators=(",", ":"), ensure_ascii=False)
 
 
 class EncodedCache:
@@ -138,9 +198,12 @@ class EncodedCache:
         self._items: OrderedDict[tuple[int, str], tuple[Any, str]] = OrderedDict()
         self.encoded = 0  # how many encodings were made (a hit costs none)
 
-    def text(self, message: dict[str, Any], variant: str = "full",
-             transform: Callable[[dict[str, Any]], Any] | None = None) -> str:
-        """``message`` (or ``transform(message)`` for a variant) as JSON text, encoded at most once."""
+    def text(self, message: Mapping[str, Any], variant: str = "full",
+             transform: Callable[[Mapping[str, Any]], Any] | None = None) -> str:
+        """``message`` (or ``transform(message)`` for a variant) as JSON text, encoded at most once (a frame the
+        session process encoded is its text as is)."""
+        if variant == "full" and isinstance(message, EncodedFrame):
+            return message.text
         key = (id(message), variant)
         hit = self._items.get(key)
         if hit is not None and hit[0] is message:
@@ -233,9 +296,9 @@ class TicketStore:
 class LiveHub:
     def __init__(self) -> None:
         self.loop: asyncio.AbstractEventLoop | None = None
-        self.latest: dict[int, dict[str, Any]] = {}
+        self.latest: dict[int, Mapping[str, Any]] = {}
         #: the newest channel-descriptor message per session (sent first to every new subscriber)
-        self.channels: dict[int, dict[str, Any]] = {}
+        self.channels: dict[int, Mapping[str, Any]] = {}
         self.clients: dict[int, set[ClientQueue]] = {}
         self.listeners: list = []  # callables(session_id, frame) run on the event loop (e.g. the viser scene)
         self.connections: set[LiveConnection] = set()  # event loop only
@@ -243,13 +306,16 @@ class LiveHub:
         #: each message's JSON text, encoded once for all its viewers (event loop only)
         self.encoded = EncodedCache()
         self.recheck_s = RECHECK_S
+        #: the fan-out writes each frame to idle viewers' sockets itself (False: every frame through the viewer's
+        #: handler task, as before; bench_ws_latency compares the two)
+        self.direct = True
         self._validator: Validator | None = None
         self._watcher: asyncio.Task | None = None
 
     def bind(self, loop: asyncio.AbstractEventLoop) -> None:
         self.loop = loop
 
-    def publish(self, session_id: int, frame: dict[str, Any]) -> None:
+    def publish(self, session_id: int, frame: Mapping[str, Any]) -> None:
         """Any thread.  Keeps the newest frame (or the descriptors) and schedules delivery; never blocks."""
         if is_channels(frame):
             self.channels[session_id] = frame
@@ -262,15 +328,51 @@ class LiveHub:
             except RuntimeError:  # loop closing
                 pass
 
-    def _fanout(self, session_id: int, frame: dict[str, Any]) -> None:
+    def _fanout(self, session_id: int, frame: Mapping[str, Any]) -> None:
         channels = is_channels(frame)
+        # the final frame goes through the handlers, which send the end message after it
+        direct = self.direct and not channels and frame.get("state") not in ENDED_STATES
         for q in self.clients.get(session_id, ()):
             if channels:
                 q.put_channels(frame)
+            elif direct and q.sender is not None and q.idle():
+                self._send_direct(q, self.encoded.text(frame, q.variant, q.transform))
             else:
                 q.put(frame)
         for listener in self.listeners:
             listener(session_id, frame)
+
+    def _send_direct(self, q: ClientQueue, text: str) -> None:
+        """Event loop only: ``text`` to ``q``'s socket now, in this callback.  The send runs until it has to wait
+        (it does not while the socket takes the bytes); if it has to (a slow viewer), a task finishes it and the
+        viewer is busy until then."""
+        assert q.sender is not None
+        q.busy = True
+        coro = q.sender(text)
+        try:
+            first = coro.send(None)
+        except StopIteration:
+            q.busy = False
+            q.last_sent = time.monotonic()
+            q.direct_sent += 1
+            return
+        except Exception:  # noqa: BLE001 - the viewer went away: its handler ends the connection
+            q.busy = False
+            q.close(CLOSE_SEND_FAILED, "send failed")
+            return
+        asyncio.get_running_loop().create_task(self._finish_send(q, coro, first), name="live-slow-viewer-send")
+
+    @staticmethod
+    async def _finish_send(q: ClientQueue, coro: Coroutine[Any, Any, None], first: Any) -> None:
+        try:
+            await _Resumed(coro, first)
+            q.direct_sent += 1
+        except Exception:  # noqa: BLE001 - as in _send_direct
+            q.close(CLOSE_SEND_FAILED, "send failed")
+        finally:
+            q.busy = False
+            q.last_sent = time.monotonic()
+            q.event.set()  # the handler waits for the send's end (then sends what queued up meanwhile)
 
     def subscribe(self, session_id: int) -> ClientQueue:
         """A new viewer's queue: the session's channel descriptors first (when known), then the newest frame."""

@@ -23,11 +23,12 @@ import pickle
 import threading
 from array import array
 from multiprocessing.connection import Connection
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 from backend.domain.runner.documents import Document, LiveDoc, RunStop, StateDoc, Subscriber
 from backend.domain.runner.lifecycle import LifecycleError, SessionState, check
 from backend.domain.runner.runner import CommandRefused
+from backend.services.live_wire import EncodedFrame, from_wire, wire_payload
 
 log = logging.getLogger(__name__)
 _CTX = mp.get_context("spawn")  # never fork a multi-threaded web server
@@ -102,6 +103,7 @@ def _child_main(spec: dict[str, Any], docs_conn: Connection, cmd_conn: Connectio
         # backlog (the parent read slowly for a while) would hold the loop off for as long as it takes.  A batch
         # is a list of those bytes (pickled again by a plain copy), cut at BATCH_MAX_BYTES.
         _try_realtime_priority(priority - 1)
+        encode_live = bool(spec.get("live_encoded"))
         stats = {"messages": 0, "batches": 0, "max_pickle_ms": 0.0, "pickles_over_1ms": 0}
         while True:
             msg = out.get()
@@ -111,6 +113,10 @@ def _child_main(spec: dict[str, Any], docs_conn: Connection, cmd_conn: Connectio
                 if msg[0] == "exit":  # the parent stops reading at "exit": the sender's figures go first
                     batch.append(pickle.dumps(("transport", stats)))
                 t0 = time.perf_counter()
+                if encode_live and msg[0] == "doc" and isinstance(msg[1], LiveDoc):
+                    # a live frame goes as the JSON text the viewers get, encoded here once (live_wire): the web
+                    # process neither unpickles a document nor encodes it on its event loop
+                    msg = ("live", wire_payload(msg[1].to_json(), msg[1].live.advance_blocked))
                 data = pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL)
                 took_ms = (time.perf_counter() - t0) * 1e3
                 stats["max_pickle_ms"] = max(stats["max_pickle_ms"], took_ms)
@@ -301,10 +307,14 @@ def _try_realtime_priority(priority: int = LOOP_PRIORITY) -> bool:
 class ProcessRunner:
     """Parent-side proxy of a session running in a child process."""
 
-    def __init__(self, spec: dict[str, Any], subscribers: Sequence[Subscriber]) -> None:
+    def __init__(self, spec: dict[str, Any], subscribers: Sequence[Subscriber],
+                 on_live: Callable[[EncodedFrame], None] | None = None) -> None:
+        """``on_live``: where the live frames go when ``spec["live_encoded"]`` asks the session process to send
+        them encoded (:mod:`backend.services.live_wire`); the subscribers then get no ``LiveDoc``."""
         self.spec = spec
         self.session_id: int = spec["session_id"]
         self.subscribers = list(subscribers)
+        self.on_live = on_live
         self.state = SessionState.CREATED
         self.reason: str | None = None
         self.t_s = 0.0
@@ -434,6 +444,21 @@ class ProcessRunner:
             except Exception:
                 log.exception("subscriber failed")
 
+    def _live(self, frame: EncodedFrame) -> None:
+        """An encoded live frame: what :meth:`_dispatch` takes from a ``LiveDoc``, then to ``on_live``."""
+        head = frame.head
+        self.t_s = head["t_s"]
+        self._phase = head["phase"]
+        self._phase_elapsed = head["phase_elapsed_s"]
+        self._phase_duration = head["phase_duration_s"]
+        self._advance_blocked = frame.advance_blocked
+        self._advance_blocked_phase = head["phase"]
+        if self.on_live is not None:
+            try:
+                self.on_live(frame)
+            except Exception:
+                log.exception("live frame sink failed")
+
     def _receive(self, conn: Connection) -> None:
         stopped = False
         try:
@@ -475,6 +500,8 @@ class ProcessRunner:
         if kind == "doc":
             self._dispatch(payload)
             stopped = stopped or isinstance(payload, RunStop)
+        elif kind == "live":
+            self._live(from_wire(payload))
         elif kind == "ready":
             self.realtime_priority = payload["realtime_priority"]
             self.child_pid = payload["pid"]

@@ -22,7 +22,7 @@ import threading
 import time
 from dataclasses import dataclass
 from datetime import datetime, timezone
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
@@ -36,6 +36,7 @@ from backend.domain.runner.documents import Document, RunStop, Subscriber
 from backend.domain.runner.components import check_claims
 from backend.domain.runner.lifecycle import LifecycleError, SessionState
 from backend.domain.runner.runner import SessionRunner
+from backend.services.live_wire import EncodedFrame
 from backend.services.process_runner import ProcessRunner
 from backend.services.stations import StationStore, kind_info, kind_protocols, preset_for
 from backend.storage.models import Patient, SessionEvent, TrainingSession, User
@@ -98,7 +99,7 @@ class SessionManager:
         *,
         batch_s: float = 0.5,
         live_fps: float = 30.0,
-        live_publish: Callable[[int, dict[str, Any]], None] | None = None,
+        live_publish: Callable[[int, Mapping[str, Any]], None] | None = None,
         realtime_in_process: bool = True,
         realtime_priority: int = 99,
         station_store: StationStore | None = None,
@@ -114,6 +115,9 @@ class SessionManager:
         self.batch_s = batch_s
         self.live_fps = live_fps
         self.live_publish = live_publish
+        #: a session process sends its live frames as JSON text encoded there (backend/services/live_wire.py), not
+        #: as pickled documents the web process encodes (False: as before; bench_ws_latency compares the two)
+        self.live_encoded = True
         self.recorder = Recorder(factory)
         self.runners: dict[int, SessionRunner] = {}
         self.latches: dict[str, Latch] = {}
@@ -276,8 +280,9 @@ class SessionManager:
                         "preset": preset_id, "seed": seed, "patient": patient, "station": config.kind,
                         "station_config": config.model_dump(mode="json"),
                         "modes": dict(self.stations.modes), "batch_s": self.batch_s, "live_fps": self.live_fps,
-                        "priority": self.realtime_priority}
-                proc_runner = ProcessRunner(spec, subscribers)
+                        "priority": self.realtime_priority,
+                        "live_encoded": self.live_encoded and self.live_publish is not None}
+                proc_runner = ProcessRunner(spec, subscribers, on_live=self._live_sink(session_id, name))
                 proc_runner.event("command", "start", {"station": name}, user_id=user_id)
                 self.runners[session_id] = proc_runner  # type: ignore[assignment]
                 self.session_station[session_id] = name
@@ -404,6 +409,20 @@ class SessionManager:
                         log.exception("on_end hook failed")
 
         return on_doc
+
+    def _live_sink(self, session_id: int, name: str) -> Callable[[EncodedFrame], None]:
+        """Where a session process's encoded live frames go: to the live hub as they are, but for the one frame a
+        second that carries the driver's stream health, which is assessed here and added to the text."""
+
+        def on_live(frame: EncodedFrame) -> None:
+            if self.live_publish is None:
+                return
+            if frame.station_health is not None:
+                health = self._note_session_health(session_id, name, frame.station_health)
+                frame = frame.with_station_health(health.model_dump(mode="json"))
+            self.live_publish(session_id, frame)
+
+        return on_live
 
     def _note_session_health(self, session_id: int, name: str, reported: list[dict[str, Any]]) -> StationHealth:
         """A running session's stream health (from its live frame), assessed as the connection check assesses a

@@ -20,6 +20,8 @@ then ``{"type": "frame", ...}`` and ``{"type": "heartbeat"}`` (docs/frontend.md,
 
 from __future__ import annotations
 
+import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
 from typing import Any
@@ -33,6 +35,8 @@ from sqlalchemy.orm import Session
 from backend.api.deps import SESSION_COOKIE, CurrentUser, ManagerDep, SessionDep, authenticate_token
 from backend.api.deps import _is_trusted  # the same proxy test as client_of
 from backend.api.live import (
+    CLOSE_SEND_FAILED,
+    ENDED_STATES,
     LINK_EXPIRED,
     SESSION_ENDED,
     TICKET_TTL_S,
@@ -86,7 +90,7 @@ def display_token_session(db: Session, token: str) -> int | None:
 DISPLAY_VO2_KEYS = ("average_ml_min", "reference_ml_min")
 
 
-def display_frame(frame: dict[str, Any]) -> dict[str, Any]:
+def display_frame(frame: Mapping[str, Any]) -> dict[str, Any]:
     out = {k: frame.get(k) for k in DISPLAY_KEYS}
     live = frame.get("live") or {}
     out["display"] = live.get("display")
@@ -231,16 +235,12 @@ def still_valid(app: Any, conns: list[LiveConnection]) -> list[tuple[LiveConnect
     return ended
 
 
-#: states after which a session sends no more frames
-ENDED_STATES = frozenset({"completed", "aborted", "faulted", "interrupted"})
-
-
 def end_of_stream(frame: Any) -> bool:
     """Whether ``frame`` is a session's final frame (a ``frame`` message in an ended state)."""
-    return isinstance(frame, dict) and frame.get("type", "frame") == "frame" and frame.get("state") in ENDED_STATES
+    return isinstance(frame, Mapping) and frame.get("type", "frame") == "frame" and frame.get("state") in ENDED_STATES
 
 
-def end_message(session_id: int, frame: dict[str, Any]) -> dict[str, Any]:
+def end_message(session_id: int, frame: Mapping[str, Any]) -> dict[str, Any]:
     """``{"type": "end", "session_id", "state", "reason", "results"}``: sent once after the final frame."""
     return {"type": "end", "session_id": session_id, "state": frame.get("state"), "reason": frame.get("reason"),
             "results": f"/api/v1/sessions/{session_id}/results"}
@@ -267,12 +267,19 @@ async def live_ws(websocket: WebSocket, session_id: DbId) -> None:
                           expires_at=grant.expires_at)
     hub.register(conn, lambda conns: still_valid(app, conns))
     hub.expire()  # a credential that ends while the handshake ran
+    if grant.display_only:
+        q.variant, q.transform = "display", display_frame
+    # the hub's fan-out writes frames to this socket itself while this handler has nothing queued (hub.direct);
+    # what it queues (descriptors, the first and the final frame, a slow viewer's backlog) this handler sends
+    q.sender = websocket.send_text
     sent_end = False
     try:
         while True:
             frame = await q.get(timeout=HEARTBEAT_S)
             if frame is None:
-                await websocket.send_json({"type": "heartbeat", "session_id": session_id})
+                if time.monotonic() - q.last_sent < HEARTBEAT_S - 0.5:
+                    continue  # frames went out directly meanwhile: no silence to fill
+                await _send(q, websocket.send_json({"type": "heartbeat", "session_id": session_id}))
                 continue
             # the channel descriptors (first message) carry no patient identity: a display gets them as they are;
             # the text is encoded once per message for every viewer (hub.encoded), not once per viewer
@@ -280,20 +287,33 @@ async def live_ws(websocket: WebSocket, session_id: DbId) -> None:
                 text = hub.encoded.text(frame, "display", display_frame)
             else:
                 text = hub.encoded.text(frame)
-            await websocket.send_text(text)
+            await _send(q, websocket.send_text(text))
             if not sent_end and end_of_stream(frame):
                 # the end-of-stream message, once, after the session's final frame: a client needs no polling to
                 # know that nothing more comes (the socket stays open; the results are ready at ``results``)
                 sent_end = True
-                await websocket.send_json(end_message(session_id, frame))
+                await _send(q, websocket.send_json(end_message(session_id, frame)))
     except LiveClosed as closed:
-        try:
-            await websocket.close(code=closed.code, reason=closed.reason)
-        except RuntimeError:  # the client went first
-            pass
+        if closed.code != CLOSE_SEND_FAILED:  # a failed send: the client is gone, nothing to close
+            try:
+                await websocket.close(code=closed.code, reason=closed.reason)
+            except RuntimeError:  # the client went first
+                pass
     except (WebSocketDisconnect, RuntimeError):
         pass
     finally:
+        q.sender = None
         hub.unregister(conn)
         hub.unsubscribe(session_id, q)
+
+
+async def _send(q: Any, send: Any) -> None:
+    """The handler's own send (``send`` is its coroutine): the viewer is busy meanwhile, so that the hub's direct
+    fan-out never writes a frame ahead of one this handler is sending."""
+    q.busy = True
+    try:
+        await send
+    finally:
+        q.busy = False
+        q.last_sent = time.monotonic()
 
