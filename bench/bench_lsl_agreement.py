@@ -36,8 +36,11 @@ from tests.integration.lsl_helpers import emulator, lsl_station, run_over_lsl  #
 
 SCALE = 20.0
 #: the NDT trainer's 100 Hz motion capture (48 channels) and 250 Hz loop: 2x is what the two cores carry
-SCALES = {"ndt": 2.0}
+SCALES = {"ndt": 2.0, "bench": 1.0}  # bench: device_check at its own 100 Hz motion capture, in real time
 CASES: list[tuple[str, str, dict[str, Any], dict[str, Any] | None, list[str]]] = [
+    ("device_check", "bench", {"tare_s": 0.5, "duration_s": 8.0}, None,
+     ["channels.0.noise_sd", "channels.1.noise_sd", "channels.0.tare_offset", "channels.1.tare_offset",
+      "streams.0.achieved_rate_hz", "streams.1.achieved_rate_hz"]),
     ("aba_gait", "ndt_patient_1", {"guide": "trainer", "tare_s": 1, "a1_s": 20, "b_s": 20, "a2_s": 20, "rest_s": 0,
                                    "rest_phase_s": 5}, None,
      ["phases.A1.asym_sp_pct.mean", "phases.B.asym_sp_pct.mean", "phases.A2.asym_sp_pct.mean",
@@ -68,11 +71,15 @@ CASES: list[tuple[str, str, dict[str, Any], dict[str, Any] | None, list[str]]] =
 #: ``("seeds", n)`` (within the 95 % prediction interval of one more run from in-process runs of seeds 1..n:
 #: ``mean +- t(0.975, n-1) sd sqrt(1 + 1/n)``; for results whose own intervals are narrower than their run-to-run
 #: spread, as the identified VO2 model's, docs/vo2.md)
+#: ``set`` and ``device_check``: every key result within the prediction interval from in-process seeds 1-5, computed
+#: by this bench (issue 13: "within stated tolerances"; the stated limits of the others were set after single runs)
 TOLERANCES: dict[str, dict[str, tuple[str, Any]]] = {
+    "device_check": {k: ("seeds", 5) for k in ("channels.0.noise_sd", "channels.1.noise_sd", "channels.0.tare_offset",
+                                                "channels.1.tare_offset")},
     "aba_gait": {f"phases.{ph}.asym_sp_pct.mean": ("two_sample", f"phases.{ph}.asym_sp_pct")
                  for ph in ("A1", "B", "A2")},
-    "set": {"passive_calibration.offset_w": ("abs", 2.0), "passive_calibration.fit_pct": ("abs", 5.0),
-            "target_w": ("rel", 0.05)},
+    "set": {"passive_calibration.offset_w": ("seeds", 5), "passive_calibration.fit_pct": ("seeds", 5),
+            "target_w": ("seeds", 5)},
     "max_effort": {"max_work_rate_w": ("rel", 0.10), "passive_calibration.offset_w": ("abs", 2.0),
                    "passive_calibration.fit_pct": ("abs", 5.0)},
     "iet": {"passive_calibration.offset_w": ("abs", 2.0), "passive_calibration.fit_pct": ("abs", 5.0)},
@@ -84,8 +91,14 @@ TOLERANCES: dict[str, dict[str, tuple[str, Any]]] = {
 
 
 def _at(d: Any, key: str) -> Any:
+    """The value at a dotted key (a number indexes a list: ``channels.0.noise_sd``)."""
     for part in key.split("."):
-        d = d.get(part) if isinstance(d, dict) else None
+        if isinstance(d, dict):
+            d = d.get(part)
+        elif isinstance(d, list) and part.isdigit() and int(part) < len(d):
+            d = d[int(part)]
+        else:
+            return None
     return d
 
 
@@ -206,8 +219,9 @@ def main() -> None:
         la, lb = dict(leaves(a["results"])), dict(leaves(b["results"]))
         rows = []
         for k in keys:
-            if k in la and k in lb:
-                rows.append({"key": k, "in_process": la[k], "over_lsl": lb[k], "diff": round(lb[k] - la[k], 4)})
+            va, vb = _at(a["results"], k), _at(b["results"], k)
+            if isinstance(va, (int, float)) and isinstance(vb, (int, float)):
+                rows.append({"key": k, "in_process": va, "over_lsl": vb, "diff": round(vb - va, 4)})
         common = [k for k in la if k in lb]
         rel = sorted((abs(lb[k] - la[k]) / max(abs(la[k]), 1e-9), k) for k in common)
         print(json.dumps({"protocol": protocol, "preset": preset, "in_process": a["state"],
