@@ -67,6 +67,8 @@ def _state_update(A: list[list[float]], x: list[float], b: list[float], w: float
 
 #: largest state dimension whose update and output are written out (:func:`_affine`); larger ones loop
 UNROLL_MAX_N = 16
+#: the attributes holding written-out functions (made again after unpickling: functions made by exec do not pickle)
+_COMPILED = frozenset({"_output", "_update", "_update_hanus"})
 
 
 def _affine(A: list[list[float]], b: list[float], c: list[float] | None = None
@@ -131,8 +133,20 @@ class DiscreteFilter:
         self._c = self.C[0] if self.n else []
         self._d = self.D[0][0]
         self.x = [0.0] * self.n
+        self._compile()
+
+    def _compile(self) -> None:
         self._output = _output_fn(self._c, self._d)
         self._update = _update_fn(self.A, self._b)
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Picklable (a design made in the session's design process comes back pickled): the written-out
+        functions are left out and made again by :meth:`__setstate__`."""
+        return {k: v for k, v in self.__dict__.items() if k not in _COMPILED}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._compile()
 
     @classmethod
     def from_continuous(cls, sys_c: Any, sample_time_s: float, prewarp_rad_s: float | None = None) -> "DiscreteFilter":
@@ -204,12 +218,23 @@ class StateSpaceController(ControllerBase):
             raise ValueError(f"unknown anti_windup mode {anti_windup!r}")
         self.anti_windup = mode
         self.x = [0.0] * self.n
-        self._output = _output_fn(self._c, self._d)  # d e + c . x
-        self._update = _update_fn(self.A, self._b)  # A x + b e
-        self._update_hanus = _update_fn(self._ah, self._bh) if mode == "hanus" else self._update
+        self._compile()
         #: the newest step's (r_filtered, e, v, u, saturated): a tuple per step, the dict only when asked
         self._terms: tuple[float, float, float, float, float] | None = None
         self._pending_init = None
+
+    def _compile(self) -> None:
+        self._output = _output_fn(self._c, self._d)  # d e + c . x
+        self._update = _update_fn(self.A, self._b)  # A x + b e
+        self._update_hanus = _update_fn(self._ah, self._bh) if self.anti_windup == "hanus" else self._update
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Picklable (see :meth:`DiscreteFilter.__getstate__`)."""
+        return {k: v for k, v in self.__dict__.items() if k not in _COMPILED}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._compile()
 
     @classmethod
     def from_continuous(

@@ -55,6 +55,14 @@ class SampleBuffer:
         self._row = itemgetter(*self.names) if len(self.names) > 1 else None
         self._pack = struct.Struct(f"{len(self.names)}d").pack
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Picklable, as the plain columns were (the packer is made again)."""
+        return {"t": self.t, "names": self.names, "_rows": self._rows}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__init__(state["names"])  # type: ignore[misc]
+        self.t, self._rows = state["t"], state["_rows"]
+
     def add(self, t: float, values: Mapping[str, float]) -> None:
         """One sample; a name it lacks is NaN."""
         self.t.append(t)

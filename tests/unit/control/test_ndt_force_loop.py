@@ -79,3 +79,17 @@ def test_output_limited_and_no_windup() -> None:
     for _ in range(int(0.5 * RATE)):
         u = loop.step(5.0, 5.0, 5.0)
     assert abs(u) < 10.0
+
+
+def test_a_rope_loop_designed_in_another_process_comes_back_pickled_and_steps_the_same() -> None:
+    """Under RealClock the trainer's loops are designed in the session's design process and come back pickled
+    (``ctx.design(isolate=True)``); the controllers' written-out updates (issue 19, functions made by ``exec``,
+    which do not pickle) are made again on the way back: the same commands, bit for bit."""
+    import pickle
+
+    loop = design_force_loop("paper", "two_dof", 1.0).runtime(250.0, 3.7)
+    back = pickle.loads(pickle.dumps(loop))
+    for k in range(500):
+        ref = 10.0 + 8.0 * math.sin(2 * math.pi * k / 250.0)
+        y = 9.0 + 7.0 * math.sin(2 * math.pi * (k - 20) / 250.0)
+        assert back.step(ref, 10.0, y).hex() == loop.step(ref, 10.0, y).hex()

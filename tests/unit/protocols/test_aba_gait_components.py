@@ -134,3 +134,7 @@ def test_sample_buffer_rows_give_the_columns_as_they_were_added() -> None:
     assert markers["LHEE"].shape == (i1 - i0, 3)
     assert np.array_equal(markers["LHEE"][:, 1], got["LHEE_y_mm"], equal_nan=True)
     assert buf.window(5.0, 6.0)[0].size == 0
+    import pickle
+
+    back = pickle.loads(pickle.dumps(buf))  # picklable, as the plain columns were
+    assert [x.hex() for x in back.window(0.3, 1.2)[1]["RHEE_z_mm"]] == [x.hex() for x in got["RHEE_z_mm"]]
