@@ -108,7 +108,7 @@ def _run(st: LslStation, clock: _Clock, seconds: float,
 def test_a_dropped_60_hz_stream_faults_within_two_periods_and_a_control_period(
         monkeypatch: pytest.MonkeyPatch) -> None:
     """With no transport allowance the fault comes within 2 periods + one control period of the last sample; with
-    the default one, that allowance later.  (The old fixed 50 ms allowance faulted 93 ms after it.)"""
+    the default one, that allowance later.  (The old code, a fixed 50 ms in the supervisor, faulted 97 ms after it.)"""
     period = 1.0 / 60.0
     for transport_ms in (0.0, None):
         clock = _Clock()
