@@ -104,6 +104,11 @@ class ReferenceBounds:
 def reference_deg(bounds: ReferenceBounds, own: int, elapsed_s: float, expected_s: float) -> float:
     """Eq. 1 for the leg's own part ``own``: linear from ``theta_lo`` to ``theta_hi`` over the expected part."""
     lo, hi = bounds.part(own)
+    return _linear(lo, hi, elapsed_s, expected_s)
+
+
+def _linear(lo: float, hi: float, elapsed_s: float, expected_s: float) -> float:
+    """Eq. 1 between ``lo`` and ``hi`` over the expected part (:func:`reference_deg`)."""
     if expected_s <= 0.0:
         return lo
     return lo + (hi - lo) * min(1.0, max(0.0, elapsed_s / expected_s))
@@ -139,6 +144,13 @@ class DecisionKneeLaw:
         self.v_max, self.rate = v_max, rate_v_per_s
         self.tau_b = bumpless_tau_s
         self.legs = [_LegState(make_controller(kind, design, v_max, method)) for _ in LEGS]
+        #: eq. 1's bounds of each own part (``bounds.part``), looked up once: the law runs at 1 kHz
+        self._parts = {own: bounds.part(own) for own in range(9)}
+
+    def _reference(self, own: int, g: Mapping[str, float]) -> float:
+        """``reference_deg(self.bounds, own, ...)`` from the estimate ``g``, with the bounds looked up once."""
+        lo, hi = self._parts[own] if own in self._parts else self.bounds.part(own)
+        return _linear(lo, hi, g.get("part_elapsed_s", 0.0), g.get("part_expected_s", 0.0))
 
     def _unlock_allowed(self, g: Mapping[str, float], leg: int, name: str) -> bool:
         if g.get("fault", 0.0) > 0.5 or g.get("calibrated", 0.0) < 0.5:
@@ -161,14 +173,14 @@ class DecisionKneeLaw:
             if unlock and not st.tracking:
                 st.tracking, st.own = True, own
                 st.c.enable(0.0)
-                base = reference_deg(self.bounds, own, g.get("part_elapsed_s", 0.0), g.get("part_expected_s", 0.0))
+                base = self._reference(own, g)
                 st.offset, st.offset_t, st.over_part, st.left0 = knee - base, t_s, True, _left(g)
             elif not unlock and st.tracking:
                 st.tracking = False
                 st.c.disable(0.0)
             v = 0.0
             if st.tracking:
-                base = reference_deg(self.bounds, own, g.get("part_elapsed_s", 0.0), g.get("part_expected_s", 0.0))
+                base = self._reference(own, g)
                 if own != st.own:                      # a switch of part: continue from the old reference
                     st.offset = st.ref - base
                     st.offset_t, st.own, st.over_part = t_s, own, False
