@@ -5,7 +5,8 @@ on the model it stored (``design_model = "patient"``), both through ``rehabloop 
 runner, the composite Lokomat + gas-analyser station, a temporary SQLite database).  Printed per run and as
 medians per preset:
 
-- the design model's (output error, ``design/unbiased.py``) static gain and time constant against the
+- the design model's (the continuous-time kinetics fitted on the breaths, ``design/vo2_kinetics_fit.py``; the
+  discrete Box-Jenkins model of ``design/unbiased.py`` beside it) static gain and time constant against the
   simulator's truth: the gain a reference-input model should have (kinetics gain x the inner loop's true W per
   reference W, ``sim_truth.expected_model_static_gain_ml_min_per_w``) and the subject's phase-II ``tau2``;
 - least squares (arx111, thesis eq. 2.14) beside it, and whether the 95 % intervals contain the truth;
@@ -75,6 +76,9 @@ def one(settings: Any, preset: str, seed: int, control: bool, params: dict[str, 
         "design": dm.get("name"), "gain": dm.get("static_gain_ml_min_per_w"), "gain_ci": dm.get("gain_ci"),
         "tau": dm.get("time_constant_s"), "tau_ci": dm.get("time_constant_ci_s"), "fit": dm.get("fit_pct"),
         "ls_gain": ls.get("static_gain_ml_min_per_w"), "ls_tau": ls.get("time_constant_s"),
+        "bj_gain": (dm.get("bj_design_model") or {}).get("static_gain_ml_min_per_w"),
+        "bj_tau": (dm.get("bj_design_model") or {}).get("time_constant_s"),
+        "tau_sd_ci": dm.get("time_constant_ci_s"), "continuous": dm.get("continuous"),
         "estimators": {e.get("method"): e.get("static_gain_ml_min_per_w") for e in ident.get("estimators", [])},
         "true_input": true_input_oe(ident),
         "raw": {"u_w": (ident.get("data") or {}).get("u_w"), "y_ml_min": (ident.get("data") or {}).get("y_ml_min"),
@@ -168,9 +172,10 @@ def table(rows: list[dict[str, Any]]) -> None:
               f"{_fmt(_pct(r['ls_gain'], r['true_gain']))} %; true-input OE gain "
               f"{_fmt(_pct(ti.get('gain'), r['kinetics_gain']))} % of kinetics gain; rise "
               f"{r.get('rise_measured')} / {r.get('rise_designed')} s")
-    print("\n| preset | runs | OE gain error (median) | OE tau error (median) | gain CI covers truth | LS gain error "
-          "(median) | true-input OE gain vs kinetics gain | rise time error vs design (median) |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("\n| preset | runs | design-model gain error (median) | design-model tau error (median) | gain CI covers "
+          "truth | tau CI covers tau2 | BJ (20 s) gain / tau error (median) | LS gain error (median) | true-input OE "
+          "gain vs kinetics gain | rise time error vs design (median) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     allg, allt, allr = [], [], []
     for p in sorted({r["preset"] for r in rows}):
         rs = [r for r in rows if r["preset"] == p]
@@ -181,12 +186,17 @@ def table(rows: list[dict[str, Any]]) -> None:
         re = [_pct(r.get("rise_measured"), r.get("rise_designed")) for r in rs]
         cover = sum(1 for r in rs if r["gain_ci"] and r["true_gain"] is not None
                     and r["gain_ci"][0] <= r["true_gain"] <= r["gain_ci"][1])
+        tcover = sum(1 for r in rs if r.get("tau_ci") and r["true_tau"] is not None
+                     and r["tau_ci"][0] <= r["true_tau"] <= r["tau_ci"][1])
+        bg = [_pct(r.get("bj_gain"), r["true_gain"]) for r in rs]
+        bt = [_pct(r.get("bj_tau"), r["true_tau"]) for r in rs]
         allg += ge
         allt += te
         allr += re
         print(f"| {p} | {len(rs)} | {_fmt(_med(ge))} % | {_fmt(_med(te))} % | {cover}/{len(rs)} | "
-              f"{_fmt(_med(le))} % | {_fmt(_med(ti))} % | {_fmt(_med(re))} % |")
-    print(f"| all | {len(rows)} | {_fmt(_med(allg))} % | {_fmt(_med(allt))} % | | | | {_fmt(_med(allr))} % |")
+              f"{tcover}/{len(rs)} | {_fmt(_med(bg))} / {_fmt(_med(bt))} % | {_fmt(_med(le))} % | "
+              f"{_fmt(_med(ti))} % | {_fmt(_med(re))} % |")
+    print(f"| all | {len(rows)} | {_fmt(_med(allg))} % | {_fmt(_med(allt))} % | | | | | | {_fmt(_med(allr))} % |")
 
 
 def main() -> None:

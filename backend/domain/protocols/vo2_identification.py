@@ -20,6 +20,7 @@ import numpy as np
 
 from backend.domain.design.arx import identify_arx
 from backend.domain.design.unbiased import unbiased_design_model
+from backend.domain.design.vo2_kinetics_fit import kinetics_design_model
 from backend.domain.design.prbs import hold_lengths, prbs
 from backend.domain.devices.base import StationInfo
 from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolRun, RunContext
@@ -39,6 +40,10 @@ from backend.domain.protocols.work_rate_results import common_fields, passive_mo
 from backend.domain.runner.record import RunRecord
 
 PRBS_EVENT = "prbs"
+#: the estimator of the model stored for control (issue 15): ``"ct_kinetics"``, the continuous-time kinetics
+#: fitted on the breaths (design/vo2_kinetics_fit.py), or ``"bj"``, the discrete Box-Jenkins model of the order
+#: Table 5.2 chose (design/unbiased.py), which is also the fallback when the kinetics fit fails
+DESIGN_MODEL_ESTIMATOR = "ct_kinetics"
 
 
 class Vo2IdentificationRun(Vo2RunBase):
@@ -186,6 +191,19 @@ def identification_results(record: RunRecord) -> dict[str, Any]:
         out["design_model"] = dm["design_model"]
         out["oe_order_table"] = dm["oe_order_table"]
         out["estimators"] = dm["estimators"]
+    if DESIGN_MODEL_ESTIMATOR == "ct_kinetics" and started is not None:
+        km, why = breath_kinetics_model(record, u, started.t_start_s, T, ks, y_filled, p.split)
+        if km is not None:
+            if dm is not None:  # the discrete BJ model stays in the results beside it
+                bj = {k: v for k, v in dm["design_model"].items() if k not in ("theta", "covariance")}
+                out["estimators"] = [*dm["estimators"], bj]
+                km["bj_design_model"] = bj
+            dm = {"design_model": km}
+            out["design_model"] = km
+        elif dm is not None:
+            dm["design_model"]["note"] = f"the breath kinetics fit failed ({why}): Box-Jenkins; " + str(
+                dm["design_model"].get("note", ""))
+    if dm is not None:
         # the controller is designed on the unbiased model (issue 15), not on the least-squares ARX of Table 5.2
         stored = {**stored, **{k: v for k, v in dm["design_model"].items() if k != "order_table"},
                   "arx_selected": out["selected"]}
@@ -193,6 +211,30 @@ def identification_results(record: RunRecord) -> dict[str, Any]:
     if record.sim_truth is not None:
         out["sim_truth"] = identification_truth(record.sim_truth, us, trues, y_filled, p.split, T)
     return out
+
+
+def breath_kinetics_model(record: RunRecord, u: Sequence[float], t0_s: float, T: float, ks: Sequence[int],
+                          y_avg: Sequence[float], split: float) -> tuple[dict[str, Any] | None, str]:
+    """The continuous-time kinetics design model fitted on the PRBS phase's breaths (``vo2_kinetics_fit``), with
+    Lamarra's outlier removal, the drift's noise model and a robust loss (the VE-based hyperventilation
+    detection is off: on S_B/S_D it did not make the model usable, and on S_A it dropped 60 good breaths);
+    ``(None, reason)`` when the record has no breaths or the fit fails."""
+    if not record.has("breath") or not u:
+        return None, "no breath stream"
+    b = record.stream("breath")
+    started = record.phase("prbs")
+    t_end = started.t_end_s if started is not None and started.t_end_s is not None else record.end_t_s
+    m = (b.t_s >= t0_s - 30.0) & (b.t_s <= t_end)
+    try:
+        ve = b.column("ve_l_min")[m]
+    except KeyError:
+        ve = None
+    try:
+        km = kinetics_design_model(b.t_s[m], b.column("vo2_ml_min")[m], ve, u, t0_s, T, ks, y_avg, split,
+                                   detect_hyperventilation=False)
+    except (ValueError, np.linalg.LinAlgError, KeyError) as exc:
+        return None, str(exc)
+    return km, ""
 
 
 def identification_truth(sim_truth: Mapping[str, Any], us: Sequence[float], trues: Sequence[float | None],

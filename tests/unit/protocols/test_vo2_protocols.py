@@ -117,10 +117,11 @@ def test_identification_on_a_known_subject() -> None:
     vm = res["patient_updates"]["models"]["vo2_model"]
     # issue 15: the stored (design) model is the prediction-error one, not Table 5.2's least-squares choice
     dm = res["design_model"]
-    assert dm["method"] in ("bj", "oe") and vm["estimator"] == dm["method"]
+    assert dm["method"] == "ct_kinetics" and vm["estimator"] == dm["method"]
     assert vm["A"] == dm["A"] and vm["B"] == dm["B"] and vm["A"] != sel["A"] and vm["arx_selected"] == sel
     assert set(dm) >= {"A", "B", "k", "method", "static_gain_ml_min_per_w", "gain_ci"}
-    # this seed: BJ 5.39 ml/min/W (interval 3.3-7.5), tau 119 s; least squares 4.47 (-21 %), 97 s; truth 5.67, 132 s
+    # the continuous-time kinetics fitted on the breaths (issue 15); least squares reads 4.47 (-21 %), 97 s here;
+    # truth 5.67 ml/min/W, 132 s
     assert dm["gain_ci"][0] < expected < dm["gain_ci"][1]
     assert dm["static_gain_ml_min_per_w"] == pytest.approx(expected, rel=0.10)
     assert dm["time_constant_s"] == pytest.approx(truth["tau2_s"], rel=0.15)
@@ -244,11 +245,12 @@ def test_control_designs_from_the_identified_model_on_record() -> None:
     run_ = d.create_run(d.parse_params({}), follower(4).info, patient)
     # the controller is designed on the prediction-error model (issue 15), not on Table 5.2's least squares
     assert run_.model["A"] == ident["design_model"]["A"] and run_.model["A"] != ident["selected"]["A"]
-    assert run_.model["estimator"] in ("bj", "oe") and "session 41" in run_.model["source"]
+    assert run_.model["estimator"] == "ct_kinetics" and "session 41" in run_.model["source"]
     assert run_.model["uncertainty_check"]["checked"] and run_.model["uncertainty_check"]["passed"]
     res_design = run_.design
-    # the thesis's R has the integrator and is third order for arx111 (eq. 5.5); T(1) = S(1) (eq. 2.40)
-    assert len(res_design.R) == 4 and sum(res_design.R) == pytest.approx(0.0, abs=1e-12)
+    # R has the integrator; third order for arx111 (eq. 5.5), higher for the kinetics model's B of 4 taps
+    # (issue 15); T(1) = S(1) (eq. 2.40)
+    assert len(res_design.R) >= 4 and sum(res_design.R) == pytest.approx(0.0, abs=1e-12)
     assert sum(res_design.T) == pytest.approx(sum(res_design.S), rel=1e-9)
 
 
