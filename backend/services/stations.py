@@ -328,7 +328,7 @@ class HealthChecks:
             result = c.result
         if result is not None:
             return result
-        return StationHealth(ready=False, checked=False, driver=config.driver,
+        return StationHealth(ready=False, checked=False, checking=True, driver=config.driver,
                              problems=[f"checking the connection of station {config.name}: the result comes in a "
                                        "few seconds"])
 

@@ -9,6 +9,8 @@ import { get } from "./api.js";
 import { fmtNum, h, replace } from "./dom.js";
 
 const REFRESH_MS = 3000;
+/** A station's first connection check is still running: ask again this soon. */
+const CHECKING_RETRY_MS = 1000;
 const REFRESH_FOR_MS = 5 * 60 * 1000;
 
 function cell(value, digits = 2, unit = "") {
@@ -54,6 +56,7 @@ export function connectionCheck(name, { id = "connection-check", title = "Connec
       return;
     }
     render(health);
+    if (health.checking) setTimeout(() => { if (panel.isConnected) load(); }, CHECKING_RETRY_MS);
   }
 
   /** Show one StationHealth (GET /stations/{name}/health, or a live frame's `station_health`). */
@@ -63,7 +66,8 @@ export function connectionCheck(name, { id = "connection-check", title = "Connec
     const source = health.session_id ? ` Measured by session ${health.session_id}.` : "";
     status.textContent = (health.ready
       ? `Ready: every stream is connected (${health.driver === "sim" ? "simulated devices" : `driver ${health.driver}`}).`
-      : health.checked === false ? (health.session_id ? "Not checked yet." : "Not checked: the driver reports no stream health.")
+      : health.checking ? "Checking the connection…"
+        : health.checked === false ? (health.session_id ? "Not checked yet." : "Not checked: the driver reports no stream health.")
         : "Not ready.") + source;
     status.className = `conn-status ${health.ready ? "pass" : "fail"}`;
     replace(problems, (health.problems || []).map((p) => h("li", {}, p)));

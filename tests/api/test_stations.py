@@ -277,7 +277,8 @@ def test_parallel_health_requests_share_one_check_and_hold_no_worker(client, log
             assert client.get(A, headers=hr).status_code == 200  # another request, while the probe still blocks
         assert all(a.status_code == 200 for a in answers), {(a.status_code, a.text[:200]) for a in answers}
         bodies = [a.json() for a in answers]
-        assert all(b["checked"] is False and "checking the connection" in b["problems"][0] for b in bodies), bodies[0]
+        assert all(b["checked"] is False and b["checking"] is True
+                   and "checking the connection" in b["problems"][0] for b in bodies), bodies[0]
         assert len(calls) == 1
     finally:
         release.set()

@@ -226,13 +226,15 @@ class StationHealth(BaseModel):
 
     ``ready``: every expected stream is connected, at its rate, with its channels and not silent;
     ``checked``: the driver could report (a driver with neither a probe nor a ``health()`` cannot, and a start
-    is then not refused on health); ``problems`` name the stream in each sentence; ``session_id``: the running
+    is then not refused on health); ``checking``: not checked yet, the station's first connection check still
+    running (ask again in a moment); ``problems`` name the stream in each sentence; ``session_id``: the running
     session whose own inlets measured the streams (``None``: the connection check's probe measured them)."""
 
     model_config = ConfigDict(extra="forbid")
 
     ready: bool
     checked: bool = True
+    checking: bool = False
     driver: str = "sim"
     streams: list[StreamHealth] = Field(default_factory=list)
     problems: list[str] = Field(default_factory=list)
