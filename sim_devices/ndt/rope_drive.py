@@ -36,6 +36,7 @@ import numpy as np
 G0_NUM: tuple[float, ...] = (-21.39, 339.4)
 G0_DEN: tuple[float, ...] = (1.0, 39.09, 64.89)
 PAPER_MAX_GAP = 0.019427
+_exp = math.exp
 FAMILY_SD = 0.015
 FAMILY_TRUNCATE_SD = 2.5
 
@@ -134,6 +135,24 @@ class RopeDrive:
         e2 = math.exp(-self.p2 * h_s)
         self.x1 = e1 * self.x1 + (1.0 - e1) / self.p1 * u
         self.x2 = e2 * self.x2 + (1.0 - e2) / self.p2 * u
+
+    def step(self, h_s: float, disturbance_lb: float = 0.0) -> float:
+        """:meth:`advance` by ``h_s`` then :meth:`force_lb` with ``disturbance_lb``, in one call (the station's
+        integration step: the same operations in the same order as the two calls)."""
+        if h_s > 0.0:
+            u = self.u_khz
+            p1, p2 = self.p1, self.p2
+            e1 = _exp(-p1 * h_s)
+            e2 = _exp(-p2 * h_s)
+            x1 = self.x1 = e1 * self.x1 + (1.0 - e1) / p1 * u
+            x2 = self.x2 = e2 * self.x2 + (1.0 - e2) / p2 * u
+        else:
+            x1, x2 = self.x1, self.x2
+        y = self.r1 * x1 + self.r2 * x2
+        if y <= 0.0:
+            return 0.0  # slack: the patient's motion only takes up slack
+        f = y + disturbance_lb * (y if y < 1.0 else 1.0)
+        return f if f > 0.0 else 0.0
 
     def linear_output_lb(self) -> float:
         """The linear model's output (tension if taut, negative = slack)."""

@@ -37,6 +37,7 @@ in the loop, issue 12).  A seed gives the same samples as the whole-stride rende
 from __future__ import annotations
 
 import math
+import operator
 import threading
 from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
@@ -64,7 +65,14 @@ from sim_devices.ndt.rope_drive import (
     sample_plant,
 )
 from sim_devices.ndt.therapist import TherapistParams, VirtualTherapist
-from sim_devices.ndt.walker import HELEN_HAYES_MARKERS, HemipareticWalker, StridePlan, WalkerParams
+from sim_devices.ndt.walker import (
+    BY_LEG_ORDER,
+    HELEN_HAYES_MARKERS,
+    HemipareticWalker,
+    StridePlan,
+    StrideRenderer,
+    WalkerParams,
+)
 
 SIDES: tuple[Side, ...] = ("left", "right")
 LOAD_CELL_FULL_SCALE_LB = 50.0
@@ -77,6 +85,13 @@ MOCAP_RESOLUTION_MM = 0.015
 MOTOR_LIMIT_KHZ = 10.0
 MOTOR_RATE_LIMIT_KHZ_S = 200.0
 FAULT_KINDS = ("silent", "stuck", "out_of_range")
+#: motion-capture frames rendered together (their lab-frame reading with numpy at once), see _render_frame
+RENDER_CHUNK_FRAMES = 20
+_BY_LEG_ORDER = np.array(BY_LEG_ORDER)
+_N_MARKERS = len(HELEN_HAYES_MARKERS)
+_CELL_NOISE_BLOCK = 256  # load-cell noise values drawn at once (128 samples)
+_sample_time = operator.attrgetter("t_s")
+_exp, _isfinite, _floor = math.exp, math.isfinite, math.floor
 #: the rope drive's own ceiling of the force on the patient (the governor's limit if no protocol declares one)
 ROPE_FORCE_CEILING_LB = 40.0
 #: the largest steady-state rope force per kHz over the plant family (gain at +2.5 SD)
@@ -141,6 +156,8 @@ class _FrameClock:
         self.jitter_s = jitter_s
         self.t0 = 0.0
         self.next_i = 0
+        #: the nominal instant of sample ``next_i`` (``t0 + next_i * period``): most ticks have none due
+        self.next_t = 0.0
         self.fault: str | None = None
         self._dropped_last = False
         self.emitted = 0
@@ -149,31 +166,37 @@ class _FrameClock:
     def start(self, t_s: float) -> None:
         self.t0 = t_s + float(self.rng.uniform(0.0, self.period_s))
         self.next_i = 0
+        self.next_t = self.t0 + 0 * self.period_s
 
     def nominal(self, i: int) -> float:
         return self.t0 + i * self.period_s
 
-    def due(self, t_s: float) -> list[tuple[int, float, bool]]:
-        """``(index, timestamp, delivered)`` of every sample instant up to ``t_s`` not yet handled."""
-        if self.t0 + self.next_i * self.period_s > t_s:
+    def due(self, t_s: float) -> list[tuple[int, float, float, bool]]:
+        """``(index, nominal instant, timestamp, delivered)`` of every sample instant up to ``t_s`` not yet
+        handled."""
+        nominal = self.next_t
+        if nominal > t_s:
             return []  # most control ticks: no sample instant (a 250 Hz loop, 100 Hz mocap, 60 Hz load cells)
-        out: list[tuple[int, float, bool]] = []
-        while True:
-            nominal = self.t0 + self.next_i * self.period_s
-            if nominal > t_s:
-                return out
+        out: list[tuple[int, float, float, bool]] = []
+        rng = self.rng
+        t0, period = self.t0, self.period_s
+        while nominal <= t_s:
             i = self.next_i
-            self.next_i += 1
+            self.next_i = i + 1
             deliver = self.fault != "silent"
-            if deliver and not self._dropped_last and self.dropout_p > 0 and self.rng.random() < self.dropout_p:
+            if deliver and not self._dropped_last and self.dropout_p > 0 and rng.random() < self.dropout_p:
                 self._dropped_last = True
                 self.dropped += 1
                 deliver = False
             elif deliver:
                 self._dropped_last = False
                 self.emitted += 1
-            jitter = float(self.rng.normal(0.0, self.jitter_s)) if self.jitter_s > 0 else 0.0
-            out.append((i, min(nominal + jitter, t_s), deliver))
+            # normal(0, sd) is 0 + sd * standard_normal() bit for bit, without normal's argument handling
+            jitter = 0.0 + self.jitter_s * rng.standard_normal() if self.jitter_s > 0 else 0.0
+            out.append((i, nominal, min(nominal + jitter, t_s), deliver))
+            nominal = t0 + (i + 1) * period
+        self.next_t = nominal
+        return out
 
 
 @dataclass
@@ -203,6 +226,41 @@ def _lab_frame(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     origin = rng.uniform(-1500.0, 1500.0, size=3)
     origin[1] = float(rng.uniform(-200.0, 200.0))
     return R, origin
+
+
+def _tracker_reading(block: list[list[float]], r_cols: tuple[np.ndarray, ...], origin_col: np.ndarray,
+                     noise: np.ndarray, occluded: np.ndarray) -> list[list[float]]:
+    """The tracker's reading of a chunk of frames: ``round((R_lab @ (1000 p) + origin + noise) / resolution)
+    * resolution`` per coordinate (mm), NaN where a marker is occluded.
+
+    ``block``: the frames' marker positions (treadmill frame, m) as :meth:`StrideRenderer.frame_by_leg` gives
+    them; ``r_cols``: ``R_lab``'s columns (3 x 1); ``origin_col``: the origin (3 x 1, mm); ``noise``:
+    ``(n, 16, 3)`` mm; ``occluded``: ``(n, 16)``.  Rows of 48 floats in :data:`HELEN_HAYES_MARKERS` order.
+
+    Numpy adds and multiplies element by element, rounding each result as Python does, and the products and
+    sums are taken in the order the per-value Python took them (``x * r0 + y * r1 + z * r2 + o + n``);
+    ``np.rint`` rounds half to even as ``round`` does, and ``+ 0.0`` turns its ``-0.0`` (a coordinate in
+    ``(-resolution / 2, 0)``) into the ``0.0`` that ``round``'s integer 0 gives.  So the values are bit for bit
+    those of the per-value code, for a fraction of its cost (a chunk of 20 frames: ~30 us against ~200 us)."""
+    n = len(block)
+    p = np.array(block)[:, _BY_LEG_ORDER]  # markers in HELEN_HAYES_MARKERS order
+    p *= 1000.0
+    pt = p.reshape(n * _N_MARKERS, 3).T  # x, y, z rows (a view): numpy's loops run along the markers
+    c0, c1, c2 = r_cols
+    lab = c0 * pt[0]
+    lab += c1 * pt[1]
+    lab += c2 * pt[2]
+    lab += origin_col
+    lab += noise.reshape(n * _N_MARKERS, 3).T
+    lab /= MOCAP_RESOLUTION_MM
+    np.rint(lab, out=lab)
+    lab += 0.0
+    lab *= MOCAP_RESOLUTION_MM
+    out = lab.T.reshape(n, 3 * _N_MARKERS)  # (a copy: frames in rows again)
+    if occluded.any():
+        out.reshape(n, _N_MARKERS, 3)[occluded] = math.nan
+    rows: list[list[float]] = out.tolist()
+    return rows
 
 
 class NdtStation:
@@ -245,8 +303,6 @@ class NdtStation:
         self._noise = np.empty((0, len(HELEN_HAYES_MARKERS), 3))  # the current stride's noise (mm) ...
         self._occlusions = np.empty((0, len(HELEN_HAYES_MARKERS)), dtype=bool)  # ... and gaps, per frame
         self._draws_ahead: _StrideDraws | None = None  # the next stride's random parts, being drawn
-        self._R_rows = tuple(tuple(r) for r in self.R_lab.tolist())
-        self._origin = tuple(self.origin_mm.tolist())
         self._occluded: dict[str, int] = {}  # marker -> frames of occlusion left
         self._hs_queue: list[tuple[float, str]] = []  # (t, leg) true heel strikes not yet processed
         self.clipped_samples = {s: 0 for s in SIDES}
@@ -254,6 +310,21 @@ class NdtStation:
         self.commands: dict[str, float] = {a.name: a.safe_value for a in ACTUATORS}
         #: what a protocol reaches as ``ctx.sim``: the truth at the end, the virtual therapist, the patient's rest
         self.sim = SimHooks(truth=self.truth, therapist=self.therapist, rest=self.rest)
+        # the hot path's look-ups, made once
+        self._lc_clock, self._mc_clock = self.clock["load_cells"], self.clock["mocap"]
+        self._drive_l, self._drive_r = self.drives["left"], self.drives["right"]
+        self._rope_k = p.rope_stiffness_lb_per_mm
+        self._mc_t0, self._mc_period = self._mc_clock.t0, self._mc_clock.period_s
+        #: the frame pair the rope disturbance last interpolated between: index of the first, and the two ASIS
+        #: fore-aft values and their differences (a0, b0 - a0, a1, b1 - a1)
+        self._dist_i = -(2**62)
+        self._dist_ab = (0.0, 0.0, 0.0, 0.0)
+        self._R_cols = tuple(self.R_lab[:, j : j + 1].copy() for j in range(3))  # R_lab's columns (3 x 1)
+        self._origin_col = self.origin_mm.reshape(3, 1).copy()
+        self._stride_t1 = self.walker.stride().t1  # the current stride's end
+        self._renderer: StrideRenderer | None = None  # the current stride's marker kinematics
+        self._cell_noise: list[float] = []  # load-cell noise drawn ahead (lb), used from _cell_noise_next on
+        self._cell_noise_next = 0
 
     # -- Station protocol --------------------------------------------------------------------------------
     def start(self, t_s: float) -> None:
@@ -266,71 +337,95 @@ class NdtStation:
             self.therapist.walker = self.walker
             for c in self.clock.values():
                 c.start(t_s)
+            self._mc_t0, self._mc_period = self._mc_clock.t0, self._mc_clock.period_s
+            self._dist_i = -(2**62)  # no cached frame pair (a new run renders the same indices anew)
             self._started = True
             self._render_current()
+            self._stride_t1 = self.walker.stride().t1
 
     def read(self, t_s: float, period_s: float) -> Sequence[Sample]:
         with self._lock:
             if not self._started:
                 self.start(t_s - period_s)
             out: list[Sample] = []
-            new_stride = False
-            lc_clock = self.clock["load_cells"]
-            lc = lc_clock.due(t_s)
-            n_lc = len(lc)
-            j = 0
-            while True:
-                # next breakpoint: a load-cell sample, a true heel strike, the stride's end, or t_s
-                t_next = t_s
-                kind = "end"
-                if j < n_lc:
-                    t_lc = lc_clock.nominal(lc[j][0])
-                    if t_lc <= t_next:
-                        t_next, kind = t_lc, "lc"
-                if self._hs_queue and self._hs_queue[0][0] < t_next:
-                    t_next, kind = self._hs_queue[0][0], "hs"
-                t1 = self.walker.stride().t1
-                if t1 <= t_next:
-                    t_next, kind = t1, "stride"
-                self._integrate(t_next)
-                if kind == "lc":
-                    i, ts, deliver = lc[j]
-                    j += 1
-                    values = self._load_cell_values(ts)
-                    if deliver:
-                        out.append(self._emit("load_cells", ts, values))
-                elif kind == "hs":
-                    t_hs, leg = self._hs_queue.pop(0)
-                    rope = "right" if leg == "left" else "left"
-                    self.walker.opposite_heel_strike(rope, t_hs)
-                elif kind == "stride":
-                    self._ensure_frame(self._stride_frames[1] - 1)  # the ending stride's last frames, if not yet
-                    self.walker.advance_stride()
-                    self._render_current()
-                    new_stride = True
-                else:
-                    break
-            for i, ts, deliver in self.clock["mocap"].due(t_s):
-                row = self._rows.pop(i, None) if self._ensure_frame(i) else None
-                if deliver and row is not None:
-                    out.append(self._emit("mocap", ts, dict(zip(self._mocap_channels, row))))
+            hs = self._hs_queue
+            if self._lc_clock.next_t > t_s and self._stride_t1 > t_s and (not hs or hs[0][0] >= t_s):
+                self._integrate(t_s)  # most ticks: no load-cell sample, heel strike or stride end before t_s
+                new_stride = False
+            else:
+                new_stride = self._advance_to(t_s, out)
+            mc = self._mc_clock
+            if mc.next_t <= t_s:
+                for i, _nominal, ts, deliver in mc.due(t_s):
+                    row = self._rows.pop(i, None) if self._ensure_frame(i) else None
+                    if deliver and row is not None:
+                        values = dict(zip(self._mocap_channels, row))
+                        out.append(Sample("mocap", ts, values) if mc.fault is None else self._emit("mocap", ts, values))
             if not new_stride:
-                self._draw_ahead()
+                draws = self._draws_ahead
+                if draws is None or draws.next_marker < _N_MARKERS:
+                    self._draw_ahead()
             if len(out) > 1:
-                out.sort(key=lambda s: s.t_s)
+                out.sort(key=_sample_time)
             return out
+
+    def _advance_to(self, t_s: float, out: list[Sample]) -> bool:
+        """Integrate to ``t_s`` in exact steps between the breakpoints before it (load-cell samples, true heel
+        strikes, the stride's end), handling each; whether a stride began."""
+        new_stride = False
+        lc_clock = self._lc_clock
+        lc = lc_clock.due(t_s)
+        n_lc = len(lc)
+        j = 0
+        hs = self._hs_queue
+        while True:
+            # next breakpoint: a load-cell sample, a true heel strike, the stride's end, or t_s
+            t_next = t_s
+            kind = "end"
+            if j < n_lc:
+                t_lc = lc[j][1]
+                if t_lc <= t_next:
+                    t_next, kind = t_lc, "lc"
+            if hs and hs[0][0] < t_next:
+                t_next, kind = hs[0][0], "hs"
+            t1 = self._stride_t1
+            if t1 <= t_next:
+                t_next, kind = t1, "stride"
+            self._integrate(t_next)
+            if kind == "lc":
+                _i, _nominal, ts, deliver = lc[j]
+                j += 1
+                values = self._load_cell_values(ts)
+                if deliver:
+                    out.append(Sample("load_cells", ts, values) if lc_clock.fault is None
+                               else self._emit("load_cells", ts, values))
+            elif kind == "hs":
+                t_hs, leg = hs.pop(0)
+                rope = "right" if leg == "left" else "left"
+                self.walker.opposite_heel_strike(rope, t_hs)
+            elif kind == "stride":
+                self._ensure_frame(self._stride_frames[1] - 1)  # the ending stride's last frames, if not yet
+                self.walker.advance_stride()
+                self._render_current()
+                self._stride_t1 = self.walker.stride().t1
+                new_stride = True
+            else:
+                return new_stride
 
     def write(self, t_s: float, period_s: float, commands: Mapping[str, float]) -> None:
         with self._lock:
+            own = self.commands
             for name, value in commands.items():
-                if name not in self.commands:
+                if name not in own:
                     raise ValueError(f"unknown actuator {name!r} for station ndt")
                 v = float(value)
-                if not math.isfinite(v):
+                if not _isfinite(v):
                     v = 0.0
-                self.commands[name] = min(max(v, -MOTOR_LIMIT_KHZ), MOTOR_LIMIT_KHZ)  # the driver's own limit
-            for side in SIDES:
-                self.drives[side].u_khz = self.commands[f"{side}_motor_rate_khz"]
+                # the driver's own limit (min(max(v, -limit), limit), without the two calls)
+                own[name] = -MOTOR_LIMIT_KHZ if -MOTOR_LIMIT_KHZ > v else (MOTOR_LIMIT_KHZ if MOTOR_LIMIT_KHZ < v
+                                                                           else v)
+            self._drive_l.u_khz = own["left_motor_rate_khz"]
+            self._drive_r.u_khz = own["right_motor_rate_khz"]
 
     def safe(self) -> None:
         """Release the ropes now: motors stop, the drive's clutch opens (tension gone), the therapist lets go."""
@@ -392,9 +487,9 @@ class NdtStation:
     # -- physics ---------------------------------------------------------------------------------------------
     def _disturbance_lb(self, t: float) -> tuple[float, float]:
         """Rope tension change (left, right) from each ASIS moving toward (slackening) or away from its motor."""
-        c = self.clock["mocap"]
+        c = self._mc_clock
         x = (t - c.t0) / c.period_s
-        i = int(math.floor(x))
+        i = math.floor(x)
         if not (self._ensure_frame(i) and self._ensure_frame(i + 1)):
             return 0.0, 0.0
         a, b = self._asis_x[i], self._asis_x[i + 1]
@@ -404,42 +499,85 @@ class NdtStation:
         return -k * (a[0] + (b[0] - a[0]) * frac), -k * (a[1] + (b[1] - a[1]) * frac)
 
     def _integrate(self, t_next: float) -> None:
+        """Advance the ropes (motor drives, or the therapist's hands while engaged) to ``t_next``: the rope force
+        on each side, with the patient's disturbance (:meth:`_disturbance_lb`), shown to the walker.
+
+        The hottest path of the simulator (a step per tick and per breakpoint): the disturbance's common case
+        (both frames around ``t_next`` rendered) and the two sides are written out here, the same operations
+        in the same order as :meth:`_disturbance_lb` and :meth:`RopeDrive.step`."""
         h = t_next - self._t
         if h <= 0.0:
             return
-        engaged = self.therapist.engaged
-        if engaged:
-            pull = self.therapist.pull_lb(t_next)
-            a = 1.0 - math.exp(-h / self.params.hand_time_constant_s)
-        disturbance = self._disturbance_lb(t_next)
-        for k, side in enumerate(SIDES):
-            d = disturbance[k]
-            if engaged:
-                self._hand[side] += (pull[k] - self._hand[side]) * a
-                f = self._hand[side] + self.params.hand_disturbance_factor * d
-                f = f if f > 0.0 else 0.0
-            else:
-                drive = self.drives[side]
-                drive.advance(h)
-                f = drive.force_lb(d)
-            self._force_true[side] = f
-            self.walker.observe_force(side, t_next, f)
+        # the rope disturbance (see _disturbance_lb), without its calls and look-ups while t_next stays between
+        # the same two rendered frames (2-3 steps a frame)
+        x = (t_next - self._mc_t0) / self._mc_period
+        i = _floor(x)
+        if i != self._dist_i:
+            a = b = None
+            if i + 1 < self._next_frame:
+                a = self._asis_x.get(i)
+                b = self._asis_x.get(i + 1)
+            if a is not None and b is not None:
+                self._dist_i = i
+                self._dist_ab = (a[0], b[0] - a[0], a[1], b[1] - a[1])
+        if i == self._dist_i:
+            a0, da0, a1, da1 = self._dist_ab
+            frac = x - i
+            k = self._rope_k
+            dl, dr = -k * (a0 + da0 * frac), -k * (a1 + da1 * frac)
+        else:
+            dl, dr = self._disturbance_lb(t_next)
+        th = self.therapist
+        if th.engaged:
+            pl, pr = th.pull_lb(t_next)
+            a_h = 1.0 - _exp(-h / self.params.hand_time_constant_s)
+            hand = self._hand
+            hl = hand["left"]
+            hl += (pl - hl) * a_h
+            hand["left"] = hl
+            hr = hand["right"]
+            hr += (pr - hr) * a_h
+            hand["right"] = hr
+            hdf = self.params.hand_disturbance_factor
+            fl = hl + hdf * dl
+            fl = fl if fl > 0.0 else 0.0
+            fr = hr + hdf * dr
+            fr = fr if fr > 0.0 else 0.0
+        else:
+            fl = self._drive_l.step(h, dl)
+            fr = self._drive_r.step(h, dr)
+        ft = self._force_true
+        ft["left"] = fl
+        ft["right"] = fr
+        self.walker.observe_forces(t_next, fl, fr)
         self._t = t_next
 
     def _load_cell_values(self, ts: float) -> dict[str, float]:
-        out: dict[str, float] = {}
-        rng = self._rng_cell
-        for side in SIDES:
-            f = self._force_true[side] + self.tare_offset_lb[side] + self.drift_lb_per_s[side] * ts
-            f += float(rng.normal(0.0, LOAD_CELL_NOISE_SD_LB))
-            clipped = abs(f) > LOAD_CELL_FULL_SCALE_LB
-            if clipped:
-                self.clipped_samples[side] += 1
-                f = math.copysign(LOAD_CELL_FULL_SCALE_LB, f)
-            out[f"{side}_force_lb"] = round(f / LOAD_CELL_RESOLUTION_LB) * LOAD_CELL_RESOLUTION_LB
-        for side in SIDES:
-            out[f"{side}_overload"] = 1.0 if abs(out[f"{side}_force_lb"]) >= LOAD_CELL_FULL_SCALE_LB else 0.0
-        return out
+        """One load-cell sample of both sides: the true rope force, tare offset, drift, white noise (drawn a
+        block at a time: the same numbers as one draw per value), clipping at full scale, resolution."""
+        ft, tare, drift = self._force_true, self.tare_offset_lb, self.drift_lb_per_s
+        noise = self._cell_noise
+        j = self._cell_noise_next
+        if j + 2 > len(noise):
+            noise = self._cell_noise = noise[j:] + self._rng_cell.normal(0.0, LOAD_CELL_NOISE_SD_LB,
+                                                                         size=_CELL_NOISE_BLOCK).tolist()
+            j = 0
+        self._cell_noise_next = j + 2
+        fl = ft["left"] + tare["left"] + drift["left"] * ts
+        fl += noise[j]
+        if abs(fl) > LOAD_CELL_FULL_SCALE_LB:
+            self.clipped_samples["left"] += 1
+            fl = math.copysign(LOAD_CELL_FULL_SCALE_LB, fl)
+        fl = round(fl / LOAD_CELL_RESOLUTION_LB) * LOAD_CELL_RESOLUTION_LB
+        fr = ft["right"] + tare["right"] + drift["right"] * ts
+        fr += noise[j + 1]
+        if abs(fr) > LOAD_CELL_FULL_SCALE_LB:
+            self.clipped_samples["right"] += 1
+            fr = math.copysign(LOAD_CELL_FULL_SCALE_LB, fr)
+        fr = round(fr / LOAD_CELL_RESOLUTION_LB) * LOAD_CELL_RESOLUTION_LB
+        return {"left_force_lb": fl, "right_force_lb": fr,
+                "left_overload": 1.0 if abs(fl) >= LOAD_CELL_FULL_SCALE_LB else 0.0,
+                "right_overload": 1.0 if abs(fr) >= LOAD_CELL_FULL_SCALE_LB else 0.0}
 
     def _emit(self, stream: str, ts: float, values: dict[str, float]) -> Sample:
         fault = self.clock[stream].fault
@@ -453,7 +591,7 @@ class NdtStation:
     def _render_current(self) -> None:
         """Start the current stride's mocap frames and queue its true heel strikes.
 
-        The frames are rendered one at a time when the loop first needs them (:meth:`_ensure_frame`), as the
+        The frames are rendered a few at a time when the loop first needs them (:meth:`_ensure_frame`), as the
         tracker delivers them; their random parts (each marker's noise, then its occlusions, over the stride)
         were drawn ahead, a marker per ``read`` during the previous stride (:meth:`_draw_ahead`), in the order
         the whole-stride renderer drew them, so a seed gives the same frames.
@@ -467,6 +605,7 @@ class NdtStation:
         self._hs_queue.sort()
         self._stride_frames = (i0, i1)
         self._next_frame = i0
+        self._renderer = self.walker.renderer()
         if i1 <= i0:
             return
         draws = self._draws_ahead
@@ -522,38 +661,34 @@ class NdtStation:
             return i in self._asis_x
         while self._next_frame <= i:
             self._render_frame(self._next_frame)
-            self._next_frame += 1
         return True
 
     def _render_frame(self, i: int) -> None:
-        """Frame ``i`` of the current stride: the walker's markers, the ASIS fore-aft for the rope disturbance,
-        and the tracker's reading (lab frame, noise, resolution, gaps); plain Python, a few tens of us."""
-        c = self.clock["mocap"]
-        pos = self.walker.frame(c.t0 + i * c.period_s)  # treadmill frame, m
-        # ASIS fore-aft (treadmill x, mm) for the rope disturbance, relative to a running mean
-        self._asis_x[i] = (pos[0] * 1000.0 - 70.0, pos[3] * 1000.0 - 70.0)
-        local = i - self._stride_frames[0]
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._R_rows
-        o0, o1, o2 = self._origin
-        res = MOCAP_RESOLUTION_MM
-        nan = math.nan
-        xyz = iter(pos)
-        noise = iter(self._noise[local].ravel().tolist())
-        row: list[float] = []
-        put = row.append
-        for occluded, x, y, z, n0, n1, n2 in zip(self._occlusions[local].tolist(), xyz, xyz, xyz,
-                                                 noise, noise, noise):
-            if occluded:
-                put(nan)
-                put(nan)
-                put(nan)
-                continue
-            x, y, z = x * 1000.0, y * 1000.0, z * 1000.0
-            # R_lab @ p + origin, then the noise and the tracker's resolution
-            put(round((x * r00 + y * r01 + z * r02 + o0 + n0) / res) * res)
-            put(round((x * r10 + y * r11 + z * r12 + o1 + n1) / res) * res)
-            put(round((x * r20 + y * r21 + z * r22 + o2 + n2) / res) * res)
-        self._rows[i] = row
+        """Frame ``i`` of the current stride and the next ones, up to :data:`RENDER_CHUNK_FRAMES` and the
+        stride's end: the walker's markers (:class:`~sim_devices.ndt.walker.StrideRenderer`, plain Python per
+        frame, ~4 us), the ASIS fore-aft for the rope disturbance, and the tracker's reading of the chunk at
+        once with numpy (:func:`_tracker_reading`, the same values as frame by frame in Python).  Rendering a
+        little ahead is safe: a frame depends only on the current stride's plan, fixed once it began.  A tick
+        that renders a chunk does ~0.1 ms of it (bench/bench_tick_phase_changes.py); a tick at a stride's end
+        first renders what is left of the ending stride."""
+        i0, i1 = self._stride_frames
+        j1 = min(i + RENDER_CHUNK_FRAMES, i1)
+        c = self._mc_clock
+        t0, period = c.t0, c.period_s
+        frame = self._renderer.frame_by_leg  # type: ignore[union-attr]
+        asis = self._asis_x
+        block = []
+        for f in range(i, j1):
+            pos = frame(t0 + f * period)  # treadmill frame, m (LASI and RASI first)
+            # ASIS fore-aft (treadmill x, mm) for the rope disturbance, relative to a running mean
+            asis[f] = (pos[0] * 1000.0 - 70.0, pos[3] * 1000.0 - 70.0)
+            block.append(pos)
+        self._next_frame = j1
+        rows = self._rows
+        lab = _tracker_reading(block, self._R_cols, self._origin_col, self._noise[i - i0 : j1 - i0],
+                               self._occlusions[i - i0 : j1 - i0])
+        for f, row in zip(range(i, j1), lab):
+            rows[f] = row
 
     def _occlusion_mask(self, marker: str, n: int, rng: np.random.Generator) -> np.ndarray:
         """Occlusions: a visible marker is lost with a small probability per frame for 2-12 frames (10 % of the

@@ -27,6 +27,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pydantic import BaseModel
 
+_cos, _2PI = math.cos, 2.0 * math.pi
+
 if TYPE_CHECKING:
     from sim_devices.ndt.walker import HemipareticWalker
 
@@ -102,15 +104,23 @@ class VirtualTherapist:
         for t_peak, amp, width in self._pulses[side]:
             d = t_s - t_peak
             if -0.5 * width < d < 0.5 * width:
-                best = max(best, amp * 0.5 * (1.0 + math.cos(2.0 * math.pi * d / width)))
+                v = amp * 0.5 * (1.0 + _cos(_2PI * d / width))
+                if v > best:  # max(best, v)
+                    best = v
         return f + best
 
     def pull_lb(self, t_s: float) -> tuple[float, float]:
-        """Intended hand forces ``(left_lb, right_lb)`` at ``t_s`` (0 when not engaged)."""
+        """Intended hand forces ``(left_lb, right_lb)`` at ``t_s`` (0 when not engaged).
+
+        Called at every integration step while engaged: a side's pulses are (re)scheduled only when an opposite
+        heel strike has become visible or its oldest pulse is over (the checks :meth:`_schedule` starts with)."""
         if not self.engaged:
             return 0.0, 0.0
-        self._schedule("left", t_s)
-        self._schedule("right", t_s)
+        seen, pulses, hs_times, delay = self._seen, self._pulses, self.walker.hs_times, self.p.perception_delay_s
+        for side, opp in (("left", "right"), ("right", "left")):
+            hs, k, pl = hs_times[opp], seen[side], pulses[side]
+            if (k < len(hs) and hs[k] + delay <= t_s) or (pl and pl[0][0] + 0.5 * pl[0][2] < t_s - 1.0):
+                self._schedule(side, t_s)
         return self._force("left", t_s), self._force("right", t_s)
 
     def truth(self) -> dict[str, object]:

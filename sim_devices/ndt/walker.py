@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, Field
@@ -167,6 +167,8 @@ def _rot(px: float, pz: float, phi: float) -> tuple[float, float]:
 
 _TAIL_TO_S = 0.025
 _TAIL_HS_S = 0.030
+_PI, _2PI, _4PI = math.pi, 2 * math.pi, 4 * math.pi
+_sin, _cos, _exp, _sqrt, _atan2, _acos = math.sin, math.cos, math.exp, math.sqrt, math.atan2, math.acos
 
 
 def foot_pose_at(step: FootStep, t: float, v: float) -> tuple[float, float, float, float]:
@@ -236,6 +238,195 @@ def heel_marker_x(step: FootStep, t: float, v: float) -> float:
     return ax + (math.cos(phi) * _HEEL_MARKER[0] - math.sin(phi) * _HEEL_MARKER[1])
 
 
+def _step_consts(step: FootStep, v: float) -> tuple[float, tuple[float, ...], tuple[float, ...]]:
+    """``step``'s per-step numbers for :class:`StrideRenderer` (toe-off time, stance numbers, swing numbers),
+    computed once by the very expressions :func:`foot_pose_at` evaluates at every call (so the poses come out
+    bit for bit the same)."""
+    hbx, hbz = _HEEL_BOTTOM
+    tbx, tbz = _TOE_BOTTOM
+    t_ff, t_ho = step.t_ff, step.t_ho
+    phi0 = -step.phi_to
+    fx0, fz0 = _rot(-tbx, -tbz, phi0)
+    x0 = step.cx_land - v * (step.t_to - step.t_hs) + _FOOT_CONTACT_LEN + fx0
+    rx1, rz1 = _rot(-hbx, -hbz, step.phi_hs_next)
+    x1 = step.cx_land_next + rx1
+    stance = (step.t_hs, step.cx_land, t_ff, t_ho, step.phi_hs, max(t_ff - step.t_hs, 1e-6),
+              max(step.t_to - t_ho, 1e-6), step.phi_to)
+    swing = (max(step.t_hs_next - step.t_to, 1e-6), step.t_hs_next, x0, x1 - x0, fz0, rz1 - fz0, v * _TAIL_TO_S,
+             step.retraction * v * _TAIL_HS_S, step.clearance * 16.0, phi0, step.phi_hs_next - phi0,
+             step.circumduction)
+    return step.t_to, stance, swing
+
+
+_NHBX, _NHBZ = -_HEEL_BOTTOM[0], -_HEEL_BOTTOM[1]
+_NTBX, _NTBZ = -_TOE_BOTTOM[0], -_TOE_BOTTOM[1]
+_TMX, _TMZ = _TOE_MARKER
+_HMX, _HMZ = _HEEL_MARKER
+
+
+def _pose(c: tuple[float, tuple[float, ...], tuple[float, ...]], t: float,
+          v: float) -> tuple[float, float, float, float]:
+    """:func:`foot_pose_at` on a step's :func:`_step_consts` (the same operations in the same order)."""
+    t_to = c[0]
+    if t < t_to:  # stance
+        t_hs, cx_land, t_ff, t_ho, phi_hs, den_ff, den_ho, phi_to = c[1]
+        cx = cx_land - v * (t - t_hs)
+        if t < t_ff:
+            m = (t - t_hs) / den_ff
+            m = 0.0 if 0.0 > m else m
+            m = 1.0 if 1.0 < m else m
+            ph = phi_hs * (1.0 - m * m * m * (10.0 - 15.0 * m + 6.0 * m * m))
+        elif t < t_ho:
+            ph = 0.0
+        else:
+            m = (t - t_ho) / den_ho
+            m = 0.0 if 0.0 > m else m
+            m = 1.0 if 1.0 < m else m
+            ph = -(m * m * m * (10.0 - 15.0 * m + 6.0 * m * m)) * phi_to
+        co, si = _cos(ph), _sin(ph)
+        if t < t_ho:
+            return cx + (co * _NHBX - si * _NHBZ), si * _NHBX + co * _NHBZ, ph, 0.0
+        return cx + _FOOT_CONTACT_LEN + (co * _NTBX - si * _NTBZ), si * _NTBX + co * _NTBZ, ph, 0.0
+    dur, t_hs_next, x0, dx01, z0, dz01, c_to, c_hs, clr16, phi0, dphi, circ = c[2]
+    s = (t - t_to) / dur
+    s = 0.0 if 0.0 > s else s
+    s = 1.0 if 1.0 < s else s
+    u0 = (t - t_to) / _TAIL_TO_S
+    w1 = (t_hs_next - t) / _TAIL_HS_S
+    ax = x0 + dx01 * s * s * (3.0 - 2.0 * s) - c_to * u0 * _exp(-u0) + c_hs * w1 * _exp(-w1)
+    az = z0 + dz01 * (s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)) + clr16 * s * s * (1.0 - s) * (1.0 - s)
+    m = s / 0.6
+    m = 0.0 if 0.0 > m else m
+    m = 1.0 if 1.0 < m else m
+    sn = _sin(_PI * s)
+    return ax, az, phi0 + dphi * (m * m * m * (10.0 - 15.0 * m + 6.0 * m * m)), circ * (sn * sn)
+
+
+class StrideRenderer:
+    """The 16 markers at one time of one stride (:meth:`HemipareticWalker.frame`), with every number that is the
+    same over the stride (the plan's times, each foot step's start and end poses, the body's constants)
+    computed once when the stride begins instead of at every frame.
+
+    Every marker coordinate comes from the same floating-point operations in the same order as before, so the
+    frames are bit for bit those of the per-frame code; what is saved is Python's overhead (attribute look-ups,
+    calls, temporary lists), about half of a frame's cost.  Valid while the stride is the walker's current one:
+    the walker makes a new one at each stride (a step's swing end is only known once the next stride is planned).
+    """
+
+    __slots__ = ("index", "_t0", "_T", "_t_hs_n", "_drift", "_fa", "_y_amp", "_z0", "_yaw_amp", "_s_left", "_hw",
+                 "_legs", "_v")
+
+    def __init__(self, walker: "HemipareticWalker", k: int) -> None:
+        p, pl = walker.p, walker.plans[k]
+        self.index = k
+        self._v = v = walker.v
+        self._t0, self._T, self._t_hs_n = pl.t0, pl.t1 - pl.t0, pl.t_hs_n
+        (a1, f1, ph1), (a2, f2, ph2) = walker._drift  # noqa: SLF001 (the walker's own renderer)
+        self._drift = (a1, 2 * math.pi * f1, float(ph1), a2, 2 * math.pi * f2, float(ph2))
+        self._fa = p.pelvis_fore_aft_m
+        self._y_amp = (1.0 if walker.paretic == "left" else -1.0) * 0.02
+        self._z0 = p.hip_height_m + 0.075
+        self._yaw_amp = -math.radians(p.pelvis_yaw_deg)
+        self._s_left = 0.0 if walker.paretic == "left" else (pl.t_hs_n - pl.t0) / (pl.t1 - pl.t0)
+        self._hw = p.pelvis_width_m / 2.0
+        l1, l2 = p.thigh_m, p.shank_m
+        half_width = p.step_width_m / 2.0
+        legs = []
+        for side, sgn, hip_oy in (("left", 1.0, 0.085), ("right", -1.0, -0.085)):
+            if side == walker.paretic:
+                before = after = _step_consts(walker.p_steps[k], v)
+            else:
+                before, after = _step_consts(walker.n_steps[k - 1], v), _step_consts(walker.n_steps[k], v)
+            legs.append((before, after, sgn, hip_oy, half_width, l1, l1 * l1, l2 * l2, 2 * l1, l1 + l2 - 1e-6,
+                         sgn * 0.08, sgn * 0.05, sgn * 0.07, sgn * 0.035, sgn * 0.005))
+        self._legs = tuple(legs)
+
+    def _leg(self, leg: tuple[Any, ...], t: float, px: float, py: float, pz: float, cy: float, sy: float,
+             cy0: float, sy0: float) -> tuple[float, ...]:
+        """One leg's THI, KNE, TIB, ANK, TOE, HEE (x, y, z each) at ``t``: the foot's pose, then two-link inverse
+        kinematics between the hip joint centre and the ankle (see :meth:`HemipareticWalker.frame`); ``cy0``,
+        ``sy0`` are ``cy * 0.0`` and ``sy * 0.0`` (the hip's fore-aft offset, 0, rotated)."""
+        (before, after, sgn, hip_oy, half_width, l1, l1_sq, l2_sq, l1_2, reach, o_thi, o_kne, o_tib, o_ank,
+         o_toe) = leg
+        ax, az, phi, lat = _pose(before if t < self._t_hs_n else after, t, self._v)
+        hip_x = px + cy0 - sy * hip_oy  # hip joint centre
+        hip_y = py + sy0 + cy * hip_oy
+        hip_z = pz + -0.075
+        fy = sgn * (half_width + lat)
+        cp, sp = _cos(phi), _sin(phi)
+        dx, dz = ax - hip_x, az - hip_z
+        d = _sqrt(dx * dx + dz * dz)
+        dc = reach if reach < d else d
+        cos_a = (l1_sq + dc * dc - l2_sq) / (l1_2 * dc)
+        cos_a = -1.0 if -1.0 > cos_a else cos_a
+        cos_a = 1.0 if 1.0 < cos_a else cos_a
+        ang = _atan2(dz, dx) + _acos(cos_a)
+        kx, kz = hip_x + l1 * _cos(ang), hip_z + l1 * _sin(ang)
+        ky = hip_y + (fy - hip_y) * 0.5
+        return (hip_x + 0.6 * (kx - hip_x) + 0.01, hip_y + 0.6 * (ky - hip_y) + o_thi, hip_z + 0.6 * (kz - hip_z),
+                kx, ky + o_kne, kz,
+                kx + 0.6 * (ax - kx) + 0.01, ky + 0.6 * (fy - ky) + o_tib, kz + 0.6 * (az - kz),
+                ax, fy + o_ank, az,
+                ax + (cp * _TMX - sp * _TMZ), fy + o_toe, az + (sp * _TMX + cp * _TMZ),
+                ax + (cp * _HMX - sp * _HMZ), fy, az + (sp * _HMX + cp * _HMZ))
+
+    def pelvis(self, t: float) -> tuple[float, float, float, float]:
+        """:meth:`HemipareticWalker.pelvis` at ``t`` (x, y, z, yaw), the same operations in the same order."""
+        s = (t - self._t0) / self._T
+        a1, w1, ph1, a2, w2, ph2 = self._drift
+        x = 0.0 + a1 * _sin(w1 * t + ph1) + a2 * _sin(w2 * t + ph2) + self._fa * _sin(_4PI * s)
+        return (x, self._y_amp * _cos(_2PI * s), self._z0 + 0.015 * _cos(_4PI * (s - 0.15)),
+                self._yaw_amp * _cos(_2PI * (s - self._s_left)))
+
+    def frame_by_leg(self, t: float) -> list[float]:
+        """The 48 marker coordinates at ``t`` (treadmill frame, m) grouped by part: the four pelvis markers
+        (LASI, RASI, LPSI, RPSI), then the left leg's THI, KNE, TIB, ANK, TOE, HEE, then the right leg's
+        (:data:`BY_LEG_ORDER` maps it to :data:`HELEN_HAYES_MARKERS` order; the station reorders a chunk of
+        frames at once with numpy, cheaper than interleaving the legs here)."""
+        # the pelvis (as in pelvis(), written out here)
+        s = (t - self._t0) / self._T
+        a1, w1, ph1, a2, w2, ph2 = self._drift
+        px = 0.0 + a1 * _sin(w1 * t + ph1) + a2 * _sin(w2 * t + ph2) + self._fa * _sin(_4PI * s)
+        py = self._y_amp * _cos(_2PI * s)
+        pz = self._z0 + 0.015 * _cos(_4PI * (s - 0.15))
+        yaw = self._yaw_amp * _cos(_2PI * (s - self._s_left))
+        cy, sy = _cos(yaw), _sin(yaw)
+        # the pelvis markers: a product is computed once where two markers share it; sy * -hw is -(sy * hw)
+        # and a - (-b) is a + b exactly, so this is the per-marker arithmetic bit for bit
+        hw = self._hw
+        ax, ay = px + cy * 0.07, py + sy * 0.07
+        syw, cyw = sy * hw, cy * hw
+        bx, by = px + cy * -0.10, py + sy * -0.10
+        sp, cp = sy * 0.045, cy * 0.045
+        z_asi, z_psi = pz + 0.03, pz + 0.06
+        lg, rg = self._legs
+        cy0, sy0 = cy * 0.0, sy * 0.0
+        return [
+            ax - syw, ay + cyw, z_asi,  # LASI
+            ax + syw, ay - cyw, z_asi,  # RASI
+            bx - sp, by + cp, z_psi,  # LPSI
+            bx + sp, by - cp, z_psi,  # RPSI
+            *self._leg(lg, t, px, py, pz, cy, sy, cy0, sy0), *self._leg(rg, t, px, py, pz, cy, sy, cy0, sy0),
+        ]
+
+    def frame(self, t: float) -> list[float]:
+        """The 48 marker coordinates at ``t`` (treadmill frame, m), :data:`HELEN_HAYES_MARKERS` order."""
+        v = self.frame_by_leg(t)
+        return [v[k] for k in BY_LEG_ORDER]
+
+
+def _by_leg_order() -> tuple[int, ...]:
+    """For each coordinate of a frame in :data:`HELEN_HAYES_MARKERS` order, its index in
+    :meth:`StrideRenderer.frame_by_leg`'s layout."""
+    parts = ["LASI", "RASI", "LPSI", "RPSI"] + [f"{side}{m}" for side in "LR"
+                                                for m in ("THI", "KNE", "TIB", "ANK", "TOE", "HEE")]
+    return tuple(3 * parts.index(m) + ax for m in HELEN_HAYES_MARKERS for ax in range(3))
+
+
+#: ``frame[i] == frame_by_leg[BY_LEG_ORDER[i]]``
+BY_LEG_ORDER: tuple[int, ...] = _by_leg_order()
+
+
 @dataclass
 class PullScore:
     """Per side: the rope force over the current gait cycle of the opposite leg (for the pull's score)."""
@@ -277,6 +468,7 @@ class HemipareticWalker:
         #: heel strikes per leg of every stride planned so far (the last ones may lie in the future)
         self.hs_times: dict[str, list[float]] = {"left": [], "right": []}
         self.stride_log: list[dict[str, float]] = []
+        self._renderer: StrideRenderer | None = None
         # start a stride before t_start so that both feet have a history
         first = t_start_s - self.stride_s * float(rng.uniform(0.2, 1.0))
         self._init_plans(first)
@@ -384,6 +576,7 @@ class HemipareticWalker:
                 del d[old]
         for old in [i for i in self.n_steps if i < nxt - 3]:
             del self.n_steps[old]
+        self._renderer = None
         return self.plans[nxt]
 
     def stride(self, k: int | None = None) -> StridePlan:
@@ -407,6 +600,19 @@ class HemipareticWalker:
             sc.f_max, sc.t_max = f, t
         if f < sc.f_min:
             sc.f_min = f
+
+    def observe_forces(self, t: float, left_lb: float, right_lb: float) -> None:
+        """:meth:`observe_force` of both ropes at ``t`` in one call (the station's every integration step)."""
+        sc = self.scores["left"]
+        if left_lb > sc.f_max:
+            sc.f_max, sc.t_max = left_lb, t
+        if left_lb < sc.f_min:
+            sc.f_min = left_lb
+        sc = self.scores["right"]
+        if right_lb > sc.f_max:
+            sc.f_max, sc.t_max = right_lb, t
+        if right_lb < sc.f_min:
+            sc.f_min = right_lb
 
     def opposite_heel_strike(self, side: str, t: float) -> None:
         """The leg opposite to ``side``'s rope struck at ``t``: score ``side``'s pull over the cycle just ended."""
@@ -485,60 +691,24 @@ class HemipareticWalker:
         block = np.array([self.frame(ti) for ti in times]).reshape(len(times), len(HELEN_HAYES_MARKERS), 3)
         return {m: block[:, j, :] for j, m in enumerate(HELEN_HAYES_MARKERS)}
 
+    def renderer(self) -> StrideRenderer:
+        """The current stride's :class:`StrideRenderer` (made at the stride's first frame, kept for the others)."""
+        k = self.current_index()
+        r = self._renderer
+        if r is None or r.index != k:
+            r = self._renderer = StrideRenderer(self, k)
+        return r
+
     def frame(self, t: float) -> list[float]:
         """The 16 markers' positions (treadmill frame, m) at one time ``t`` inside the current stride: x, y, z of
         each marker in :data:`HELEN_HAYES_MARKERS` order (48 numbers).
 
-        Plain Python on one time (about 300 float operations): the station renders each motion-capture frame
-        when the 250 Hz loop first needs it, instead of a whole stride's ~170 frames with numpy in one tick
-        (1-3 ms a stride, most of it numpy's per-call overhead, in the tick that crossed the stride's end).
+        Plain Python on one time (about 300 float operations, :class:`StrideRenderer`): the station renders each
+        motion-capture frame when the 250 Hz loop first needs it, instead of a whole stride's ~170 frames with
+        numpy in one tick (1-3 ms a stride, most of it numpy's per-call overhead, in the tick that crossed the
+        stride's end).
         """
-        p = self.p
-        k = self.current_index()
-        pl = self.plans[k]
-        px, py, pz, yaw = self.pelvis(t, pl)
-        cy, sy = math.cos(yaw), math.sin(yaw)
-        hw = p.pelvis_width_m / 2.0
-        out = [
-            px + cy * 0.07 - sy * hw, py + sy * 0.07 + cy * hw, pz + 0.03,  # LASI
-            px + cy * 0.07 - sy * -hw, py + sy * 0.07 + cy * -hw, pz + 0.03,  # RASI
-            px + cy * -0.10 - sy * 0.045, py + sy * -0.10 + cy * 0.045, pz + 0.06,  # LPSI
-            px + cy * -0.10 - sy * -0.045, py + sy * -0.10 + cy * -0.045, pz + 0.06,  # RPSI
-        ]
-        out.extend([0.0] * 36)
-        l1, l2 = p.thigh_m, p.shank_m
-        half_width = p.step_width_m / 2.0
-        hmx, hmz = _HEEL_MARKER
-        tmx, tmz = _TOE_MARKER
-        for side, sgn, hip_oy, col in (("left", 1.0, 0.085, 12), ("right", -1.0, -0.085, 15)):
-            if side == self.paretic:
-                step = self.p_steps[k]
-            else:
-                step = self.n_steps[k - 1] if t < pl.t_hs_n else self.n_steps[k]
-            ax, az, phi, lat = foot_pose_at(step, t, self.v)
-            hip_x = px + cy * 0.0 - sy * hip_oy  # hip joint centre
-            hip_y = py + sy * 0.0 + cy * hip_oy
-            hip_z = pz + -0.075
-            fy = sgn * (half_width + lat)
-            cp, sp = math.cos(phi), math.sin(phi)
-            # two-link inverse kinematics in the leg's sagittal plane (knee flexes forward)
-            dx, dz = ax - hip_x, az - hip_z
-            d = math.sqrt(dx * dx + dz * dz)
-            dc = min(d, l1 + l2 - 1e-6)
-            cos_a = min(max((l1 * l1 + dc * dc - l2 * l2) / (2 * l1 * dc), -1.0), 1.0)
-            ang = math.atan2(dz, dx) + math.acos(cos_a)  # thigh direction, rotated forward of the hip-ankle line
-            kx, kz = hip_x + l1 * math.cos(ang), hip_z + l1 * math.sin(ang)
-            ky = hip_y + (fy - hip_y) * 0.5
-            # THI, KNE, TIB, ANK, TOE, HEE of this side: columns col + 6 * i (left and right alternate)
-            out[col : col + 3] = [hip_x + 0.6 * (kx - hip_x) + 0.01, hip_y + 0.6 * (ky - hip_y) + sgn * 0.08,
-                                  hip_z + 0.6 * (kz - hip_z)]
-            out[col + 6 : col + 9] = [kx, ky + sgn * 0.05, kz]
-            out[col + 12 : col + 15] = [kx + 0.6 * (ax - kx) + 0.01, ky + 0.6 * (fy - ky) + sgn * 0.07,
-                                        kz + 0.6 * (az - kz)]
-            out[col + 18 : col + 21] = [ax, fy + sgn * 0.035, az]
-            out[col + 24 : col + 27] = [ax + (cp * tmx - sp * tmz), fy + sgn * 0.005, az + (sp * tmx + cp * tmz)]
-            out[col + 30 : col + 33] = [ax + (cp * hmx - sp * hmz), fy, az + (sp * hmx + cp * hmz)]
-        return out
+        return self.renderer().frame(t)
 
     def truth(self) -> dict[str, object]:
         return {
