@@ -316,20 +316,24 @@ class Rider:
             p.recovery_s
         act, fit, dose = self._act, self._fit, self._dose
         changed = False
-        for i, (r, key) in enumerate(zip(self._recruit, self.keys)):
+        mm: list[float | None] = []   # _muscle_factors, in the same pass
+        for i, (r, key, m_max) in enumerate(zip(self._recruit, self.keys, self._m_max)):
             a = act[i]
             f = fit[i]
             q = stim_charge.get(key, 0.0)
             if r == 0.0 and a == 0.0 and f == 1.0 and q == 0.0:
-                continue  # at rest and fully recovered: the update below leaves a, f and the dose as they are
+                mm.append(None)  # at rest and fully recovered: the update below leaves a, f and the dose as they are
+                continue
             a += min(dt / (tau_act if r > a else tau_deact), 1.0) * (r - a)
             act[i] = a
             f += dt * ((f_min - f) * a / t_fat + (1.0 - f) * (1.0 - a) / t_rec)
             fit[i] = f
             dose[i] += dt * q
             changed = True
+            mm.append(m_max * a * f if a > 1e-6 else None)
         if changed:
-            self._muscle_factors()
+            self._mm = tuple(mm)
+            self._any_muscle = any(v is not None for v in mm)
 
     def _muscle_factors(self) -> None:
         """Per leg (left, right) and muscle (quadriceps, hamstrings, gluteals), ``keys`` order: ``M_max a f``,
