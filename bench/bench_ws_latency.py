@@ -96,14 +96,14 @@ class _Stamps:
         hub.latest = _Latest(latest)
         fanout = hub._fanout
 
-        self.fanout_ms: list[float] = []
+        self.fanout_ms: dict[float, float] = {}  # the fan-out callback's duration per frame (keyed as above)
 
         def _fanout(session_id: int, frame: dict[str, Any]) -> None:
             stamps.fanout.setdefault(frame.get("wall_time_s"), time.time())
             t0 = time.perf_counter()
             fanout(session_id, frame)
             if frame.get("type") == "frame":
-                stamps.fanout_ms.append((time.perf_counter() - t0) * 1e3)
+                stamps.fanout_ms.setdefault(frame.get("wall_time_s"), (time.perf_counter() - t0) * 1e3)
 
         hub._fanout = _fanout
         self.direct = 0
@@ -199,6 +199,8 @@ def one(svc: Service, clients: int, seconds: float, in_process: bool = False, ol
         hops["sent"].append((sent - fan) * ms)
         hops["socket"].append((now - sent) * ms)
     late = [x * ms for x in runner.lateness_s[200:]]
+    # the frames the clients received (not those before they connected or after they left)
+    fanout_ms = [stamps.fanout_ms[b] for b in {built for _, _, built, _ in rows} if b in stamps.fanout_ms]
     # from the tick that read the newest sample to the client: the part of the latency the loop's rate does not set
     after_tick = [(now - sample) * ms - wait_s * ms for now, sample, _, wait_s in rows]
     return {"clients": clients, "total": percentiles(total) if total else None, "after_tick": percentiles(after_tick)
@@ -207,7 +209,7 @@ def one(svc: Service, clients: int, seconds: float, in_process: bool = False, ol
             "cpu_per_frame_ms": cpu / max(published, 1) * ms, "published": published,
             "loop_cpu_per_frame_ms": loop_cpu / max(published, 1) * ms,
             "direct_share": stamps.direct / max(len(rows), 1),
-            "fanout_ms": percentiles(stamps.fanout_ms) if stamps.fanout_ms else None,
+            "fanout_ms": percentiles(fanout_ms) if fanout_ms else None,
             "floor": percentiles(floor_late) if floor_late else None,
             "loop_lateness": percentiles(late) if late else None}
 
