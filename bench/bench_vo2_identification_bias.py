@@ -16,6 +16,7 @@ medians per preset:
     .venv/bin/python -m bench.bench_vo2_identification_bias [--seeds 5] [--presets vo2_sa,vo2_sb] [--json out.json]
     .venv/bin/python -m bench.bench_vo2_identification_bias --from-json out.json   # table from saved runs
     .venv/bin/python -m bench.bench_vo2_identification_bias --structural   # noise-free structural check (~10 s)
+    .venv/bin/python -m bench.bench_vo2_identification_bias --monte-carlo 16   # the estimator's spread (~2 min)
 
 Wall time: about 30 s per preset and seed on one core (a 2600 s identification and a 2200 s control session).
 """
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import tempfile
 import time
@@ -151,6 +153,48 @@ def structural_limit() -> None:
         print(f"| {sid} | " + " | ".join(cells) + " |")
 
 
+def monte_carlo(runs: int) -> None:
+    """The kinetics estimator on synthetic breaths of its own structure (S_A's parameters, a thesis PRBS, breaths
+    every ~3.1 s, an Ornstein-Uhlenbeck drift of SD 12 ml/min and 150 s, white breath noise 17 ml/min): its bias,
+    its spread per run and the SD it reports, with and without the noise model (what one record allows)."""
+    from backend.domain.design import vo2_kinetics_fit as vk
+
+    truth = (450.0, 5.7, 132.0, 10.0, 0.2, 8.0, 0.0)
+    t0, T = 600.0, 20.0
+    rng0 = np.random.default_rng(0)
+    lev: list[int] = []
+    level = 0
+    while len(lev) < 100:
+        lev += [level] * int(rng0.integers(2, 11))
+        level = 1 - level
+    u = np.where(np.array(lev[:100]) == 1, 49.0, 24.5)
+    sw = t0 + T * np.arange(u.size)
+    tb = t0 + np.cumsum(rng0.gamma(25.0, 3.1 / 25.0, size=700))
+    tb = tb[tb < t0 + 2000.0]
+    clean = vk.model_output(truth, tb - 1.55, sw, np.diff(np.r_[0.0, u]), t0)
+    print(f"\nMonte Carlo, {runs} runs: | estimator | gain error median | gain SD | tau error median | tau SD | "
+          "reported SD gain / tau |")
+    for nm in (True, False):
+        res = []
+        c0 = time.process_time()
+        for rep in range(runs):
+            rng = np.random.default_rng(rep)
+            d = np.zeros(tb.size)
+            x = rng.normal() * 12.0
+            for i in range(tb.size):
+                a = math.exp(-(tb[i] - tb[i - 1]) / 150.0) if i else 1.0
+                x = a * x + 12.0 * math.sqrt(1 - a * a) * rng.normal()
+                d[i] = x
+            f = vk.fit_vo2_kinetics(tb, clean + d + 17.0 * rng.normal(size=tb.size), sw, u, t0, t0,
+                                    noise_model=nm, detect_hyperventilation=False)
+            res.append((100 * (f.gain / 5.7 - 1), 100 * (f.tau2_s / 132 - 1), 100 * f.sd("K") / 5.7,
+                        100 * f.sd("tau2") / 132))
+        r = np.array(res)
+        print(f"| {'noise model' if nm else 'output error'} | {np.median(r[:, 0]):+.1f} % | {r[:, 0].std():.1f} % | "
+              f"{np.median(r[:, 1]):+.1f} % | {r[:, 1].std():.1f} % | {r[:, 2].mean():.1f} / {r[:, 3].mean():.1f} % "
+              f"| ({time.process_time() - c0:.0f} s CPU)")
+
+
 def _med(xs: list[float | None]) -> float | None:
     v = [x for x in xs if x is not None]
     return statistics.median(v) if v else None
@@ -208,11 +252,16 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None, help="save the runs here (appended as they finish)")
     ap.add_argument("--from-json", type=Path, nargs="*", default=None, help="print the table of saved runs and stop")
     ap.add_argument("--structural", action="store_true", help="the noise-free structural check only")
+    ap.add_argument("--monte-carlo", type=int, default=0, metavar="N",
+                    help="the kinetics estimator on N synthetic records of its own structure, then stop")
     ap.add_argument("--params", type=json.loads, default=None, help="identification params (JSON), e.g. "
                     "'{\"feedback_estimate\": \"corrected\"}'")
     a = ap.parse_args()
     if a.structural:
         structural_limit()
+        return
+    if a.monte_carlo:
+        monte_carlo(a.monte_carlo)
         return
     if a.from_json:
         table([r for f in a.from_json for r in json.loads(f.read_text())])
