@@ -85,8 +85,10 @@ MOCAP_RESOLUTION_MM = 0.015
 MOTOR_LIMIT_KHZ = 10.0
 MOTOR_RATE_LIMIT_KHZ_S = 200.0
 FAULT_KINDS = ("silent", "stuck", "out_of_range")
-#: motion-capture frames rendered together (their lab-frame reading with numpy at once), see _render_frame
-RENDER_CHUNK_FRAMES = 20
+#: motion-capture frames rendered together (their lab-frame reading with numpy at once), see _render_frame:
+#: more costs a rendering tick more (~10 us a frame), fewer costs more per frame (numpy's per-call overhead)
+RENDER_CHUNK_FRAMES = 10
+RENDER_FIRST_CHUNK_FRAMES = 4
 _BY_LEG_ORDER = np.array(BY_LEG_ORDER)
 _N_MARKERS = len(HELEN_HAYES_MARKERS)
 _CELL_NOISE_BLOCK = 256  # load-cell noise values drawn at once (128 samples)
@@ -419,11 +421,9 @@ class NdtStation:
                 if name not in own:
                     raise ValueError(f"unknown actuator {name!r} for station ndt")
                 v = float(value)
-                if not _isfinite(v):
-                    v = 0.0
-                # the driver's own limit (min(max(v, -limit), limit), without the two calls)
-                own[name] = -MOTOR_LIMIT_KHZ if -MOTOR_LIMIT_KHZ > v else (MOTOR_LIMIT_KHZ if MOTOR_LIMIT_KHZ < v
-                                                                           else v)
+                # not finite: 0; then the driver's own limit (min(max(v, -limit), limit), without the calls)
+                own[name] = (0.0 if not _isfinite(v) else -MOTOR_LIMIT_KHZ if -MOTOR_LIMIT_KHZ > v
+                             else MOTOR_LIMIT_KHZ if MOTOR_LIMIT_KHZ < v else v)
             self._drive_l.u_khz = own["left_motor_rate_khz"]
             self._drive_r.u_khz = own["right_motor_rate_khz"]
 
@@ -672,7 +672,8 @@ class NdtStation:
         that renders a chunk does ~0.1 ms of it (bench/bench_tick_phase_changes.py); a tick at a stride's end
         first renders what is left of the ending stride."""
         i0, i1 = self._stride_frames
-        j1 = min(i + RENDER_CHUNK_FRAMES, i1)
+        # a stride's first chunk is short: its tick also ends the previous stride and plans the next one
+        j1 = min(i + (RENDER_FIRST_CHUNK_FRAMES if i == i0 else RENDER_CHUNK_FRAMES), i1)
         c = self._mc_clock
         t0, period = c.t0, c.period_s
         frame = self._renderer.frame_by_leg  # type: ignore[union-attr]

@@ -332,26 +332,21 @@ class StrideRenderer:
         l1, l2 = p.thigh_m, p.shank_m
         half_width = p.step_width_m / 2.0
         legs = []
-        for side, sgn, hip_oy in (("left", 1.0, 0.085), ("right", -1.0, -0.085)):
+        for side, sgn in (("left", 1.0), ("right", -1.0)):
             if side == walker.paretic:
                 before = after = _step_consts(walker.p_steps[k], v)
             else:
                 before, after = _step_consts(walker.n_steps[k - 1], v), _step_consts(walker.n_steps[k], v)
-            legs.append((before, after, sgn, hip_oy, half_width, l1, l1 * l1, l2 * l2, 2 * l1, l1 + l2 - 1e-6,
+            legs.append((before, after, sgn, half_width, l1, l1 * l1, l2 * l2, 2 * l1, l1 + l2 - 1e-6,
                          sgn * 0.08, sgn * 0.05, sgn * 0.07, sgn * 0.035, sgn * 0.005))
         self._legs = tuple(legs)
 
-    def _leg(self, leg: tuple[Any, ...], t: float, px: float, py: float, pz: float, cy: float, sy: float,
-             cy0: float, sy0: float) -> tuple[float, ...]:
+    def _leg(self, leg: tuple[Any, ...], t: float, hip_x: float, hip_y: float, hip_z: float) -> tuple[float, ...]:
         """One leg's THI, KNE, TIB, ANK, TOE, HEE (x, y, z each) at ``t``: the foot's pose, then two-link inverse
-        kinematics between the hip joint centre and the ankle (see :meth:`HemipareticWalker.frame`); ``cy0``,
-        ``sy0`` are ``cy * 0.0`` and ``sy * 0.0`` (the hip's fore-aft offset, 0, rotated)."""
-        (before, after, sgn, hip_oy, half_width, l1, l1_sq, l2_sq, l1_2, reach, o_thi, o_kne, o_tib, o_ank,
-         o_toe) = leg
+        kinematics between the hip joint centre (``hip_*``, :meth:`frame_by_leg`) and the ankle (see
+        :meth:`HemipareticWalker.frame`)."""
+        before, after, sgn, half_width, l1, l1_sq, l2_sq, l1_2, reach, o_thi, o_kne, o_tib, o_ank, o_toe = leg
         ax, az, phi, lat = _pose(before if t < self._t_hs_n else after, t, self._v)
-        hip_x = px + cy0 - sy * hip_oy  # hip joint centre
-        hip_y = py + sy0 + cy * hip_oy
-        hip_z = pz + -0.075
         fy = sgn * (half_width + lat)
         cp, sp = _cos(phi), _sin(phi)
         dx, dz = ax - hip_x, az - hip_z
@@ -399,14 +394,18 @@ class StrideRenderer:
         bx, by = px + cy * -0.10, py + sy * -0.10
         sp, cp = sy * 0.045, cy * 0.045
         z_asi, z_psi = pz + 0.03, pz + 0.06
+        # the hip joint centres, 0.085 m left and right of the pelvis centre: (px + cy * 0.0) - sy * (+-0.085),
+        # (py + sy * 0.0) + cy * (+-0.085), pz + -0.075, each product computed once for both legs
+        hx, hy = px + cy * 0.0, py + sy * 0.0
+        sh, ch = sy * 0.085, cy * 0.085
+        hz = pz + -0.075
         lg, rg = self._legs
-        cy0, sy0 = cy * 0.0, sy * 0.0
         return [
             ax - syw, ay + cyw, z_asi,  # LASI
             ax + syw, ay - cyw, z_asi,  # RASI
             bx - sp, by + cp, z_psi,  # LPSI
             bx + sp, by - cp, z_psi,  # RPSI
-            *self._leg(lg, t, px, py, pz, cy, sy, cy0, sy0), *self._leg(rg, t, px, py, pz, cy, sy, cy0, sy0),
+            *self._leg(lg, t, hx - sh, hy + ch, hz), *self._leg(rg, t, hx + sh, hy - ch, hz),
         ]
 
     def frame(self, t: float) -> list[float]:
