@@ -704,9 +704,7 @@ class SessionRunner:
                 self._flush()
                 next_flush_wall = now_wall + batch_s
                 next_flush_t = t + 10.0
-            # a frame at the first tick after the live period that read samples (issue 19): a frame made at a tick
-            # that read none carried a sample up to a stream's period old; one period later it goes out anyway
-            if now_wall >= next_live_wall and (samples or now_wall >= next_live_wall + live_period_s):
+            if now_wall >= next_live_wall:
                 self._publish_live()
                 next_live_wall = now_wall + live_period_s
         self._flush()
