@@ -210,9 +210,9 @@ def main() -> None:
               f"subtracted)")
     if a.old:
         same = prints["ndt_old"] == prints["sim_devices.ndt"]
-        print(f"  {best['ndt_old'] / best['sim_devices.ndt']:.2f} x less CPU than ndt_old (replay loop included: "
-              f"{(best['ndt_old'] - over) / (best['sim_devices.ndt'] - over):.2f} x without it); every returned value "
-              f"bit-identical: {same}")
+        print(f"  {(best['ndt_old'] - over) / (best['sim_devices.ndt'] - over):.2f} x less CPU than ndt_old "
+              f"({best['ndt_old'] / best['sim_devices.ndt']:.2f} x with the replay loop's own time); every returned "
+              f"value bit-identical: {same}")
         if not same:
             old_l, new_l = prints["ndt_old"].splitlines(), prints["sim_devices.ndt"].splitlines()
             i = next((k for k, (x, y) in enumerate(zip(old_l, new_l)) if x != y), min(len(old_l), len(new_l)))
