@@ -275,9 +275,11 @@ async def live_ws(websocket: WebSocket, session_id: DbId) -> None:
     sent_end = False
     try:
         while True:
-            frame = await q.get(timeout=HEARTBEAT_S)
+            # a heartbeat after HEARTBEAT_S without any message, counted from the last send (the hub's direct sends
+            # to this socket included)
+            frame = await q.get(timeout=max(0.05, HEARTBEAT_S - (time.monotonic() - q.last_sent)))
             if frame is None:
-                if time.monotonic() - q.last_sent < HEARTBEAT_S - 0.5:
+                if time.monotonic() - q.last_sent < HEARTBEAT_S - 0.05:
                     continue  # frames went out directly meanwhile: no silence to fill
                 await _send(q, websocket.send_json({"type": "heartbeat", "session_id": session_id}))
                 continue
