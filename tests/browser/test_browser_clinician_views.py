@@ -46,6 +46,11 @@ def _run_fast(api: httpx.Client, pid: int, protocol: str, preset: str, params: d
     while api.get(f"/sessions/{sid}").json()["state"] != "completed":
         assert time.monotonic() < deadline, api.get(f"/sessions/{sid}").json()
         time.sleep(0.3)
+    # "completed" comes from the runner in memory; the recorder stores the results and the patient's updates (the
+    # next protocol's max work rate) from its own thread just after: wait for them
+    while api.get(f"/sessions/{sid}/results").status_code != 200:
+        assert time.monotonic() < deadline, "the run was never recorded"
+        time.sleep(0.1)
     return sid
 
 
