@@ -162,27 +162,13 @@ class ForceGovernor:
                 if v is not None and v == v:
                     latest[(smp.stream, name)] = v
 
-    def _reading(self, rule: GovernorRule, direction: float) -> float | None:
-        """The largest of its channels (minus offset): the magnitude (one-sided) or the value in the command's
-        direction (two-sided); None before a first reading."""
-        out: float | None = None
-        latest = self._latest
-        one_sided = rule.one_sided
-        for key in rule.channels:
-            v = latest.get(key)
-            if v is None:
-                continue
-            v = abs(v - rule.offset) if one_sided else (v - rule.offset) * direction
-            if out is None or v > out:
-                out = v
-        return out
-
     def govern(self, name: str, value: float, period_s: float) -> float:
         """The admissible command for actuator ``name`` given the requested ``value`` (see the module
         docstring), called once per control period ``period_s``; actuators without a rule pass unchanged.
 
-        (:meth:`_reading` and the band written out here, in the same order of operations: this runs for every
-        governed actuator at every tick.)"""
+        The reading is the largest of the rule's channels (minus its offset): the magnitude (one-sided) or the
+        value in the command's direction (two-sided); none before a first reading.  (Written out in one loop: this
+        runs for every governed actuator at every tick.)"""
         rule = self.rules.get(name)
         if rule is None:
             return value
@@ -190,7 +176,7 @@ class ForceGovernor:
         one_sided = rule.one_sided
         d = value - safe
         direction = -1.0 if d < 0.0 and not one_sided else 1.0
-        y: float | None = None  # _reading(rule, direction)
+        y: float | None = None
         latest = self._latest
         offset = rule.offset
         for key in rule.channels:
