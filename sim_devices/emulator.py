@@ -133,11 +133,7 @@ class DeviceEmulator:
 
     # -- host commands --------------------------------------------------------------------------------------
     def _drop_host(self) -> None:
-        if self.cmd_inlet is not None:
-            try:
-                self.cmd_inlet.close_stream()
-            except Exception:  # noqa: BLE001
-                pass
+        # destroyed at once, without close_stream() first (backend/drivers/lsl/inlet.py, StreamReader.close)
         self.cmd_inlet = None
         self.last_cmd_wall = None
 

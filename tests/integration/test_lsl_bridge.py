@@ -18,6 +18,7 @@ import pytest
 
 from backend.drivers.lsl._pylsl import local_clock
 from backend.drivers.lsl.config import emulator_config
+from backend.drivers.lsl.inlet import LslStreamError
 from backend.drivers.lsl.station import probe
 from sim_devices.bench_station.station import BENCH_INFO
 from tests.integration.lsl_helpers import alarms, emulator, lsl_station, run_over_lsl, wait_until
@@ -112,3 +113,27 @@ def test_set_over_lsl_completes_with_results() -> None:
     assert runner.state.value == "completed", runner.reason
     res = runner.results_data
     assert res is not None and not res.get("partial") and "passive_calibration" in res, res
+
+
+def test_stopping_a_station_destroys_its_inlets_at_once_not_the_garbage_collector() -> None:
+    """The inlets go while their device app is still there, without ``close_stream()`` first (a closed inlet
+    destroyed later, by the collector after its outlet had gone, crashed CI: StreamReader.close)."""
+    import gc
+    import weakref
+
+    with emulator("bench", "bench", 3) as (name, _):
+        st = lsl_station("bench", name, **OPTIONS)
+        readers = st.readers + ([st.status] if st.status is not None else [])
+        assert len(readers) == 3  # load cells, mocap, the device app's status
+        st.start(0.0)
+        st.read(0.0, 0.01)
+        inlets = [weakref.ref(r.inlet) for r in readers]
+        gc.disable()
+        try:
+            st.stop()
+            assert [ref() for ref in inlets] == [None, None, None]  # liblsl's destroy ran in stop()
+        finally:
+            gc.enable()
+        with pytest.raises(LslStreamError, match="was closed"):
+            readers[0].pull(local_clock())
+        st.stop()  # again: nothing left to close

@@ -122,7 +122,7 @@ def open_stream(smap: StreamMap, timeout_s: float,
     info = inlet.info(timeout_s)
     chans, problem = check_stream(smap, info)
     if problem is not None:
-        inlet.close_stream()
+        del inlet  # destroyed here, without close_stream() first (StreamReader.close)
         raise LslStreamError(problem)
     inlet.open_stream(timeout_s)
     return inlet, chans
@@ -171,8 +171,11 @@ class StreamReader:
     def pull(self, now: float) -> list[tuple[float, float, float, dict[str, float]]]:
         """New samples as ``(session t, device t, offset, {channel: value})`` (raises LslStreamError)."""
         self.update_offset(now)
+        inlet = self.inlet
+        if inlet is None:
+            raise LslStreamError(f"stream {self.name!r} was closed (the station stopped)")
         try:
-            chunk, stamps = self.inlet.pull_chunk(timeout=0.0)
+            chunk, stamps = inlet.pull_chunk(timeout=0.0)
         except Exception as exc:  # pylsl's LostError (recover=False): the outlet is gone
             self.connected = False
             raise LslStreamError(f"stream {self.name!r} lost: the device app closed it or stopped "
@@ -204,7 +207,14 @@ class StreamReader:
         return out
 
     def close(self) -> None:
-        try:
-            self.inlet.close_stream()
-        except Exception:  # noqa: BLE001
-            pass
+        """Destroy the inlet now, on this thread, while its outlet is still there (idempotent).
+
+        Not ``close_stream()`` first, and not left to the garbage collector: closing breaks the connection before
+        liblsl's destructor raises its shutdown flag, and the destruction then races with the lost connection's
+        handling, which can crash the process (sccn/liblsl#220; mne-lsl destroys its inlets the same way).  Our CI
+        crashed so once (a segfault in tests/integration/test_lsl_bridge.py, the inlets of a closed station
+        collected a test later, after their device app had gone).  A thread inside a call on the inlet holds a
+        reference to it, so liblsl's ``lsl_destroy_inlet`` runs only once that call has returned."""
+        inlet, self.inlet = self.inlet, None
+        self.connected = False
+        del inlet
