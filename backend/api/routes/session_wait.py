@@ -3,8 +3,13 @@
 
 The wait holds neither a worker thread nor a pooled database connection: it is a coroutine that looks at the
 session manager's in-memory status every :data:`POLL_S` and reads the database only briefly (once at the start,
-once at the end, in a worker thread).  It does not take an admission slot either (``app._unqueued``): a slot held
-for minutes would starve every other request.  At most :data:`MAX_WAITERS` waits run at once (503 beyond).
+once at the end, in a worker thread).  "Ended" means recorded: the runner reports its end state at once (a
+person who pressed Stop sees it), then computes the results, and the recorder stores them, with what the session
+learnt about its patient, a moment later; the wait returns only after that (``ended_at`` set), so a script that
+starts the next protocol on the answer finds the patient updated (between the end and its recording the wait
+holds a worker thread, as ``GET .../results`` does).  It does not take an admission slot either
+(``app._unqueued``): a slot held for minutes would starve every other request.  At most :data:`MAX_WAITERS`
+waits run at once (503 beyond).
 """
 
 from __future__ import annotations
@@ -72,6 +77,11 @@ async def wait_for_session(session_id: DbId, principal: Operator, request: Reque
             live = manager.status(session_id)
             if live is not None and not _ended(live["state"]) and time.monotonic() < deadline:
                 continue  # running, in memory: no database read
+            out = await run_in_threadpool(_read, manager, request, principal.id, session_id, False)
+        left = deadline - time.monotonic()
+        if _ended(out.state) and out.ended_at is None and left > 0.0:
+            # ended in memory, not yet recorded: the runner's results, then the recorder (as GET .../results)
+            await run_in_threadpool(manager.wait, session_id, left)
             out = await run_in_threadpool(_read, manager, request, principal.id, session_id, False)
         return out
     finally:
