@@ -57,7 +57,7 @@ from scipy.stats import norm
 from backend.domain.runner.loop_guard import off_loop
 
 __all__ = ["KineticsFit", "fit_vo2_kinetics", "discretise", "step_response", "lamarra_outliers",
-           "hyperventilation_mask", "PARAM_NAMES"]
+           "hyperventilation_mask", "excess_gas_exchange", "lowpass_irregular", "PARAM_NAMES"]
 
 #: parameter vector order
 PARAM_NAMES = ("y0", "K", "tau2", "Td", "f", "tau1", "c")
@@ -66,6 +66,13 @@ PARAM_NAMES = ("y0", "K", "tau2", "Td", "f", "tau1", "c")
 _LO = (-np.inf, -np.inf, 10.0, 0.0, 0.0, 1.0, -np.inf)
 _HI = (np.inf, np.inf, 300.0, 45.0, 0.6, 30.0, np.inf)
 Z95 = float(norm.ppf(0.975))
+#: the measured-disturbance parameters appended to theta (:func:`fit_vo2_kinetics`): gains ``g_1..g_m``, then
+#: the filter's time constant ``tau_z`` (s), bounded to 1-120 s (an episode lasts tens of seconds)
+DISTURBANCE_NAMES = ("g", "tau_z")
+_TAU_Z0 = 10.0
+_TAU_C0 = 20.0
+_NOISE_KEYS = ("drift_sd_ml_min", "drift_tau_s", "breath_sd_ml_min")
+_TAU_Z_BOUNDS = (1.0, 120.0)
 
 
 @dataclass(frozen=True)
@@ -118,7 +125,7 @@ def _first_order_sum(t: np.ndarray, switch_t: np.ndarray, du: np.ndarray, tau: f
 def model_output(theta: ArrayLike, t: np.ndarray, switch_t: np.ndarray, du: np.ndarray,
                  t0: float) -> np.ndarray:
     """VO2 of the model (module docstring) at times ``t``."""
-    y0, K, tau2, Td, f, tau1, c = (float(x) for x in np.asarray(theta, dtype=float))
+    y0, K, tau2, Td, f, tau1, c = (float(x) for x in np.asarray(theta, dtype=float)[:7])
     x1 = _first_order_sum(t, switch_t, du, tau1)
     x2 = _first_order_sum(t, switch_t + Td, du, tau2)
     return y0 + K * (f * x1 + (1.0 - f) * x2) + c * np.exp(-np.maximum(t - t0, 0.0) / tau2)
@@ -188,6 +195,81 @@ def hyperventilation_mask(t: np.ndarray, ve: np.ndarray, window_s: float = 240.0
     for te in ends:
         mask |= (t >= te) & (t <= te + recovery_s)
     return mask | flagged
+
+
+def lowpass_irregular(t: np.ndarray, z: np.ndarray, tau: float) -> np.ndarray:
+    """First-order lag ``tau x' = z - x`` of a signal ``z`` sampled at the irregular times ``t``, ``z`` held over
+    each interval (exact for a piecewise-constant input): ``x_i = a_i x_(i-1) + (1 - a_i) z_i`` with
+    ``a_i = exp(-(t_i - t_(i-1)) / tau)``, ``x`` starting at 0 (no excess before the record)."""
+    a = np.exp(-np.diff(t, prepend=t[0]) / tau).tolist()
+    out = [0.0] * len(a)
+    x = 0.0
+    for i, zi in enumerate(z.tolist()):
+        x = a[i] * x + (1.0 - a[i]) * zi
+        out[i] = x
+    return np.asarray(out)
+
+
+def breath_midpoints(t: np.ndarray) -> np.ndarray:
+    """The midpoint of each breath (a breath reports the mean over itself, from the previous breath's end)."""
+    if t.size < 2:
+        return t.copy()
+    dur = np.clip(np.diff(t, prepend=t[0] - (t[1] - t[0])), 0.5, 10.0)
+    return t - 0.5 * dur
+
+
+def excess_gas_exchange(t_s: ArrayLike, vo2: ArrayLike, vco2: ArrayLike | None, ve: ArrayLike,
+                        switch_t_s: ArrayLike, levels: ArrayLike, t0_s: float, *, kinds: Sequence[str] = ("ve",),
+                        u_before: float = 0.0) -> tuple[np.ndarray, dict[str, Any]] | None:
+    """Measured-disturbance regressors of a hyperventilation episode, from the gas exchange the analyser records
+    with each breath; ``None`` when :func:`hyperventilation_mask` finds no episode (the data show none).
+
+    A hyperventilating subject breathes more than the metabolic demand needs: ventilation rises far above what
+    the CO2 output of the muscles explains, the body's CO2 stores are washed out (VCO2 and RER rise), and VO2
+    rises less (Wasserman et al., Principles of Exercise Testing and Interpretation, ch. 2 and 4).  So:
+
+    - ``"ve"``: the excess ventilation, ``log VE`` minus its metabolic part;
+    - ``"exco2"``: the excess CO2 output ``VCO2 - R VO2`` (Issekutz & Rodahl 1961, J Appl Physiol 16:606;
+      Anderson & Rhodes 1989, Sports Med 8:134), ``R`` the median RER of the breaths outside the episodes,
+      minus its metabolic part.
+
+    The metabolic part is the work-rate response of the signal itself: the kinetics model of the module fitted to
+    the signal on the breaths outside the detected episodes (output error, Lamarra outliers dropped), evaluated at
+    every breath.  It must be removed: the metabolic ventilation follows the work rate, and a regressor that does
+    would take part of the kinetics' gain.  Returns ``(Z, info)``, ``Z`` of shape ``(n, len(kinds))``."""
+    t = np.asarray(t_s, dtype=float)
+    y = np.asarray(vo2, dtype=float)
+    v = np.asarray(ve, dtype=float)
+    st = np.asarray(switch_t_s, dtype=float)
+    lev = np.asarray(levels, dtype=float)
+    hv = hyperventilation_mask(t, v)
+    if not hv.any() and list(kinds) != ["exco2"]:
+        return None
+    mid = breath_midpoints(t)
+    du = np.diff(np.r_[u_before, lev])
+    cols: list[np.ndarray] = []
+    info: dict[str, Any] = {"kinds": list(kinds), "n_episode_breaths": int(hv.sum())}
+    for kind in kinds:
+        if kind == "ve":
+            sig = np.where(np.isfinite(v) & (v > 0), np.log(np.maximum(v, 1e-9)), np.nan)
+        elif kind == "exco2":
+            if vco2 is None:
+                raise ValueError("exco2 needs vco2")
+            c = np.asarray(vco2, dtype=float)
+            okr = ~hv & np.isfinite(c) & np.isfinite(y) & (y > 0)
+            R = float(np.median(c[okr] / y[okr])) if okr.sum() >= 20 else 0.85
+            info["rer_outside_episodes"] = R
+            sig = c - R * y
+            cols.append(np.where(np.isfinite(sig), sig - np.nanmedian(sig[~hv]), 0.0))
+            continue
+        else:
+            raise ValueError(f"unknown disturbance kind {kind!r}")
+        base_ok = np.isfinite(sig) & ~hv
+        fit = fit_vo2_kinetics(t[base_ok], sig[base_ok], st, lev, t0_s, t0_s, u_before=u_before, loss="linear",
+                               detect_hyperventilation=False, noise_model=False)
+        z = sig - model_output(fit.theta, mid, st, du, t0_s)
+        cols.append(np.where(np.isfinite(z), z, 0.0))
+    return np.column_stack(cols), info
 
 
 def _bartlett_bandwidth(r: np.ndarray) -> int:
@@ -290,7 +372,8 @@ def fit_noise_model(t: np.ndarray, r: np.ndarray, tau_bounds: tuple[float, float
 def fit_vo2_kinetics(t_s: ArrayLike, vo2: ArrayLike, switch_t_s: ArrayLike, levels: ArrayLike, t0_s: float,
                      fit_from_s: float, *, ve: ArrayLike | None = None,
                      u_before: float = 0.0, loss: str = "soft_l1", detect_hyperventilation: bool = True,
-                     reject_outliers: bool = True, noise_model: bool = True, iterations: int = 3) -> KineticsFit:
+                     reject_outliers: bool = True, noise_model: bool = True, iterations: int = 3,
+                     disturbance: ArrayLike | None = None, co2_rer: float | None = None) -> KineticsFit:
     """Fit the module's model to the breaths ``(t_s, vo2)`` with ``t_s >= fit_from_s``.
 
     The input is ``u_before`` before ``switch_t_s[0]`` and ``levels[j]`` from ``switch_t_s[j]`` on (the first
@@ -304,7 +387,24 @@ def fit_vo2_kinetics(t_s: ArrayLike, vo2: ArrayLike, switch_t_s: ArrayLike, leve
     times: the prediction-error (Box-Jenkins) estimate of a continuous-time model with an Ornstein-Uhlenbeck
     disturbance, the continuous-time analogue of Young's refined IV with its noise prefilter (Young 2011 ch. 8),
     whose innovations are white, so that the covariance ``s^2 (J^T J)^-1`` of the whitened problem is valid.
-    Without it: output error with the HAC covariance.  Raises ValueError when too few breaths remain."""
+    Without it: output error with the HAC covariance.
+
+    ``disturbance``: measured-disturbance regressors (one value per breath, shape ``(n,)`` or ``(n, m)``, e.g.
+    :func:`excess_gas_exchange`).  The model then has a second input (Ljung 1999 sec. 4.2, multi-input models;
+    the measured disturbance of a prediction-error fit):
+
+        VO2(t) = kinetics(u)(t) + sum_j g_j x_j(t),    tau_z x_j' = z_j(t) - x_j
+
+    with the gains ``g_j >= 0`` (an episode's excess ventilation and CO2 come with an excess VO2, not a deficit)
+    and the one time constant ``tau_z`` (1-120 s) fitted with the kinetics, appended to
+    ``theta`` after :data:`PARAM_NAMES` (:data:`DISTURBANCE_NAMES`).
+
+    ``co2_rer``: the first regressor is the excess CO2 output ``VCO2 - R VO2`` with ``R = co2_rer``.  Its
+    metabolic part is not zero in a transient: the CO2 stores make VCO2 follow VO2 with a further lag (Whipp
+    1982; Wasserman ch. 2), ``VCO2_met = R lag(VO2_met)``, so that ``ExCO2_met = R (lag(m) - m)`` with ``m`` the
+    kinetics' VO2.  It is taken out of the regressor inside the model (the lag's time constant ``tau_c``,
+    1-120 s, fitted as the last parameter): else the regressor would carry the work-rate response into the
+    kinetics' time constant.  Raises ValueError when too few breaths remain."""
     t = np.asarray(t_s, dtype=float)
     y = np.asarray(vo2, dtype=float)
     st = np.asarray(switch_t_s, dtype=float)
@@ -312,11 +412,7 @@ def fit_vo2_kinetics(t_s: ArrayLike, vo2: ArrayLike, switch_t_s: ArrayLike, leve
     if st.size != lev.size or st.size == 0:
         raise ValueError("switch_t_s and levels must have the same non-zero length")
     # breath midpoints (a breath reports the mean over itself, from the previous breath's end)
-    mid = t.copy()
-    if t.size > 1:
-        dur = np.diff(t, prepend=t[0] - (t[1] - t[0]))
-        dur = np.clip(dur, 0.5, 10.0)
-        mid = t - 0.5 * dur
+    mid = breath_midpoints(t)
     n_all = int(np.sum(t >= fit_from_s))
     keep = np.isfinite(y) & (t >= fit_from_s)
     n_out = n_hv = 0
@@ -333,16 +429,35 @@ def fit_vo2_kinetics(t_s: ArrayLike, vo2: ArrayLike, switch_t_s: ArrayLike, leve
     tt, yy = mid[keep], y[keep]
     if tt.size < 40:
         raise ValueError(f"only {tt.size} usable breaths")
+    zz = np.zeros((tt.size, 0))
+    if disturbance is not None:
+        Z = np.asarray(disturbance, dtype=float)
+        Z = Z[:, None] if Z.ndim == 1 else Z
+        if Z.shape[0] != t.size:
+            raise ValueError("disturbance must have one row per breath")
+        zz = np.where(np.isfinite(Z), Z, 0.0)[keep]
+    nz = zz.shape[1]
     du = np.diff(np.r_[u_before, lev])
     scale_u = float(np.ptp(np.r_[u_before, lev])) or 1.0
     reg = _first_order_sum(tt, st + 10.0, du, 60.0)
-    K0 = float(np.polyfit(reg, yy, 1)[0])
-    theta0 = np.array([float(np.mean(yy) - K0 * np.mean(reg)), K0, 60.0, 10.0, 0.2, 8.0, 0.0])
-    lo, hi = np.array(_LO), np.array(_HI)
+    if nz:  # least squares on the approximate kinetics and the disturbances lagged by _TAU_Z0
+        zf = np.column_stack([lowpass_irregular(tt, zz[:, j], _TAU_Z0) for j in range(nz)])
+        coef = np.linalg.lstsq(np.column_stack([np.ones_like(reg), reg, zf]), yy, rcond=None)[0]
+        K0 = float(coef[1])
+        theta0 = np.r_[float(coef[0]), K0, 60.0, 10.0, 0.2, 8.0, 0.0, coef[2:], _TAU_Z0,
+                       [_TAU_C0] * (co2_rer is not None)]
+    else:
+        K0 = float(np.polyfit(reg, yy, 1)[0])
+        theta0 = np.array([float(np.mean(yy) - K0 * np.mean(reg)), K0, 60.0, 10.0, 0.2, 8.0, 0.0])
+    nc = int(bool(nz) and co2_rer is not None)
+    lo = np.r_[_LO, [0.0] * nz, [_TAU_Z_BOUNDS[0]] * (bool(nz) + nc)]
+    hi = np.r_[_HI, [np.inf] * nz, [_TAU_Z_BOUNDS[1]] * (bool(nz) + nc)]
     theta0 = np.clip(theta0, lo + 1e-6, hi - 1e-6)
     noise = robust_sd(np.diff(yy)) / math.sqrt(2.0)
     f_scale = max(noise, 1e-6)
-    x_scale = np.array([f_scale, abs(K0) + f_scale / scale_u, 30.0, 5.0, 0.1, 5.0, f_scale])
+    z_sd = [float(np.std(zz[:, j])) or 1.0 for j in range(nz)]
+    x_scale = np.r_[f_scale, abs(K0) + f_scale / scale_u, 30.0, 5.0, 0.1, 5.0, f_scale,
+                    [f_scale / sd for sd in z_sd], [10.0] * (bool(nz) + nc)]
 
     def solve(fun: Any, starts: Sequence[np.ndarray], fs: float) -> Any:
         best = None
@@ -354,7 +469,14 @@ def fit_vo2_kinetics(t_s: ArrayLike, vo2: ArrayLike, switch_t_s: ArrayLike, leve
         return best
 
     def resid(th: np.ndarray) -> np.ndarray:
-        return model_output(th, tt, st, du, t0_s) - yy
+        m = model_output(th, tt, st, du, t0_s)
+        out = m - yy
+        for j in range(nz):
+            z = zz[:, j]
+            if j == 0 and co2_rer is not None:
+                z = z - co2_rer * (lowpass_irregular(tt, m - m[0], th[8 + nz]) - (m - m[0]))
+            out += th[7 + j] * lowpass_irregular(tt, z, th[7 + nz])
+        return out
 
     # output error from two starts (phase II short and long): the delay/tau trade-off has local minima
     starts = []
@@ -397,11 +519,65 @@ def fit_vo2_kinetics(t_s: ArrayLike, vo2: ArrayLike, switch_t_s: ArrayLike, leve
         sigma = float(np.sqrt(np.sum(w * r * r) / max(np.sum(w) - len(theta0), 1.0)))
     extra: dict[str, Any] = {}
     if noise_par is not None:
-        extra = {"drift_sd_ml_min": noise_par[0], "drift_tau_s": noise_par[1], "breath_sd_ml_min": noise_par[2]}
+        filt = ou_filter(tt, *noise_par)
+        nu = innovations(resid(best.x), filt)
+        extra = {"drift_sd_ml_min": noise_par[0], "drift_tau_s": noise_par[1], "breath_sd_ml_min": noise_par[2],
+                 "neg_log_likelihood": float(0.5 * np.sum(np.log(filt[2])) + 0.5 * nu @ nu),
+                 "n_parameters": int(best.x.size)}
+    if nz:
+        sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        extra["disturbance"] = {"gains": [float(x) for x in best.x[7:7 + nz]],
+                                "gain_sds": [float(x) for x in sd[7:7 + nz]], "tau_z_s": float(best.x[7 + nz])}
+        if nc:
+            extra["disturbance"]["tau_co2_lag_s"] = float(best.x[8 + nz])
     return KineticsFit(theta=tuple(float(x) for x in best.x), covariance=tuple(tuple(float(v) for v in row)
                        for row in cov), t0_s=float(t0_s), sigma_ml_min=float(sigma), n_used=int(tt.size),
                        n_breaths=n_all, n_outliers=n_out, n_hyperventilation=n_hv, loss=loss,
                        converged=bool(best.success), bandwidth=L, message=str(best.message), extra=extra)
+
+
+def fit_with_excess_co2(t_s: ArrayLike, vo2: ArrayLike, vco2: ArrayLike | None, ve: ArrayLike | None,
+                        switch_t_s: ArrayLike, levels: ArrayLike, t0_s: float, fit_from_s: float,
+                        **fit_kw: Any) -> tuple[KineticsFit, dict[str, Any]]:
+    """The kinetics fit, with the excess CO2 output as a measured disturbance when the data show it.
+
+    Two nested models are fitted by :func:`fit_vo2_kinetics` (with its noise model): the kinetics alone, and the
+    kinetics with the excess CO2 output of :func:`excess_gas_exchange` as a second input (``co2_rer``: its
+    metabolic lag modelled).  The second is kept when it lowers the Gaussian negative log-likelihood by more than
+    Schwarz's (1978) penalty ``0.5 k ln n`` for its ``k`` extra parameters (``n`` breaths): the Bayesian
+    information criterion, the order test of Ljung (1999) sec. 16.4.  Without hyperventilation the extra input
+    explains almost nothing (its gain sits at its bound 0) and the first model is kept, unchanged.  ``vco2`` or
+    ``ve`` missing: the first model only.  Returns ``(fit, info)``."""
+    t = np.asarray(t_s, dtype=float)
+    y = np.asarray(vo2, dtype=float)
+    kw = {k: v for k, v in fit_kw.items() if k not in ("disturbance", "co2_rer")}
+    base = fit_vo2_kinetics(t, y, switch_t_s, levels, t0_s, fit_from_s, ve=ve, **kw)
+    info: dict[str, Any] = {"regressor": "excess CO2 output (VCO2 - R VO2)", "used": False}
+    if vco2 is None or ve is None or not kw.get("noise_model", True):
+        info["why"] = "no VCO2/VE, or no noise model" if vco2 is None or ve is None else "no noise model"
+        return base, info
+    ex = excess_gas_exchange(t, y, vco2, ve, switch_t_s, levels, t0_s, kinds=("exco2",),
+                             u_before=float(kw.get("u_before", 0.0)))
+    if ex is None:
+        return base, info
+    Z, zi = ex
+    try:
+        alt = fit_vo2_kinetics(t, y, switch_t_s, levels, t0_s, fit_from_s, ve=ve, disturbance=Z,
+                               co2_rer=zi["rer_outside_episodes"], **kw)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        info["why"] = f"the fit with the regressor failed: {exc}"
+        return base, info
+    k = alt.extra["n_parameters"] - base.extra["n_parameters"]
+    gain_ll = base.extra["neg_log_likelihood"] - alt.extra["neg_log_likelihood"]
+    penalty = 0.5 * k * math.log(max(alt.n_used, 2))
+    info.update({"rer": round(zi["rer_outside_episodes"], 4), "log_likelihood_gain": round(gain_ll, 2),
+                 "bic_penalty": round(penalty, 2), "used": bool(gain_ll > penalty),
+                 **{k2: round(v2, 4) for k2, v2 in (alt.extra.get("disturbance") or {}).items()
+                    if isinstance(v2, float)},
+                 "gain_ml_min_per_ml_min": [round(x, 4) for x in alt.extra["disturbance"]["gains"]],
+                 "without_regressor": {"static_gain_ml_min_per_w": round(base.gain, 4),
+                                       "time_constant_s": round(base.tau2_s, 1)}})
+    return (alt if info["used"] else base), info
 
 
 def step_response(theta: ArrayLike, ts: float, n: int = 40) -> np.ndarray:
@@ -475,28 +651,39 @@ def _fit_pct(y: np.ndarray, yhat: np.ndarray) -> float:
 @off_loop
 def kinetics_design_model(t_s: ArrayLike, vo2: ArrayLike, ve: ArrayLike | None, levels: ArrayLike, t0_s: float,
                           ts: float, ks: Sequence[int], y_avg: Sequence[float], split: float, nb: int = 4,
-                          **fit_kw: Any) -> dict[str, Any]:
+                          vco2: ArrayLike | None = None, **fit_kw: Any) -> dict[str, Any]:
     """The design model of ``vo2_identification`` from the breaths (issue 15): the kinetics fitted on every breath
     of the input record (``levels[j]`` held over ``[t0 + jT, t0 + (j+1)T)``, 0 before), discretised at ``ts``
     (:func:`discretise`) with the covariance of its ``(b, a)`` (:func:`discrete_covariance`).
 
     ``fit_pct`` is the validation fit of eq. 2.15 on the controller's samples ``(ks, y_avg)``: the kinetics
-    fitted on the breaths of the first ``split`` of the samples, scored on the rest (as Table 5.2 scores ARX)."""
+    fitted on the breaths of the first ``split`` of the samples, scored on the rest (as Table 5.2 scores ARX).
+
+    ``vco2`` given (with ``ve``): the excess CO2 output enters as a measured disturbance when the data show
+    hyperventilation (:func:`fit_with_excess_co2`); the model chosen on the whole record is used for the first
+    half too, and ``fit_pct`` scores the kinetics' work-rate response only."""
     t = np.asarray(t_s, dtype=float)
     y = np.asarray(vo2, dtype=float)
     v = None if ve is None else np.asarray(ve, dtype=float)
     lev = np.asarray(levels, dtype=float)
     sw = t0_s + ts * np.arange(lev.size)
     du = np.diff(np.r_[0.0, lev])
-    fit = fit_vo2_kinetics(t, y, sw, lev, t0_s, t0_s, ve=v, **fit_kw)
+    c = None if vco2 is None else np.asarray(vco2, dtype=float)
+    fit, dist_info = fit_with_excess_co2(t, y, c, v, sw, lev, t0_s, t0_s, **fit_kw)
     kk = np.asarray(ks, dtype=float)
     ya = np.asarray(y_avg, dtype=float)
     n_est = max(int(round(split * kk.size)), 1)
     t_split = t0_s + kk[n_est - 1] * ts
+    half_kw = dict(fit_kw)
+    if dist_info.get("used"):
+        assert v is not None
+        ex = excess_gas_exchange(t, y, c, v, sw, lev, t0_s, kinds=("exco2",))
+        assert ex is not None
+        half_kw.update(disturbance=ex[0][t < t_split], co2_rer=ex[1]["rer_outside_episodes"])
     fit_pct = math.nan
     try:
         first = fit_vo2_kinetics(t[t < t_split], y[t < t_split], sw, lev, t0_s, t0_s,
-                                 ve=None if v is None else v[t < t_split], **fit_kw)
+                                 ve=None if v is None else v[t < t_split], **half_kw)
         val = slice(n_est, kk.size)
         fit_pct = _fit_pct(ya[val], sampled_output(first.theta, kk[val], t0_s, ts, sw, du))
     except (ValueError, np.linalg.LinAlgError):
@@ -521,7 +708,8 @@ def kinetics_design_model(t_s: ArrayLike, vo2: ArrayLike, ve: ArrayLike | None, 
         "continuous": {"theta": cont, "sd": sds, "t0_s": round(t0_s, 3), "n_breaths_used": fit.n_used,
                        "n_breaths": fit.n_breaths, "n_outliers_removed": fit.n_outliers,
                        "n_hyperventilation_removed": fit.n_hyperventilation, "loss": fit.loss,
-                       "noise": {k2: round(v2, 3) for k2, v2 in fit.extra.items()}},
+                       "measured_disturbance": dist_info,
+                       "noise": {k2: round(v2, 3) for k2, v2 in fit.extra.items() if k2 in _NOISE_KEYS}},
         "order_choice": "physiological structure (Whipp 1982; Barstow & Mole 1991), fitted on the breaths; "
         f"k = 1 (the averaging's sample), B of {nb} taps covering the {fit.param('Td'):.1f} s delay and phase I",
         "note": "static gain and phase-II time constant with 95 % normal intervals of the continuous fit; "

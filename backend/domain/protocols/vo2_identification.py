@@ -216,8 +216,9 @@ def identification_results(record: RunRecord) -> dict[str, Any]:
 def breath_kinetics_model(record: RunRecord, u: Sequence[float], t0_s: float, T: float, ks: Sequence[int],
                           y_avg: Sequence[float], split: float) -> tuple[dict[str, Any] | None, str]:
     """The continuous-time kinetics design model fitted on the PRBS phase's breaths (``vo2_kinetics_fit``), with
-    Lamarra's outlier removal, the drift's noise model and a robust loss (the VE-based hyperventilation
-    detection is off: on S_B/S_D it did not make the model usable, and on S_A it dropped 60 good breaths);
+    Lamarra's outlier removal, the drift's noise model and a robust loss, and the excess CO2 output as a
+    measured disturbance when the data show hyperventilation (``fit_with_excess_co2``; dropping the breaths that
+    VE flags did not make S_B/S_D's model usable, and on S_A it dropped 60 good breaths);
     ``(None, reason)`` when the record has no breaths or the fit fails."""
     if not record.has("breath") or not u:
         return None, "no breath stream"
@@ -225,13 +226,11 @@ def breath_kinetics_model(record: RunRecord, u: Sequence[float], t0_s: float, T:
     started = record.phase("prbs")
     t_end = started.t_end_s if started is not None and started.t_end_s is not None else record.end_t_s
     m = (b.t_s >= t0_s - 30.0) & (b.t_s <= t_end)
-    try:
-        ve = b.column("ve_l_min")[m]
-    except KeyError:
-        ve = None
+    ve = b.column("ve_l_min")[m] if "ve_l_min" in b.names else None
+    vco2 = b.column("vco2_ml_min")[m] if "vco2_ml_min" in b.names else None
     try:
         km = kinetics_design_model(b.t_s[m], b.column("vo2_ml_min")[m], ve, u, t0_s, T, ks, y_avg, split,
-                                   detect_hyperventilation=False)
+                                   vco2=vco2, detect_hyperventilation=False)
     except (ValueError, np.linalg.LinAlgError, KeyError) as exc:
         return None, str(exc)
     return km, ""
