@@ -11,7 +11,11 @@ medians per preset:
   reference W, ``sim_truth.expected_model_static_gain_ml_min_per_w``) and the subject's phase-II ``tau2``;
 - least squares (arx111, thesis eq. 2.14) beside it, and whether the 95 % intervals contain the truth;
 - the composite-station check: OE with the *true* work rate as input against the kinetics gain;
-- the closed loop's measured 10-90 % rise time against the design (``rise_time_s.designed``).
+- the closed loop's measured 10-90 % rise time against the design (``rise_time_s.designed``);
+- whether the design model took the excess CO2 output as a measured disturbance (hyperventilation, S_B/S_D), and
+  its gain and time constant without it (the fit before).
+
+``--no-control`` runs the identification only (enough for the gain and time constant).
 
     .venv/bin/python -m bench.bench_vo2_identification_bias [--seeds 5] [--presets vo2_sa,vo2_sb] [--json out.json]
     .venv/bin/python -m bench.bench_vo2_identification_bias --from-json out.json   # table from saved runs
@@ -81,6 +85,7 @@ def one(settings: Any, preset: str, seed: int, control: bool, params: dict[str, 
         "bj_gain": (dm.get("bj_design_model") or {}).get("static_gain_ml_min_per_w"),
         "bj_tau": (dm.get("bj_design_model") or {}).get("time_constant_s"),
         "tau_sd_ci": dm.get("time_constant_ci_s"), "continuous": dm.get("continuous"),
+        "excess_co2": ((dm.get("continuous") or {}).get("measured_disturbance") or {}),
         "estimators": {e.get("method"): e.get("static_gain_ml_min_per_w") for e in ident.get("estimators", [])},
         "true_input": true_input_oe(ident),
         "raw": {"u_w": (ident.get("data") or {}).get("u_w"), "y_ml_min": (ident.get("data") or {}).get("y_ml_min"),
@@ -195,6 +200,16 @@ def monte_carlo(runs: int) -> None:
               f"| ({time.process_time() - c0:.0f} s CPU)")
 
 
+def _excess_co2(x: dict[str, Any]) -> str:
+    """Whether the design model took the excess CO2 output as a measured disturbance (BIC), and without it."""
+    if not x:
+        return "-"
+    wo = x.get("without_regressor") or {}
+    return (f"{'used' if x.get('used') else 'not used'} (log-likelihood gain {x.get('log_likelihood_gain')} vs "
+            f"penalty {x.get('bic_penalty')}; without it gain {wo.get('static_gain_ml_min_per_w')}, tau "
+            f"{wo.get('time_constant_s')})")
+
+
 def _med(xs: list[float | None]) -> float | None:
     v = [x for x in xs if x is not None]
     return statistics.median(v) if v else None
@@ -215,7 +230,8 @@ def table(rows: list[dict[str, Any]]) -> None:
               f"{r['tau']} CI {r['tau_ci']} tau2 {r['true_tau']} ({_fmt(_pct(r['tau'], r['true_tau']))} %); LS "
               f"{_fmt(_pct(r['ls_gain'], r['true_gain']))} %; true-input OE gain "
               f"{_fmt(_pct(ti.get('gain'), r['kinetics_gain']))} % of kinetics gain; rise "
-              f"{r.get('rise_measured')} / {r.get('rise_designed')} s")
+              f"{r.get('rise_measured')} / {r.get('rise_designed')} s; excess-CO2 input "
+              f"{_excess_co2(r.get('excess_co2') or (r.get('continuous') or {}).get('measured_disturbance') or {})}")
     print("\n| preset | runs | design-model gain error (median) | design-model tau error (median) | gain CI covers "
           "truth | tau CI covers tau2 | BJ (20 s) gain / tau error (median) | LS gain error (median) | true-input OE "
           "gain vs kinetics gain | rise time error vs design (median) |")

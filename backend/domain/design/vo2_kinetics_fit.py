@@ -30,6 +30,11 @@ reflective with bounds on the physiological ranges), after
   recovery that follows;
 - a robust loss (``loss="soft_l1"``, ``f_scale`` the robust breath-noise SD) against what detection misses.
 
+Hyperventilation (S_B, S_D): :func:`fit_with_excess_co2` adds the excess CO2 output ``VCO2 - R VO2`` as a
+measured second input (a multi-input prediction-error model, Ljung 1999 sec. 4.2), kept when the Bayesian
+information criterion (Schwarz 1978) says the data show it (docs/vo2.md, "Hyperventilation as a measured
+disturbance").
+
 Uncertainty: the residual is not white (the slow disturbance ``d(t)`` of thesis eq. 5.2), so the covariance is the
 sandwich ``(J^T J)^-1 J^T Omega J (J^T J)^-1`` with ``Omega`` the residual autocovariance estimated with Bartlett
 weights (Newey & West 1987, Econometrica 55:703), the bandwidth by Andrews' (1991, Econometrica 59:817) AR(1)
@@ -222,7 +227,9 @@ def excess_gas_exchange(t_s: ArrayLike, vo2: ArrayLike, vco2: ArrayLike | None, 
                         switch_t_s: ArrayLike, levels: ArrayLike, t0_s: float, *, kinds: Sequence[str] = ("ve",),
                         u_before: float = 0.0) -> tuple[np.ndarray, dict[str, Any]] | None:
     """Measured-disturbance regressors of a hyperventilation episode, from the gas exchange the analyser records
-    with each breath; ``None`` when :func:`hyperventilation_mask` finds no episode (the data show none).
+    with each breath; ``None`` when :func:`hyperventilation_mask` finds no episode, unless ``kinds`` is
+    ``("exco2",)`` (that regressor needs no detection: :func:`fit_with_excess_co2` decides by BIC whether the
+    data show episodes; VE's mask misses them when they fill most of the record).
 
     A hyperventilating subject breathes more than the metabolic demand needs: ventilation rises far above what
     the CO2 output of the muscles explains, the body's CO2 stores are washed out (VCO2 and RER rise), and VO2
@@ -231,12 +238,15 @@ def excess_gas_exchange(t_s: ArrayLike, vo2: ArrayLike, vco2: ArrayLike | None, 
     - ``"ve"``: the excess ventilation, ``log VE`` minus its metabolic part;
     - ``"exco2"``: the excess CO2 output ``VCO2 - R VO2`` (Issekutz & Rodahl 1961, J Appl Physiol 16:606;
       Anderson & Rhodes 1989, Sports Med 8:134), ``R`` the median RER of the breaths outside the episodes,
-      minus its metabolic part.
+      less its median there.  Its metabolic part (the CO2 stores' lag in a transient) depends on the kinetics
+      and is taken out inside the fit (:func:`fit_vo2_kinetics`, ``co2_rer``): fitting it here on the breaths
+      outside the detected episodes was spoiled by the episodes the mask misses.
 
-    The metabolic part is the work-rate response of the signal itself: the kinetics model of the module fitted to
-    the signal on the breaths outside the detected episodes (output error, Lamarra outliers dropped), evaluated at
-    every breath.  It must be removed: the metabolic ventilation follows the work rate, and a regressor that does
-    would take part of the kinetics' gain.  Returns ``(Z, info)``, ``Z`` of shape ``(n, len(kinds))``."""
+    For ``"ve"`` the metabolic part is the work-rate response of the signal itself: the kinetics model of the
+    module fitted to the signal on the breaths outside the detected episodes (output error, Lamarra outliers
+    dropped), evaluated at every breath.  It must be removed: the metabolic ventilation follows the work rate,
+    and a regressor that does would take part of the kinetics' gain.  Returns ``(Z, info)``, ``Z`` of shape
+    ``(n, len(kinds))``."""
     t = np.asarray(t_s, dtype=float)
     y = np.asarray(vo2, dtype=float)
     v = np.asarray(ve, dtype=float)
