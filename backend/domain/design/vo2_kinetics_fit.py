@@ -266,11 +266,13 @@ def excess_gas_exchange(t_s: ArrayLike, vo2: ArrayLike, vco2: ArrayLike | None, 
             if vco2 is None:
                 raise ValueError("exco2 needs vco2")
             c = np.asarray(vco2, dtype=float)
-            okr = ~hv & np.isfinite(c) & np.isfinite(y) & (y > 0)
-            R = float(np.median(c[okr] / y[okr])) if okr.sum() >= 20 else 0.85
+            okr = np.isfinite(c) & np.isfinite(y) & (y > 0)
+            if (okr & ~hv).sum() >= 20:  # else every breath (VE flagged nearly all: R is then read high)
+                okr &= ~hv
+            R = float(np.median(c[okr] / y[okr]))
             info["rer_outside_episodes"] = R
             sig = c - R * y
-            cols.append(np.where(np.isfinite(sig), sig - np.nanmedian(sig[~hv]), 0.0))
+            cols.append(np.where(np.isfinite(sig), sig - float(np.median(sig[okr])), 0.0))
             continue
         else:
             raise ValueError(f"unknown disturbance kind {kind!r}")
