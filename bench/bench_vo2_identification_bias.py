@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import statistics
 import tempfile
 import time
@@ -184,12 +183,7 @@ def monte_carlo(runs: int) -> None:
         c0 = time.process_time()
         for rep in range(runs):
             rng = np.random.default_rng(rep)
-            d = np.zeros(tb.size)
-            x = rng.normal() * 12.0
-            for i in range(tb.size):
-                a = math.exp(-(tb[i] - tb[i - 1]) / 150.0) if i else 1.0
-                x = a * x + 12.0 * math.sqrt(1 - a * a) * rng.normal()
-                d[i] = x
+            d = vk.ou_sample_path(tb, 12.0, 150.0, rng)
             f = vk.fit_vo2_kinetics(tb, clean + d + 17.0 * rng.normal(size=tb.size), sw, u, t0, t0,
                                     noise_model=nm, detect_hyperventilation=False)
             res.append((100 * (f.gain / 5.7 - 1), 100 * (f.tau2_s / 132 - 1), 100 * f.sd("K") / 5.7,

@@ -56,12 +56,7 @@ def synthetic_record(subject: VirtualSubject, run: int) -> tuple[np.ndarray, np.
     truth = (y0, k.gain_ml_min_per_w, k.tau2_s, k.delay2_s, k.phase1_fraction_work, k.tau1_s, 0.0)
     # the breath is the mean over its own duration: evaluated at its midpoint, as the fit does
     clean = vk.model_output(truth, tb - 0.5 * mean_period, sw, np.diff(np.r_[0.0, u]), T0_S)
-    drift = np.empty(tb.size)
-    x = rng.normal() * k.drift_sd_ml_min
-    for i in range(tb.size):
-        a = math.exp(-(tb[i] - tb[i - 1]) / k.drift_tau_s) if i else 1.0
-        x = a * x + k.drift_sd_ml_min * math.sqrt(1.0 - a * a) * rng.normal()
-        drift[i] = x
+    drift = vk.ou_sample_path(tb, k.drift_sd_ml_min, k.drift_tau_s, rng)
     white_sd = np.hypot(b.vo2_noise_sd_ml_min, b.vo2_noise_cv * clean)
     return tb, clean + drift + white_sd * rng.normal(size=tb.size), sw, u, truth
 

@@ -306,6 +306,19 @@ def sandwich_covariance(J: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, int]:
     return H @ S @ H, L
 
 
+def ou_sample_path(t_s: np.ndarray, sd: float, tau_s: float, rng: np.random.Generator) -> np.ndarray:
+    """One path of the drift the noise model assumes, an Ornstein-Uhlenbeck process of stationary SD ``sd`` and
+    correlation time ``tau_s``, at the (irregular) breath times ``t_s``, drawn exactly (its AR(1) transition over
+    each interval) from its stationary start: for Monte Carlo checks of this estimator (tests, ``bench/``)."""
+    out = np.empty(t_s.size)
+    x = rng.normal() * sd
+    for i in range(t_s.size):
+        a = math.exp(-(t_s[i] - t_s[i - 1]) / tau_s) if i else 1.0
+        x = a * x + sd * math.sqrt(1.0 - a * a) * rng.normal()
+        out[i] = x
+    return out
+
+
 def ou_filter(t: np.ndarray, sd_drift: float, tau_drift: float, sd_white: float
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Kalman filter of an Ornstein-Uhlenbeck drift (SD ``sd_drift``, correlation time ``tau_drift``) observed in

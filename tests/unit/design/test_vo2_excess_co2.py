@@ -8,7 +8,6 @@ excess CO2 output as a second input recovers the gain and time constant; without
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest
@@ -42,13 +41,7 @@ def _record(seed: int, episodes: bool, n: int = 70) -> dict[str, np.ndarray]:
     tb = tb[tb < T0 + n * T]
     mid = tb - 1.5
     met = vk.model_output(THETA, mid, sw, np.diff(np.r_[0.0, u]), T0)
-    d = np.zeros(tb.size)
-    x = rng.normal() * 10.0
-    for i in range(tb.size):
-        a = math.exp(-(tb[i] - tb[i - 1]) / 120.0) if i else 1.0
-        x = a * x + 10.0 * math.sqrt(1.0 - a * a) * rng.normal()
-        d[i] = x
-    met = met + d
+    met = met + vk.ou_sample_path(tb, 10.0, 120.0, rng)
     co2 = 0.85 * (met[0] + vk.lowpass_irregular(tb, met - met[0], 25.0))
     level = np.zeros(tb.size)
     amp = np.zeros(tb.size)
