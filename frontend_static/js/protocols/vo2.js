@@ -97,19 +97,58 @@ function modelFitPlot(host, r) {
     { label: "model VO2 (ml/min)", values: yHat, style: { stroke: "#b84e00", dash: [8, 4] } }] });
 }
 
+/** "x (95 % interval lo-hi) unit"; a lower bound at or below 0 (a positive quantity the record does not pin down)
+ * is said so, not printed as a negative time or gain. */
+function withInterval(x, ci, digits, unit) {
+  if (typeof x !== "number") return "–";
+  const v = `${fmtNum(x, digits)} ${unit}`;
+  if (!Array.isArray(ci) || typeof ci[0] !== "number" || typeof ci[1] !== "number") return v;
+  if (ci[0] <= 0) return `${v} (95 % interval up to ${fmtNum(ci[1], digits)} ${unit}; the record does not bound it from below)`;
+  return `${v} (95 % interval ${fmtNum(ci[0], digits)}-${fmtNum(ci[1], digits)} ${unit})`;
+}
+
+/**
+ * The model the controller is designed on (issue 15: the unbiased one, with its gain and time constant and their
+ * confidence intervals), as outcome rows: the continuous-time kinetics fitted on the breaths (phase I + delay +
+ * phase II) or the Box-Jenkins fallback, and whether hyperventilation episodes were found and taken as a measured
+ * input (the excess CO2 output).  Exported for the browser test.
+ */
+export function designModelRows(dm) {
+  if (!dm || typeof dm !== "object") return [["Model for the controller", "none identified (the control session falls back to thesis eq. 5.2)", "design_model"]];
+  const kinetics = dm.method === "ct_kinetics";
+  const rows = [
+    ["Model for the controller", kinetics ? "oxygen-uptake kinetics fitted on the breaths (phase I, delay, phase II)" : (dm.name || dm.method || "–"), "design_model"],
+    ["Static gain", withInterval(dm.static_gain_ml_min_per_w, dm.gain_ci, 2, "ml/min per W"), "design_gain"],
+    ["Time constant", withInterval(dm.time_constant_s, dm.time_constant_ci_s, 0, "s"), "design_tau"],
+  ];
+  if (typeof dm.delay_s === "number") rows.push(["Transport delay", `${fmtNum(dm.delay_s, 1)} s`]);
+  const md = dm.continuous?.measured_disturbance;
+  if (md && md.used) {
+    const w = md.without_regressor || {};
+    const g = Array.isArray(md.gain_ml_min_per_ml_min) ? md.gain_ml_min_per_ml_min[0] : null;
+    rows.push(["Hyperventilation", `episodes found and taken into account: the excess CO2 output is a measured input of the model`
+      + `${typeof g === "number" ? ` (${fmtNum(g, 2)} ml/min of VO2 per ml/min of excess CO2)` : ""}`
+      + `${typeof w.static_gain_ml_min_per_w === "number" ? `; without it the gain would read ${fmtNum(w.static_gain_ml_min_per_w, 2)} ml/min per W` : ""}`, "hyperventilation"]);
+  } else if (md) {
+    rows.push(["Hyperventilation", "no episodes found in the gas exchange", "hyperventilation"]);
+  }
+  return rows;
+}
+
 registerProtocol("vo2_identification", {
   ...liveHints,
   basicParams: ["prbs_s", "max_work_rate_w", "vo2_peak_ml_min", "hr_ceiling_bpm"],
   defaultChannels: vo2VsReference,
   cardiopulmonary: true,
-  /** Outcome: the selected ARX model (thesis eq. 2.8) and its validation fit. */
+  /** Outcome: the model the controller will be designed on (issue 15), then Table 5.2's ARX selection (thesis eq. 2.8). */
   summary(host, r) {
     if (!r.models) return false;
     const m = r.selected || {};
     host.append(outcomeRows([
-      ["Selected model", m.name || (m.A ? `ARX na=${m.A.length - 1}, nb=${m.B.length}, k=${m.k}` : "–"), "selected"],
-      ["Validation fit", `${fmtNum(m.fit_pct, 1)} %`, "fit_pct"],
-      ["Static gain", typeof m.static_gain_ml_min_per_w === "number" ? `${fmtNum(m.static_gain_ml_min_per_w, 2)} ml/min per W` : "–"],
+      ...designModelRows(r.design_model),
+      ["ARX selection (thesis Table 5.2)", m.name || (m.A ? `ARX na=${m.A.length - 1}, nb=${m.B.length}, k=${m.k}` : "–"), "selected"],
+      ["ARX validation fit", `${fmtNum(m.fit_pct, 1)} %`, "fit_pct"],
+      ["ARX static gain (least squares)", typeof m.static_gain_ml_min_per_w === "number" ? `${fmtNum(m.static_gain_ml_min_per_w, 2)} ml/min per W` : "–"],
       ["Models compared", String(r.models.length)],
     ], "vo2-ident-summary"));
     return true;
@@ -126,6 +165,23 @@ registerProtocol("vo2_identification", {
     return Number.isFinite(best) ? [{ metric: "best_fit_pct", label: "best ARX fit", unit: "%", value: best }] : [];
   },
 });
+
+/** Which model the RST was designed on, with its gain (and interval when identified). Exported for the browser test. */
+export function designedOnText(dm) {
+  const src = dm.source || dm.name || dm.method || "–";
+  const g = typeof dm.static_gain_ml_min_per_w === "number" ? withInterval(dm.static_gain_ml_min_per_w, dm.gain_ci, 2, "ml/min per W") : null;
+  const tau = typeof dm.time_constant_s === "number" ? withInterval(dm.time_constant_s, dm.time_constant_ci_s, 0, "s") : null;
+  return [src, g ? `static gain ${g}` : null, tau ? `time constant ${tau}` : null].filter(Boolean).join("; ");
+}
+
+/** The arming rule's check over the model's confidence region (vo2_design.uncertainty_check), in words. */
+export function uncertaintyText(u) {
+  if (!u.checked) return `not checked: ${u.reason || "no parameter covariance"}`;
+  const band = Array.isArray(u.rise_time_band_s) ? ` (band ${fmtNum(u.rise_time_band_s[0], 0)}-${fmtNum(u.rise_time_band_s[1], 0)} s)` : "";
+  const range = Array.isArray(u.rise_time_range_s) ? `rise time ${fmtNum(u.rise_time_range_s[0], 0)}-${fmtNum(u.rise_time_range_s[1], 0)} s${band}` : "";
+  return u.passed ? `passed: stable over the ${fmtNum(100 * (u.level || 0.95), 0)} % region, ${range}`
+    : `failed: ${u.reason || [u.n_unstable ? `${u.n_unstable} unstable` : null, range].filter(Boolean).join(", ")}`;
+}
 
 registerProtocol("vo2_control", {
   ...liveHints,
@@ -145,6 +201,8 @@ registerProtocol("vo2_control", {
         + (r.reference.levels_work_rate_w ? ` (about ${r.reference.levels_work_rate_w.map((x) => fmtNum(x, 0)).join(" / ")} W)` : "")] : null,
       ["Rise time 10-90 %", `measured ${rt.measured === null || rt.measured === undefined ? "–" : `${fmtNum(rt.measured, 0)} s`}, designed ${rt.designed === undefined ? "–" : `${fmtNum(rt.designed, 0)} s`}`],
       ["Vector margin", fmtNum(r.vector_margin, 2), "vector_margin"],
+      r.design_model ? ["Designed on", designedOnText(r.design_model), "designed_on"] : null,
+      r.arming?.uncertainty ? ["Check over the model's uncertainty", uncertaintyText(r.arming.uncertainty), "uncertainty_check"] : null,
       r.saturation ? ["Work rate at its limits", `${fmtNum(100 * (r.saturation.fraction_of_active_periods || 0), 0)} % of the active periods`] : null,
     ], "vo2-control-summary"));
     return true;
