@@ -136,6 +136,13 @@ def test_results_pages_plot_the_key_variables_by_default(page: Page, server: Liv
     plot = _results_plot(page)
     assert {"vo2_loop · vo2 avg ml min", "vo2_loop · reference ml min", "vo2_loop · ideal ml min"} <= set(
         plot["labels"]), plot
+    # which model the RST was designed on, and the check over that model's uncertainty (issue 15)
+    res = api.get(f"/sessions/{ctl}/results").json()
+    summary = page.locator("#vo2-control-summary")
+    expect(summary.locator("tr[data-outcome='designed_on'] td")).to_contain_text(res["design_model"]["source"])
+    check = res["arming"]["uncertainty"]
+    expect(summary.locator("tr[data-outcome='uncertainty_check'] td")).to_contain_text(
+        ("passed" if check["passed"] else "failed") if check["checked"] else "not checked")
     audit(page, "42_vo2_control_results_vo2_vs_reference")
 
     # VO2 identification: the selected model simulated against the measured VO2
