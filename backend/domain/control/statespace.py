@@ -13,8 +13,13 @@ Anti-windup, stated:
   ``x[k+1] = (A - B D^-1 C) x + B D^-1 u_sat``; without saturation ``u_sat = C x + D e`` and this is
   exactly ``x[k+1] = A x + B e``; in saturation the state is what the controller would have if it had
   produced ``u_sat``.
-* ``"clamp"`` otherwise (or on request): while the output is saturated the state is frozen
-  (``x[k+1] = x[k]``), i.e. conditional integration.
+* ``"clamp"`` otherwise (or on request): conditional integration (Astrom & Hagglund 2006, "Advanced PID
+  Control", sec. 3.5: integration stops while the controller saturates *and* the error would drive it further
+  in).  While the output is saturated the state is frozen (``x[k+1] = x[k]``) unless the update moves the
+  unsaturated output back towards the limits (``C x[k+1] + D e`` below ``C x[k] + D e`` at the upper limit,
+  above it at the lower one), which is then taken.  Freezing in every saturated step can latch: a state left
+  past the limit by the last unsaturated step stays there while ``|D e|`` is too small to undo it (``D``
+  shrinks with the sample time under Tustin).
 * ``"none"``: no anti-windup (for comparison).
 
 A reference pre-compensator ``C_pre`` (NDT section IV-C) is a :class:`DiscreteFilter` applied to r.
@@ -307,7 +312,15 @@ class StateSpaceController(ControllerBase):
             if self.anti_windup == "hanus":
                 self.x = self._update_hanus(x, u)  # (A - B D^-1 C) x + B D^-1 u
             elif self.anti_windup == "clamp" and sat:
-                pass  # state frozen while saturated
+                # conditional integration: frozen only while the update would drive the output further past the
+                # limit; an update that brings it back is taken (a state frozen past the limit otherwise stays
+                # there for as long as D e cannot undo it: the force loop latched at +cap with the rope 8 lb
+                # above its reference at 500 Hz, where Tustin's D is half the 250 Hz one)
+                nx = self._update(x, e)
+                nv = self._output(nx, e)
+                back = (nv < v) if u == self._high else (nv > v)
+                if back:
+                    self.x = nx
             else:
                 self.x = self._update(x, e)
         self._last_u = u

@@ -78,6 +78,28 @@ def test_no_windup_after_long_saturation(mode: str) -> None:
     assert naive.step(-1.0, 0.0) == 1.0
 
 
+def test_clamp_does_not_latch_past_the_limit() -> None:
+    """Conditional integration must not latch: an integrator ``x+ = x + T e``, ``u = x + (T/2) e`` (Tustin of 1/s at
+    100 Hz, so D = 0.005) limited to +-1.  An unsaturated step with a large error leaves the state past the limit
+    (v = 0.975 -> x = 1.05); then the error turns negative.  Frozen in every saturated step (the old rule), the
+    output stayed at +1 for as long as D e could not undo the 0.05 (e > -10): the force loop's latch at 500 Hz.
+    Now the update that brings the output back is taken, and the output leaves the limit at once; an update
+    that drives it further in is still refused (no windup)."""
+    T = 0.01
+    c = StateSpaceController([[1.0]], [[T]], [[1.0]], [[T / 2]], T, output_low=-1.0, output_high=1.0,
+                             anti_windup="clamp")
+    c.x = [0.9]
+    assert c.step(15.0, 0.0) == pytest.approx(0.975)  # unsaturated: x -> 1.05
+    assert c.x[0] == pytest.approx(1.05)
+    outs = [c.step(-8.0, 0.0) for _ in range(20)]
+    assert outs[0] == 1.0  # v = 1.05 - 0.04: still at the limit this step...
+    assert outs[1] < 1.0 and outs[-1] < outs[1]  # ...then off it, going down (the old rule: 1.0 for ever)
+    # windup still refused: saturated with the error pushing further up, the state does not move
+    c.x = [1.5]
+    c.step(5.0, 0.0)
+    assert c.x == [1.5]
+
+
 def test_bumpless_enable() -> None:
     ctrl = StateSpaceController.from_continuous(_final_controller().to_dict(), DT, output_low=-50, output_high=50)
     ctrl.enable(7.5)
@@ -132,7 +154,14 @@ def test_written_out_updates_give_the_bits_of_the_loops(n: int) -> None:
             u = min(max(v, -3.0), 3.0)
             if fast.anti_windup == "hanus":
                 slow_x = ss._state_update(fast._ah, slow_x, fast._bh, u)
-            elif not (fast.anti_windup == "clamp" and u != v):
+            elif fast.anti_windup == "clamp" and u != v:
+                nx = ss._state_update(fast.A, slow_x, fast._b, e)
+                nv = fast._d * e
+                for ci, xi in zip(fast._c, nx):
+                    nv += ci * xi
+                if (nv < v) if u == 3.0 else (nv > v):  # back towards the limits: taken
+                    slow_x = nx
+            else:
                 slow_x = ss._state_update(fast.A, slow_x, fast._b, e)
             assert fast.step(r, y).hex() == u.hex(), (mode, k)
             assert [q.hex() for q in fast.x] == [q.hex() for q in slow_x], (mode, k)
