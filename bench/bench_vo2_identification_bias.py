@@ -17,10 +17,20 @@ medians per preset:
 
 ``--no-control`` runs the identification only (enough for the gain and time constant).
 
+``--truth-rise`` (S_B/S_D, issue 15): beside the raw rise time and the results' ``disturbance_corrected`` one,
+two figures from the simulator's truth, for diagnosis only (never an input of the protocol):
+
+- ``truth``: the measured 20 s VO2 less ``S_yp(q) d``, ``d`` the window means of the VO2 the episodes really
+  added to each breath (``Breath.hyperventilation_vo2_ml_min``, logged from the simulated breaths), ``S_yp`` the
+  loop's output sensitivity on the design model (``vo2_control_results.output_sensitivity``);
+- ``no episodes``: a second control session with the same controller, seed and subject but no episodes (the
+  episode rate set to 0 in the bench process): the loop itself, without the disturbance, on another noise draw.
+
     .venv/bin/python -m bench.bench_vo2_identification_bias [--seeds 5] [--presets vo2_sa,vo2_sb] [--json out.json]
     .venv/bin/python -m bench.bench_vo2_identification_bias --from-json out.json   # table from saved runs
     .venv/bin/python -m bench.bench_vo2_identification_bias --structural   # noise-free structural check (~10 s)
     .venv/bin/python -m bench.bench_vo2_identification_bias --monte-carlo 16   # the estimator's spread (~2 min)
+    .venv/bin/python -m bench.bench_vo2_identification_bias --presets vo2_sb --truth-rise   # issue 15's rise times
 
 Wall time: about 30 s per preset and seed on one core (a 2600 s identification and a 2200 s control session).
 """
@@ -32,14 +42,18 @@ import json
 import statistics
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
 from bench.bench_vo2_visit import PRESETS, _settings
 from backend.domain.design.prediction_error import estimate_oe, gain_tau_ci
+from backend.domain.protocols.vo2_control_results import corrected_rows, design_from_event, window_means
+from backend.domain.protocols.vo2_results import rise_times
 from backend.services.simulate import simulate_session
+from sim_devices.vo2.breathing import Breath, BreathingPattern
 
 
 def _pct(x: float | None, ref: float | None) -> float | None:
@@ -66,12 +80,75 @@ def true_input_oe(res: dict[str, Any]) -> dict[str, Any] | None:
     return {"gain": ci["static_gain"], "tau": ci["time_constant_s"]}
 
 
-def one(settings: Any, preset: str, seed: int, control: bool, params: dict[str, Any] | None = None) -> dict[str, Any]:
+@contextmanager
+def breath_truth_log() -> Iterator[list[tuple[float, float, float]]]:
+    """Log ``(t, measured VO2, the episodes' true VO2)`` of every simulated breath while inside (diagnosis only:
+    the fast-clock station runs in this process)."""
+    log: list[tuple[float, float, float]] = []
+    orig = BreathingPattern._finish_breath
+
+    def finish(self: BreathingPattern, t_end: float, kin: Any) -> Breath:
+        b = orig(self, t_end, kin)
+        log.append((b.t_s, b.vo2_ml_min, b.hyperventilation_vo2_ml_min))
+        return b
+
+    BreathingPattern._finish_breath = finish  # type: ignore[method-assign]
+    try:
+        yield log
+    finally:
+        BreathingPattern._finish_breath = orig  # type: ignore[method-assign]
+
+
+@contextmanager
+def no_episodes() -> Iterator[None]:
+    """No hyperventilation episode starts while inside (the episode rate 0 in this process)."""
+    orig = BreathingPattern.episode_rate_per_min
+    BreathingPattern.episode_rate_per_min = lambda self, walking, walking_time_s: 0.0  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        BreathingPattern.episode_rate_per_min = orig  # type: ignore[method-assign]
+
+
+def window_rows(c: dict[str, Any]) -> list[dict[str, Any]]:
+    """The control results' windows as the rows ``rise_times`` reads."""
+    w = c.get("windows") or {}
+    return [dict(zip(w, vals)) for vals in zip(*w.values())]
+
+
+def truth_rise(c: dict[str, Any], log: list[tuple[float, float, float]], ts: float = 20.0) -> dict[str, Any]:
+    """Rise times of a control session from the simulator's breath truth (module docstring): ``truth`` (the
+    measured VO2 less ``S_yp`` of the true episode VO2) and ``minus_d`` (less the true episode VO2 itself, without
+    the loop's reaction to it: the wrong correction, for comparison); and the RMS difference between the window
+    means of the logged breaths and the recorded windows (the log's times match the record's)."""
+    rows = window_rows(c)
+    if not rows or not log:
+        return {}
+    dm, des = c.get("design_model") or {}, c.get("design")
+    if not des:
+        return {}
+    d = design_from_event({"A": dm["A"], "B": dm["B"], "design": des})
+    t = np.array([x[0] for x in log])
+    x_true = window_means(t, np.array([x[2] for x in log]), [r["t_s"] for r in rows], ts)
+    y_log = window_means(t, np.array([x[1] for x in log]), [r["t_s"] for r in rows], ts)
+    loop = [i for i, r in enumerate(rows) if r["phase"] in ("armed", "active") and r["vo2_ml_min"] is not None]
+    check = float(np.sqrt(np.mean([(rows[i]["vo2_ml_min"] - y_log[i]) ** 2 for i in loop]))) if loop else None
+    minus = [dict(r, vo2_ml_min=None if r["vo2_ml_min"] is None else r["vo2_ml_min"] - (
+        x if r["phase"] in ("armed", "active") else 0.0)) for r, x in zip(rows, x_true)]
+    designed = (c.get("rise_time_s") or {}).get("designed", 200.0)
+    return {"truth": rise_times(corrected_rows(rows, x_true, d), ts, designed)["measured"],
+            "minus_d": rise_times(minus, ts, designed)["measured"],
+            "episode_vo2_max_ml_min": round(max(x_true[i] for i in loop), 1) if loop else None,
+            "log_vs_record_rms_ml_min": None if check is None else round(check, 2)}
+
+
+def one(settings: Any, preset: str, seed: int, control: bool, params: dict[str, Any] | None = None,
+        truth: bool = False) -> dict[str, Any]:
     t0 = time.perf_counter()
     ident = simulate_session(settings, "vo2_identification", preset=preset, seed=seed, params=params)["results"]
     st = ident.get("sim_truth") or ident.get("simulator_truth") or {}
     dm = ident.get("design_model") or {}
-    ls = next((e for e in ident.get("estimators", []) if e.get("method") == "ls"), {})
+    ls: dict[str, Any] = next((e for e in ident.get("estimators", []) if e.get("method") == "ls"), {})
     row: dict[str, Any] = {
         "preset": preset, "seed": seed,
         "true_gain": st.get("expected_model_static_gain_ml_min_per_w"), "true_tau": st.get("tau2_s"),
@@ -97,7 +174,8 @@ def one(settings: Any, preset: str, seed: int, control: bool, params: dict[str, 
         if params and "feedback_estimate" in params:
             cparams["feedback_estimate"] = params["feedback_estimate"]
         try:
-            out = simulate_session(settings, "vo2_control", preset=preset, seed=seed, params=cparams)
+            with breath_truth_log() as log:
+                out = simulate_session(settings, "vo2_control", preset=preset, seed=seed, params=cparams)
         except ValueError as exc:  # refused at creation (a 422 through the API): no usable model
             row.update({"control_state": f"refused: {exc}"[:300], "wall_s": round(time.perf_counter() - t0, 1)})
             return row
@@ -105,8 +183,15 @@ def one(settings: Any, preset: str, seed: int, control: bool, params: dict[str, 
         rt = c.get("rise_time_s") or {}
         row.update({"control_state": out["state"], "rise_measured": rt.get("measured"),
                     "rise_designed": rt.get("designed"), "rise_ideal": rt.get("ideal"),
+                    "rise_corrected": (rt.get("disturbance_corrected") or {}).get("measured"),
+                    "saturation": (c.get("saturation") or {}).get("fraction_of_active_periods"),
                     "overshoot": (c.get("tracking") or {}).get("overshoot_pct"),
                     "arming": (c.get("arming") or {}).get("uncertainty", {}).get("passed")})
+        if truth:
+            row["rise_truth"] = truth_rise(c, log)
+            with no_episodes():
+                c0 = simulate_session(settings, "vo2_control", preset=preset, seed=seed, params=cparams)["results"]
+            row["rise_no_episodes"] = (c0.get("rise_time_s") or {}).get("measured")
     row["wall_s"] = round(time.perf_counter() - t0, 1)
     return row
 
@@ -226,6 +311,7 @@ def table(rows: list[dict[str, Any]]) -> None:
               f"{_fmt(_pct(ti.get('gain'), r['kinetics_gain']))} % of kinetics gain; rise "
               f"{r.get('rise_measured')} / {r.get('rise_designed')} s; excess-CO2 input "
               f"{_excess_co2(r.get('excess_co2') or (r.get('continuous') or {}).get('measured_disturbance') or {})}")
+    truth_table(rows)
     print("\n| preset | runs | design-model gain error (median) | design-model tau error (median) | gain CI covers "
           "truth | tau CI covers tau2 | BJ (20 s) gain / tau error (median) | LS gain error (median) | true-input OE "
           "gain vs kinetics gain | rise time error vs design (median) |")
@@ -253,12 +339,39 @@ def table(rows: list[dict[str, Any]]) -> None:
     print(f"| all | {len(rows)} | {_fmt(_med(allg))} % | {_fmt(_med(allt))} % | | | | | | {_fmt(_med(allr))} % |")
 
 
+def truth_table(rows: list[dict[str, Any]]) -> None:
+    """Issue 15's rise times per run (``--truth-rise``): raw, corrected, the two truth-based ones, designed."""
+    rs = [r for r in rows if r.get("rise_truth") is not None]
+    if not rs:
+        return
+    print("\nrise time (s) per run: raw | disturbance-corrected | truth (y - S_yp d_true) | y - d_true | no episodes "
+          "| designed | saturated fraction | episodes' max window VO2 | log-vs-record RMS")
+    print("| run | raw | corrected | truth | y - d | no episodes | designed | saturated | max d (ml/min) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    cols: dict[str, list[float | None]] = {k: [] for k in ("raw", "corr", "truth", "minus", "none")}
+    for r in rs:
+        tr = r["rise_truth"]
+        vals = {"raw": r.get("rise_measured"), "corr": r.get("rise_corrected"), "truth": tr.get("truth"),
+                "minus": tr.get("minus_d"), "none": r.get("rise_no_episodes")}
+        for k, v in vals.items():
+            cols[k].append(v)
+        print(f"| {r['preset']} {r['seed']} | " + " | ".join(_fmt(vals[k], 0, False) for k in cols) +
+              f" | {r.get('rise_designed')} | {r.get('saturation')} | {tr.get('episode_vo2_max_ml_min')} |"
+              f"  (log vs record {tr.get('log_vs_record_rms_ml_min')} ml/min)")
+    des = rs[0].get("rise_designed") or 200.0
+    print("| median | " + " | ".join(_fmt(_med(v), 0, False) for v in cols.values()) + f" | {des} | | |")
+    print("| median error vs design | " + " | ".join(_fmt(_pct(_med(v), des), 0) + " %" for v in cols.values())
+          + " | | | |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--first-seed", type=int, default=1)
     ap.add_argument("--presets", default=",".join(PRESETS))
     ap.add_argument("--no-control", action="store_true")
+    ap.add_argument("--truth-rise", action="store_true", help="the rise time from the simulator's truth too, and "
+                    "a control session without episodes (issue 15, S_B/S_D)")
     ap.add_argument("--json", type=Path, default=None, help="save the runs here (appended as they finish)")
     ap.add_argument("--from-json", type=Path, nargs="*", default=None, help="print the table of saved runs and stop")
     ap.add_argument("--structural", action="store_true", help="the noise-free structural check only")
@@ -282,10 +395,12 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             s = _settings(tmp)
             for seed in range(a.first_seed, a.first_seed + a.seeds):
-                r = one(s, p, seed, not a.no_control, a.params)
+                r = one(s, p, seed, not a.no_control, a.params, a.truth_rise)
                 rows.append(r)
                 print(f"{p} seed {seed}: gain {r['gain']} (truth {r['true_gain']}), tau {r['tau']} (tau2 "
-                      f"{r['true_tau']}), rise {r.get('rise_measured')} / {r.get('rise_designed')} s, "
+                      f"{r['true_tau']}), rise {r.get('rise_measured')} (corrected {r.get('rise_corrected')}, truth "
+                      f"{(r.get('rise_truth') or {}).get('truth')}, no episodes {r.get('rise_no_episodes')}) / "
+                      f"{r.get('rise_designed')} s, "
                       f"{r['wall_s']} s wall", flush=True)
                 if a.json:
                     a.json.write_text(json.dumps(rows))
