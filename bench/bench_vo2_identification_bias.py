@@ -20,9 +20,10 @@ medians per preset:
 ``--truth-rise`` (S_B/S_D, issue 15): beside the raw rise time and the results' ``disturbance_corrected`` one,
 two figures from the simulator's truth, for diagnosis only (never an input of the protocol):
 
-- ``truth``: the measured 20 s VO2 less ``S_yp(q) d``, ``d`` the window means of the VO2 the episodes really
-  added to each breath (``Breath.hyperventilation_vo2_ml_min``, logged from the simulated breaths), ``S_yp`` the
-  loop's output sensitivity on the design model (``vo2_control_results.output_sensitivity``);
+- ``truth``: the measured 20 s VO2 less the loop's response to ``d``, ``d`` the window means of the VO2 the
+  episodes really added to each breath (``Breath.hyperventilation_vo2_ml_min``, logged from the simulated
+  breaths), the response computed as the results compute it from their estimate (the nominal loop through the
+  controller's limits, ``vo2_control_results.corrected_rows``; ``truth_linear``: ``S_yp(q) d`` alone);
 - ``no episodes``: a second control session with the same controller, seed and subject but no episodes (the
   episode rate set to 0 in the bench process): the loop itself, without the disturbance, on another noise draw.
 
@@ -118,7 +119,9 @@ def window_rows(c: dict[str, Any]) -> list[dict[str, Any]]:
 
 def truth_rise(c: dict[str, Any], log: list[tuple[float, float, float]], ts: float = 20.0) -> dict[str, Any]:
     """Rise times of a control session from the simulator's breath truth (module docstring): ``truth`` (the
-    measured VO2 less ``S_yp`` of the true episode VO2) and ``minus_d`` (less the true episode VO2 itself, without
+    measured VO2 less the nominal loop's response to the true episode VO2, through the controller's limits as
+    ``disturbance_corrected.measured``), ``truth_linear`` (less ``S_yp`` of it, no saturation), ``minus_d`` (less the
+    true episode VO2 itself, without
     the loop's reaction to it: the wrong correction, for comparison); and the RMS difference between the window
     means of the logged breaths and the recorded windows (the log's times match the record's)."""
     rows = window_rows(c)
@@ -136,7 +139,12 @@ def truth_rise(c: dict[str, Any], log: list[tuple[float, float, float]], ts: flo
     minus = [dict(r, vo2_ml_min=None if r["vo2_ml_min"] is None else r["vo2_ml_min"] - (
         x if r["phase"] in ("armed", "active") else 0.0)) for r, x in zip(rows, x_true)]
     designed = (c.get("rise_time_s") or {}).get("designed", 200.0)
-    return {"truth": rise_times(corrected_rows(rows, x_true, d), ts, designed)["measured"],
+    ctl = c.get("controller") or {}
+    lim = ctl.get("limits_w") or [0.0, float("inf")]
+    sat = corrected_rows(rows, x_true, d, (float(lim[0]), float(lim[1])), bool(ctl.get("anti_windup", True)),
+                         bool(ctl.get("prefilter", False)))
+    return {"truth": rise_times(sat, ts, designed)["measured"],
+            "truth_linear": rise_times(corrected_rows(rows, x_true, d), ts, designed)["measured"],
             "minus_d": rise_times(minus, ts, designed)["measured"],
             "episode_vo2_max_ml_min": round(max(x_true[i] for i in loop), 1) if loop else None,
             "log_vs_record_rms_ml_min": None if check is None else round(check, 2)}
@@ -184,6 +192,7 @@ def one(settings: Any, preset: str, seed: int, control: bool, params: dict[str, 
         row.update({"control_state": out["state"], "rise_measured": rt.get("measured"),
                     "rise_designed": rt.get("designed"), "rise_ideal": rt.get("ideal"),
                     "rise_corrected": (rt.get("disturbance_corrected") or {}).get("measured"),
+                    "rise_corrected_linear": (rt.get("disturbance_corrected") or {}).get("measured_linear"),
                     "saturation": (c.get("saturation") or {}).get("fraction_of_active_periods"),
                     "overshoot": (c.get("tracking") or {}).get("overshoot_pct"),
                     "arming": (c.get("arming") or {}).get("uncertainty", {}).get("passed")})
@@ -191,7 +200,9 @@ def one(settings: Any, preset: str, seed: int, control: bool, params: dict[str, 
             row["rise_truth"] = truth_rise(c, log)
             with no_episodes():
                 c0 = simulate_session(settings, "vo2_control", preset=preset, seed=seed, params=cparams)["results"]
-            row["rise_no_episodes"] = (c0.get("rise_time_s") or {}).get("measured")
+            rt0 = c0.get("rise_time_s") or {}
+            row["rise_no_episodes"] = rt0.get("measured")
+            row["rise_no_episodes_corrected"] = (rt0.get("disturbance_corrected") or {}).get("measured")
     row["wall_s"] = round(time.perf_counter() - t0, 1)
     return row
 
@@ -344,24 +355,34 @@ def truth_table(rows: list[dict[str, Any]]) -> None:
     rs = [r for r in rows if r.get("rise_truth") is not None]
     if not rs:
         return
-    print("\nrise time (s) per run: raw | disturbance-corrected | truth (y - S_yp d_true) | y - d_true | no episodes "
-          "| designed | saturated fraction | episodes' max window VO2 | log-vs-record RMS")
-    print("| run | raw | corrected | truth | y - d | no episodes | designed | saturated | max d (ml/min) |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    cols: dict[str, list[float | None]] = {k: [] for k in ("raw", "corr", "truth", "minus", "none")}
+    print("\nrise time (s) per run: raw | disturbance-corrected (through the limits / linear S_yp) | truth-based "
+          "(the same with the true episode VO2) | y - d_true | no episodes | designed | saturated fraction | "
+          "episodes' max window VO2 | log-vs-record RMS")
+    print("| run | raw | corrected | corrected, linear | truth | truth, linear | y - d | no episodes | designed | "
+          "saturated | max d (ml/min) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    cols: dict[str, list[float | None]] = {k: [] for k in ("raw", "corr", "corr_lin", "truth", "truth_lin",
+                                                             "minus", "none")}
     for r in rs:
         tr = r["rise_truth"]
-        vals = {"raw": r.get("rise_measured"), "corr": r.get("rise_corrected"), "truth": tr.get("truth"),
-                "minus": tr.get("minus_d"), "none": r.get("rise_no_episodes")}
+        vals = {"raw": r.get("rise_measured"), "corr": r.get("rise_corrected"),
+                "corr_lin": r.get("rise_corrected_linear"), "truth": tr.get("truth"),
+                "truth_lin": tr.get("truth_linear"), "minus": tr.get("minus_d"), "none": r.get("rise_no_episodes")}
         for k, v in vals.items():
             cols[k].append(v)
         print(f"| {r['preset']} {r['seed']} | " + " | ".join(_fmt(vals[k], 0, False) for k in cols) +
               f" | {r.get('rise_designed')} | {r.get('saturation')} | {tr.get('episode_vo2_max_ml_min')} |"
-              f"  (log vs record {tr.get('log_vs_record_rms_ml_min')} ml/min)")
+              f"  (log vs record {tr.get('log_vs_record_rms_ml_min')} ml/min; no episodes, corrected "
+              f"{r.get('rise_no_episodes_corrected')})")
     des = rs[0].get("rise_designed") or 200.0
     print("| median | " + " | ".join(_fmt(_med(v), 0, False) for v in cols.values()) + f" | {des} | | |")
     print("| median error vs design | " + " | ".join(_fmt(_pct(_med(v), des), 0) + " %" for v in cols.values())
           + " | | | |")
+    pairs = [(a, b) for a, b in zip(cols["corr"], cols["truth"]) if a is not None and b is not None]
+    if pairs:
+        dev = [_pct(a, b) or 0.0 for a, b in pairs]
+        print(f"corrected vs truth-based per run: median {_fmt(_med(list(dev)))} %, range {_fmt(min(dev))} to "
+              f"{_fmt(max(dev))} %")
 
 
 def main() -> None:
