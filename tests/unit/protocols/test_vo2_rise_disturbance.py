@@ -4,7 +4,7 @@ A synthetic closed loop, made here and not with the simulator: the RST law of th
 known first-order plant at the 20 s samples, the square-wave reference, the VO2 windows averaged from breaths
 (``BreathAverager``, thesis Fig. 5.2), and hyperventilation episodes added to the breaths' VO2 at the output.
 In an episode VCO2 rises ``ratio`` times as much as VO2 and VE by 90 %, as a hyperventilating subject's does.
-The episodes start 20-40 s after each reference step and are larger than the step, so they cross the 90 %
+The episodes start 20-50 s after each reference step and are larger than the step, so they cross the 90 %
 level before the kinetics do.
 """
 
