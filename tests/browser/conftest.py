@@ -105,6 +105,32 @@ def patient(api: httpx.Client) -> dict[str, Any]:
     return r.json()
 
 
+def new_patient(api: httpx.Client, prefix: str = "T", **fields: Any) -> int:
+    """A fresh patient with a unique code (``prefix`` + 6 hex digits) and ``fields``; its id."""
+    r = api.post("/patients", json={"code": f"{prefix}{uuid.uuid4().hex[:6].upper()}", **fields})
+    r.raise_for_status()
+    return int(r.json()["id"])
+
+
+def run_fast(api: httpx.Client, patient_id: int, protocol: str, preset: str, params: dict[str, Any],
+             seed: int = 1, timeout_s: float = 180.0) -> int:
+    """Create and start a fast-clock session and return its id once it has completed and its end is recorded
+    (``GET /sessions/{id}/wait`` answers when ``ended_at`` is set: results and the patient's updates stored)."""
+    r = api.post("/sessions", json={"patient_id": patient_id, "protocol": protocol, "clock": "fast",
+                                    "preset": preset, "seed": seed, "params": params})
+    assert r.status_code == 201, r.text
+    sid = int(r.json()["id"])
+    api.post(f"/sessions/{sid}/start").raise_for_status()
+    deadline = time.monotonic() + timeout_s
+    while True:
+        s = api.get(f"/sessions/{sid}/wait", params={"timeout": 30}).json()
+        if s["ended_at"] is not None:
+            break
+        assert time.monotonic() < deadline, s
+    assert s["state"] == "completed", s
+    return sid
+
+
 def rearm_all(server: LiveServer) -> None:
     """Every station free: an earlier test's session still running on one (the server is shared) is aborted and
     waited for, and a latch left by an earlier e-stop re-armed."""

@@ -23,7 +23,7 @@ import httpx
 import pytest
 from playwright.sync_api import Page, expect
 
-from tests.browser.conftest import audit, login, rearm_all
+from tests.browser.conftest import audit, login, rearm_all, run_fast
 from tests.browser.live_server import LiveServer
 
 pytestmark = pytest.mark.browser
@@ -37,21 +37,7 @@ def _patient(api: httpx.Client, **extra: Any) -> dict[str, Any]:
 
 
 def _run_fast(api: httpx.Client, pid: int, protocol: str, preset: str, params: dict[str, Any], seed: int = 1) -> int:
-    r = api.post("/sessions", json={"patient_id": pid, "protocol": protocol, "clock": "fast", "preset": preset,
-                                    "seed": seed, "params": params})
-    assert r.status_code == 201, r.text
-    sid = int(r.json()["id"])
-    api.post(f"/sessions/{sid}/start").raise_for_status()
-    deadline = time.monotonic() + 120
-    while api.get(f"/sessions/{sid}").json()["state"] != "completed":
-        assert time.monotonic() < deadline, api.get(f"/sessions/{sid}").json()
-        time.sleep(0.3)
-    # "completed" comes from the runner in memory; the recorder stores the results and the patient's updates (the
-    # next protocol's max work rate) from its own thread just after: wait for them
-    while api.get(f"/sessions/{sid}/results").status_code != 200:
-        assert time.monotonic() < deadline, "the run was never recorded"
-        time.sleep(0.1)
-    return sid
+    return run_fast(api, pid, protocol, preset, params, seed=seed)
 
 
 def _abort(api: httpx.Client, sid: int) -> None:

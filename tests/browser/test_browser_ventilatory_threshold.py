@@ -4,13 +4,11 @@ shows its reason."""
 
 from __future__ import annotations
 
-import time
-import uuid
-
+import httpx
 import pytest
 from playwright.sync_api import Page, expect
 
-from tests.browser.conftest import login
+from tests.browser.conftest import login, new_patient, run_fast
 from tests.browser.live_server import LiveServer
 
 pytestmark = pytest.mark.browser
@@ -18,24 +16,10 @@ pytestmark = pytest.mark.browser
 IET_PARAMS = {"rest_s": 30, "passive_s": 120, "final_passive_s": 10}
 
 
-def test_iet_with_gas_analyser_shows_the_threshold(page: Page, server: LiveServer) -> None:
-    api = server.client("clinician")
-    try:
-        r = api.post("/patients", json={"code": f"VT{uuid.uuid4().hex[:6].upper()}", "body_mass_kg": 72.0,
-                                        "max_work_rate_w": 98.0, "vo2_peak_ml_min": 3456.0})
-        r.raise_for_status()
-        r = api.post("/sessions", json={"patient_id": r.json()["id"], "protocol": "iet", "clock": "fast",
-                                        "preset": "vo2_sa", "seed": 1, "params": IET_PARAMS})
-        assert r.status_code == 201, r.text
-        sid = int(r.json()["id"])
-        api.post(f"/sessions/{sid}/start").raise_for_status()
-        deadline = time.monotonic() + 120
-        while api.get(f"/sessions/{sid}").json()["state"] != "completed":
-            assert time.monotonic() < deadline
-            time.sleep(0.2)
-        vt = api.get(f"/sessions/{sid}/results").json()["ventilatory_threshold"]
-    finally:
-        api.close()
+def test_iet_with_gas_analyser_shows_the_threshold(page: Page, server: LiveServer, api: httpx.Client) -> None:
+    pid = new_patient(api, "VT", body_mass_kg=72.0, max_work_rate_w=98.0, vo2_peak_ml_min=3456.0)
+    sid = run_fast(api, pid, "iet", "vo2_sa", IET_PARAMS)
+    vt = api.get(f"/sessions/{sid}/results").json()["ventilatory_threshold"]
     assert vt["vo2_ml_min"] is not None
     login(page, server, hash_=f"#/sessions/{sid}/results")
     row = page.locator("#cardiopulmonary-table tr[data-outcome='vt'] td")

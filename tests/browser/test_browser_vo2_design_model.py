@@ -5,13 +5,11 @@ how the check over the model's uncertainty went."""
 
 from __future__ import annotations
 
-import time
-import uuid
-
+import httpx
 import pytest
 from playwright.sync_api import Page, expect
 
-from tests.browser.conftest import audit, login
+from tests.browser.conftest import audit, login, new_patient, run_fast
 from tests.browser.live_server import LiveServer
 
 pytestmark = pytest.mark.browser
@@ -21,23 +19,11 @@ IDENT_PARAMS = {"rest_s": 20, "passive_s": 60, "prbs_s": 900, "discard_s": 20, "
                 "passive_vo2_window_s": 40}
 
 
-def test_identification_results_show_the_design_model_with_its_intervals(page: Page, server: LiveServer) -> None:
-    api = server.client("clinician")
-    try:
-        r = api.post("/patients", json={"code": f"DM{uuid.uuid4().hex[:6].upper()}", "body_mass_kg": 72.0,
-                                        "max_work_rate_w": 98.0, "vo2_peak_ml_min": 3456.0})
-        r.raise_for_status()
-        r = api.post("/sessions", json={"patient_id": r.json()["id"], "protocol": "vo2_identification",
-                                        "clock": "fast", "preset": "vo2_sb", "seed": 1, "params": IDENT_PARAMS})
-        assert r.status_code == 201, r.text
-        sid = int(r.json()["id"])
-        api.post(f"/sessions/{sid}/start").raise_for_status()
-        deadline = time.monotonic() + 180
-        while api.get(f"/sessions/{sid}/wait", params={"timeout": 30}).json()["ended_at"] is None:
-            assert time.monotonic() < deadline
-        dm = api.get(f"/sessions/{sid}/results").json()["design_model"]
-    finally:
-        api.close()
+def test_identification_results_show_the_design_model_with_its_intervals(page: Page, server: LiveServer,
+                                                                        api: httpx.Client) -> None:
+    pid = new_patient(api, "DM", body_mass_kg=72.0, max_work_rate_w=98.0, vo2_peak_ml_min=3456.0)
+    sid = run_fast(api, pid, "vo2_identification", "vo2_sb", IDENT_PARAMS)
+    dm = api.get(f"/sessions/{sid}/results").json()["design_model"]
     assert dm["method"] == "ct_kinetics" and dm["continuous"]["measured_disturbance"]["used"] is True
     login(page, server, hash_=f"#/sessions/{sid}/results")
     table = page.locator("#vo2-ident-summary")
@@ -65,7 +51,9 @@ def test_design_model_and_uncertainty_texts(page: Page, server: LiveServer) -> N
                                    rise_time_band_s: [100, 300]}),
         failed: m.uncertaintyText({checked: true, passed: false, reason: "3 of 17 models make the loop unstable"}),
         designedOn: m.designedOnText({source: "patient record (vo2_identification of session 4)",
-                                      static_gain_ml_min_per_w: 5.8, gain_ci: [5.0, 6.6]})};
+                                      static_gain_ml_min_per_w: 5.8, gain_ci: [5.0, 6.6]}),
+        rise: m.riseTimeText({measured: 4, designed: 200, disturbance_corrected: {measured: 172.4}}),
+        risePlain: m.riseTimeText({measured: 190, designed: 200})};
     }""")
     rows = dict(got["rows"])
     assert rows["Static gain"] == "5.81 ml/min per W (95 % interval 4.90-6.70 ml/min per W)"
@@ -77,5 +65,8 @@ def test_design_model_and_uncertainty_texts(page: Page, server: LiveServer) -> N
     assert got["notChecked"] == "not checked: no covariance"
     assert got["passed"] == "passed: stable over the 95 % region, rise time 170-240 s (band 100-300 s)"
     assert got["failed"] == "failed: 3 of 17 models make the loop unstable"
+    assert got["rise"] == ("measured 4 s (172 s without the hyperventilation episodes, estimated from the excess CO2), "
+                           "designed 200 s")
+    assert got["risePlain"] == "measured 190 s, designed 200 s"
     assert got["designedOn"] == ("patient record (vo2_identification of session 4); static gain 5.80 ml/min per W "
                                  "(95 % interval 5.00-6.60 ml/min per W)")

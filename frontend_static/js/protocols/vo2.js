@@ -174,6 +174,16 @@ export function designedOnText(dm) {
   return [src, g ? `static gain ${g}` : null, tau ? `time constant ${tau}` : null].filter(Boolean).join("; ");
 }
 
+/** The closed loop's 10-90 % rise time, measured against designed, and without the hyperventilation episodes when
+ * the model has them as a measured input (vo2_control_results.disturbance_corrected_rise). Exported for the test. */
+export function riseTimeText(rt) {
+  const s = (x) => (typeof x === "number" ? `${fmtNum(x, 0)} s` : "–");
+  const dc = rt.disturbance_corrected;
+  return `measured ${s(rt.measured)}`
+    + (dc && typeof dc.measured === "number" ? ` (${s(dc.measured)} without the hyperventilation episodes, estimated from the excess CO2)` : "")
+    + `, designed ${s(rt.designed)}`;
+}
+
 /** The arming rule's check over the model's confidence region (vo2_design.uncertainty_check), in words. */
 export function uncertaintyText(u) {
   if (!u.checked) return `not checked: ${u.reason || "no parameter covariance"}`;
@@ -199,7 +209,7 @@ registerProtocol("vo2_control", {
       ["Mean error", `${fmtNum(t.mean_error_ml_min, 1)} ml/min over ${t.n ?? "–"} 20 s averages`],
       r.reference?.levels_ml_min ? ["Reference levels", `${r.reference.levels_ml_min.map((x) => fmtNum(x, 0)).join(" / ")} ml/min`
         + (r.reference.levels_work_rate_w ? ` (about ${r.reference.levels_work_rate_w.map((x) => fmtNum(x, 0)).join(" / ")} W)` : "")] : null,
-      ["Rise time 10-90 %", `measured ${rt.measured === null || rt.measured === undefined ? "–" : `${fmtNum(rt.measured, 0)} s`}, designed ${rt.designed === undefined ? "–" : `${fmtNum(rt.designed, 0)} s`}`],
+      ["Rise time 10-90 %", riseTimeText(rt), "rise_time"],
       ["Vector margin", fmtNum(r.vector_margin, 2), "vector_margin"],
       r.design_model ? ["Designed on", designedOnText(r.design_model), "designed_on"] : null,
       r.arming?.uncertainty ? ["Check over the model's uncertainty", uncertaintyText(r.arming.uncertainty), "uncertainty_check"] : null,
