@@ -563,6 +563,7 @@ def fit_vo2_kinetics(t_s: ArrayLike, vo2: ArrayLike, switch_t_s: ArrayLike, leve
 
 def fit_with_excess_co2(t_s: ArrayLike, vo2: ArrayLike, vco2: ArrayLike | None, ve: ArrayLike | None,
                         switch_t_s: ArrayLike, levels: ArrayLike, t0_s: float, fit_from_s: float,
+                        regressor: tuple[np.ndarray, dict[str, Any]] | None = None,
                         **fit_kw: Any) -> tuple[KineticsFit, dict[str, Any]]:
     """The kinetics fit, with the excess CO2 output as a measured disturbance when the data show it.
 
@@ -572,7 +573,8 @@ def fit_with_excess_co2(t_s: ArrayLike, vo2: ArrayLike, vco2: ArrayLike | None, 
     Schwarz's (1978) penalty ``0.5 k ln n`` for its ``k`` extra parameters (``n`` breaths): the Bayesian
     information criterion, the order test of Ljung (1999) sec. 16.4.  Without hyperventilation the extra input
     explains almost nothing (its gain sits at its bound 0) and the first model is kept, unchanged.  ``vco2`` or
-    ``ve`` missing: the first model only.  Returns ``(fit, info)``."""
+    ``ve`` missing: the first model only.  ``regressor``: :func:`excess_gas_exchange`'s result for these breaths
+    when the caller has it already (else it is computed here).  Returns ``(fit, info)``."""
     t = np.asarray(t_s, dtype=float)
     y = np.asarray(vo2, dtype=float)
     kw = {k: v for k, v in fit_kw.items() if k not in ("disturbance", "co2_rer")}
@@ -581,8 +583,8 @@ def fit_with_excess_co2(t_s: ArrayLike, vo2: ArrayLike, vco2: ArrayLike | None, 
     if vco2 is None or ve is None or not kw.get("noise_model", True):
         info["why"] = "no VCO2/VE, or no noise model" if vco2 is None or ve is None else "no noise model"
         return base, info
-    ex = excess_gas_exchange(t, y, vco2, ve, switch_t_s, levels, t0_s, kinds=("exco2",),
-                             u_before=float(kw.get("u_before", 0.0)))
+    ex = regressor if regressor is not None else excess_gas_exchange(
+        t, y, vco2, ve, switch_t_s, levels, t0_s, kinds=("exco2",), u_before=float(kw.get("u_before", 0.0)))
     if ex is None:
         return base, info
     Z, zi = ex
@@ -694,15 +696,16 @@ def kinetics_design_model(t_s: ArrayLike, vo2: ArrayLike, ve: ArrayLike | None, 
     sw = t0_s + ts * np.arange(lev.size)
     du = np.diff(np.r_[0.0, lev])
     c = None if vco2 is None else np.asarray(vco2, dtype=float)
-    fit, dist_info = fit_with_excess_co2(t, y, c, v, sw, lev, t0_s, t0_s, **fit_kw)
+    # the regressor once, for the whole record's fit and for its first half's
+    ex = None if c is None or v is None or not fit_kw.get("noise_model", True) else excess_gas_exchange(
+        t, y, c, v, sw, lev, t0_s, kinds=("exco2",), u_before=float(fit_kw.get("u_before", 0.0)))
+    fit, dist_info = fit_with_excess_co2(t, y, c, v, sw, lev, t0_s, t0_s, regressor=ex, **fit_kw)
     kk = np.asarray(ks, dtype=float)
     ya = np.asarray(y_avg, dtype=float)
     n_est = max(int(round(split * kk.size)), 1)
     t_split = t0_s + kk[n_est - 1] * ts
     half_kw = dict(fit_kw)
     if dist_info.get("used"):
-        assert v is not None
-        ex = excess_gas_exchange(t, y, c, v, sw, lev, t0_s, kinds=("exco2",))
         assert ex is not None
         half_kw.update(disturbance=ex[0][t < t_split], co2_rer=ex[1]["rer_outside_episodes"])
     fit_pct = math.nan
