@@ -28,7 +28,7 @@ import time
 import numpy as np
 
 from backend.domain.design import vo2_kinetics_fit as vk
-from backend.domain.design.prbs import prbs
+from backend.domain.protocols.vo2_identification import identification_prbs
 from backend.domain.protocols.vo2_params import Vo2IdentificationParams
 from sim_devices.vo2.subjects import SUBJECTS, VirtualSubject
 
@@ -41,10 +41,8 @@ def synthetic_record(subject: VirtualSubject, run: int) -> tuple[np.ndarray, np.
     """Breath times, breath VO2, the PRBS's switch times and levels, and the true parameters for ``run``."""
     k, b = subject.kinetics, subject.breathing
     p = Vo2IdentificationParams()
-    seq = prbs(int(math.ceil(p.prbs_s / T_S)) + 1, low=p.low_fraction * subject.max_work_rate_w,
-               high=p.high_fraction * subject.max_work_rate_w, min_hold=max(1, round(p.min_hold_s / T_S)),
-               max_hold=max(2, round(p.expected_rise_time_s / T_S)), seed=run, method=p.prbs_method,
-               sample_time_s=T_S)
+    seq = identification_prbs(p, p.low_fraction * subject.max_work_rate_w, p.high_fraction * subject.max_work_rate_w,
+                              T_S, run)
     u = np.asarray(seq.values, dtype=float)
     sw = T0_S + T_S * np.arange(u.size)
     rng = np.random.default_rng(10_000 + run)

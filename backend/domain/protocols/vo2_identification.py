@@ -21,7 +21,7 @@ import numpy as np
 from backend.domain.design.arx import identify_arx
 from backend.domain.design.unbiased import unbiased_design_model
 from backend.domain.design.vo2_kinetics_fit import kinetics_design_model
-from backend.domain.design.prbs import hold_lengths, prbs
+from backend.domain.design.prbs import PRBS, hold_lengths, prbs
 from backend.domain.devices.base import StationInfo
 from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolRun, RunContext
 from backend.domain.protocols.vo2_design import VO2_MODEL_KEY, model_static_gain, model_time_constant_s
@@ -46,6 +46,16 @@ PRBS_EVENT = "prbs"
 DESIGN_MODEL_ESTIMATOR = "ct_kinetics"
 
 
+def identification_prbs(p: Vo2IdentificationParams, low_w: float, high_w: float, sample_time_s: float,
+                        seed: int) -> PRBS:
+    """The identification's PRBS (thesis 5.3.4): ``prbs_s`` of samples at the averaging period, between ``low_w``
+    and ``high_w``, holds from ``min_hold_s`` to about the expected rise time (``expected_rise_time_s``)."""
+    T = sample_time_s
+    return prbs(int(math.ceil(p.prbs_s / T)) + 1, low=low_w, high=high_w, min_hold=max(1, round(p.min_hold_s / T)),
+                max_hold=max(2, round(p.expected_rise_time_s / T)), seed=seed, method=p.prbs_method,
+                sample_time_s=T)
+
+
 class Vo2IdentificationRun(Vo2RunBase):
     """Holds the walking loop and the VO2 averaging (``Vo2RunBase``); sets the PRBS target in phase ``prbs``."""
 
@@ -60,9 +70,7 @@ class Vo2IdentificationRun(Vo2RunBase):
     def on_start(self, ctx: RunContext) -> None:
         super().on_start(ctx)
         p, T = self.ip, self.vo2.T
-        seq = prbs(int(math.ceil(p.prbs_s / T)) + 1, low=self.low_w, high=self.high_w,
-                   min_hold=max(1, round(p.min_hold_s / T)), max_hold=max(2, round(p.expected_rise_time_s / T)),
-                   seed=ctx.seed, method=p.prbs_method, sample_time_s=T)
+        seq = identification_prbs(p, self.low_w, self.high_w, T, ctx.seed)
         self.u = [float(x) for x in seq.values]
         info = {"low_w": round(self.low_w, 3), "high_w": round(self.high_w, 3), "method": p.prbs_method,
                 "min_hold_s": seq.min_hold * T, "max_hold_s": seq.max_hold * T,
