@@ -111,7 +111,12 @@ def replay(module: str, seed: int, calls: list[Call], keep: bool = False) -> tup
     """(CPU s, what each call returned if ``keep``) of the recorded calls on a fresh station.  Timed without
     ``keep``: the runner does not keep the samples either (holding 180 000 of them makes the collector's passes,
     and so the figures, grow)."""
-    s = make_station(module, seed)
+    return _replay_on(make_station(module, seed), calls, keep)
+
+
+def _replay_on(s: Any, calls: list[Call], keep: bool) -> tuple[float, list[Any]]:
+    """The replay loop on station ``s`` (one loop for the station and for :func:`replay_overhead`'s null one, so
+    that the overhead subtracted is this loop's own)."""
     th = s.therapist
     out: list[Any] = []
     put = out.append if keep else _discard
@@ -140,27 +145,23 @@ def _discard(x: Any) -> None:
     return None
 
 
+class _Null:
+    """A station (and its therapist) whose every method does nothing: :func:`replay_overhead`'s."""
+
+    def __init__(self) -> None:
+        self.therapist = self
+
+    def __getattr__(self, name: str) -> Any:
+        return _nothing
+
+
+def _nothing(*args: Any) -> None:
+    return None
+
+
 def replay_overhead(calls: list[Call]) -> float:
     """CPU s of the replay loop itself (a station whose methods do nothing), subtracted from the figures."""
-
-    class Null:
-        def read(self, t_s: float, period_s: float) -> tuple[()]:
-            return ()
-
-        def write(self, t_s: float, period_s: float, commands: Any) -> None:
-            return None
-
-    s = Null()
-    put = _discard
-    read, write = s.read, s.write
-    c0 = time.process_time()
-    for c in calls:
-        name = c[0]
-        if name == "read":
-            put(read(c[1], c[2]))
-        elif name == "write":
-            write(c[1], c[2], c[3])
-    return time.process_time() - c0
+    return _replay_on(_Null(), calls, False)[0]
 
 
 def fingerprint(out: list[Any]) -> str:
