@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import threading
 from array import array
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 from backend.domain.protocols.registry import default_registry
 from backend.domain.runner.clocks import SimClock
@@ -45,6 +46,39 @@ class Capture:
         return rows
 
 
+class HoldingCapture(Capture):
+    """A :class:`Capture` that holds the loop thread at given documents until the test releases it.
+
+    With the fast clock a paused session runs on, in simulated time, to its maximal duration in a second or two
+    of wall time: a test thread that polls for the pause can find the session already aborted.  ``holds`` are
+    predicates taken in order; at the first document the next one is true of, the loop thread waits (at most
+    ``timeout_s``) for :meth:`release`, and :meth:`wait_held` tells the test it is there.  Subscribers are called
+    on the loop thread (``SessionRunner._emit``), so nothing moves on meanwhile."""
+
+    def __init__(self, *holds: Callable[[Any], bool], timeout_s: float = 30.0) -> None:
+        super().__init__()
+        self._holds = list(holds)
+        self._timeout_s = timeout_s
+        self._held = threading.Event()
+        self._go = threading.Event()
+
+    def __call__(self, doc: Any) -> None:
+        super().__call__(doc)
+        if self._holds and self._holds[0](doc):
+            self._holds.pop(0)
+            self._go.clear()
+            self._held.set()
+            self._go.wait(self._timeout_s)
+
+    def wait_held(self, timeout_s: float = 10.0) -> bool:
+        ok = self._held.wait(timeout_s)
+        self._held.clear()
+        return ok
+
+    def release(self) -> None:
+        self._go.set()
+
+
 def make_runner(
     protocol: str,
     station: Any,
@@ -52,9 +86,10 @@ def make_runner(
     patient: Mapping[str, Any],
     seed: int = 1,
     live_fps: float = 30.0,
+    capture: Capture | None = None,
 ) -> tuple[SessionRunner, Capture]:
     d = REGISTRY.get(protocol)
-    cap = Capture()
+    cap = capture if capture is not None else Capture()
     r = SessionRunner(
         session_id=7,
         definition=d,

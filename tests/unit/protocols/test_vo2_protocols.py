@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from collections.abc import Sequence
 
 import numpy as np
@@ -37,7 +36,8 @@ from backend.domain.protocols.vo2_design import THESIS_EQ_5_2, cross_subject_che
 from backend.domain.protocols.vo2_reference_models import REFERENCE_MODELS
 from sim_devices import presets
 from sim_devices.vo2.presets import make_vo2_station
-from tests.unit.protocols.helpers import REGISTRY, make_runner, run, stored_like_recorder
+from backend.domain.runner.documents import EventDoc, StateDoc
+from tests.unit.protocols.helpers import REGISTRY, HoldingCapture, make_runner, run, stored_like_recorder
 
 PATIENT = {"max_work_rate_w": 98.0, "body_mass_kg": 72.0, "vo2_peak_ml_min": 3456.0}
 #: an identified arx214 (negative fit) whose controller has a vector margin of 0.45
@@ -283,26 +283,29 @@ def test_cross_subject_check_thesis_5_4_3() -> None:
 def test_suspender_pauses_on_heart_rate_and_a_person_resumes() -> None:
     # S_A's heart rate is ~66/min at rest and rises while walking: a 75/min ceiling is passed in the passive
     # phase.  hr_auto_resume off: otherwise the runner resumes by itself once the heart rate has been back down
-    # for 30 s, which a loaded machine's test thread can be slower than
+    # for 30 s.  The loop thread is held at the pause and at the person's resume until this thread has acted:
+    # with the fast clock the paused session otherwise runs on to its maximal duration (seconds of wall time on
+    # a quiet machine) before this thread looks
+    cap = HoldingCapture(lambda d: isinstance(d, StateDoc) and d.state == "paused",
+                         lambda d: isinstance(d, EventDoc) and d.kind == "command" and d.message == "resume")
     r, cap = make_runner("vo2_control", follower(1),
-                         {**SHORT_CONTROL, "hr_ceiling_bpm": 75.0, "hr_auto_resume": False}, PATIENT, 1)
+                         {**SHORT_CONTROL, "hr_ceiling_bpm": 75.0, "hr_auto_resume": False}, PATIENT, 1,
+                         capture=cap)
     r.command("start")
-    deadline = time.monotonic() + 10.0
-    while r.state.value != "paused":
-        assert time.monotonic() < deadline, r.status()
-        time.sleep(0.005)
+    assert cap.wait_held(), r.status()
+    assert r.state.value == "paused"
     alarms = [e for e in cap.events("alarm") if e.data.get("code") == "suspended"]
     assert alarms and "heart rate" in alarms[0].message and alarms[0].data["level"] == "high"
     t_pause = r.t_s
     assert t_pause > 60.0  # not at rest
     r.command("resume")
-    deadline = time.monotonic() + 10.0
-    while not [e for e in cap.events("command") if e.message == "resume"]:  # applied by the loop
-        assert time.monotonic() < deadline
-        time.sleep(0.005)
+    cap.release()
+    assert cap.wait_held()  # the loop applied the resume
+    assert [e for e in cap.events("command") if e.message == "resume"]
     r.command(
         "abort", reason="test done"
     )  # (the heart rate may pause it again meanwhile: abort works in both)
+    cap.release()
     assert r.wait(10.0)
     res = r.results_data
     p = res["suspender"]["pauses"]
@@ -314,13 +317,12 @@ def test_suspender_pauses_on_heart_rate_and_a_person_resumes() -> None:
 def test_suspender_vo2_ceiling() -> None:
     # a VO2 peak of 500 ml/min puts the 80 % ceiling (400 ml/min) below S_A's passive-walking VO2 (~450)
     patient = {**PATIENT, "vo2_peak_ml_min": 500.0}
-    r, _cap = make_runner("vo2_control", follower(2), SHORT_CONTROL, patient, 2)
+    cap = HoldingCapture(lambda d: isinstance(d, StateDoc) and d.state == "paused")  # (see the test above)
+    r, _cap = make_runner("vo2_control", follower(2), SHORT_CONTROL, patient, 2, capture=cap)
     r.command("start")
-    deadline = time.monotonic() + 10.0
-    while r.state.value != "paused":
-        assert time.monotonic() < deadline, r.status()
-        time.sleep(0.005)
+    assert cap.wait_held(), r.status()
     r.command("abort")
+    cap.release()
     r.wait(10.0)
     pauses = r.results_data["suspender"]["pauses"]
     assert pauses[0]["signal"] == "vo2" and "400 ml/min" in pauses[0]["reason"]
