@@ -21,6 +21,7 @@ from typing import Any, Iterator
 import httpx
 import pytest
 from playwright.sync_api import Page, expect
+from playwright.sync_api import TimeoutError as PlaywrightTimeoutError
 
 from tests.browser.conftest import audit, login
 from tests.browser.live_server import LiveServer
@@ -180,10 +181,18 @@ def test_printed_report_is_one_summary_page_then_detail(page: Page, server: Live
     # the page laid out at the paper's width: every chart inside it, the whole plot shown (scaled, not cut)
     page.set_viewport_size({"width": PRINT_WIDTH_PX, "height": 1000})
     page.emulate_media(media="print")
-    boxes = page.evaluate("""() => [...document.querySelectorAll('.uplot')].map((u) => {
+    measure = """() => [...document.querySelectorAll('.uplot')].map((u) => {
         const c = u.querySelector('canvas').getBoundingClientRect();
         return {right: Math.max(u.getBoundingClientRect().right, c.right), width: c.width,
-                clip: u.querySelector('.u-wrap').scrollWidth - u.querySelector('.u-wrap').clientWidth}; })""")
+                clip: u.querySelector('.u-wrap').scrollWidth - u.querySelector('.u-wrap').clientWidth}; })"""
+    # a chart redraws for the new width on its next frame (the full suite once read one mid-redraw: clip 597 px):
+    # wait for the layout to settle, then check it as before
+    try:
+        page.wait_for_function(f"""() => ({measure})().every((b) => b.right <= {PRINT_WIDTH_PX + 1}
+            && b.width > {0.9 * PRINT_WIDTH_PX - 40} && b.clip <= 0)""", timeout=5000)
+    except PlaywrightTimeoutError:
+        pass  # the assertions below say what is wrong
+    boxes = page.evaluate(measure)
     assert boxes, "the report has its key plot"
     for b in boxes:
         assert b["right"] <= PRINT_WIDTH_PX + 1 and b["width"] > 0.9 * PRINT_WIDTH_PX - 40 and b["clip"] <= 0, b
