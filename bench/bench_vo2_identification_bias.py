@@ -15,6 +15,11 @@ medians per preset:
 - whether the design model took the excess CO2 output as a measured disturbance (hyperventilation, S_B/S_D), and
   its gain and time constant without it (the fit before).
 
+The rise time is given three ways: the first 10 % / 90 % crossings (``rise_time_s.measured``), the fitted step
+response (``measured_fit``, ``analysis/step_response_fit.py``; for S_B/S_D the disturbance-corrected one), and, for
+diagnosis, the first crossings on the window means of the breaths' noise-free kinetics VO2.  A loop that never
+reaches 90 % counts as the slowest in the medians, not as missing.
+
 ``--no-control`` runs the identification only (enough for the gain and time constant).
 
 ``--truth-rise`` (S_B/S_D, issue 15): beside the raw rise time and the results' ``disturbance_corrected`` one,
@@ -40,6 +45,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import tempfile
 import time
@@ -82,15 +88,15 @@ def true_input_oe(res: dict[str, Any]) -> dict[str, Any] | None:
 
 
 @contextmanager
-def breath_truth_log() -> Iterator[list[tuple[float, float, float]]]:
-    """Log ``(t, measured VO2, the episodes' true VO2)`` of every simulated breath while inside (diagnosis only:
-    the fast-clock station runs in this process)."""
-    log: list[tuple[float, float, float]] = []
+def breath_truth_log() -> Iterator[list[tuple[float, float, float, float]]]:
+    """Log ``(t, measured VO2, the episodes' true VO2, the kinetics' noise-free VO2)`` of every simulated breath
+    while inside (diagnosis only: the fast-clock station runs in this process)."""
+    log: list[tuple[float, float, float, float]] = []
     orig = BreathingPattern._finish_breath
 
     def finish(self: BreathingPattern, t_end: float, kin: Any) -> Breath:
         b = orig(self, t_end, kin)
-        log.append((b.t_s, b.vo2_ml_min, b.hyperventilation_vo2_ml_min))
+        log.append((b.t_s, b.vo2_ml_min, b.hyperventilation_vo2_ml_min, b.vo2_true_ml_min))
         return b
 
     BreathingPattern._finish_breath = finish  # type: ignore[method-assign]
@@ -117,7 +123,21 @@ def window_rows(c: dict[str, Any]) -> list[dict[str, Any]]:
     return [dict(zip(w, vals)) for vals in zip(*w.values())]
 
 
-def truth_rise(c: dict[str, Any], log: list[tuple[float, float, float]], ts: float = 20.0) -> dict[str, Any]:
+def noise_free_rise(c: dict[str, Any], log: list[tuple[float, float, float, float]], ts: float = 20.0) -> float | None:
+    """The control session's 10-90 % rise time (first crossings, as ``rise_times`` reads them) on the window means
+    of the breaths' noise-free kinetics VO2 (``Breath.vo2_true_ml_min``): the loop's own rise, without the breath
+    noise that biases the first crossings early (diagnosis only; the episodes are not in it either)."""
+    rows = window_rows(c)
+    if not rows or not log:
+        return None
+    t = np.array([x[0] for x in log])
+    clean = window_means(t, np.array([x[3] for x in log]), [r["t_s"] for r in rows], ts)
+    rows_clean = [dict(r, vo2_ml_min=None if r["vo2_ml_min"] is None else v) for r, v in zip(rows, clean)]
+    designed = (c.get("rise_time_s") or {}).get("designed", 200.0)
+    return rise_times(rows_clean, ts, designed)["measured"]
+
+
+def truth_rise(c: dict[str, Any], log: list[tuple[float, float, float, float]], ts: float = 20.0) -> dict[str, Any]:
     """Rise times of a control session from the simulator's breath truth (module docstring): ``truth`` (the
     measured VO2 less the nominal loop's response to the true episode VO2, through the controller's limits as
     ``disturbance_corrected.measured``), ``truth_linear`` (less ``S_yp`` of it, no saturation), ``minus_d`` (less the
@@ -191,7 +211,12 @@ def one(settings: Any, preset: str, seed: int, control: bool, params: dict[str, 
         rt = c.get("rise_time_s") or {}
         row.update({"control_state": out["state"], "rise_measured": rt.get("measured"),
                     "rise_designed": rt.get("designed"), "rise_ideal": rt.get("ideal"),
+                    "rise_fit": rt.get("measured_fit"), "rise_noise_free": noise_free_rise(c, log),
                     "rise_corrected": (rt.get("disturbance_corrected") or {}).get("measured"),
+                    "rise_corrected_fit": (rt.get("disturbance_corrected") or {}).get("measured_fit"),
+                    "corrected": bool(rt.get("disturbance_corrected")),
+                    "rise_judged": ((rt.get("disturbance_corrected") or {}).get("measured_fit")
+                                    if rt.get("disturbance_corrected") else rt.get("measured_fit")),
                     "rise_corrected_linear": (rt.get("disturbance_corrected") or {}).get("measured_linear"),
                     "saturation": (c.get("saturation") or {}).get("fraction_of_active_periods"),
                     "overshoot": (c.get("tracking") or {}).get("overshoot_pct"),
@@ -300,6 +325,20 @@ def _excess_co2(x: dict[str, Any]) -> str:
             f"{wo.get('time_constant_s')})")
 
 
+def _rise_err(r: dict[str, Any], key: str) -> float | None:
+    """A run's rise-time error vs the design, %; ``inf`` when its control session ran but never reached 90 % (a
+    loop too slow to measure counts as the slowest, not as missing); ``None`` without a control session."""
+    if r.get("rise_designed") is None or key not in r:
+        return None
+    v = r.get(key)
+    return math.inf if v is None else _pct(v, r["rise_designed"])
+
+
+def _n_loops(xs: list[float | None]) -> str:
+    v = [x for x in xs if x is not None]
+    return f"{len(v)} loops, {sum(1 for x in v if math.isinf(x))} never at 90 %"
+
+
 def _med(xs: list[float | None]) -> float | None:
     v = [x for x in xs if x is not None]
     return statistics.median(v) if v else None
@@ -325,9 +364,11 @@ def table(rows: list[dict[str, Any]]) -> None:
     truth_table(rows)
     print("\n| preset | runs | design-model gain error (median) | design-model tau error (median) | gain CI covers "
           "truth | tau CI covers tau2 | BJ (20 s) gain / tau error (median) | LS gain error (median) | true-input OE "
-          "gain vs kinetics gain | rise time error vs design (median) |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    allg, allt, allr = [], [], []
+          "gain vs kinetics gain | rise time error vs design (median; first crossings) | rise time error, fitted "
+          "step response (median; corrected where the model has the episodes; not reached = slowest) | rise time "
+          "error on the noise-free VO2 (first crossings; diagnosis) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    allg, allt, allr, allf = [], [], [], []
     for p in sorted({r["preset"] for r in rows}):
         rs = [r for r in rows if r["preset"] == p]
         ge = [_pct(r["gain"], r["true_gain"]) for r in rs]
@@ -335,6 +376,8 @@ def table(rows: list[dict[str, Any]]) -> None:
         le = [_pct(r["ls_gain"], r["true_gain"]) for r in rs]
         ti = [_pct((r.get("true_input") or {}).get("gain"), r["kinetics_gain"]) for r in rs]
         re = [_pct(r.get("rise_measured"), r.get("rise_designed")) for r in rs]
+        rf = [_rise_err(r, "rise_judged" if "rise_judged" in r else "rise_fit") for r in rs]
+        rn = [_rise_err(r, "rise_noise_free") for r in rs]
         cover = sum(1 for r in rs if r["gain_ci"] and r["true_gain"] is not None
                     and r["gain_ci"][0] <= r["true_gain"] <= r["gain_ci"][1])
         tcover = sum(1 for r in rs if r.get("tau_ci") and r["true_tau"] is not None
@@ -344,10 +387,13 @@ def table(rows: list[dict[str, Any]]) -> None:
         allg += ge
         allt += te
         allr += re
+        allf += rf
         print(f"| {p} | {len(rs)} | {_fmt(_med(ge))} % | {_fmt(_med(te))} % | {cover}/{len(rs)} | "
               f"{tcover}/{len(rs)} | {_fmt(_med(bg))} / {_fmt(_med(bt))} % | {_fmt(_med(le))} % | "
-              f"{_fmt(_med(ti))} % | {_fmt(_med(re))} % |")
-    print(f"| all | {len(rows)} | {_fmt(_med(allg))} % | {_fmt(_med(allt))} % | | | | | | {_fmt(_med(allr))} % |")
+              f"{_fmt(_med(ti))} % | {_fmt(_med(re))} % | {_fmt(_med(rf))} % ({_n_loops(rf)}) | "
+              f"{_fmt(_med(rn))} % ({_n_loops(rn)}) |")
+    print(f"| all | {len(rows)} | {_fmt(_med(allg))} % | {_fmt(_med(allt))} % | | | | | | {_fmt(_med(allr))} % | "
+          f"{_fmt(_med(allf))} % | |")
 
 
 def truth_table(rows: list[dict[str, Any]]) -> None:

@@ -53,7 +53,11 @@ def test_design_model_and_uncertainty_texts(page: Page, server: LiveServer) -> N
         designedOn: m.designedOnText({source: "patient record (vo2_identification of session 4)",
                                       static_gain_ml_min_per_w: 5.8, gain_ci: [5.0, 6.6]}),
         rise: m.riseTimeText({measured: 4, designed: 200, disturbance_corrected: {measured: 172.4}}),
-        risePlain: m.riseTimeText({measured: 190, designed: 200})};
+        risePlain: m.riseTimeText({measured: 190, designed: 200}),
+        riseFit: m.riseTimeText({measured: 147.3, measured_fit: 213.0, fit: {beyond_window: false}, designed: 200}),
+        riseFitDc: m.riseTimeText({measured: 4, measured_fit: 12, designed: 200, fit: {},
+          disturbance_corrected: {measured: 160.2, measured_fit: 181.6, fit: {beyond_window: true}}}),
+        riseNone: m.riseTimeText({measured: null, measured_fit: null, fit: {final_value: 0.884}, designed: 200})};
     }""")
     rows = dict(got["rows"])
     assert rows["Static gain"] == "5.81 ml/min per W (95 % interval 4.90-6.70 ml/min per W)"
@@ -67,6 +71,12 @@ def test_design_model_and_uncertainty_texts(page: Page, server: LiveServer) -> N
     assert got["failed"] == "failed: 3 of 17 models make the loop unstable"
     assert got["rise"] == ("measured 4 s (172 s without the hyperventilation episodes, estimated from the excess CO2), "
                            "designed 200 s")
-    assert got["risePlain"] == "measured 190 s, designed 200 s"
+    assert got["risePlain"] == "measured 190 s, designed 200 s"  # results stored before the fitted reading
+    assert got["riseFit"] == "213 s (fitted step response); first crossings 147 s. Designed 200 s"
+    assert got["riseFitDc"] == ("12 s (fitted step response); first crossings 4 s. Without the hyperventilation "
+                                "episodes (estimated from the excess CO2): 182 s (fitted step response, its 90 % "
+                                "after the step's end); first crossings 160 s. Designed 200 s")
+    assert got["riseNone"] == ("90 % not reached (the fitted response levels off at 88 %); first crossings –. "
+                               "Designed 200 s")
     assert got["designedOn"] == ("patient record (vo2_identification of session 4); static gain 5.80 ml/min per W "
                                  "(95 % interval 5.00-6.60 ml/min per W)")

@@ -127,7 +127,11 @@ def control_results(record: RunRecord) -> dict[str, Any]:
                          "limits_w": [0.0, round(u_max, 3)]}
     designed = p.prefilter_rise_time_s if p.prefilter else p.am_rise_time_s
     out["rise_time_s"] = rise_times(rows, p.averaging_period_s, designed)
-    corrected = disturbance_corrected_rise(record, rows, d, model, p, u_max, designed)
+    try:
+        corrected = disturbance_corrected_rise(record, rows, d, model, p, u_max, designed)
+    except (ValueError, ArithmeticError, KeyError, TypeError, np.linalg.LinAlgError) as exc:
+        # a secondary figure: its failure must not cost the session's results
+        corrected = {"measured": None, "error": f"{type(exc).__name__}: {exc}"[:300]}
     if corrected is not None:  # only with a measured disturbance in the model: the other results stay as they were
         out["rise_time_s"]["disturbance_corrected"] = corrected
     out["windows"] = {k: [rounded(r.get(k), 3) if not isinstance(r.get(k), str) else r.get(k) for r in rows]
@@ -318,7 +322,8 @@ def disturbance_corrected_rise(record: RunRecord, rows: list[dict[str, Any]], d:
     lin = rise_times(corrected_rows(rows, d_w, d), ts, designed_s)
     loop_d = [x for r, x in zip(rows, d_w) if r["phase"] in ("armed", "active")]
     return {
-        "measured": rt["measured"], "measured_linear": lin["measured"], "n_steps": rt["n_steps"],
+        "measured": rt["measured"], "measured_linear": lin["measured"], "measured_fit": rt["measured_fit"],
+        "fit": rt["fit"], "n_steps": rt["n_steps"],
         "designed": designed_s,
         "episode_vo2_max_ml_min": round(max(loop_d), 1) if loop_d else None,
         "rer": round(rer, 4), "g_ml_min_per_ml_min": md.get("gain_ml_min_per_ml_min"), "tau_z_s": md.get("tau_z_s"),
@@ -327,5 +332,6 @@ def disturbance_corrected_rise(record: RunRecord, rows: list[dict[str, Any]], d:
         "episodes' VO2 from the excess CO2 output with the patient's identified gain and lags (window means); "
         "'measured': that response through the controller's 0 W / maximum limits on the design model; "
         "'measured_linear': S_yp(q) d_hat, S_yp = A R / (A R + q^-k B S) the output sensitivity (no saturation); "
+        "'measured_fit': 'measured' read from a fitted step response (analysis/step_response_fit.py); "
         "the raw rise_time_s.measured stays the measurement",
     }

@@ -13,6 +13,7 @@ from typing import Any, ClassVar, Sequence
 
 from pydantic import SerializerFunctionWrapHandler, model_serializer
 
+from backend.domain.analysis.step_response_fit import fitted_rise_time
 from backend.domain.design.arx import ArxModel
 from backend.domain.protocols.base import ProtocolResults
 from backend.domain.protocols.vo2_design import model_is_stable, model_static_gain, model_time_constant_s
@@ -170,11 +171,15 @@ def rise_times(rows: list[dict[str, Any]], ts: float, designed_s: float) -> dict
     n_len = min(len(m) for m in meas)
     avg_m = [_mean([m[j] for m in meas]) for j in range(n_len)]
     avg_i = [_mean([m[j] for m in ideal]) for j in range(n_len)]
+    fit = fitted_rise_time(avg_m, ts)
     return {
         "measured": _rise(avg_m, ts), "ideal": _rise(avg_i, ts), "designed": designed_s, "n_steps": len(meas),
         "window_s": (n_len - 1) * ts,
-        "note": "10-90 % of the ensemble-averaged normalised step responses, linear interpolation between the "
-        "20 s samples",
+        "measured_fit": None if fit is None else fit["rise_s"], "fit": fit,
+        "note": "measured: the first 10 % and 90 % crossings of the ensemble-averaged normalised step responses, "
+        "linear interpolation between the 20 s samples (biased early on noisy data); measured_fit: the 10-90 % "
+        "rise of a second-order-plus-dead-time step response fitted to the same average "
+        "(analysis/step_response_fit.py)",
     }
 
 

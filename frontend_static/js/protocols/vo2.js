@@ -178,10 +178,28 @@ export function designedOnText(dm) {
  * the model has them as a measured input (vo2_control_results.disturbance_corrected_rise). Exported for the test. */
 export function riseTimeText(rt) {
   const s = (x) => (typeof x === "number" ? `${fmtNum(x, 0)} s` : "–");
+  // one reading: the fitted step response first (analysis/step_response_fit.py), the first crossings beside it;
+  // results stored before the fit have only the first crossings
+  const one = (m) => {
+    if (!("measured_fit" in m)) return `measured ${s(m.measured)}`;
+    let fit = "–";
+    if (typeof m.measured_fit === "number") {
+      fit = `${s(m.measured_fit)} (fitted step response${m.fit?.beyond_window ? ", its 90 % after the step's end" : ""})`;
+    } else if (m.fit && typeof m.fit.final_value === "number") {
+      fit = `90 % not reached (the fitted response levels off at ${fmtNum(100 * m.fit.final_value, 0)} %)`;
+    }
+    return `${fit}; first crossings ${s(m.measured)}`;
+  };
   const dc = rt.disturbance_corrected;
-  return `measured ${s(rt.measured)}`
-    + (dc && typeof dc.measured === "number" ? ` (${s(dc.measured)} without the hyperventilation episodes, estimated from the excess CO2)` : "")
-    + `, designed ${s(rt.designed)}`;
+  const hasDc = dc && (typeof dc.measured === "number" || typeof dc.measured_fit === "number");
+  if (!("measured_fit" in rt)) {
+    return `measured ${s(rt.measured)}`
+      + (hasDc ? ` (${s(dc.measured)} without the hyperventilation episodes, estimated from the excess CO2)` : "")
+      + `, designed ${s(rt.designed)}`;
+  }
+  return one(rt)
+    + (hasDc ? `. Without the hyperventilation episodes (estimated from the excess CO2): ${one(dc)}` : "")
+    + `. Designed ${s(rt.designed)}`;
 }
 
 /** The arming rule's check over the model's confidence region (vo2_design.uncertainty_check), in words. */

@@ -145,6 +145,8 @@ def test_closed_loop_follows_the_reference_with_the_designed_rise_time() -> None
     rt = res["rise_time_s"]
     assert rt["ideal"] == pytest.approx(200.0, abs=5.0) and rt["n_steps"] == 4
     assert 140.0 < rt["measured"] < 260.0  # 4 noisy steps: 152-245 s over seeds 1-4
+    # the same average read from a fitted step response (analysis/step_response_fit.py), beside the crossings
+    assert 140.0 < rt["measured_fit"] < 260.0 and rt["fit"]["residual_rms"] < 0.15
     tr = res["tracking"]
     assert tr["rmse_vs_ideal_ml_min"] < 0.75 * tr["rmse_ml_min"] and tr["rmse_vs_ideal_ml_min"] < 30.0
     # armed near zero work rate, then inside the saturation limits
