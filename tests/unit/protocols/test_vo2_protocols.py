@@ -447,3 +447,20 @@ def test_identified_s_a_model_near_the_truth_over_seeds() -> None:
     assert 0.70 * eg < g < 0.95 * eg
     assert np.median(exp_p) - 0.08 < np.median(poles) < np.median(exp_p)
     assert THESIS_EQ_5_2["A"][1] == -0.8602
+
+
+def test_a_failing_disturbance_correction_does_not_cost_the_results(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The disturbance-corrected rise time is a secondary figure: an exception in it is reported in its place, and
+    every other result stays (issue 15)."""
+    from backend.domain.protocols import vo2_control_results
+
+    def broken(*_a: object, **_k: object) -> None:
+        raise np.linalg.LinAlgError("singular matrix")
+
+    monkeypatch.setattr(vo2_control_results, "disturbance_corrected_rise", broken)
+    r, _ = run("vo2_control", follower(2), SHORT_CONTROL, PATIENT, 2)
+    res = r.results_data
+    assert r.state.value == "completed" and res["tracking"]["n"] > 0 and res["controller"]
+    dc = res["rise_time_s"]["disturbance_corrected"]
+    assert dc["measured"] is None and dc["error"] == "LinAlgError: singular matrix"
+    assert res["rise_time_s"]["designed"] == 200.0
