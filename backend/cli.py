@@ -78,9 +78,14 @@ def uvicorn_options(settings) -> dict[str, Any]:  # noqa: ANN001
     """How ``serve`` runs uvicorn.  ``proxy_headers=False``: uvicorn would otherwise take the client address and
     scheme from X-Forwarded-For/-Proto of any peer on loopback (its default ``forwarded_allow_ips``), and every local
     process could forge the audit log's client; the service reads them itself, only from
-    ``REHABLOOP_TRUSTED_PROXIES`` (``backend.api.deps.client_of``)."""
+    ``REHABLOOP_TRUSTED_PROXIES`` (``backend.api.deps.client_of``).
+
+    ``ws_per_message_deflate=False``: browsers offer permessage-deflate, and uvicorn would then compress every live
+    frame once for every viewer on its event loop (1.8-2.5x the event loop's CPU per frame with 20 viewers, issue
+    19, ``bench/bench_ws_latency.py``); the frames are a few kB of JSON at 30 per second, on loopback or a clinic's
+    network."""
     return {"host": settings.host, "port": settings.port, "log_level": "info", "ws_max_size": 1 << 20,
-            "proxy_headers": False}
+            "proxy_headers": False, "ws_per_message_deflate": False}
 
 
 def _version() -> str:

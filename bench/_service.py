@@ -12,6 +12,7 @@ import httpx
 import uvicorn
 
 from backend.api.app import create_app
+from backend.cli import uvicorn_options
 from backend.core.database import make_engine, make_session_factory
 from backend.core.security import hash_password
 from backend.core.settings import Settings
@@ -39,7 +40,10 @@ def migrated_database(url: str, username: str = "bench", password: str = PASSWOR
 
 
 class Service:
-    def __init__(self, **settings: object) -> None:
+    """The service in this process on a free loopback port, with uvicorn's WebSocket options as ``rehabloop serve``
+    sets them (``backend.cli.uvicorn_options``); ``ws_per_message_deflate`` overrides that one."""
+
+    def __init__(self, ws_per_message_deflate: bool | None = None, **settings: object) -> None:
         self.tmp = tempfile.TemporaryDirectory()
         url = f"sqlite:///{Path(self.tmp.name) / 'bench.db'}"
         migrated_database(url)
@@ -47,7 +51,10 @@ class Service:
         self.settings = Settings(database_url=url, var_dir=Path(self.tmp.name), viser_enabled=False,
                                  login_max_failures=100, **settings)
         self.app = create_app(self.settings)
-        config = uvicorn.Config(self.app, host="127.0.0.1", port=self.port, log_level="warning")
+        ws = {k: v for k, v in uvicorn_options(self.settings).items() if k.startswith("ws_")}
+        if ws_per_message_deflate is not None:
+            ws["ws_per_message_deflate"] = ws_per_message_deflate
+        config = uvicorn.Config(self.app, host="127.0.0.1", port=self.port, log_level="warning", **ws)
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, daemon=True)
         self.thread.start()

@@ -1,9 +1,10 @@
 """WebSocket sensor-to-socket latency: N clients watch a realtime device_check; for every frame a client receives,
 latency = receive wall time - wall time of the newest sample in the frame.  In one run: N clients on the current
 live path, N clients on the old one (frames pickled to the web process and encoded there, each sent by its
-viewer's handler task: ``--no-old`` skips it), N clients that do not offer permessage-deflate (browsers and the
-websockets client offer it, and uvicorn then compresses every frame for every viewer on its event loop), one
-client on the current path; each hop apart, the web process's CPU per frame (all its threads, and its event-loop
+viewer's handler task, on a server that compresses: ``--no-old`` skips it), N clients on a second server that
+compresses every frame for every viewer (permessage-deflate: browsers and the websockets client offer it, uvicorn
+accepts it by default, and the service did so before issue 19; ``rehabloop serve`` now declines it), one client on
+the current path; each hop apart, the web process's CPU per frame (all its threads, and its event-loop
 thread alone: CPU time, which the load from other work disturbs less than wall time), and the platform floor of an
 ordinary process (below).
 
@@ -226,24 +227,27 @@ def main() -> None:
     ap.add_argument("--in-process", action="store_true",
                     help="also a run with the clients in the service's process (as this bench did once)")
     args = ap.parse_args()
-    svc = Service()
-    runs = [(args.clients, False, False, True)]
+    svc = Service()  # as `rehabloop serve` runs: permessage-deflate declined (backend.cli.uvicorn_options)
+    compressing = Service(ws_per_message_deflate=True)  # uvicorn's default, the service's before issue 19's change
+    runs = [(args.clients, False, False, True, svc)]
     if not args.no_old:
-        runs.append((args.clients, False, True, True))
-    runs.append((args.clients, False, False, False))
+        runs.append((args.clients, False, True, True, compressing))
+    runs.append((args.clients, False, False, True, compressing))
     if args.in_process:
-        runs.append((args.clients, True, False, True))
-    runs.append((1, False, False, True))
+        runs.append((args.clients, True, False, True, svc))
+    runs.append((1, False, False, True, svc))
     results = {}
     try:
         print(f"load average at the start: {os.getloadavg()[0]:.1f}", flush=True)
-        for n, inproc, old, deflate in runs:
-            r = one(svc, n, args.seconds, inproc, old, deflate)
-            results[(n, inproc, old, deflate)] = r
+        for n, inproc, old, deflate, server in runs:
+            comp = server is compressing
+            r = one(server, n, args.seconds, inproc, old, deflate)
+            results[(n, inproc, old, comp)] = r
             where = "in the service's process" if inproc else "own process"
             path = "OLD path (pickled documents, encoded in the web process, per-viewer handler sends)" if old \
                 else "current path"
-            path += "" if deflate else ", clients NOT offering permessage-deflate (no compression per viewer)"
+            path += (", server compressing every frame per viewer (permessage-deflate, as before)" if comp
+                     else ", permessage-deflate declined (as the service runs)")
             if r["total"] is None:
                 print(f"{n} clients, {path}: no frame received", flush=True)
                 continue
@@ -265,18 +269,20 @@ def main() -> None:
                 print(f"  (the session's own loop lateness meanwhile: {_fmt(r['loop_lateness'])})")
     finally:
         svc.close()
-    new, old_r = results.get((args.clients, False, False, True)), results.get((args.clients, False, True, True))
+        compressing.close()
+    new, old_r = results.get((args.clients, False, False, False)), results.get((args.clients, False, True, True))
     if new and old_r and new["total"] and old_r["total"]:
         print(f"old / current, {args.clients} clients: p50 {old_r['total']['p50'] / new['total']['p50']:.2f}x, "
               f"p99 {old_r['total']['p99'] / new['total']['p99']:.2f}x; the 'sent' hop p50 "
               f"{old_r['hops']['sent']['p50'] / max(new['hops']['sent']['p50'], 1e-6):.2f}x; web process CPU per "
               f"frame {old_r['cpu_per_frame_ms'] / new['cpu_per_frame_ms']:.2f}x, of its event loop "
               f"{old_r['loop_cpu_per_frame_ms'] / new['loop_cpu_per_frame_ms']:.2f}x")
-    plain = results.get((args.clients, False, False, False))
-    if new and plain and plain["total"]:
-        print(f"with / without permessage-deflate, {args.clients} clients, current path: event-loop CPU per frame "
-              f"{new['loop_cpu_per_frame_ms'] / plain['loop_cpu_per_frame_ms']:.2f}x, the 'sent' hop p50 "
-              f"{new['hops']['sent']['p50'] / max(plain['hops']['sent']['p50'], 1e-6):.2f}x")
+    comp_r = results.get((args.clients, False, False, True))
+    if new and comp_r and comp_r["total"] and new["total"]:
+        print(f"compressing / not (permessage-deflate), {args.clients} clients, current path: p99 "
+              f"{comp_r['total']['p99'] / new['total']['p99']:.2f}x, event-loop CPU per frame "
+              f"{comp_r['loop_cpu_per_frame_ms'] / new['loop_cpu_per_frame_ms']:.2f}x, the 'sent' hop p50 "
+              f"{comp_r['hops']['sent']['p50'] / max(new['hops']['sent']['p50'], 1e-6):.2f}x")
     print("hops: session = frame built - newest sample (= tick wait + to built); pipe = web process has it - built;"
           " hub = event-loop fan-out - publish; sent = last viewer's text taken for its send - fan-out; socket ="
           " client's receive - that send")

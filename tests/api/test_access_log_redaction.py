@@ -4,7 +4,8 @@ options of ``backend.cli.uvicorn_options``, its own logging set-up at info level
 - bearer tokens in WebSocket URLs were written to the access log: a script connects with ``?token=`` and a display
   page is fetched, and the log records must not hold the tokens;
 - the audit ``client`` was forgeable with X-Forwarded-For: uvicorn believes that header from any loopback peer by
-  default, so a local process could write any address into the audit log."""
+  default, so a local process could write any address into the audit log;
+- (issue 19) the live sockets decline permessage-deflate, which browsers offer."""
 
 from __future__ import annotations
 
@@ -69,12 +70,18 @@ def test_served_logs_hold_no_tokens_and_the_audit_the_real_peer(settings: Settin
 
         async def ws() -> None:
             async with websockets.connect(f"ws://127.0.0.1:{port}/api/v1/ws/sessions/1?token={token}") as c:
+                # the client offers permessage-deflate, as browsers do; the service declines it (issue 19: no
+                # compression of every live frame for every viewer on the event loop)
+                assert "permessage-deflate" in c.request.headers.get("Sec-WebSocket-Extensions", "")
+                extensions.append(c.response.headers.get("Sec-WebSocket-Extensions"))
                 try:
                     await asyncio.wait_for(c.recv(), 2)
                 except Exception:  # noqa: BLE001 - closed with 4404 (no session 1): the handshake is what we log
                     pass
 
+        extensions: list[str | None] = []
         run_async(ws)
+        assert extensions == [None]
         time.sleep(0.3)
     finally:
         for lg in loggers:
