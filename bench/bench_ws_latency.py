@@ -146,10 +146,11 @@ def _floor_main(seconds: float, fps: float, out: Any) -> None:
 
 
 def one(svc: Service, clients: int, seconds: float, in_process: bool = False, old: bool = False,
-        deflate: bool = True) -> dict[str, Any]:
+        deflate: bool = True, rate_hz: float = 200.0) -> dict[str, Any]:
     hub, manager = svc.app.state.live_hub, svc.app.state.manager
     hub.direct = manager.live_encoded = not old
-    sid = svc.session("device_check", {"tare_s": 0.5, "duration_s": seconds + 60})  # aborted at the end
+    sid = svc.session("device_check", {"tare_s": 0.5, "duration_s": seconds + 60,  # aborted at the end
+                                       "control_rate_hz": rate_hz})
     stamps = _Stamps(hub)
     svc.start(sid)
     deadline = time.monotonic() + 60  # a session process spawned under load takes seconds to its first frame
@@ -224,6 +225,8 @@ def main() -> None:
     ap.add_argument("--clients", type=int, default=20)
     ap.add_argument("--seconds", type=float, default=20)
     ap.add_argument("--no-old", action="store_true", help="skip the run on the old live path")
+    ap.add_argument("--rate", type=float, default=200.0, help="device_check's control rate (Hz): the loop reads a "
+                    "sample up to one period after it was taken")
     ap.add_argument("--in-process", action="store_true",
                     help="also a run with the clients in the service's process (as this bench did once)")
     args = ap.parse_args()
@@ -238,10 +241,10 @@ def main() -> None:
     runs.append((1, False, False, True, svc))
     results = {}
     try:
-        print(f"load average at the start: {os.getloadavg()[0]:.1f}", flush=True)
+        print(f"load average at the start: {os.getloadavg()[0]:.1f}; device_check at {args.rate:g} Hz", flush=True)
         for n, inproc, old, deflate, server in runs:
             comp = server is compressing
-            r = one(server, n, args.seconds, inproc, old, deflate)
+            r = one(server, n, args.seconds, inproc, old, deflate, args.rate)
             results[(n, inproc, old, comp)] = r
             where = "in the service's process" if inproc else "own process"
             path = "OLD path (pickled documents, encoded in the web process, per-viewer handler sends)" if old \

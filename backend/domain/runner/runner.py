@@ -87,6 +87,9 @@ T = TypeVar("T")
 
 #: most points per channel in one live frame (the dashboard's charts need no more at 30 frames/s)
 LIVE_POINTS_PER_FRAME = 64
+#: a due live frame waits for a tick that read samples at most this long (wall s): a frame made on a tick without
+#: any holds samples up to a stream period old (issue 19); a station that stops sending still gets its frames
+LIVE_SAMPLE_WAIT_S = 0.050
 #: streams with more channels than this publish only their newest values in live frames
 LIVE_SERIES_MAX_CHANNELS = 16
 #: the station's per-stream health (``station.live_health()``) goes out in a live frame at most this often (wall s)
@@ -704,9 +707,12 @@ class SessionRunner:
                 self._flush()
                 next_flush_wall = now_wall + batch_s
                 next_flush_t = t + 10.0
-            if now_wall >= next_live_wall:
+            # a live frame is due: made at the first tick that read samples (its newest sample is then as fresh as
+            # the loop can have it: issue 19, sensor-to-socket), or LIVE_SAMPLE_WAIT_S late without any
+            if now_wall >= next_live_wall and (samples or now_wall >= next_live_wall + LIVE_SAMPLE_WAIT_S):
                 self._publish_live()
-                next_live_wall = now_wall + live_period_s
+                nxt = next_live_wall + live_period_s  # keeps the frame rate; no catching up after a stall
+                next_live_wall = nxt if nxt > now_wall else now_wall + live_period_s
         self._flush()
 
     def _estimate(self, t: float, samples: Sequence[Sample]) -> bool:
