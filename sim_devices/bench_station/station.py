@@ -26,6 +26,11 @@ MOCAP_NOISE_RMS_MM = 0.5
 MOCAP_RESOLUTION_MM = 0.015
 BENCH_MARKERS = ("LASI", "RASI", "LHEE", "RHEE")
 
+#: SD of the streams' time stamps about their sample instants (``StreamTiming``; declared in the specs for the
+#: watchdog)
+LOAD_CELL_JITTER_S = 0.0005
+MOCAP_JITTER_S = 0.0002
+
 LOAD_CELLS = StreamSpec(
     "load_cells",
     60.0,
@@ -34,6 +39,7 @@ LOAD_CELLS = StreamSpec(
                     side=side, role="force", part="rope")
         for side in ("left", "right")
     ),
+    timestamp_jitter_s=LOAD_CELL_JITTER_S,
 )
 MOCAP = StreamSpec(
     "mocap",
@@ -45,6 +51,7 @@ MOCAP = StreamSpec(
         for ax in AXES
     ),
     max_dropout_fraction=0.03,
+    timestamp_jitter_s=MOCAP_JITTER_S,
 )
 
 BENCH_INFO = StationInfo("bench", "Sensor test bench (load cells + motion capture)", (LOAD_CELLS, MOCAP), ())
@@ -70,9 +77,9 @@ class BenchStation:
         }
         self.marker_gap_p = marker_gap_p
         self.timing = {
-            "load_cells": StreamTiming(60.0, rng, drift_ppm=float(rng.normal(0, 50)), jitter_s=0.0005,
+            "load_cells": StreamTiming(60.0, rng, drift_ppm=float(rng.normal(0, 50)), jitter_s=LOAD_CELL_JITTER_S,
                                        dropout_p=dropout_p),
-            "mocap": StreamTiming(100.0, rng, drift_ppm=float(rng.normal(0, 20)), jitter_s=0.0002,
+            "mocap": StreamTiming(100.0, rng, drift_ppm=float(rng.normal(0, 20)), jitter_s=MOCAP_JITTER_S,
                                   dropout_p=dropout_p),
         }
         self._stuck: dict[str, Mapping[str, float]] = {}

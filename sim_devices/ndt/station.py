@@ -99,6 +99,9 @@ ROPE_FORCE_CEILING_LB = 40.0
 #: the largest steady-state rope force per kHz over the plant family (gain at +2.5 SD)
 ROPE_GAIN_MAX_LB_PER_KHZ = G0_GAIN * math.exp(FAMILY_TRUNCATE_SD * FAMILY_SD)
 
+#: SD of both streams' time stamps about their sample instants (declared in their specs for the watchdog)
+TIMESTAMP_JITTER_S = 0.0005
+
 LOAD_CELLS = StreamSpec(
     "load_cells",
     LOAD_CELL_RATE_HZ,
@@ -109,6 +112,7 @@ LOAD_CELLS = StreamSpec(
     )
     + tuple(ChannelSpec(f"{side}_overload", "flag", 0.0, 0.0, side=side, role="flag", part="rope")
             for side in SIDES),
+    timestamp_jitter_s=TIMESTAMP_JITTER_S,
 )
 MOCAP = StreamSpec(
     "mocap",
@@ -120,6 +124,7 @@ MOCAP = StreamSpec(
         for ax in AXES
     ),
     max_dropout_fraction=0.03,
+    timestamp_jitter_s=TIMESTAMP_JITTER_S,
 )
 ACTUATORS = tuple(
     ActuatorSpec(f"{side}_motor_rate_khz", "kHz", -MOTOR_LIMIT_KHZ, MOTOR_LIMIT_KHZ, 0.0,
@@ -143,7 +148,7 @@ class NdtStationParams(BaseModel):
     hand_time_constant_s: float = 0.06
     load_cell_dropout_p: float = 0.002
     mocap_dropout_p: float = 0.003
-    jitter_s: float = 0.0005
+    jitter_s: float = TIMESTAMP_JITTER_S
     occlusion_p_per_frame: float = 0.0005
     long_gap_fraction: float = 0.1
 

@@ -75,6 +75,12 @@ class ChannelSpec:
             raise ValueError(f"channel {self.name}: side must be 'left', 'right' or None, not {self.side!r}")
 
 
+#: the watchdog's allowance for time-stamp jitter, in SDs of it (``StreamSpec.timestamp_jitter_s``): a gap between
+#: two Gaussian stamps jitters by sqrt(2) SD, so 8 SD (5.7 SD of the gap) is exceeded by chance about once in 10^8
+#: dropped samples
+WATCHDOG_JITTER_SDS = 8.0
+
+
 @dataclass(frozen=True, slots=True)
 class StreamSpec:
     """A sensor stream: channels sampled together at a nominal rate."""
@@ -87,6 +93,10 @@ class StreamSpec:
     #: the watchdog faults the session when the stream is silent for more than this many of its periods
     #: (2 for regular streams; irregular ones such as breath-by-breath gas analysis set more)
     watchdog_periods: float = 2.0
+    #: SD of the stream's time stamps about its sample instants (s).  The watchdog measures a silence between two
+    #: stamps, so it allows ``WATCHDOG_JITTER_SDS`` of it on top of its periods: without it, one dropped sample
+    #: whose neighbours' stamps jitter apart trips a 1 kHz loop's watchdog (2 periods + 1 ms)
+    timestamp_jitter_s: float = 0.0
     #: device_check passes the stream when its achieved rate is within this fraction of ``rate_hz``: 2 % for a
     #: clocked sensor; a stream of events paced by physiology (breath-by-breath gas analysis: the breathing rate
     #: of the person, CV ~20 % per breath) sets a plausibility band instead

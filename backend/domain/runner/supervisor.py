@@ -21,7 +21,7 @@ import threading
 from dataclasses import dataclass
 from typing import Iterable, Mapping
 
-from backend.domain.devices.base import PatientLimit, Sample, StationInfo
+from backend.domain.devices.base import WATCHDOG_JITTER_SDS, PatientLimit, Sample, StationInfo
 from backend.domain.runner.force_governor import ForceGovernor
 
 
@@ -55,9 +55,10 @@ class SafetySupervisor:
             if s.channels and len({(c.low, c.high) for c in s.channels}) == 1
         }
         # silence allowed per stream: watchdog_periods of its own period, plus one control period because
-        # samples are only seen at control ticks
+        # samples are only seen at control ticks, plus the time stamps' jitter (a silence is measured between two)
         self._silence_s = {
-            s.name: s.watchdog_periods * s.period_s + control_period_s for s in info.streams
+            s.name: s.watchdog_periods * s.period_s + control_period_s + WATCHDOG_JITTER_SDS * s.timestamp_jitter_s
+            for s in info.streams
         }
         #: per actuator, in the station's order, what :meth:`limit` checks: (name, low, high, safe value,
         #: governed, max rate per s or None), read once here instead of from the spec's attributes every tick

@@ -408,3 +408,54 @@ def test_a_person_advancing_a_held_phase_waits_for_the_fit_too() -> None:
         time.sleep(0.005)
     assert r.phase.name == "after" and d.last_run.result_at_end > 0
     assert r.wait(5) and r.state == SessionState.COMPLETED
+
+
+def _watched(jitter_s: float) -> SafetySupervisor:
+    from backend.domain.devices.base import ChannelSpec, StationInfo, StreamSpec
+
+    spec = StreamSpec("mocap", 100.0, (ChannelSpec("x_mm", "mm", -5000.0, 5000.0),), timestamp_jitter_s=jitter_s)
+    sup = SafetySupervisor(StationInfo("jittery", "a 100 Hz stream whose stamps jitter", (spec,), ()), 0.001)
+    sup.start(0.0)
+    return sup
+
+
+def test_one_dropped_sample_with_jittered_stamps_does_not_trip_a_1khz_watchdog() -> None:
+    """The sample before the dropped one stamped 1.3 ms early (2.6 SD of a 0.5 ms jitter): the gap the watchdog sees
+    is 2 periods + 1.2 ms, over the 2 periods + 1 ms a 1 kHz loop allowed before; the stamps' jitter is allowed for
+    now (aba_gait at 1 kHz faulted on 2 of 3 seeds in fast simulation, "mocap silent for 21 ms (limit 21 ms)")."""
+    from backend.domain.devices.base import Sample
+
+    nominal = [k * 0.010 + 1e-4 for k in range(4)]  # sample 2 is dropped; 3 is read at the tick after its instant
+    stamps = {0: nominal[0], 1: nominal[1] - 0.0013, 3: nominal[3]}
+
+    def replay(sup: SafetySupervisor) -> list[object]:
+        faults = []
+        for tick in range(0, 32):
+            t = tick * 0.001
+            due = [i for i in stamps if nominal[i] <= t and (tick == 0 or nominal[i] > t - 0.001)]
+            faults.append(sup.observe([Sample("mocap", stamps[i], {"x_mm": 1.0}) for i in due], t))
+        return [f for f in faults if f is not None]
+
+    assert replay(_watched(0.0))  # the same samples trip a watchdog that allows no jitter (as before)
+    sup = _watched(0.0005)
+    assert replay(sup) == []
+    # a stream that does go silent is still caught: 2 periods + 1 tick + 8 SD of the jitter after its last stamp
+    last = stamps[3]
+    tripped = None
+    for tick in range(32, 80):
+        f = sup.observe([], tick * 0.001)
+        if f is not None:
+            tripped = tick * 0.001
+            break
+    assert tripped is not None and f is not None and f.code == "watchdog"
+    assert tripped - last == pytest.approx(0.020 + 0.001 + 8 * 0.0005, abs=0.0011)
+
+
+def test_without_declared_jitter_the_watchdog_limit_is_two_periods_and_a_tick() -> None:
+    from backend.domain.devices.base import Sample
+
+    sup = _watched(0.0)
+    assert sup.observe([Sample("mocap", 0.0, {"x_mm": 1.0})], 0.0) is None
+    assert sup.observe([], 0.021) is None
+    f = sup.observe([], 0.0215)
+    assert f is not None and f.code == "watchdog" and "limit 21 ms" in f.message
