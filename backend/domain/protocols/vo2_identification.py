@@ -247,7 +247,13 @@ def breath_kinetics_model(record: RunRecord, u: Sequence[float], t0_s: float, T:
 def identification_truth(sim_truth: Mapping[str, Any], us: Sequence[float], trues: Sequence[float | None],
                          y_filled: Sequence[float], split: float, T: float) -> dict[str, Any]:
     """The simulator's truth next to the identified model: the inner loop's true gain and the expected static
-    gain of the model, and arx111 identified with the true work rate as input (the ARX step on its own)."""
+    gain of the model, and arx111 identified with the true work rate as input (the ARX step on its own).
+
+    The inner loop's static gain is the slope of the true work rate on the reference over the *settled* periods
+    (the reference the same as in the two periods before): in the first period after a switch the patient has not
+    yet reached the new target, and a slope over every period read 5.6-6.1 % low on every preset (15 seeds each,
+    issue 15), which made every identified gain look 6-9 % high.  That slope is kept beside it
+    (``inner_loop_gain_all_periods_w_per_reference_w``)."""
     truth = gas_truth(sim_truth)
     st: dict[str, Any] = {"note": truth_note(), **truth}
     pairs = [(u, t) for u, t in zip(us, trues) if t is not None]
@@ -255,8 +261,14 @@ def identification_truth(sim_truth: Mapping[str, Any], us: Sequence[float], true
         return st
     uu = np.array([q[0] for q in pairs])
     tt = np.array([q[1] for q in pairs])
-    slope = float(np.polyfit(uu, tt, 1)[0]) if np.ptp(uu) > 0 else None
+    slope_all = float(np.polyfit(uu, tt, 1)[0]) if np.ptp(uu) > 0 else None
+    settled = [i for i in range(2, min(len(us), len(trues)))
+               if trues[i] is not None and us[i] == us[i - 1] == us[i - 2]]
+    us_s = np.array([us[i] for i in settled], dtype=float)
+    slope = (float(np.polyfit(us_s, np.array([trues[i] for i in settled], dtype=float), 1)[0])
+             if len(settled) > 10 and np.ptp(us_s) > 0 else slope_all)
     st["inner_loop_gain_true_w_per_reference_w"] = rounded(slope, 4)
+    st["inner_loop_gain_all_periods_w_per_reference_w"] = rounded(slope_all, 4)
     st["mean_true_work_rate_w"] = rounded(float(tt.mean()), 3)
     if slope is not None and "vo2_gain_ml_min_per_w" in truth:
         st["expected_model_static_gain_ml_min_per_w"] = rounded(slope * truth["vo2_gain_ml_min_per_w"], 4)
