@@ -87,9 +87,10 @@ T = TypeVar("T")
 
 #: most points per channel in one live frame (the dashboard's charts need no more at 30 frames/s)
 LIVE_POINTS_PER_FRAME = 64
-#: a due live frame waits for a tick that read samples at most this long (wall s): a frame made on a tick without
-#: any holds samples up to a stream period old (issue 19); a station that stops sending still gets its frames
-LIVE_SAMPLE_WAIT_S = 0.050
+#: a due live frame waits for a tick that read samples at most this fraction of the live period (wall time): a
+#: frame made on a tick without any holds samples up to a stream period old (issue 19, sensor-to-socket); a station
+#: whose streams are slower than the live rate, or that stopped sending, still gets 2/3 of its frames or more
+LIVE_SAMPLE_WAIT_PERIODS = 0.5
 #: streams with more channels than this publish only their newest values in live frames
 LIVE_SERIES_MAX_CHANNELS = 16
 #: the station's per-stream health (``station.live_health()``) goes out in a live frame at most this often (wall s)
@@ -612,6 +613,7 @@ class SessionRunner:
         slots = bool(self._slots)
         tasks = self._tasks
         batch_s, live_period_s = self.batch_s, self.live_period_s
+        live_wait_s = LIVE_SAMPLE_WAIT_PERIODS * live_period_s
         monotonic = time.monotonic
         k = 0
         while True:
@@ -708,8 +710,8 @@ class SessionRunner:
                 next_flush_wall = now_wall + batch_s
                 next_flush_t = t + 10.0
             # a live frame is due: made at the first tick that read samples (its newest sample is then as fresh as
-            # the loop can have it: issue 19, sensor-to-socket), or LIVE_SAMPLE_WAIT_S late without any
-            if now_wall >= next_live_wall and (samples or now_wall >= next_live_wall + LIVE_SAMPLE_WAIT_S):
+            # the loop can have it: issue 19, sensor-to-socket), or half a live period late without any
+            if now_wall >= next_live_wall and (samples or now_wall >= next_live_wall + live_wait_s):
                 self._publish_live()
                 nxt = next_live_wall + live_period_s  # keeps the frame rate; no catching up after a stall
                 next_live_wall = nxt if nxt > now_wall else now_wall + live_period_s
