@@ -3,7 +3,12 @@ then the one that tick read (at most a loop period old), not up to a stream peri
 
 from __future__ import annotations
 
+from dataclasses import replace
+
+from backend.domain.devices.base import StationInfo
 from sim_devices import presets
+from sim_devices.bench_station.station import LOAD_CELLS, MOCAP, BenchStation
+from sim_devices.stream_timing import StreamTiming
 from tests.unit.protocols.helpers import run
 
 
@@ -25,3 +30,27 @@ def test_live_frames_carry_the_sample_their_tick_read() -> None:
     # the station's time stamps jitter around its sample instants (0.5 ms): the tick that read one is at most a
     # period and the jitter later; a frame made on a tick without samples held one up to a stream period old
     assert max(ages_ms) < 2.0, sorted(ages_ms)[-5:]
+
+
+class _SlowBench(BenchStation):
+    """The sensor bench with both streams at 1 Hz: far slower than the live rate."""
+
+    info = StationInfo("slow_bench", "the sensor bench at 1 Hz", (replace(LOAD_CELLS, rate_hz=1.0),
+                                                                     replace(MOCAP, rate_hz=1.0)), ())
+
+    def __init__(self) -> None:
+        super().__init__(1, dropout_p=0.0, marker_gap_p=0.0)
+        self.timing = {name: StreamTiming(1.0, self.rng) for name in ("load_cells", "mocap")}
+
+
+def test_a_station_slower_than_the_live_rate_still_gets_its_frames() -> None:
+    """A due frame waits for a sample tick at most half a live period: with 1 Hz streams (at most 2 sample ticks
+    a second) and a frame due every 0.1 ms of wall time, most frames are made without a sample (a wait without
+    that bound, or one of 50 ms, would leave about one frame per sample tick here)."""
+    station = _SlowBench()
+    duration_s = 60.0
+    r, cap = run("device_check", station, {"tare_s": 0.5, "duration_s": duration_s, "control_rate_hz": 1000.0}, {},
+                 live_fps=10000.0)
+    frames = [f for f in cap.frames() if f["state"] == "running"]
+    sample_ticks_at_most = 2 * (duration_s + 1.0)
+    assert len(frames) > 4 * sample_ticks_at_most, len(frames)
