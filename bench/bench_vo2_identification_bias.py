@@ -209,15 +209,12 @@ def one(settings: Any, preset: str, seed: int, control: bool, params: dict[str, 
             return row
         c = out["results"]
         rt = c.get("rise_time_s") or {}
+        dc = rt.get("disturbance_corrected") or {}
         row.update({"control_state": out["state"], "rise_measured": rt.get("measured"),
                     "rise_designed": rt.get("designed"), "rise_ideal": rt.get("ideal"),
                     "rise_fit": rt.get("measured_fit"), "rise_noise_free": noise_free_rise(c, log),
-                    "rise_corrected": (rt.get("disturbance_corrected") or {}).get("measured"),
-                    "rise_corrected_fit": (rt.get("disturbance_corrected") or {}).get("measured_fit"),
-                    "corrected": bool(rt.get("disturbance_corrected")),
-                    "rise_judged": ((rt.get("disturbance_corrected") or {}).get("measured_fit")
-                                    if rt.get("disturbance_corrected") else rt.get("measured_fit")),
-                    "rise_corrected_linear": (rt.get("disturbance_corrected") or {}).get("measured_linear"),
+                    "corrected": bool(dc), "rise_corrected": dc.get("measured"),
+                    "rise_corrected_fit": dc.get("measured_fit"), "rise_corrected_linear": dc.get("measured_linear"),
                     "saturation": (c.get("saturation") or {}).get("fraction_of_active_periods"),
                     "overshoot": (c.get("tracking") or {}).get("overshoot_pct"),
                     "arming": (c.get("arming") or {}).get("uncertainty", {}).get("passed")})
@@ -376,7 +373,7 @@ def table(rows: list[dict[str, Any]]) -> None:
         le = [_pct(r["ls_gain"], r["true_gain"]) for r in rs]
         ti = [_pct((r.get("true_input") or {}).get("gain"), r["kinetics_gain"]) for r in rs]
         re = [_pct(r.get("rise_measured"), r.get("rise_designed")) for r in rs]
-        rf = [_rise_err(r, "rise_judged" if "rise_judged" in r else "rise_fit") for r in rs]
+        rf = [_rise_err(r, "rise_corrected_fit" if r.get("corrected") else "rise_fit") for r in rs]
         rn = [_rise_err(r, "rise_noise_free") for r in rs]
         cover = sum(1 for r in rs if r["gain_ci"] and r["true_gain"] is not None
                     and r["gain_ci"][0] <= r["true_gain"] <= r["gain_ci"][1])

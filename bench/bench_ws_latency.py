@@ -232,19 +232,20 @@ def main() -> None:
     args = ap.parse_args()
     svc = Service()  # as `rehabloop serve` runs: permessage-deflate declined (backend.cli.uvicorn_options)
     compressing = Service(ws_per_message_deflate=True)  # uvicorn's default, the service's before issue 19's change
-    runs = [(args.clients, False, False, True, svc)]
+    # (clients, in the service's process, old path, server); the clients offer permessage-deflate, as browsers do
+    runs = [(args.clients, False, False, svc)]
     if not args.no_old:
-        runs.append((args.clients, False, True, True, compressing))
-    runs.append((args.clients, False, False, True, compressing))
+        runs.append((args.clients, False, True, compressing))
+    runs.append((args.clients, False, False, compressing))
     if args.in_process:
-        runs.append((args.clients, True, False, True, svc))
-    runs.append((1, False, False, True, svc))
+        runs.append((args.clients, True, False, svc))
+    runs.append((1, False, False, svc))
     results = {}
     try:
         print(f"load average at the start: {os.getloadavg()[0]:.1f}; device_check at {args.rate:g} Hz", flush=True)
-        for n, inproc, old, deflate, server in runs:
+        for n, inproc, old, server in runs:
             comp = server is compressing
-            r = one(server, n, args.seconds, inproc, old, deflate, args.rate)
+            r = one(server, n, args.seconds, inproc, old, rate_hz=args.rate)
             results[(n, inproc, old, comp)] = r
             where = "in the service's process" if inproc else "own process"
             path = "OLD path (pickled documents, encoded in the web process, per-viewer handler sends)" if old \
