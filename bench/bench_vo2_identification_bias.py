@@ -134,7 +134,7 @@ def noise_free_rise(c: dict[str, Any], log: list[tuple[float, float, float, floa
     clean = window_means(t, np.array([x[3] for x in log]), [r["t_s"] for r in rows], ts)
     rows_clean = [dict(r, vo2_ml_min=None if r["vo2_ml_min"] is None else v) for r, v in zip(rows, clean)]
     designed = (c.get("rise_time_s") or {}).get("designed", 200.0)
-    return rise_times(rows_clean, ts, designed)["measured"]
+    return rise_times(rows_clean, ts, designed, fit=False)["measured"]
 
 
 def truth_rise(c: dict[str, Any], log: list[tuple[float, float, float, float]], ts: float = 20.0) -> dict[str, Any]:
@@ -163,9 +163,9 @@ def truth_rise(c: dict[str, Any], log: list[tuple[float, float, float, float]], 
     lim = ctl.get("limits_w") or [0.0, float("inf")]
     sat = corrected_rows(rows, x_true, d, (float(lim[0]), float(lim[1])), bool(ctl.get("anti_windup", True)),
                          bool(ctl.get("prefilter", False)))
-    return {"truth": rise_times(sat, ts, designed)["measured"],
-            "truth_linear": rise_times(corrected_rows(rows, x_true, d), ts, designed)["measured"],
-            "minus_d": rise_times(minus, ts, designed)["measured"],
+    return {"truth": rise_times(sat, ts, designed, fit=False)["measured"],
+            "truth_linear": rise_times(corrected_rows(rows, x_true, d), ts, designed, fit=False)["measured"],
+            "minus_d": rise_times(minus, ts, designed, fit=False)["measured"],
             "episode_vo2_max_ml_min": round(max(x_true[i] for i in loop), 1) if loop else None,
             "log_vs_record_rms_ml_min": None if check is None else round(check, 2)}
 

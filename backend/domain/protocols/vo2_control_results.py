@@ -319,7 +319,7 @@ def disturbance_corrected_rise(record: RunRecord, rows: list[dict[str, Any]], d:
     ts = p.averaging_period_s
     d_w = window_means(t_b, d_b, [r["t_s"] for r in rows], ts)
     rt = rise_times(corrected_rows(rows, d_w, d, (0.0, u_max_w), p.anti_windup, p.prefilter), ts, designed_s)
-    lin = rise_times(corrected_rows(rows, d_w, d), ts, designed_s)
+    lin = rise_times(corrected_rows(rows, d_w, d), ts, designed_s, fit=False)  # its first crossings only
     loop_d = [x for r, x in zip(rows, d_w) if r["phase"] in ("armed", "active")]
     return {
         "measured": rt["measured"], "measured_linear": lin["measured"], "measured_fit": rt["measured_fit"],

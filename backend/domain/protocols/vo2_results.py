@@ -139,11 +139,13 @@ def selected_row(m: ArxModel, ts: float) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------------- control
 
 
-def rise_times(rows: list[dict[str, Any]], ts: float, designed_s: float) -> dict[str, Any]:
+def rise_times(rows: list[dict[str, Any]], ts: float, designed_s: float, fit: bool = True) -> dict[str, Any]:
     """10-90 % rise time of the measured and of the ideal VO2 after the reference steps of the active phase,
     from the ensemble average of the normalised step responses (thesis 5.4.4: "the ideal response has a rise
     time of 200 s").  Each response is normalised from the mean of the (up to) three samples before its step
-    to the new reference, so a level not quite reached before the step does not bias the next one."""
+    to the new reference, so a level not quite reached before the step does not bias the next one.  ``fit``: also
+    the fitted step response's reading (``measured_fit``, ``fit``; a least-squares fit, about 20 ms), for a caller
+    that uses it."""
     pre = [r for r in rows if r["phase"] == "armed"][-3:]  # before the first step (arming ref -> low level)
     act = pre + [r for r in rows if r["phase"] == "active"]
     steps = [i for i in range(max(1, len(pre)), len(act))
@@ -171,11 +173,11 @@ def rise_times(rows: list[dict[str, Any]], ts: float, designed_s: float) -> dict
     n_len = min(len(m) for m in meas)
     avg_m = [_mean([m[j] for m in meas]) for j in range(n_len)]
     avg_i = [_mean([m[j] for m in ideal]) for j in range(n_len)]
-    fit = fitted_rise_time(avg_m, ts)
+    fitted = fitted_rise_time(avg_m, ts) if fit else None
     return {
         "measured": _rise(avg_m, ts), "ideal": _rise(avg_i, ts), "designed": designed_s, "n_steps": len(meas),
         "window_s": (n_len - 1) * ts,
-        "measured_fit": None if fit is None else fit["rise_s"], "fit": fit,
+        "measured_fit": None if fitted is None else fitted["rise_s"], "fit": fitted,
         "note": "measured: the first 10 % and 90 % crossings of the ensemble-averaged normalised step responses, "
         "linear interpolation between the 20 s samples (biased early on noisy data); measured_fit: the 10-90 % "
         "rise of a second-order-plus-dead-time step response fitted to the same average "
