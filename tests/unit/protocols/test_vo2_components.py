@@ -3,7 +3,6 @@ automatic resume, the RST controller in its slot, the simulator's truth only on 
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -15,9 +14,10 @@ from backend.domain.devices.base import Sample, Station
 from backend.domain.protocols.vo2_params import Vo2ControlParams
 from backend.domain.protocols.vo2_suspenders import MAX_AUTO_RESUMES, HeldCeiling
 from backend.domain.runner.clocks import SimClock
+from backend.domain.runner.documents import Chunk, EventDoc
 from backend.domain.runner.runner import SessionRunner
 from sim_devices.vo2.presets import make_vo2_station
-from tests.unit.protocols.helpers import REGISTRY, make_runner, run
+from tests.unit.protocols.helpers import REGISTRY, HoldingCapture, make_runner, run
 
 PATIENT = {"max_work_rate_w": 98.0, "body_mass_kg": 72.0, "vo2_peak_ml_min": 3456.0}
 SHORT = {"rest_s": 60, "passive_s": 120, "armed_s": 60, "active_s": 200, "square_period_s": 200}
@@ -86,14 +86,19 @@ def test_heart_rate_suspender_pauses_and_resumes_by_itself() -> None:
 
 
 def test_no_auto_resume_when_a_person_must_resume() -> None:
+    # The loop thread is held at the first recorded chunk past 200 s (40 s after an automatic resume would
+    # have come): with the fast clock a paused session otherwise runs on to its maximal duration, and under
+    # load it did so before a polling test thread saw it paused (a CI run found it aborted)
+    cap = HoldingCapture(lambda d: isinstance(d, Chunk) and len(d.t_s) > 0 and d.t_s[-1] > 200.0)
     st = ScriptedHeartRate(make_vo2_station("vo2_sa", 1, PATIENT, use_lokomat=False), spike(100.0, 130.0))
-    r, _ = make_runner("vo2_control", st, {**SHORT, "hr_auto_resume": False}, PATIENT, 1, live_fps=0)
+    r, _ = make_runner("vo2_control", st, {**SHORT, "hr_auto_resume": False}, PATIENT, 1, live_fps=0,
+                       capture=cap)
     r.command("start")
-    deadline = time.monotonic() + 20.0
-    while not (r.state.value == "paused" and r.t_s > 200.0):
-        assert time.monotonic() < deadline and r.state.value in ("running", "paused"), r.status()
-        time.sleep(0.01)
+    assert cap.wait_held(20.0), r.status()
+    assert r.state.value == "paused", r.status()
+    assert not [e for e in cap.events("command") if e.message == "resume"]
     r.command("abort")
+    cap.release()
     assert r.wait(10.0) and r.results_data["suspender"]["pauses"][0]["resumed_t_s"] is None
 
 
@@ -229,15 +234,17 @@ def test_vo2_ceiling_is_a_runner_suspender_on_the_averaging_slot_which_pauses_an
 
 
 def test_vo2_ceiling_without_auto_resume_waits_for_a_person() -> None:
+    # held at the VO2 suspender's clear (see test_no_auto_resume_when_a_person_must_resume for why)
+    cap = HoldingCapture(lambda d: isinstance(d, EventDoc) and d.kind == "suspender"
+                         and d.data["suspender"] == "vo2" and not d.data["tripped"])
     patient = {**PATIENT, "vo2_peak_ml_min": 500.0}
     params = {**SHORT, "vo2_auto_resume": False, "hr_ceiling_bpm": 230.0}
-    r, cap = make_runner("vo2_control", make_vo2_station("vo2_sa", 2, patient, use_lokomat=False), params, patient, 2)
+    r, _ = make_runner("vo2_control", make_vo2_station("vo2_sa", 2, patient, use_lokomat=False), params, patient, 2,
+                       capture=cap)
     r.command("start")
-    deadline = time.monotonic() + 20.0
-    while not [e for e in cap.events("suspender") if e.data["suspender"] == "vo2" and not e.data["tripped"]]:
-        assert time.monotonic() < deadline, r.status()
-        time.sleep(0.005)
+    assert cap.wait_held(20.0), r.status()
     assert r.state.value == "paused"  # the VO2 is back, but nobody resumed
     r.command("abort")
+    cap.release()
     assert r.wait(10.0)
     assert not [e for e in cap.events("command") if e.message == "resume"]
