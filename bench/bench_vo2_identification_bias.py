@@ -37,6 +37,7 @@ two figures from the simulator's truth, for diagnosis only (never an input of th
     .venv/bin/python -m bench.bench_vo2_identification_bias --structural   # noise-free structural check (~10 s)
     .venv/bin/python -m bench.bench_vo2_identification_bias --monte-carlo 16   # the estimator's spread (~2 min)
     .venv/bin/python -m bench.bench_vo2_identification_bias --presets vo2_sb --truth-rise   # issue 15's rise times
+    .venv/bin/python -m bench.bench_vo2_identification_bias --no-control --noise none   # no VO2 noise at all
 
 Wall time: about 30 s per preset and seed on one core (a 2600 s identification and a 2200 s control session).
 """
@@ -115,6 +116,42 @@ def no_episodes() -> Iterator[None]:
         yield
     finally:
         BreathingPattern.episode_rate_per_min = orig  # type: ignore[method-assign]
+
+
+#: ``--noise``: which of the simulator's VO2 noise sources stay on (diagnosis: where the per-run scatter and the
+#: median's offset come from); the follower's effort, the breath timing and the episodes stay as they are
+NOISE_KINDS = ("all", "none", "drift", "breath")
+
+
+@contextmanager
+def noise_sources(kind: str) -> Iterator[None]:
+    """While inside, the simulated subjects have only the noise ``kind`` names: ``drift`` keeps the slow
+    disturbance d(t) of the kinetics (``drift_sd_ml_min``), ``breath`` keeps the breath-by-breath noise, artefacts
+    and dropouts (``BreathingParams``), ``none`` neither, ``all`` both (nothing patched)."""
+    from dataclasses import replace
+
+    from sim_devices.vo2.kinetics import Vo2Kinetics
+
+    if kind == "all":
+        yield
+        return
+    k_init, b_init = Vo2Kinetics.__init__, BreathingPattern.__init__
+
+    def kinetics_init(self: Vo2Kinetics, params: Any, rng: Any = None) -> None:
+        k_init(self, params if kind == "drift" else replace(params, drift_sd_ml_min=0.0), rng)
+
+    def breathing_init(self: BreathingPattern, params: Any, rng: Any) -> None:
+        quiet = replace(params, vo2_noise_sd_ml_min=0.0, vo2_noise_cv=0.0, artefact_probability=0.0,
+                        dropout_probability=0.0)
+        b_init(self, params if kind == "breath" else quiet, rng)
+
+    Vo2Kinetics.__init__ = kinetics_init  # type: ignore[method-assign]
+    BreathingPattern.__init__ = breathing_init  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        Vo2Kinetics.__init__ = k_init  # type: ignore[method-assign]
+        BreathingPattern.__init__ = b_init  # type: ignore[method-assign]
 
 
 def window_rows(c: dict[str, Any]) -> list[dict[str, Any]]:
@@ -336,6 +373,12 @@ def _n_loops(xs: list[float | None]) -> str:
     return f"{len(v)} loops, {sum(1 for x in v if math.isinf(x))} never at 90 %"
 
 
+def _group(r: dict[str, Any]) -> str:
+    """A table row's label: the preset, and the noise sources kept when not all (``--noise``)."""
+    noise = r.get("noise", "all")
+    return r["preset"] if noise == "all" else f"{r['preset']} (noise: {noise})"
+
+
 def _med(xs: list[float | None]) -> float | None:
     v = [x for x in xs if x is not None]
     return statistics.median(v) if v else None
@@ -366,8 +409,8 @@ def table(rows: list[dict[str, Any]]) -> None:
           "error on the noise-free VO2 (first crossings; diagnosis) |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     allg, allt, allr, allf = [], [], [], []
-    for p in sorted({r["preset"] for r in rows}):
-        rs = [r for r in rows if r["preset"] == p]
+    for p in sorted({_group(r) for r in rows}):
+        rs = [r for r in rows if _group(r) == p]
         ge = [_pct(r["gain"], r["true_gain"]) for r in rs]
         te = [_pct(r["tau"], r["true_tau"]) for r in rs]
         le = [_pct(r["ls_gain"], r["true_gain"]) for r in rs]
@@ -391,6 +434,39 @@ def table(rows: list[dict[str, Any]]) -> None:
               f"{_fmt(_med(rn))} % ({_n_loops(rn)}) |")
     print(f"| all | {len(rows)} | {_fmt(_med(allg))} % | {_fmt(_med(allt))} % | | | | | | {_fmt(_med(allr))} % | "
           f"{_fmt(_med(allf))} % | |")
+    spread_table(rows)
+
+
+def median_ci(xs: list[float | None], level: float = 0.95) -> tuple[float, float] | None:
+    """The percentile bootstrap interval of the median (``scipy.stats.bootstrap``, 4000 resamples, seeded)."""
+    from scipy.stats import bootstrap
+
+    v = np.array([x for x in xs if x is not None and math.isfinite(x)], dtype=float)
+    if v.size < 5:
+        return None
+    ci = bootstrap((v,), np.median, confidence_level=level, n_resamples=4000, method="percentile",
+                   random_state=0).confidence_interval
+    return float(ci.low), float(ci.high)
+
+
+def spread_table(rows: list[dict[str, Any]]) -> None:
+    """The design model's errors per preset as a distribution: the median with its bootstrap 95 % interval (is a
+    median outside issue 15's 10 % bound further than its own uncertainty?), the mean and the SD per run.  The time
+    constant's distribution is skewed to the right (a long time constant is harder to pin down than a short one),
+    so its median reads below its mean."""
+    print("\n| preset | runs | gain error: median [95 % CI of the median] | mean | SD | tau error: median [95 % CI "
+          "of the median] | mean | SD |")
+    print("|---|---|---|---|---|---|---|---|")
+    for p in sorted({_group(r) for r in rows}):
+        rs = [r for r in rows if _group(r) == p]
+        cells = []
+        for key, truth in (("gain", "true_gain"), ("tau", "true_tau")):
+            e = [x for x in (_pct(r[key], r[truth]) for r in rs) if x is not None]
+            ci = median_ci(list(e))
+            cells.append(f"{_fmt(_med(list(e)))} % [{_fmt(ci[0]) if ci else '-'}, {_fmt(ci[1]) if ci else '-'}] | "
+                         f"{_fmt(statistics.fmean(e)) if e else '-'} % | "
+                         f"{_fmt(statistics.stdev(e), sign=False) if len(e) > 1 else '-'} %")
+        print(f"| {p} | {len(rs)} | " + " | ".join(cells) + " |")
 
 
 def truth_table(rows: list[dict[str, Any]]) -> None:
@@ -441,6 +517,8 @@ def main() -> None:
     ap.add_argument("--structural", action="store_true", help="the noise-free structural check only")
     ap.add_argument("--monte-carlo", type=int, default=0, metavar="N",
                     help="the kinetics estimator on N synthetic records of its own structure, then stop")
+    ap.add_argument("--noise", choices=NOISE_KINDS, default="all", help="keep only these of the simulator's VO2 "
+                    "noise sources (diagnosis): none, drift (d(t)), breath (breath noise, artefacts, dropouts)")
     ap.add_argument("--params", type=json.loads, default=None, help="identification params (JSON), e.g. "
                     "'{\"feedback_estimate\": \"corrected\"}'")
     a = ap.parse_args()
@@ -459,7 +537,9 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             s = _settings(tmp)
             for seed in range(a.first_seed, a.first_seed + a.seeds):
-                r = one(s, p, seed, not a.no_control, a.params, a.truth_rise)
+                with noise_sources(a.noise):
+                    r = one(s, p, seed, not a.no_control, a.params, a.truth_rise)
+                r["noise"] = a.noise
                 rows.append(r)
                 print(f"{p} seed {seed}: gain {r['gain']} (truth {r['true_gain']}), tau {r['tau']} (tau2 "
                       f"{r['true_tau']}), rise {r.get('rise_measured')} (corrected {r.get('rise_corrected')}, truth "

@@ -35,3 +35,16 @@ def test_a_change_since_the_calibration_biases_by_its_cycle_mean_power() -> None
         err, predicted = draw_error(kind, rng, data)
         r = run_estimates(data, err)
         assert r["active"] - base["active"] == pytest.approx(predicted, abs=0.2), kind
+
+
+def test_spastic_subject_within_the_bounds_against_the_signed_truth() -> None:
+    """S3's spasms put power of both signs into the cycle: the signed truth (the estimand, WR.8) stays about 0 in
+    passive walking and the displayed estimate meets the bounds against it; the thesis's rectified measure of the
+    same true powers reads about 1 W there (docs/work_rate.md, "Which truth judges the bound")."""
+    # seeds 1-5, the table's (issue 15 asks for 5): over seeds 1-3 alone the active median is -5.03 %, S3 is close
+    # to the bound (the -2 to -3 % of the simulator's 50 Hz deflection residual is in every cell)
+    runs = [run_session("lokomat_s3", "set", seed, 5.0) for seed in range(1, 6)]
+    assert abs(statistics.median(r.active_pct_net["active"] for r in runs)) <= 5.0
+    assert abs(statistics.median(r.passive_w_net["active"] for r in runs)) <= 0.5
+    # the two truths differ in passive walking by the spasms' rectified power
+    assert statistics.median(r.passive_w["active"] - r.passive_w_net["active"] for r in runs) < -0.3
