@@ -252,9 +252,6 @@ def one(settings: Any, preset: str, seed: int, control: bool, params: dict[str, 
                     "rise_fit": rt.get("measured_fit"), "rise_noise_free": noise_free_rise(c, log),
                     "corrected": bool(dc), "rise_corrected": dc.get("measured"),
                     "rise_corrected_fit": dc.get("measured_fit"), "rise_corrected_linear": dc.get("measured_linear"),
-                    "compensated": "compensated" in rt,
-                    "rise_compensated": (rt.get("compensated") or {}).get("measured"),
-                    "rise_compensated_fit": (rt.get("compensated") or {}).get("measured_fit"),
                     "saturation": (c.get("saturation") or {}).get("fraction_of_active_periods"),
                     "overshoot": (c.get("tracking") or {}).get("overshoot_pct"),
                     "arming": (c.get("arming") or {}).get("uncertainty", {}).get("passed")})
@@ -371,20 +368,6 @@ def _rise_err(r: dict[str, Any], key: str) -> float | None:
     return math.inf if v is None else _pct(v, r["rise_designed"])
 
 
-def _judged_rise_key(r: dict[str, Any]) -> str:
-    """The rise time judged: the fitted step response of what the loop controlled (the VO2 it was fed when it
-    compensated the hyperventilation episodes; else the disturbance-corrected VO2 when the model has them; else
-    the measured VO2)."""
-    if r.get("compensated"):
-        return "rise_compensated_fit"
-    return "rise_corrected_fit" if r.get("corrected") else "rise_fit"
-
-
-#: the first crossings' reading of the same signal as each fitted one
-_FIRST_CROSSINGS = {"rise_compensated_fit": "rise_compensated", "rise_corrected_fit": "rise_corrected",
-                    "rise_fit": "rise_measured"}
-
-
 def _n_loops(xs: list[float | None]) -> str:
     v = [x for x in xs if x is not None]
     return f"{len(v)} loops, {sum(1 for x in v if math.isinf(x))} never at 90 %"
@@ -421,8 +404,7 @@ def table(rows: list[dict[str, Any]]) -> None:
     truth_table(rows)
     print("\n| preset | runs | design-model gain error (median) | design-model tau error (median) | gain CI covers "
           "truth | tau CI covers tau2 | BJ (20 s) gain / tau error (median) | LS gain error (median) | true-input OE "
-          "gain vs kinetics gain | rise time error vs design (median; first crossings, of what the loop controlled) | "
-          "rise time error, fitted "
+          "gain vs kinetics gain | rise time error vs design (median; first crossings) | rise time error, fitted "
           "step response (median; corrected where the model has the episodes; not reached = slowest) | rise time "
           "error on the noise-free VO2 (first crossings; diagnosis) |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
@@ -433,8 +415,8 @@ def table(rows: list[dict[str, Any]]) -> None:
         te = [_pct(r["tau"], r["true_tau"]) for r in rs]
         le = [_pct(r["ls_gain"], r["true_gain"]) for r in rs]
         ti = [_pct((r.get("true_input") or {}).get("gain"), r["kinetics_gain"]) for r in rs]
-        re = [_rise_err(r, _FIRST_CROSSINGS[_judged_rise_key(r)]) for r in rs]
-        rf = [_rise_err(r, _judged_rise_key(r)) for r in rs]
+        re = [_pct(r.get("rise_measured"), r.get("rise_designed")) for r in rs]
+        rf = [_rise_err(r, "rise_corrected_fit" if r.get("corrected") else "rise_fit") for r in rs]
         rn = [_rise_err(r, "rise_noise_free") for r in rs]
         cover = sum(1 for r in rs if r["gain_ci"] and r["true_gain"] is not None
                     and r["gain_ci"][0] <= r["true_gain"] <= r["gain_ci"][1])

@@ -57,9 +57,7 @@ def test_design_model_and_uncertainty_texts(page: Page, server: LiveServer) -> N
         riseFit: m.riseTimeText({measured: 147.3, measured_fit: 213.0, fit: {beyond_window: false}, designed: 200}),
         riseFitDc: m.riseTimeText({measured: 4, measured_fit: 12, designed: 200, fit: {},
           disturbance_corrected: {measured: 160.2, measured_fit: 181.6, fit: {beyond_window: true}}}),
-        riseNone: m.riseTimeText({measured: null, measured_fit: null, fit: {final_value: 0.884}, designed: 200}),
-        riseComp: m.riseTimeText({measured: 4, measured_fit: 12, designed: 200, fit: {},
-          compensated: {measured: 190.4, measured_fit: 204.6, fit: {beyond_window: false}}})};
+        riseNone: m.riseTimeText({measured: null, measured_fit: null, fit: {final_value: 0.884}, designed: 200})};
     }""")
     rows = dict(got["rows"])
     assert rows["Static gain"] == "5.81 ml/min per W (95 % interval 4.90-6.70 ml/min per W)"
@@ -78,10 +76,6 @@ def test_design_model_and_uncertainty_texts(page: Page, server: LiveServer) -> N
     assert got["riseFitDc"] == ("12 s (fitted step response); first crossings 4 s. Without the hyperventilation "
                                 "episodes (estimated from the excess CO2): 182 s (fitted step response, its 90 % "
                                 "after the step's end); first crossings 160 s. Designed 200 s")
-    assert got["riseComp"] == ("205 s (fitted step response); first crossings 190 s (the VO2 the controller followed: "
-                               "the measured VO2 less the hyperventilation episodes, estimated breath by breath from "
-                               "the excess CO2). Measured VO2: 12 s (fitted step response); first crossings 4 s. "
-                               "Designed 200 s")
     assert got["riseNone"] == ("90 % not reached (the fitted response levels off at 88 %); first crossings –. "
                                "Designed 200 s")
     assert got["designedOn"] == ("patient record (vo2_identification of session 4); static gain 5.80 ml/min per W "

@@ -26,15 +26,13 @@ from typing import Any, Mapping, Sequence
 from backend.domain.analysis.vo2_averaging import IdealResponse
 from backend.domain.control.rst import RSTController
 from backend.domain.design.rst_design import RSTDesign
-from backend.domain.design.vo2_episode_tracker import EpisodeVo2Tracker, has_episode_model
-from backend.domain.devices.base import ChannelSpec, Sample, StationInfo, StreamSpec
+from backend.domain.devices.base import ChannelSpec, Sample, StationInfo
 from backend.domain.protocols.base import Phase, ProtocolDefinition, ProtocolRun, RunContext
 from backend.domain.protocols.refusal import refuse
 from backend.domain.protocols.vo2_design import choose_design_model, design_controller, model_static_gain, \
     uncertainty_check
 from backend.domain.protocols.vo2_loop import phase_window_mean
-from backend.domain.protocols.vo2_params import BREATH_STREAM, LOKOMAT_STATIONS, VO2_CHANNEL, Vo2ControlParams, \
-    resolve_max_work_rate
+from backend.domain.protocols.vo2_params import LOKOMAT_STATIONS, Vo2ControlParams, resolve_max_work_rate
 from backend.domain.protocols.vo2_reference_models import REFERENCE_MODELS
 from backend.domain.protocols.vo2_results import Vo2ControlResults
 from backend.domain.protocols.vo2_run import Vo2RunBase, check_vo2_station, vo2_phases
@@ -46,21 +44,6 @@ RST_SLOT = "rst"
 TARGET_ACTUATOR = "target_work_rate_w"
 DESIGN_EVENT = "controller_design"
 ARMING_EVENT = "arming"
-
-
-#: the windows' estimate of the hyperventilation episodes' VO2 and the VO2 the controller was fed
-#: (``compensate_hyperventilation``; recorded only when the compensation runs)
-EPISODE_RECORD = "vo2_episodes"
-VCO2_CHANNEL = "vco2_ml_min"
-#: the compensation never takes more than this fraction of a window's measured VO2 (a bound on a wrong estimate)
-MAX_COMPENSATION_FRACTION = 0.5
-
-
-def episode_record_spec(period_s: float) -> StreamSpec:
-    return StreamSpec(EPISODE_RECORD, 1.0 / period_s, (
-        ChannelSpec("episode_vo2_ml_min", "ml/min", -8000.0, 8000.0, role="estimate"),
-        ChannelSpec("vo2_fed_ml_min", "ml/min", -8000.0, 8000.0, role="estimate"),
-    ))
 
 
 def design_for(model: Mapping[str, Any], params: Vo2ControlParams) -> RSTDesign:
@@ -180,13 +163,6 @@ class Vo2ControlRun(Vo2RunBase):
         self._arming: tuple[float, tuple[float, float]] | None = None
         #: every window's VO2 so far (this session's passive VO2 at arming)
         self._windows: list[dict[str, Any]] = []
-        #: the hyperventilation episodes' VO2, breath by breath from the passive phase on (issue 15)
-        breath = next((st for st in info.streams if st.name == BREATH_STREAM), None)
-        has_vco2 = breath is not None and VCO2_CHANNEL in {c.name for c in breath.channels}
-        self.episodes: EpisodeVo2Tracker | None = (
-            EpisodeVo2Tracker(model) if params.compensate_hyperventilation and has_vco2 and has_episode_model(model)
-            else None)
-        self._tracking_breaths = False
 
     def controllers(self) -> tuple[ControllerSlot, ...]:
         return (ControllerSlot(RST_SLOT, (TARGET_ACTUATOR,), None, terms=(
@@ -227,24 +203,11 @@ class Vo2ControlRun(Vo2RunBase):
                   {"arming_reference_ml_min": y_base, "source": src, "session_passive_vo2_ml_min": session_y,
                    "levels_ml_min": [lo, hi]})
 
-    def derived_streams(self) -> Sequence[StreamSpec]:
-        extra = (episode_record_spec(self.vo2.T),) if self.episodes is not None else ()
-        return (*super().derived_streams(), *extra)
-
     def on_window(self, row: dict[str, Any], ctx: RunContext) -> None:
         self._windows.append({"phase": row["phase"], "t_s": row["t_s"], "vo2_ml_min": row["vo2_ml_min"]})
         if row["phase"] in self.target_phases and self.law is not None:
-            y = row["vo2_ml_min"]
-            if self.episodes is not None:
-                d_w = self.episodes.window_mean(row["t_s"], self.vo2.T)
-                if y is not None:
-                    y = y - min(max(d_w, 0.0), MAX_COMPENSATION_FRACTION * y)
-                ctx.record(EPISODE_RECORD, row["t_s"], {"episode_vo2_ml_min": d_w,
-                                                         "vo2_fed_ml_min": math.nan if y is None else y})
-            row.update(self.law.window(row["t_s"], y))
+            row.update(self.law.window(row["t_s"], row["vo2_ml_min"]))
             self.walk.target_w = self.law.u
-            if self.episodes is not None:
-                self.episodes.work_rate(row["t_s"], max(0.0, self.law.u))
 
     def target_phase_started(self, phase: Phase, ctx: RunContext) -> None:
         self.walk.visible = self.cp.show_estimate
@@ -287,17 +250,7 @@ class Vo2ControlRun(Vo2RunBase):
     def step(self, t_s: float, samples: Sequence[Sample], ctx: RunContext) -> Mapping[str, float]:
         if not self._design_recorded:
             self._record_design(ctx)
-        if self.episodes is not None and self._tracking_breaths:
-            for smp in samples:
-                if smp.stream == BREATH_STREAM:
-                    v = smp.values
-                    self.episodes.breath(smp.t_s, v.get(VO2_CHANNEL, math.nan), v.get(VCO2_CHANNEL, math.nan))
         return super().step(t_s, samples, ctx)
-
-    def on_phase_start(self, phase: Phase, ctx: RunContext) -> None:
-        if phase.name == "passive":  # the breaths of the walking phases (the offline estimate's too)
-            self._tracking_breaths = True
-        super().on_phase_start(phase, ctx)
 
     def update_target(self, t_s: float) -> None:
         self.walk.target_w = self.law.u if self.law is not None else 0.0

@@ -25,7 +25,7 @@ from backend.domain.design import polynomials as qp
 from backend.domain.design.rst_design import RSTDesign
 from backend.domain.design.vo2_kinetics_fit import PARAM_NAMES, breath_midpoints, excess_gas_exchange, \
     lowpass_irregular, model_output
-from backend.domain.protocols.vo2_control import ARMING_EVENT, DESIGN_EVENT, EPISODE_RECORD, Vo2Control
+from backend.domain.protocols.vo2_control import ARMING_EVENT, DESIGN_EVENT, Vo2Control
 from backend.domain.protocols.vo2_design import VO2_MODEL_KEY, closed_loop_check, cross_subject_check, \
     model_static_gain, thesis_model
 from backend.domain.protocols.vo2_loop import gas_truth, recorded_windows, vo2_common_results
@@ -127,44 +127,18 @@ def control_results(record: RunRecord) -> dict[str, Any]:
                          "limits_w": [0.0, round(u_max, 3)]}
     designed = p.prefilter_rise_time_s if p.prefilter else p.am_rise_time_s
     out["rise_time_s"] = rise_times(rows, p.averaging_period_s, designed)
-    fed = compensated_rows(record, rows)
-    if fed is not None:
-        # the loop was fed the VO2 less the episodes' estimate: it did not react to them, so the rise time of
-        # what it controlled is read on that signal, and the nominal-loop correction below does not apply
-        out["rise_time_s"]["compensated"] = {
-            **rise_times(fed, p.averaging_period_s, designed),
-            "note": "10-90 % rise time of the VO2 the controller was fed: the measured VO2 less the hyperventilation "
-            "episodes' VO2 estimated breath by breath from the excess CO2 output (compensate_hyperventilation)"}
-    else:
-        try:
-            corrected = disturbance_corrected_rise(record, rows, d, model, p, u_max, designed)
-        except (ValueError, ArithmeticError, KeyError, TypeError, np.linalg.LinAlgError) as exc:
-            # a secondary figure: its failure must not cost the session's results
-            corrected = {"measured": None, "error": f"{type(exc).__name__}: {exc}"[:300]}
-        if corrected is not None:  # only with a measured disturbance in the model: the rest stays as it was
-            out["rise_time_s"]["disturbance_corrected"] = corrected
+    try:
+        corrected = disturbance_corrected_rise(record, rows, d, model, p, u_max, designed)
+    except (ValueError, ArithmeticError, KeyError, TypeError, np.linalg.LinAlgError) as exc:
+        # a secondary figure: its failure must not cost the session's results
+        corrected = {"measured": None, "error": f"{type(exc).__name__}: {exc}"[:300]}
+    if corrected is not None:  # only with a measured disturbance in the model: the other results stay as they were
+        out["rise_time_s"]["disturbance_corrected"] = corrected
     out["windows"] = {k: [rounded(r.get(k), 3) if not isinstance(r.get(k), str) else r.get(k) for r in rows]
                       for k in _WINDOW_KEYS}
     out["cross_subject_check"] = cross_subject_check(d, cross_models(model, record.patient, p))
     if record.sim_truth is not None:
         out["sim_truth"] = control_truth(record.sim_truth, d, p.averaging_period_s)
-    return out
-
-
-def compensated_rows(record: RunRecord, rows: list[dict[str, Any]]) -> list[dict[str, Any]] | None:
-    """The windows with the VO2 the controller was fed (``vo2_episodes``, recorded when the run compensated the
-    hyperventilation episodes) in place of the measured one, in the armed and active phases; ``None`` when the
-    run did not compensate."""
-    st = record.streams.get(EPISODE_RECORD)
-    if st is None or len(st) == 0:
-        return None
-    fed = dict(zip(st.t_s.tolist(), st.column("vo2_fed_ml_min").tolist()))
-    out = []
-    for r in rows:
-        v = fed.get(r["t_s"])
-        if r["phase"] in ("armed", "active") and v is not None:
-            r = dict(r, vo2_ml_min=None if math.isnan(v) else v)
-        out.append(r)
     return out
 
 

@@ -210,12 +210,6 @@ class Vo2ControlParams(Vo2Params):
     prefilter_rise_time_s: float = Field(300.0, ge=20.0, le=3000.0, description="A_f rise time (s)")
     prefilter_damping: float = Field(1.0, gt=0.0, le=2.0, description="A_f damping")
     anti_windup: bool = Field(True, description="anti-windup realisation of thesis eq. 2.41 (false: naive)")
-    compensate_hyperventilation: bool = Field(
-        True, json_schema_extra=SAFETY,
-        description="when the patient's model has the hyperventilation episodes as a measured input (the excess "
-        "CO2 output, issue 15), feed the controller the VO2 less the episodes' VO2 estimated breath by breath "
-        "(at most half the window's VO2): the loop then follows the metabolic VO2, not the episodes' artefact",
-    )
     min_vector_margin: float = Field(0.5, json_schema_extra=SAFETY, ge=0.0, le=2.0,
                                      description="arming rule (thesis 2.3.11: 0.5)")
     vector_margin_override_reason: str | None = Field(

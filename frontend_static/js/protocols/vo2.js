@@ -175,9 +175,7 @@ export function designedOnText(dm) {
 }
 
 /** The closed loop's 10-90 % rise time, measured against designed, and without the hyperventilation episodes when
- * the model has them as a measured input: the VO2 the controller followed when it compensated them
- * (vo2_control_results.compensated_rows), else the disturbance-corrected VO2
- * (vo2_control_results.disturbance_corrected_rise). Exported for the test. */
+ * the model has them as a measured input (vo2_control_results.disturbance_corrected_rise). Exported for the test. */
 export function riseTimeText(rt) {
   const s = (x) => (typeof x === "number" ? `${fmtNum(x, 0)} s` : "–");
   // one reading: the fitted step response first (analysis/step_response_fit.py), the first crossings beside it;
@@ -194,12 +192,6 @@ export function riseTimeText(rt) {
   };
   const dc = rt.disturbance_corrected;
   const hasDc = dc && (typeof dc.measured === "number" || typeof dc.measured_fit === "number");
-  // the loop was fed the VO2 less the episodes' estimate (compensate_hyperventilation): its own rise is read there
-  const comp = rt.compensated;
-  if (comp && "measured_fit" in rt) {
-    return `${one(comp)} (the VO2 the controller followed: the measured VO2 less the hyperventilation episodes, `
-      + `estimated breath by breath from the excess CO2). Measured VO2: ${one(rt)}. Designed ${s(rt.designed)}`;
-  }
   if (!("measured_fit" in rt)) {
     return `measured ${s(rt.measured)}`
       + (hasDc ? ` (${s(dc.measured)} without the hyperventilation episodes, estimated from the excess CO2)` : "")

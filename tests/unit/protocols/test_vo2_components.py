@@ -3,7 +3,6 @@ automatic resume, the RST controller in its slot, the simulator's truth only on 
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -12,9 +11,7 @@ import pytest
 from pydantic import ValidationError
 
 from backend.domain.devices.base import Sample, Station
-from backend.domain.protocols.vo2_control import EPISODE_RECORD
-from backend.domain.protocols.vo2_design import VO2_MODEL_KEY
-from backend.domain.protocols.vo2_params import VO2_RECORD, Vo2ControlParams
+from backend.domain.protocols.vo2_params import Vo2ControlParams
 from backend.domain.protocols.vo2_suspenders import MAX_AUTO_RESUMES, HeldCeiling
 from backend.domain.runner.clocks import SimClock
 from backend.domain.runner.documents import Chunk, EventDoc
@@ -251,43 +248,3 @@ def test_vo2_ceiling_without_auto_resume_waits_for_a_person() -> None:
     cap.release()
     assert r.wait(10.0)
     assert not [e for e in cap.events("command") if e.message == "resume"]
-
-
-def _episode_model(used: bool) -> dict[str, Any]:
-    """S_B's kinetics as a stored model (first order at 20 s, tau 150 s, 5.8 ml/min per W) with the excess-CO2
-    disturbance the identification keeps for a hyperventilating patient (``used``) or not."""
-    a = math.exp(-20.0 / 150.0)
-    theta = {"y0": 500.0, "K": 5.8, "tau2": 150.0, "Td": 10.0, "f": 0.2, "tau1": 8.0, "c": 0.0}
-    md = {"used": used, "rer": 0.85, "gain_ml_min_per_ml_min": [0.4], "tau_z_s": 20.0, "tau_co2_lag_s": 30.0}
-    return {"A": [1.0, -a], "B": [5.8 * (1.0 - a)], "k": 1, "fit_pct": 40.0, "sample_time_s": 20.0,
-            "passive_vo2_ml_min": 600.0, "continuous": {"theta": theta, "measured_disturbance": md}}
-
-
-def test_the_loop_is_fed_the_vo2_less_the_hyperventilation_episodes() -> None:
-    """issue 15: with the excess-CO2 disturbance in the patient's model the controller follows the measured VO2
-    less the episodes' VO2 estimated breath by breath (at most half the window's), recorded per window; the
-    results read the rise time there.  Off, or without the disturbance in the model, nothing of it runs."""
-    params = {**SHORT, "active_s": 800, "square_period_s": 400, "design_model": "patient",
-              "robustness_override_reason": "test"}
-    results = {}
-    for name, used, on in (("on", True, True), ("off", True, False), ("no model", False, True)):
-        patient = {**PATIENT, "models": {VO2_MODEL_KEY: _episode_model(used)}}
-        r, _ = run("vo2_control", make_vo2_station("vo2_sb", 4, patient, use_lokomat=False),
-                   {**params, "compensate_hyperventilation": on}, patient, 4)
-        assert r.state.value == "completed", r.reason
-        assert REGISTRY.get("vo2_control").compute(r.record_data).model_dump(mode="json") == r.results_data
-        results[name] = r
-    rec = results["on"].record_data
-    ep, loop = rec.stream(EPISODE_RECORD), rec.stream(VO2_RECORD)
-    first = int(np.searchsorted(loop.t_s, ep.t_s[0]))
-    y = loop.column("vo2_avg_ml_min")[first:first + len(ep)]
-    d = ep.column("episode_vo2_ml_min")
-    np.testing.assert_allclose(ep.column("vo2_fed_ml_min"), y - np.minimum(np.maximum(d, 0.0), 0.5 * y))
-    assert d.max() > 50.0  # S_B hyperventilates while walking
-    rt = results["on"].results_data["rise_time_s"]
-    assert "compensated" in rt and "disturbance_corrected" not in rt
-    for name in ("off", "no model"):
-        assert EPISODE_RECORD not in results[name].record_data.streams
-        assert "compensated" not in results[name].results_data["rise_time_s"]
-    assert "disturbance_corrected" in results["off"].results_data["rise_time_s"]
-    assert "disturbance_corrected" not in results["no model"].results_data["rise_time_s"]
