@@ -21,15 +21,20 @@ def test_live_frames_carry_the_sample_their_tick_read() -> None:
     station = preset.make_station(1, {})
     rates = [s.rate_hz for s in station.info.streams]
     assert max(rates) <= 200.0  # the loop below runs 5 or more ticks per sample
-    # 1 kHz loop, a frame due every wall millisecond: on the fast clock, most ticks read no sample
-    r, cap = run("device_check", station, {"tare_s": 0.5, "duration_s": 10.0, "control_rate_hz": 1000.0}, {},
-                 live_fps=1000.0)
+    # 1 kHz loop on the fast clock, most ticks read no sample; a frame due every 5 ms of wall time, so the half
+    # period a due frame waits for a sample tick (2.5 ms of wall) spans many sample ticks even on a loaded machine
+    # (with a frame due every wall millisecond, a slow tick could end the 0.5 ms wait before a sample came)
+    r, cap = run("device_check", station, {"tare_s": 0.5, "duration_s": 60.0, "control_rate_hz": 1000.0}, {},
+                 live_fps=200.0)
     frames = [f for f in cap.frames() if f["state"] == "running" and f.get("sample_t_s") is not None]
     assert len(frames) >= 20
-    ages_ms = [1e3 * (f["t_s"] - f["sample_t_s"]) for f in frames]
-    # the station's time stamps jitter around its sample instants (0.5 ms): the tick that read one is at most a
-    # period and the jitter later; a frame made on a tick without samples held one up to a stream period old
-    assert max(ages_ms) < 2.0, sorted(ages_ms)[-5:]
+    ages_ms = sorted(1e3 * (f["t_s"] - f["sample_t_s"]) for f in frames)
+    # the tick that read a sample is less than a period after its instant, and the time stamp jitters around the
+    # instant (Gaussian, the declared SD: 6 SDs bound it); a frame made on a tick without samples held one up to a
+    # stream period (5-17 ms) old, and half of them older than a few ms
+    jitter_ms = 1e3 * max(s.timestamp_jitter_s for s in station.info.streams)
+    assert ages_ms[-1] < 1.0 + 6.0 * jitter_ms, ages_ms[-5:]
+    assert ages_ms[len(ages_ms) // 2] < 1.5, ages_ms
 
 
 class _SlowBench(BenchStation):
