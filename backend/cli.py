@@ -74,6 +74,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+#: uvicorn's WebSocket options of ``serve`` (see :func:`uvicorn_options`), for the servers the benches and the
+#: browser tests run in-process
+WS_OPTIONS: dict[str, Any] = {"ws_max_size": 1 << 20, "ws_per_message_deflate": False}
+
+
 def uvicorn_options(settings) -> dict[str, Any]:  # noqa: ANN001
     """How ``serve`` runs uvicorn.  ``proxy_headers=False``: uvicorn would otherwise take the client address and
     scheme from X-Forwarded-For/-Proto of any peer on loopback (its default ``forwarded_allow_ips``), and every local
@@ -84,8 +89,8 @@ def uvicorn_options(settings) -> dict[str, Any]:  # noqa: ANN001
     frame once for every viewer on its event loop (1.8-2.5x the event loop's CPU per frame with 20 viewers, issue
     19, ``bench/bench_ws_latency.py``); the frames are a few kB of JSON at 30 per second, on loopback or a clinic's
     network."""
-    return {"host": settings.host, "port": settings.port, "log_level": "info", "ws_max_size": 1 << 20,
-            "proxy_headers": False, "ws_per_message_deflate": False}
+    return {"host": settings.host, "port": settings.port, "log_level": "info", "proxy_headers": False,
+            **WS_OPTIONS}
 
 
 def _version() -> str:

@@ -12,7 +12,7 @@ import httpx
 import uvicorn
 
 from backend.api.app import create_app
-from backend.cli import uvicorn_options
+from backend.cli import WS_OPTIONS
 from backend.core.database import make_engine, make_session_factory
 from backend.core.security import hash_password
 from backend.core.settings import Settings
@@ -41,7 +41,7 @@ def migrated_database(url: str, username: str = "bench", password: str = PASSWOR
 
 class Service:
     """The service in this process on a free loopback port, with uvicorn's WebSocket options as ``rehabloop serve``
-    sets them (``backend.cli.uvicorn_options``); ``ws_per_message_deflate`` overrides that one."""
+    sets them (``backend.cli.WS_OPTIONS``); ``ws_per_message_deflate`` overrides that one."""
 
     def __init__(self, ws_per_message_deflate: bool | None = None, **settings: object) -> None:
         self.tmp = tempfile.TemporaryDirectory()
@@ -51,7 +51,7 @@ class Service:
         self.settings = Settings(database_url=url, var_dir=Path(self.tmp.name), viser_enabled=False,
                                  login_max_failures=100, **settings)
         self.app = create_app(self.settings)
-        ws = {k: v for k, v in uvicorn_options(self.settings).items() if k.startswith("ws_")}
+        ws = dict(WS_OPTIONS)
         if ws_per_message_deflate is not None:
             ws["ws_per_message_deflate"] = ws_per_message_deflate
         config = uvicorn.Config(self.app, host="127.0.0.1", port=self.port, log_level="warning", **ws)

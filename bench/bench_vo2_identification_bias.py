@@ -129,6 +129,7 @@ def noise_sources(kind: str) -> Iterator[None]:
     disturbance d(t) of the kinetics (``drift_sd_ml_min``), ``breath`` keeps the breath-by-breath noise, artefacts
     and dropouts (``BreathingParams``), ``none`` neither, ``all`` both (nothing patched)."""
     from dataclasses import replace
+    from unittest.mock import patch
 
     from sim_devices.vo2.kinetics import Vo2Kinetics
 
@@ -145,13 +146,9 @@ def noise_sources(kind: str) -> Iterator[None]:
                         dropout_probability=0.0)
         b_init(self, params if kind == "breath" else quiet, rng)
 
-    Vo2Kinetics.__init__ = kinetics_init  # type: ignore[method-assign]
-    BreathingPattern.__init__ = breathing_init  # type: ignore[method-assign]
-    try:
+    with patch.object(Vo2Kinetics, "__init__", kinetics_init), patch.object(BreathingPattern, "__init__",
+                                                                             breathing_init):
         yield
-    finally:
-        Vo2Kinetics.__init__ = k_init  # type: ignore[method-assign]
-        BreathingPattern.__init__ = b_init  # type: ignore[method-assign]
 
 
 def window_rows(c: dict[str, Any]) -> list[dict[str, Any]]:

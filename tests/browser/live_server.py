@@ -17,7 +17,7 @@ from typing import Any
 import httpx
 import uvicorn
 
-from backend.cli import uvicorn_options
+from backend.cli import WS_OPTIONS
 from backend.core.database import make_engine, make_session_factory
 from backend.core.security import hash_password
 from backend.core.settings import PROJECT_ROOT, Settings
@@ -80,8 +80,8 @@ class LiveServer:
                             host=HOST, port=self.port, viser_enabled=self.viser, viser_host=HOST,
                             viser_port=self.viser_port or 8081, **self.overrides)
         self.app = create_app(settings)
-        ws = {k: v for k, v in uvicorn_options(settings).items() if k.startswith("ws_")}  # as `rehabloop serve`
-        config = uvicorn.Config(self.app, host=HOST, port=self.port, log_level="warning", lifespan="on", **ws)
+        config = uvicorn.Config(self.app, host=HOST, port=self.port, log_level="warning", lifespan="on",
+                                **WS_OPTIONS)  # as `rehabloop serve`
         self._server = uvicorn.Server(config)
         self._thread = threading.Thread(target=self._server.run, name="browser-test-uvicorn", daemon=True)
         self._thread.start()
